@@ -1,0 +1,38 @@
+# springcam: one entry point for a fresh machine.
+#   make demo   set up, then plan the bundled example and cut it on the simulated laser
+#   make test   set up, then run the whole test suite
+PY      ?= python3
+VENV    := .venv
+BIN     := $(VENV)/bin
+STAMP   := $(VENV)/.installed
+OUT     ?= out/demo
+
+.PHONY: install demo test test-fast lint bench clean
+
+install: $(STAMP)
+
+$(STAMP): pyproject.toml
+	@bash .ci/system-deps.sh
+	@test -x $(BIN)/python || $(PY) -m venv $(VENV)
+	$(BIN)/pip install -q -U pip setuptools wheel
+	$(BIN)/pip install -q -e '.[dev]'
+	@touch $(STAMP)
+
+demo: install
+	$(BIN)/python examples/make_examples.py examples/shapes
+	$(BIN)/springcam analyze examples/shapes/vase.stl --preview $(OUT)/analyze.png
+
+test: install
+	$(BIN)/python -m pytest -q
+
+test-fast: install
+	$(BIN)/python -m pytest -q -m "not slow"
+
+lint: install
+	$(BIN)/ruff check src tests benchmarks examples
+
+bench: install
+	$(BIN)/python benchmarks/bench_geometry.py
+
+clean:
+	rm -rf out .pytest_cache build *.egg-info

@@ -1,0 +1,18 @@
+"""The ``springcam`` command: thin typer commands that parse, call ``pipeline`` and report.
+
+Each command group lives in its own module and registers itself on ``app``.
+"""
+
+from __future__ import annotations
+
+from springcam.cli.common import app, main  # noqa: F401
+
+# command modules register themselves on import
+from springcam.cli import info  # noqa: F401,E402
+
+for _name in ("analyze", "optimize", "plan", "machine"):
+    try:
+        __import__(f"springcam.cli.{_name}")
+    except ModuleNotFoundError as _exc:  # a command group not written yet
+        if _exc.name != f"springcam.cli.{_name}":
+            raise

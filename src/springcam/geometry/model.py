@@ -1,0 +1,258 @@
+"""Immutable values passed between the geometry stages.
+
+intake → ``InputMesh`` · axis search → ``AxisChoice`` · layering → ``LayeredMesh`` ·
+segmentation → ``Segmentation`` · shape optimisation → ``ConeShape`` · springs → ``SpringSet``.
+Arrays are read-only (``typed.frozen``); a stage never edits its input, it returns a new value.
+All coordinates after intake's orientation step are in the *spring frame*: millimetres,
+z along the spring axis, the bottom of the shape at z = 0.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from springcam.typed import FloatArray, IntArray, frozen
+
+
+@dataclass(frozen=True)
+class InputMesh:
+    """A repaired, closed, single-body triangle mesh in the input's own units.
+
+    vertices : (n, 3) float
+    faces : (m, 3) int, outward (counter-clockwise seen from outside)
+    source : file name it came from
+    repairs : human-readable list of what intake fixed (merged vertices, filled holes, …)
+    """
+
+    vertices: FloatArray
+    faces: IntArray
+    source: str = ""
+    repairs: tuple[str, ...] = ()
+
+    def __post_init__(self):
+        object.__setattr__(self, "vertices", frozen(self.vertices, np.float64))
+        object.__setattr__(self, "faces", frozen(self.faces, np.int64))
+
+
+@dataclass(frozen=True)
+class SpringFrame:
+    """Rigid map input → spring frame, plus the uniform scale to millimetres.
+
+    ``p_spring = scale * (rotation @ p_input) + offset``; ``rotation`` maps ``axis`` to +z.
+    """
+
+    axis: FloatArray  # (3,) unit vector in input coordinates
+    rotation: FloatArray  # (3, 3)
+    scale: float
+    offset: FloatArray  # (3,)
+
+    def __post_init__(self):
+        object.__setattr__(self, "axis", frozen(self.axis, np.float64))
+        object.__setattr__(self, "rotation", frozen(self.rotation, np.float64))
+        object.__setattr__(self, "offset", frozen(self.offset, np.float64))
+
+    def to_spring(self, points) -> np.ndarray:
+        """(n, 3) input points → (n, 3) spring-frame points (mm)."""
+        p = np.asarray(points, dtype=np.float64)
+        return self.scale * p @ self.rotation.T + self.offset
+
+    def to_input(self, points) -> np.ndarray:
+        """(n, 3) spring-frame points (mm) → (n, 3) input points."""
+        p = np.asarray(points, dtype=np.float64)
+        return ((p - self.offset) / self.scale) @ self.rotation
+
+
+@dataclass(frozen=True)
+class AxisCandidate:
+    axis: FloatArray  # (3,) unit, upper hemisphere
+    mismatch: float
+    switches: int
+
+
+@dataclass(frozen=True)
+class AxisChoice:
+    """Result of the axis search: the best direction and the runner-ups (best first)."""
+
+    best: AxisCandidate
+    runner_ups: tuple[AxisCandidate, ...]
+    directions_tried: int
+
+
+@dataclass(frozen=True)
+class Slice:
+    """One closed loop of horizontal edges on one plane (one connected component).
+
+    plane : index into ``LayeredMesh.heights``
+    loop : (k,) int vertex indices in order (closed: last connects to first),
+           counter-clockwise seen from +z for outer boundaries
+    below, above : layer ids on each side (-1 if none)
+    """
+
+    plane: int
+    loop: IntArray
+    below: int
+    above: int
+
+    def __post_init__(self):
+        object.__setattr__(self, "loop", frozen(self.loop, np.int64))
+
+
+@dataclass(frozen=True)
+class LayeredMesh:
+    """A mesh whose faces each lie in exactly one layer (paper 4.1).
+
+    vertices : (n, 3) float, spring frame (mm)
+    faces : (m, 3) int, outward
+    heights : (L,) float, ascending z of the slice planes
+    face_layer : (m,) int, layer id of every face
+    layer_slab : (nl,) int, slab k of each layer: between heights[k-1] and heights[k];
+                 slab 0 is the bottom cap below heights[0], slab L the top cap above heights[-1]
+    vertex_plane : (n,) int, plane index of a vertex on a plane, -1 if strictly between two
+    slices : every slice loop
+    layer_pairs : (p, 2) int, adjacent layers (they share a slice), lower layer first
+    """
+
+    vertices: FloatArray
+    faces: IntArray
+    heights: FloatArray
+    face_layer: IntArray
+    layer_slab: IntArray
+    vertex_plane: IntArray
+    slices: tuple[Slice, ...]
+    layer_pairs: IntArray
+
+    def __post_init__(self):
+        for name, dtype in (
+            ("vertices", np.float64),
+            ("faces", np.int64),
+            ("heights", np.float64),
+            ("face_layer", np.int64),
+            ("layer_slab", np.int64),
+            ("vertex_plane", np.int64),
+            ("layer_pairs", np.int64),
+        ):
+            object.__setattr__(self, name, frozen(getattr(self, name), dtype))
+        if self.layer_pairs.size == 0:
+            object.__setattr__(self, "layer_pairs", frozen(np.zeros((0, 2)), np.int64))
+
+    @property
+    def n_layers(self) -> int:
+        return int(self.layer_slab.shape[0])
+
+    def layer_normal_z(self) -> np.ndarray:
+        """(nl,) Σ_t A_t n_t^z per layer (area-weighted z of the normals)."""
+        v, f = self.vertices, self.faces
+        cross = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+        return np.bincount(self.face_layer, weights=0.5 * cross[:, 2], minlength=self.n_layers)
+
+
+@dataclass(frozen=True)
+class Segmentation:
+    """f_l ∈ {−1, +1} per layer (−1 expanding / down-facing, +1 contracting / up-facing).
+
+    mismatch : −Σ_l f_l Σ_{t∈l} A_t n_t^z / A_total (lower is better, ≥ −1)
+    switches : adjacent layer pairs with different f
+    branches : tuple of layer-id chains, one per branch of the layer graph (bottom to top)
+    parts_lower_bound : one part per run of equal f along each branch
+    """
+
+    f: IntArray  # (nl,)
+    cones: int  # the K asked for
+    mismatch: float
+    switches: int
+    branches: tuple[tuple[int, ...], ...]
+    parts_lower_bound: int
+
+    def __post_init__(self):
+        object.__setattr__(self, "f", frozen(self.f, np.int64))
+
+    def face_f(self, layered: LayeredMesh) -> np.ndarray:
+        """(m,) f of every face."""
+        return self.f[layered.face_layer]
+
+
+@dataclass(frozen=True)
+class ConeShape:
+    """The optimised shape: the layered mesh with moved x, y (z unchanged).
+
+    vertices : (n, 3) optimised spring-frame positions; ``layered.vertices`` is the input
+    face_f : (m,) int f of every face
+    a_min : the slope bound the shape satisfies (min_t f_t n_t^z ≥ a_min)
+    min_fnz : measured min_t f_t n_t^z
+    displacement : (n,) float, |Δxy| of every vertex, mm
+    """
+
+    layered: LayeredMesh
+    segmentation: Segmentation
+    vertices: FloatArray
+    face_f: IntArray
+    a_min: float
+    min_fnz: float
+    displacement: FloatArray
+    max_deviation_mm: float
+    mean_deviation_mm: float
+    iterations: int
+    solver_status: str
+
+    def __post_init__(self):
+        object.__setattr__(self, "vertices", frozen(self.vertices, np.float64))
+        object.__setattr__(self, "face_f", frozen(self.face_f, np.int64))
+        object.__setattr__(self, "displacement", frozen(self.displacement, np.float64))
+
+
+@dataclass(frozen=True)
+class SubSpring:
+    """One flat-packable piece of a spring (f constant along it).
+
+    points : (n, 3) float, 3D polyline in the spring frame (mm), z increasing
+    flat : (n, 2) float, its projection to xy (the curve cut from the sheet)
+    f : +1 contracting (upper windings inside lower), −1 expanding
+    """
+
+    id: str
+    spring_id: str
+    points: FloatArray
+    flat: FloatArray
+    f: int
+    turns: float
+    length_mm: float
+    z_range: tuple[float, float]
+    layers: tuple[int, ...]
+    min_gap_mm: float
+
+    def __post_init__(self):
+        object.__setattr__(self, "points", frozen(self.points, np.float64))
+        object.__setattr__(self, "flat", frozen(self.flat, np.float64))
+
+
+@dataclass(frozen=True)
+class Spring:
+    """The spring of one branch of the layer graph, split into sub-springs bottom to top.
+
+    axis_xy : (2,) a point the spring winds around (used to place holder plates)
+    """
+
+    id: str
+    sub_springs: tuple[SubSpring, ...]
+    axis_xy: FloatArray = field(default_factory=lambda: frozen(np.zeros(2)))
+    clockwise: bool = False
+
+    def __post_init__(self):
+        object.__setattr__(self, "axis_xy", frozen(self.axis_xy, np.float64))
+
+
+@dataclass(frozen=True)
+class SpringSet:
+    """All springs of a shape with the parameters they were built with."""
+
+    springs: tuple[Spring, ...]
+    d: float
+    g: float
+    h: float
+    a_min: float
+
+    @property
+    def sub_springs(self) -> tuple[SubSpring, ...]:
+        return tuple(s for spring in self.springs for s in spring.sub_springs)

@@ -1,0 +1,36 @@
+"""The whole job as a chain of pure stage calls; the CLI calls these and only reports.
+
+geometry (intake → axis → layers → segmentation → shape → springs) → cam → export → machine.
+Each function here takes the previous stage's value and options, and returns a new value;
+``Stages`` records the time of every stage and tells an optional reporter (the CLI's rich
+progress display) what is running.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+
+Reporter = Callable[[str, str], None]  # (event: "start" | "end", stage name)
+
+
+@dataclass
+class Stages:
+    """Stage timer; ``timings_s`` is what plan.json and ``--json`` report."""
+
+    reporter: Reporter | None = None
+    timings_s: dict[str, float] = field(default_factory=dict)
+
+    @contextmanager
+    def stage(self, name: str):
+        if self.reporter:
+            self.reporter("start", name)
+        t0 = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.timings_s[name] = round(self.timings_s.get(name, 0.0) + time.perf_counter() - t0, 4)
+            if self.reporter:
+                self.reporter("end", name)

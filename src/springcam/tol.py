@@ -1,0 +1,21 @@
+"""Every tolerance in one place (as trimesh's ``constants.tol``).
+
+``STRICT`` switches on expensive self-checks; the test suite turns it on.
+"""
+
+from __future__ import annotations
+
+import os
+
+#: distance below which two points are the same, in mm (spring frame)
+MERGE_MM = 1e-6
+#: relative tolerance for a point to count as lying on a slice plane (fraction of layer height)
+PLANE_REL = 1e-9
+#: feasibility slack accepted when verifying f·n_z ≥ a_min after the optimiser
+FEASIBILITY = 1e-6
+#: default arc fitting tolerance for G-code, mm
+ARC_MM = 0.02
+#: geometry re-import tolerance for exported SVG/DXF, mm
+EXPORT_MM = 0.01
+
+STRICT = os.environ.get("SPRINGCAM_STRICT", "") not in ("", "0")
