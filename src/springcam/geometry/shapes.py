@@ -113,3 +113,58 @@ CATALOGUE = {
     "two_hills": two_hills,
     "branch": branch,
 }
+
+
+def layered_revolution(radius, *, height: float = 120.0, slices: int = 30, sections: int = 64):
+    """A ``LayeredMesh`` of a surface of revolution, layered by construction.
+
+    For tests and examples of the later stages that should not depend on the remesher:
+    one ring of vertices on each slice plane z_k = (k + ½)·H/L, a pole at z = 0 and at
+    z = H (the caps), so slab k holds exactly one layer k (caps are layers 0 and L).
+
+    radius : callable r(z) (vectorised) or a float (a cylinder)
+    """
+    from springcam.geometry.model import LayeredMesh, Slice
+
+    heights = (np.arange(slices) + 0.5) * height / slices
+    r = radius(heights) if callable(radius) else np.full(slices, float(radius))
+    r = np.asarray(r, dtype=float)
+    theta = 2 * np.pi * np.arange(sections) / sections
+    ring = np.stack(
+        [r[:, None] * np.cos(theta), r[:, None] * np.sin(theta), np.repeat(heights[:, None], sections, 1)],
+        axis=-1,
+    ).reshape(-1, 3)
+    bottom, top = slices * sections, slices * sections + 1
+    vertices = np.vstack([ring, [[0.0, 0.0, 0.0], [0.0, 0.0, height]]])
+    j = np.arange(sections)
+    jn = (j + 1) % sections
+    faces, face_layer = [], []
+    # bottom cap (layer 0): fan from the pole to ring 0, outward = facing down
+    faces.append(np.column_stack([np.full(sections, bottom), jn, j]))
+    face_layer.append(np.zeros(sections, int))
+    for k in range(slices - 1):
+        a, b = k * sections + j, k * sections + jn
+        c, d = (k + 1) * sections + j, (k + 1) * sections + jn
+        faces.append(np.column_stack([a, b, d]))
+        faces.append(np.column_stack([a, d, c]))
+        face_layer.append(np.full(2 * sections, k + 1))
+    k = slices - 1
+    faces.append(np.column_stack([k * sections + j, k * sections + jn, np.full(sections, top)]))
+    face_layer.append(np.full(sections, slices))
+    faces = np.vstack(faces)
+    face_layer = np.concatenate(face_layer)
+    vertex_plane = np.concatenate([np.repeat(np.arange(slices), sections), [-1, -1]])
+    slice_list = tuple(
+        Slice(plane=k, loop=k * sections + j, below=k, above=k + 1) for k in range(slices)
+    )
+    pairs = np.column_stack([np.arange(slices), np.arange(1, slices + 1)])
+    return LayeredMesh(
+        vertices=vertices,
+        faces=faces,
+        heights=heights,
+        face_layer=face_layer,
+        layer_slab=np.arange(slices + 1),
+        vertex_plane=vertex_plane,
+        slices=slice_list,
+        layer_pairs=pairs,
+    )
