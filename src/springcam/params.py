@@ -297,3 +297,99 @@ def load_machine(name_or_path: str | Path) -> Machine:
 DEFAULT_SPRING_PROFILE = "plywood-3mm"
 DEFAULT_HOLDER_PROFILE = "plywood-3mm"
 DEFAULT_MACHINE = "grbl"
+
+
+# ----------------------------------------------------------------------------- springs
+
+#: slope bound used when neither h nor a_min is given (paper: 0.05-0.2)
+DEFAULT_A_MIN = 0.1
+
+
+@dataclass(frozen=True)
+class SpringParams:
+    """Strip width d, flat-sheet gap g, winding spacing h and the slope bound they imply.
+
+    Physical packability needs a horizontal offset ≥ d + g per winding, so
+    ``a_min = (d+g)/√((d+g)² + h²)`` (paper eq. 8 with the gap added).
+    """
+
+    d: float  # strip width, mm
+    g: float  # gap between neighbouring windings in the flat sheet, mm (≥ kerf + min web)
+    h: float  # vertical spacing of windings, mm
+    a_min: float  # smallest f·n_z the shape must have
+    profile: str = ""
+
+    @property
+    def pitch(self) -> float:
+        """Horizontal offset needed per winding, d + g (mm)."""
+        return self.d + self.g
+
+    def local_h(self, a: float) -> float:
+        """Spacing that a layer with smallest slope ``a`` (= min f·n_z) needs: (d+g)·√(1−a²)/a."""
+        a = min(max(float(a), 1e-9), 1.0)
+        return self.pitch * math.sqrt(1.0 - a * a) / a
+
+
+def _h_from(pitch: float, a_min: float) -> float:
+    return pitch * math.sqrt(1.0 - a_min * a_min) / a_min
+
+
+def _a_from(pitch: float, h: float) -> float:
+    return pitch / math.hypot(pitch, h)
+
+
+def spring_params(
+    *,
+    d: float | None = None,
+    g: float | None = None,
+    h: float | None = None,
+    a_min: float | None = None,
+    profile: Profile | str | None = None,
+) -> SpringParams:
+    """Validated spring parameters: any two of (d, h, a_min) fix the third.
+
+    g defaults to the profile's kerf + min web; d defaults to the profile's min strip width
+    when it is not fixed by h and a_min; with neither h nor a_min, a_min = ``DEFAULT_A_MIN``.
+    """
+    prof = profile if isinstance(profile, Profile) else load_profile(profile or DEFAULT_SPRING_PROFILE)
+    for name, value in (("d", d), ("g", g), ("h", h)):
+        if value is not None and not (math.isfinite(value) and value > 0):
+            raise InputError(f"spring {name} = {value!r} mm must be a positive number")
+    if a_min is not None and not (math.isfinite(a_min) and 0.0 < a_min < 1.0):
+        raise InputError(f"a_min = {a_min!r} must lie strictly between 0 and 1 (try 0.05-0.2)")
+    g_min = prof.min_gap_mm
+    if g is None:
+        g = g_min
+    elif g < g_min - 1e-12:
+        raise InputError(
+            f"gap g = {g:g} mm is below kerf + min web = {g_min:g} mm of profile {prof.name}; "
+            f"use --gap ≥ {g_min:g}"
+        )
+    if d is None:
+        if h is not None and a_min is not None:
+            d = a_min * h / math.sqrt(1.0 - a_min * a_min) - g
+            if d <= 0:
+                raise InputError(
+                    f"h = {h:g} mm and a_min = {a_min:g} leave no strip width (d = {d:.3g} mm "
+                    f"with gap {g:g} mm); raise h or a_min"
+                )
+        else:
+            d = prof.min_strip_width_mm
+    if d < prof.min_strip_width_mm - 1e-9:
+        raise InputError(
+            f"strip width d = {d:.3g} mm is below the min strip width "
+            f"{prof.min_strip_width_mm:g} mm of profile {prof.name}; use a wider strip"
+        )
+    pitch = d + g
+    if h is None and a_min is None:
+        a_min = DEFAULT_A_MIN
+    if h is None:
+        h = _h_from(pitch, a_min)
+    elif a_min is None:
+        a_min = _a_from(pitch, h)
+    elif not math.isclose(_a_from(pitch, h), a_min, rel_tol=1e-3, abs_tol=1e-9):
+        raise InputError(
+            f"d = {d:g}, g = {g:g}, h = {h:g} give a_min = {_a_from(pitch, h):.4g}, not {a_min:g}; "
+            "give only two of d, h, a_min"
+        )
+    return SpringParams(d=float(d), g=float(g), h=float(h), a_min=float(a_min), profile=prof.name)

@@ -34,3 +34,445 @@ class Stages:
             self.timings_s[name] = round(self.timings_s.get(name, 0.0) + time.perf_counter() - t0, 4)
             if self.reporter:
                 self.reporter("end", name)
+
+
+# ----------------------------------------------------------------------------- springs and plan
+# (owned by the springs stage; CAM extends ``plan`` at the marked hook)
+
+
+def springs(shape, params, *, clockwise: bool = False, start_angle_deg: float = 0.0,
+            relax: bool = True, verify: bool = True, stages: Stages | None = None):
+    """Springs on an optimised ``ConeShape`` and their packability proof.
+
+    Returns a ``SpringSet``; raises ``GeometryError`` naming the sub-spring that does not pack.
+    """
+    from springcam.geometry.springs import make_springs, verify_springs
+
+    stages = stages if stages is not None else Stages()
+    with stages.stage("springs"):
+        out = make_springs(shape, params, clockwise=clockwise, start_angle_deg=start_angle_deg,
+                           relax=relax)
+    if verify:
+        with stages.stage("springs: verify"):
+            verify_springs(out)
+    return out
+
+
+@dataclass(frozen=True)
+class PlanGeometry:
+    """Everything the geometry half of a plan computed (input to CAM)."""
+
+    source: str
+    analysis: object  # pipeline.analyze's result
+    shape: object  # ConeShape
+    params: object  # SpringParams
+    springs: object  # SpringSet
+    report: object  # geometry.springs.SpringReport
+
+
+@dataclass(frozen=True)
+class PlanResult:
+    out_dir: str
+    files: tuple[str, ...]
+    summary: dict  # the contents of plan.json
+    geometry: PlanGeometry
+    timings_s: dict
+
+
+def _route_options(options: dict, *funcs) -> list[dict]:
+    """Split keyword options between stage functions by their signatures (unknown → error)."""
+    import inspect
+
+    from springcam.errors import InputError
+
+    out, used = [], set()
+    for fn in funcs:
+        names = set(inspect.signature(fn).parameters) if fn is not None else set()
+        out.append({k: v for k, v in options.items() if k in names})
+        used |= names
+    unknown = sorted(set(options) - used)
+    if unknown:
+        raise InputError(f"unknown plan option(s) {', '.join(unknown)}")
+    return out
+
+
+def _shape_of(result):
+    """The ``ConeShape`` inside whatever ``optimize`` returned."""
+    if hasattr(result, "face_f") and hasattr(result, "layered"):
+        return result
+    for name in ("shape", "cone_shape"):
+        if hasattr(result, name):
+            return getattr(result, name)
+    raise TypeError(f"optimize returned {type(result).__name__} without a ConeShape")
+
+
+def plan_geometry(path, *, d: float | None = None, h: float | None = None,
+                  gap: float | None = None, a_min: float | None = None,
+                  spring_profile: str | None = None, clockwise: bool = False,
+                  start_angle_deg: float = 0.0, stages: Stages | None = None,
+                  **options) -> PlanGeometry:
+    """intake → axis → layers → segmentation → shape optimisation → springs.
+
+    ``options`` go to ``analyze`` or ``optimize`` by name (their own keyword arguments);
+    the slope bound passed to the optimiser is the one the spring parameters imply.
+    """
+    from springcam.geometry.springs import verify_springs
+    from springcam.params import spring_params
+
+    stages = stages if stages is not None else Stages()
+    params = spring_params(d=d, g=gap, h=h, a_min=a_min, profile=spring_profile)  # fail early
+    analyze_fn = globals().get("analyze")
+    optimize_fn = globals().get("optimize")
+    if analyze_fn is None or optimize_fn is None:
+        from springcam.errors import SpringcamError
+
+        raise SpringcamError("this build has no analyze/optimize stage; cannot plan")
+    an_kw, op_kw = _route_options(options, analyze_fn, optimize_fn)
+    for k in ("stages", "a_min"):
+        an_kw.pop(k, None)
+        op_kw.pop(k, None)
+    analysis = analyze_fn(path, stages=stages, **an_kw)
+    shape = _shape_of(optimize_fn(analysis, a_min=params.a_min, stages=stages, **op_kw))
+    spring_set = springs(shape, params, clockwise=clockwise, start_angle_deg=start_angle_deg,
+                         verify=False, stages=stages)
+    with stages.stage("springs: verify"):
+        report = verify_springs(spring_set)
+    return PlanGeometry(str(path), analysis, shape, params, spring_set, report)
+
+
+def springs_summary(spring_set, report=None) -> list[dict]:
+    """plan.json ``springs``: [{id, sub_springs: [{id, turns, length_mm, z_range, min_gap_mm}]}]."""
+    out = []
+    for spring in spring_set.springs:
+        out.append({
+            "id": spring.id,
+            "clockwise": bool(spring.clockwise),
+            "axis_xy": [round(float(x), 4) for x in spring.axis_xy],
+            "sub_springs": [
+                {
+                    "id": s.id,
+                    "f": int(s.f),
+                    "turns": round(float(s.turns), 4),
+                    "length_mm": round(float(s.length_mm), 3),
+                    "z_range": [round(float(s.z_range[0]), 4), round(float(s.z_range[1]), 4)],
+                    "layers": [int(x) for x in s.layers],
+                    "min_gap_mm": None if s.min_gap_mm == float("inf") else round(float(s.min_gap_mm), 4),
+                }
+                for s in spring.sub_springs
+            ],
+        })
+    return out
+
+
+def _report_sections(geo: PlanGeometry) -> dict:
+    """analysis + shape sections from ``export.report`` (minimal ones if it is not there)."""
+    try:
+        from springcam.export import report as rep
+    except ModuleNotFoundError:
+        rep = None
+    out: dict = {}
+    for key, names, obj in (("analysis", ("analysis_section",), geo.analysis),
+                            ("shape", ("shape_section",), geo.shape)):
+        fn = next((getattr(rep, n) for n in names if rep is not None and hasattr(rep, n)), None)
+        if fn is not None:
+            section = fn(obj)
+            if isinstance(section, dict) and key in section and len(section) == 1:
+                section = section[key]
+            out[key] = section
+    if "shape" not in out:
+        s = geo.shape
+        out["shape"] = {
+            "a_min": float(s.a_min), "min_fnz": float(s.min_fnz),
+            "max_deviation_mm": float(s.max_deviation_mm),
+            "mean_deviation_mm": float(s.mean_deviation_mm),
+            "iterations": int(s.iterations), "solver_status": str(s.solver_status),
+        }
+    return out
+
+
+def plan(path, *, out_dir, stages: Stages | None = None, **options) -> PlanResult:
+    """The whole plan: geometry (``plan_geometry``), then CAM, then writing ``out_dir``.
+
+    Writes (all or nothing, via ``export.files.staged_output``): ``plan.json``,
+    ``springs.obj``, ``optimized.ply``, ``preview/springs.png``.
+    """
+    import json
+
+    from springcam.export.files import staged_output
+
+    stages = stages if stages is not None else Stages()
+    geo = plan_geometry(path, stages=stages, **options)
+    # --- CAM hook: flatten sub-springs → strips, holders, sheets (adds files + sections) ---
+    writers = [_write_geometry_files]
+    summary: dict = {"input": str(path)}
+    summary.update(_report_sections(geo))
+    p = geo.params
+    summary["spring_params"] = {"d_mm": p.d, "g_mm": p.g, "h_mm": p.h, "a_min": p.a_min,
+                                "profile": p.profile}
+    summary["springs"] = springs_summary(geo.springs, geo.report)
+    summary["parts"] = {"spring": len(geo.springs.sub_springs)}
+    summary["packability"] = {"ok": bool(geo.report.ok),
+                              "min_gap_mm": _finite(geo.report.min_gap_mm)}
+    files: list[str] = []
+    with stages.stage("write"), staged_output(out_dir) as tmp:
+        for write in writers:
+            files += write(geo, tmp)
+        summary["timings_s"] = dict(stages.timings_s)
+        (tmp / "plan.json").write_text(json.dumps(summary, indent=2, default=_json_default) + "\n")
+        files.append("plan.json")
+    summary["timings_s"] = dict(stages.timings_s)
+    return PlanResult(str(out_dir), tuple(files), summary, geo, dict(stages.timings_s))
+
+
+def _finite(x):
+    return None if x is None or x == float("inf") else round(float(x), 4)
+
+
+def _json_default(obj):
+    import numpy as np
+
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, np.generic):
+        return obj.item()
+    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
+
+
+def _write_geometry_files(geo: PlanGeometry, folder) -> list[str]:
+    """springs.obj, optimized.ply, preview/springs.png into ``folder`` (a staging dir)."""
+    import trimesh
+
+    from springcam.export.springs_obj import springs_obj
+
+    shape = geo.shape
+    (folder / "springs.obj").write_text(springs_obj(geo.springs))
+    mesh = trimesh.Trimesh(shape.vertices, shape.layered.faces, process=False)
+    (folder / "optimized.ply").write_bytes(mesh.export(file_type="ply"))
+    (folder / "preview").mkdir(parents=True, exist_ok=True)
+    (folder / "preview" / "springs.png").write_bytes(_springs_preview(geo))
+    return ["springs.obj", "optimized.ply", "preview/springs.png"]
+
+
+def _springs_preview(geo: PlanGeometry) -> bytes:
+    try:
+        from springcam.export import preview
+    except ModuleNotFoundError:
+        preview = None
+    fn = getattr(preview, "springs_png", None) if preview is not None else None
+    if fn is not None:
+        return fn(geo.shape.vertices, geo.shape.layered.faces, geo.springs)
+    from springcam.export.springs_png import springs_png
+
+    return springs_png(geo.shape.vertices, geo.shape.layered.faces, geo.springs)
+
+
+# ----------------------------------------------------------------------------- CAM
+# (owned by the CAM stage: strips, holders, layout, toolpaths, sheet files)
+
+
+@dataclass(frozen=True)
+class SheetStats:
+    """Per-sheet numbers for plan.json and the CLI."""
+
+    sheet_id: str
+    cut_length_mm: float
+    engrave_length_mm: float
+    travel_mm: float
+    estimated_s: float  # laser-on length / speed + travel at the rapid rate (no acceleration)
+
+
+@dataclass(frozen=True)
+class CamResult:
+    """Everything the CAM stage made: parts, sheets (layout), jobs (ordered toolpaths).
+
+    cut_length_by_style : total strip cut length for each cut style, mm (the plan shows both)
+    holders : ``cam.holders.Holders`` or None (no shape given / holders switched off)
+    """
+
+    parts: tuple
+    sheets: tuple
+    jobs: tuple
+    stats: tuple[SheetStats, ...]
+    cut_style: str
+    cut_length_by_style: dict = field(hash=False, default_factory=dict)
+    spring_profile: object = None
+    holder_profile: object = None
+    machine: object = None
+    holders: object = None
+    timings_s: dict = field(hash=False, default_factory=dict)
+    springs: object = None  # the SpringSet the strips came from
+
+    def part(self, part_id: str):
+        for p in self.parts:
+            if p.id == part_id:
+                return p
+        raise KeyError(part_id)
+
+
+def _profile(value, default):
+    from springcam.params import Profile, load_profile
+
+    if isinstance(value, Profile):
+        return value
+    return load_profile(value or default)
+
+
+def _machine(value):
+    from springcam.params import DEFAULT_MACHINE, Machine, load_machine
+
+    if isinstance(value, Machine):
+        return value
+    return load_machine(value or DEFAULT_MACHINE)
+
+
+def _estimate_s(job, machine) -> float:
+    prof = job.profile
+    t = job.length_mm("cut") / prof.cut.speed_mm_min + job.length_mm("engrave") / (
+        prof.engrave.speed_mm_min)
+    rapid = min(machine.settings[110], machine.settings[111])
+    return 60.0 * (t + job.travel_mm / rapid)
+
+
+def make_cam(springs, shape=None, *, spring_profile=None, holder_profile=None, machine=None,
+             cut_style="strip", holders: bool = True, plates=None, clearance_mm: float = 0.2,
+             model_height_mm: float | None = None, stages: Stages | None = None) -> CamResult:
+    """Sub-springs (and holders on ``shape``) → parts → sheets → jobs.
+
+    springs : ``SpringSet``; shape : ``ConeShape`` the holders are cut from (None: strips
+    only); spring_profile / holder_profile : ``Profile`` or name (they may differ, then the
+    parts go on separate sheets); machine : ``Machine`` or name; cut_style : ``CutStyle``
+    or "strip" / "single". Raises ``LayoutError`` for a gap narrower than kerf + min web
+    or a part too big for its sheet.
+    """
+    import numpy as np
+
+    from springcam.cam import kerf, layout, strips, toolpath
+    from springcam.cam.engrave import text_in
+    from springcam.cam.model import Part
+    from springcam.params import DEFAULT_HOLDER_PROFILE, DEFAULT_SPRING_PROFILE
+
+    stages = stages if stages is not None else Stages()
+    t0 = dict(stages.timings_s)
+    sp = _profile(spring_profile, DEFAULT_SPRING_PROFILE)
+    hp = _profile(holder_profile, DEFAULT_HOLDER_PROFILE)
+    mach = _machine(machine)
+    style = strips.CutStyle.parse(cut_style)
+    if model_height_mm is None and springs.sub_springs:
+        z = np.concatenate([np.asarray(s.points)[:, 2] for s in springs.sub_springs])
+        model_height_mm = float(z.max() - z.min()) if len(z) else None
+    with stages.stage("cam: strips"):
+        for s in springs.sub_springs:
+            kerf.check_strip_gap(s.id, strips.strip_polygon(s.flat, springs.d), sp)
+        hold = None
+        if holders and shape is not None:
+            from springcam.cam.holders import make_holders
+
+            hold = make_holders(shape, springs, spring_profile=sp, holder_profile=hp,
+                                clearance_mm=clearance_mm, plates=plates)
+        contacts = hold.contact_points() if hold is not None else {}
+        strip_parts = strips.make_strips(springs, style=style, contacts=contacts)
+        by_style = strips.cut_lengths_by_style(springs)
+    with stages.stage("cam: engrave"):
+        holder_parts = []
+        for p in hold.parts if hold is not None else ():
+            text = text_in(p.shape, p.label or p.id) if not p.engrave else []
+            holder_parts.append(Part(id=p.id, kind=p.kind, role=p.role, shape=p.shape,
+                                     cut_lines=p.cut_lines, engrave=tuple(p.engrave) + tuple(text),
+                                     label=p.label or p.id))
+    parts = tuple(strip_parts) + tuple(holder_parts)
+    with stages.stage("cam: layout"):
+        if sp.name == hp.name:
+            sheets = layout.layout_sheets(parts, sp, model_height_mm=model_height_mm)
+        else:
+            sheets = layout.layout_sheets(strip_parts, sp, model_height_mm=model_height_mm)
+            sheets += layout.layout_sheets(holder_parts, hp, model_height_mm=model_height_mm)
+    with stages.stage("cam: toolpaths"):
+        by_id = {p.id: p for p in parts}
+        prof_of = {sp.name: sp, hp.name: hp}
+        jobs = tuple(toolpath.make_job(s, by_id, prof_of[s.profile]) for s in sheets)
+    stats = tuple(
+        SheetStats(j.sheet.id, round(j.length_mm("cut"), 3), round(j.length_mm("engrave"), 3),
+                   round(j.travel_mm, 3), round(_estimate_s(j, mach), 2))
+        for j in jobs
+    )
+    timings = {k: v for k, v in stages.timings_s.items() if k.startswith("cam") and
+               v != t0.get(k)}
+    return CamResult(parts=parts, sheets=sheets, jobs=jobs, stats=stats, cut_style=style.value,
+                     cut_length_by_style=by_style, spring_profile=sp, holder_profile=hp,
+                     machine=mach, holders=hold, timings_s=timings, springs=springs)
+
+
+def export_cam(cam: CamResult, folder, *, origin=(0.0, 0.0), dxf_r12: bool = False,
+               formats=("svg", "dxf", "gcode"), guide: bool = True,
+               stages: Stages | None = None) -> dict:
+    """Write ``folder/sheets/<sheet>.{svg,dxf,gcode}`` (and ``assembly.pdf``) atomically.
+
+    Returns {"files": [...], "sheets": {sheet id: {"files", "gcode_lines", "gcode_bytes"}}}.
+    """
+    from pathlib import Path
+
+    from springcam.export.sheets import ExportOptions, render_sheets, write_sheet_files
+
+    stages = stages if stages is not None else Stages()
+    opts = ExportOptions(machine=cam.machine, origin=tuple(map(float, origin)), dxf_r12=dxf_r12)
+    with stages.stage("cam: export"):
+        rendered = render_sheets(cam.jobs, opts, formats)
+        files_by_sheet = write_sheet_files(rendered, folder)
+    info = {}
+    for sid, texts in rendered.items():
+        g = texts.get("gcode")
+        info[sid] = {
+            "files": files_by_sheet.get(sid, []),
+            "gcode_lines": None if g is None else g.count("\n"),
+            "gcode_bytes": None if g is None else len(g.encode()),
+        }
+    files = [f for fs in files_by_sheet.values() for f in fs]
+    if guide:
+        with stages.stage("cam: guide"):
+            from springcam.export.files import atomic_write_bytes
+            from springcam.export.guide import assembly_pdf
+
+            atomic_write_bytes(Path(folder) / "assembly.pdf", assembly_pdf(cam))
+            files.append("assembly.pdf")
+    return {"files": files, "sheets": info}
+
+
+def cam_summary(cam: CamResult, exported: dict | None = None) -> dict:
+    """plan.json sections of the CAM stage: ``parts``, ``sheets``, ``cam``."""
+    exported = exported or {"sheets": {}}
+    n_spring = sum(1 for p in cam.parts if p.role == "spring")
+    n_holder = sum(1 for p in cam.parts if p.role == "holder")
+    stats = {s.sheet_id: s for s in cam.stats}
+    sheets = []
+    for sh in cam.sheets:
+        st = stats[sh.id]
+        ex = exported["sheets"].get(sh.id, {})
+        sheets.append({
+            "id": sh.id,
+            "profile": sh.profile,
+            "material": sh.material,
+            "size_mm": [float(sh.size_mm[0]), float(sh.size_mm[1])],
+            "files": ex.get("files", []),
+            "part_ids": [p.part_id for p in sh.placements],
+            "cut_length_mm": st.cut_length_mm,
+            "engrave_length_mm": st.engrave_length_mm,
+            "travel_mm": st.travel_mm,
+            "estimated_s": st.estimated_s,
+            "utilisation": sh.utilisation,
+            "gcode_lines": ex.get("gcode_lines"),
+            "gcode_bytes": ex.get("gcode_bytes"),
+        })
+    return {
+        "parts": {"spring": n_spring, "holder": n_holder},
+        "sheets": sheets,
+        "cam": {
+            "cut_style": cam.cut_style,
+            "strip_cut_length_mm": dict(cam.cut_length_by_style),
+            "spring_profile": cam.spring_profile.name,
+            "holder_profile": cam.holder_profile.name,
+            "machine": cam.machine.name,
+            "kerf_mm": {"spring": cam.spring_profile.kerf_mm, "holder": cam.holder_profile.kerf_mm},
+            "holders_supported": None if cam.holders is None else bool(cam.holders.supported),
+            "timings_s": dict(cam.timings_s),
+        },
+    }

@@ -221,10 +221,13 @@ class SubSpring:
     z_range: tuple[float, float]
     layers: tuple[int, ...]
     min_gap_mm: float
+    phi: FloatArray | None = None  # (n,) winding parameter (turns from the spring's start)
 
     def __post_init__(self):
         object.__setattr__(self, "points", frozen(self.points, np.float64))
         object.__setattr__(self, "flat", frozen(self.flat, np.float64))
+        if self.phi is not None:
+            object.__setattr__(self, "phi", frozen(self.phi, np.float64))
 
 
 @dataclass(frozen=True)

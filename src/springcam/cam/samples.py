@@ -1,0 +1,74 @@
+"""Analytic sub-springs (conical spirals) for tests, benchmarks and examples.
+
+A conical spring of winding pitch p = d + g + extra: the flat curve is the Archimedean spiral
+r(θ) = r0 − p·θ/2π, the 3D curve climbs h per turn. It lets the CAM stage be tested without
+the geometry pipeline, with known strip width, gap and cut lengths.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from springcam.geometry.model import Spring, SpringSet, SubSpring
+
+
+def spiral_sub_spring(
+    id: str = "S1.1",
+    *,
+    r0: float = 60.0,
+    turns: float = 3.0,
+    d: float = 3.0,
+    g: float = 1.0,
+    extra: float = 0.0,
+    h: float = 8.0,
+    z0: float = 0.0,
+    centre=(0.0, 0.0),
+    step_mm: float = 0.5,
+    f: int = 1,
+    clockwise: bool = False,
+) -> SubSpring:
+    """One conical spiral sub-spring; ``f = +1`` starts outside and winds in while rising."""
+    pitch = d + g + extra
+    if r0 - pitch * turns <= d:
+        raise ValueError("spiral reaches the centre; use fewer turns or a larger r0")
+    # sample by arc length ~ step_mm
+    r_mean = r0 - pitch * turns / 2
+    n = max(int(2 * np.pi * r_mean * turns / step_mm), 16)
+    t = np.linspace(0.0, 2 * np.pi * turns, n)
+    r = r0 - pitch * t / (2 * np.pi)
+    if f < 0:
+        r = r[::-1]
+    sign = -1.0 if clockwise else 1.0
+    xy = np.c_[r * np.cos(sign * t), r * np.sin(sign * t)] + np.asarray(centre, float)
+    z = z0 + h * t / (2 * np.pi)
+    pts = np.c_[xy, z]
+    length = float(np.linalg.norm(np.diff(pts, axis=0), axis=1).sum())
+    return SubSpring(
+        id=id,
+        spring_id=id.split(".")[0],
+        points=pts,
+        flat=xy,
+        f=f,
+        turns=turns,
+        length_mm=length,
+        z_range=(float(z[0]), float(z[-1])),
+        layers=(),
+        min_gap_mm=g + extra,
+    )
+
+
+def spiral_spring_set(n: int = 4, *, d: float = 3.0, g: float = 1.0, h: float = 8.0,
+                      r0: float = 60.0, turns: float = 3.0, step_mm: float = 0.5) -> SpringSet:
+    """One spring of ``n`` stacked conical sub-springs, alternating f, shrinking radii."""
+    subs = []
+    z = 0.0
+    for k in range(n):
+        rk = r0 * 0.85**k
+        tk = max(1.2, min(turns, (rk - d - 4.0) / (d + g) - 0.5))
+        s = spiral_sub_spring(f"S1.{k + 1}", r0=rk, turns=tk, d=d, g=g, h=h, z0=z,
+                              f=1 if k % 2 == 0 else -1, step_mm=step_mm)
+        subs.append(s)
+        z = s.z_range[1]
+    a_min = (d + g) / np.hypot(d + g, h)
+    return SpringSet(springs=(Spring(id="S1", sub_springs=tuple(subs)),), d=d, g=g, h=h,
+                     a_min=float(a_min))

@@ -1,0 +1,395 @@
+"""3D output: holder plates as solids (STEP/STL) and the assembled model (GLB) + its check.
+
+* ``holder_solids`` / ``write_holder_files``: every holder piece as a build123d solid
+  (algebra mode: ``Location(plane) * extrude(Polygon(...) - Polygon(hole), T)``), placed in
+  the spring frame, written to ``holders.step`` and ``holders.stl`` (atomically).
+  build123d/OCP is imported inside these functions only.
+* ``strip_mesh`` / ``holder_mesh``: fast triangle meshes (numpy ribbon tube for a strip:
+  its d × t profile swept along the 3D polyline; manifold3d extrusion for a plate).
+* ``assembly_scene`` / ``write_assembly_glb``: one node per part, coloured per kind.
+* ``assembly_check``: manifold3d intersections of every strip with every holder piece (and
+  of holder pieces with each other): strips must sit in their notches, plates in their
+  slots; reports the worst overlap (volume, depth) per pair.
+
+Conventions (shared with ``cam.holders`` and ``cam.strips``): a strip's flat curve is its
+outer edge; the strip extends by d to the inside of the winding (the side the curve turns
+towards) and by ± t/2 vertically about the curve's z.
+
+Typical call (``pipeline``)::
+
+    from springcam.export import solids
+    solids.write_holder_files(holders, stage / "holders.step", stage / "holders.stl")
+    solids.write_assembly_glb(holders, springs, stage / "assembly.glb")
+    report = solids.assembly_check(holders, springs)   # report.ok, report.worst, .to_dict()
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import shapely
+
+from springcam.errors import GeometryError
+from springcam.export.files import atomic_write_bytes
+
+log = logging.getLogger(__name__)
+
+#: RGBA per part kind in the assembly model
+COLOURS = {
+    "strip": (214, 150, 72, 255),
+    "holder": (90, 120, 170, 255),
+}
+#: overlap depth (mm) an assembly may have and still count as correct: the notch clearance
+#: does not absorb the strip's climb across the plate thickness (≈ T·tan(pitch)/2), and the
+#: strip's polygonal sweep cuts slightly into a straight notch bottom.
+ASSEMBLY_TOLERANCE_MM = 0.25
+
+
+# ----------------------------------------------------------------------------- build123d
+
+
+def _rings(polygon):
+    """shapely Polygon → (exterior (k, 2), [holes (k, 2)]) without the closing points."""
+    ext = np.asarray(polygon.exterior.coords)[:-1, :2]
+    holes = [np.asarray(r.coords)[:-1, :2] for r in polygon.interiors]
+    return ext, holes
+
+
+def holder_solid(piece, *, thickness: float | None = None):
+    """One holder piece → a build123d ``Part`` placed in the spring frame.
+
+    The (u, z) outline is extruded by the plate thickness, centred on the plate's plane.
+    """
+    import build123d as bd
+
+    thick = float(thickness if thickness is not None else piece.placement.thickness)
+    ext, holes = _rings(piece.polygon)
+    sketch = bd.Polygon(*[tuple(p) for p in ext])
+    for hole in holes:
+        sketch = sketch - bd.Polygon(*[tuple(p) for p in hole])
+    solid = bd.Pos(0, 0, -thick / 2) * bd.extrude(sketch, amount=thick)
+    pl = piece.placement
+    plane = bd.Plane(origin=tuple(pl.origin), x_dir=tuple(pl.direction), z_dir=tuple(pl.normal))
+    placed = bd.Location(plane) * solid
+    placed.label = piece.id
+    return placed
+
+
+def holder_solids(holders) -> tuple:
+    """Every holder piece as a placed build123d ``Part`` (order of ``holders.pieces``)."""
+    return tuple(holder_solid(p, thickness=holders.thickness) for p in holders.pieces)
+
+
+def holders_compound(holders):
+    """All holder solids in one labelled build123d ``Compound``."""
+    import build123d as bd
+
+    solids = holder_solids(holders)
+    if not solids:
+        raise GeometryError("no holder pieces to export; make_holders returned none")
+    return bd.Compound(children=list(solids), label="holders")
+
+
+def write_holder_files(holders, step_path, stl_path=None, *, tolerance: float = 0.01,
+                       angular_tolerance: float = 0.1) -> dict[str, Path]:
+    """Write ``holders.step`` (and ``holders.stl``) atomically; returns {"step": …, "stl": …}."""
+    import io
+
+    import build123d as bd
+
+    compound = holders_compound(holders)
+    out: dict[str, Path] = {}
+    buf = io.BytesIO()
+    if not bd.export_step(compound, buf):
+        raise GeometryError(f"{step_path}: STEP export of the holders failed")
+    out["step"] = atomic_write_bytes(step_path, buf.getvalue())
+    if stl_path is not None:
+        stl_path = Path(stl_path)
+        stl_path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{stl_path.name}.", suffix=".stl", dir=stl_path.parent)
+        os.close(fd)
+        try:
+            if not bd.export_stl(compound, tmp, tolerance=tolerance,
+                                 angular_tolerance=angular_tolerance):
+                raise GeometryError(f"{stl_path}: STL export of the holders failed")
+            os.replace(tmp, stl_path)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
+        out["stl"] = stl_path
+    return out
+
+
+# ----------------------------------------------------------------------------- meshes
+
+
+def _inward_sign(flat: np.ndarray) -> float:
+    """+1 if the inside of the winding is left of the curve (it turns left overall)."""
+    seg = np.diff(flat, axis=0)
+    ang = np.unwrap(np.arctan2(seg[:, 1], seg[:, 0]))
+    total = ang[-1] - ang[0] if len(ang) else 0.0
+    if abs(total) < 1e-9:
+        c = flat.mean(axis=0)
+        dv = flat[-1] - flat[0]
+        cross = dv[0] * (c[1] - flat[0, 1]) - dv[1] * (c[0] - flat[0, 0])
+        return 1.0 if cross >= 0 else -1.0
+    return 1.0 if total > 0 else -1.0
+
+
+def strip_mesh(sub, *, d: float, thickness: float):
+    """A sub-spring's strip in 3D: its d × t rectangle swept along ``sub.points``.
+
+    Profile corners per polyline point P with inward horizontal normal N:
+    P − t/2 ẑ, P + d N − t/2 ẑ, P + d N + t/2 ẑ, P + t/2 ẑ. Returns a closed
+    ``trimesh.Trimesh`` (outward faces).
+    """
+    import trimesh
+
+    pts = np.asarray(sub.points, dtype=np.float64)
+    keep = np.r_[True, np.linalg.norm(np.diff(pts[:, :2], axis=0), axis=1) > 1e-9]
+    pts = pts[keep]
+    if len(pts) < 2:
+        raise GeometryError(f"sub-spring {sub.id}: needs ≥ 2 distinct points for a strip")
+    flat = pts[:, :2]
+    seg = np.diff(flat, axis=0)
+    seg /= np.linalg.norm(seg, axis=1, keepdims=True)
+    tan = np.vstack([seg[:1], seg[:-1] + seg[1:], seg[-1:]])
+    tan /= np.maximum(np.linalg.norm(tan, axis=1, keepdims=True), 1e-12)
+    nrm = _inward_sign(flat) * np.column_stack([-tan[:, 1], tan[:, 0]])
+    n = len(pts)
+    half = np.array([0.0, 0.0, thickness / 2])
+    off = np.column_stack([d * nrm, np.zeros(n)])
+    ring = np.stack([pts - half, pts + off - half, pts + off + half, pts + half], axis=1)
+    vertices = ring.reshape(-1, 3)
+    i = np.arange(n - 1)[:, None]
+    k = np.arange(4)[None, :]
+    a = 4 * i + k
+    b = 4 * i + (k + 1) % 4
+    c = 4 * (i + 1) + (k + 1) % 4
+    dd = 4 * (i + 1) + k
+    sides = np.concatenate([np.stack([a, b, c], -1), np.stack([a, c, dd], -1)], axis=1)
+    last = 4 * (n - 1)
+    caps = np.array([[0, 2, 1], [0, 3, 2], [last, last + 1, last + 2], [last, last + 2, last + 3]])
+    faces = np.vstack([sides.reshape(-1, 3), caps])
+    mesh = trimesh.Trimesh(vertices, faces, process=False)
+    if mesh.volume < 0:
+        mesh.invert()
+    return mesh
+
+
+def _manifold_from(mesh):
+    import manifold3d
+
+    man = manifold3d.Manifold(
+        manifold3d.Mesh(
+            vert_properties=np.ascontiguousarray(mesh.vertices, dtype=np.float32),
+            tri_verts=np.ascontiguousarray(mesh.faces, dtype=np.uint32),
+        )
+    )
+    if man.status() != manifold3d.Error.NoError:
+        raise GeometryError(f"mesh is not a closed 2-manifold ({man.status()})")
+    return man
+
+
+def _trimesh_from(man):
+    import trimesh
+
+    out = man.to_mesh()
+    return trimesh.Trimesh(np.asarray(out.vert_properties)[:, :3], np.asarray(out.tri_verts),
+                           process=False)
+
+
+def _holder_manifold(piece, thickness: float):
+    import manifold3d
+
+    poly = shapely.orient_polygons(piece.polygon)
+    ext, holes = _rings(poly)
+    cs = manifold3d.CrossSection([ext, *holes], manifold3d.FillRule.Positive)
+    man = manifold3d.Manifold.extrude(cs, thickness).translate((0.0, 0.0, -thickness / 2))
+    return man.transform(piece.placement.matrix[:3, :4])
+
+
+def holder_mesh(piece, *, thickness: float | None = None):
+    """A holder piece as a closed triangle mesh in the spring frame (no OCC)."""
+    thick = float(thickness if thickness is not None else piece.placement.thickness)
+    return _trimesh_from(_holder_manifold(piece, thick))
+
+
+def _strip_thickness(holders, strip_thickness):
+    if strip_thickness is not None:
+        return float(strip_thickness)
+    return float(holders.notch_height - holders.clearance)
+
+
+def assembly_meshes(holders, springs, *, strip_thickness: float | None = None) -> tuple:
+    """((part id, kind, trimesh.Trimesh), …): every strip, then every holder piece.
+
+    strip_thickness : the spring sheet's thickness t (default: notch height − clearance)
+    """
+    t = _strip_thickness(holders, strip_thickness)
+    out = [(s.id, "strip", strip_mesh(s, d=springs.d, thickness=t)) for s in springs.sub_springs]
+    out += [(p.id, "holder", holder_mesh(p, thickness=holders.thickness)) for p in holders.pieces]
+    return tuple(out)
+
+
+def assembly_scene(holders, springs, *, strip_thickness: float | None = None):
+    """The assembled object as a ``trimesh.Scene``: one node per part, named by part id."""
+    import trimesh
+
+    scene = trimesh.Scene()
+    for part_id, kind, mesh in assembly_meshes(holders, springs, strip_thickness=strip_thickness):
+        mesh.visual.face_colors = COLOURS[kind]
+        mesh.metadata["kind"] = kind
+        scene.add_geometry(mesh, node_name=part_id, geom_name=part_id)
+    return scene
+
+
+def write_assembly_glb(holders, springs, path, *, strip_thickness: float | None = None) -> Path:
+    """Write ``assembly.glb`` atomically."""
+    scene = assembly_scene(holders, springs, strip_thickness=strip_thickness)
+    return atomic_write_bytes(path, scene.export(file_type="glb"))
+
+
+# ----------------------------------------------------------------------------- check
+
+
+@dataclass(frozen=True)
+class Overlap:
+    """Interpenetration of two parts: total volume (mm³) and depth (mm).
+
+    depth : the largest, over the intersection's connected pieces, of the piece's mean
+            thickness 2·V/S (volume over half its surface area): a sliver δ thick left by a
+            seated strip gives ≈ δ, a strip crossing a plate without a notch (a d × t × T
+            block) gives 1 / (1/d + 1/t + 1/T) ≈ 1 mm for 3 mm stock
+    """
+
+    a: str
+    b: str
+    kind: str  # "strip-holder" | "holder-holder"
+    volume_mm3: float
+    depth_mm: float
+
+
+@dataclass(frozen=True)
+class AssemblyReport:
+    """Result of ``assembly_check``: all overlapping pairs and the worst one."""
+
+    overlaps: tuple[Overlap, ...]
+    pairs_checked: int
+    tolerance_mm: float
+
+    @property
+    def worst(self) -> Overlap | None:
+        return max(self.overlaps, key=lambda o: (o.depth_mm, o.volume_mm3), default=None)
+
+    @property
+    def ok(self) -> bool:
+        """True if no pair overlaps deeper than ``tolerance_mm``."""
+        w = self.worst
+        return w is None or w.depth_mm <= self.tolerance_mm
+
+    def failures(self) -> tuple[Overlap, ...]:
+        return tuple(o for o in self.overlaps if o.depth_mm > self.tolerance_mm)
+
+    def to_dict(self) -> dict:
+        w = self.worst
+        return {
+            "ok": self.ok,
+            "tolerance_mm": self.tolerance_mm,
+            "pairs_checked": self.pairs_checked,
+            "worst": None if w is None else {
+                "a": w.a, "b": w.b, "kind": w.kind,
+                "volume_mm3": round(w.volume_mm3, 4), "depth_mm": round(w.depth_mm, 4),
+            },
+            "failures": [
+                {"a": o.a, "b": o.b, "kind": o.kind, "volume_mm3": round(o.volume_mm3, 4),
+                 "depth_mm": round(o.depth_mm, 4)}
+                for o in self.failures()
+            ],
+        }
+
+
+def _boxes_overlap(a, b) -> bool:
+    return bool(np.all(a[:3] <= b[3:]) and np.all(b[:3] <= a[3:]))
+
+
+def _overlap(man_a, man_b, min_volume: float):
+    inter = man_a ^ man_b
+    if inter.is_empty():
+        return None
+    vol = float(inter.volume())
+    if vol <= min_volume:
+        return None
+    depth = 0.0
+    for comp in inter.decompose():
+        area = float(comp.surface_area())
+        if area > 0:
+            depth = max(depth, 2.0 * float(comp.volume()) / area)
+    return vol, depth
+
+
+def assembly_check(holders, springs, *, strip_thickness: float | None = None,
+                   tolerance_mm: float = ASSEMBLY_TOLERANCE_MM, holder_pairs: bool = True,
+                   min_volume_mm3: float = 1e-6) -> AssemblyReport:
+    """Check with manifold3d that strips and holders do not interpenetrate beyond the indents.
+
+    Every strip × holder piece pair (and, with ``holder_pairs``, every pair of holder pieces)
+    whose boxes touch is intersected; pairs with a common volume are reported with its
+    volume and depth. ``report.ok`` is False if any depth exceeds ``tolerance_mm``.
+    """
+    t = _strip_thickness(holders, strip_thickness)
+    strips = [(s.id, _manifold_from(strip_mesh(s, d=springs.d, thickness=t)))
+              for s in springs.sub_springs]
+    plates = [(p, _holder_manifold(p, holders.thickness)) for p in holders.pieces]
+    boxes_s = [np.asarray(m.bounding_box()) for _, m in strips]
+    boxes_h = [np.asarray(m.bounding_box()) for _, m in plates]
+    overlaps, checked = [], 0
+    for (sid, sm), sb in zip(strips, boxes_s, strict=True):
+        for (piece, hm), hb in zip(plates, boxes_h, strict=True):
+            if not _boxes_overlap(sb, hb):
+                continue
+            checked += 1
+            res = _overlap(sm, hm, min_volume_mm3)
+            if res:
+                overlaps.append(Overlap(sid, piece.id, "strip-holder", *res))
+    if holder_pairs:
+        for i in range(len(plates)):
+            for j in range(i + 1, len(plates)):
+                if plates[i][0].plate_id == plates[j][0].plate_id:
+                    continue
+                if not _boxes_overlap(boxes_h[i], boxes_h[j]):
+                    continue
+                checked += 1
+                res = _overlap(plates[i][1], plates[j][1], min_volume_mm3)
+                if res:
+                    overlaps.append(Overlap(plates[i][0].id, plates[j][0].id, "holder-holder",
+                                            *res))
+    report = AssemblyReport(tuple(overlaps), checked, float(tolerance_mm))
+    if not report.ok:
+        w = report.worst
+        log.warning("assembly check: %s and %s overlap %.3f mm deep (%.3f mm³)",
+                    w.a, w.b, w.depth_mm, w.volume_mm3)
+    return report
+
+
+__all__ = [
+    "ASSEMBLY_TOLERANCE_MM",
+    "AssemblyReport",
+    "COLOURS",
+    "Overlap",
+    "assembly_check",
+    "assembly_meshes",
+    "assembly_scene",
+    "holder_mesh",
+    "holder_solid",
+    "holder_solids",
+    "holders_compound",
+    "strip_mesh",
+    "write_assembly_glb",
+    "write_holder_files",
+]

@@ -1,0 +1,282 @@
+"""Spring axis search (paper 4.1, "spring orientation optimization") and the spring frame.
+
+Each candidate direction is scored without a remesh: the mesh is decimated once to a few
+thousand faces; for a direction d, faces are binned into L+1 slabs by the height of their
+centroid along d (the slab planes of the layering), a layer is a connected set of faces of
+one slab (face adjacency restricted to same-slab pairs), layers whose faces touch across
+slabs are adjacent, and w_l = Σ_{t∈l} A_t (n_t · d) / A_total. The score is the optimal
+segmentation mismatch (``segmentation.solve``: exact, DP for trees, HiGHS otherwise).
+z and −z give the same segmentation, so only the upper hemisphere is searched.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+
+from springcam.errors import GeometryError, InputError
+from springcam.geometry import segmentation as seg
+from springcam.geometry.model import AxisCandidate, AxisChoice, InputMesh, SpringFrame
+from springcam.typed import frozen
+
+log = logging.getLogger(__name__)
+
+#: faces the scoring mesh is decimated to
+SCORING_FACES = 4000
+#: candidates closer than this (degrees, up to sign) count as the same axis in the report
+DISTINCT_DEG = 15.0
+#: how many runner-ups AxisChoice keeps
+RUNNER_UPS = 4
+
+
+def slab_heights(zmin: float, zmax: float, slices: int) -> np.ndarray:
+    """(L,) evenly spaced slice planes strictly inside (zmin, zmax): the end caps are slabs too."""
+    return zmin + (zmax - zmin) * np.arange(1, slices + 1) / (slices + 1)
+
+
+def canonical(direction) -> np.ndarray:
+    """Unit vector in the upper hemisphere (z ≥ 0; on the equator y ≥ 0, then x ≥ 0)."""
+    d = np.asarray(direction, dtype=np.float64).reshape(3)
+    n = np.linalg.norm(d)
+    if not np.isfinite(n) or n == 0:
+        raise InputError(f"an axis must be a non-zero finite vector, got {d.tolist()}")
+    d = d / n
+    for c in (2, 1, 0):
+        if abs(d[c]) > 1e-12:
+            return d if d[c] > 0 else -d
+    return d
+
+
+def fibonacci_hemisphere(n: int) -> np.ndarray:
+    """(n, 3) nearly uniform unit directions over the upper hemisphere (z > 0)."""
+    i = np.arange(n) + 0.5
+    z = 1.0 - i / n  # uniform in z on (0, 1] ↔ uniform area on the hemisphere
+    r = np.sqrt(np.clip(1.0 - z * z, 0.0, None))
+    phi = i * np.pi * (3.0 - np.sqrt(5.0))
+    return np.column_stack([r * np.cos(phi), r * np.sin(phi), z])
+
+
+def rotation_to_z(axis) -> np.ndarray:
+    """(3, 3) proper rotation taking the unit vector ``axis`` to +z (the smallest one)."""
+    a = np.asarray(axis, dtype=np.float64)
+    a = a / np.linalg.norm(a)
+    z = np.array([0.0, 0.0, 1.0])
+    v = np.cross(a, z)
+    s = np.linalg.norm(v)
+    c = float(a @ z)
+    if s < 1e-12:
+        return np.eye(3) if c > 0 else np.diag([1.0, -1.0, -1.0])
+    k = np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+    return np.eye(3) + k + k @ k * ((1.0 - c) / (s * s))
+
+
+def spring_frame(mesh: InputMesh, axis, *, height_mm: float = 200.0) -> SpringFrame:
+    """Frame that maps ``axis`` to +z, scales the extent along it to ``height_mm`` and puts the
+    bottom at z = 0 with the bounding box centred on the z axis."""
+    try:
+        height = float(height_mm)
+    except (TypeError, ValueError):
+        raise InputError(f"height must be a number of millimetres, got {height_mm!r}") from None
+    if not np.isfinite(height) or height <= 0:
+        raise InputError(f"height must be > 0 mm, got {height_mm!r}")
+    a = np.asarray(axis, dtype=np.float64).reshape(3)
+    if not np.isfinite(a).all() or np.linalg.norm(a) == 0:
+        raise InputError(f"an axis must be a non-zero finite vector, got {a.tolist()}")
+    a = a / np.linalg.norm(a)
+    rot = rotation_to_z(a)
+    p = np.asarray(mesh.vertices) @ rot.T
+    lo, hi = p.min(axis=0), p.max(axis=0)
+    extent = float(hi[2] - lo[2])
+    if not extent > 0:
+        raise GeometryError("the mesh has no extent along the chosen axis; choose another axis")
+    scale = height / extent
+    centre = 0.5 * (lo + hi)
+    offset = -scale * np.array([centre[0], centre[1], lo[2]])
+    return SpringFrame(axis=a, rotation=rot, scale=scale, offset=offset)
+
+
+# --------------------------------------------------------------------------- scoring
+
+
+@dataclass(frozen=True)
+class ScoringMesh:
+    """The (decimated) mesh the axis search scores directions on.
+
+    vertices : (n, 3); faces : (m, 3); cross : (m, 3) = 2 A_t n_t; centroids : (m, 3);
+    adjacency : (p, 2) faces sharing an edge; total_area : Σ A_t
+    """
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    cross: np.ndarray
+    centroids: np.ndarray
+    adjacency: np.ndarray
+    total_area: float
+    decimated_from: int
+
+
+def scoring_mesh(vertices, faces, *, max_faces: int = SCORING_FACES) -> ScoringMesh:
+    """Decimate (if bigger than ``max_faces``) and precompute what scoring a direction needs."""
+    import trimesh
+
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64)
+    n_in = len(f)
+    if n_in > max_faces:
+        try:
+            import gpytoolbox
+
+            dv, df, _, _ = gpytoolbox.decimate(v, f.astype(np.int32), num_faces=int(max_faces))
+            if len(df) >= 4:
+                v, f = np.asarray(dv, dtype=np.float64), np.asarray(df, dtype=np.int64)
+        except Exception as exc:  # decimation is an optimisation only
+            log.info("decimation failed (%s); scoring on the full mesh", exc)
+    cross = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    area = 0.5 * np.linalg.norm(cross, axis=1)
+    adjacency = trimesh.graph.face_adjacency(faces=f)
+    return ScoringMesh(
+        vertices=frozen(v),
+        faces=frozen(f),
+        cross=frozen(cross),
+        centroids=frozen(v[f].mean(axis=1)),
+        adjacency=frozen(np.asarray(adjacency, dtype=np.int64).reshape(-1, 2)),
+        total_area=float(area.sum()),
+        decimated_from=n_in,
+    )
+
+
+@dataclass(frozen=True)
+class CoarseLayers:
+    """Layers of a direction found without a remesh (see the module docstring).
+
+    face_layer : (m,) layer of every face; layer_slab : (nl,); pairs : (p, 2) lower first;
+    weights : (nl,) segmentation weights (end caps left out); cap_credit : their Σ A|n_z|/A
+    """
+
+    face_layer: np.ndarray
+    layer_slab: np.ndarray
+    pairs: np.ndarray
+    weights: np.ndarray
+    cap_credit: float
+
+
+def coarse_layers(sm: ScoringMesh, direction, *, slices: int) -> CoarseLayers:
+    """Layers, their adjacency and their weights for one direction (unit vector)."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    d = np.asarray(direction, dtype=np.float64)
+    hv = sm.vertices @ d
+    lo, hi = float(hv.min()), float(hv.max())
+    heights = slab_heights(lo, hi, slices)
+    slab = np.searchsorted(heights, sm.centroids @ d)
+    a, b = sm.adjacency[:, 0], sm.adjacency[:, 1]
+    same = slab[a] == slab[b]
+    m = len(sm.faces)
+    graph = coo_matrix((np.ones(int(same.sum())), (a[same], b[same])), shape=(m, m))
+    n_layers, label = connected_components(graph, directed=False)
+    layer_slab = np.zeros(n_layers, dtype=np.int64)
+    layer_slab[label] = slab
+    la, lb = label[a[~same]], label[b[~same]]
+    swap = layer_slab[la] > layer_slab[lb]
+    pairs = np.column_stack([np.where(swap, lb, la), np.where(swap, la, lb)])
+    if len(pairs):
+        pairs = np.unique(pairs, axis=0)
+    az = 0.5 * (sm.cross @ d)
+    tol = seg.CAP_REL * max(hi - lo, 1e-300)
+    fh = hv[sm.faces]
+    cap = (fh <= lo + tol).all(axis=1) | (fh >= hi - tol).all(axis=1)
+    total = sm.total_area or 1.0
+    weights = np.bincount(label, weights=np.where(cap, 0.0, az), minlength=n_layers) / total
+    return CoarseLayers(
+        face_layer=label.astype(np.int64),
+        layer_slab=layer_slab,
+        pairs=pairs.reshape(-1, 2).astype(np.int64),
+        weights=weights,
+        cap_credit=float(np.abs(az[cap]).sum() / total),
+    )
+
+
+def score_direction(sm: ScoringMesh, direction, *, slices: int = 30, cones: int = 4) -> AxisCandidate:
+    """Best segmentation mismatch (lower is better) of one direction."""
+    d = canonical(direction)
+    layers = coarse_layers(sm, d, slices=slices)
+    _, mismatch, switches = seg.solve(layers.weights, layers.pairs, cones=cones)
+    return AxisCandidate(axis=d, mismatch=float(mismatch - layers.cap_credit), switches=int(switches))
+
+
+def _key(c: AxisCandidate):
+    return (round(c.mismatch, 9), c.switches, -float(c.axis[2]))
+
+
+def _ring(center, radius: float, count: int) -> np.ndarray:
+    """``count`` unit directions at angle ``radius`` (rad) around ``center``."""
+    c = np.asarray(center, dtype=np.float64)
+    helper = np.array([1.0, 0.0, 0.0]) if abs(c[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    u = np.cross(c, helper)
+    u /= np.linalg.norm(u)
+    w = np.cross(c, u)
+    t = 2 * np.pi * np.arange(count) / count
+    dirs = np.cos(radius) * c + np.sin(radius) * (np.cos(t)[:, None] * u + np.sin(t)[:, None] * w)
+    return dirs / np.linalg.norm(dirs, axis=1, keepdims=True)
+
+
+def _distinct(cands, count: int, min_deg: float) -> list[AxisCandidate]:
+    cos_min = np.cos(np.radians(min_deg))
+    out: list[AxisCandidate] = []
+    for c in sorted(cands, key=_key):
+        if all(abs(float(c.axis @ o.axis)) < cos_min for o in out):
+            out.append(c)
+            if len(out) == count:
+                break
+    return out
+
+
+def search_axis(
+    mesh: InputMesh,
+    *,
+    cones: int = 4,
+    slices: int = 30,
+    directions: int = 128,
+    refine: bool = True,
+) -> AxisChoice:
+    """Find the spring axis with the smallest segmentation mismatch.
+
+    Tries ``directions`` Fibonacci directions over the upper hemisphere plus the input's
+    coordinate axes and principal axes, then (``refine``) searches small rings of
+    directions around the best few. Returns the best and up to ``RUNNER_UPS`` distinct
+    runner-ups (best first).
+    """
+    if int(directions) < 1:
+        raise InputError(f"directions must be ≥ 1, got {directions}")
+    if int(slices) < 1:
+        raise InputError(f"slices must be ≥ 1, got {slices}")
+    seg._budget(cones)
+    sm = scoring_mesh(mesh.vertices, mesh.faces)
+    v = np.asarray(mesh.vertices)
+    _, _, principal = np.linalg.svd(v - v.mean(axis=0), full_matrices=False)
+    seeds = np.vstack([fibonacci_hemisphere(int(directions)), np.eye(3), principal])
+    tried: list[AxisCandidate] = []
+    for d in seeds:
+        tried.append(score_direction(sm, d, slices=slices, cones=cones))
+    if refine:
+        spacing = float(np.sqrt(2 * np.pi / max(int(directions), 1)))
+        for start in _distinct(tried, 3, np.degrees(spacing)):
+            best = start
+            for radius in (0.5 * spacing, 0.25 * spacing, 0.125 * spacing):
+                ring = [score_direction(sm, d, slices=slices, cones=cones) for d in _ring(best.axis, radius, 8)]
+                tried.extend(ring)
+                top = min(ring, key=_key)
+                if _key(top) < _key(best):
+                    best = top
+    ranked = _distinct(tried, 1 + RUNNER_UPS, DISTINCT_DEG)
+    log.info(
+        "axis search: %d directions on %d faces, best %s mismatch %.4f",
+        len(tried),
+        len(sm.faces),
+        np.round(ranked[0].axis, 4).tolist(),
+        ranked[0].mismatch,
+    )
+    return AxisChoice(best=ranked[0], runner_ups=tuple(ranked[1:]), directions_tried=len(tried))

@@ -1,0 +1,928 @@
+"""Layered remesh (paper 4.1): a mesh whose vertices sit on evenly spaced horizontal planes.
+
+``layer_mesh`` turns a closed, outward, single-body mesh in the spring frame into a
+``LayeredMesh``: every face lies in one slab between two consecutive planes (or in a cap
+below the first / above the last one), every vertex lies exactly on a plane or strictly
+between two, and no edge crosses a plane. The route is
+
+1. *resolution*: a target edge length ``e`` from the surface area and the face budget,
+   capped by the layer height (``e ≤ 2·Δz``: a triangle spanning one slab of a vertical wall
+   then keeps angles ≥ 45°); inputs much finer than that are decimated (QSlim), then remeshed
+   isotropically at ``e`` (Botsch-Kobbelt, ``gpytoolbox.remesh_botsch``), without constraints;
+2. *conditioning*: vertices closer than ``1e-6·Δz`` to a plane are pushed off it, and tiny
+   caps and dimples (a part of the surface that pokes less than ``τ = 0.1·min(e, Δz)`` through
+   a plane) are pushed back, so that no plane cuts off a sliver loop;
+3. *slicing*: every face is split exactly along every plane (``slice_mesh``), which makes the
+   plane sections into closed loops of mesh edges;
+4. *constrained remeshing* (our own, vectorised): split long / collapse short edges, flip
+   towards the max-min angle, tangential smoothing with projection onto the input; loop edges
+   are never flipped, loop vertices only slide along their plane section, free vertices never
+   leave their slab and no operation creates a horizontal chord;
+5. *labelling and checks* (``label_layers``, ``check_layered``): slabs, layers (connected
+   faces of one slab), slices (ordered loops), layer pairs; every invariant is verified and
+   a ``GeometryError`` raised if one fails.
+
+Plane heights: ``z_k = z_min + (k + ½)·H/L`` for ``k = 0 … L-1`` (``H`` = height of the
+input): evenly spaced, strictly inside, and the two caps are half a layer high.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
+
+from springcam.errors import GeometryError
+from springcam.geometry.model import LayeredMesh, Slice
+
+log = logging.getLogger(__name__)
+
+#: largest edge length allowed, in layer heights (see module doc)
+EDGE_PER_LAYER = 2.0
+#: split above, collapse below these fractions of the target edge length (Botsch-Kobbelt)
+SPLIT_FRACTION = 4.0 / 3.0
+COLLAPSE_FRACTION = 4.0 / 5.0
+#: quality floor that collapses must not go below (unless the region was already worse)
+COLLAPSE_MIN_ANGLE = math.radians(20.0)
+#: a flip may not move the surface by more than this fraction of the target edge length
+FLIP_DEVIATION = 0.08
+#: every triangle of the result must have its smallest angle at least this (degrees)
+MIN_ANGLE_DEG = 1.0
+#: and this share of triangles should have a smallest angle ≥ 15° (a warning, not an error)
+GOOD_SHARE = 0.95
+
+
+# ----------------------------------------------------------------------------- small utilities
+
+
+def slice_heights(z_min: float, z_max: float, slices: int) -> np.ndarray:
+    """(L,) plane heights ``z_min + (k + ½)·H/L``: evenly spaced, strictly inside (z_min, z_max)."""
+    if slices < 1:
+        raise GeometryError(f"expected at least 1 slice plane, got {slices}")
+    height = float(z_max - z_min)
+    return z_min + (np.arange(slices) + 0.5) * height / slices
+
+
+def target_edge_length(area: float, face_budget: int, layer_height: float) -> float:
+    """Edge length giving ≈ ``face_budget`` equilateral faces on ``area``, ≤ 2 layer heights."""
+    if face_budget < 20:
+        raise GeometryError(f"expected a face budget of at least 20, got {face_budget}")
+    e_budget = math.sqrt(4.0 * area / (math.sqrt(3.0) * face_budget))
+    return min(e_budget, EDGE_PER_LAYER * layer_height)
+
+
+def triangle_min_angles(vertices, faces) -> np.ndarray:
+    """(m,) smallest interior angle of every triangle, in degrees (0 for degenerate ones)."""
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64)
+    return np.degrees(_min_angles(v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]))
+
+
+def _min_angles(a, b, c) -> np.ndarray:
+    """(m,) smallest angle (radians) of triangles given by corner arrays (m, 3)."""
+    la = np.linalg.norm(b - c, axis=1)
+    lb = np.linalg.norm(c - a, axis=1)
+    lc = np.linalg.norm(a - b, axis=1)
+    area2 = np.linalg.norm(np.cross(b - a, c - a), axis=1)
+    longest = np.maximum(np.maximum(la, lb), lc)
+    # the smallest angle is opposite the shortest side: sin = 2A / (product of the other two)
+    shortest = np.minimum(np.minimum(la, lb), lc)
+    others = np.where(la == shortest, lb * lc, np.where(lb == shortest, la * lc, la * lb))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        s = np.clip(area2 / others, 0.0, 1.0)
+    out = np.arcsin(s)
+    return np.where((longest > 0) & (others > 0), out, 0.0)
+
+
+def hausdorff(a_vertices, a_faces, b_vertices, b_faces, *, samples: int = 20_000, seed: int = 0) -> float:
+    """Two-sided Hausdorff distance between two triangle meshes (approximate from below).
+
+    Measured at the vertices of each mesh plus ``samples`` area-uniform random surface points
+    of each, with exact closest points on the other mesh (libigl AABB via gpytoolbox).
+    """
+    from gpytoolbox import squared_distance
+
+    def one_side(v, f, ov, of):
+        pts = np.vstack([v, _sample_surface(v, f, samples, seed)])
+        d2, _, _ = squared_distance(pts, ov, F=of.astype(np.int32), use_cpp=True)
+        return float(np.sqrt(np.max(d2)))
+
+    av = np.asarray(a_vertices, dtype=np.float64)
+    af = np.asarray(a_faces, dtype=np.int64)
+    bv = np.asarray(b_vertices, dtype=np.float64)
+    bf = np.asarray(b_faces, dtype=np.int64)
+    return max(one_side(av, af, bv, bf), one_side(bv, bf, av, af))
+
+
+def _sample_surface(v, f, count, seed) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+    area = np.linalg.norm(np.cross(b - a, c - a), axis=1)
+    if count <= 0 or area.sum() <= 0:
+        return np.zeros((0, 3))
+    pick = rng.choice(len(f), size=count, p=area / area.sum())
+    r1, r2 = rng.random(count), rng.random(count)
+    flip = r1 + r2 > 1
+    r1[flip], r2[flip] = 1 - r1[flip], 1 - r2[flip]
+    return a[pick] + r1[:, None] * (b[pick] - a[pick]) + r2[:, None] * (c[pick] - a[pick])
+
+
+# ----------------------------------------------------------------------------- topology
+
+
+@dataclass
+class _Topology:
+    """Edges of a closed oriented manifold triangle mesh (built afresh after every change).
+
+    Half-edge ``h = 3·f + j`` runs from ``F[f, j]`` to ``F[f, (j+1) % 3]``.
+    """
+
+    E: np.ndarray  # (ne, 2) vertex pairs, E[:, 0] < E[:, 1]
+    EH: np.ndarray  # (ne, 2) the two half-edges of each edge
+    he_edge: np.ndarray  # (3m,) edge of every half-edge
+    ekey: np.ndarray  # (ne,) sorted keys E0·n + E1
+    nb_ptr: np.ndarray  # CSR vertex → neighbour vertices
+    nb_idx: np.ndarray
+    vf_ptr: np.ndarray  # CSR vertex → incident faces
+    vf_idx: np.ndarray
+    n: int
+
+    def has_edge(self, u, w) -> np.ndarray:
+        key = np.minimum(u, w) * self.n + np.maximum(u, w)
+        pos = np.searchsorted(self.ekey, key)
+        pos = np.minimum(pos, len(self.ekey) - 1)
+        return self.ekey[pos] == key
+
+    def ragged(self, ptr, idx, items):
+        """(owner, value) pairs: every entry of the CSR rows ``items``."""
+        counts = ptr[items + 1] - ptr[items]
+        owner = np.repeat(np.arange(len(items)), counts)
+        start = np.repeat(ptr[items] - np.cumsum(counts) + counts, counts)
+        return owner, idx[start + np.arange(counts.sum())]
+
+
+def _topology(F: np.ndarray, n: int) -> _Topology:
+    m = len(F)
+    src = F.ravel()
+    dst = F[:, [1, 2, 0]].ravel()
+    lo = np.minimum(src, dst)
+    hi = np.maximum(src, dst)
+    key = lo * n + hi
+    order = np.argsort(key, kind="stable")
+    ks = key[order]
+    if (
+        len(ks) % 2
+        or np.any(ks[0::2] != ks[1::2])
+        or np.any(ks[1:-1:2] == ks[2::2])
+        or np.any(src[order[0::2]] != dst[order[1::2]])
+    ):
+        raise GeometryError(
+            "expected a closed, consistently oriented manifold mesh, found an open, "
+            "non-manifold or flipped edge; repair the mesh first (springcam intake)"
+        )
+    EH = order.reshape(-1, 2)
+    E = np.stack([lo[EH[:, 0]], hi[EH[:, 0]]], axis=1)
+    ne = len(E)
+    he_edge = np.empty(3 * m, dtype=np.int64)
+    he_edge[order] = np.repeat(np.arange(ne), 2)
+    a = np.concatenate([E[:, 0], E[:, 1]])
+    b = np.concatenate([E[:, 1], E[:, 0]])
+    o = np.argsort(a, kind="stable")
+    nb_ptr = np.concatenate([[0], np.cumsum(np.bincount(a, minlength=n))])
+    vf = np.argsort(src, kind="stable")
+    vf_ptr = np.concatenate([[0], np.cumsum(np.bincount(src, minlength=n))])
+    return _Topology(E, EH, he_edge, ks[0::2], nb_ptr, b[o], vf_ptr, vf // 3, n)
+
+
+# ----------------------------------------------------------------------------- slicing
+
+
+def slice_mesh(vertices, faces, heights):
+    """Split every face exactly along every plane z = heights[k].
+
+    No vertex may lie on a plane (push them off first). Returns ``(V, F, vertex_plane)``:
+    new vertices on plane k have ``z == heights[k]`` exactly and ``vertex_plane == k``; the old
+    ones get -1. Every plane section becomes a set of closed loops of edges, and every face
+    lies in one slab. Orientation is kept.
+    """
+    V = np.array(vertices, dtype=np.float64)
+    F = np.array(faces, dtype=np.int64)
+    vplane = np.full(len(V), -1, dtype=np.int64)
+    for k, h in enumerate(np.asarray(heights, dtype=np.float64)):
+        up = V[:, 2] > h
+        fu = up[F]
+        count = fu.sum(axis=1)
+        cross = (count == 1) | (count == 2)
+        if not cross.any():
+            continue
+        Fc = F[cross]
+        fuc = fu[cross]
+        lone = np.where(count[cross] == 1, np.argmax(fuc, axis=1), np.argmin(fuc, axis=1))
+        roll = (np.arange(3)[None, :] + lone[:, None]) % 3
+        a, b, c = np.take_along_axis(Fc, roll, axis=1).T
+        n = len(V)
+        keys = np.concatenate([np.minimum(a, b) * n + np.maximum(a, b), np.minimum(a, c) * n + np.maximum(a, c)])
+        ukeys, inv = np.unique(keys, return_inverse=True)
+        p, q = ukeys // n, ukeys % n
+        t = (h - V[p, 2]) / (V[q, 2] - V[p, 2])
+        P = V[p] + t[:, None] * (V[q] - V[p])
+        P[:, 2] = h
+        V = np.vstack([V, P])
+        vplane = np.concatenate([vplane, np.full(len(P), k, dtype=np.int64)])
+        pab = n + inv[: len(a)]
+        pac = n + inv[len(a) :]
+        # the quad (pab, b, c, pac) is cut along its shorter diagonal
+        short1 = np.linalg.norm(V[pab] - V[c], axis=1) <= np.linalg.norm(V[b] - V[pac], axis=1)
+        t1 = np.stack([a, pab, pac], axis=1)
+        t2 = np.where(short1[:, None], np.stack([pab, b, c], axis=1), np.stack([pab, b, pac], axis=1))
+        t3 = np.where(short1[:, None], np.stack([pab, c, pac], axis=1), np.stack([b, c, pac], axis=1))
+        F = np.vstack([F[~cross], t1, t2, t3])
+    return V, F, vplane
+
+
+def section_segments(vertices, faces, heights):
+    """Plane sections of a mesh as segments: ``(A (s, 3), B (s, 3), plane (s,))``.
+
+    Vertices lying exactly on a plane are treated as slightly above it.
+    """
+    V = np.asarray(vertices, dtype=np.float64)
+    F = np.asarray(faces, dtype=np.int64)
+    heights = np.asarray(heights, dtype=np.float64)
+    z = V[F, 2]
+    lo = np.searchsorted(heights, z.min(axis=1), side="right")  # first plane above the lowest corner
+    hi = np.searchsorted(heights, z.max(axis=1), side="left")  # planes strictly below the highest
+    count = np.maximum(hi - lo, 0)
+    face = np.repeat(np.arange(len(F)), count)
+    plane = np.repeat(lo - np.cumsum(count) + count, count) + np.arange(count.sum())
+    h = heights[plane]
+    corners = V[F[face]]  # (s, 3, 3)
+    up = corners[:, :, 2] >= h[:, None]
+    pts = []
+    for j in range(3):
+        p0, p1 = corners[:, j], corners[:, (j + 1) % 3]
+        crosses = up[:, j] != up[:, (j + 1) % 3]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            t = (h - p0[:, 2]) / (p1[:, 2] - p0[:, 2])
+        pt = p0 + t[:, None] * (p1 - p0)
+        pt[:, 2] = h
+        pts.append((crosses, pt))
+    # each crossing face has exactly two crossing edges
+    mask = np.stack([c for c, _ in pts], axis=1)
+    allp = np.stack([p for _, p in pts], axis=1)
+    keep = mask.sum(axis=1) == 2
+    idx = np.argsort(~mask[keep], axis=1, kind="stable")[:, :2]
+    two = np.take_along_axis(allp[keep], idx[:, :, None], axis=1)
+    return two[:, 0], two[:, 1], plane[keep]
+
+
+class _SectionProjector:
+    """Closest points on the input's plane sections, for vertices that slide along a plane."""
+
+    def __init__(self, vertices, faces, heights, spacing):
+        A, B, plane = section_segments(vertices, faces, heights)
+        length = np.linalg.norm(B - A, axis=1)
+        pieces = np.maximum(1, np.ceil(length / spacing).astype(np.int64))
+        owner = np.repeat(np.arange(len(A)), pieces)
+        first = np.repeat(np.cumsum(pieces) - pieces, pieces)
+        step = np.arange(pieces.sum()) - first
+        t0 = step / pieces[owner]
+        t1 = (step + 1) / pieces[owner]
+        self.A = A[owner] + t0[:, None] * (B[owner] - A[owner])
+        self.B = A[owner] + t1[:, None] * (B[owner] - A[owner])
+        self.heights = np.asarray(heights, dtype=np.float64)
+        self.tree = cKDTree(0.5 * (self.A + self.B)) if len(self.A) else None
+
+    def project(self, points, planes):
+        """(k, 3) closest points on the sections of ``planes`` (z set exactly)."""
+        out = np.array(points, dtype=np.float64)
+        if self.tree is None or len(out) == 0:
+            return out
+        kk = min(6, len(self.A))
+        _, nearest = self.tree.query(out, k=kk)
+        nearest = nearest.reshape(len(out), kk)
+        a = self.A[nearest]
+        b = self.B[nearest]
+        d = b - a
+        with np.errstate(invalid="ignore", divide="ignore"):
+            t = np.einsum("kij,kij->ki", out[:, None, :] - a, d) / np.einsum("kij,kij->ki", d, d)
+        t = np.clip(np.nan_to_num(t), 0.0, 1.0)
+        q = a + t[:, :, None] * d
+        dist = np.linalg.norm(q - out[:, None, :], axis=2)
+        # a candidate on another plane is no use
+        dist[np.abs(q[:, :, 2] - self.heights[planes][:, None]) > 0] = np.inf
+        best = np.argmin(dist, axis=1)
+        found = np.isfinite(dist[np.arange(len(out)), best])
+        out[found] = q[np.arange(len(out)), best][found]
+        out[:, 2] = self.heights[planes]
+        return out
+
+
+class _SurfaceProjector:
+    """Closest points on the input surface (libigl AABB tree, built once)."""
+
+    def __init__(self, vertices, faces):
+        from gpytoolbox import squared_distance_precompute
+
+        self.V = np.asarray(vertices, dtype=np.float64)
+        self.F = np.asarray(faces, dtype=np.int32)
+        self.tree = squared_distance_precompute(self.V, self.F)
+
+    def project(self, points):
+        from gpytoolbox import squared_distance
+
+        if len(points) == 0:
+            return np.zeros((0, 3))
+        _, idx, bary = squared_distance(points, self.V, F=self.F, use_cpp=True, cpp_aabb=self.tree)
+        corners = self.V[self.F[idx]]
+        return np.einsum("ki,kij->kj", bary, corners)
+
+
+# ----------------------------------------------------------------------------- conditioning
+
+
+def _condition(V, F, heights, tau, delta):
+    """Push vertices off the planes, and small caps / dimples back through them.
+
+    A *cap* is a connected set of vertices just above plane k (z − h_k ∈ (0, τ)) with no
+    neighbour at z ≥ h_k + τ: the surface pokes less than τ through the plane there and would
+    make a tiny loop. Caps are moved to h_k − delta, dimples (the mirror case) to h_k + delta.
+    """
+    V = V.copy()
+    z = V[:, 2]
+    k = np.clip(np.searchsorted(heights, z), 0, len(heights) - 1)
+    k = np.where(
+        (k > 0) & (np.abs(z - heights[np.maximum(k - 1, 0)]) < np.abs(z - heights[k])), k - 1, k
+    )
+    d = z - heights[k]
+    on = np.abs(d) < delta
+    z[on] = heights[k[on]] + delta
+    d = z - heights[k]
+    E = np.unique(np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1), axis=0)
+    moved = 0
+    for side in (1.0, -1.0):
+        band = (side * d > 0) & (side * d < tau)
+        if not band.any():
+            continue
+        a, b = E[:, 0], E[:, 1]
+        inner = band[a] & band[b] & (k[a] == k[b])
+        g = coo_matrix((np.ones(inner.sum()), (a[inner], b[inner])), shape=(len(V), len(V)))
+        _, comp = connected_components(g, directed=False)
+        anchored = np.zeros(comp.max() + 1, dtype=bool)
+        for u, w in ((a, b), (b, a)):
+            hit = band[u] & (side * (z[w] - heights[k[u]]) >= tau)
+            anchored[comp[u[hit]]] = True
+        push = band & ~anchored[comp]
+        z[push] = heights[k[push]] - side * delta
+        moved += int(push.sum())
+    V[:, 2] = z
+    return V, moved
+
+
+# ----------------------------------------------------------------------------- the remesher
+
+
+class _Remesher:
+    """Constrained isotropic remeshing of a sliced mesh (every operation keeps the layering).
+
+    vp : (n,) plane of a vertex on a plane, -1 for a free vertex
+    vs : (n,) slab of a free vertex (number of planes below it), -1 for a plane vertex
+    """
+
+    def __init__(self, V, F, vp, heights, e, surface, sections):
+        self.V = V
+        self.F = F
+        self.vp = vp
+        self.heights = heights
+        self.vs = np.where(vp < 0, np.searchsorted(heights, V[:, 2]), -1)
+        self.e = e
+        self.surface = surface
+        self.sections = sections
+        bounds = np.concatenate([[-np.inf], heights, [np.inf]])
+        self.slab_lo = bounds[:-1]  # slab s lies between slab_lo[s] and slab_hi[s]
+        self.slab_hi = bounds[1:]
+
+    # -- helpers
+    def topo(self):
+        return _topology(self.F, len(self.V))
+
+    def compact(self):
+        used = np.zeros(len(self.V), dtype=bool)
+        used[self.F.ravel()] = True
+        remap = np.cumsum(used) - 1
+        self.F = remap[self.F]
+        self.V = self.V[used]
+        self.vp = self.vp[used]
+        self.vs = self.vs[used]
+
+    def _strictly_in_slab(self, z, slab):
+        return (z > self.slab_lo[slab]) & (z < self.slab_hi[slab])
+
+    # -- split long edges
+    def split(self, max_len, rounds=6):
+        for _ in range(rounds):
+            t = self.topo()
+            E, V = t.E, self.V
+            a, b = E[:, 0], E[:, 1]
+            length = np.linalg.norm(V[a] - V[b], axis=1)
+            pa, pb = self.vp[a], self.vp[b]
+            loop = (pa >= 0) & (pa == pb)
+            mid = 0.5 * (V[a] + V[b])
+            slab = np.where(self.vs[a] >= 0, self.vs[a], np.where(self.vs[b] >= 0, self.vs[b], np.maximum(pa, pb)))
+            ok = loop | self._strictly_in_slab(mid[:, 2], np.maximum(slab, 0))
+            cand = (length > max_len) & ok
+            if not cand.any():
+                return
+            # every face offers its longest candidate edge; an edge is split if both faces agree
+            score = np.where(cand, length, -1.0)
+            he_score = score[t.he_edge].reshape(-1, 3)
+            best = t.he_edge.reshape(-1, 3)[np.arange(len(self.F)), np.argmax(he_score, axis=1)]
+            chosen = cand & (np.bincount(best, minlength=len(E)) == 2)
+            sel = np.flatnonzero(chosen)
+            if len(sel) == 0:
+                return
+            n = len(V)
+            newv = n + np.arange(len(sel))
+            P = mid[sel]
+            newp = np.where(loop[sel], pa[sel], -1)
+            P[loop[sel], 2] = self.heights[pa[sel][loop[sel]]]
+            self.V = np.vstack([V, P])
+            self.vp = np.concatenate([self.vp, newp])
+            self.vs = np.concatenate([self.vs, np.where(loop[sel], -1, slab[sel])])
+            he = t.EH[sel].ravel()
+            mv = np.repeat(newv, 2)
+            f, j = he // 3, he % 3
+            u = self.F[f, j]
+            w = self.F[f, (j + 1) % 3]
+            o = self.F[f, (j + 2) % 3]
+            F = self.F.copy()
+            F[f] = np.stack([u, mv, o], axis=1)
+            self.F = np.vstack([F, np.stack([mv, w, o], axis=1)])
+
+    # -- collapse short edges
+    def collapse(self, min_len, max_len, rounds=8, floor=COLLAPSE_MIN_ANGLE):
+        total = 0
+        for _ in range(rounds):
+            t = self.topo()
+            V, F, vp = self.V, self.F, self.vp
+            a, b = t.E[:, 0], t.E[:, 1]
+            length = np.linalg.norm(V[a] - V[b], axis=1)
+            pa, pb = vp[a], vp[b]
+            cand = np.flatnonzero((length < min_len) & ~((pa >= 0) & (pb >= 0) & (pa != pb)))
+            if len(cand) == 0:
+                break
+            ca, cb = a[cand], b[cand]
+            # keep the plane vertex; two free or two same-plane vertices meet half way
+            keep_b = (vp[cb] >= 0) & (vp[ca] < 0)
+            keep = np.where(keep_b, cb, ca)
+            rem = np.where(keep_b, ca, cb)
+            same = vp[keep] == vp[rem]
+            P = np.where(same[:, None], 0.5 * (V[keep] + V[rem]), V[keep])
+            onp = vp[keep] >= 0
+            P[onp, 2] = self.heights[vp[keep][onp]]
+            valid = self._collapse_valid(t, keep, rem, P, max_len, floor)
+            cand, keep, rem, P = cand[valid], keep[valid], rem[valid], P[valid]
+            if len(cand) == 0:
+                break
+            # independent set: endpoints of two collapses at graph distance ≥ 2
+            prio = np.empty(len(cand), dtype=np.int64)
+            prio[np.argsort(length[cand], kind="stable")] = np.arange(len(cand))[::-1]
+            m1 = np.full(len(V), -1, dtype=np.int64)
+            np.maximum.at(m1, keep, prio)
+            np.maximum.at(m1, rem, prio)
+            owner = np.repeat(np.arange(len(V)), np.diff(t.nb_ptr))
+            m2 = m1.copy()
+            np.maximum.at(m2, owner, m1[t.nb_idx])
+            sel = (m2[keep] == prio) & (m2[rem] == prio)
+            keep, rem, P = keep[sel], rem[sel], P[sel]
+            self.V = V.copy()
+            self.V[keep] = P
+            remap = np.arange(len(V))
+            remap[rem] = keep
+            F = remap[F]
+            degenerate = (F[:, 0] == F[:, 1]) | (F[:, 1] == F[:, 2]) | (F[:, 2] == F[:, 0])
+            self.F = F[~degenerate]
+            total += len(keep)
+            self.compact()
+        return total
+
+    def _collapse_valid(self, t, keep, rem, P, max_len, floor):
+        V, F, vp = self.V, self.F, self.vp
+        k = len(keep)
+        valid = np.ones(k, dtype=bool)
+        # link condition: exactly two common neighbours
+        own, nbr = t.ragged(t.nb_ptr, t.nb_idx, rem)
+        common = t.has_edge(keep[own], nbr) & (nbr != keep[own])
+        valid &= np.bincount(own[common], minlength=k) == 2
+        # no new horizontal chord: a new neighbour of `keep` on its plane must come along a
+        # same-plane edge of `rem`
+        new_edge = ~common & (nbr != keep[own])
+        chord = new_edge & (vp[nbr] >= 0) & (vp[nbr] == vp[keep[own]]) & (vp[rem[own]] != vp[nbr])
+        valid[own[chord]] = False
+        # faces around both ends
+        own_r, fr = t.ragged(t.vf_ptr, t.vf_idx, rem)
+        own_k, fk = t.ragged(t.vf_ptr, t.vf_idx, keep)
+        own_f = np.concatenate([own_r, own_k])
+        faces = np.concatenate([fr, fk])
+        key = np.unique(own_f * len(F) + faces)
+        own_f, faces = key // len(F), key % len(F)
+        old = F[faces]
+        new = np.where(old == rem[own_f][:, None], keep[own_f][:, None], old)
+        removed = (new[:, 0] == new[:, 1]) | (new[:, 1] == new[:, 2]) | (new[:, 2] == new[:, 0])
+        pos_old = V[old]
+        pos_new = pos_old.copy()
+        is_k = new == keep[own_f][:, None]
+        pos_new[is_k] = np.repeat(P[own_f], 3, axis=0).reshape(-1, 3, 3)[is_k]
+        q_old = _min_angles(pos_old[:, 0], pos_old[:, 1], pos_old[:, 2])
+        q_new = _min_angles(pos_new[:, 0], pos_new[:, 1], pos_new[:, 2])
+        n_old = np.cross(pos_old[:, 1] - pos_old[:, 0], pos_old[:, 2] - pos_old[:, 0])
+        n_new = np.cross(pos_new[:, 1] - pos_new[:, 0], pos_new[:, 2] - pos_new[:, 0])
+        avg = np.zeros((k, 3))
+        np.add.at(avg, own_f, n_old)
+        old_worst = np.full(k, np.inf)
+        np.minimum.at(old_worst, own_f, q_old)
+        live = ~removed
+        scale = self.e * self.e
+        a_old = np.linalg.norm(n_old, axis=1)
+        a_new = np.linalg.norm(n_new, axis=1)
+        ref = np.where((a_old > 1e-6 * scale)[:, None], n_old, avg[own_f])
+        flipped = np.einsum("ij,ij->i", n_new, ref) <= 1e-3 * a_new * np.linalg.norm(ref, axis=1)
+        bad = live & (flipped | (a_new <= 1e-12 * scale))
+        bad |= live & (q_new < np.minimum(floor, old_worst[own_f]))
+        # new edges must not be long
+        lens = np.linalg.norm(pos_new - np.roll(pos_new, -1, axis=1), axis=2)
+        touches = is_k | np.roll(is_k, -1, axis=1)
+        bad |= live & np.any(touches & (lens > max_len), axis=1)
+        # no face with all three corners on one plane
+        pv = vp[new]
+        bad |= live & (pv[:, 0] >= 0) & (pv[:, 0] == pv[:, 1]) & (pv[:, 1] == pv[:, 2])
+        valid[own_f[bad]] = False
+        return valid
+
+    # -- flips towards the max-min angle
+    def flip(self, rounds=6):
+        total = 0
+        for _ in range(rounds):
+            t = self.topo()
+            V, F, vp = self.V, self.F, self.vp
+            h0, h1 = t.EH[:, 0], t.EH[:, 1]
+            f0, j0 = h0 // 3, h0 % 3
+            f1, j1 = h1 // 3, h1 % 3
+            a = F[f0, j0]
+            b = F[f0, (j0 + 1) % 3]
+            c = F[f0, (j0 + 2) % 3]
+            d = F[f1, (j1 + 2) % 3]
+            loop = (vp[a] >= 0) & (vp[a] == vp[b])
+            chord = (vp[c] >= 0) & (vp[c] == vp[d])
+            cand = ~loop & ~chord & (c != d) & ~t.has_edge(c, d)
+            idx = np.flatnonzero(cand)
+            if len(idx) == 0:
+                break
+            A, B, C, D = V[a[idx]], V[b[idx]], V[c[idx]], V[d[idx]]
+            q_old = np.minimum(_min_angles(A, B, C), _min_angles(B, A, D))
+            q_new = np.minimum(_min_angles(A, D, C), _min_angles(D, B, C))
+            n1 = np.cross(B - A, C - A)
+            n2 = np.cross(A - B, D - B)
+            m1 = np.cross(D - A, C - A)
+            m2 = np.cross(B - D, C - D)
+            ns = n1 + n2
+            no_flip = (np.einsum("ij,ij->i", m1, ns) > 0) & (np.einsum("ij,ij->i", m2, ns) > 0)
+            # the flip may not move the surface much (keeps creases)
+            vol = np.abs(np.einsum("ij,ij->i", np.cross(B - A, C - A), D - A))
+            cross_len = np.linalg.norm(np.cross(B - A, D - C), axis=1)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                dev = np.where(cross_len > 0, vol / cross_len, np.inf)
+            gain = q_new - q_old
+            good = no_flip & (dev <= FLIP_DEVIATION * self.e) & (gain > 1e-3)
+            score = np.full(len(t.E), -1.0)
+            score[idx[good]] = gain[good]
+            if not (score > 0).any():
+                break
+            he_score = score[t.he_edge].reshape(-1, 3)
+            best = t.he_edge.reshape(-1, 3)[np.arange(len(F)), np.argmax(he_score, axis=1)]
+            chosen = (score > 0) & (np.bincount(best, minlength=len(t.E)) == 2)
+            sel = np.flatnonzero(chosen)
+            if len(sel) == 0:
+                break
+            F = F.copy()
+            F[f0[sel]] = np.stack([a[sel], d[sel], c[sel]], axis=1)
+            F[f1[sel]] = np.stack([d[sel], b[sel], c[sel]], axis=1)
+            self.F = F
+            total += len(sel)
+        return total
+
+    # -- tangential smoothing with projection
+    def smooth(self, lam=0.5, project=True):
+        t = self.topo()
+        V, F, vp = self.V, self.F, self.vp
+        n = len(V)
+        fn = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
+        vn = np.zeros((n, 3))
+        for j in range(3):
+            np.add.at(vn, F[:, j], fn)
+        vn /= np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-300)
+        owner = np.repeat(np.arange(n), np.diff(t.nb_ptr))
+        nb = t.nb_idx
+        new = V.copy()
+        free = vp < 0
+        # free vertices: towards the centroid of their neighbours, in the tangent plane
+        cent = np.zeros((n, 3))
+        np.add.at(cent, owner, V[nb])
+        cent /= np.maximum(np.diff(t.nb_ptr), 1)[:, None]
+        move = cent - V
+        move -= np.einsum("ij,ij->i", move, vn)[:, None] * vn
+        cand = V + lam * move
+        if project:
+            cand[free] = self.surface.project(cand[free])
+        ok = free & self._strictly_in_slab(cand[:, 2], np.maximum(self.vs, 0))
+        new[ok] = cand[ok]
+        # plane vertices: along their loop, then onto the input's section
+        same = (vp[owner] >= 0) & (vp[nb] == vp[owner])
+        lo_owner, lo_nb = owner[same], nb[same]
+        onp = np.flatnonzero(vp >= 0)
+        if len(onp):
+            cnt = np.bincount(lo_owner, minlength=n)
+            if np.any(cnt[onp] != 2):
+                raise GeometryError("internal: a plane vertex is not on exactly one slice loop")
+            order = np.argsort(lo_owner, kind="stable")
+            pair = lo_nb[order].reshape(-1, 2)  # rows follow the sorted owners == onp
+            prev, nxt = V[pair[:, 0]], V[pair[:, 1]]
+            tang = nxt - prev
+            tang[:, 2] = 0
+            tang /= np.maximum(np.linalg.norm(tang, axis=1, keepdims=True), 1e-300)
+            step = np.einsum("ij,ij->i", 0.5 * (prev + nxt) - V[onp], tang)
+            pos = V[onp] + lam * step[:, None] * tang
+            if project:
+                pos = self.sections.project(pos, vp[onp])
+            pos[:, 2] = self.heights[vp[onp]]
+            new[onp] = pos
+        # undo moves that fold or spoil triangles
+        q_old = _min_angles(V[F[:, 0]], V[F[:, 1]], V[F[:, 2]])
+        while True:
+            nf = np.cross(new[F[:, 1]] - new[F[:, 0]], new[F[:, 2]] - new[F[:, 0]])
+            q_new = _min_angles(new[F[:, 0]], new[F[:, 1]], new[F[:, 2]])
+            bad = (np.einsum("ij,ij->i", nf, fn) <= 0) | (q_new < np.minimum(q_old, math.radians(2.0)))
+            if not bad.any():
+                break
+            back = np.unique(F[bad].ravel())
+            new[back] = V[back]
+        self.V = new
+
+
+# ----------------------------------------------------------------------------- labelling & checks
+
+
+def label_layers(vertices, faces, heights, vertex_plane) -> LayeredMesh:
+    """Build the ``LayeredMesh`` of a mesh that is already layered, and check it.
+
+    vertices : (n, 3) float; faces : (m, 3) int, closed and outward
+    heights : (L,) ascending plane heights; vertex_plane : (n,) int, plane of each vertex or -1
+    """
+    V = np.asarray(vertices, dtype=np.float64)
+    F = np.asarray(faces, dtype=np.int64)
+    heights = np.asarray(heights, dtype=np.float64)
+    vp = np.asarray(vertex_plane, dtype=np.int64)
+    n, m = len(V), len(F)
+    t = _topology(F, n)
+    _check_vertices(V, heights, vp)
+    slab_v = np.where(vp >= 0, -1, np.searchsorted(heights, V[:, 2]))
+    # slab of a face: the slab of any free corner, else the one above the lowest plane corner
+    sf = slab_v[F]
+    free_any = (sf >= 0).any(axis=1)
+    face_slab = np.where(free_any, sf.max(axis=1), vp[F].min(axis=1) + 1)
+    if np.any(free_any & (np.where(sf >= 0, sf, face_slab[:, None]) != face_slab[:, None]).any(axis=1)):
+        raise GeometryError("layering failed: a face spans two slabs; try fewer slices")
+    pf = vp[F]
+    on_bounds = (pf < 0) | (pf == face_slab[:, None] - 1) | (pf == face_slab[:, None])
+    if not on_bounds.all():
+        raise GeometryError("layering failed: an edge crosses a slice plane; try fewer slices")
+    if np.any(~free_any & (pf.min(axis=1) == pf.max(axis=1))):
+        raise GeometryError("layering failed: a face lies flat on a slice plane")
+    # layers: faces of one slab connected through edges
+    f0, f1 = t.EH[:, 0] // 3, t.EH[:, 1] // 3
+    same = face_slab[f0] == face_slab[f1]
+    g = coo_matrix((np.ones(same.sum()), (f0[same], f1[same])), shape=(m, m))
+    nl, comp = connected_components(g, directed=False)
+    # number layers bottom to top (by slab, then by first face)
+    first = np.full(nl, m, dtype=np.int64)
+    np.minimum.at(first, comp, np.arange(m))
+    comp_slab = face_slab[first]
+    order = np.lexsort((first, comp_slab))
+    rank = np.empty(nl, dtype=np.int64)
+    rank[order] = np.arange(nl)
+    face_layer = rank[comp]
+    layer_slab = comp_slab[order]
+    # slices: edges between faces of different slabs, oriented by the face above
+    cut = ~same
+    lower_first = face_slab[f0] < face_slab[f1]
+    h_above = np.where(lower_first, t.EH[:, 1], t.EH[:, 0])[cut]
+    f_above = h_above // 3
+    f_below = np.where(lower_first, f0, f1)[cut]
+    src = F[f_above, h_above % 3]
+    dst = F[f_above, (h_above % 3 + 1) % 3]
+    ev = t.E[cut]
+    if np.any((vp[ev[:, 0]] < 0) | (vp[ev[:, 0]] != vp[ev[:, 1]])):
+        raise GeometryError("layering failed: faces of two slabs meet along a non-horizontal edge")
+    horizontal = (vp[t.E[:, 0]] >= 0) & (vp[t.E[:, 0]] == vp[t.E[:, 1]])
+    if np.any(horizontal & same):
+        raise GeometryError("layering failed: a horizontal edge inside a layer (a chord on a plane)")
+    nxt = np.full(n, -1, dtype=np.int64)
+    if np.any(np.bincount(src, minlength=n) > 1) or np.any(np.bincount(dst, minlength=n) > 1):
+        raise GeometryError("layering failed: two slice loops touch at a vertex")
+    nxt[src] = dst
+    edge_of = np.full(n, -1, dtype=np.int64)
+    edge_of[src] = np.arange(len(src))
+    slices = []
+    pairs = set()
+    seen = np.zeros(n, dtype=bool)
+    for start in src:
+        if seen[start]:
+            continue
+        loop = []
+        v = start
+        while not seen[v]:
+            seen[v] = True
+            loop.append(v)
+            v = nxt[v]
+            if v < 0:
+                raise GeometryError("layering failed: an open slice loop")
+        if v != start:
+            raise GeometryError("layering failed: a slice loop does not close")
+        loop = np.asarray(loop, dtype=np.int64)
+        es = edge_of[loop]
+        above = np.unique(face_layer[f_above[es]])
+        below = np.unique(face_layer[f_below[es]])
+        if len(above) != 1 or len(below) != 1:
+            raise GeometryError("layering failed: a slice loop borders more than one layer on a side")
+        if len(loop) < 3:
+            raise GeometryError("layering failed: a slice loop with fewer than 3 vertices")
+        slices.append(Slice(plane=int(vp[loop[0]]), loop=loop, below=int(below[0]), above=int(above[0])))
+        pairs.add((int(below[0]), int(above[0])))
+    if np.any((vp >= 0) & ~seen):
+        raise GeometryError("layering failed: a vertex on a plane is not on a slice loop")
+    slices.sort(key=lambda s: (s.plane, s.below, int(s.loop.min())))
+    layer_pairs = np.array(sorted(pairs), dtype=np.int64).reshape(-1, 2)
+    return LayeredMesh(
+        vertices=V,
+        faces=F,
+        heights=heights,
+        face_layer=face_layer,
+        layer_slab=layer_slab,
+        vertex_plane=vp,
+        slices=tuple(slices),
+        layer_pairs=layer_pairs,
+    )
+
+
+def _check_vertices(V, heights, vp):
+    L = len(heights)
+    if np.any(vp >= L) or np.any(vp < -1):
+        raise GeometryError("layering failed: a vertex refers to a plane that does not exist")
+    onp = vp >= 0
+    if np.any(V[onp, 2] != heights[vp[onp]]):
+        raise GeometryError("layering failed: a vertex marked on a plane is not exactly on it")
+    if np.any(np.isin(V[~onp, 2], heights)):
+        raise GeometryError("layering failed: an unmarked vertex lies on a slice plane")
+
+
+def check_layered(layered: LayeredMesh, *, min_angle_deg: float = MIN_ANGLE_DEG) -> None:
+    """Verify every invariant of a ``LayeredMesh``; raise ``GeometryError`` on the first failure."""
+    fresh = label_layers(layered.vertices, layered.faces, layered.heights, layered.vertex_plane)
+    if fresh.n_layers != layered.n_layers:
+        raise GeometryError("layering failed: the layer count does not match the faces")
+    # layer ids may be numbered differently: compare the partitions
+    pair = np.unique(np.stack([fresh.face_layer, layered.face_layer], axis=1), axis=0)
+    if len(pair) != fresh.n_layers:
+        raise GeometryError("layering failed: face_layer is not the partition into connected layers")
+    relabel = np.empty(fresh.n_layers, dtype=np.int64)
+    relabel[pair[:, 0]] = pair[:, 1]
+    if np.any(layered.layer_slab[relabel] != fresh.layer_slab):
+        raise GeometryError("layering failed: layer_slab does not match the faces")
+    mapped = {tuple(sorted(relabel[p])) for p in fresh.layer_pairs}
+    given = {tuple(sorted(p)) for p in layered.layer_pairs.tolist()}
+    if mapped != given:
+        raise GeometryError("layering failed: layer_pairs do not match the slices")
+    if len(fresh.slices) != len(layered.slices):
+        raise GeometryError("layering failed: the slice count does not match the mesh")
+    for s in layered.slices:
+        z = layered.vertices[s.loop, 2]
+        if np.any(z != layered.heights[s.plane]):
+            raise GeometryError("layering failed: a slice vertex is not on its plane")
+        if s.below >= 0 and layered.layer_slab[s.below] != s.plane:
+            raise GeometryError("layering failed: the layer below a slice is in the wrong slab")
+        if s.above >= 0 and layered.layer_slab[s.above] != s.plane + 1:
+            raise GeometryError("layering failed: the layer above a slice is in the wrong slab")
+    ang = triangle_min_angles(layered.vertices, layered.faces)
+    if ang.min() < min_angle_deg:
+        raise GeometryError(
+            f"layering failed: a triangle has a {ang.min():.2f}° angle (need ≥ {min_angle_deg}°); "
+            "try fewer slices or a larger face budget"
+        )
+
+
+def layer_graph(layered: LayeredMesh):
+    """Adjacency of the layer graph as CSR arrays ``(indptr (nl+1,), indices, degree (nl,))``.
+
+    Layers are adjacent when they share a slice; ``indices[indptr[l]:indptr[l+1]]`` are the
+    neighbours of layer l (sorted).
+    """
+    nl = layered.n_layers
+    p = layered.layer_pairs
+    a = np.concatenate([p[:, 0], p[:, 1]])
+    b = np.concatenate([p[:, 1], p[:, 0]])
+    order = np.lexsort((b, a))
+    degree = np.bincount(a, minlength=nl)
+    indptr = np.concatenate([[0], np.cumsum(degree)])
+    return indptr, b[order], degree
+
+
+# ----------------------------------------------------------------------------- the stage
+
+
+def layer_mesh(vertices, faces, *, slices: int = 30, face_budget: int = 10_000, iterations: int = 4) -> LayeredMesh:
+    """Remesh a closed mesh into horizontal layers (paper 4.1).
+
+    vertices : (n, 3) float, spring frame (mm), z from 0 to H
+    faces : (m, 3) int, closed, outward, one body
+    slices : L, the number of planes (at ``z_min + (k + ½)·H/L``)
+    face_budget : the face count to aim for (the layer height may ask for more)
+
+    Returns a new, checked ``LayeredMesh``.
+    """
+    from gpytoolbox import decimate, remesh_botsch
+
+    V0 = np.asarray(vertices, dtype=np.float64)
+    F0 = np.asarray(faces, dtype=np.int64)
+    if V0.ndim != 2 or V0.shape[1] != 3 or F0.ndim != 2 or F0.shape[1] != 3 or len(F0) < 4:
+        raise GeometryError(f"expected (n, 3) vertices and (m, 3) faces, got {V0.shape} and {F0.shape}")
+    _topology(F0, len(V0))  # closed, oriented, manifold
+    z_min, z_max = float(V0[:, 2].min()), float(V0[:, 2].max())
+    H = z_max - z_min
+    if not H > 0:
+        raise GeometryError("expected a mesh with some height along z, found a flat one")
+    heights = slice_heights(z_min, z_max, slices)
+    dz = H / slices
+    area = float(np.linalg.norm(np.cross(V0[F0[:, 1]] - V0[F0[:, 0]], V0[F0[:, 2]] - V0[F0[:, 0]]), axis=1).sum() / 2)
+    e = target_edge_length(area, face_budget, dz)
+    expected = int(4.0 * area / (math.sqrt(3.0) * e * e))
+    log.info("layering: %d faces in, L=%d, dz=%.4g, target edge %.4g (≈%d faces)", len(F0), slices, dz, e, expected)
+
+    # 1. resolution: decimate very fine inputs, then an unconstrained isotropic remesh
+    V, F = V0, F0
+    if len(F) > 4 * expected:
+        Vd, Fd = decimate(V, F.astype(np.int32), num_faces=2 * expected)[:2]
+        try:
+            _topology(np.asarray(Fd, dtype=np.int64), len(Vd))
+            V, F = np.asarray(Vd, dtype=np.float64), np.asarray(Fd, dtype=np.int64)
+        except GeometryError:
+            log.info("layering: decimation broke the mesh, remeshing the full input")
+    V, F = remesh_botsch(V, F.astype(np.int32), 3, e, True)
+    V = np.asarray(V, dtype=np.float64)
+    F = np.asarray(F, dtype=np.int64)
+    _topology(F, len(V))
+
+    # 2. conditioning, 3. slicing
+    tau = 0.1 * min(e, dz)
+    delta = 1e-6 * dz
+    V, moved = _condition(V, F, heights, tau, delta)
+    if moved:
+        log.info("layering: %d vertices of small caps pushed through their plane", moved)
+    V, F, vp = slice_mesh(V, F, heights)
+
+    # 4. constrained remeshing
+    surface = _SurfaceProjector(V0, F0)
+    ref_V = V0.copy()
+    ref_V[np.isin(ref_V[:, 2], heights), 2] += delta
+    sections = _SectionProjector(ref_V, F0, heights, 0.25 * e)
+    rm = _Remesher(V, F, vp, heights, e, surface, sections)
+    hi, lo = SPLIT_FRACTION * e, COLLAPSE_FRACTION * e
+    rm.collapse(0.05 * e, hi, floor=0.0)
+    for _ in range(iterations):
+        rm.split(hi)
+        rm.collapse(lo, hi)
+        rm.flip()
+        rm.smooth()
+    rm.collapse(0.05 * e, hi, floor=0.0)
+    rm.flip()
+    rm.compact()
+
+    # 5. labels and checks
+    out = label_layers(rm.V, rm.F, heights, rm.vp)
+    ang = triangle_min_angles(out.vertices, out.faces)
+    if ang.min() < MIN_ANGLE_DEG:
+        raise GeometryError(
+            f"layering failed: a triangle has a {ang.min():.2f}° angle (need ≥ {MIN_ANGLE_DEG}°); "
+            "try fewer slices or a larger face budget"
+        )
+    good = float(np.mean(ang >= 15.0))
+    if good < GOOD_SHARE:
+        log.warning("layering: only %.1f%% of triangles have all angles ≥ 15°", 100 * good)
+    log.info(
+        "layering: %d faces, %d layers, %d slices, min angle %.1f°, %.1f%% ≥ 15°",
+        len(out.faces), out.n_layers, len(out.slices), ang.min(), 100 * good,
+    )
+    return out

@@ -1,0 +1,441 @@
+"""Layer orientation: choose f_l ∈ {−1, +1} per layer with at most K−1 switches (paper 4.1).
+
+The problem (paper eq. 1-2) is a pure binary linear program::
+
+    min_f  −Σ_l f_l w_l        w_l = Σ_{t∈l} A_t n_t^z / A_total
+    s.t.   #{(a, b) ∈ pairs : f_a ≠ f_b} ≤ K − 1
+
+``segment_graph`` solves it for any layer graph with HiGHS (highspy); ``segment_chain`` is an
+exact O(L·K) dynamic programme for chains and ``segment_tree`` an exact O(L·K²) one for
+forests (layer graphs of genus-0 shapes are trees), used as fast paths and as cross-checks.
+Ties are broken towards fewer switches, then towards f = +1.
+
+*End caps.* Faces lying on the bottom or top plane of the shape (a flat base, a flat top)
+carry no winding: a spring starts and ends on their rim. They are left out of the weights
+and count as matched (their |A n_z| is credited to the mismatch whatever f their layer
+gets), so a truncated cone is one part, not two. ``end_cap_faces`` says which faces these
+are; the shape optimisation must not put a slope constraint on them.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import sys
+from collections import deque
+
+import numpy as np
+
+from springcam.errors import InputError, SolverError
+from springcam.geometry.model import LayeredMesh, Segmentation
+
+log = logging.getLogger(__name__)
+
+#: cost of one switch added to the mismatch to break ties towards fewer switches
+TIE_EPS = 1e-9
+#: relative height tolerance for a face to lie on the bottom/top plane (end caps)
+CAP_REL = 1e-6
+
+_NEG = -np.inf
+
+
+def _budget(cones) -> int:
+    try:
+        k = int(cones)
+    except (TypeError, ValueError):
+        raise InputError(f"cones must be a whole number ≥ 1, got {cones!r}") from None
+    if k < 1 or k != cones:
+        raise InputError(f"cones must be a whole number ≥ 1, got {cones!r}")
+    return k - 1
+
+
+def _mismatch(f, weights) -> float:
+    return float(-np.dot(f, weights))
+
+
+def count_switches(f, pairs) -> int:
+    """Number of pairs (a, b) with f_a ≠ f_b. f : (nl,) ±1, pairs : (p, 2) int."""
+    pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+    f = np.asarray(f)
+    return int(np.count_nonzero(f[pairs[:, 0]] != f[pairs[:, 1]]))
+
+
+# --------------------------------------------------------------------------- chains
+
+
+def segment_chain(weights, *, cones: int) -> tuple[np.ndarray, float, int]:
+    """Exact DP for a chain of layers (layer i adjacent to i+1).
+
+    weights : (nl,) float, Σ A n_z per layer / A_total, bottom to top
+    Returns f (nl,) int ±1, mismatch −Σ f w, switches.
+    """
+    w = np.asarray(weights, dtype=np.float64).ravel()
+    budget = _budget(cones)
+    n = w.size
+    if n == 0:
+        return np.zeros(0, dtype=np.int64), 0.0, 0
+    nb = budget + 1
+    sign = np.array([1.0, -1.0])  # state 0 ↔ f = +1, state 1 ↔ f = −1
+    # best[s, c]: max Σ f w − ε·switches over layers 0..i, layer i in state s, c switches
+    best = np.full((2, nb), _NEG)
+    best[:, 0] = sign * w[0]
+    came = np.zeros((n, 2, nb), dtype=np.int8)  # previous state
+    for i in range(1, n):
+        stay = best
+        move = np.full((2, nb), _NEG)
+        move[:, 1:] = best[::-1, :-1] - TIE_EPS
+        came[i] = np.where(move > stay, 1, 0)
+        best = np.maximum(stay, move) + (sign * w[i])[:, None]
+    s, c = np.unravel_index(int(np.argmax(best)), best.shape)
+    states = np.empty(n, dtype=np.int64)
+    for i in range(n - 1, -1, -1):
+        states[i] = s
+        if i and came[i, s, c]:
+            s, c = 1 - s, c - 1
+    f = np.where(states == 0, 1, -1).astype(np.int64)
+    return f, _mismatch(f, w), int(np.count_nonzero(np.diff(f)))
+
+
+# --------------------------------------------------------------------------- forests
+
+
+def _maxplus(a, b, nb):
+    """c[k] = max_{i+j=k} a[i] + b[j] for k < nb, with the argmax i."""
+    table = a[:, None] + b[None, :]
+    out = np.full(nb, _NEG)
+    arg = np.zeros(nb, dtype=np.int64)
+    for k in range(nb):
+        i = np.arange(k + 1)
+        vals = table[i, k - i]
+        j = int(np.argmax(vals))
+        out[k], arg[k] = vals[j], j
+    return out, arg
+
+
+def _adjacency(n, pairs):
+    nbrs = [[] for _ in range(n)]
+    for a, b in pairs:
+        nbrs[a].append(b)
+        nbrs[b].append(a)
+    return nbrs
+
+
+def segment_tree(weights, pairs, *, cones: int) -> tuple[np.ndarray, float, int]:
+    """Exact DP for a forest layer graph (no cycles), O(nl·K²).
+
+    weights : (nl,) float; pairs : (p, 2) int, adjacent layers (a forest)
+    Raises ValueError if the graph has a cycle.
+    """
+    w = np.asarray(weights, dtype=np.float64).ravel()
+    budget = _budget(cones)
+    n = w.size
+    pairs = _unique_pairs(pairs, n)
+    if n == 0:
+        return np.zeros(0, dtype=np.int64), 0.0, 0
+    nb = budget + 1
+    nbrs = _adjacency(n, pairs)
+    sign = np.array([1.0, -1.0])
+
+    parent = np.full(n, -1, dtype=np.int64)
+    seen = np.zeros(n, dtype=bool)
+    order: list[int] = []
+    roots: list[int] = []
+    for r in range(n):
+        if seen[r]:
+            continue
+        roots.append(r)
+        seen[r] = True
+        queue = deque([r])
+        while queue:
+            v = queue.popleft()
+            order.append(v)
+            for u in nbrs[v]:
+                if u == parent[v]:
+                    continue
+                if seen[u]:
+                    raise ValueError("layer graph has a cycle")
+                seen[u] = True
+                parent[u] = v
+                queue.append(u)
+
+    dp = [None] * n  # dp[v]: (2, nb) best value in v's subtree, v in state s, c switches
+    merges: list[list] = [[] for _ in range(n)]  # per v: (child, argtables) in merge order
+    for v in reversed(order):
+        table = np.full((2, nb), _NEG)
+        table[:, 0] = sign * w[v]
+        for u in nbrs[v]:
+            if u == parent[v]:
+                continue
+            du = dp[u]
+            # child contribution given parent state s, using c' switches incl. the edge
+            flip = np.full((2, nb), _NEG)
+            flip[:, 1:] = du[::-1, :-1] - TIE_EPS
+            g = np.maximum(du, flip)
+            g_state = np.where(flip > du, 1, 0)  # 1: child in the other state
+            new = np.empty((2, nb))
+            args = np.empty((2, nb), dtype=np.int64)
+            for s in range(2):
+                new[s], args[s] = _maxplus(table[s], g[s], nb)
+            merges[v].append((u, args, g_state))
+            table = new
+        dp[v] = table
+
+    # combine components
+    total = np.full(nb, _NEG)
+    total[0] = 0.0
+    comp_args = []
+    for r in roots:
+        best_r = dp[r].max(axis=0)
+        state_r = dp[r].argmax(axis=0)
+        total_new, arg = _maxplus(total, best_r, nb)
+        comp_args.append((r, arg, state_r))
+        total = total_new
+
+    states = np.zeros(n, dtype=np.int64)
+    c = int(np.argmax(total))
+    stack = []
+    for r, arg, state_r in reversed(comp_args):
+        c_before = int(arg[c])
+        c_r = c - c_before
+        stack.append((r, int(state_r[c_r]), c_r))
+        c = c_before
+    while stack:
+        v, s, c = stack.pop()
+        states[v] = s
+        for u, args, g_state in reversed(merges[v]):
+            c_before = int(args[s, c])
+            c_child = c - c_before
+            flipped = int(g_state[s, c_child])
+            s_child = 1 - s if flipped else s
+            stack.append((u, s_child, c_child - flipped))
+            c = c_before
+    f = np.where(states == 0, 1, -1).astype(np.int64)
+    return f, _mismatch(f, w), count_switches(f, pairs)
+
+
+# --------------------------------------------------------------------------- graphs (HiGHS)
+
+_highs_banner_done = False
+
+
+def _new_highs():
+    """A silent highspy.Highs (its first construction prints a banner on C stdout)."""
+    global _highs_banner_done
+    import highspy
+
+    if _highs_banner_done:
+        h = highspy.Highs()
+    else:
+        import ctypes
+
+        sys.stdout.flush()
+        saved, null = os.dup(1), os.open(os.devnull, os.O_WRONLY)
+        try:
+            os.dup2(null, 1)
+            h = highspy.Highs()
+            h.setOptionValue("output_flag", False)
+            try:
+                ctypes.CDLL(None).fflush(None)
+            except (OSError, AttributeError):  # pragma: no cover - non-POSIX libc
+                pass
+        finally:
+            os.dup2(saved, 1)
+            os.close(saved)
+            os.close(null)
+        _highs_banner_done = True
+    h.setOptionValue("output_flag", False)
+    h.setOptionValue("mip_rel_gap", 0.0)
+    h.setOptionValue("mip_abs_gap", 1e-12)
+    # HiGHS 1.16's MIP presolve returns a wrong "optimal" point on some of these models when
+    # the switch costs are tiny (seen on an 8-layer cyclic graph); the models are small, so
+    # solve them without presolve.
+    h.setOptionValue("presolve", "off")
+    return h
+
+
+def segment_graph(weights, pairs, *, cones: int) -> tuple[np.ndarray, float, int]:
+    """Exact segmentation of any layer graph as a binary program solved by HiGHS.
+
+    x_l ∈ {0, 1} (f = 2x − 1), s_p ∈ {0, 1} with s_p ≥ |x_a − x_b|, Σ s_p ≤ K − 1;
+    minimise −Σ 2 w_l x_l + ε Σ s_p.
+
+    weights : (nl,) float; pairs : (p, 2) int
+    Returns f (nl,) int ±1, mismatch, switches.
+    """
+    import highspy
+
+    w = np.asarray(weights, dtype=np.float64).ravel()
+    budget = _budget(cones)
+    n = w.size
+    pairs = _unique_pairs(pairs, n)
+    p = len(pairs)
+    if n == 0:
+        return np.zeros(0, dtype=np.int64), 0.0, 0
+    inf = highspy.kHighsInf
+    lp = highspy.HighsLp()
+    lp.num_col_ = n + p
+    lp.num_row_ = 2 * p + 1
+    lp.col_cost_ = np.concatenate([-2.0 * w, np.full(p, TIE_EPS)])
+    lp.col_lower_ = np.zeros(n + p)
+    lp.col_upper_ = np.ones(n + p)
+    # rows: s_p − x_a + x_b ≥ 0 ; s_p + x_a − x_b ≥ 0 ; Σ s_p ≤ budget
+    a, b = pairs[:, 0], pairs[:, 1]
+    s = n + np.arange(p)
+    idx = np.concatenate([np.column_stack([s, a, b]).ravel(), np.column_stack([s, a, b]).ravel(), s])
+    val = np.concatenate(
+        [np.tile([1.0, -1.0, 1.0], p), np.tile([1.0, 1.0, -1.0], p), np.ones(p)]
+    )
+    start = np.concatenate([np.arange(0, 6 * p + 1, 3), [6 * p + p]]) if p else np.array([0, 0])
+    lp.row_lower_ = np.concatenate([np.zeros(2 * p), [-inf]])
+    lp.row_upper_ = np.concatenate([np.full(2 * p, inf), [float(budget)]])
+    lp.a_matrix_.format_ = highspy.MatrixFormat.kRowwise
+    lp.a_matrix_.start_ = start.astype(np.int32)
+    lp.a_matrix_.index_ = idx.astype(np.int32)
+    lp.a_matrix_.value_ = val
+    lp.a_matrix_.num_col_ = n + p
+    lp.a_matrix_.num_row_ = 2 * p + 1
+    lp.integrality_ = [highspy.HighsVarType.kInteger] * (n + p)
+    h = _new_highs()
+    h.passModel(lp)
+    h.run()
+    status = h.getModelStatus()
+    if status != highspy.HighsModelStatus.kOptimal:
+        raise SolverError(
+            f"HiGHS could not solve the segmentation ({h.modelStatusToString(status)}); "
+            "try fewer slices"
+        )
+    x = np.asarray(h.getSolution().col_value[:n])
+    f = np.where(x > 0.5, 1, -1).astype(np.int64)
+    return f, _mismatch(f, w), count_switches(f, pairs)
+
+
+# --------------------------------------------------------------------------- dispatch
+
+
+def _unique_pairs(pairs, n) -> np.ndarray:
+    pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+    if pairs.size and (pairs.min() < 0 or pairs.max() >= n):
+        raise ValueError(f"layer pair index out of range 0..{n - 1}")
+    pairs = pairs[pairs[:, 0] != pairs[:, 1]]
+    if not len(pairs):
+        return pairs
+    return np.unique(np.sort(pairs, axis=1), axis=0)
+
+
+def graph_kind(n: int, pairs) -> str:
+    """'chain' (pairs are exactly (i, i+1)), 'forest' or 'graph' (has a cycle)."""
+    pairs = _unique_pairs(pairs, n)
+    if len(pairs) == max(n - 1, 0) and np.array_equal(pairs, np.column_stack([np.arange(n - 1), np.arange(1, n)])):
+        return "chain"
+    if len(pairs) >= n:
+        return "graph"
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    m = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
+    ncomp = connected_components(m, directed=False)[0]
+    return "forest" if len(pairs) == n - ncomp else "graph"
+
+
+def solve(weights, pairs, *, cones: int) -> tuple[np.ndarray, float, int]:
+    """Exact segmentation by the fastest exact method for the graph's shape."""
+    w = np.asarray(weights, dtype=np.float64).ravel()
+    kind = graph_kind(w.size, pairs)
+    if kind == "chain":
+        return segment_chain(w, cones=cones)
+    if kind == "forest":
+        return segment_tree(w, pairs, cones=cones)
+    return segment_graph(w, pairs, cones=cones)
+
+
+def end_cap_faces(vertices, faces, *, rel: float = CAP_REL) -> np.ndarray:
+    """(m,) bool: faces lying on the bottom or the top plane of the shape (z = min or max).
+
+    vertices : (n, 3) float (spring frame, or any frame with the axis along z)
+    faces : (m, 3) int
+    """
+    z = np.asarray(vertices, dtype=np.float64)[:, 2]
+    faces = np.asarray(faces, dtype=np.int64)
+    if not len(z) or not len(faces):
+        return np.zeros(len(faces), dtype=bool)
+    lo, hi = z.min(), z.max()
+    tol = rel * max(hi - lo, 1e-300)
+    fz = z[faces]
+    return (fz <= lo + tol).all(axis=1) | (fz >= hi - tol).all(axis=1)
+
+
+def layer_weights(vertices, faces, face_layer, n_layers: int) -> tuple[np.ndarray, float]:
+    """Segmentation weights w (nl,) = Σ A n_z / A_total without end caps, and the caps' credit.
+
+    Returns (w, cap_credit) with cap_credit = Σ_caps A |n_z| / A_total ≥ 0.
+    """
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64)
+    cross = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    area = 0.5 * np.linalg.norm(cross, axis=1)
+    total = float(area.sum()) or 1.0
+    az = 0.5 * cross[:, 2]
+    cap = end_cap_faces(v, f)
+    w = np.bincount(face_layer, weights=np.where(cap, 0.0, az), minlength=n_layers) / total
+    return w, float(np.abs(az[cap]).sum() / total)
+
+
+def branches(n_layers: int, layer_pairs) -> tuple[tuple[int, ...], ...]:
+    """Maximal chains of the layer graph, each bottom to top.
+
+    A chain goes on from layer a to layer b above it while a has exactly one neighbour
+    above (b) and b exactly one neighbour below (a). layer_pairs : (p, 2), lower first.
+    """
+    pairs = np.asarray(layer_pairs, dtype=np.int64).reshape(-1, 2)
+    pairs = pairs[pairs[:, 0] != pairs[:, 1]]
+    if len(pairs):
+        pairs = np.unique(pairs, axis=0)
+    n_above = np.bincount(pairs[:, 0], minlength=n_layers)
+    n_below = np.bincount(pairs[:, 1], minlength=n_layers)
+    nxt = np.full(n_layers, -1, dtype=np.int64)
+    has_prev = np.zeros(n_layers, dtype=bool)
+    for a, b in pairs:
+        if n_above[a] == 1 and n_below[b] == 1:
+            nxt[a] = b
+            has_prev[b] = True
+    out = []
+    for start in range(n_layers):
+        if has_prev[start]:
+            continue
+        chain = [start]
+        while nxt[chain[-1]] >= 0:
+            chain.append(int(nxt[chain[-1]]))
+        out.append(tuple(chain))
+    return tuple(out)
+
+
+def parts_lower_bound(f, branch_list) -> int:
+    """One part per run of equal f along each branch."""
+    f = np.asarray(f)
+    total = 0
+    for br in branch_list:
+        fb = f[list(br)]
+        total += 1 + int(np.count_nonzero(np.diff(fb)))
+    return total
+
+
+def segment(layered: LayeredMesh, *, cones: int = 4) -> Segmentation:
+    """Segment a layered mesh into ≤ ``cones`` generalized cones (paper eq. 1-2).
+
+    The mismatch is −Σ_l f_l w_l − cap_credit (see the module docstring on end caps).
+    """
+    n = layered.n_layers
+    w, cap_credit = layer_weights(layered.vertices, layered.faces, layered.face_layer, n)
+    f, mismatch, switches = solve(w, layered.layer_pairs, cones=cones)
+    order = np.argsort(layered.layer_slab, kind="stable")
+    rank = np.empty(n, dtype=np.int64)
+    rank[order] = np.arange(n)
+    br = tuple(sorted(branches(n, layered.layer_pairs), key=lambda c: (rank[c[0]], c)))
+    return Segmentation(
+        f=f,
+        cones=int(cones),
+        mismatch=float(mismatch - cap_credit),
+        switches=int(switches),
+        branches=br,
+        parts_lower_bound=parts_lower_bound(f, br),
+    )

@@ -1,0 +1,493 @@
+"""Shape optimisation onto stacked generalized cones (paper 4.2).
+
+Only x and y of the vertices move (variables ``u = [x…, y…]``, see ``energies``); z is fixed.
+The problem is described by ``ShapeProblem`` — an oracle with objective, gradient,
+constraints, their Jacobian and the Hessian of the Lagrangian with sparsity structures —
+which is testable without any solver; ``solve_ipopt`` is the small cyipopt adapter that maps
+IPOPT's return codes to ours with a table. ``optimize_shape`` ties them together and never
+returns a shape that ``verify_shape`` rejects.
+
+Constraint of triangle t (paper eq. 5, c = e1 × e2 of the current positions)::
+
+    C_t = f_t c_z − a |c| ≥ 0   ⇔   f_t n_t^z ≥ a,
+
+divided by |c̄_t| of the input (a positive constant per triangle, so the feasible set is the
+same) which makes every row dimensionless and of order one for IPOPT.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+from springcam import tol
+from springcam.errors import GeometryError, SolverError
+from springcam.geometry import energies as en
+from springcam.geometry.model import ConeShape, LayeredMesh, Segmentation
+
+log = logging.getLogger(__name__)
+
+#: the optimiser is asked for f·n_z ≥ a_min + MARGIN so the verified bound holds with slack
+MARGIN = 1e-5
+
+# Kz: Hessian of c_z = Σ_i x_i (y_{i+1} − y_{i−1}) in the local order (x0, x1, x2, y0, y1, y2)
+_KZ = np.zeros((6, 6))
+for _i in range(3):
+    _KZ[_i, 3 + (_i + 1) % 3] += 1.0
+    _KZ[_i, 3 + (_i - 1) % 3] -= 1.0
+_KZ = _KZ + _KZ.T
+
+
+def cross_products(vertices, faces) -> np.ndarray:
+    """(m, 3) e1 × e2 of every face."""
+    v = np.asarray(vertices, float)
+    f = np.asarray(faces)
+    return np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+
+
+def face_fnz(vertices, faces, face_f) -> np.ndarray:
+    """(m,) f_t n_t^z; NaN for degenerate faces (no normal)."""
+    c = cross_products(vertices, faces)
+    norm = np.linalg.norm(c, axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        out = np.asarray(face_f) * c[:, 2] / norm
+    out[norm <= 1e-14 * max(1.0, float(np.nanmax(norm, initial=0.0)))] = np.nan
+    return out
+
+
+class ShapeProblem:
+    """The NLP: min E(u) s.t. C_t(u) / |c̄_t| ≥ 0 for every face (an IPOPT-style oracle).
+
+    Parameters
+    ----------
+    vertices : (n, 3) float, input positions (ū and the fixed z)
+    faces : (m, 3) int
+    face_f : (m,) int, ±1
+    energy : the total objective (a ``QuadraticEnergy`` on ``(2n,)`` variables)
+    a_min : slope bound used in the constraints
+    """
+
+    def __init__(self, vertices, faces, face_f, energy: en.QuadraticEnergy, *, a_min: float):
+        self.vertices = np.asarray(vertices, float)
+        self.faces = np.asarray(faces, np.int64)
+        self.face_f = np.asarray(face_f, float)
+        self.energy = energy
+        self.a_min = float(a_min)
+        n, m = len(self.vertices), len(self.faces)
+        self.n_vars, self.n_cons = 2 * n, m
+        self.x0 = en.stack_xy(self.vertices)
+        z = self.vertices[self.faces, 2]  # (m, 3)
+        # ∂c_x/∂y_i = z_{i+1} − z_{i−1}; ∂c_y/∂x_i = −(z_{i+1} − z_{i−1}) (constants)
+        self._zc = np.roll(z, -1, axis=1) - np.roll(z, 1, axis=1)
+        self._var = np.hstack([self.faces, self.faces + n])  # (m, 6) global variable ids
+        norm0 = np.linalg.norm(cross_products(self.vertices, self.faces), axis=1)
+        floor = 1e-8 * max(float(np.median(norm0)) if m else 1.0, 1e-300)
+        self.row_scale = 1.0 / np.maximum(norm0, floor)  # (m,)
+        self._build_structures()
+        self.iterations = 0
+        # the energies are normalised means (∇²E per variable ~ 1/(n ℓ²)); IPOPT's defaults
+        # (multiplier init, regularisation) expect O(1) curvature in the variables' units
+        diag = np.asarray(energy.Q.diagonal())
+        self.obj_scaling = 1.0 / max(float(np.mean(diag)) if len(diag) else 1.0, 1e-300)
+
+    # ------------------------------------------------------------- structures
+    def _build_structures(self) -> None:
+        m, nv = self.n_cons, self.n_vars
+        self._jac_rows = np.repeat(np.arange(m), 6)
+        self._jac_cols = self._var.ravel()
+        # Lagrangian Hessian, lower triangle: objective pattern ∪ per-face 6×6 blocks
+        H = sp.tril(self.energy.Q, format="coo")
+        gi = np.repeat(self._var, 6, axis=1).reshape(m, 36)  # row var of local (p, q)
+        gj = np.tile(self._var, (1, 6))  # col var
+        self._tri_mask = (gi >= gj).ravel()
+        tri_r = gi.ravel()[self._tri_mask]
+        tri_c = gj.ravel()[self._tri_mask]
+        keys = np.concatenate([H.row * nv + H.col, tri_r * nv + tri_c]).astype(np.int64)
+        uniq, inv = np.unique(keys, return_inverse=True)
+        self._hess_rows = (uniq // nv).astype(np.int64)
+        self._hess_cols = (uniq % nv).astype(np.int64)
+        self._hess_obj_pos = inv[: H.nnz]
+        self._hess_tri_pos = inv[H.nnz :]
+        self._hess_obj_vals = 2.0 * H.data  # ∇²E = 2Q
+        self._nnz_h = len(uniq)
+
+    def jacobianstructure(self):
+        return self._jac_rows, self._jac_cols
+
+    def hessianstructure(self):
+        return self._hess_rows, self._hess_cols
+
+    # ------------------------------------------------------------- objective
+    def objective(self, u) -> float:
+        return self.energy.value(u)
+
+    def gradient(self, u) -> np.ndarray:
+        return self.energy.gradient(u)
+
+    # ------------------------------------------------------------- constraints
+    def _local(self, u):
+        """Per-face (x, y) corners, the cross product and its local derivatives."""
+        n = self.n_vars // 2
+        x = u[:n][self.faces]
+        y = u[n:][self.faces]
+        ex1, ex2 = x[:, 1] - x[:, 0], x[:, 2] - x[:, 0]
+        ey1, ey2 = y[:, 1] - y[:, 0], y[:, 2] - y[:, 0]
+        cz = ex1 * ey2 - ex2 * ey1
+        zc = self._zc
+        cx = np.einsum("ij,ij->i", y, zc)
+        cy = -np.einsum("ij,ij->i", x, zc)
+        # local gradients in order (x0, x1, x2, y0, y1, y2)
+        m = len(self.faces)
+        gcz = np.hstack([np.roll(y, -1, axis=1) - np.roll(y, 1, axis=1),
+                         np.roll(x, 1, axis=1) - np.roll(x, -1, axis=1)])
+        gcx = np.hstack([np.zeros((m, 3)), zc])
+        gcy = np.hstack([-zc, np.zeros((m, 3))])
+        norm = np.sqrt(cx * cx + cy * cy + cz * cz)
+        return cx, cy, cz, norm, gcx, gcy, gcz
+
+    def constraints(self, u) -> np.ndarray:
+        u = np.asarray(u, float)
+        _, _, cz, norm, *_ = self._local(u)
+        return (self.face_f * cz - self.a_min * norm) * self.row_scale
+
+    def _grad_norm(self, cx, cy, cz, norm, gcx, gcy, gcz):
+        safe = np.maximum(norm, 1e-300)[:, None]
+        return (cx[:, None] * gcx + cy[:, None] * gcy + cz[:, None] * gcz) / safe
+
+    def jacobian(self, u) -> np.ndarray:
+        u = np.asarray(u, float)
+        cx, cy, cz, norm, gcx, gcy, gcz = self._local(u)
+        gn = self._grad_norm(cx, cy, cz, norm, gcx, gcy, gcz)
+        jac = (self.face_f[:, None] * gcz - self.a_min * gn) * self.row_scale[:, None]
+        return jac.ravel()
+
+    def constraint_hessians(self, u, weights) -> np.ndarray:
+        """(m, 6, 6) Σ-ready local Hessians weights_t ∇²(C_t / |c̄_t|)."""
+        cx, cy, cz, norm, gcx, gcy, gcz = self._local(np.asarray(u, float))
+        gn = self._grad_norm(cx, cy, cz, norm, gcx, gcy, gcz)
+        safe = np.maximum(norm, 1e-300)
+        jtj = (
+            gcx[:, :, None] * gcx[:, None, :]
+            + gcy[:, :, None] * gcy[:, None, :]
+            + gcz[:, :, None] * gcz[:, None, :]
+        )
+        # ∇²|c| = (JᵀJ + c_z ∇²c_z) / |c| − ∇|c| ∇|c|ᵀ / |c|   (c_x, c_y are linear)
+        hess_norm = (
+            jtj + cz[:, None, None] * _KZ - gn[:, :, None] * gn[:, None, :]
+        ) / safe[:, None, None]
+        w = np.asarray(weights, float) * self.row_scale
+        return (w * self.face_f)[:, None, None] * _KZ - (w * self.a_min)[:, None, None] * hess_norm
+
+    def hessian(self, u, lagrange, obj_factor) -> np.ndarray:
+        """Values of σ ∇²E + Σ_t λ_t ∇²C_t on ``hessianstructure()`` (lower triangle)."""
+        local = self.constraint_hessians(u, lagrange).reshape(-1)[self._tri_mask]
+        out = np.bincount(self._hess_tri_pos, weights=local, minlength=self._nnz_h)
+        out += np.bincount(
+            self._hess_obj_pos, weights=obj_factor * self._hess_obj_vals, minlength=self._nnz_h
+        )
+        return out
+
+    def intermediate(self, alg_mod, iter_count, *args):
+        self.iterations = int(iter_count)
+        return True
+
+    # ------------------------------------------------------------- helpers
+    def fnz(self, u) -> np.ndarray:
+        n = self.n_vars // 2
+        return face_fnz(en.unstack_xy(u, self.vertices[:, 2]), self.faces, self.face_f)
+
+    def sparse_jacobian(self, u) -> sp.csr_matrix:
+        return sp.csr_matrix(
+            (self.jacobian(u), (self._jac_rows, self._jac_cols)), shape=(self.n_cons, self.n_vars)
+        )
+
+    def sparse_hessian(self, u, lagrange, obj_factor) -> sp.csr_matrix:
+        """The full symmetric Lagrangian Hessian (for tests)."""
+        low = sp.csr_matrix(
+            (self.hessian(u, lagrange, obj_factor), (self._hess_rows, self._hess_cols)),
+            shape=(self.n_vars, self.n_vars),
+        )
+        return (low + sp.tril(low, k=-1).T).tocsr()
+
+
+# ----------------------------------------------------------------- IPOPT adapter
+
+
+#: IPOPT ApplicationReturnStatus → our status; statuses not listed are "error"
+IPOPT_STATUS = {
+    0: "optimal",  # Solve_Succeeded
+    1: "acceptable",  # Solved_To_Acceptable_Level
+    2: "infeasible",  # Infeasible_Problem_Detected
+    3: "stalled",  # Search_Direction_Becomes_Too_Small
+    4: "diverging",  # Diverging_Iterates
+    5: "stopped",  # User_Requested_Stop
+    6: "feasible",  # Feasible_Point_Found
+    -1: "iteration_limit",  # Maximum_Iterations_Exceeded
+    -2: "infeasible",  # Restoration_Failed
+    -3: "error",  # Error_In_Step_Computation
+    -4: "time_limit",  # Maximum_CpuTime_Exceeded
+    -5: "time_limit",  # Maximum_WallTime_Exceeded
+    -10: "infeasible",  # Not_Enough_Degrees_Of_Freedom
+    -11: "error",  # Invalid_Problem_Definition
+    -12: "error",  # Invalid_Option
+    -13: "error",  # Invalid_Number_Detected
+}
+
+
+@dataclass(frozen=True)
+class SolveResult:
+    x: np.ndarray
+    status: str
+    ipopt_status: int
+    message: str
+    iterations: int
+    seconds: float
+
+
+def solve_ipopt(problem: ShapeProblem, *, x0=None, max_iter: int = 500, tol_: float = 1e-7,
+                print_level: int = 0, max_seconds: float = 600.0,
+                obj_scaling: float | None = None, options: dict | None = None) -> SolveResult:
+    """Solve ``problem`` with IPOPT (MUMPS, exact Hessian); never raises on solver failure."""
+    import cyipopt
+
+    t0 = time.perf_counter()
+    nlp = cyipopt.Problem(
+        n=problem.n_vars,
+        m=problem.n_cons,
+        problem_obj=problem,
+        lb=np.full(problem.n_vars, -2e19),
+        ub=np.full(problem.n_vars, 2e19),
+        cl=np.zeros(problem.n_cons),
+        cu=np.full(problem.n_cons, 2e19),
+    )
+    for key, val in (
+        ("sb", "yes"),
+        ("print_level", int(print_level)),
+        ("linear_solver", "mumps"),
+        ("hessian_approximation", "exact"),
+        ("mu_strategy", "adaptive"),
+        ("max_iter", int(max_iter)),
+        ("tol", float(tol_)),
+        ("acceptable_tol", 1e-5),
+        ("constr_viol_tol", 1e-9),
+        ("acceptable_constr_viol_tol", 1e-8),
+        ("bound_relax_factor", 0.0),
+        ("max_cpu_time", float(max_seconds)),
+        ("nlp_scaling_method", "none"),
+        ("obj_scaling_factor", float(problem.obj_scaling if obj_scaling is None else obj_scaling)),
+        *(options or {}).items(),
+    ):
+        nlp.add_option(key, val)
+    problem.iterations = 0
+    x, info = nlp.solve(problem.x0 if x0 is None else np.asarray(x0, float))
+    code = int(info["status"])
+    msg = info["status_msg"]
+    if isinstance(msg, bytes):
+        msg = msg.decode(errors="replace")
+    return SolveResult(
+        x=np.asarray(x, float),
+        status=IPOPT_STATUS.get(code, "error"),
+        ipopt_status=code,
+        message=str(msg),
+        iterations=problem.iterations,
+        seconds=time.perf_counter() - t0,
+    )
+
+
+# ----------------------------------------------------------------- verification
+
+
+def _loops_region(vertices, loops):
+    """Union of the polygons (even–odd) bounded by ``loops`` in xy, or None."""
+    import shapely
+
+    polys = [shapely.Polygon(vertices[lp, :2]) for lp in loops if len(lp) >= 3]
+    if not polys:
+        return None
+    region = None
+    for p in polys:
+        p = p if p.is_valid else shapely.make_valid(p)
+        region = p if region is None else shapely.symmetric_difference(region, p)
+    return region
+
+
+def nesting_violations(vertices, layered: LayeredMesh, f, *, tol_mm: float) -> list[int]:
+    """Layers whose slices are not nested in projection as their f requires.
+
+    For a contracting layer (f = +1) the region of its upper slices must lie inside the region
+    of its lower slices (within ``tol_mm``), for an expanding one (f = −1) the other way round.
+    Layers without slices on both sides (caps, tips) have nothing to check.
+    """
+    v = np.asarray(vertices, float)
+    lower: dict[int, list] = {}
+    upper: dict[int, list] = {}
+    for s in layered.slices:
+        if s.above >= 0:
+            lower.setdefault(int(s.above), []).append(s.loop)
+        if s.below >= 0:
+            upper.setdefault(int(s.below), []).append(s.loop)
+    bad = []
+    for layer in sorted(set(lower) & set(upper)):
+        lo, up = _loops_region(v, lower[layer]), _loops_region(v, upper[layer])
+        if lo is None or up is None:
+            continue
+        inner, outer = (up, lo) if f[layer] > 0 else (lo, up)
+        if not outer.buffer(tol_mm).contains(inner):
+            bad.append(layer)
+    return bad
+
+
+def verify_shape(shape: ConeShape) -> None:
+    """Check a shape without trusting the solver; raise ``GeometryError`` if it fails.
+
+    * min_t f_t n_t^z ≥ a_min − tol.FEASIBILITY (degenerate faces have no normal, skipped);
+    * inside every cone, consecutive slices are nested in projection (``nesting_violations``).
+    """
+    layered = shape.layered
+    fnz = face_fnz(shape.vertices, layered.faces, shape.face_f)
+    ok = np.isfinite(fnz)
+    worst = float(np.min(fnz[ok])) if ok.any() else np.inf
+    if worst < shape.a_min - tol.FEASIBILITY:
+        count = int(np.sum(fnz[ok] < shape.a_min - tol.FEASIBILITY))
+        raise GeometryError(
+            f"slope check failed: min f·n_z = {worst:.4f} < a_min = {shape.a_min:g} "
+            f"on {count} faces"
+        )
+    v = np.asarray(shape.vertices)
+    size = float(np.ptp(v, axis=0).max()) if len(v) else 1.0
+    bad = nesting_violations(v, layered, shape.segmentation.f, tol_mm=1e-6 * size + 1e-9)
+    if bad:
+        raise GeometryError(
+            f"nesting check failed: slices of {len(bad)} layers (first: {bad[:5]}) are not "
+            f"nested in projection as their cone direction requires"
+        )
+
+
+# ----------------------------------------------------------------- deviation
+
+
+def surface_distance(layered: LayeredMesh, vertices) -> np.ndarray:
+    """(n,) distance of every optimised vertex to the input surface, mm."""
+    import trimesh
+
+    mesh = trimesh.Trimesh(np.asarray(layered.vertices), np.asarray(layered.faces), process=False)
+    _, dist, _ = trimesh.proximity.closest_point(mesh, np.asarray(vertices, float))
+    return np.asarray(dist, float)
+
+
+# ----------------------------------------------------------------- public API
+
+
+def build_problem(layered: LayeredMesh, segmentation: Segmentation, *, a_min: float,
+                  w_prox: float = 1.0, w_smooth: float = 0.1, w_sim: float = 1.0,
+                  margin: float = MARGIN) -> ShapeProblem:
+    """The oracle for ``layered`` with the f of ``segmentation`` (energies normalised)."""
+    v, f = layered.vertices, layered.faces
+    ell = en.length_scale(v, f)
+    terms, weights = [], []
+    if w_prox:
+        terms.append(en.e_prox(v, f, scale=ell))
+        weights.append(w_prox)
+    if w_smooth:
+        terms.append(en.e_smooth(v, f, scale=ell))
+        weights.append(w_smooth)
+    if w_sim:
+        terms.append(en.e_sim(layered))
+        weights.append(w_sim)
+    if not terms:
+        raise SolverError("all energy weights are zero; give --w-prox > 0")
+    energy = en.combined(terms, weights)
+    face_f = segmentation.face_f(layered)
+    return ShapeProblem(v, f, face_f, energy, a_min=a_min + margin)
+
+
+def _check_inputs(layered: LayeredMesh, segmentation: Segmentation, a_min: float) -> None:
+    if not 0.0 < a_min < 1.0:
+        raise SolverError(
+            f"a_min must lie in (0, 1) (it is the smallest f·n_z), got {a_min:g}; try 0.05-0.3"
+        )
+    if len(segmentation.f) != layered.n_layers:
+        raise SolverError(
+            f"segmentation has {len(segmentation.f)} layers but the mesh has {layered.n_layers}; "
+            "segment this layered mesh again"
+        )
+    v = layered.vertices[layered.faces]
+    flat = np.ptp(v[:, :, 2], axis=1) <= 0
+    c = cross_products(layered.vertices, layered.faces)
+    wrong = flat & (segmentation.face_f(layered) * c[:, 2] < 0)
+    if wrong.any():
+        raise SolverError(
+            f"{int(wrong.sum())} horizontal faces point against their layer's f, which moving "
+            "x, y cannot fix; try more cones or more slices"
+        )
+
+
+def optimize_shape(layered: LayeredMesh, segmentation: Segmentation, *, a_min: float = 0.2,
+                   w_prox: float = 1.0, w_smooth: float = 0.1, w_sim: float = 1.0,
+                   max_iter: int = 500, stages=None) -> ConeShape:
+    """Move x, y so every face satisfies f_t n_t^z ≥ a_min, staying close to the input.
+
+    Parameters
+    ----------
+    layered : the layered input (spring frame, mm)
+    segmentation : f per layer
+    a_min : smallest allowed f·n_z (paper eq. 8), in (0, 1)
+    w_prox, w_smooth, w_sim : weights of the normalised energies (see ``energies``)
+    max_iter : IPOPT iteration limit
+    stages : optional ``pipeline.Stages`` timer
+
+    Raises
+    ------
+    SolverError : when no verified feasible shape was found (with what to try).
+    """
+    from springcam.pipeline import Stages
+
+    stages = stages if stages is not None else Stages()
+    _check_inputs(layered, segmentation, a_min)
+    with stages.stage("shape: setup"):
+        problem = build_problem(
+            layered, segmentation, a_min=a_min, w_prox=w_prox, w_smooth=w_smooth, w_sim=w_sim
+        )
+    with stages.stage("shape: ipopt"):
+        result = solve_ipopt(problem, max_iter=max_iter)
+    log.info("IPOPT: %s (%s) after %d iterations, %.2f s", result.status, result.message,
+             result.iterations, result.seconds)
+    advice = "try more cones, a smaller --a-min, or more slices"
+    if not np.all(np.isfinite(result.x)):
+        raise SolverError(f"shape optimisation failed ({result.status}); {advice}")
+    with stages.stage("shape: verify"):
+        z = layered.vertices[:, 2]
+        vertices = en.unstack_xy(result.x, z)
+        face_f = segmentation.face_f(layered)
+        fnz = face_fnz(vertices, layered.faces, face_f)
+        disp = np.hypot(*(vertices[:, :2] - layered.vertices[:, :2]).T)
+        min_fnz = float(np.nanmin(fnz)) if np.isfinite(fnz).any() else float("nan")
+        shape = ConeShape(
+            layered=layered,
+            segmentation=segmentation,
+            vertices=vertices,
+            face_f=face_f,
+            a_min=float(a_min),
+            min_fnz=min_fnz,
+            displacement=disp,
+            max_deviation_mm=float(disp.max(initial=0.0)),
+            mean_deviation_mm=float(disp.mean()) if len(disp) else 0.0,
+            iterations=result.iterations,
+            solver_status=result.status,
+        )
+        try:
+            verify_shape(shape)
+        except GeometryError as exc:
+            raise SolverError(
+                f"shape optimisation found no feasible shape (IPOPT: {result.status}, "
+                f"min f·n_z = {min_fnz:.3f} < {a_min:g}); {advice}"
+                if min_fnz < a_min - tol.FEASIBILITY
+                else f"optimised shape rejected: {exc}; {advice}"
+            ) from None
+    if result.status not in ("optimal", "acceptable"):
+        log.warning("IPOPT stopped with %s but the shape is feasible; using it", result.status)
+    return shape

@@ -1,0 +1,575 @@
+"""Springs on the optimised shape (paper Sec. 5) and the computed proof that they pack.
+
+A winding climbs h per turn: the point at height z sits at arc-length fraction
+frac(φ(z)) of the contour Ω(z) (the shape sliced at z, restricted to the branch's faces),
+measured from a seam that moves continuously, with φ(z) = ∫ dz / h(z). In a layer whose
+smallest slope a_l = min f·n_z is flatter than needed, h(z) shrinks to
+h_l = (d+g)·√(1−a_l²)/a_l (denser windings, better coverage), so the horizontal offset
+between neighbouring windings, ∫ a/√(1−a²) dz over one turn, stays ≥ d + g everywhere.
+
+Slicing is done once per *critical interval* of a layer (between two consecutive distinct
+vertex heights the crossed edges and their cyclic order do not change), and every sample
+height inside the interval is then interpolated on those edges at once with numpy.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from springcam.errors import GeometryError
+from springcam.geometry.model import ConeShape, Spring, SpringSet, SubSpring
+
+log = logging.getLogger(__name__)
+
+#: target chord length of the spring polyline, mm (sagitta ≈ chord²/(8r): 0.02 mm at r = 6)
+CHORD_MM = 1.0
+#: samples per turn, bounds
+MIN_SAMPLES_PER_TURN, MAX_SAMPLES_PER_TURN = 64, 2048
+#: a spring ends where the contour's equivalent radius L/2π drops below this many pitches
+END_RADIUS_PITCHES = 1.0
+#: accepted shortfall of a measured gap below g, mm: chords cut the contour's corners a
+#: little (and the laser is not more precise than this anyway)
+GAP_TOL_MM = 0.05
+#: most turns a single spring may have (guards against a near-flat shape and a tiny h)
+MAX_TURNS = 5000
+
+
+# ----------------------------------------------------------------------------- contours
+
+
+@dataclass(frozen=True)
+class _Interval:
+    """Heights (za, zb) of one layer within which the contour's edge cycle is fixed.
+
+    loops : list of (E, 2) int vertex pairs (below, above) in contour order (CCW seen from +z)
+    """
+
+    za: float
+    zb: float
+    loops: tuple[np.ndarray, ...]
+
+
+def _edge_table(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Undirected edges of ``faces``: (e, 2) vertex pairs and (m, 3) edge id of face edge k→k+1."""
+    directed = np.stack([faces, np.roll(faces, -1, axis=1)], axis=-1).reshape(-1, 2)
+    edges, inverse = np.unique(np.sort(directed, axis=1), axis=0, return_inverse=True)
+    return edges, inverse.reshape(-1, 3)
+
+
+def layer_intervals(vertices: np.ndarray, faces: np.ndarray) -> list[_Interval]:
+    """Critical intervals of one layer's faces, each with its ordered contour loops.
+
+    vertices : (n, 3) float; faces : (m, 3) int, outward. The contour at height z runs
+    counter-clockwise seen from +z around the material for an outward-oriented surface:
+    inside a face it goes from the edge crossed downward to the edge crossed upward.
+    """
+    faces = np.asarray(faces, dtype=np.int64)
+    if len(faces) == 0:
+        return []
+    z = vertices[:, 2]
+    levels = np.unique(z[faces])
+    edges, face_edge = _edge_table(faces)
+    nxt = np.roll(faces, -1, axis=1)
+    out = []
+    for za, zb in zip(levels[:-1], levels[1:], strict=True):
+        zm = 0.5 * (za + zb)
+        below_a = z[faces] < zm
+        below_b = z[nxt] < zm
+        up = below_a & ~below_b  # face edge k crosses zm going up
+        down = ~below_a & below_b
+        crossed = up.any(axis=1)
+        if not crossed.any():
+            continue
+        f_up = face_edge[crossed][up[crossed]]
+        f_down = face_edge[crossed][down[crossed]]
+        succ = np.full(len(edges), -1, dtype=np.int64)
+        succ[f_down] = f_up
+        loops = []
+        seen = np.zeros(len(edges), dtype=bool)
+        succ_list = succ.tolist()
+        for start in f_down.tolist():
+            if seen[start]:
+                continue
+            cycle = [start]
+            seen[start] = True
+            e = succ_list[start]
+            while e >= 0 and not seen[e]:
+                seen[e] = True
+                cycle.append(e)
+                e = succ_list[e]
+            if e != start:  # open chain: the surface has a boundary here; skip it
+                continue
+            pair = edges[cycle]
+            lower = np.where(z[pair[:, 0]] < zm, pair[:, 0], pair[:, 1])
+            upper = np.where(z[pair[:, 0]] < zm, pair[:, 1], pair[:, 0])
+            loops.append(np.column_stack([lower, upper]))
+        if loops:
+            out.append(_Interval(float(za), float(zb), tuple(loops)))
+    return out
+
+
+def _loop_xy(vertices: np.ndarray, loop: np.ndarray, zs: np.ndarray) -> np.ndarray:
+    """(k, E, 2) contour points of ``loop`` at heights ``zs`` (k,)."""
+    p, q = vertices[loop[:, 0]], vertices[loop[:, 1]]
+    t = (zs[:, None] - p[None, :, 2]) / (q[:, 2] - p[:, 2])[None, :]
+    np.clip(t, 0.0, 1.0, out=t)
+    return p[None, :, :2] + t[..., None] * (q - p)[None, :, :2]
+
+
+def _shape_stats(xy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Segments (k, E, 2), their lengths (k, E), perimeters (k,), area centroids (k, 2)."""
+    nxt = np.concatenate([xy[:, 1:], xy[:, :1]], axis=1)
+    seg = nxt - xy
+    seglen = np.sqrt(seg[..., 0] ** 2 + seg[..., 1] ** 2)
+    per = seglen.sum(axis=1)
+    cross = xy[..., 0] * nxt[..., 1] - nxt[..., 0] * xy[..., 1]
+    area = 0.5 * cross.sum(axis=1)
+    ok = np.abs(area) > 1e-12 * np.maximum(1.0, per**2)
+    safe = np.where(ok, area, 1.0)[:, None]
+    c = np.column_stack([((xy[..., 0] + nxt[..., 0]) * cross).sum(axis=1),
+                         ((xy[..., 1] + nxt[..., 1]) * cross).sum(axis=1)]) / (6 * safe)
+    c = np.where(ok[:, None], c, xy.mean(axis=1))
+    return seg, seglen, per, c
+
+
+def _perimeter(xy: np.ndarray) -> np.ndarray:
+    """(k,) lengths of closed polygons (k, E, 2)."""
+    return _shape_stats(xy)[2]
+
+
+def _centroid(xy: np.ndarray) -> np.ndarray:
+    """(k, 2) area centroids of closed polygons (k, E, 2)."""
+    return _shape_stats(xy)[3]
+
+
+def points_at_fraction(xy: np.ndarray, frac: np.ndarray, seam_dir: np.ndarray, *,
+                       clockwise: bool = False):
+    """Points at arc-length fraction ``frac`` (k,) of closed CCW polygons ``xy`` (k, E, 2).
+
+    The seam is where the ray from each polygon's centroid along ``seam_dir`` (2,) leaves it
+    (its outermost crossing), so it moves continuously with the contour; the fraction runs
+    counter-clockwise from the seam (clockwise if asked).
+
+    Returns (k, 2) points, (k,) perimeters, (k, 2) centroids.
+    """
+    if clockwise:
+        xy = xy[:, ::-1]
+    seg, seglen, per, center = _shape_stats(xy)
+    k, e, _ = xy.shape
+    ux, uy = float(seam_dir[0]), float(seam_dir[1])
+    rx = xy[..., 0] - center[:, 0:1]
+    ry = xy[..., 1] - center[:, 1:2]
+    denom = seg[..., 0] * uy - seg[..., 1] * ux
+    okd = np.abs(denom) > 1e-15
+    sd = np.where(okd, denom, 1.0)
+    s = (ry * ux - rx * uy) / sd
+    t = (rx + s * seg[..., 0]) * ux + (ry + s * seg[..., 1]) * uy
+    hit = okd & (s >= 0) & (s < 1) & (t > 0)
+    idx = np.argmax(np.where(hit, t, -np.inf), axis=1)
+    rows = np.arange(k)
+    s_hit = s[rows, idx]
+    none = ~hit[rows, idx]
+    if none.any():  # centroid outside the contour: seam at the vertex farthest along u
+        idx[none] = np.argmax(rx[none] * ux + ry[none] * uy, axis=1)
+        s_hit[none] = 0.0
+    cum = np.cumsum(seglen, axis=1)  # cum[:, j] = arc length at the end of segment j
+    start = cum[rows, idx] - seglen[rows, idx] + s_hit * seglen[rows, idx]
+    target = np.mod(start + frac * per, np.where(per > 0, per, 1.0))
+    j = np.minimum((cum <= target[:, None]).sum(axis=1), e - 1)
+    lj = seglen[rows, j]
+    w = np.where(lj > 0, (target - (cum[rows, j] - lj)) / np.where(lj > 0, lj, 1.0), 0.0)
+    pts = xy[rows, j] + np.clip(w, 0.0, 1.0)[:, None] * seg[rows, j]
+    return pts, per, center
+
+
+# ----------------------------------------------------------------------------- springs
+
+
+@dataclass(frozen=True)
+class _Layer:
+    lid: int
+    f: int
+    z0: float
+    z1: float
+    a: float  # smallest f·n_z of the layer's faces
+    h: float  # local winding spacing
+    intervals: tuple[_Interval, ...]
+
+
+def _face_fnz(vertices, faces, face_f) -> np.ndarray:
+    cross = np.cross(vertices[faces[:, 1]] - vertices[faces[:, 0]], vertices[faces[:, 2]] - vertices[faces[:, 0]])
+    norm = np.linalg.norm(cross, axis=1)
+    nz = np.where(norm > 0, cross[:, 2] / np.where(norm > 0, norm, 1.0), 0.0)
+    return face_f * nz, norm > 0
+
+
+def _branches(shape: ConeShape) -> list[tuple[int, ...]]:
+    branches = [tuple(b) for b in shape.segmentation.branches if len(b)]
+    if branches:
+        return branches
+    layered = shape.layered
+    order = np.argsort(layered.layer_slab, kind="stable")
+    return [tuple(int(x) for x in order)]
+
+
+def _neighbours(pairs: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """(n,) bool: layer has a layer below / above it."""
+    has_below = np.zeros(n, dtype=bool)
+    has_above = np.zeros(n, dtype=bool)
+    if len(pairs):
+        has_below[pairs[:, 1]] = True
+        has_above[pairs[:, 0]] = True
+    return has_below, has_above
+
+
+def make_springs(shape: ConeShape, params, *, clockwise: bool = False, start_angle_deg: float = 0.0,
+                 relax: bool = True, chord_mm: float = CHORD_MM) -> SpringSet:
+    """One spring per branch of the layer graph, split into sub-springs where f switches.
+
+    shape : the optimised shape (``ConeShape.vertices`` are used, z unchanged)
+    params : ``params.SpringParams`` (d, g, h, a_min)
+    clockwise : winding direction seen from +z (counter-clockwise by default)
+    start_angle_deg : direction of the seam from each contour's centroid (0 = +x)
+    relax : shrink h in layers flatter than a_min to h_l = (d+g)·√(1−a_l²)/a_l
+    chord_mm : target chord length of the polylines
+
+    End layers of a branch whose f differs from the next layer's (a flat floor or lid) are
+    not wound; caps with the same f are wound until the contour's equivalent radius falls
+    below d + g. At a branch slice the spring stops where the contour splits.
+    """
+    layered = shape.layered
+    vertices = np.asarray(shape.vertices, dtype=np.float64)
+    faces = layered.faces
+    seg = shape.segmentation
+    nl = layered.n_layers
+    layer_f = np.asarray(seg.f, dtype=np.int64)
+    fnz, valid = _face_fnz(vertices, faces, np.asarray(shape.face_f))
+    valid &= np.abs(fnz) < 1.0 - 1e-9  # horizontal faces (flat end caps) span no height
+    a_layer = np.full(nl, np.inf)
+    np.minimum.at(a_layer, layered.face_layer[valid], fnz[valid])
+    has_below, has_above = _neighbours(layered.layer_pairs, nl)
+    pitch = params.d + params.g
+    seam = math.radians(start_angle_deg)
+    seam_dir = np.array([math.cos(seam), math.sin(seam)])
+    order = np.argsort(layered.face_layer, kind="stable")
+    bounds = np.searchsorted(layered.face_layer[order], np.arange(nl + 1))
+
+    cache: dict[int, _Layer] = {}
+
+    def layer(lid: int) -> _Layer:
+        if lid not in cache:
+            fl = faces[order[bounds[lid]:bounds[lid + 1]]]
+            zs = vertices[fl, 2]
+            a = float(a_layer[lid])
+            h = params.h
+            if relax and math.isfinite(a) and a > params.a_min:
+                h = max(params.local_h(a), 1e-3 * params.h)
+            cache[lid] = _Layer(lid, int(layer_f[lid]), float(zs.min()), float(zs.max()), a, h,
+                                tuple(layer_intervals(vertices, fl)))
+        return cache[lid]
+
+    springs = []
+    for bi, chain in enumerate(_branches(shape)):
+        spring_id = f"S{bi + 1}"
+        layers = [layer(lid) for lid in chain]
+        layers = [ly for ly in layers if ly.intervals and ly.z1 > ly.z0]
+        # floors and lids: an end layer facing the other way than its neighbour
+        if len(layers) > 1 and not has_below[layers[0].lid] and layers[0].f != layers[1].f:
+            log.info("%s: bottom layer %d is a floor (f=%d); not wound", spring_id, layers[0].lid, layers[0].f)
+            layers = layers[1:]
+        if len(layers) > 1 and not has_above[layers[-1].lid] and layers[-1].f != layers[-2].f:
+            log.info("%s: top layer %d is a lid (f=%d); not wound", spring_id, layers[-1].lid, layers[-1].f)
+            layers = layers[:-1]
+        if not layers:
+            continue
+        spring = _wind(spring_id, layers, vertices, params, pitch, seam_dir, clockwise, chord_mm,
+                       split_below=bool(has_below[layers[0].lid]), split_above=bool(has_above[layers[-1].lid]))
+        if spring is not None:
+            springs.append(spring)
+    return SpringSet(springs=tuple(springs), d=params.d, g=params.g, h=params.h, a_min=params.a_min)
+
+
+def _wind(spring_id, layers, vertices, params, pitch, seam_dir, clockwise, chord_mm,
+          *, split_below, split_above) -> Spring | None:
+    # φ(z) piecewise linear over the layers' z ranges
+    zb = np.array([layers[0].z0] + [ly.z1 for ly in layers])
+    zb = np.maximum.accumulate(zb)
+    dphi = np.diff(zb) / np.array([ly.h for ly in layers])
+    phib = np.concatenate([[0.0], np.cumsum(dphi)])
+    total = float(phib[-1])
+    if total <= 0:
+        return None
+    if total > MAX_TURNS:
+        raise GeometryError(
+            f"spring {spring_id} would need {total:.0f} turns (> {MAX_TURNS}); the shape is "
+            f"nearly flat along the axis; raise h or choose another axis"
+        )
+    # samples per turn from each layer's longest contour (chords of about chord_mm)
+    grids = [phib]
+    for li, ly in enumerate(layers):
+        lmax = 0.0
+        for iv in ly.intervals:
+            zm = np.array([iv.za, 0.5 * (iv.za + iv.zb), iv.zb])
+            for lp in iv.loops:
+                lmax = max(lmax, float(_perimeter(_loop_xy(vertices, lp, zm)).max()))
+        n_turn = int(np.clip(math.ceil(lmax / chord_mm), MIN_SAMPLES_PER_TURN, MAX_SAMPLES_PER_TURN))
+        grids.append(np.arange(math.ceil(phib[li] * n_turn), phib[li + 1] * n_turn) / n_turn)
+    phi = np.unique(np.concatenate(grids))
+    z = np.interp(phi, phib, zb)
+    which = np.clip(np.searchsorted(zb, z, side="right") - 1, 0, len(layers) - 1)
+
+    pts = np.full((len(z), 3), np.nan)
+    length = np.full(len(z), np.nan)
+    cent = np.full((len(z), 2), np.nan)
+    nloops = np.zeros(len(z), dtype=np.int64)
+    lmin = 2 * math.pi * END_RADIUS_PITCHES * pitch
+    prev_c = None
+    for li, ly in enumerate(layers):
+        sel = np.flatnonzero(which == li)
+        if len(sel) == 0:
+            continue
+        # where the contour splits inside a layer, follow the loop that leads to the next layer
+        target = _entry_centroid(layers[li + 1], vertices) if li + 1 < len(layers) else None
+        levels = np.array([iv.za for iv in ly.intervals] + [ly.intervals[-1].zb])
+        iv_of = np.clip(np.searchsorted(levels, z[sel], side="right") - 1, 0, len(ly.intervals) - 1)
+        for ii in np.unique(iv_of):
+            rows = sel[iv_of == ii]
+            iv = ly.intervals[ii]
+            cands = [_loop_xy(vertices, lp, z[rows]) for lp in iv.loops]
+            pick = 0
+            if len(cands) > 1:
+                mid = len(rows) // 2
+                lens = [float(_perimeter(c[mid:mid + 1])[0]) for c in cands]
+                nloops[rows] = sum(1 for v in lens if v >= lmin)
+                ref = target if target is not None else prev_c
+                if ref is None:
+                    pick = int(np.argmax(lens))
+                else:
+                    d2 = [float(np.sum((_centroid(c[mid:mid + 1])[0] - ref) ** 2)) for c in cands]
+                    pick = int(np.argmin(d2))
+            else:
+                nloops[rows] = 1
+            xy, per, c = points_at_fraction(cands[pick], np.mod(phi[rows], 1.0), seam_dir,
+                                            clockwise=clockwise)
+            pts[rows, :2] = xy
+            pts[rows, 2] = z[rows]
+            length[rows] = per
+            cent[rows] = c
+            prev_c = c[-1]
+    n = len(z)
+    keep = np.isfinite(pts[:, 0])
+    # clean ends: wind into caps until the contour is too small; stop where a branch splits
+    good = keep & (length >= lmin)
+    multi = nloops > 1
+    top_multi = multi & (which == len(layers) - 1)
+    if split_above and top_multi.any():
+        good &= np.arange(n) < np.flatnonzero(top_multi)[0]
+    bottom_multi = multi & (which == 0)
+    if split_below and bottom_multi.any():
+        good &= np.arange(n) > np.flatnonzero(bottom_multi)[-1]
+    if not good.any():
+        return None
+    lo, hi = np.flatnonzero(good)[[0, -1]]
+    idx = np.arange(lo, hi + 1)
+    idx = idx[keep[idx]]
+    pts, phi_s, z_s, which_s = pts[idx], phi[idx], z[idx], which[idx]
+    axis_xy = np.nanmean(cent[idx], axis=0)
+
+    # split at every f switch; the sample at the switch height ends the lower piece and
+    # starts the upper one (it lies on the shared slice)
+    fs = np.array([ly.f for ly in layers])
+    run_of_layer = np.concatenate([[0], np.cumsum(fs[1:] != fs[:-1])])
+    runs = run_of_layer[which_s]
+    subs = []
+    for r in np.unique(runs):
+        rows = np.flatnonzero(runs == r)
+        a, b = int(rows[0]), int(rows[-1])
+        if b + 1 < len(z_s):
+            b += 1
+        sl = slice(a, b + 1)
+        p = pts[sl]
+        if len(p) < 2:
+            continue
+        lids = tuple(int(ly.lid) for ly, rr in zip(layers, run_of_layer, strict=True) if rr == r)
+        sub_id = f"{spring_id}.{len(subs) + 1}"
+        ph = phi_s[sl]
+        gap, _, _ = _min_gap(p[:, :2], ph, z_s[sl], params.d, clockwise)
+        subs.append(SubSpring(
+            id=sub_id, spring_id=spring_id, points=p, flat=p[:, :2], f=int(fs[which_s[a]]),
+            turns=float(ph[-1] - ph[0]),
+            length_mm=float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum()),
+            z_range=(float(p[0, 2]), float(p[-1, 2])), layers=lids, min_gap_mm=float(gap), phi=ph,
+        ))
+    if not subs:
+        return None
+    return Spring(id=spring_id, sub_springs=tuple(subs), axis_xy=axis_xy, clockwise=clockwise)
+
+
+def _entry_centroid(ly: _Layer, vertices: np.ndarray) -> np.ndarray:
+    """Centroid of a layer's largest contour loop at its bottom."""
+    iv = ly.intervals[0]
+    zs = np.array([iv.za])
+    best, best_len = None, -1.0
+    for lp in iv.loops:
+        xy = _loop_xy(vertices, lp, zs)
+        length = float(_perimeter(xy)[0])
+        if length > best_len:
+            best, best_len = _centroid(xy)[0], length
+    return best
+
+
+# ----------------------------------------------------------------------------- packability
+
+
+def _strip_side(clockwise: bool) -> float:
+    """Sign for shapely's single-sided buffer: the material lies left of a CCW spring."""
+    return -1.0 if clockwise else 1.0
+
+
+def _pieces(flat: np.ndarray, phi: np.ndarray) -> list[np.ndarray]:
+    """Half-turn pieces of a flat curve (index arrays), φ relative to the start."""
+    rel = phi - phi[0]
+    half = np.floor(rel * 2.0 + 1e-9).astype(np.int64)
+    half[-1] = half[-2] if len(half) > 1 else half[-1]
+    out = []
+    for j in range(int(half.max()) + 1):
+        rows = np.flatnonzero(half == j)
+        if len(rows) == 0:
+            continue
+        lo, hi = rows[0], min(rows[-1] + 1, len(flat) - 1)
+        if hi > lo:
+            out.append(np.arange(lo, hi + 1))
+    return out
+
+
+def _min_gap(flat, phi, z, d, clockwise) -> tuple[float, float, bool]:
+    """(smallest gap between neighbouring windings' strips, height where it is, curve simple).
+
+    Strips are the half-turn pieces of the curve buffered single-sided by d toward the
+    material; a piece's winding neighbour is the piece one turn later (two pieces on).
+    """
+    import shapely
+
+    pieces = _pieces(flat, phi)
+    if len(pieces) < 3:
+        simple = bool(shapely.is_simple(shapely.linestrings(flat)))
+        return math.inf, float(z[0]), simple
+    lines = np.array([shapely.LineString(flat[p]) for p in pieces], dtype=object)
+    strips = shapely.buffer(lines, _strip_side(clockwise) * d, single_sided=True, cap_style="flat",
+                            join_style="mitre", mitre_limit=4.0)
+    dist = shapely.distance(strips[:-2], strips[2:])
+    # overlapping strips are 0 apart; say by how much they overlap (curve distance − d < 0)
+    over = dist <= 0
+    if over.any():
+        dist = dist.copy()
+        dist[over] = shapely.distance(lines[:-2][over], lines[2:][over]) - d
+    j = int(np.argmin(dist))
+    simple = bool(shapely.is_simple(shapely.linestrings(flat)))
+    return float(dist[j]), float(np.median(z[pieces[j]])), simple
+
+
+@dataclass(frozen=True)
+class SubSpringCheck:
+    id: str
+    simple: bool  # flat curve does not cross itself and its strip is one simple polygon
+    min_gap_mm: float  # smallest distance between neighbouring windings' strips
+    at_z: float  # height of that gap
+    ok: bool
+
+
+@dataclass(frozen=True)
+class SpringReport:
+    """Packability proof: one check per sub-spring."""
+
+    checks: tuple[SubSpringCheck, ...]
+    g: float
+
+    @property
+    def ok(self) -> bool:
+        return all(c.ok for c in self.checks)
+
+    @property
+    def min_gap_mm(self) -> float:
+        return min((c.min_gap_mm for c in self.checks), default=math.inf)
+
+
+def verify_springs(springs: SpringSet, *, raise_on_failure: bool = True) -> SpringReport:
+    """Check every sub-spring's flat strip: a simple polygon, neighbouring windings ≥ g apart.
+
+    Raises ``GeometryError`` naming the first failing sub-spring, the height and the
+    shortfall (unless ``raise_on_failure`` is false: then the report says what failed).
+    """
+    import shapely
+
+    checks = []
+    for spring in springs.springs:
+        side = _strip_side(spring.clockwise)
+        for sub in spring.sub_springs:
+            flat = np.asarray(sub.flat)
+            z = np.asarray(sub.points)[:, 2]
+            phi = np.asarray(sub.phi) if sub.phi is not None else _phi_of(sub)
+            gap, at_z, simple = _min_gap(flat, phi, z, springs.d, spring.clockwise)
+            strip = shapely.buffer(shapely.linestrings(flat), side * springs.d, single_sided=True,
+                                   cap_style="flat", join_style="mitre", mitre_limit=4.0)
+            gap_ok = gap >= springs.g - GAP_TOL_MM
+            strip_ok = strip.geom_type == "Polygon" and bool(strip.is_valid) and not strip.interiors
+            ok = simple and gap_ok and strip_ok
+            checks.append(SubSpringCheck(sub.id, simple and strip_ok, gap, at_z, ok))
+            if not ok and raise_on_failure:
+                if not simple or gap_ok:
+                    raise GeometryError(
+                        f"sub-spring {sub.id} is not packable: its flat strip crosses itself near "
+                        f"z = {at_z:.1f} mm; raise h or a_min, or optimise the shape with more cones"
+                    )
+                raise GeometryError(
+                    f"sub-spring {sub.id} is not packable: windings {gap:.3f} mm apart at "
+                    f"z = {at_z:.1f} mm, {springs.g - gap:.3f} mm short of the gap g = {springs.g:g} mm; "
+                    "raise h (or a_min) or the shape's slope bound"
+                )
+    return SpringReport(checks=tuple(checks), g=springs.g)
+
+
+def _phi_of(sub: SubSpring) -> np.ndarray:
+    """Winding parameter along a sub-spring, recovered from its turns and angular progress.
+
+    The sub-spring stores points, not φ; unwrapped angle about the curve's mean point
+    measures turns well for windings around an axis.
+    """
+    flat = np.asarray(sub.flat)
+    c = flat.mean(axis=0)
+    ang = np.unwrap(np.arctan2(flat[:, 1] - c[1], flat[:, 0] - c[0]))
+    ang = np.abs(ang - ang[0]) / (2 * np.pi)
+    return np.maximum.accumulate(ang)
+
+
+# ----------------------------------------------------------------------------- helpers
+
+
+def as_cone_shape(layered, *, status: str = "as-is") -> ConeShape:
+    """A layered mesh that is already a stack of cones, taken as it is (no optimisation).
+
+    f of a layer = sign of its area-weighted normal z; the branches are the layer graph's
+    maximal chains. For tests, benchmarks and examples of the spring stage on analytic
+    shapes (``shapes.layered_revolution``).
+    """
+    from springcam.geometry.model import Segmentation
+    from springcam.geometry.segmentation import branches
+
+    lf = np.where(layered.layer_normal_z() >= 0, 1, -1).astype(np.int64)
+    face_f = lf[layered.face_layer]
+    fnz, valid = _face_fnz(layered.vertices, layered.faces, face_f)
+    pairs = layered.layer_pairs
+    switches = int(np.count_nonzero(lf[pairs[:, 0]] != lf[pairs[:, 1]])) if len(pairs) else 0
+    br = branches(layered.n_layers, pairs)
+    seg = Segmentation(f=lf, cones=switches + 1, mismatch=float("nan"), switches=switches,
+                       branches=br, parts_lower_bound=sum(1 + int(np.count_nonzero(np.diff(lf[list(b)]))) for b in br))
+    return ConeShape(
+        layered=layered, segmentation=seg, vertices=layered.vertices, face_f=face_f,
+        a_min=0.0, min_fnz=float(fnz[valid].min()) if valid.any() else float("nan"),
+        displacement=np.zeros(len(layered.vertices)), max_deviation_mm=0.0,
+        mean_deviation_mm=0.0, iterations=0, solver_status=status,
+    )

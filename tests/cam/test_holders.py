@@ -1,0 +1,302 @@
+"""Holder plates: choice of plates, support, notches, interlocking slots, pieces."""
+
+from __future__ import annotations
+
+import math
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+import shapely
+import trimesh
+from shapely.geometry import LineString, Point
+
+from springcam.cam.holders import line_crossings, make_holders, winding_angle
+from springcam.errors import InputError
+from springcam.geometry.model import (
+    ConeShape,
+    LayeredMesh,
+    Segmentation,
+    Spring,
+    SpringSet,
+    SubSpring,
+)
+from springcam.geometry.shapes import layered_revolution
+from springcam.params import load_profile
+
+# ----------------------------------------------------------------------------- test inputs
+# (also used by tests/export/test_solids.py)
+
+
+def cone_shape_from(layered) -> ConeShape:
+    """A ConeShape that is just the layered mesh (no optimisation), f from the normals."""
+    v, f = layered.vertices, layered.faces
+    nz = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])[:, 2]
+    lf = np.sign(layered.layer_normal_z()).astype(int)
+    lf[lf == 0] = 1
+    seg = Segmentation(f=lf, cones=1, mismatch=-1.0, switches=0,
+                       branches=(tuple(range(layered.n_layers)),), parts_lower_bound=1)
+    return ConeShape(layered=layered, segmentation=seg, vertices=v,
+                     face_f=np.where(nz >= 0, 1, -1), a_min=0.2, min_fnz=0.2,
+                     displacement=np.zeros(len(v)), max_deviation_mm=0.0, mean_deviation_mm=0.0,
+                     iterations=0, solver_status="test")
+
+
+def revolution_shape(radius, *, height=120.0, slices=30, sections=64) -> ConeShape:
+    return cone_shape_from(layered_revolution(radius, height=height, slices=slices,
+                                              sections=sections))
+
+
+def mesh_shape(mesh: trimesh.Trimesh) -> ConeShape:
+    """A ConeShape of any closed mesh (one layer; only vertices/faces matter to holders)."""
+    lay = LayeredMesh(vertices=mesh.vertices, faces=mesh.faces, heights=np.array([0.0]),
+                      face_layer=np.zeros(len(mesh.faces), int), layer_slab=np.array([0]),
+                      vertex_plane=-np.ones(len(mesh.vertices), int), slices=(),
+                      layer_pairs=np.zeros((0, 2)))
+    return cone_shape_from(lay)
+
+
+def helix(radius, z0, z1, h, *, phase=0.0, step_deg=3.0, center=(0.0, 0.0), sid="S1.1",
+          spring_id="S1", f=1) -> SubSpring:
+    """A conical helix r(z) climbing h per turn, z0 → z1 (flat = its xy projection)."""
+    turns = (z1 - z0) / h
+    n = max(int(turns * 360 / step_deg), 2)
+    th = phase + np.linspace(0, 2 * np.pi * turns, n + 1)
+    z = np.linspace(z0, z1, n + 1)
+    r = radius(z) if callable(radius) else np.full_like(z, float(radius))
+    pts = np.column_stack([center[0] + r * np.cos(th), center[1] + r * np.sin(th), z])
+    length = float(np.linalg.norm(np.diff(pts, axis=0), axis=1).sum())
+    return SubSpring(id=sid, spring_id=spring_id, points=pts, flat=pts[:, :2], f=f, turns=turns,
+                     length_mm=length, z_range=(z0, z1), layers=(), min_gap_mm=0.5)
+
+
+def cone_r(z):
+    return 60.0 - 40.0 * np.asarray(z) / 120.0
+
+
+def cone_case():
+    shape = revolution_shape(cone_r)
+    sub = helix(cone_r, 6.0, 114.0, 9.0)
+    springs = SpringSet(springs=(Spring(id="S1", sub_springs=(sub,)),), d=3.0, g=0.5, h=9.0,
+                        a_min=0.2)
+    return shape, springs
+
+
+def wavy_r(z):
+    return 45.0 + 10.0 * np.cos(2 * np.pi * 5 * np.asarray(z) / 200.0)
+
+
+def ten_part_case():
+    """One spring of 10 sub-springs (f alternating) on a wavy surface of revolution."""
+    shape = revolution_shape(wavy_r, height=200.0, slices=60)
+    edges = np.linspace(4.0, 196.0, 11)
+    subs = tuple(
+        helix(wavy_r, a, b, 8.0, phase=2 * np.pi * (a - 4.0) / 8.0, sid=f"S1.{i + 1}",
+              f=1 if i % 2 == 0 else -1)
+        for i, (a, b) in enumerate(zip(edges[:-1], edges[1:], strict=True))
+    )
+    springs = SpringSet(springs=(Spring(id="S1", sub_springs=subs),), d=3.0, g=0.5, h=8.0,
+                        a_min=0.2)
+    return shape, springs
+
+
+def ring_case():
+    """A thick ring (hole around the axis): every plate's cross-section has two pieces."""
+    ann = trimesh.creation.annulus(r_min=25.0, r_max=50.0, height=80.0)
+    ann.apply_translation((0, 0, 40.0))
+    sub = helix(50.0, 5.0, 75.0, 10.0)
+    springs = SpringSet(springs=(Spring(id="S1", sub_springs=(sub,),
+                                        axis_xy=np.array([1e-9, 0.0])),),
+                        d=3.0, g=0.5, h=10.0, a_min=0.2)
+    return mesh_shape(ann), springs
+
+
+PROFILE = load_profile("plywood-3mm")
+
+
+def build(shape, springs, **kw):
+    return make_holders(shape, springs, spring_profile=PROFILE, holder_profile=PROFILE, **kw)
+
+
+@pytest.fixture(scope="module")
+def cone_holders():
+    shape, springs = cone_case()
+    return shape, springs, build(shape, springs)
+
+
+# ----------------------------------------------------------------------------- tests
+
+
+def test_at_least_two_plates_through_the_axis(cone_holders):
+    _, springs, holders = cone_holders
+    assert len(holders.plates) >= 2
+    angles = sorted(p.angle_deg % 180 for p in holders.plates)
+    assert len(set(np.round(angles, 6))) == len(angles)
+    for p in holders.plates:
+        assert np.allclose(p.origin[:2], holders.axis_of("S1"), atol=1e-6)
+        assert p.thickness == PROFILE.thickness_mm
+        # (u, z, w) frame is right-handed and orthonormal
+        m = p.matrix[:3, :3]
+        assert np.allclose(m.T @ m, np.eye(3)) and np.isclose(np.linalg.det(m), 1.0)
+    assert all(part.kind == "holder" and part.role == "holder" for part in holders.parts)
+    assert [part.id for part in holders.parts] == [p.id for p in holders.pieces]
+
+
+def test_every_sub_spring_supported_twice_per_turn(cone_holders):
+    _, springs, holders = cone_holders
+    assert holders.supported
+    for sub in springs.sub_springs:
+        # independent count: crossings of the flat curve with every plate line, per turn
+        phi = winding_angle(sub.flat, holders.axis_of(sub.spring_id))
+        supports = []
+        for p in holders.plates:
+            seg, t = line_crossings(sub.flat, p.origin[:2], p.direction[:2])
+            supports.extend(phi[seg] + t * (phi[seg + 1] - phi[seg]))
+        supports = np.sort(supports)
+        for start in np.arange(phi.min(), phi.max() - 2 * np.pi, np.radians(7.0)):
+            inside = np.count_nonzero((supports >= start) & (supports < start + 2 * np.pi))
+            assert inside >= 2
+        assert len(supports) >= 2 * int(sub.turns)
+
+
+def test_ten_sub_springs_supported_and_fast():
+    shape, springs = ten_part_case()
+    build(shape, springs)  # warm-up
+    t0 = time.perf_counter()
+    holders = build(shape, springs)
+    elapsed = time.perf_counter() - t0
+    assert holders.supported
+    assert {s.sub_spring_id for s in holders.supports} == {s.id for s in springs.sub_springs}
+    assert min(s.min_per_turn for s in holders.supports) >= 2
+    assert elapsed < 2.0
+
+
+def test_notch_count_equals_winding_crossings(cone_holders):
+    _, springs, holders = cone_holders
+    sub = springs.sub_springs[0]
+    for plate in holders.plates:
+        seg, _ = line_crossings(sub.flat, plate.origin[:2], plate.direction[:2])
+        notches = [n for piece in holders.pieces if piece.plate_id == plate.plate_id
+                   for n in piece.notches]
+        assert len(notches) == len(seg) > 0
+    assert len(holders.contacts) == sum(len(p.notches) for p in holders.pieces)
+
+
+def test_notch_depth_and_height_measured_on_the_polygon(cone_holders):
+    _, springs, holders = cone_holders
+    d, height = springs.d, PROFILE.thickness_mm + 0.2
+    assert holders.notch_depth == d and np.isclose(holders.notch_height, height)
+    eps = 0.02
+    for piece in holders.pieces:
+        poly = piece.polygon
+        for n in piece.notches:
+            s = n.inward
+            # depth: material starts exactly d behind the curve point
+            assert not poly.contains(Point(n.u + s * (d - eps), n.z))
+            assert poly.contains(Point(n.u + s * (d + eps), n.z))
+            # height: t + clearance, centred on the curve's z
+            mid = n.u + s * d / 2
+            for sign in (-1, 1):
+                assert not poly.contains(Point(mid, n.z + sign * (height / 2 - eps)))
+                assert poly.contains(Point(mid, n.z + sign * (height / 2 + eps)))
+            # the notch is open to the outside: the curve point itself is not material
+            assert not poly.contains(Point(n.u, n.z))
+
+
+def test_contacts_lie_on_the_flat_curves(cone_holders):
+    _, springs, holders = cone_holders
+    flats = {s.id: LineString(s.flat) for s in springs.sub_springs}
+    for c in holders.contacts:
+        assert flats[c.sub_spring_id].distance(Point(c.xy)) < 1e-9
+        assert c.holder_id in {p.id for p in holders.pieces}
+    points = holders.contact_points()
+    assert set(points) == {"S1.1"} and points["S1.1"].shape == (len(holders.contacts), 2)
+
+
+def _axis_extent(poly):
+    hit = poly.intersection(LineString([(0.0, -1e3), (0.0, 1e3)]))
+    return hit.bounds[1], hit.bounds[3]
+
+
+def test_slots_interlock_half_depth_each(cone_holders):
+    shape, _, holders = cone_holders
+    assert len(holders.plates) == 2
+    (a,), (b,) = ([p for p in holders.pieces if p.plate_id == pl.plate_id]
+                  for pl in holders.plates)
+    z_bottom = float(shape.vertices[:, 2].min())
+    z_top = float(shape.vertices[:, 2].max())
+    a_lo, a_hi = _axis_extent(a.polygon)
+    b_lo, b_hi = _axis_extent(b.polygon)
+    full = z_top - z_bottom
+    # one plate slotted from the top, the other from the bottom, each half deep
+    assert np.isclose(a_lo, z_bottom, atol=1e-6) and np.isclose(a_hi, z_bottom + full / 2)
+    assert np.isclose(b_hi, z_top, atol=1e-6) and np.isclose(b_lo, z_bottom + full / 2)
+    top_slot, bottom_slot = z_top - a_hi, b_lo - z_bottom
+    assert np.isclose(top_slot, full / 2) and np.isclose(top_slot + bottom_slot, full)
+    sa, sb = holders.slots
+    assert np.isclose(sa.top_depth + sb.bottom_depth, sa.axis_hi - sa.axis_lo)
+    # slot width = holder thickness + clearance (perpendicular plates), measured
+    width = PROFILE.thickness_mm + 0.2
+    z = z_bottom + 0.75 * full
+    gap = LineString([(-10, z), (10, z)]).difference(a.polygon)
+    inner = [g for g in shapely.get_parts(gap) if g.bounds[0] > -10 and g.bounds[2] < 10]
+    assert len(inner) == 1 and np.isclose(inner[0].length, width)
+
+
+def test_disconnected_cross_section_gives_several_pieces():
+    shape, springs = ring_case()
+    holders = build(shape, springs)
+    for plate in holders.plates:
+        pieces = [p for p in holders.pieces if p.plate_id == plate.plate_id]
+        assert len(pieces) == 2
+        assert [p.id[-1] for p in pieces] == ["a", "b"]
+        assert all(len(p.notches) > 0 for p in pieces)
+    # the hole is around the axis, so plates need no slots
+    assert all(s.width == 0 for s in holders.slots)
+    assert holders.supported
+
+
+def test_axis_from_slice_centroid_when_zero():
+    shape = revolution_shape(40.0, height=60.0, slices=12)
+    v = np.asarray(shape.vertices) + np.array([30.0, 10.0, 0.0])
+    moved = cone_shape_from(LayeredMesh(
+        vertices=v, faces=shape.layered.faces, heights=shape.layered.heights,
+        face_layer=shape.layered.face_layer, layer_slab=shape.layered.layer_slab,
+        vertex_plane=shape.layered.vertex_plane, slices=shape.layered.slices,
+        layer_pairs=shape.layered.layer_pairs))
+    sub = helix(40.0, 4.0, 56.0, 8.0, center=(30.0, 10.0))
+    springs = SpringSet(springs=(Spring(id="S1", sub_springs=(sub,)),), d=3.0, g=0.5, h=8.0,
+                        a_min=0.2)
+    holders = build(moved, springs)
+    assert np.allclose(holders.axis_of("S1"), (30.0, 10.0), atol=1e-6)
+    assert holders.supported
+
+
+def test_explicit_plate_angles_and_bad_options(cone_holders):
+    shape, springs, _ = cone_holders
+    holders = build(shape, springs, plates=[0.0, 60.0, 120.0])
+    assert [p.angle_deg for p in holders.plates] == [0.0, 60.0, 120.0]
+    # three plates through one line: three bands at the axis, stacked bottom to top
+    bands = [(s.keep_lo, s.keep_hi) for s in holders.slots]
+    lo, hi = holders.slots[0].axis_lo, holders.slots[0].axis_hi
+    assert np.allclose([b for band in bands for b in band],
+                       np.repeat(np.linspace(lo, hi, 4), 2)[1:-1])
+    # plates 60° apart need a wider slot than perpendicular ones
+    t = PROFILE.thickness_mm
+    assert np.isclose(holders.slots[0].width, t * 1.5 / math.sin(math.radians(60)) + 0.2)
+    assert len(build(shape, springs, plates=4).plates) >= 4
+    for bad in (1, [10.0], [0.0, 180.0], "two"):
+        with pytest.raises(InputError):
+            build(shape, springs, plates=bad)
+    with pytest.raises(InputError):
+        build(shape, springs, clearance_mm=-1)
+
+
+def test_import_does_not_load_build123d():
+    code = ("import sys, springcam.cam.holders; "
+            "bad = [m for m in ('build123d', 'OCP', 'cyipopt', 'serial') if m in sys.modules]; "
+            "print(bad); sys.exit(1 if bad else 0)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert out.returncode == 0, out.stdout + out.stderr

@@ -1,0 +1,249 @@
+"""Springs on shapes that are stacks of cones by construction (known answers)."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import shapely
+
+from springcam.errors import GeometryError
+from springcam.geometry.model import LayeredMesh, Slice
+from springcam.geometry.shapes import layered_revolution
+from springcam.geometry.springs import (
+    as_cone_shape,
+    layer_intervals,
+    make_springs,
+    points_at_fraction,
+    verify_springs,
+)
+from springcam.params import spring_params
+
+H = 120.0
+
+
+def cone_r(z):
+    return 60.0 - 50.0 * z / H
+
+
+def hourglass_r(z):
+    return 20.0 + 30.0 * np.abs(2 * z / H - 1)
+
+
+def spindle_r(z):  # sphere-like: expanding below the equator, contracting above, no vertical band
+    return 60.0 * np.maximum(1 - np.abs(2 * z / H - 1), 1e-3) ** 0.6
+
+
+def slope(layered):
+    """min over non-cap faces of |n_z| (what a_min can be at most)."""
+    return as_cone_shape(layered).min_fnz
+
+
+@pytest.fixture(scope="module")
+def cone():
+    return as_cone_shape(layered_revolution(cone_r, height=H, slices=30))
+
+
+def _turn_crossings(points, center=(0.0, 0.0), angle=0.0):
+    """Heights where the 3D polyline crosses the half-plane at ``angle`` about ``center``."""
+    p = np.asarray(points)
+    ang = np.unwrap(np.arctan2(p[:, 1] - center[1], p[:, 0] - center[0]) - angle)
+    k = np.floor(ang / (2 * np.pi))
+    idx = np.flatnonzero(np.diff(k) != 0)
+    a0, a1 = ang[idx], ang[idx + 1]
+    target = np.maximum(k[idx], k[idx + 1]) * 2 * np.pi
+    w = (target - a0) / (a1 - a0)
+    return p[idx, 2] + w * (p[idx + 1, 2] - p[idx, 2])
+
+
+def test_cone_one_sub_spring_with_height_over_h_turns(cone):
+    params = spring_params(a_min=0.999 * cone.min_fnz)
+    out = make_springs(cone, params, relax=False)
+    assert len(out.springs) == 1 and len(out.sub_springs) == 1
+    sub = out.sub_springs[0]
+    assert sub.f == 1
+    z0, z1 = sub.z_range
+    heights = cone.layered.heights
+    assert z0 == pytest.approx(heights[0])  # the down-facing bottom cap is a floor
+    assert z1 > heights[-1]  # wound up into the top cap
+    assert sub.turns == pytest.approx((z1 - z0) / params.h, rel=1e-9)
+    assert sub.turns == pytest.approx((heights[-1] - heights[0]) / params.h, abs=0.5)
+    assert np.all(np.diff(sub.points[:, 2]) >= 0)
+    assert sub.length_mm > sub.turns * 2 * np.pi * 8.0
+    assert sub.layers[0] == 1 and sub.layers[-1] == 30
+
+
+def test_vertical_spacing_between_windings_is_h(cone):
+    params = spring_params(a_min=0.999 * cone.min_fnz)
+    sub = make_springs(cone, params, relax=False).sub_springs[0]
+    for angle in (0.3, 2.0, 4.0):
+        z = _turn_crossings(sub.points, angle=angle)
+        z = z[z < cone.layered.heights[-1]]
+        spacing = np.diff(z)
+        assert len(spacing) >= 15
+        assert np.allclose(spacing, params.h, rtol=0.01), (spacing.min(), spacing.max(), params.h)
+
+
+def test_relaxation_adds_windings_in_flatter_layers(cone):
+    params = spring_params(a_min=0.5 * cone.min_fnz)  # shape steeper than needed everywhere
+    plain = make_springs(cone, params, relax=False).sub_springs[0]
+    relaxed = make_springs(cone, params, relax=True).sub_springs[0]
+    a = cone.min_fnz
+    expected_h = params.local_h(a)
+    assert expected_h < params.h
+    z = _turn_crossings(relaxed.points, angle=1.0)
+    z = z[z < cone.layered.heights[-1]]
+    assert np.allclose(np.diff(z), expected_h, rtol=0.02)
+    assert relaxed.turns > plain.turns * 1.5
+    assert verify_springs(make_springs(cone, params)).ok
+
+
+@pytest.mark.parametrize("radius,slices,f", [(hourglass_r, 31, (1, -1)), (spindle_r, 31, (-1, 1))])
+def test_two_cones_give_two_sub_springs_split_where_f_switches(radius, slices, f):
+    shape = as_cone_shape(layered_revolution(radius, height=H, slices=slices))
+    params = spring_params(a_min=min(0.4, 0.999 * shape.min_fnz))
+    out = make_springs(shape, params)
+    subs = out.sub_springs
+    assert len(out.springs) == 1 and len(subs) == 2
+    assert tuple(s.f for s in subs) == f
+    # split exactly on the switching slice, sharing the end point
+    assert subs[0].z_range[1] == pytest.approx(H / 2) == subs[1].z_range[0]
+    np.testing.assert_allclose(subs[0].points[-1], subs[1].points[0])
+    assert set(subs[0].layers).isdisjoint(subs[1].layers)
+    report = verify_springs(out)
+    assert report.ok and report.min_gap_mm >= params.g - 0.05
+
+
+def test_projected_sub_springs_never_self_intersect():
+    for radius, slices in ((cone_r, 30), (hourglass_r, 31), (spindle_r, 31)):
+        shape = as_cone_shape(layered_revolution(radius, height=H, slices=slices))
+        out = make_springs(shape, spring_params(a_min=min(0.4, 0.999 * shape.min_fnz)))
+        for sub in out.sub_springs:
+            assert shapely.LineString(sub.flat).is_simple, sub.id
+            np.testing.assert_array_equal(sub.flat, sub.points[:, :2])
+            assert sub.min_gap_mm >= 0.7 - 0.05
+
+
+def test_clockwise_and_start_angle(cone):
+    params = spring_params(a_min=0.999 * cone.min_fnz)
+    ccw = make_springs(cone, params).sub_springs[0]
+    cw = make_springs(cone, params, clockwise=True, start_angle_deg=90.0).sub_springs[0]
+    turn = lambda s: np.unwrap(np.arctan2(s.flat[:, 1], s.flat[:, 0]))  # noqa: E731
+    assert turn(ccw)[-1] - turn(ccw)[0] > 0 > turn(cw)[-1] - turn(cw)[0]
+    assert np.degrees(np.arctan2(ccw.flat[0, 1], ccw.flat[0, 0])) == pytest.approx(0.0, abs=1.0)
+    assert np.degrees(np.arctan2(cw.flat[0, 1], cw.flat[0, 0])) == pytest.approx(90.0, abs=1.0)
+    assert cw.turns == pytest.approx(ccw.turns)
+    assert verify_springs(make_springs(cone, params, clockwise=True)).ok
+
+
+def test_verify_names_sub_spring_height_and_shortfall(cone):
+    # windings closer than the cone's slope allows: h for a_min = 0.6 on a 0.38 slope
+    params = spring_params(a_min=0.6)
+    out = make_springs(cone, params, relax=False)
+    report = verify_springs(out, raise_on_failure=False)
+    assert not report.ok and report.checks[0].min_gap_mm < params.g
+    with pytest.raises(GeometryError, match=r"sub-spring S1\.1 .* z = [\d.]+ mm, [\d.]+ mm short"):
+        verify_springs(out)
+
+
+def _side_by_side(a: LayeredMesh, b: LayeredMesh, dx: float) -> LayeredMesh:
+    """Two layered bodies in one mesh (two branches of the layer graph)."""
+    nv, nl = len(a.vertices), a.n_layers
+    vb = np.asarray(b.vertices) + [dx, 0.0, 0.0]
+    slices = a.slices + tuple(
+        Slice(plane=s.plane, loop=np.asarray(s.loop) + nv, below=s.below + nl, above=s.above + nl)
+        for s in b.slices
+    )
+    return LayeredMesh(
+        vertices=np.vstack([a.vertices, vb]), faces=np.vstack([a.faces, np.asarray(b.faces) + nv]),
+        heights=a.heights, face_layer=np.concatenate([a.face_layer, np.asarray(b.face_layer) + nl]),
+        layer_slab=np.concatenate([a.layer_slab, b.layer_slab]),
+        vertex_plane=np.concatenate([a.vertex_plane, b.vertex_plane]), slices=slices,
+        layer_pairs=np.vstack([a.layer_pairs, np.asarray(b.layer_pairs) + nl]),
+    )
+
+
+def test_one_spring_per_branch():
+    a = layered_revolution(cone_r, height=H, slices=30)
+    b = layered_revolution(lambda z: 30.0 - 20.0 * z / H, height=H, slices=30)
+    shape = as_cone_shape(_side_by_side(a, b, 150.0))
+    params = spring_params(a_min=min(0.3, 0.999 * shape.min_fnz))
+    out = make_springs(shape, params)
+    assert len(out.springs) == 2
+    centers = sorted(float(s.axis_xy[0]) for s in out.springs)
+    assert centers == pytest.approx([0.0, 150.0], abs=1.0)
+    assert verify_springs(out).ok
+    assert len({s.id for s in out.sub_springs}) == len(out.sub_springs)
+
+
+def test_contour_loops_are_ccw_and_fraction_follows_arc_length():
+    lay = layered_revolution(lambda z: 30.0 - 0.1 * z, height=H, slices=10, sections=32)
+    faces = lay.faces[lay.face_layer == 4]
+    (iv,) = layer_intervals(lay.vertices, faces)
+    (loop,) = iv.loops
+    zs = np.array([0.5 * (iv.za + iv.zb)])
+    p, q = lay.vertices[loop[:, 0]], lay.vertices[loop[:, 1]]
+    xy = (p + (zs[0] - p[:, 2:3]) / (q[:, 2:3] - p[:, 2:3]) * (q - p))[None, :, :2]
+    area = 0.5 * np.sum(xy[0, :, 0] * np.roll(xy[0, :, 1], -1) - np.roll(xy[0, :, 0], -1) * xy[0, :, 1])
+    assert area > 0  # counter-clockwise seen from +z
+    frac = np.array([0.0, 0.25, 0.5])
+    pts, per, c = points_at_fraction(np.repeat(xy, 3, axis=0), frac, np.array([1.0, 0.0]))
+    ang = np.degrees(np.arctan2(pts[:, 1], pts[:, 0])) % 360
+    np.testing.assert_allclose(ang, [0.0, 90.0, 180.0], atol=1.0)
+    np.testing.assert_allclose(c, 0.0, atol=1e-9)
+
+
+def test_spring_set_is_frozen_and_carries_params(cone):
+    params = spring_params(a_min=0.3)
+    out = make_springs(cone, params)
+    assert (out.d, out.g, out.h, out.a_min) == (params.d, params.g, params.h, params.a_min)
+    sub = out.sub_springs[0]
+    with pytest.raises(ValueError):
+        sub.points[0, 0] = 1.0
+    assert sub.phi is not None and sub.phi[0] == 0.0 and sub.phi[-1] == pytest.approx(sub.turns)
+
+
+def test_springs_on_10k_triangles_in_under_2_s():
+    lay = layered_revolution(spindle_r, height=H, slices=31, sections=166)
+    assert 10_000 <= len(lay.faces) <= 10_600
+    shape = as_cone_shape(lay)
+    params = spring_params(a_min=0.3)
+    make_springs(shape, params)  # warm caches/imports
+    t0 = time.perf_counter()
+    out = make_springs(shape, params)
+    dt = time.perf_counter() - t0
+    assert len(out.sub_springs) == 2
+    assert dt < 4.0  # target 2 s; slack for the shared 2-core machine
+
+
+def test_floor_and_lid_are_not_wound():
+    shape = as_cone_shape(layered_revolution(hourglass_r, height=H, slices=31))
+    out = make_springs(shape, spring_params(a_min=0.3))
+    lids = {0, shape.layered.n_layers - 1}
+    assert not lids & {lid for s in out.sub_springs for lid in s.layers}
+
+
+def test_infeasible_shape_is_reported_not_hidden(cone):
+    # flatten part of the cone into a vertical band: windings there cannot keep the gap
+    v = np.array(cone.vertices)
+    ring = np.asarray(cone.layered.slices[15].loop)
+    v[ring, :2] = np.asarray(cone.vertices)[np.asarray(cone.layered.slices[14].loop), :2]
+    bad = replace(cone, vertices=v)
+    with pytest.raises(GeometryError, match=r"S1\.1"):
+        verify_springs(make_springs(bad, spring_params(a_min=0.999 * cone.min_fnz)))
+
+
+@pytest.mark.slow
+def test_sphere_after_shape_optimisation_two_sub_springs():
+    from springcam.geometry.segmentation import segment
+    from springcam.geometry.shape_opt import optimize_shape
+
+    lay = layered_revolution(lambda z: np.sqrt(np.maximum(60**2 - (z - 60) ** 2, 1)), height=H,
+                             slices=30)
+    params = spring_params(a_min=0.15)
+    shape = optimize_shape(lay, segment(lay, cones=2), a_min=params.a_min)
+    out = make_springs(shape, params)
+    assert [s.f for s in out.sub_springs] == [-1, 1]
+    assert verify_springs(out).ok
