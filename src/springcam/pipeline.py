@@ -166,10 +166,7 @@ def springs_summary(spring_set, report=None) -> list[dict]:
 
 def _report_sections(geo: PlanGeometry) -> dict:
     """analysis + shape sections from ``export.report`` (minimal ones if it is not there)."""
-    try:
-        from springcam.export import report as rep
-    except ModuleNotFoundError:
-        rep = None
+    rep = _optional_module("springcam.export.report")
     out: dict = {}
     for key, names, obj in (("analysis", ("analysis_section",), geo.analysis),
                             ("shape", ("shape_section",), geo.shape)):
@@ -194,16 +191,34 @@ def plan(path, *, out_dir, stages: Stages | None = None, **options) -> PlanResul
     """The whole plan: geometry (``plan_geometry``), then CAM, then writing ``out_dir``.
 
     Writes (all or nothing, via ``export.files.staged_output``): ``plan.json``,
-    ``springs.obj``, ``optimized.ply``, ``preview/springs.png``.
+    ``springs.obj``, ``optimized.ply``, ``preview/springs.png``, and from CAM
+    ``sheets/<profile>-<n>.{svg,dxf,gcode}``, ``assembly.pdf``, ``holders.{step,stl}``,
+    ``assembly.glb``. CAM options (``holder_profile``, ``machine``, ``cut_style``,
+    ``holders``, ``plates``, ``clearance_mm``, ``origin``, ``dxf_r12``) go to ``make_cam`` /
+    ``export_cam``.
     """
     import json
 
     from springcam.export.files import staged_output
 
     stages = stages if stages is not None else Stages()
+    cam_kw = {k: options.pop(k) for k in _CAM_OPTIONS if k in options}
+    export_kw = {k: cam_kw.pop(k) for k in ("origin", "dxf_r12") if k in cam_kw}
     geo = plan_geometry(path, stages=stages, **options)
     # --- CAM hook: flatten sub-springs → strips, holders, sheets (adds files + sections) ---
-    writers = [_write_geometry_files]
+    cam = make_cam(geo.springs, geo.shape,
+                   spring_profile=options.get("spring_profile") or geo.params.profile or None,
+                   stages=stages, **cam_kw)
+    cam_files: dict = {}
+
+    def _write_cam(geo_, folder):
+        cam_files.update(export_cam(cam, folder, stages=stages, **export_kw))
+        solid_files, check = _write_holder_solids(cam, geo_, folder, stages)
+        if check is not None:
+            cam_files["assembly_check"] = check
+        return list(cam_files["files"]) + solid_files
+
+    writers = [_write_geometry_files, _write_cam]
     summary: dict = {"input": str(path)}
     summary.update(_report_sections(geo))
     p = geo.params
@@ -217,11 +232,30 @@ def plan(path, *, out_dir, stages: Stages | None = None, **options) -> PlanResul
     with stages.stage("write"), staged_output(out_dir) as tmp:
         for write in writers:
             files += write(geo, tmp)
+        summary.update(cam_summary(cam, cam_files))
+        part_sheet = {pl.part_id: sh.id for sh in cam.sheets for pl in sh.placements}
+        for spring in summary["springs"]:
+            for sub in spring["sub_springs"]:
+                sub["sheet"] = part_sheet.get(sub["id"])
+        if "assembly_check" in cam_files:
+            summary["assembly_check"] = cam_files["assembly_check"]
         summary["timings_s"] = dict(stages.timings_s)
         (tmp / "plan.json").write_text(json.dumps(summary, indent=2, default=_json_default) + "\n")
         files.append("plan.json")
     summary["timings_s"] = dict(stages.timings_s)
     return PlanResult(str(out_dir), tuple(files), summary, geo, dict(stages.timings_s))
+
+
+def _optional_module(name: str):
+    """A module written by another stage, or None while it does not exist yet."""
+    import importlib
+
+    try:
+        return importlib.import_module(name)
+    except ModuleNotFoundError as exc:
+        if exc.name != name:
+            raise
+        return None
 
 
 def _finite(x):
@@ -254,10 +288,7 @@ def _write_geometry_files(geo: PlanGeometry, folder) -> list[str]:
 
 
 def _springs_preview(geo: PlanGeometry) -> bytes:
-    try:
-        from springcam.export import preview
-    except ModuleNotFoundError:
-        preview = None
+    preview = _optional_module("springcam.export.preview")
     fn = getattr(preview, "springs_png", None) if preview is not None else None
     if fn is not None:
         return fn(geo.shape.vertices, geo.shape.layered.faces, geo.springs)
@@ -268,6 +299,26 @@ def _springs_preview(geo: PlanGeometry) -> bytes:
 
 # ----------------------------------------------------------------------------- CAM
 # (owned by the CAM stage: strips, holders, layout, toolpaths, sheet files)
+
+#: ``plan`` options that go to ``make_cam`` / ``export_cam`` (not to the geometry stages)
+_CAM_OPTIONS = ("holder_profile", "machine", "cut_style", "holders", "plates", "clearance_mm",
+                "origin", "dxf_r12")
+
+
+def _write_holder_solids(cam, geo, folder, stages) -> tuple[list[str], dict | None]:
+    """holders.step/.stl, assembly.glb and the assembly check (``export.solids``)."""
+    if cam.holders is None or not cam.holders.parts:
+        return [], None
+    from springcam.export import solids
+
+    t = cam.spring_profile.thickness_mm
+    with stages.stage("cam: solids"):
+        solids.write_holder_files(cam.holders, folder / "holders.step", folder / "holders.stl")
+        solids.write_assembly_glb(cam.holders, geo.springs, folder / "assembly.glb",
+                                  strip_thickness=t)
+    with stages.stage("cam: assembly check"):
+        check = solids.assembly_check(cam.holders, geo.springs, strip_thickness=t).to_dict()
+    return ["holders.step", "holders.stl", "assembly.glb"], check
 
 
 @dataclass(frozen=True)
@@ -357,6 +408,9 @@ def make_cam(springs, shape=None, *, spring_profile=None, holder_profile=None, m
     hp = _profile(holder_profile, DEFAULT_HOLDER_PROFILE)
     mach = _machine(machine)
     style = strips.CutStyle.parse(cut_style)
+    if model_height_mm is None and shape is not None and hasattr(shape, "vertices"):
+        zs = np.asarray(shape.vertices)[:, 2]
+        model_height_mm = float(zs.max() - zs.min()) if len(zs) else None
     if model_height_mm is None and springs.sub_springs:
         z = np.concatenate([np.asarray(s.points)[:, 2] for s in springs.sub_springs])
         model_height_mm = float(z.max() - z.min()) if len(z) else None
@@ -438,41 +492,11 @@ def export_cam(cam: CamResult, folder, *, origin=(0.0, 0.0), dxf_r12: bool = Fal
 
 
 def cam_summary(cam: CamResult, exported: dict | None = None) -> dict:
-    """plan.json sections of the CAM stage: ``parts``, ``sheets``, ``cam``."""
-    exported = exported or {"sheets": {}}
-    n_spring = sum(1 for p in cam.parts if p.role == "spring")
-    n_holder = sum(1 for p in cam.parts if p.role == "holder")
-    stats = {s.sheet_id: s for s in cam.stats}
-    sheets = []
-    for sh in cam.sheets:
-        st = stats[sh.id]
-        ex = exported["sheets"].get(sh.id, {})
-        sheets.append({
-            "id": sh.id,
-            "profile": sh.profile,
-            "material": sh.material,
-            "size_mm": [float(sh.size_mm[0]), float(sh.size_mm[1])],
-            "files": ex.get("files", []),
-            "part_ids": [p.part_id for p in sh.placements],
-            "cut_length_mm": st.cut_length_mm,
-            "engrave_length_mm": st.engrave_length_mm,
-            "travel_mm": st.travel_mm,
-            "estimated_s": st.estimated_s,
-            "utilisation": sh.utilisation,
-            "gcode_lines": ex.get("gcode_lines"),
-            "gcode_bytes": ex.get("gcode_bytes"),
-        })
+    """plan.json sections of the CAM stage: ``parts``, ``sheets``, ``cam`` (``export.report``)."""
+    from springcam.export import report
+
     return {
-        "parts": {"spring": n_spring, "holder": n_holder},
-        "sheets": sheets,
-        "cam": {
-            "cut_style": cam.cut_style,
-            "strip_cut_length_mm": dict(cam.cut_length_by_style),
-            "spring_profile": cam.spring_profile.name,
-            "holder_profile": cam.holder_profile.name,
-            "machine": cam.machine.name,
-            "kerf_mm": {"spring": cam.spring_profile.kerf_mm, "holder": cam.holder_profile.kerf_mm},
-            "holders_supported": None if cam.holders is None else bool(cam.holders.supported),
-            "timings_s": dict(cam.timings_s),
-        },
+        "parts": report.parts_section(cam),
+        "sheets": report.sheets_section(cam, exported),
+        "cam": report.cam_section(cam),
     }

@@ -19,3 +19,8 @@ ARC_MM = 0.02
 EXPORT_MM = 0.01
 
 STRICT = os.environ.get("SPRINGCAM_STRICT", "") not in ("", "0")
+#: Douglas–Peucker tolerance applied to toolpaths before export (below the kerf's precision), mm
+PATH_SIMPLIFY_MM = 0.002
+#: slack of the gap checks (kerf + min web): polyline chords of a designed gap g measure a
+#: little less than g, mm (same as geometry.springs.GAP_TOL_MM)
+GAP_MM = 0.05

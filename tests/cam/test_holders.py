@@ -192,6 +192,9 @@ def test_notch_depth_and_height_measured_on_the_polygon(cone_holders):
     for piece in holders.pieces:
         poly = piece.polygon
         for n in piece.notches:
+            # these windings are wide and gentle: every notch has the nominal size
+            assert n.depth == d and np.isclose(n.height, height)
+            assert np.isclose(n.z_lo, n.z - height / 2) and np.isclose(n.z_hi, n.z + height / 2)
             s = n.inward
             # depth: material starts exactly d behind the curve point
             assert not poly.contains(Point(n.u + s * (d - eps), n.z))
@@ -295,8 +298,94 @@ def test_explicit_plate_angles_and_bad_options(cone_holders):
 
 
 def test_import_does_not_load_build123d():
-    code = ("import sys, springcam.cam.holders; "
+    """build123d/OCP load only inside the functions of export.solids that need them."""
+    code = ("import sys, springcam.cam.holders, springcam.export.solids; "
             "bad = [m for m in ('build123d', 'OCP', 'cyipopt', 'serial') if m in sys.modules]; "
             "print(bad); sys.exit(1 if bad else 0)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert out.returncode == 0, out.stdout + out.stderr
+
+
+def test_tight_curl_near_a_pole_gets_a_deeper_notch():
+    """Windings curled tightly on a flat cap: the strip's footprint across the plate
+    thickness reaches beyond d + clearance, so those notches (and only those) are deeper."""
+    r = lambda z: np.interp(z, [0.0, 100.0, 120.0], [40.0, 30.0, 4.0])  # noqa: E731
+    shape = revolution_shape(r, height=120.0, slices=40)
+    sub = helix(r, 4.0, 117.0, 8.0)
+    springs = SpringSet(springs=(Spring(id="S1", sub_springs=(sub,)),), d=3.0, g=0.5, h=8.0,
+                        a_min=0.2)
+    holders = build(shape, springs)
+    notches = [n for p in holders.pieces for n in p.notches]
+    deep = [n for n in notches if n.depth > springs.d]
+    assert deep and all(n.z > 100.0 for n in deep)  # only on the tightly curled cap
+    assert all(n.depth == springs.d for n in notches if n.z < 100.0)
+    assert max(n.depth for n in deep) > springs.d + 0.5
+
+
+def test_with_springs_from_the_spring_stage():
+    from springcam.export.solids import assembly_check
+    from springcam.geometry.springs import make_springs
+    from springcam.params import spring_params
+
+    shape = revolution_shape(cone_r, height=120.0, slices=40)
+    springs = make_springs(shape, spring_params(d=3.0, h=8.0, profile="plywood-3mm"))
+    holders = build(shape, springs)
+    assert holders.supported and len(holders.plates) >= 2
+    assert assembly_check(holders, springs).ok
+
+
+def two_hills_case():
+    """Two springs (one per hill of ``shapes.two_hills``), 80 mm apart."""
+    from springcam.geometry.shapes import two_hills
+
+    def hill(z):
+        return 32.0 * np.cos(0.5 * np.pi * (np.asarray(z) - 10.0) / 72.0) ** 0.8 + 1.0
+
+    springs = []
+    for i, x in enumerate((-40.0, 40.0)):
+        sub = helix(hill, 22.0, 70.0, 8.0, center=(x, 0.0), sid=f"S{i + 1}.1",
+                    spring_id=f"S{i + 1}")
+        springs.append(Spring(id=f"S{i + 1}", sub_springs=(sub,), axis_xy=np.array([x, 0.0])))
+    return mesh_shape(two_hills()), SpringSet(springs=tuple(springs), d=3.0, g=0.5, h=8.0,
+                                              a_min=0.2)
+
+
+def test_branches_get_their_own_plates():
+    from springcam.export.solids import assembly_check
+
+    shape, springs = two_hills_case()
+    holders = build(shape, springs)
+    assert holders.supported
+    for spring in springs.springs:
+        mine = [p for p in holders.pieces if p.spring_id == spring.id]
+        assert len({p.plate_id for p in mine}) >= 2
+        axis = holders.axis_of(spring.id)
+        for piece in mine:
+            # a spring's plates reach only its own windings, not the other hill's
+            assert {n.sub_spring_id.split(".")[0] for n in piece.notches} == {spring.id}
+            far = piece.placement.to_world(shapely.get_coordinates(piece.polygon))
+            assert np.linalg.norm(far[:, :2] - axis, axis=1).max() < 45.0
+    report = assembly_check(holders, springs)
+    assert report.ok and not [o for o in report.overlaps if o.kind == "holder-holder"]
+
+
+def test_strip_ending_inside_a_plate_gets_a_notch():
+    from springcam.export.solids import assembly_check
+
+    shape, springs = cone_case()  # the helix starts and ends at angle 0
+    holders = build(shape, springs, plates=[0.0, 90.0])
+    sub = springs.sub_springs[0]
+    pts = holders.contact_points()[sub.id]
+    for end in (sub.flat[0], sub.flat[-1]):
+        assert np.linalg.norm(pts - end, axis=1).min() < 1e-6
+    assert assembly_check(holders, springs).ok
+
+
+def test_summary_for_the_plan(cone_holders):
+    import json
+
+    _, _, holders = cone_holders
+    summary = json.loads(json.dumps(holders.to_dict()))
+    assert [p["id"] for p in summary["plates"]] == ["H1", "H2"]
+    assert summary["supported"] is True and summary["min_supports_per_turn"] >= 2
+    assert summary["contacts"] == len(holders.contacts)

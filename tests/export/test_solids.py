@@ -161,3 +161,13 @@ def test_ring_holders_export_all_pieces(tmp_path):
     out = solids.write_holder_files(holders, tmp_path / "holders.step")
     back = bd.import_step(out["step"])
     assert len(back.solids()) == len(holders.pieces) == 4
+
+
+@pytest.mark.slow
+def test_export_solids_writes_three_files_and_the_check(tmp_path):
+    shape, springs = cases.cone_case()
+    holders = cases.build(shape, springs)
+    info = solids.export_solids(holders, springs, tmp_path)
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(info["files"])
+    assert info["assembly_check"]["ok"] is True
+    assert set(info["timings_s"]) == {"holders.step+stl", "assembly.glb", "assembly check"}

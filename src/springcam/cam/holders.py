@@ -9,7 +9,10 @@ are chosen automatically. For every spring:
    sub-spring's flat curve crosses the plate lines at ≥ 2 points per turn (largest angular
    gap between consecutive supports ≤ 180°),
 3. each plate's outline = the optimised solid's cross-section in the plate's vertical plane,
-   in plate coordinates (u along the plate from c, z), clipped to the spring's height band,
+   in plate coordinates (u along the plate from c, z), clipped to the spring's height band
+   and reach (|u| ≤ largest winding radius + 2d + T), so plates of neighbouring springs
+   (branches) do not run through each other; rotations whose plates would cross other
+   springs' windings are avoided,
 4. a rectangular notch at every winding crossing: from the curve point (the strip's outer
    edge, on the surface) inward by d, ``t + clearance`` tall and centred on the curve's z,
    so the strip (``z ± t/2``, from the curve inward by d) seats flush with the surface,
@@ -113,6 +116,9 @@ class Notch:
 
     (u, z) : the curve point (strip's outer edge) in plate coordinates
     inward : +1 if the notch goes towards +u from (u, z), −1 towards −u
+    depth, height : d and t + clearance; larger only where the strip's footprint across the
+        plate thickness (a tight curl near a pole, a steep or oblique crossing) reaches more
+        than the clearance beyond them, then enlarged to that footprint + clearance/2
     """
 
     holder_id: str
@@ -122,6 +128,8 @@ class Notch:
     inward: int
     depth: float
     height: float
+    z_lo: float = float("nan")  # bottom and top of the notch (z ∓ height/2 unless enlarged)
+    z_hi: float = float("nan")
 
 
 @dataclass(frozen=True)
@@ -241,6 +249,29 @@ class Holders:
             out.setdefault(c.sub_spring_id, []).append(c.xy)
         return {k: np.asarray(v, dtype=np.float64) for k, v in out.items()}
 
+    def to_dict(self) -> dict:
+        """Summary for plan.json: plates (angle, axis point, pieces), support, contacts."""
+        return {
+            "thickness_mm": self.thickness,
+            "notch_mm": [self.notch_depth, round(self.notch_height, 4)],
+            "clearance_mm": self.clearance,
+            "plates": [
+                {
+                    "id": p.plate_id,
+                    "spring": p.spring_id,
+                    "angle_deg": round(p.angle_deg, 4),
+                    "origin_mm": [round(float(x), 4) for x in p.origin[:2]],
+                    "pieces": [q.id for q in self.pieces if q.plate_id == p.plate_id],
+                }
+                for p in self.plates
+            ],
+            "supported": self.supported,
+            "min_supports_per_turn": min((s.min_per_turn for s in self.supports), default=0),
+            "max_support_gap_deg": round(max((s.max_gap_deg for s in self.supports),
+                                             default=0.0), 3),
+            "contacts": len(self.contacts),
+        }
+
     def axis_of(self, spring_id: str) -> np.ndarray:
         for sid, xy in self.axes:
             if sid == spring_id:
@@ -267,6 +298,61 @@ class _Crossing:
     z: float
     u: float
     phi: float  # unwrapped winding angle about the sub-spring's own axis
+
+
+def inward_side(flat) -> float:
+    """+1 if the inside of the winding (where the strip lies) is left of the curve, else −1.
+
+    Same rule as ``cam.strips.inward_sign``: the side the curve turns towards overall.
+    """
+    c = np.asarray(flat, dtype=np.float64)[:, :2]
+    seg = np.diff(c, axis=0)
+    seg = seg[np.linalg.norm(seg, axis=1) > 1e-12]
+    ang = np.unwrap(np.arctan2(seg[:, 1], seg[:, 0]))
+    total = ang[-1] - ang[0] if len(ang) else 0.0
+    if abs(total) < 1e-9:
+        m = c.mean(axis=0)
+        dv = c[-1] - c[0]
+        cross = dv[0] * (m[1] - c[0, 1]) - dv[1] * (m[0] - c[0, 0])
+        return 1.0 if cross >= 0 else -1.0
+    return 1.0 if total > 0 else -1.0
+
+
+def _footprint(sub, side, axis, e2, seg, u_p, z_cross, inward, d, thick):
+    """Strip extent across the plate slab near one crossing: (reach along u, z min, z max).
+
+    reach : how far (≥ 0) the strip's inside edge gets from the curve point along the notch
+    direction within |w| ≤ thick/2; z min/max : the curve's heights within the slab.
+    """
+    flat = np.asarray(sub.flat)[:, :2]
+    z = np.asarray(sub.points)[:, 2]
+    n2 = np.array([-e2[1], e2[0]])
+    w = (flat - axis) @ n2
+    lim = 0.5 * thick + 2.0 * d
+    lo, hi, n = seg, seg + 1, len(flat)
+    while lo > 0 and abs(w[lo - 1]) <= lim:
+        lo -= 1
+    while hi < n - 1 and abs(w[hi + 1]) <= lim:
+        hi += 1
+    lo, hi = max(lo - 1, 0), min(hi + 1, n - 1)
+    run = flat[lo:hi + 1]
+    inside = np.abs(w[lo:hi + 1]) <= 0.5 * thick
+    zs = z[lo:hi + 1][inside]
+    zmin = min(float(zs.min()), z_cross) if len(zs) else z_cross
+    zmax = max(float(zs.max()), z_cross) if len(zs) else z_cross
+    if len(run) < 2:
+        return d, zmin, zmax
+    strip = LineString(run).buffer(side * d, single_sided=True, quad_segs=2)
+    half = 0.5 * thick
+    corners = np.array([[-4 * d, -half], [4 * d, -half], [4 * d, half], [-4 * d, half]])
+    corners[:, 0] += u_p
+    slab = Polygon(axis + corners[:, :1] * e2 + corners[:, 1:] * n2)
+    hit = strip.intersection(slab)
+    if hit.is_empty:
+        return d, zmin, zmax
+    coords = shapely.get_coordinates(hit)
+    reach = float((inward * ((coords - axis) @ e2 - u_p)).max())
+    return max(reach, 0.0), zmin, zmax
 
 
 def winding_angle(flat, axis_xy) -> np.ndarray:
@@ -449,14 +535,35 @@ def _score(sub_curves, axis, angles_deg):
     return stats
 
 
-def choose_plate_angles(spring, axis_xy, *, minimum: int = 2) -> tuple[float, ...]:
+def _foreign_hits(others, axis_xy, angles_deg, reach: float, band) -> int:
+    """Crossings of other springs' curves with the plates (within ``reach`` and ``band``)."""
+    hits = 0
+    for flat, z in others:
+        for ang in angles_deg:
+            e = np.array([math.cos(math.radians(ang)), math.sin(math.radians(ang))])
+            seg, t = line_crossings(flat, axis_xy, e)
+            if len(seg) == 0:
+                continue
+            xy = flat[seg] + t[:, None] * (flat[seg + 1] - flat[seg])
+            zz = z[seg] + t * (z[seg + 1] - z[seg])
+            u = (xy - axis_xy) @ e
+            hits += int(np.count_nonzero((np.abs(u) <= reach) & (zz >= band[0])
+                                         & (zz <= band[1])))
+    return hits
+
+
+def choose_plate_angles(spring, axis_xy, *, minimum: int = 2, others=(),
+                        reach: float = np.inf, band=(-np.inf, np.inf)) -> tuple[float, ...]:
     """Plate angles (deg, in [0, 180)) that support every sub-spring ≥ 2× per turn.
 
     Tries n = 2, 3, 4, 6 plates evenly spread (≥ ``minimum``), each rotated by 12 offsets in
-    [0, 180°/n); keeps the fewest plates that satisfy the support rule, then the rotation with
-    the most supports in the worst turn and the smallest worst gap. If nothing satisfies it,
-    returns the best found (the caller reports it).
+    [0, 180°/n); keeps the fewest plates that satisfy the support rule, then the rotation
+    whose plates cross the fewest windings of *other* springs (``others``: ((k, 2) flat,
+    (k,) z) curves; counted within ``reach`` of the axis and the height ``band``), then the
+    most supports in the worst turn and the smallest worst gap. If nothing satisfies the
+    rule, returns the best found (the caller reports it).
     """
+    axis_xy = np.asarray(axis_xy, dtype=np.float64)
     sub_curves = [
         (np.asarray(s.flat)[:, :2], winding_angle(s.flat, axis_xy)) for s in spring.sub_springs
     ]
@@ -469,7 +576,8 @@ def choose_plate_angles(spring, axis_xy, *, minimum: int = 2) -> tuple[float, ..
             ok = all(cnt >= 2 and gap <= MAX_SUPPORT_GAP_DEG for cnt, _, gap in stats)
             worst_turn = min(pt for _, pt, _ in stats)
             worst_gap = max(gap for _, _, gap in stats)
-            key = (ok, -n if ok else 0, worst_turn, -round(worst_gap, 6))
+            foreign = _foreign_hits(others, axis_xy, angles, reach, band) if others else 0
+            key = (ok, -n if ok else 0, -foreign, worst_turn, -round(worst_gap, 6))
             if best_key is None or key > best_key:
                 best, best_key = angles, key
         if best_key[0]:
@@ -518,10 +626,14 @@ def make_holders(
     z_min, z_max = float(mesh.bounds[0, 2]), float(mesh.bounds[1, 2])
     options = _normalise_plates(plates, springs)
     all_subs = [(spring, sub) for spring in springs.springs for sub in spring.sub_springs]
-    axes = {spring.id: _axis_point(shape, spring) for spring in springs.springs}
+    axes = {spring.id: _axis_point(shape, spring) for spring in springs.springs
+            if spring.sub_springs}
     sub_phi = {
         sub.id: winding_angle(sub.flat, axes[spring.id]) for spring, sub in all_subs
     }
+    sub_by_id = {sub.id: sub for _, sub in all_subs}
+    sides = {sub.id: inward_side(sub.flat) for _, sub in all_subs}
+    play = 0.5 * clearance_mm
 
     pieces: list[HolderPiece] = []
     plates_out: list[PlatePlacement] = []
@@ -531,19 +643,26 @@ def make_holders(
     plate_no = 0
 
     for spring in springs.springs:
+        if not spring.sub_springs:
+            continue
         axis = axes[spring.id]
         opt = options[spring.id]
-        if isinstance(opt, tuple):
-            angles = tuple(sorted(opt))
-        else:
-            angles = choose_plate_angles(spring, axis, minimum=opt or 2)
-        # the spring's height band (whole shape for the lowest / highest spring)
+        # the spring's height band (whole shape for the lowest / highest spring) and reach
         zs = [z for sub in spring.sub_springs for z in sub.z_range]
         band_lo, band_hi = min(zs) - notch_h, max(zs) + notch_h
         if band_lo - springs.h <= z_min:
             band_lo = z_min - 1.0
         if band_hi + springs.h >= z_max:
             band_hi = z_max + 1.0
+        reach = max(float(np.linalg.norm(np.asarray(sub.flat)[:, :2] - axis, axis=1).max())
+                    for sub in spring.sub_springs) + 2.0 * d + thick
+        if isinstance(opt, tuple):
+            angles = tuple(sorted(opt))
+        else:
+            others = [(np.asarray(sub.flat)[:, :2], np.asarray(sub.points)[:, 2])
+                      for other, sub in all_subs if other.id != spring.id]
+            angles = choose_plate_angles(spring, axis, minimum=opt or 2, others=others,
+                                         reach=reach, band=(band_lo, band_hi))
         width = _slot_width(angles, thick, clearance_mm)
         spring_pieces = 0
         for k, ang in enumerate(angles):
@@ -559,15 +678,16 @@ def make_holders(
                 thickness=thick,
             )
             section = cross_section(mesh, axis, e2)
-            big = 10.0 * (z_max - z_min + 1.0)
-            section = _polygonal(
-                section.intersection(box(-big * 10, band_lo, big * 10, band_hi))
-            )
+            section = _polygonal(section.intersection(box(-reach, band_lo, reach, band_hi)))
             if section.is_empty:
                 log.warning("plate %s of spring %s cuts no material", plate_id, spring.id)
                 continue
             comps = _pieces(section, min_area=1e-6)
-            crossings = _plate_crossings(all_subs, axes, sub_phi, axis, e2)
+            if not comps:
+                continue
+            crossings = _plate_crossings(all_subs, axes, sub_phi, axis, e2,
+                                         end_band=thick / 2 + clearance_mm,
+                                         end_gap=thick + d)
             notch_geoms, notch_info = [], []
             for cr in crossings:
                 pt = Point(cr.u, cr.z)
@@ -577,15 +697,22 @@ def make_holders(
                     continue
                 comp = comps[j]
                 s = _inward(comp, cr.u, cr.z, d)
+                foot, zmin, zmax = _footprint(sub_by_id[cr.sub_id], sides[cr.sub_id], axis,
+                                              e2, cr.segment, cr.u, cr.z, s, d, thick)
+                depth = d if foot - d <= clearance_mm else foot + play
+                z_lo, z_hi = cr.z - notch_h / 2, cr.z + notch_h / 2
+                if z_lo - (zmin - t_strip / 2) > clearance_mm:
+                    z_lo = zmin - t_strip / 2 - play
+                if (zmax + t_strip / 2) - z_hi > clearance_mm:
+                    z_hi = zmax + t_strip / 2 + play
                 ext = 2.0 * d + notch_h
-                u0, u1 = sorted((cr.u - s * ext, cr.u + s * d))
-                notch_geoms.append(box(u0, cr.z - notch_h / 2, u1, cr.z + notch_h / 2))
-                notch_info.append((cr, s))
+                u0, u1 = sorted((cr.u - s * ext, cr.u + s * depth))
+                notch_geoms.append(box(u0, z_lo, u1, z_hi))
+                notch_info.append((cr, s, depth, z_lo, z_hi))
             plate_poly = section
             if notch_geoms:
                 plate_poly = plate_poly.difference(shapely.union_all(notch_geoms))
             slot = _slot(plate_id, section, k, len(angles), width)
-            slots_out.append(slot)
             if slot.width > 0:
                 cut = [
                     box(-slot.width / 2, band_lo - 1.0, slot.width / 2, slot.keep_lo),
@@ -594,31 +721,35 @@ def make_holders(
                 plate_poly = plate_poly.difference(shapely.union_all(cut))
             min_area = max(1.0, 0.5 * thick * thick)
             parts_here = _pieces(plate_poly, min_area=min_area)
-            # assign every notch to the piece behind it (the material at the notch bottom)
+            # assign every notch to the piece it is cut into (most material around the notch)
             owner: list[int] = []
-            for cr, s in notch_info:
-                q = Point(cr.u + s * (d + 1e-3), cr.z)
-                dist = [p.distance(q) for p in parts_here] or [np.inf]
-                j = int(np.argmin(dist))
-                owner.append(j if dist[j] <= 0.5 * d else -1)
+            for notch_box in notch_geoms:
+                near = notch_box.buffer(0.25 * d, join_style="mitre")
+                touch = [p.intersection(near).area for p in parts_here] or [0.0]
+                j = int(np.argmax(touch))
+                owner.append(j if touch[j] > 0.0 else -1)
             keep = [
                 i for i in range(len(parts_here))
-                if any(o == i and cr.spring_id == spring.id
-                       for o, (cr, _) in zip(owner, notch_info, strict=True))
+                if any(o == i and info[0].spring_id == spring.id
+                       for o, info in zip(owner, notch_info, strict=True))
             ]
-            plates_out.append(placement)
+            if keep:
+                plates_out.append(placement)
+                slots_out.append(slot)
             for letter_idx, i in enumerate(keep):
                 piece_id = f"{plate_id}{_letter(letter_idx)}"
                 notches = []
-                for o, (cr, s) in zip(owner, notch_info, strict=True):
+                for o, (cr, s, depth, z_lo, z_hi) in zip(owner, notch_info, strict=True):
                     if o != i:
                         continue
-                    notches.append(Notch(piece_id, cr.sub_id, cr.u, cr.z, int(s), d, notch_h))
+                    notches.append(Notch(piece_id, cr.sub_id, cr.u, cr.z, int(s), depth,
+                                         z_hi - z_lo, z_lo, z_hi))
                     contacts.append(
                         Contact(cr.sub_id, piece_id, cr.xy, cr.z, cr.segment, cr.t, e2)
                     )
                     crossings_by_sub[cr.sub_id].append(cr)
-                poly = shapely.set_precision(parts_here[i], 0.0)
+                # drop collinear / repeated vertices (short edges upset OCC and G-code)
+                poly = shapely.orient_polygons(parts_here[i].simplify(1e-4))
                 pieces.append(HolderPiece(piece_id, plate_id, spring.id, poly, placement,
                                           tuple(notches)))
                 spring_pieces += 1
@@ -665,12 +796,32 @@ def _letter(i: int) -> str:
     return letters[i] if i < 26 else letters[i // 26 - 1] + letters[i % 26]
 
 
-def _plate_crossings(all_subs, axes, sub_phi, axis, e2) -> list[_Crossing]:
+def _plate_crossings(all_subs, axes, sub_phi, axis, e2, *, end_band: float,
+                     end_gap: float) -> list[_Crossing]:
+    """Every crossing of every sub-spring's flat curve with the plate line, plus each curve
+    END lying within ``end_band`` of the line (a strip ending inside a plate needs a notch
+    too) unless a crossing is already within ``end_gap`` (arc length) of that end."""
+    nrm = np.array([-e2[1], e2[0]])
     out = []
     for spring, sub in all_subs:
         flat = np.asarray(sub.flat)[:, :2]
         pts = np.asarray(sub.points)
+        if len(flat) < 2:
+            continue
         seg, t = line_crossings(flat, axis, e2)
+        arc = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(flat, axis=0), axis=1))]
+        at = arc[seg] + t * (arc[np.minimum(seg + 1, len(arc) - 1)] - arc[seg])
+        w_end = (flat[[0, -1]] - axis) @ nrm
+        extra_seg, extra_t = [], []
+        if abs(w_end[0]) <= end_band and not np.any(at <= end_gap):
+            extra_seg.append(0)
+            extra_t.append(0.0)
+        if abs(w_end[1]) <= end_band and not np.any(at >= arc[-1] - end_gap):
+            extra_seg.append(len(flat) - 2)
+            extra_t.append(1.0)
+        if extra_seg:
+            seg = np.r_[seg, np.asarray(extra_seg, dtype=np.int64)]
+            t = np.r_[t, extra_t]
         if len(seg) == 0:
             continue
         xy = flat[seg] + t[:, None] * (flat[seg + 1] - flat[seg])
@@ -733,6 +884,7 @@ __all__ = [
     "Support",
     "choose_plate_angles",
     "cross_section",
+    "inward_side",
     "line_crossings",
     "make_holders",
     "winding_angle",

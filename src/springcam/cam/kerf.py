@@ -13,6 +13,7 @@ import shapely
 from scipy.spatial import cKDTree
 from shapely.geometry import Polygon
 
+from springcam import tol as tolerances
 from springcam.errors import LayoutError
 
 QUAD_SEGS = 16
@@ -88,7 +89,7 @@ def check_strip_gap(part_id: str, strip: Polygon, profile) -> None:
     Checked on the strip polygon (width d) whatever the cut style: with ``strip`` the web
     left between two kerfs must hold, with ``single`` the strips must not be narrower than d.
     """
-    need = profile.min_gap_mm
+    need = profile.min_gap_mm - tolerances.GAP_MM
     found = min_gap(strip, limit=need) if need > 0 else None
     if found is not None:
         gap, (x, y) = found

@@ -204,8 +204,8 @@ def _candidates(sh: _Open, g, bounds, W, H, m, spacing):
     xs = {m}
     ys = {m}
     for b in sh.bounds:
-        xs.update((b[2], b[0] + spacing))
-        ys.update((b[3], b[1] + spacing))
+        xs.update((b[2] + 1e-3, b[0] + spacing))  # grown bounds: touching is not free
+        ys.update((b[3] + 1e-3, b[1] + spacing))
     pts = [(x, y) for x in xs for y in ys]  # lower-left corners of the part's box
     c = g.centroid
     for piece in sh.free:

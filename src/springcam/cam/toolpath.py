@@ -15,8 +15,9 @@ from dataclasses import dataclass
 
 import numpy as np
 import shapely
-from shapely.geometry import Polygon
+from shapely.geometry import LineString, Polygon
 
+from springcam import tol as tolerances
 from springcam.cam import kerf as kerf_mod
 from springcam.cam.layout import place_points
 from springcam.cam.model import Sheet
@@ -180,19 +181,34 @@ def _two_opt(paths: list[ToolPath], before_pos: list[set[int]], start, sweeps: i
     return paths
 
 
+def simplify_path(points, tol: float = tolerances.PATH_SIMPLIFY_MM) -> np.ndarray:
+    """Douglas–Peucker within ``tol`` (keeps the ends; closed rings stay closed)."""
+    pts = np.asarray(points, dtype=np.float64)
+    if tol <= 0 or len(pts) < 3:
+        return pts
+    out = shapely.get_coordinates(shapely.simplify(LineString(pts), tol, preserve_topology=False))
+    return out if len(out) >= 2 else pts[[0, -1]]
+
+
 def sheet_paths(sheet: Sheet, parts_by_id, profile) -> tuple[list[ToolPath], list[ToolPath]]:
-    """(engrave, cut) paths of every part on ``sheet``, in the sheet frame, unordered."""
+    """(engrave, cut) paths of every part on ``sheet``, in the sheet frame, unordered.
+
+    Paths are simplified within ``tol.PATH_SIMPLIFY_MM`` (a fraction of the kerf's own
+    precision) so dense input curves do not bloat the files.
+    """
     engrave, cut = [], []
     for pl in sheet.placements:
         part = parts_by_id[pl.part_id]
         for e in part.engrave:
             if len(e) >= 2:
-                engrave.append(ToolPath(place_points(e, pl), "engrave", part.id, False,
+                engrave.append(ToolPath(simplify_path(place_points(e, pl)), "engrave", part.id, False,
                                         profile.engrave.passes))
         for line in part.cut_lines:
-            cut.append(ToolPath(place_points(line, pl), "cut", part.id, False, profile.cut.passes))
+            cut.append(ToolPath(simplify_path(place_points(line, pl)), "cut", part.id, False,
+                                profile.cut.passes))
         for ring, _is_hole in kerf_mod.cut_paths(part.shape, profile.kerf_mm):
-            cut.append(ToolPath(place_points(ring, pl), "cut", part.id, True, profile.cut.passes))
+            cut.append(ToolPath(simplify_path(place_points(ring, pl)), "cut", part.id, True,
+                                profile.cut.passes))
     return engrave, cut
 
 

@@ -10,7 +10,7 @@ from springcam.cli.common import app, main  # noqa: F401
 # command modules register themselves on import
 from springcam.cli import info  # noqa: F401,E402
 
-for _name in ("analyze", "optimize", "plan", "machine"):
+for _name in ("analyze", "optimize", "plan", "machine", "simulate"):
     try:
         __import__(f"springcam.cli.{_name}")
     except ModuleNotFoundError as _exc:  # a command group not written yet

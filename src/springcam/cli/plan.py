@@ -28,6 +28,11 @@ def plan_cmd(
     clockwise: Annotated[bool, typer.Option("--clockwise", help="Wind clockwise seen from +z.")] = False,
     start_angle: Annotated[float, typer.Option("--start-angle", help="Seam direction, degrees from +x.")] = 0.0,
     spring_profile: Annotated[str | None, typer.Option("--spring-profile", help="Material profile of the springs (name or .toml).")] = None,
+    holder_profile: Annotated[str | None, typer.Option("--holder-profile", help="Material profile of the holder plates (name or .toml; default: the spring profile).")] = None,
+    machine: Annotated[str | None, typer.Option("--machine", help="Machine definition (name or .toml).")] = None,
+    cut_style: Annotated[str, typer.Option("--cut-style", help="strip (both edges cut) or single (one line between windings, about half the cutting).")] = "strip",
+    dxf_r12: Annotated[bool, typer.Option("--dxf-r12", help="Write R12 DXF (POLYLINE) for old laser software.")] = False,
+    origin: Annotated[str, typer.Option("--origin", help="Where the sheet's lower-left corner sits on the bed, X,Y mm.")] = "0,0",
     json: Annotated[bool, typer.Option("--json", help="Print plan.json's summary as JSON.")] = False,
     progress: Annotated[bool, typer.Option("--progress/--no-progress", help="Show stage progress.")] = True,
     verbose: Verbose = False,
@@ -42,6 +47,10 @@ def plan_cmd(
         "w_sim": w_sim, "max_iter": max_iter,
     }
     options = {k: v for k, v in options.items() if v is not None}
+    options.update(
+        holder_profile=holder_profile or spring_profile, machine=machine, cut_style=cut_style,
+        dxf_r12=dxf_r12, origin=_origin(origin),
+    )
     with stage_progress(progress and not json) as reporter:
         result = pipeline.plan(
             mesh, out_dir=out, stages=pipeline.Stages(reporter=reporter), d=d, h=h, gap=gap,
@@ -64,4 +73,24 @@ def plan_cmd(
                 f"  {s['id']}: {s['turns']:.1f} turns, {s['length_mm']:.0f} mm, "
                 f"z {s['z_range'][0]:.1f}–{s['z_range'][1]:.1f} mm, gap {s['min_gap_mm']} mm"
             )
+    for sh in summary.get("sheets", []):
+        console.print(
+            f"  sheet {sh['id']}: {len(sh['part_ids'])} parts, cut {sh['cut_length_mm'] / 1000:.2f}"
+            f" m, engrave {sh['engrave_length_mm'] / 1000:.2f} m, {100 * sh['utilisation']:.0f}%"
+            f" used, G-code {sh['gcode_lines']} lines / {sh['gcode_bytes']} bytes"
+        )
+    if "cam" in summary:
+        c = summary["cam"]["strip_cut_length_mm"]
+        console.print(f"  strip cut length: strip style {c['strip'] / 1000:.2f} m, "
+                      f"single style {c['single'] / 1000:.2f} m")
     console.print(f"wrote {', '.join(result.files)} to {out}")
+
+
+def _origin(text: str) -> tuple[float, float]:
+    from springcam.errors import InputError
+
+    try:
+        x, y = (float(v) for v in text.split(","))
+    except ValueError:
+        raise InputError(f"--origin {text!r}: expected X,Y in mm, e.g. --origin 10,20") from None
+    return (x, y)

@@ -24,7 +24,7 @@ MAX_LINE = 79
 ALLOWED_WORDS = {"G": {0, 1, 2, 3, 4, 21, 90}, "M": {4, 5}}
 AXIS_WORDS = set("XYIJFSP")
 MAX_ARC_RADIUS_MM = 5000.0
-MAX_ARC_SWEEP = math.pi  # per G2/G3 line (keeps the centre well defined)
+MAX_ARC_SWEEP = 1.5 * math.pi  # per G2/G3 line (never near a full circle: start ≠ end)
 MIN_ARC_POINTS = 4
 
 
@@ -111,6 +111,10 @@ def fit_segments(points, tol: float = tolerances.ARC_MM):
             lo, best = j, fit
             step *= 2
             j = i + step
+        if lo is None and 2 <= n - 1 - i < MIN_ARC_POINTS - 1:  # short tail: a 3-point arc
+            fit = _arc_ok(pts, i, n - 1, tol)
+            if fit is not None:
+                lo, best, j = n - 1, fit, n
         if lo is not None:
             hi = min(j, n)  # first failing (or beyond the end)
             while hi - lo > 1:
@@ -204,8 +208,12 @@ def gcode_lines(job, *, machine, origin=(0.0, 0.0), arc_tol: float = tolerances.
     def xy(p):
         return f"X{_num(p[0] + ox)} Y{_num(p[1] + oy)}"
 
+    cur_op = None
     for path in job.paths:
         feed, s_val = ops[path.op].speed_mm_min, s_of[path.op]
+        if path.op != cur_op:
+            lines.append(f"; operation: {path.op}")
+            cur_op = path.op
         for k in range(path.passes):
             pts = path.points
             if k % 2 == 1 and not path.closed:

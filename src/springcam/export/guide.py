@@ -102,9 +102,12 @@ def _sheet_page(fig, cam, sheet):
                  f"{len(sheet.placements)} parts, utilisation {100 * sheet.utilisation:.0f}%",
                  fontsize=9)
     ax.plot([0, W, W, 0, 0], [0, 0, H, H, 0], color="0.3", lw=0.8)
-    for p in job.paths:
-        colour, lw = ("#ff0000", 0.35) if p.op == "cut" else ("#0000ff", 0.2)
-        ax.plot(p.points[:, 0], p.points[:, 1], color=colour, lw=lw)
+    from matplotlib.collections import LineCollection
+
+    for op, colour, lw in (("cut", "#ff0000", 0.35), ("engrave", "#0000ff", 0.2)):
+        lines = [p.points for p in job.paths if p.op == op]
+        if lines:
+            ax.add_collection(LineCollection(lines, colors=colour, linewidths=lw))
     by_id = {p.id: p for p in cam.parts}
     for pl in sheet.placements:
         shape = placed_geometry(by_id[pl.part_id].shape, pl)

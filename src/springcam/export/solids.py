@@ -15,12 +15,14 @@ Conventions (shared with ``cam.holders`` and ``cam.strips``): a strip's flat cur
 outer edge; the strip extends by d to the inside of the winding (the side the curve turns
 towards) and by ± t/2 vertically about the curve's z.
 
-Typical call (``pipeline``)::
+Typical call (``pipeline``, inside ``staged_output``)::
 
     from springcam.export import solids
-    solids.write_holder_files(holders, stage / "holders.step", stage / "holders.stl")
-    solids.write_assembly_glb(holders, springs, stage / "assembly.glb")
-    report = solids.assembly_check(holders, springs)   # report.ok, report.worst, .to_dict()
+    info = solids.export_solids(cam.holders, springs, stage)   # writes the three files
+    info["assembly_check"]     # {"ok", "worst": {a, b, kind, volume_mm3, depth_mm}, ...}
+
+or piecewise: ``write_holder_files(holders, step, stl)``, ``write_assembly_glb(holders,
+springs, path)``, ``assembly_check(holders, springs) -> AssemblyReport``.
 """
 
 from __future__ import annotations
@@ -34,6 +36,7 @@ from pathlib import Path
 import numpy as np
 import shapely
 
+from springcam.cam.holders import inward_side
 from springcam.errors import GeometryError
 from springcam.export.files import atomic_write_bytes
 
@@ -68,11 +71,12 @@ def holder_solid(piece, *, thickness: float | None = None):
     import build123d as bd
 
     thick = float(thickness if thickness is not None else piece.placement.thickness)
-    ext, holes = _rings(piece.polygon)
+    # counter-clockwise outline: the face's normal is +z (a clockwise one would extrude down)
+    ext, holes = _rings(shapely.orient_polygons(piece.polygon))
     sketch = bd.Polygon(*[tuple(p) for p in ext])
     for hole in holes:
         sketch = sketch - bd.Polygon(*[tuple(p) for p in hole])
-    solid = bd.Pos(0, 0, -thick / 2) * bd.extrude(sketch, amount=thick)
+    solid = bd.Pos(0, 0, -thick / 2) * bd.extrude(sketch, amount=thick, dir=(0, 0, 1))
     pl = piece.placement
     plane = bd.Plane(origin=tuple(pl.origin), x_dir=tuple(pl.direction), z_dir=tuple(pl.normal))
     placed = bd.Location(plane) * solid
@@ -128,19 +132,6 @@ def write_holder_files(holders, step_path, stl_path=None, *, tolerance: float = 
 # ----------------------------------------------------------------------------- meshes
 
 
-def _inward_sign(flat: np.ndarray) -> float:
-    """+1 if the inside of the winding is left of the curve (it turns left overall)."""
-    seg = np.diff(flat, axis=0)
-    ang = np.unwrap(np.arctan2(seg[:, 1], seg[:, 0]))
-    total = ang[-1] - ang[0] if len(ang) else 0.0
-    if abs(total) < 1e-9:
-        c = flat.mean(axis=0)
-        dv = flat[-1] - flat[0]
-        cross = dv[0] * (c[1] - flat[0, 1]) - dv[1] * (c[0] - flat[0, 0])
-        return 1.0 if cross >= 0 else -1.0
-    return 1.0 if total > 0 else -1.0
-
-
 def strip_mesh(sub, *, d: float, thickness: float):
     """A sub-spring's strip in 3D: its d × t rectangle swept along ``sub.points``.
 
@@ -160,7 +151,7 @@ def strip_mesh(sub, *, d: float, thickness: float):
     seg /= np.linalg.norm(seg, axis=1, keepdims=True)
     tan = np.vstack([seg[:1], seg[:-1] + seg[1:], seg[-1:]])
     tan /= np.maximum(np.linalg.norm(tan, axis=1, keepdims=True), 1e-12)
-    nrm = _inward_sign(flat) * np.column_stack([-tan[:, 1], tan[:, 0]])
+    nrm = inward_side(flat) * np.column_stack([-tan[:, 1], tan[:, 0]])
     n = len(pts)
     half = np.array([0.0, 0.0, thickness / 2])
     off = np.column_stack([d * nrm, np.zeros(n)])
@@ -377,6 +368,34 @@ def assembly_check(holders, springs, *, strip_thickness: float | None = None,
     return report
 
 
+def export_solids(holders, springs, folder, *, strip_thickness: float | None = None,
+                  check: bool = True, tolerance_mm: float = ASSEMBLY_TOLERANCE_MM) -> dict:
+    """Write ``folder/holders.step``, ``holders.stl`` and ``assembly.glb`` (each atomically)
+    and run the assembly check.
+
+    Returns {"files": ["holders.step", "holders.stl", "assembly.glb"],
+    "assembly_check": AssemblyReport.to_dict() or None, "timings_s": {...}} for plan.json.
+    """
+    import time
+
+    folder = Path(folder)
+    timings: dict[str, float] = {}
+    t0 = time.perf_counter()
+    write_holder_files(holders, folder / "holders.step", folder / "holders.stl")
+    timings["holders.step+stl"] = round(time.perf_counter() - t0, 4)
+    t0 = time.perf_counter()
+    write_assembly_glb(holders, springs, folder / "assembly.glb", strip_thickness=strip_thickness)
+    timings["assembly.glb"] = round(time.perf_counter() - t0, 4)
+    report = None
+    if check:
+        t0 = time.perf_counter()
+        report = assembly_check(holders, springs, strip_thickness=strip_thickness,
+                                tolerance_mm=tolerance_mm).to_dict()
+        timings["assembly check"] = round(time.perf_counter() - t0, 4)
+    return {"files": ["holders.step", "holders.stl", "assembly.glb"],
+            "assembly_check": report, "timings_s": timings}
+
+
 __all__ = [
     "ASSEMBLY_TOLERANCE_MM",
     "AssemblyReport",
@@ -385,6 +404,7 @@ __all__ = [
     "assembly_check",
     "assembly_meshes",
     "assembly_scene",
+    "export_solids",
     "holder_mesh",
     "holder_solid",
     "holder_solids",

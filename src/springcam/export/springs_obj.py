@@ -26,9 +26,7 @@ def springs_obj(springs: SpringSet, *, precision: int = 4) -> str:
             out.write(f"o {sub.id}\n")
             np.savetxt(out, pts, fmt=fmt)
             idx = np.arange(base, base + len(pts))
-            # wrap long polylines over several lines with the OBJ continuation '\'
-            chunks = [" ".join(map(str, idx[i:i + 32])) for i in range(0, len(idx), 32)]
-            out.write("l " + " \\\n  ".join(chunks) + "\n")
+            out.write("l " + " ".join(map(str, idx.tolist())) + "\n")
             base += len(pts)
     return out.getvalue()
 

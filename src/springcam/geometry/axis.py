@@ -1,10 +1,10 @@
 """Spring axis search (paper 4.1, "spring orientation optimization") and the spring frame.
 
 Each candidate direction is scored without a remesh: the mesh is decimated once to a few
-thousand faces; for a direction d, faces are binned into L+1 slabs by the height of their
-centroid along d (the slab planes of the layering), a layer is a connected set of faces of
-one slab (face adjacency restricted to same-slab pairs), layers whose faces touch across
-slabs are adjacent, and w_l = Σ_{t∈l} A_t (n_t · d) / A_total. The score is the optimal
+thousand faces; for a direction d, the pieces of faces between consecutive slice planes
+(L+1 slabs along d) are linked through shared edges (``coarse_layers``), a layer is a
+connected set of pieces of one slab, layers touching across a plane are adjacent, and
+w_l = Σ A_t (n_t · d) / A_total over the faces whose centroid lies in l. The score is the optimal
 segmentation mismatch (``segmentation.solve``: exact, DP for trees, HiGHS otherwise).
 z and −z give the same segmentation, so only the upper hemisphere is searched.
 """
@@ -105,7 +105,8 @@ class ScoringMesh:
     """The (decimated) mesh the axis search scores directions on.
 
     vertices : (n, 3); faces : (m, 3); cross : (m, 3) = 2 A_t n_t; centroids : (m, 3);
-    adjacency : (p, 2) faces sharing an edge; total_area : Σ A_t
+    adjacency : (p, 2) faces sharing an edge; adjacency_edges : (p, 2) that edge's vertices;
+    total_area : Σ A_t
     """
 
     vertices: np.ndarray
@@ -113,6 +114,7 @@ class ScoringMesh:
     cross: np.ndarray
     centroids: np.ndarray
     adjacency: np.ndarray
+    adjacency_edges: np.ndarray
     total_area: float
     decimated_from: int
 
@@ -135,13 +137,14 @@ def scoring_mesh(vertices, faces, *, max_faces: int = SCORING_FACES) -> ScoringM
             log.info("decimation failed (%s); scoring on the full mesh", exc)
     cross = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
     area = 0.5 * np.linalg.norm(cross, axis=1)
-    adjacency = trimesh.graph.face_adjacency(faces=f)
+    adjacency, edges = trimesh.graph.face_adjacency(faces=f, return_edges=True)
     return ScoringMesh(
         vertices=frozen(v),
         faces=frozen(f),
         cross=frozen(cross),
         centroids=frozen(v[f].mean(axis=1)),
         adjacency=frozen(np.asarray(adjacency, dtype=np.int64).reshape(-1, 2)),
+        adjacency_edges=frozen(np.asarray(edges, dtype=np.int64).reshape(-1, 2)),
         total_area=float(area.sum()),
         decimated_from=n_in,
     )
@@ -149,10 +152,11 @@ def scoring_mesh(vertices, faces, *, max_faces: int = SCORING_FACES) -> ScoringM
 
 @dataclass(frozen=True)
 class CoarseLayers:
-    """Layers of a direction found without a remesh (see the module docstring).
+    """Layers of a direction found without a remesh (see ``coarse_layers``).
 
-    face_layer : (m,) layer of every face; layer_slab : (nl,); pairs : (p, 2) lower first;
-    weights : (nl,) segmentation weights (end caps left out); cap_credit : their Σ A|n_z|/A
+    face_layer : (m,) layer holding each face's centroid; layer_slab : (nl,);
+    pairs : (p, 2) adjacent layers, lower first; weights : (nl,) segmentation weights (end
+    caps left out); cap_credit : the end caps' Σ A|n_z| / A_total
     """
 
     face_layer: np.ndarray
@@ -162,8 +166,23 @@ class CoarseLayers:
     cap_credit: float
 
 
+def _spans(lo, hi):
+    """Expand integer ranges [lo, hi] (inclusive): (owner index, value) of every member."""
+    count = hi - lo + 1
+    owner = np.repeat(np.arange(len(lo)), count)
+    first = np.repeat(np.cumsum(count) - count, count)
+    return owner, lo[owner] + np.arange(len(owner)) - first
+
+
 def coarse_layers(sm: ScoringMesh, direction, *, slices: int) -> CoarseLayers:
-    """Layers, their adjacency and their weights for one direction (unit vector)."""
+    """Layers, their adjacency and their weights for one direction (unit vector).
+
+    Topologically exact without cutting faces: the piece of face t in slab s is a node
+    when t's height range reaches s; pieces of two faces in slab s are connected when
+    their shared edge reaches s, and the pieces of one face in slabs s and s+1 touch
+    across plane s (an adjacency of their layers). Each face's weight A_t (n_t · d) goes
+    to the piece holding its centroid.
+    """
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
 
@@ -171,29 +190,44 @@ def coarse_layers(sm: ScoringMesh, direction, *, slices: int) -> CoarseLayers:
     hv = sm.vertices @ d
     lo, hi = float(hv.min()), float(hv.max())
     heights = slab_heights(lo, hi, slices)
-    slab = np.searchsorted(heights, sm.centroids @ d)
-    a, b = sm.adjacency[:, 0], sm.adjacency[:, 1]
-    same = slab[a] == slab[b]
-    m = len(sm.faces)
-    graph = coo_matrix((np.ones(int(same.sum())), (a[same], b[same])), shape=(m, m))
+    vslab = np.searchsorted(heights, hv)
+    fs = vslab[sm.faces]
+    f_lo, f_hi = fs.min(axis=1), fs.max(axis=1)
+    count = f_hi - f_lo + 1
+    base = np.cumsum(count) - count  # node id of (face, f_lo[face])
+    n_nodes = int(count.sum())
+    node_slab = np.repeat(f_lo, count) + np.arange(n_nodes) - np.repeat(base, count)
+
+    # same-slab links between pieces of adjacent faces, through their shared edge
+    es = vslab[sm.adjacency_edges]
+    e_owner, e_slab = _spans(es.min(axis=1), es.max(axis=1))
+    fa, fb = sm.adjacency[e_owner, 0], sm.adjacency[e_owner, 1]
+    na, nb = base[fa] + e_slab - f_lo[fa], base[fb] + e_slab - f_lo[fb]
+    # links between the pieces of one face in consecutive slabs
+    multi = np.nonzero(count > 1)[0]
+    c_owner, c_slab = _spans(f_lo[multi], f_hi[multi] - 1)
+    ca = base[multi[c_owner]] + c_slab - f_lo[multi[c_owner]]
+    graph = coo_matrix((np.ones(len(na)), (na, nb)), shape=(n_nodes, n_nodes))
     n_layers, label = connected_components(graph, directed=False)
     layer_slab = np.zeros(n_layers, dtype=np.int64)
-    layer_slab[label] = slab
-    la, lb = label[a[~same]], label[b[~same]]
-    swap = layer_slab[la] > layer_slab[lb]
-    pairs = np.column_stack([np.where(swap, lb, la), np.where(swap, la, lb)])
-    if len(pairs):
-        pairs = np.unique(pairs, axis=0)
+    layer_slab[label] = node_slab
+    lo_l, hi_l = label[ca], label[ca + 1]
+    keep = lo_l != hi_l
+    key = np.unique(lo_l[keep] * n_layers + hi_l[keep])
+    pairs = np.column_stack([key // n_layers, key % n_layers])
+
+    cslab = np.clip(np.searchsorted(heights, sm.centroids @ d), f_lo, f_hi)
+    face_layer = label[base + cslab - f_lo]
     az = 0.5 * (sm.cross @ d)
     tol = seg.CAP_REL * max(hi - lo, 1e-300)
     fh = hv[sm.faces]
     cap = (fh <= lo + tol).all(axis=1) | (fh >= hi - tol).all(axis=1)
     total = sm.total_area or 1.0
-    weights = np.bincount(label, weights=np.where(cap, 0.0, az), minlength=n_layers) / total
+    weights = np.bincount(face_layer, weights=np.where(cap, 0.0, az), minlength=n_layers) / total
     return CoarseLayers(
-        face_layer=label.astype(np.int64),
+        face_layer=face_layer.astype(np.int64),
         layer_slab=layer_slab,
-        pairs=pairs.reshape(-1, 2).astype(np.int64),
+        pairs=pairs.astype(np.int64),
         weights=weights,
         cap_credit=float(np.abs(az[cap]).sum() / total),
     )

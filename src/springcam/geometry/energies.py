@@ -12,8 +12,10 @@ weights of order 1 are comparable whatever the mesh size, units or resolution:
 
 * ``E_prox`` — Σ_i A_i |Δxy_i|² / (A ℓ²): A_i mixed Voronoi area of the input (Meyer et al.),
   A = Σ A_i, ℓ = √(A / 4π) (the radius of a sphere of the same area).
-* ``E_smooth`` — the Laplacian (thin-plate) energy Σ_i A_i |(M⁻¹ L d)_i|² · ℓ² / A of the
-  *displacement*, with the cotan Laplacian L and lumped mass M of the input. It acts on
+* ``E_smooth`` — the Laplacian energy of the *displacement* with the cotan Laplacian L of the
+  input: by default the membrane form dᵀ L d / A = mean |∇d|² (Botsch & Sorkine 2008);
+  ``kind="thin_plate"`` gives Σ_i A_i |(M⁻¹ L d)_i|² · ℓ² / A instead, whose 2-ring sparsity
+  made IPOPT's KKT factorisation (MUMPS) about 4× slower for the same shapes. It acts on
   displacements, not positions, because on positions it would be minimal for a flattened,
   shrunk shape and would fight E_prox even where the input needs no change; on the
   displacement it is zero for the input and for any translation, and penalises only
@@ -38,7 +40,7 @@ from springcam.typed import FloatArray, IntArray
 
 log = logging.getLogger(__name__)
 
-#: cotangents are clipped to this magnitude (slivers from plane cutting would dominate)
+#: a face's cotangents are scaled down to this magnitude (slivers from plane cutting)
 COT_CLIP = 1e2
 #: lumped vertex areas are kept ≥ this fraction of the mean (M⁻¹ of a sliver vertex)
 AREA_FLOOR = 1e-3
@@ -138,13 +140,20 @@ def cotan_laplacian(vertices, faces) -> sp.csr_matrix:
     v, f = np.asarray(vertices, float), np.asarray(faces)
     n = len(v)
     p = v[f]
-    rows, cols, vals = [], [], []
+    rows, cols, vals, cots = [], [], [], []
     for i in range(3):
         j, k = (i + 1) % 3, (i + 2) % 3
         a, b = p[:, j] - p[:, i], p[:, k] - p[:, i]
         cr = np.linalg.norm(np.cross(a, b), axis=1)
-        cot = np.einsum("ij,ij->i", a, b) / np.maximum(cr, 1e-300)
-        cot = np.clip(cot, -COT_CLIP, COT_CLIP)
+        cots.append(np.einsum("ij,ij->i", a, b) / np.maximum(cr, 1e-300))
+    cots = np.stack(cots, axis=1)
+    # slivers: shrink all three cotangents of a face by one factor, which keeps the face's
+    # stiffness matrix PSD (Σ cot_i cot_j = 1 only scales), unlike clipping one of them
+    big = np.abs(cots).max(axis=1)
+    cots *= np.minimum(1.0, COT_CLIP / np.maximum(big, 1e-300))[:, None]
+    for i in range(3):
+        j, k = (i + 1) % 3, (i + 2) % 3
+        cot = cots[:, i]
         rows += [f[:, j], f[:, k]]
         cols += [f[:, k], f[:, j]]
         vals += [-0.5 * cot, -0.5 * cot]
@@ -162,13 +171,22 @@ def e_prox(vertices, faces, *, scale: float | None = None) -> QuadraticEnergy:
     return QuadraticEnergy("prox", _two_coords(Q1), stack_xy(vertices))
 
 
-def e_smooth(vertices, faces, *, scale: float | None = None) -> QuadraticEnergy:
-    """E_smooth = (ℓ²/A) Σ_i A_i |(M⁻¹ L d)_i|² = (ℓ²/A) dᵀ L M⁻¹ L d on the displacement d."""
+def e_smooth(vertices, faces, *, scale: float | None = None,
+             kind: str = "membrane") -> QuadraticEnergy:
+    """Laplacian energy of the displacement d (see the module docstring).
+
+    kind : ``"membrane"`` — dᵀ L d / A (mean |∇d|², 1-ring sparsity);
+           ``"thin_plate"`` — (ℓ²/A) dᵀ L M⁻¹ L d (mean |Δd|² ℓ², 2-ring sparsity)
+    """
     areas = mixed_areas(vertices, faces)
     total = areas.sum()
+    L = cotan_laplacian(vertices, faces)
+    if kind == "membrane":
+        return QuadraticEnergy("smooth", _two_coords(L / total), stack_xy(vertices))
+    if kind != "thin_plate":
+        raise ValueError(f"kind must be 'membrane' or 'thin_plate', got {kind!r}")
     ell = length_scale(vertices, faces) if scale is None else scale
     mass = np.maximum(areas, AREA_FLOOR * total / max(len(areas), 1))
-    L = cotan_laplacian(vertices, faces)
     Q1 = (L.T @ sp.diags(1.0 / mass) @ L) * (ell**2 / total)
     return QuadraticEnergy("smooth", _two_coords(Q1.tocsr()), stack_xy(vertices))
 

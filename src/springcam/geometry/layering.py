@@ -51,6 +51,13 @@ COLLAPSE_FRACTION = 4.0 / 5.0
 COLLAPSE_MIN_ANGLE = math.radians(20.0)
 #: a flip may not move the surface by more than this fraction of the target edge length
 FLIP_DEVIATION = 0.08
+#: dihedral angle (degrees) above which an edge is a crease to keep, and snapping distance
+#: (fraction of e) within which a crease vertex may join a slice loop
+FEATURE_ANGLE = 60.0
+SNAP_FRACTION = 0.2
+#: inputs with more than DECIMATE_ABOVE × the expected faces are first decimated to DECIMATE_TO ×
+DECIMATE_ABOVE = 2.0
+DECIMATE_TO = 1.2
 #: every triangle of the result must have its smallest angle at least this (degrees)
 MIN_ANGLE_DEG = 1.0
 #: and this share of triangles should have a smallest angle ≥ 15° (a warning, not an error)
@@ -85,18 +92,18 @@ def triangle_min_angles(vertices, faces) -> np.ndarray:
 
 def _min_angles(a, b, c) -> np.ndarray:
     """(m,) smallest angle (radians) of triangles given by corner arrays (m, 3)."""
-    la = np.linalg.norm(b - c, axis=1)
-    lb = np.linalg.norm(c - a, axis=1)
-    lc = np.linalg.norm(a - b, axis=1)
-    area2 = np.linalg.norm(np.cross(b - a, c - a), axis=1)
-    longest = np.maximum(np.maximum(la, lb), lc)
+    u, v, w = b - c, c - a, a - b
+    la2 = np.einsum("ij,ij->i", u, u)
+    lb2 = np.einsum("ij,ij->i", v, v)
+    lc2 = np.einsum("ij,ij->i", w, w)
+    cr = np.cross(w, v)
+    area2 = np.sqrt(np.einsum("ij,ij->i", cr, cr))
     # the smallest angle is opposite the shortest side: sin = 2A / (product of the other two)
-    shortest = np.minimum(np.minimum(la, lb), lc)
-    others = np.where(la == shortest, lb * lc, np.where(lb == shortest, la * lc, la * lb))
+    shortest2 = np.minimum(np.minimum(la2, lb2), lc2)
+    prod = la2 * lb2 * lc2
     with np.errstate(invalid="ignore", divide="ignore"):
-        s = np.clip(area2 / others, 0.0, 1.0)
-    out = np.arcsin(s)
-    return np.where((longest > 0) & (others > 0), out, 0.0)
+        s = area2 / np.sqrt(prod / shortest2)
+    return np.where(prod > 0, np.arcsin(np.clip(np.nan_to_num(s), 0.0, 1.0)), 0.0)
 
 
 def hausdorff(a_vertices, a_faces, b_vertices, b_faces, *, samples: int = 20_000, seed: int = 0) -> float:
@@ -146,24 +153,33 @@ class _Topology:
     EH: np.ndarray  # (ne, 2) the two half-edges of each edge
     he_edge: np.ndarray  # (3m,) edge of every half-edge
     ekey: np.ndarray  # (ne,) sorted keys E0·n + E1
-    nb_ptr: np.ndarray  # CSR vertex → neighbour vertices
-    nb_idx: np.ndarray
     vf_ptr: np.ndarray  # CSR vertex → incident faces
     vf_idx: np.ndarray
     n: int
 
-    def has_edge(self, u, w) -> np.ndarray:
-        key = np.minimum(u, w) * self.n + np.maximum(u, w)
-        pos = np.searchsorted(self.ekey, key)
-        pos = np.minimum(pos, len(self.ekey) - 1)
-        return self.ekey[pos] == key
+    def keys(self, u, w) -> np.ndarray:
+        return np.minimum(u, w) * self.n + np.maximum(u, w)
 
-    def ragged(self, ptr, idx, items):
-        """(owner, value) pairs: every entry of the CSR rows ``items``."""
-        counts = ptr[items + 1] - ptr[items]
-        owner = np.repeat(np.arange(len(items)), counts)
-        start = np.repeat(ptr[items] - np.cumsum(counts) + counts, counts)
-        return owner, idx[start + np.arange(counts.sum())]
+    def has_edge(self, u, w) -> np.ndarray:
+        return _member(self.keys(u, w), self.ekey)
+
+    def faces_of(self, items):
+        """(owner, face) pairs: every face incident to the vertices ``items``."""
+        return _ragged(self.vf_ptr, self.vf_idx, items)
+
+
+def _member(keys, sorted_keys) -> np.ndarray:
+    if len(sorted_keys) == 0:
+        return np.zeros(len(keys), dtype=bool)
+    pos = np.minimum(np.searchsorted(sorted_keys, keys), len(sorted_keys) - 1)
+    return sorted_keys[pos] == keys
+
+
+def _ragged(ptr, idx, items):
+    counts = ptr[items + 1] - ptr[items]
+    owner = np.repeat(np.arange(len(items)), counts)
+    start = np.repeat(ptr[items] - np.cumsum(counts) + counts, counts)
+    return owner, idx[start + np.arange(counts.sum())]
 
 
 def _topology(F: np.ndarray, n: int) -> _Topology:
@@ -173,7 +189,7 @@ def _topology(F: np.ndarray, n: int) -> _Topology:
     lo = np.minimum(src, dst)
     hi = np.maximum(src, dst)
     key = lo * n + hi
-    order = np.argsort(key, kind="stable")
+    order = np.argsort(key)
     ks = key[order]
     if (
         len(ks) % 2
@@ -187,33 +203,50 @@ def _topology(F: np.ndarray, n: int) -> _Topology:
         )
     EH = order.reshape(-1, 2)
     E = np.stack([lo[EH[:, 0]], hi[EH[:, 0]]], axis=1)
-    ne = len(E)
     he_edge = np.empty(3 * m, dtype=np.int64)
-    he_edge[order] = np.repeat(np.arange(ne), 2)
-    a = np.concatenate([E[:, 0], E[:, 1]])
-    b = np.concatenate([E[:, 1], E[:, 0]])
-    o = np.argsort(a, kind="stable")
-    nb_ptr = np.concatenate([[0], np.cumsum(np.bincount(a, minlength=n))])
+    he_edge[order] = np.repeat(np.arange(len(E)), 2)
     vf = np.argsort(src, kind="stable")
     vf_ptr = np.concatenate([[0], np.cumsum(np.bincount(src, minlength=n))])
-    return _Topology(E, EH, he_edge, ks[0::2], nb_ptr, b[o], vf_ptr, vf // 3, n)
+    return _Topology(E, EH, he_edge, ks[0::2], vf_ptr, vf // 3, n)
+
+
+def _crease_edges(V, F, angle_deg: float, min_chain: float) -> np.ndarray:
+    """(k, 2) sorted vertex pairs of the sharp edges (dihedral > angle) on chains ≥ min_chain long."""
+    t = _topology(F, len(V))
+    fn = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
+    fn /= np.maximum(np.linalg.norm(fn, axis=1, keepdims=True), 1e-300)
+    cosang = np.einsum("ij,ij->i", fn[t.EH[:, 0] // 3], fn[t.EH[:, 1] // 3])
+    sharp = np.flatnonzero(cosang < math.cos(math.radians(angle_deg)))
+    if len(sharp) == 0:
+        return np.zeros((0, 2), dtype=np.int64)
+    E = t.E[sharp]
+    g = coo_matrix((np.ones(len(E)), (E[:, 0], E[:, 1])), shape=(len(V), len(V)))
+    _, comp = connected_components(g, directed=False)
+    length = np.linalg.norm(V[E[:, 0]] - V[E[:, 1]], axis=1)
+    chain = np.bincount(comp[E[:, 0]], weights=length, minlength=comp.max() + 1)
+    return E[chain[comp[E[:, 0]]] >= min_chain]
 
 
 # ----------------------------------------------------------------------------- slicing
 
 
-def slice_mesh(vertices, faces, heights):
+def slice_mesh(vertices, faces, heights, crease=None):
     """Split every face exactly along every plane z = heights[k].
 
-    No vertex may lie on a plane (push them off first). Returns ``(V, F, vertex_plane)``:
-    new vertices on plane k have ``z == heights[k]`` exactly and ``vertex_plane == k``; the old
-    ones get -1. Every plane section becomes a set of closed loops of edges, and every face
-    lies in one slab. Orientation is kept.
+    No vertex may lie on a plane (push them off first). Returns ``(V, F, vertex_plane,
+    crease)``: new vertices on plane k have ``z == heights[k]`` exactly and ``vertex_plane ==
+    k``, the old ones -1; ``crease`` (sorted vertex pairs) has its cut edges replaced by their
+    halves. Every plane section becomes a set of closed loops of edges, and every face lies in
+    one slab. Orientation is kept.
     """
     V = np.array(vertices, dtype=np.float64)
     F = np.array(faces, dtype=np.int64)
+    C = np.zeros((0, 2), dtype=np.int64) if crease is None else np.array(crease, dtype=np.int64).reshape(-1, 2)
+    heights = np.asarray(heights, dtype=np.float64)
+    if np.any(np.isin(V[:, 2], heights)):
+        raise GeometryError("internal: slice_mesh needs every vertex off the slice planes")
     vplane = np.full(len(V), -1, dtype=np.int64)
-    for k, h in enumerate(np.asarray(heights, dtype=np.float64)):
+    for k, h in enumerate(heights):
         up = V[:, 2] > h
         fu = up[F]
         count = fu.sum(axis=1)
@@ -232,8 +265,16 @@ def slice_mesh(vertices, faces, heights):
         t = (h - V[p, 2]) / (V[q, 2] - V[p, 2])
         P = V[p] + t[:, None] * (V[q] - V[p])
         P[:, 2] = h
+        newv = n + np.arange(len(P))
         V = np.vstack([V, P])
         vplane = np.concatenate([vplane, np.full(len(P), k, dtype=np.int64)])
+        if len(C):
+            ckeys = C[:, 0] * n + C[:, 1]
+            hit = np.isin(ukeys, ckeys)
+            if hit.any():
+                C = C[~np.isin(ckeys, ukeys[hit])]
+                halves = np.concatenate([np.stack([p[hit], newv[hit]], 1), np.stack([q[hit], newv[hit]], 1)])
+                C = np.vstack([C, np.sort(halves, axis=1)])
         pab = n + inv[: len(a)]
         pac = n + inv[len(a) :]
         # the quad (pab, b, c, pac) is cut along its shorter diagonal
@@ -242,7 +283,7 @@ def slice_mesh(vertices, faces, heights):
         t2 = np.where(short1[:, None], np.stack([pab, b, c], axis=1), np.stack([pab, b, pac], axis=1))
         t3 = np.where(short1[:, None], np.stack([pab, c, pac], axis=1), np.stack([b, c, pac], axis=1))
         F = np.vstack([F[~cross], t1, t2, t3])
-    return V, F, vplane
+    return V, F, vplane, C
 
 
 def section_segments(vertices, faces, heights):
@@ -254,71 +295,65 @@ def section_segments(vertices, faces, heights):
     F = np.asarray(faces, dtype=np.int64)
     heights = np.asarray(heights, dtype=np.float64)
     z = V[F, 2]
-    lo = np.searchsorted(heights, z.min(axis=1), side="right")  # first plane above the lowest corner
-    hi = np.searchsorted(heights, z.max(axis=1), side="left")  # planes strictly below the highest
+    lo = np.searchsorted(heights, z.min(axis=1), side="right")
+    hi = np.searchsorted(heights, z.max(axis=1), side="right")
     count = np.maximum(hi - lo, 0)
     face = np.repeat(np.arange(len(F)), count)
     plane = np.repeat(lo - np.cumsum(count) + count, count) + np.arange(count.sum())
     h = heights[plane]
     corners = V[F[face]]  # (s, 3, 3)
     up = corners[:, :, 2] >= h[:, None]
-    pts = []
+    mask = np.zeros((len(face), 3), dtype=bool)
+    pts = np.zeros((len(face), 3, 3))
     for j in range(3):
         p0, p1 = corners[:, j], corners[:, (j + 1) % 3]
         crosses = up[:, j] != up[:, (j + 1) % 3]
-        with np.errstate(invalid="ignore", divide="ignore"):
-            t = (h - p0[:, 2]) / (p1[:, 2] - p0[:, 2])
-        pt = p0 + t[:, None] * (p1 - p0)
-        pt[:, 2] = h
-        pts.append((crosses, pt))
-    # each crossing face has exactly two crossing edges
-    mask = np.stack([c for c, _ in pts], axis=1)
-    allp = np.stack([p for _, p in pts], axis=1)
+        dz = np.where(crosses, p1[:, 2] - p0[:, 2], 1.0)
+        t = np.where(crosses, (h - p0[:, 2]) / dz, 0.0)
+        pts[:, j] = p0 + t[:, None] * (p1 - p0)
+        pts[:, j, 2] = h
+        mask[:, j] = crosses
     keep = mask.sum(axis=1) == 2
     idx = np.argsort(~mask[keep], axis=1, kind="stable")[:, :2]
-    two = np.take_along_axis(allp[keep], idx[:, :, None], axis=1)
+    two = np.take_along_axis(pts[keep], idx[:, :, None], axis=1)
     return two[:, 0], two[:, 1], plane[keep]
 
 
-class _SectionProjector:
-    """Closest points on the input's plane sections, for vertices that slide along a plane."""
+class _SegmentProjector:
+    """Closest points on a set of labelled segments (plane sections, crease lines)."""
 
-    def __init__(self, vertices, faces, heights, spacing):
-        A, B, plane = section_segments(vertices, faces, heights)
+    def __init__(self, A, B, label, spacing):
+        A = np.asarray(A, dtype=np.float64).reshape(-1, 3)
+        B = np.asarray(B, dtype=np.float64).reshape(-1, 3)
         length = np.linalg.norm(B - A, axis=1)
         pieces = np.maximum(1, np.ceil(length / spacing).astype(np.int64))
         owner = np.repeat(np.arange(len(A)), pieces)
-        first = np.repeat(np.cumsum(pieces) - pieces, pieces)
-        step = np.arange(pieces.sum()) - first
-        t0 = step / pieces[owner]
-        t1 = (step + 1) / pieces[owner]
-        self.A = A[owner] + t0[:, None] * (B[owner] - A[owner])
-        self.B = A[owner] + t1[:, None] * (B[owner] - A[owner])
-        self.heights = np.asarray(heights, dtype=np.float64)
+        step = np.arange(pieces.sum()) - np.repeat(np.cumsum(pieces) - pieces, pieces)
+        t0 = (step / pieces[owner])[:, None]
+        t1 = ((step + 1) / pieces[owner])[:, None]
+        self.A = A[owner] + t0 * (B[owner] - A[owner])
+        self.B = A[owner] + t1 * (B[owner] - A[owner])
+        self.label = np.asarray(label, dtype=np.int64)[owner]
         self.tree = cKDTree(0.5 * (self.A + self.B)) if len(self.A) else None
 
-    def project(self, points, planes):
-        """(k, 3) closest points on the sections of ``planes`` (z set exactly)."""
+    def project(self, points, label):
+        """(k, 3) closest points among the segments with the same label (unchanged if none)."""
         out = np.array(points, dtype=np.float64)
         if self.tree is None or len(out) == 0:
             return out
-        kk = min(6, len(self.A))
+        kk = min(8, len(self.A))
         _, nearest = self.tree.query(out, k=kk)
         nearest = nearest.reshape(len(out), kk)
-        a = self.A[nearest]
-        b = self.B[nearest]
-        d = b - a
-        with np.errstate(invalid="ignore", divide="ignore"):
-            t = np.einsum("kij,kij->ki", out[:, None, :] - a, d) / np.einsum("kij,kij->ki", d, d)
-        t = np.clip(np.nan_to_num(t), 0.0, 1.0)
-        q = a + t[:, :, None] * d
+        a, d = self.A[nearest], self.B[nearest] - self.A[nearest]
+        dd = np.einsum("kij,kij->ki", d, d)
+        t = np.einsum("kij,kij->ki", out[:, None, :] - a, d) / np.where(dd > 0, dd, 1.0)
+        q = a + np.clip(t, 0.0, 1.0)[:, :, None] * d
         dist = np.linalg.norm(q - out[:, None, :], axis=2)
-        # a candidate on another plane is no use
-        dist[np.abs(q[:, :, 2] - self.heights[planes][:, None]) > 0] = np.inf
+        dist[self.label[nearest] != np.asarray(label)[:, None]] = np.inf
         best = np.argmin(dist, axis=1)
-        found = np.isfinite(dist[np.arange(len(out)), best])
-        out[found] = q[np.arange(len(out)), best][found]
-        out[:, 2] = self.heights[planes]
+        rows = np.arange(len(out))
+        found = np.isfinite(dist[rows, best])
+        out[found] = q[rows, best][found]
         return out
 
 
@@ -338,8 +373,7 @@ class _SurfaceProjector:
         if len(points) == 0:
             return np.zeros((0, 3))
         _, idx, bary = squared_distance(points, self.V, F=self.F, use_cpp=True, cpp_aabb=self.tree)
-        corners = self.V[self.F[idx]]
-        return np.einsum("ki,kij->kj", bary, corners)
+        return np.einsum("ki,kij->kj", bary, self.V[self.F[idx]])
 
 
 # ----------------------------------------------------------------------------- conditioning
@@ -351,24 +385,24 @@ def _condition(V, F, heights, tau, delta):
     A *cap* is a connected set of vertices just above plane k (z − h_k ∈ (0, τ)) with no
     neighbour at z ≥ h_k + τ: the surface pokes less than τ through the plane there and would
     make a tiny loop. Caps are moved to h_k − delta, dimples (the mirror case) to h_k + delta.
+    Vertices closer than delta to a plane go to delta above it.
     """
     V = V.copy()
     z = V[:, 2]
     k = np.clip(np.searchsorted(heights, z), 0, len(heights) - 1)
-    k = np.where(
-        (k > 0) & (np.abs(z - heights[np.maximum(k - 1, 0)]) < np.abs(z - heights[k])), k - 1, k
-    )
-    d = z - heights[k]
-    on = np.abs(d) < delta
+    below = np.maximum(k - 1, 0)
+    k = np.where((k > 0) & (np.abs(z - heights[below]) < np.abs(z - heights[k])), below, k)
+    on = np.abs(z - heights[k]) < delta
     z[on] = heights[k[on]] + delta
     d = z - heights[k]
-    E = np.unique(np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1), axis=0)
+    E = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+    E = E[E[:, 0] < E[:, 1]]  # every edge once (closed, oriented mesh)
+    a, b = E[:, 0], E[:, 1]
     moved = 0
     for side in (1.0, -1.0):
         band = (side * d > 0) & (side * d < tau)
         if not band.any():
             continue
-        a, b = E[:, 0], E[:, 1]
         inner = band[a] & band[b] & (k[a] == k[b])
         g = coo_matrix((np.ones(inner.sum()), (a[inner], b[inner])), shape=(len(V), len(V)))
         _, comp = connected_components(g, directed=False)
@@ -386,157 +420,226 @@ def _condition(V, F, heights, tau, delta):
 # ----------------------------------------------------------------------------- the remesher
 
 
+def _refine(F, mid, V):
+    """Red-green refinement: ``mid[f, j]`` is the new vertex on half-edge j of face f, or -1."""
+    marked = mid >= 0
+    count = marked.sum(axis=1)
+    out = [F[count == 0]]
+    # one marked edge: rotate it to position 0
+    f1 = np.flatnonzero(count == 1)
+    if len(f1):
+        r = np.argmax(marked[f1], axis=1)
+        roll = (np.arange(3)[None, :] + r[:, None]) % 3
+        u = np.take_along_axis(F[f1], roll, axis=1)
+        m0 = mid[f1, r]
+        out += [np.stack([u[:, 0], m0, u[:, 2]], 1), np.stack([m0, u[:, 1], u[:, 2]], 1)]
+    # two marked edges: rotate the unmarked one to position 2
+    f2 = np.flatnonzero(count == 2)
+    if len(f2):
+        r = (np.argmin(marked[f2], axis=1) + 1) % 3
+        roll = (np.arange(3)[None, :] + r[:, None]) % 3
+        u = np.take_along_axis(F[f2], roll, axis=1)
+        mm = np.take_along_axis(mid[f2], roll, axis=1)
+        m0, m1 = mm[:, 0], mm[:, 1]
+        diag = np.linalg.norm(V[u[:, 0]] - V[m1], axis=1) <= np.linalg.norm(V[m0] - V[u[:, 2]], axis=1)
+        out.append(np.stack([m0, u[:, 1], m1], 1))
+        out.append(np.where(diag[:, None], np.stack([u[:, 0], m0, m1], 1), np.stack([u[:, 0], m0, u[:, 2]], 1)))
+        out.append(np.where(diag[:, None], np.stack([u[:, 0], m1, u[:, 2]], 1), np.stack([m0, m1, u[:, 2]], 1)))
+    f3 = np.flatnonzero(count == 3)
+    if len(f3):
+        u, m = F[f3], mid[f3]
+        out += [
+            np.stack([u[:, 0], m[:, 0], m[:, 2]], 1),
+            np.stack([m[:, 0], u[:, 1], m[:, 1]], 1),
+            np.stack([m[:, 2], m[:, 1], u[:, 2]], 1),
+            np.stack([m[:, 0], m[:, 1], m[:, 2]], 1),
+        ]
+    return np.vstack(out)
+
+
 class _Remesher:
     """Constrained isotropic remeshing of a sliced mesh (every operation keeps the layering).
 
     vp : (n,) plane of a vertex on a plane, -1 for a free vertex
-    vs : (n,) slab of a free vertex (number of planes below it), -1 for a plane vertex
+    vs : (n,) slab of a free vertex (number of planes below it)
+    crease : (k, 2) sorted vertex pairs of sharp edges that must stay
+
+    Vertex *rank*: 0 free; 1 on one feature line (a slice loop, or a crease with two crease
+    edges), which it may only slide along; 2 fixed (a crease crossing a plane, a crease end or
+    junction). A vertex is only collapsed into one of at least its rank, along its feature.
     """
 
-    def __init__(self, V, F, vp, heights, e, surface, sections):
-        self.V = V
-        self.F = F
-        self.vp = vp
+    def __init__(self, V, F, vp, crease, heights, e, surface, sections, features, margin):
+        self.V, self.F, self.vp = V, F, vp
+        self.crease = np.unique(np.sort(crease, axis=1), axis=0).reshape(-1, 2)
         self.heights = heights
-        self.vs = np.where(vp < 0, np.searchsorted(heights, V[:, 2]), -1)
-        self.e = e
-        self.surface = surface
-        self.sections = sections
+        self.vs = np.where(vp < 0, np.searchsorted(heights, V[:, 2]), 0)
+        self.e = e  # REMESHER_E
+        self.surface, self.sections, self.features = surface, sections, features
+        self.margin = margin
         bounds = np.concatenate([[-np.inf], heights, [np.inf]])
-        self.slab_lo = bounds[:-1]  # slab s lies between slab_lo[s] and slab_hi[s]
-        self.slab_hi = bounds[1:]
+        self.slab_lo, self.slab_hi = bounds[:-1], bounds[1:]
 
-    # -- helpers
-    def topo(self):
-        return _topology(self.F, len(self.V))
-
+    # -- bookkeeping
     def compact(self):
         used = np.zeros(len(self.V), dtype=bool)
         used[self.F.ravel()] = True
         remap = np.cumsum(used) - 1
         self.F = remap[self.F]
-        self.V = self.V[used]
-        self.vp = self.vp[used]
-        self.vs = self.vs[used]
+        self.V, self.vp, self.vs = self.V[used], self.vp[used], self.vs[used]
+        keep = used[self.crease].all(axis=1)
+        self.crease = np.sort(remap[self.crease[keep]], axis=1).reshape(-1, 2)
 
-    def _strictly_in_slab(self, z, slab):
+    def crease_keys(self, n):
+        return np.sort(self.crease[:, 0] * n + self.crease[:, 1])
+
+    def ranks(self):
+        n = len(self.V)
+        cdeg = np.bincount(self.crease.ravel(), minlength=n)
+        onp = self.vp >= 0
+        rank = np.zeros(n, dtype=np.int64)
+        rank[onp | (cdeg == 2)] = 1
+        rank[(onp & (cdeg > 0)) | ((cdeg > 0) & (cdeg != 2))] = 2
+        return rank
+
+    def in_slab(self, z, slab):
         return (z > self.slab_lo[slab]) & (z < self.slab_hi[slab])
 
     # -- split long edges
-    def split(self, max_len, rounds=6):
-        for _ in range(rounds):
-            t = self.topo()
-            E, V = t.E, self.V
-            a, b = E[:, 0], E[:, 1]
-            length = np.linalg.norm(V[a] - V[b], axis=1)
-            pa, pb = self.vp[a], self.vp[b]
-            loop = (pa >= 0) & (pa == pb)
-            mid = 0.5 * (V[a] + V[b])
-            slab = np.where(self.vs[a] >= 0, self.vs[a], np.where(self.vs[b] >= 0, self.vs[b], np.maximum(pa, pb)))
-            ok = loop | self._strictly_in_slab(mid[:, 2], np.maximum(slab, 0))
-            cand = (length > max_len) & ok
-            if not cand.any():
-                return
-            # every face offers its longest candidate edge; an edge is split if both faces agree
-            score = np.where(cand, length, -1.0)
-            he_score = score[t.he_edge].reshape(-1, 3)
-            best = t.he_edge.reshape(-1, 3)[np.arange(len(self.F)), np.argmax(he_score, axis=1)]
-            chosen = cand & (np.bincount(best, minlength=len(E)) == 2)
-            sel = np.flatnonzero(chosen)
-            if len(sel) == 0:
-                return
-            n = len(V)
-            newv = n + np.arange(len(sel))
-            P = mid[sel]
-            newp = np.where(loop[sel], pa[sel], -1)
-            P[loop[sel], 2] = self.heights[pa[sel][loop[sel]]]
-            self.V = np.vstack([V, P])
-            self.vp = np.concatenate([self.vp, newp])
-            self.vs = np.concatenate([self.vs, np.where(loop[sel], -1, slab[sel])])
-            he = t.EH[sel].ravel()
-            mv = np.repeat(newv, 2)
-            f, j = he // 3, he % 3
-            u = self.F[f, j]
-            w = self.F[f, (j + 1) % 3]
-            o = self.F[f, (j + 2) % 3]
-            F = self.F.copy()
-            F[f] = np.stack([u, mv, o], axis=1)
-            self.F = np.vstack([F, np.stack([mv, w, o], axis=1)])
-
-    # -- collapse short edges
-    def collapse(self, min_len, max_len, rounds=8, floor=COLLAPSE_MIN_ANGLE):
+    def split(self, max_len, rounds=12):
+        """Split every edge longer than ``max_len`` (all at once, red-green patterns per face)."""
         total = 0
         for _ in range(rounds):
-            t = self.topo()
-            V, F, vp = self.V, self.F, self.vp
+            t = _topology(self.F, len(self.V))
+            V, vp, vs = self.V, self.vp, self.vs
             a, b = t.E[:, 0], t.E[:, 1]
             length = np.linalg.norm(V[a] - V[b], axis=1)
-            pa, pb = vp[a], vp[b]
-            cand = np.flatnonzero((length < min_len) & ~((pa >= 0) & (pb >= 0) & (pa != pb)))
+            loop = (vp[a] >= 0) & (vp[a] == vp[b])
+            mid = 0.5 * (V[a] + V[b])
+            slab = np.where(vp[a] < 0, vs[a], np.where(vp[b] < 0, vs[b], np.maximum(vp[a], vp[b])))
+            sel = np.flatnonzero((length > max_len) & (loop | self.in_slab(mid[:, 2], slab)))
+            if len(sel) == 0:
+                break
+            n = len(V)
+            newv = np.full(len(t.E), -1, dtype=np.int64)
+            newv[sel] = n + np.arange(len(sel))
+            P = mid[sel]
+            lp = loop[sel]
+            P[lp, 2] = self.heights[vp[a[sel][lp]]]
+            on_crease = _member(t.ekey[sel], self.crease_keys(n))
+            if on_crease.any():
+                cut = np.sort(t.ekey[sel][on_crease])
+                self.crease = self.crease[~_member(self.crease[:, 0] * n + self.crease[:, 1], cut)]
+                s2 = sel[on_crease]
+                halves = np.concatenate([np.stack([a[s2], newv[s2]], 1), np.stack([b[s2], newv[s2]], 1)])
+                self.crease = np.vstack([self.crease, np.sort(halves, axis=1)])
+            self.V = np.vstack([V, P])
+            self.vp = np.concatenate([vp, np.where(lp, vp[a[sel]], -1)])
+            self.vs = np.concatenate([vs, np.where(lp, 0, slab[sel])])
+            self.F = _refine(self.F, newv[t.he_edge].reshape(-1, 3), self.V)
+            total += len(sel)
+        return total
+
+    # -- collapse short edges
+    def collapse(self, min_len, max_len, rounds=12, floor=COLLAPSE_MIN_ANGLE, snap=0.0):
+        """Collapse edges shorter than ``min_len``; ``snap`` (a length) lets a crease vertex
+        that close to a plane vertex join it (the crease then runs along the plane)."""
+        total = 0
+        n = len(self.V)
+        blocked = np.zeros(0, dtype=np.int64)
+        for _ in range(rounds):
+            t = _topology(self.F, n)
+            V, vp = self.V, self.vp
+            a, b = t.E[:, 0], t.E[:, 1]
+            length = np.linalg.norm(V[a] - V[b], axis=1)
+            cand = np.flatnonzero((length < min_len) & ~_member(t.ekey, blocked))
             if len(cand) == 0:
                 break
+            rank = self.ranks()
             ca, cb = a[cand], b[cand]
-            # keep the plane vertex; two free or two same-plane vertices meet half way
-            keep_b = (vp[cb] >= 0) & (vp[ca] < 0)
-            keep = np.where(keep_b, cb, ca)
-            rem = np.where(keep_b, ca, cb)
-            same = vp[keep] == vp[rem]
+            score_a = 2 * rank[ca] + (vp[ca] >= 0)
+            score_b = 2 * rank[cb] + (vp[cb] >= 0)
+            swap = score_b > score_a
+            keep = np.where(swap, cb, ca)
+            rem = np.where(swap, ca, cb)
+            loop = (vp[keep] >= 0) & (vp[keep] == vp[rem])
+            crs = _member(t.ekey[cand], self.crease_keys(n))
+            rr = rank[rem]
+            ok = (rr < 2) & ~((vp[keep] >= 0) & (vp[rem] >= 0) & ~loop)
+            on_loop = (rr == 1) & (vp[rem] >= 0)
+            on_crease = (rr == 1) & (vp[rem] < 0)
+            ok &= ~on_loop | loop
+            ok &= ~on_crease | crs | ((vp[keep] >= 0) & (length[cand] < snap))
+            cand, keep, rem = cand[ok], keep[ok], rem[ok]
+            if len(cand) == 0:
+                break
+            same = (2 * rank[keep] + (vp[keep] >= 0)) == (2 * rank[rem] + (vp[rem] >= 0))
             P = np.where(same[:, None], 0.5 * (V[keep] + V[rem]), V[keep])
             onp = vp[keep] >= 0
             P[onp, 2] = self.heights[vp[keep][onp]]
             valid = self._collapse_valid(t, keep, rem, P, max_len, floor)
+            blocked = np.sort(np.concatenate([blocked, t.ekey[cand[~valid]]]))
             cand, keep, rem, P = cand[valid], keep[valid], rem[valid], P[valid]
             if len(cand) == 0:
                 break
             # independent set: endpoints of two collapses at graph distance ≥ 2
             prio = np.empty(len(cand), dtype=np.int64)
             prio[np.argsort(length[cand], kind="stable")] = np.arange(len(cand))[::-1]
-            m1 = np.full(len(V), -1, dtype=np.int64)
+            m1 = np.full(n, -1, dtype=np.int64)
             np.maximum.at(m1, keep, prio)
             np.maximum.at(m1, rem, prio)
-            owner = np.repeat(np.arange(len(V)), np.diff(t.nb_ptr))
             m2 = m1.copy()
-            np.maximum.at(m2, owner, m1[t.nb_idx])
+            np.maximum.at(m2, a, m1[b])
+            np.maximum.at(m2, b, m1[a])
             sel = (m2[keep] == prio) & (m2[rem] == prio)
             keep, rem, P = keep[sel], rem[sel], P[sel]
             self.V = V.copy()
             self.V[keep] = P
-            remap = np.arange(len(V))
+            remap = np.arange(n)
             remap[rem] = keep
-            F = remap[F]
+            F = remap[self.F]
             degenerate = (F[:, 0] == F[:, 1]) | (F[:, 1] == F[:, 2]) | (F[:, 2] == F[:, 0])
             self.F = F[~degenerate]
+            if len(self.crease):
+                C = np.sort(remap[self.crease], axis=1)
+                self.crease = np.unique(C[C[:, 0] != C[:, 1]], axis=0).reshape(-1, 2)
+            # blocked keys refer to vertex ids, which stay valid until the final compaction
             total += len(keep)
-            self.compact()
+        self.compact()
         return total
 
     def _collapse_valid(self, t, keep, rem, P, max_len, floor):
         V, F, vp = self.V, self.F, self.vp
         k = len(keep)
         valid = np.ones(k, dtype=bool)
-        # link condition: exactly two common neighbours
-        own, nbr = t.ragged(t.nb_ptr, t.nb_idx, rem)
-        common = t.has_edge(keep[own], nbr) & (nbr != keep[own])
-        valid &= np.bincount(own[common], minlength=k) == 2
-        # no new horizontal chord: a new neighbour of `keep` on its plane must come along a
-        # same-plane edge of `rem`
-        new_edge = ~common & (nbr != keep[own])
-        chord = new_edge & (vp[nbr] >= 0) & (vp[nbr] == vp[keep[own]]) & (vp[rem[own]] != vp[nbr])
-        valid[own[chord]] = False
-        # faces around both ends
-        own_r, fr = t.ragged(t.vf_ptr, t.vf_idx, rem)
-        own_k, fk = t.ragged(t.vf_ptr, t.vf_idx, keep)
-        own_f = np.concatenate([own_r, own_k])
-        faces = np.concatenate([fr, fk])
-        key = np.unique(own_f * len(F) + faces)
+        if k == 0:
+            return valid
+        # faces around both ends (the two faces of the edge are counted once)
+        own_r, fr = t.faces_of(rem)
+        own_k, fk = t.faces_of(keep)
+        key = np.unique(np.concatenate([own_r * len(F) + fr, own_k * len(F) + fk]))
         own_f, faces = key // len(F), key % len(F)
         old = F[faces]
+        # link condition: `rem` and `keep` have exactly two common neighbours
+        r_faces = np.isin(key, own_r * len(F) + fr)
+        nb_own = np.repeat(own_f[r_faces], 3)
+        nb = old[r_faces].ravel()
+        pair = np.unique(nb_own * t.n + nb)
+        nb_own, nb = pair // t.n, pair % t.n
+        other = (nb != rem[nb_own]) & (nb != keep[nb_own])
+        nb_own, nb = nb_own[other], nb[other]
+        common = t.has_edge(keep[nb_own], nb)
+        valid &= np.bincount(nb_own[common], minlength=k) == 2
+        # no new horizontal chord: a new neighbour of `keep` on its plane must come along a
+        # same-plane edge of `rem`
+        chord = ~common & (vp[nb] >= 0) & (vp[nb] == vp[keep[nb_own]]) & (vp[rem[nb_own]] != vp[nb])
+        valid[nb_own[chord]] = False
+        # geometry of the faces after the collapse
         new = np.where(old == rem[own_f][:, None], keep[own_f][:, None], old)
         removed = (new[:, 0] == new[:, 1]) | (new[:, 1] == new[:, 2]) | (new[:, 2] == new[:, 0])
         pos_old = V[old]
-        pos_new = pos_old.copy()
         is_k = new == keep[own_f][:, None]
-        pos_new[is_k] = np.repeat(P[own_f], 3, axis=0).reshape(-1, 3, 3)[is_k]
+        pos_new = np.where(is_k[:, :, None], P[own_f][:, None, :], pos_old)
         q_old = _min_angles(pos_old[:, 0], pos_old[:, 1], pos_old[:, 2])
         q_new = _min_angles(pos_new[:, 0], pos_new[:, 1], pos_new[:, 2])
         n_old = np.cross(pos_old[:, 1] - pos_old[:, 0], pos_old[:, 2] - pos_old[:, 0])
@@ -549,63 +652,56 @@ class _Remesher:
         scale = self.e * self.e
         a_old = np.linalg.norm(n_old, axis=1)
         a_new = np.linalg.norm(n_new, axis=1)
-        ref = np.where((a_old > 1e-6 * scale)[:, None], n_old, avg[own_f])
+        ref = np.where((a_old > 1e-4 * scale)[:, None], n_old, avg[own_f])
         flipped = np.einsum("ij,ij->i", n_new, ref) <= 1e-3 * a_new * np.linalg.norm(ref, axis=1)
-        bad = live & (flipped | (a_new <= 1e-12 * scale))
-        bad |= live & (q_new < np.minimum(floor, old_worst[own_f]))
-        # new edges must not be long
+        bad = flipped | (a_new <= 1e-12 * scale) | (q_new < np.minimum(floor, old_worst[own_f]))
         lens = np.linalg.norm(pos_new - np.roll(pos_new, -1, axis=1), axis=2)
         touches = is_k | np.roll(is_k, -1, axis=1)
-        bad |= live & np.any(touches & (lens > max_len), axis=1)
-        # no face with all three corners on one plane
+        bad |= np.any(touches & (lens > max_len), axis=1)
         pv = vp[new]
-        bad |= live & (pv[:, 0] >= 0) & (pv[:, 0] == pv[:, 1]) & (pv[:, 1] == pv[:, 2])
-        valid[own_f[bad]] = False
+        bad |= (pv[:, 0] >= 0) & (pv[:, 0] == pv[:, 1]) & (pv[:, 1] == pv[:, 2])
+        valid[own_f[live & bad]] = False
         return valid
 
     # -- flips towards the max-min angle
-    def flip(self, rounds=6):
+    def flip(self, rounds=8):
         total = 0
         for _ in range(rounds):
-            t = self.topo()
+            t = _topology(self.F, len(self.V))
             V, F, vp = self.V, self.F, self.vp
             h0, h1 = t.EH[:, 0], t.EH[:, 1]
             f0, j0 = h0 // 3, h0 % 3
             f1, j1 = h1 // 3, h1 % 3
-            a = F[f0, j0]
-            b = F[f0, (j0 + 1) % 3]
-            c = F[f0, (j0 + 2) % 3]
+            a, b, c = F[f0, j0], F[f0, (j0 + 1) % 3], F[f0, (j0 + 2) % 3]
             d = F[f1, (j1 + 2) % 3]
             loop = (vp[a] >= 0) & (vp[a] == vp[b])
             chord = (vp[c] >= 0) & (vp[c] == vp[d])
-            cand = ~loop & ~chord & (c != d) & ~t.has_edge(c, d)
-            idx = np.flatnonzero(cand)
+            crs = _member(t.ekey, self.crease_keys(len(V)))
+            idx = np.flatnonzero(~loop & ~chord & ~crs & (c != d))
+            idx = idx[~t.has_edge(c[idx], d[idx])]
             if len(idx) == 0:
                 break
             A, B, C, D = V[a[idx]], V[b[idx]], V[c[idx]], V[d[idx]]
             q_old = np.minimum(_min_angles(A, B, C), _min_angles(B, A, D))
             q_new = np.minimum(_min_angles(A, D, C), _min_angles(D, B, C))
-            n1 = np.cross(B - A, C - A)
-            n2 = np.cross(A - B, D - B)
+            gain = q_new - q_old
+            keep = gain > 1e-3
+            idx, gain, A, B, C, D = idx[keep], gain[keep], A[keep], B[keep], C[keep], D[keep]
+            ns = np.cross(B - A, C - A) + np.cross(A - B, D - B)
             m1 = np.cross(D - A, C - A)
             m2 = np.cross(B - D, C - D)
-            ns = n1 + n2
-            no_flip = (np.einsum("ij,ij->i", m1, ns) > 0) & (np.einsum("ij,ij->i", m2, ns) > 0)
-            # the flip may not move the surface much (keeps creases)
+            no_fold = (np.einsum("ij,ij->i", m1, ns) > 0) & (np.einsum("ij,ij->i", m2, ns) > 0)
+            # the flip may not move the surface much (keeps creases and shape)
             vol = np.abs(np.einsum("ij,ij->i", np.cross(B - A, C - A), D - A))
             cross_len = np.linalg.norm(np.cross(B - A, D - C), axis=1)
-            with np.errstate(invalid="ignore", divide="ignore"):
-                dev = np.where(cross_len > 0, vol / cross_len, np.inf)
-            gain = q_new - q_old
-            good = no_flip & (dev <= FLIP_DEVIATION * self.e) & (gain > 1e-3)
+            dev = vol / np.maximum(cross_len, 1e-300)
+            good = no_fold & (dev <= FLIP_DEVIATION * self.e)
             score = np.full(len(t.E), -1.0)
             score[idx[good]] = gain[good]
             if not (score > 0).any():
                 break
-            he_score = score[t.he_edge].reshape(-1, 3)
-            best = t.he_edge.reshape(-1, 3)[np.arange(len(F)), np.argmax(he_score, axis=1)]
-            chosen = (score > 0) & (np.bincount(best, minlength=len(t.E)) == 2)
-            sel = np.flatnonzero(chosen)
+            best = t.he_edge.reshape(-1, 3)[np.arange(len(F)), np.argmax(score[t.he_edge].reshape(-1, 3), axis=1)]
+            sel = np.flatnonzero((score > 0) & (np.bincount(best, minlength=len(t.E)) == 2))
             if len(sel) == 0:
                 break
             F = F.copy()
@@ -616,50 +712,61 @@ class _Remesher:
         return total
 
     # -- tangential smoothing with projection
-    def smooth(self, lam=0.5, project=True):
-        t = self.topo()
+    def smooth(self, lam=0.5):
+        t = _topology(self.F, len(self.V))
         V, F, vp = self.V, self.F, self.vp
         n = len(V)
+        rank = self.ranks()
         fn = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
         vn = np.zeros((n, 3))
         for j in range(3):
             np.add.at(vn, F[:, j], fn)
         vn /= np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-300)
-        owner = np.repeat(np.arange(n), np.diff(t.nb_ptr))
-        nb = t.nb_idx
+        a, b = t.E[:, 0], t.E[:, 1]
         new = V.copy()
-        free = vp < 0
-        # free vertices: towards the centroid of their neighbours, in the tangent plane
+        # free vertices: towards the centroid of their neighbours, in the tangent plane, then
+        # onto the input surface, staying inside their slab
+        free = np.flatnonzero(rank == 0)
         cent = np.zeros((n, 3))
-        np.add.at(cent, owner, V[nb])
-        cent /= np.maximum(np.diff(t.nb_ptr), 1)[:, None]
-        move = cent - V
-        move -= np.einsum("ij,ij->i", move, vn)[:, None] * vn
-        cand = V + lam * move
-        if project:
-            cand[free] = self.surface.project(cand[free])
-        ok = free & self._strictly_in_slab(cand[:, 2], np.maximum(self.vs, 0))
-        new[ok] = cand[ok]
-        # plane vertices: along their loop, then onto the input's section
-        same = (vp[owner] >= 0) & (vp[nb] == vp[owner])
-        lo_owner, lo_nb = owner[same], nb[same]
-        onp = np.flatnonzero(vp >= 0)
-        if len(onp):
-            cnt = np.bincount(lo_owner, minlength=n)
-            if np.any(cnt[onp] != 2):
-                raise GeometryError("internal: a plane vertex is not on exactly one slice loop")
-            order = np.argsort(lo_owner, kind="stable")
-            pair = lo_nb[order].reshape(-1, 2)  # rows follow the sorted owners == onp
+        np.add.at(cent, a, V[b])
+        np.add.at(cent, b, V[a])
+        cent /= np.maximum(np.bincount(t.E.ravel(), minlength=n), 1)[:, None]
+        move = cent[free] - V[free]
+        move -= np.einsum("ij,ij->i", move, vn[free])[:, None] * vn[free]
+        pos = self.surface.project(V[free] + lam * move)
+        slab = self.vs[free]
+        pos[:, 2] = np.clip(pos[:, 2], self.slab_lo[slab] + self.margin, self.slab_hi[slab] - self.margin)
+        ok = self.in_slab(pos[:, 2], slab)
+        new[free[ok]] = pos[ok]
+        # vertices on one feature line: along it (its two feature neighbours), then back onto it
+        loop_e = (vp[a] >= 0) & (vp[a] == vp[b])
+        crs_e = _member(t.ekey, self.crease_keys(n))
+        for on, line, project in (
+            ((rank == 1) & (vp >= 0), loop_e, lambda p, idx: self.sections.project(p, vp[idx])),
+            ((rank == 1) & (vp < 0), crs_e, lambda p, idx: self.features.project(p, np.zeros(len(idx), np.int64))),
+        ):
+            idx = np.flatnonzero(on)
+            if len(idx) == 0:
+                continue
+            owner = np.concatenate([a[line], b[line]])
+            other = np.concatenate([b[line], a[line]])
+            sel = on[owner]
+            owner, other = owner[sel], other[sel]
+            if np.any(np.bincount(owner, minlength=n)[idx] != 2):
+                raise GeometryError("internal: a vertex on a feature line does not have two line neighbours")
+            order = np.argsort(owner, kind="stable")
+            pair = other[order].reshape(-1, 2)
             prev, nxt = V[pair[:, 0]], V[pair[:, 1]]
             tang = nxt - prev
-            tang[:, 2] = 0
             tang /= np.maximum(np.linalg.norm(tang, axis=1, keepdims=True), 1e-300)
-            step = np.einsum("ij,ij->i", 0.5 * (prev + nxt) - V[onp], tang)
-            pos = V[onp] + lam * step[:, None] * tang
-            if project:
-                pos = self.sections.project(pos, vp[onp])
-            pos[:, 2] = self.heights[vp[onp]]
-            new[onp] = pos
+            step = np.einsum("ij,ij->i", 0.5 * (prev + nxt) - V[idx], tang)
+            pos = project(V[idx] + lam * step[:, None] * tang, idx)
+            if (vp[idx] >= 0).all():
+                pos[:, 2] = self.heights[vp[idx]]
+                new[idx] = pos
+            else:
+                ok = self.in_slab(pos[:, 2], self.vs[idx])
+                new[idx[ok]] = pos[ok]
         # undo moves that fold or spoil triangles
         q_old = _min_angles(V[F[:, 0]], V[F[:, 1]], V[F[:, 2]])
         while True:
@@ -843,22 +950,32 @@ def layer_graph(layered: LayeredMesh):
 # ----------------------------------------------------------------------------- the stage
 
 
-def layer_mesh(vertices, faces, *, slices: int = 30, face_budget: int = 10_000, iterations: int = 4) -> LayeredMesh:
+def layer_mesh(
+    vertices,
+    faces,
+    *,
+    slices: int = 30,
+    face_budget: int = 10_000,
+    iterations: int = 5,
+) -> LayeredMesh:
     """Remesh a closed mesh into horizontal layers (paper 4.1).
 
     vertices : (n, 3) float, spring frame (mm), z from 0 to H
     faces : (m, 3) int, closed, outward, one body
     slices : L, the number of planes (at ``z_min + (k + ½)·H/L``)
     face_budget : the face count to aim for (the layer height may ask for more)
+    iterations : rounds of split / collapse / flip / smooth
 
     Returns a new, checked ``LayeredMesh``.
     """
-    from gpytoolbox import decimate, remesh_botsch
+    from gpytoolbox import decimate
 
     V0 = np.asarray(vertices, dtype=np.float64)
     F0 = np.asarray(faces, dtype=np.int64)
     if V0.ndim != 2 or V0.shape[1] != 3 or F0.ndim != 2 or F0.shape[1] != 3 or len(F0) < 4:
         raise GeometryError(f"expected (n, 3) vertices and (m, 3) faces, got {V0.shape} and {F0.shape}")
+    if not np.isfinite(V0).all():
+        raise GeometryError("expected finite vertex coordinates, found NaN or inf")
     _topology(F0, len(V0))  # closed, oriented, manifold
     z_min, z_max = float(V0[:, 2].min()), float(V0[:, 2].max())
     H = z_max - z_min
@@ -870,43 +987,41 @@ def layer_mesh(vertices, faces, *, slices: int = 30, face_budget: int = 10_000, 
     e = target_edge_length(area, face_budget, dz)
     expected = int(4.0 * area / (math.sqrt(3.0) * e * e))
     log.info("layering: %d faces in, L=%d, dz=%.4g, target edge %.4g (≈%d faces)", len(F0), slices, dz, e, expected)
+    crease0 = _crease_edges(V0, F0, FEATURE_ANGLE, 2.0 * e)
 
-    # 1. resolution: decimate very fine inputs, then an unconstrained isotropic remesh
-    V, F = V0, F0
-    if len(F) > 4 * expected:
-        Vd, Fd = decimate(V, F.astype(np.int32), num_faces=2 * expected)[:2]
+    # 1. resolution: very fine inputs are decimated first (QSlim keeps creases)
+    V, F, crease = V0, F0, crease0
+    if len(F) > DECIMATE_ABOVE * expected:
+        Vd, Fd = decimate(V, F.astype(np.int32), num_faces=int(DECIMATE_TO * expected))[:2]
+        Vd, Fd = np.asarray(Vd, dtype=np.float64), np.asarray(Fd, dtype=np.int64)
         try:
-            _topology(np.asarray(Fd, dtype=np.int64), len(Vd))
-            V, F = np.asarray(Vd, dtype=np.float64), np.asarray(Fd, dtype=np.int64)
+            _topology(Fd, len(Vd))
+            V, F = Vd, Fd
+            crease = _crease_edges(V, F, FEATURE_ANGLE, 2.0 * e)
         except GeometryError:
-            log.info("layering: decimation broke the mesh, remeshing the full input")
-    V, F = remesh_botsch(V, F.astype(np.int32), 3, e, True)
-    V = np.asarray(V, dtype=np.float64)
-    F = np.asarray(F, dtype=np.int64)
-    _topology(F, len(V))
+            log.info("layering: decimation broke the mesh, working on the full input")
 
     # 2. conditioning, 3. slicing
-    tau = 0.1 * min(e, dz)
     delta = 1e-6 * dz
-    V, moved = _condition(V, F, heights, tau, delta)
+    V, moved = _condition(V, F, heights, 0.1 * min(e, dz), delta)
     if moved:
         log.info("layering: %d vertices of small caps pushed through their plane", moved)
-    V, F, vp = slice_mesh(V, F, heights)
+    V, F, vp, crease = slice_mesh(V, F, heights, crease)
 
-    # 4. constrained remeshing
-    surface = _SurfaceProjector(V0, F0)
-    ref_V = V0.copy()
-    ref_V[np.isin(ref_V[:, 2], heights), 2] += delta
-    sections = _SectionProjector(ref_V, F0, heights, 0.25 * e)
-    rm = _Remesher(V, F, vp, heights, e, surface, sections)
+    # 4. constrained remeshing, projecting onto the input
+    ref = V0.copy()
+    ref[np.isin(ref[:, 2], heights), 2] += delta
+    sections = _SegmentProjector(*section_segments(ref, F0, heights), spacing=0.25 * e)
+    features = _SegmentProjector(V0[crease0[:, 0]], V0[crease0[:, 1]], np.zeros(len(crease0)), spacing=0.25 * e)
+    rm = _Remesher(V, F, vp, crease, heights, e, _SurfaceProjector(V0, F0), sections, features, delta)
     hi, lo = SPLIT_FRACTION * e, COLLAPSE_FRACTION * e
-    rm.collapse(0.05 * e, hi, floor=0.0)
+    rm.collapse(0.1 * e, hi, floor=0.0, snap=SNAP_FRACTION * e)
     for _ in range(iterations):
         rm.split(hi)
-        rm.collapse(lo, hi)
+        rm.collapse(lo, hi, snap=SNAP_FRACTION * e)
         rm.flip()
         rm.smooth()
-    rm.collapse(0.05 * e, hi, floor=0.0)
+    rm.collapse(0.1 * e, hi, floor=0.0, snap=SNAP_FRACTION * e)
     rm.flip()
     rm.compact()
 

@@ -182,6 +182,9 @@ class ConeShape:
     a_min : the slope bound the shape satisfies (min_t f_t n_t^z ≥ a_min)
     min_fnz : measured min_t f_t n_t^z
     displacement : (n,) float, |Δxy| of every vertex, mm
+    max_deviation_mm, mean_deviation_mm : max / mean of ``displacement``
+    surface_max_mm, surface_mean_mm : max / mean distance of the optimised vertices to the
+        input surface (NaN if not measured)
     """
 
     layered: LayeredMesh
@@ -195,6 +198,8 @@ class ConeShape:
     mean_deviation_mm: float
     iterations: int
     solver_status: str
+    surface_max_mm: float = float("nan")
+    surface_mean_mm: float = float("nan")
 
     def __post_init__(self):
         object.__setattr__(self, "vertices", frozen(self.vertices, np.float64))

@@ -99,17 +99,29 @@ def segment_chain(weights, *, cones: int) -> tuple[np.ndarray, float, int]:
 # --------------------------------------------------------------------------- forests
 
 
+_MAXPLUS_INDEX: dict[int, np.ndarray] = {}
+
+
+def _maxplus_index(nb: int) -> np.ndarray:
+    """(nb, nb) flat indices into an (nb+1)·nb table: [k, i] → (i, k−i), or the −inf slot."""
+    idx = _MAXPLUS_INDEX.get(nb)
+    if idx is None:
+        k, i = np.meshgrid(np.arange(nb), np.arange(nb), indexing="ij")
+        idx = np.where(i <= k, i * nb + (k - i), nb * nb)
+        _MAXPLUS_INDEX[nb] = idx
+    return idx
+
+
 def _maxplus(a, b, nb):
-    """c[k] = max_{i+j=k} a[i] + b[j] for k < nb, with the argmax i."""
-    table = a[:, None] + b[None, :]
-    out = np.full(nb, _NEG)
-    arg = np.zeros(nb, dtype=np.int64)
-    for k in range(nb):
-        i = np.arange(k + 1)
-        vals = table[i, k - i]
-        j = int(np.argmax(vals))
-        out[k], arg[k] = vals[j], j
-    return out, arg
+    """Max-plus convolution per row: c[s, k] = max_{i+j=k} a[s, i] + b[s, j] for k < nb.
+
+    a, b : (2, nb). Returns c (2, nb) and the argmax i (2, nb).
+    """
+    table = np.full((2, nb * nb + 1), _NEG)
+    table[:, :-1] = (a[:, :, None] + b[:, None, :]).reshape(2, -1)
+    vals = table[:, _maxplus_index(nb)]  # (2, nb, nb): [s, k, i]
+    arg = vals.argmax(axis=2)
+    return np.take_along_axis(vals, arg[:, :, None], axis=2)[:, :, 0], arg
 
 
 def _adjacency(n, pairs):
@@ -172,12 +184,8 @@ def segment_tree(weights, pairs, *, cones: int) -> tuple[np.ndarray, float, int]
             flip[:, 1:] = du[::-1, :-1] - TIE_EPS
             g = np.maximum(du, flip)
             g_state = np.where(flip > du, 1, 0)  # 1: child in the other state
-            new = np.empty((2, nb))
-            args = np.empty((2, nb), dtype=np.int64)
-            for s in range(2):
-                new[s], args[s] = _maxplus(table[s], g[s], nb)
+            table, args = _maxplus(table, g, nb)
             merges[v].append((u, args, g_state))
-            table = new
         dp[v] = table
 
     # combine components
@@ -187,9 +195,9 @@ def segment_tree(weights, pairs, *, cones: int) -> tuple[np.ndarray, float, int]
     for r in roots:
         best_r = dp[r].max(axis=0)
         state_r = dp[r].argmax(axis=0)
-        total_new, arg = _maxplus(total, best_r, nb)
-        comp_args.append((r, arg, state_r))
-        total = total_new
+        conv, arg = _maxplus(np.vstack([total, total]), np.vstack([best_r, best_r]), nb)
+        comp_args.append((r, arg[0], state_r))
+        total = conv[0]
 
     states = np.zeros(n, dtype=np.int64)
     c = int(np.argmax(total))
@@ -313,13 +321,14 @@ def segment_graph(weights, pairs, *, cones: int) -> tuple[np.ndarray, float, int
 
 
 def _unique_pairs(pairs, n) -> np.ndarray:
+    """Sorted unique undirected pairs (a < b), self pairs dropped."""
     pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
     if pairs.size and (pairs.min() < 0 or pairs.max() >= n):
         raise ValueError(f"layer pair index out of range 0..{n - 1}")
-    pairs = pairs[pairs[:, 0] != pairs[:, 1]]
-    if not len(pairs):
-        return pairs
-    return np.unique(np.sort(pairs, axis=1), axis=0)
+    lo, hi = pairs.min(axis=1), pairs.max(axis=1)
+    keep = lo != hi
+    key = np.unique(lo[keep] * n + hi[keep])
+    return np.column_stack([key // n, key % n]) if len(key) else np.zeros((0, 2), dtype=np.int64)
 
 
 def graph_kind(n: int, pairs) -> str:
@@ -338,13 +347,22 @@ def graph_kind(n: int, pairs) -> str:
 
 
 def solve(weights, pairs, *, cones: int) -> tuple[np.ndarray, float, int]:
-    """Exact segmentation by the fastest exact method for the graph's shape."""
+    """Exact segmentation by the fastest exact method for the graph's shape.
+
+    Chains → ``segment_chain``; forests → ``segment_tree``; graphs with cycles → HiGHS.
+    """
     w = np.asarray(weights, dtype=np.float64).ravel()
-    kind = graph_kind(w.size, pairs)
-    if kind == "chain":
+    n = w.size
+    pairs = _unique_pairs(pairs, n)
+    if len(pairs) == max(n - 1, 0) and np.array_equal(pairs[:, 1] - pairs[:, 0], np.ones(len(pairs))) and (
+        not len(pairs) or (pairs[0, 0] == 0 and np.array_equal(pairs[:, 0], np.arange(n - 1)))
+    ):
         return segment_chain(w, cones=cones)
-    if kind == "forest":
-        return segment_tree(w, pairs, cones=cones)
+    if len(pairs) < n:
+        try:
+            return segment_tree(w, pairs, cones=cones)
+        except ValueError:  # a cycle
+            pass
     return segment_graph(w, pairs, cones=cones)
 
 

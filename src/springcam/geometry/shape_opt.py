@@ -17,6 +17,7 @@ same) which makes every row dimensionless and of order one for IPOPT.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import time
 from dataclasses import dataclass
@@ -89,6 +90,7 @@ class ShapeProblem:
         self.row_scale = 1.0 / np.maximum(norm0, floor)  # (m,)
         self._build_structures()
         self.iterations = 0
+        self.convexify = False
         # the energies are normalised means (∇²E per variable ~ 1/(n ℓ²)); IPOPT's defaults
         # (multiplier init, regularisation) expect O(1) curvature in the variables' units
         diag = np.asarray(energy.Q.diagonal())
@@ -183,8 +185,17 @@ class ShapeProblem:
         return (w * self.face_f)[:, None, None] * _KZ - (w * self.a_min)[:, None, None] * hess_norm
 
     def hessian(self, u, lagrange, obj_factor) -> np.ndarray:
-        """Values of σ ∇²E + Σ_t λ_t ∇²C_t on ``hessianstructure()`` (lower triangle)."""
-        local = self.constraint_hessians(u, lagrange).reshape(-1)[self._tri_mask]
+        """Values of σ ∇²E + Σ_t λ_t ∇²C_t on ``hessianstructure()`` (lower triangle).
+
+        Exact unless ``self.convexify``: then every face's 6×6 block λ_t ∇²C_t is replaced by
+        its positive semidefinite part (eigenvalues clipped at 0), so the Lagrangian Hessian is
+        PSD and IPOPT needs no inertia correction (a PSD proxy, as a Gauss–Newton step).
+        """
+        blocks = self.constraint_hessians(u, lagrange)
+        if self.convexify:
+            w, q = np.linalg.eigh(blocks)
+            blocks = np.einsum("mij,mj,mkj->mik", q, np.maximum(w, 0.0), q)
+        local = blocks.reshape(-1)[self._tri_mask]
         out = np.bincount(self._hess_tri_pos, weights=local, minlength=self._nnz_h)
         out += np.bincount(
             self._hess_obj_pos, weights=obj_factor * self._hess_obj_vals, minlength=self._nnz_h
@@ -490,4 +501,10 @@ def optimize_shape(layered: LayeredMesh, segmentation: Segmentation, *, a_min: f
             ) from None
     if result.status not in ("optimal", "acceptable"):
         log.warning("IPOPT stopped with %s but the shape is feasible; using it", result.status)
-    return shape
+    with stages.stage("shape: deviation"):
+        dist = surface_distance(layered, vertices)
+    return dataclasses.replace(
+        shape,
+        surface_max_mm=float(dist.max(initial=0.0)),
+        surface_mean_mm=float(dist.mean()) if len(dist) else 0.0,
+    )

@@ -727,7 +727,10 @@ class Interpreter:
                 if inverse and not pts:
                     fr = new.feed * math.dist(target, st.position)
                 fr = float(new.feed if fr is None else fr)
-                items.extend(Move(tuple(p), fr, False, spindle, block_s) for p in pts.tolist())
+                new_move = tuple.__new__  # Move(...) without the keyword-handling wrapper
+                items.extend(
+                    new_move(Move, (tuple(p), fr, False, spindle, block_s)) for p in pts.tolist()
+                )
                 move(target, False, fr)
             else:  # probe: GRBL syncs, then moves until contact (simulated: no contact)
                 items.append(Stop("sync", spindle=spindle, s=block_s))

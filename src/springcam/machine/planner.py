@@ -215,7 +215,7 @@ def entry_speeds_sq(max_entry_sq, accel, length, *, lookahead: int = 14) -> np.n
         return np.zeros(1)
     d = 2.0 * np.asarray(accel, float) * np.asarray(length, float)
     p = np.concatenate([[0.0], np.cumsum(d)])  # p[j] = Σ_{i<j} 2 a_i L_i
-    w = max(1, int(lookahead))
+    w = max(1, min(int(lookahead), n))  # a window past the job's end changes nothing
     # reverse limit: min over m∈[j, j+w−1] of (M_m + P_m), and P_{j+w} (stop at the end)
     x = np.concatenate([np.minimum(m, SOME_LARGE_VALUE) + p[:-1], np.full(w, p[-1])])
     from numpy.lib.stride_tricks import sliding_window_view
@@ -236,12 +236,41 @@ class _Block:
     """One planner block (GRBL's ``plan_block_t``), speeds in mm/s, lengths in mm."""
 
     __slots__ = (
-        "line", "move", "start", "end", "unit", "total", "mm", "accel", "rapid_rate",
+        "line", "also", "move", "start", "end", "unit", "total", "mm", "accel", "rapid_rate",
         "programmed", "max_junction2", "max_entry2", "entry2",
     )  # fmt: skip
 
-    def position(self) -> np.ndarray:
-        return self.start + self.unit * (self.total - self.mm)
+    def position(self) -> tuple[float, float, float]:
+        done = self.total - self.mm
+        return tuple(self.start[i] + self.unit[i] * done for i in range(3))
+
+
+def _lround1(x: float) -> int:
+    """C ``lround``: half away from zero."""
+    return int(math.floor(abs(x) + 0.5)) * (1 if x >= 0 else -1)
+
+
+def _limit1(values, unit) -> float:
+    """Scalar :func:`axis_limited`."""
+    best = math.inf
+    for v, u in zip(values, unit, strict=True):
+        if u != 0:
+            best = min(best, v / abs(u))
+    return best
+
+
+def _junction1(prev, unit, accel, deviation) -> float:
+    """Scalar :func:`junction_speed_sq`."""
+    cos_theta = -(prev[0] * unit[0] + prev[1] * unit[1] + prev[2] * unit[2])
+    if cos_theta > 0.999999:
+        return MINIMUM_JUNCTION_SPEED**2
+    if cos_theta < -0.999999:
+        return SOME_LARGE_VALUE
+    diff = [unit[i] - prev[i] for i in range(3)]
+    norm = math.sqrt(diff[0] ** 2 + diff[1] ** 2 + diff[2] ** 2)
+    a_j = _limit1(accel, [d / norm for d in diff])
+    sin_half = math.sqrt(0.5 * (1.0 - cos_theta))
+    return max(MINIMUM_JUNCTION_SPEED**2, a_j * deviation * sin_half / (1.0 - sin_half))
 
 
 def _profile(
@@ -299,19 +328,19 @@ class Planner:
 
     def __init__(self, machine, *, overrides=None):
         self.limits = machine_limits(machine)
-        self._spm = np.asarray(self.limits.steps_per_mm, float)
         self._ovr = _overrides(overrides)
         self.reset(position=(0.0, 0.0, 0.0))
 
     # ------------------------------------------------------------------ state
     def reset(self, position=None) -> None:
         """Soft reset: drop every queued block and Stop; the position stays where it is."""
-        pos = np.asarray(self.position if position is None else position, float)
-        self._steps = _lround(pos * self._spm)
-        self._pos = self._steps / self._spm
+        pos = self.position if position is None else position
+        spm = self.limits.steps_per_mm
+        self._steps = tuple(_lround1(float(pos[i]) * spm[i]) for i in range(3))
+        self._pos = tuple(self._steps[i] / spm[i] for i in range(3))
         self._blocks: list[_Block] = []
         self._planned = 0
-        self._prev_unit = np.zeros(3)
+        self._prev_unit = (0.0, 0.0, 0.0)
         self._prev_nominal = 0.0
         self._v = 0.0
         self._holding = False
@@ -329,8 +358,8 @@ class Planner:
     def position(self) -> tuple[float, float, float]:
         """Current machine position, mm (``MPos``)."""
         if self._blocks:
-            return tuple(float(c) for c in self._blocks[0].position())
-        return tuple(float(c) for c in self._pos)
+            return self._blocks[0].position()
+        return self._pos
 
     @property
     def speed(self) -> float:
@@ -350,7 +379,7 @@ class Planner:
         if self._holding:
             return 0.0
         lim = self.limits
-        if not self._blocks or self._delay_left > 0 or self._barrier is not None:
+        if not self._blocks or self._delay_left > 0:
             s = self._idle_s
         else:
             b = self._blocks[0]
@@ -377,7 +406,8 @@ class Planner:
     @property
     def idle(self) -> bool:
         """Nothing queued, nothing moving, no Stop or idle delay under way."""
-        return not self._blocks and self._delay_left <= 0 and self._barrier is None
+        barrier = self._barrier is not None and not self._barrier[2]
+        return not self._blocks and self._delay_left <= 0 and not barrier
 
     @property
     def holding(self) -> bool:
@@ -419,33 +449,33 @@ class Planner:
         return max(v, MINIMUM_FEED_RATE)
 
     def _make_block(self, line: int, move: Move) -> _Block | None:
-        """GRBL's ``plan_buffer_line`` up to the recalculation; None for a zero-length move."""
+        """GRBL's ``plan_buffer_line`` up to the recalculation; None for a zero-length move.
+
+        Scalar Python on purpose: numpy on 3-vectors costs more than it saves here.
+        """
         lim = self.limits
-        target_steps = _lround(np.asarray(move.target, float) * self._spm)
-        delta_steps = target_steps - self._steps
-        if not delta_steps.any():
+        spm = lim.steps_per_mm
+        target_steps = tuple(_lround1(move.target[i] * spm[i]) for i in range(3))
+        if target_steps == self._steps:
             return None
-        delta = delta_steps / self._spm
-        length = float(np.sqrt(delta @ delta))
-        unit = delta / length
+        delta = [(target_steps[i] - self._steps[i]) / spm[i] for i in range(3)]
+        length = math.sqrt(delta[0] * delta[0] + delta[1] * delta[1] + delta[2] * delta[2])
+        unit = tuple(d / length for d in delta)
         b = _Block()
-        b.line, b.move = line, move
-        b.start = self._steps / self._spm
-        b.end = target_steps / self._spm
+        b.line, b.move, b.also = line, move, []
+        b.start = tuple(self._steps[i] / spm[i] for i in range(3))
+        b.end = tuple(target_steps[i] / spm[i] for i in range(3))
         b.unit, b.total, b.mm = unit, length, length
-        b.accel = float(axis_limited(lim.accel, unit)[0])
-        b.rapid_rate = float(axis_limited(lim.max_rate, unit)[0])
+        b.accel = _limit1(lim.accel, unit)
+        b.rapid_rate = _limit1(lim.max_rate, unit)
         b.programmed = b.rapid_rate if move.rapid else move.feed / 60.0
         b.entry2 = 0.0
         if not self._blocks:
             b.max_junction2 = 0.0
         else:
-            b.max_junction2 = float(
-                junction_speed_sq(self._prev_unit, unit, lim.accel, lim.junction_deviation)[0]
-            )
+            b.max_junction2 = _junction1(self._prev_unit, unit, lim.accel, lim.junction_deviation)
         nominal = self._nominal(b)
-        b.max_entry2 = min(nominal, self._prev_nominal) ** 2
-        b.max_entry2 = min(b.max_entry2, b.max_junction2)
+        b.max_entry2 = min(min(nominal, self._prev_nominal) ** 2, b.max_junction2)
         self._prev_nominal = nominal
         self._prev_unit = unit
         self._steps = target_steps
@@ -518,19 +548,29 @@ class Planner:
         if b is None:
             if self.limits.laser_mode and item.spindle == 3:
                 # GRBL syncs on a zero-length move in M3 laser mode (mc_line → spindle_sync)
-                return self._push_stop(line_no, Stop("sync", spindle=3, s=item.s))
-            self._completed.append(line_no)
+                return self._push_stop(line_no, Stop("sync", spindle=3, s=item.s), key=item)
+            if self._blocks:  # reported when the block before it finishes
+                self._blocks[-1].also.append(line_no)
+            else:
+                self._completed.append(line_no)
             return True
         self._blocks.append(b)
         self._recalculate()
         return True
 
-    def _push_stop(self, line_no: int, item: Stop) -> bool:
+    def _push_stop(self, line_no: int, item: Stop, key: Item | None = None) -> bool:
+        """Start a Stop; ``key`` is the item the caller will offer again (default: item)."""
         if self.idle and item.dwell_s <= 0:
             self._apply_stop(item)
             self._completed.append(line_no)
             return True
-        self._barrier = [line_no, item, False, max(0.0, float(item.dwell_s))]
+        self._barrier = [
+            line_no,
+            item if key is None else key,
+            False,
+            max(0.0, float(item.dwell_s)),
+        ]
+        self._barrier_stop = item
         return False
 
     def _apply_stop(self, item: Stop) -> None:
@@ -589,7 +629,7 @@ class Planner:
                 self._barrier[3] -= used
                 if self._barrier[3] <= 1e-15:
                     self._barrier[2] = True
-                    self._apply_stop(self._barrier[1])
+                    self._apply_stop(self._barrier_stop)
                     done.append(self._barrier[0])
                     if refill is not None:
                         refill()
@@ -651,6 +691,7 @@ class Planner:
         if self._planned > 0:
             self._planned -= 1
         done.append(b.line)
+        done.extend(b.also)
         mv = b.move
         if mv.spindle == 0 or (mv.rapid and self.limits.laser_mode):
             self._idle_s = 0.0
@@ -708,6 +749,11 @@ class SimResult:
     serial_s: float = 0.0
     errors: tuple = ()
 
+    @property
+    def expected_s(self) -> float:
+        """max(time_s, serial_s): very dense jobs wait for the serial line (GRBL.md, 9)."""
+        return max(self.time_s, self.serial_s)
+
     def to_json(self) -> dict:
         def box(b):
             return None if b is None else [list(b[0]), list(b[1])]
@@ -728,6 +774,7 @@ class SimResult:
             "stop_s": self.stop_s,
             "dwell_s": self.dwell_s,
             "serial_s": self.serial_s,
+            "expected_s": self.expected_s,
             "errors": [list(e) for e in self.errors],
         }
 
@@ -752,16 +799,56 @@ def simulate(lines: Iterable[str], machine, *, overrides=None) -> SimResult:
     )
 
 
-def simulate_items(
-    items, machine, *, overrides=None, lines=None, op_of_line=None, errors=(), sent_bytes=0
-) -> SimResult:
-    """:func:`simulate` on interpreted items: a sequence of (line_no, Move | Stop)."""
+@dataclass(frozen=True)
+class JobPlan:
+    """Every planner block of a job as GRBL runs it (arrays of length n = blocks).
+
+    line : (n,) int, G-code line of each block · start, end : (n, 3) float, mm (whole steps)
+    length : (n,) mm · accel : (n,) mm/s² · nominal : (n,) mm/s
+    v_entry, v_exit : (n,) mm/s · time : (n,) s · rapid, laser : (n,) bool (laser on)
+    run_start : (n,) bool, block starts from rest with an empty planner
+    full_stops : times the motion comes to rest · idle_delay_s : ``$1`` per stop
+    dwell_s : Σ G4 dwells · stop_lines : line of the item ending each run (or the last block's)
+    """
+
+    line: np.ndarray
+    start: np.ndarray
+    end: np.ndarray
+    length: np.ndarray
+    accel: np.ndarray
+    nominal: np.ndarray
+    v_entry: np.ndarray
+    v_exit: np.ndarray
+    time: np.ndarray
+    rapid: np.ndarray
+    laser: np.ndarray
+    run_start: np.ndarray
+    full_stops: int
+    idle_delay_s: float
+    dwell_s: float
+    dwell_lines: tuple = ()
+    naive_s: float = 0.0
+
+    @property
+    def blocks(self) -> int:
+        return int(self.length.size)
+
+    @property
+    def time_s(self) -> float:
+        """Motion + ``$1`` delays + dwells, s."""
+        return float(self.time.sum()) + self.full_stops * self.idle_delay_s + self.dwell_s
+
+
+def plan_job(items, machine, *, overrides=None) -> JobPlan:
+    """Plan a job streamed as fast as GRBL accepts it: one array entry per planner block.
+
+    items : sequence of (line_no, :class:`Move` | :class:`Stop`) (``gcode.interpret``)
+    machine : :class:`~springcam.params.Machine` · overrides : feed / rapid / spindle %
+    """
     lim = machine_limits(machine)
     ovr = _overrides(overrides)
     spm = np.asarray(lim.steps_per_mm, float)
     items = list(items)
-
-    # ---- split moves and stops; each move knows whether a stop precedes it
     mv_idx = [i for i, (_, it) in enumerate(items) if isinstance(it, Move)]
     moves = [items[i][1] for i in mv_idx]
     m = len(moves)
@@ -771,121 +858,133 @@ def simulate_items(
     spindle = np.array([mv.spindle for mv in moves], int)
     svals = np.array([mv.s for mv in moves], float)
     line_of = np.array([items[i][0] for i in mv_idx], int)
-    # stops before move k (count of Stop items between move k−1 and move k)
     is_stop = np.array([isinstance(it, Stop) for _, it in items], bool)
     stops_before = np.cumsum(is_stop)[mv_idx] if m else np.zeros(0, int)
 
-    # ---- steps rounding (planner position starts at 0)
+    # steps rounding (the planner position starts at 0); zero-length moves are dropped,
+    # except that in M3 laser mode GRBL syncs on them (mc_line → spindle_sync)
     steps = _lround(targets * spm)
     prev_steps = np.vstack([np.zeros((1, 3)), steps[:-1]]) if m else np.zeros((0, 3))
     dsteps = steps - prev_steps
     zero = ~dsteps.any(axis=1)
-    # a zero-length move in M3 laser mode is a full stop (mc_line → spindle_sync)
     zero_sync = zero & (spindle == 3) & lim.laser_mode
-    keep = ~zero
-    # a block starts from an empty planner after a stop or at the start
-    sync_marks = np.cumsum(zero_sync)  # syncs up to and including move k
-    barrier_count = stops_before + np.concatenate([[0], sync_marks[:-1]]) if m else stops_before
-    k_idx = np.flatnonzero(keep)
-    n = k_idx.size
-    delta = dsteps[k_idx] / spm
+    barriers = (
+        stops_before + np.concatenate([[0], np.cumsum(zero_sync)[:-1]]) if m else stops_before
+    )
+    k = np.flatnonzero(~zero)
+    n = k.size
+    delta = dsteps[k] / spm
     length = np.sqrt(np.einsum("ij,ij->i", delta, delta))
     unit = delta / np.where(length > 0, length, 1)[:, None]
     accel = axis_limited(lim.accel, unit) if n else np.zeros(0)
     rate = axis_limited(lim.max_rate, unit) if n else np.zeros(0)
-    bc = barrier_count[k_idx]
+    bc = barriers[k]
     run_start = np.ones(n, bool)
-    if n:
-        run_start[1:] = bc[1:] != bc[:-1]
-    # junctions
+    run_start[1:] = bc[1:] != bc[:-1]
     prev_unit = np.vstack([np.zeros((1, 3)), unit[:-1]]) if n else np.zeros((0, 3))
     vj2 = (
         junction_speed_sq(prev_unit, unit, lim.accel, lim.junction_deviation) if n else np.zeros(0)
     )
     vj2[run_start] = 0.0
-    rp = rapid[k_idx]
-    nominal = np.where(
-        rp, rate * ovr.rapid / 100.0, np.minimum(feed[k_idx] * ovr.feed / 100.0, rate)
-    )
+    rp = rapid[k]
+    nominal = np.where(rp, rate * ovr.rapid / 100.0, np.minimum(feed[k] * ovr.feed / 100.0, rate))
     nominal = np.maximum(nominal, MINIMUM_FEED_RATE)
     prev_nominal = np.concatenate([[0.0], nominal[:-1]]) if n else nominal
     max_entry2 = np.minimum(np.minimum(nominal, prev_nominal) ** 2, vj2)
-    v2 = entry_speeds_sq(max_entry2, accel, length, lookahead=lim.lookahead)
-    v = np.sqrt(v2)
-    t_block = block_times(v[:-1], v[1:], nominal, accel, length) if n else np.zeros(0)
-    motion_s = float(t_block.sum())
-
-    # ---- stops: every run of blocks ends at rest; dwells
-    n_runs = int(run_start.sum())
-    stop_s = n_runs * lim.idle_delay_s
-    stop_items = [(ln, it) for ln, it in items if isinstance(it, Stop)]
-    dwell_s = float(sum(max(0.0, it.dwell_s) for _, it in stop_items))
-    time_s = motion_s + stop_s + dwell_s
-
-    # ---- laser on/off, lengths, bounds
-    laser = (spindle[k_idx] != 0) & (svals[k_idx] > 0)
+    v = np.sqrt(entry_speeds_sq(max_entry2, accel, length, lookahead=lim.lookahead))
+    t = block_times(v[:-1], v[1:], nominal, accel, length) if n else np.zeros(0)
+    laser = (spindle[k] != 0) & (svals[k] > 0)
     if lim.laser_mode:
         laser &= ~rp
-    cut_len = float(length[laser].sum())
-    travel_len = float(length[~laser].sum())
-    starts = prev_steps[k_idx] / spm
-    ends = steps[k_idx] / spm
-
-    def bounds(mask):
-        if not mask.any():
-            return None
-        pts = np.vstack([starts[mask, :2], ends[mask, :2]])
-        lo, hi = pts.min(axis=0), pts.max(axis=0)
-        return ((float(lo[0]), float(lo[1])), (float(hi[0]), float(hi[1])))
-
-    all_mask = np.ones(n, bool)
-    # ---- naive estimate: un-rounded geometric lengths, rapids at $110
+    dwells = [(ln, it.dwell_s) for ln, it in items if isinstance(it, Stop) and it.dwell_s > 0]
+    # naive estimate: un-rounded geometric lengths, rapids at $110
+    naive_s = 0.0
     if m:
         prev_t = np.vstack([np.zeros((1, 3)), targets[:-1]])
         geo = np.linalg.norm(targets - prev_t, axis=1)
         naive_rate = np.where(rapid, lim.rapid_naive, np.maximum(feed, MINIMUM_FEED_RATE))
         naive_s = float((geo / naive_rate).sum())
-    else:
-        naive_s = 0.0
+    return JobPlan(
+        line=line_of[k], start=prev_steps[k] / spm, end=steps[k] / spm, length=length,
+        accel=accel, nominal=nominal, v_entry=v[:-1], v_exit=v[1:], time=t, rapid=rp,
+        laser=laser, run_start=run_start, full_stops=int(run_start.sum()),
+        idle_delay_s=lim.idle_delay_s, dwell_s=float(sum(d for _, d in dwells)),
+        dwell_lines=tuple(dwells), naive_s=naive_s,
+    )  # fmt: skip
 
-    # ---- operations
-    ops: dict[str, float] = {}
-    lines_k = line_of[k_idx]
+
+def _bounds(start, end, mask):
+    if not mask.any():
+        return None
+    pts = np.vstack([start[mask, :2], end[mask, :2]])
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    return ((float(lo[0]), float(lo[1])), (float(hi[0]), float(hi[1])))
+
+
+def simulate_items(
+    items, machine, *, overrides=None, lines=None, op_of_line=None, errors=(), sent_bytes=0
+) -> SimResult:
+    """:func:`simulate` on interpreted items: a sequence of (line_no, Move | Stop)."""
+    items = list(items)
+    plan = plan_job(items, machine, overrides=overrides)
+    t, laser, delay = plan.time, plan.laser, plan.idle_delay_s
+    stop_s = plan.full_stops * delay
     if op_of_line:
-        labels = np.array([op_of_line.get(int(ln), "job") for ln in lines_k], object)
-        for lab in dict.fromkeys(labels.tolist()):
-            ops[lab] = float(t_block[labels == lab].sum())
-        # stops and dwells to the operation they are in
-        run_ids = np.cumsum(run_start) - 1
-        if n:
-            last_of_run = np.flatnonzero(np.r_[run_start[1:], True])
-            for j in last_of_run:
-                ops[labels[j]] = ops.get(labels[j], 0.0) + lim.idle_delay_s
-            del run_ids
-        for ln, it in stop_items:
-            if it.dwell_s > 0:
-                lab = op_of_line.get(int(ln), "job")
-                ops[lab] = ops.get(lab, 0.0) + it.dwell_s
+        labels = [op_of_line.get(int(ln), "job") for ln in plan.line.tolist()]
+        ops: dict[str, float] = {}
+        for lab, dt in zip(labels, t.tolist(), strict=True):
+            ops[lab] = ops.get(lab, 0.0) + dt
+        ends = np.flatnonzero(np.r_[plan.run_start[1:], True]) if plan.blocks else []
+        for j in ends:  # a run's stop belongs to the operation of its last block
+            ops[labels[j]] = ops.get(labels[j], 0.0) + delay
+        for ln, d in plan.dwell_lines:
+            lab = op_of_line.get(int(ln), "job")
+            ops[lab] = ops.get(lab, 0.0) + d
     else:
-        ops = {"cut": float(t_block[laser].sum()), "travel": float(t_block[~laser].sum())}
-        ops["travel"] += stop_s + dwell_s
-    line_count = lines if lines is not None else len({ln for ln, _ in items})
-    baud = getattr(machine, "baud", 115200)
+        ops = {
+            "cut": float(t[laser].sum()),
+            "travel": float(t[~laser].sum()) + stop_s + plan.dwell_s,
+        }
+    all_blocks = np.ones(plan.blocks, bool)
     return SimResult(
-        time_s=time_s,
-        naive_s=naive_s,
-        lines=int(line_count),
-        blocks=int(n),
-        bounds_mm=bounds(all_mask),
-        cut_bounds_mm=bounds(laser),
-        cut_length_mm=cut_len,
-        travel_length_mm=travel_len,
-        cut_s=float(t_block[laser].sum()),
-        travel_s=float(t_block[~laser].sum()),
+        time_s=plan.time_s,
+        naive_s=plan.naive_s,
+        lines=int(lines if lines is not None else len({ln for ln, _ in items})),
+        blocks=plan.blocks,
+        bounds_mm=_bounds(plan.start, plan.end, all_blocks),
+        cut_bounds_mm=_bounds(plan.start, plan.end, laser),
+        cut_length_mm=float(plan.length[laser].sum()),
+        travel_length_mm=float(plan.length[~laser].sum()),
+        cut_s=float(t[laser].sum()),
+        travel_s=float(t[~laser].sum()),
         operations=ops,
-        full_stops=n_runs,
+        full_stops=plan.full_stops,
         stop_s=stop_s,
-        dwell_s=dwell_s,
-        serial_s=sent_bytes * 10.0 / baud,
+        dwell_s=plan.dwell_s,
+        serial_s=sent_bytes * 10.0 / getattr(machine, "baud", 115200),
         errors=tuple(errors),
     )
+
+
+def simulate_file(path, machine, *, overrides=None) -> SimResult:
+    """:func:`simulate` on a G-code file; InputError when it is missing or not text."""
+    from pathlib import Path
+
+    from springcam.errors import InputError
+
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise InputError(f"{path}: file not found; give an existing G-code file") from None
+    except IsADirectoryError:
+        raise InputError(f"{path}: is a folder; give a G-code file") from None
+    except UnicodeDecodeError:
+        raise InputError(f"{path}: not a text file; give a G-code (.gcode/.nc) file") from None
+    except OSError as exc:
+        raise InputError(
+            f"{path}: cannot be read ({exc.strerror}); check its permissions"
+        ) from None
+    result = simulate(text.splitlines(), machine, overrides=overrides)
+    log.info("%s: %d lines, %d blocks, %.1f s", path, result.lines, result.blocks, result.time_s)
+    return result

@@ -1,0 +1,65 @@
+"""Triangle meshes to files: binary little-endian PLY with optional per-vertex scalars.
+
+``ply_bytes`` is a pure function (golden tests, other writers reuse it); ``write_ply`` is the
+one atomic step that puts it on disk.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from springcam.export.files import atomic_write_bytes
+
+
+def ply_bytes(vertices, faces, *, vertex_scalars: dict[str, np.ndarray] | None = None,
+              comment: str = "springcam") -> bytes:
+    """Binary PLY of a triangle mesh.
+
+    vertices : (n, 3) float (written as float32, mm in the spring frame)
+    faces : (m, 3) int
+    vertex_scalars : name → (n,) float, written as extra ``float`` vertex properties
+                     (e.g. ``displacement``)
+    """
+    v = np.asarray(vertices, dtype="<f4").reshape(-1, 3)
+    f = np.asarray(faces, dtype="<i4").reshape(-1, 3)
+    scalars = {k: np.asarray(s, dtype="<f4").reshape(-1) for k, s in (vertex_scalars or {}).items()}
+    for name, s in scalars.items():
+        if len(s) != len(v):
+            raise ValueError(f"vertex scalar {name!r} has {len(s)} values for {len(v)} vertices")
+        if not name.isidentifier():
+            raise ValueError(f"vertex scalar name {name!r} is not a plain identifier")
+    header = ["ply", "format binary_little_endian 1.0"]
+    header += [f"comment {line}" for line in comment.splitlines()]
+    header += [f"element vertex {len(v)}", "property float x", "property float y", "property float z"]
+    header += [f"property float {name}" for name in scalars]
+    header += [f"element face {len(f)}", "property list uchar int vertex_indices", "end_header"]
+    fields = [("x", "<f4"), ("y", "<f4"), ("z", "<f4")] + [(k, "<f4") for k in scalars]
+    vert = np.empty(len(v), dtype=fields)
+    vert["x"], vert["y"], vert["z"] = v[:, 0], v[:, 1], v[:, 2]
+    for k, s in scalars.items():
+        vert[k] = s
+    face = np.empty(len(f), dtype=[("n", "u1"), ("i", "<i4", (3,))])
+    face["n"] = 3
+    face["i"] = f
+    return ("\n".join(header) + "\n").encode("ascii") + vert.tobytes() + face.tobytes()
+
+
+def write_ply(path: str | Path, vertices, faces, **kwargs) -> Path:
+    """Write ``ply_bytes(...)`` to ``path`` atomically."""
+    return atomic_write_bytes(path, ply_bytes(vertices, faces, **kwargs))
+
+
+def shape_ply(shape) -> bytes:
+    """optimized.ply of a ``ConeShape``: optimised vertices, displacement and f per vertex."""
+    layered = shape.layered
+    # f of a vertex: the f of any face that uses it (the last one; vertices on a switch get either)
+    vf = np.zeros(len(shape.vertices), np.float32)
+    vf[np.asarray(layered.faces).ravel()] = np.repeat(np.asarray(shape.face_f), 3)
+    return ply_bytes(
+        shape.vertices,
+        layered.faces,
+        vertex_scalars={"displacement": shape.displacement, "f": vf},
+        comment=f"springcam optimised shape (spring frame, mm), a_min {shape.a_min:g}",
+    )

@@ -1,0 +1,161 @@
+"""plan.json: machine-readable sections built from stage results, written atomically.
+
+Each stage contributes a section builder (a pure function: stage value → JSON-ready dict);
+``write_plan`` assembles them and writes the file in one atomic step
+(``export.files.atomic_write_text``). Other stages add their builders here.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from springcam.export.files import atomic_write_text
+
+
+def _num(x, digits: int = 6):
+    """JSON-safe rounded float (NaN / inf → None)."""
+    x = float(x)
+    return round(x, digits) if math.isfinite(x) else None
+
+
+def shape_section(shape) -> dict:
+    """The ``shape`` section of a ``ConeShape``.
+
+    {min_fnz, a_min, max_deviation_mm, mean_deviation_mm, surface_max_mm, surface_mean_mm,
+     iterations, solver_status}; deviations are per-vertex xy displacement, ``surface_*`` the
+    distance of the optimised vertices to the input surface.
+    """
+    h = float(np.ptp(shape.layered.vertices[:, 2])) if len(shape.layered.vertices) else 0.0
+    return {
+        "min_fnz": _num(shape.min_fnz),
+        "a_min": _num(shape.a_min),
+        "max_deviation_mm": _num(shape.max_deviation_mm, 4),
+        "mean_deviation_mm": _num(shape.mean_deviation_mm, 4),
+        "surface_max_mm": _num(shape.surface_max_mm, 4),
+        "surface_mean_mm": _num(shape.surface_mean_mm, 4),
+        "max_deviation_rel_height": _num(shape.max_deviation_mm / h) if h > 0 else None,
+        "iterations": int(shape.iterations),
+        "solver_status": str(shape.solver_status),
+        "vertices": int(len(shape.vertices)),
+        "faces": int(len(shape.layered.faces)),
+    }
+
+
+def _get(obj, *names, default=None):
+    for name in names:
+        if obj is not None and hasattr(obj, name):
+            return getattr(obj, name)
+    return default
+
+
+def analysis_section(analysis) -> dict:
+    """The ``analysis`` section of ``pipeline.analyze``'s result.
+
+    {input, axis, scale, height_mm, slices, layers, branches, cones, f, mismatch, switches,
+     parts_lower_bound}; fields the analysis does not carry are left out.
+    """
+    out: dict = {}
+    src = _get(analysis, "input")
+    if src is not None:
+        out["input"] = {
+            "source": str(_get(src, "source", default="")),
+            "vertices": int(len(src.vertices)),
+            "faces": int(len(src.faces)),
+            "repairs": list(_get(src, "repairs", default=())),
+        }
+    frame = _get(analysis, "frame")
+    if frame is not None:
+        out["axis"] = [_num(a) for a in np.asarray(frame.axis)]
+        out["scale"] = _num(frame.scale)
+    layered = _get(analysis, "layered")
+    if layered is not None:
+        out["height_mm"] = _num(np.ptp(layered.vertices[:, 2]), 4)
+        out["slices"] = int(len(layered.heights))
+        out["layers"] = int(layered.n_layers)
+        out["faces"] = int(len(layered.faces))
+    seg = _get(analysis, "segmentation")
+    if seg is not None:
+        out["branches"] = int(len(seg.branches))
+        out["cones"] = int(seg.cones)
+        out["f"] = [int(x) for x in seg.f]
+        out["mismatch"] = _num(seg.mismatch)
+        out["switches"] = int(seg.switches)
+        out["parts_lower_bound"] = int(seg.parts_lower_bound)
+    return out
+
+
+def _default(obj):
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, Path):
+        return str(obj)
+    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
+
+
+def plan_json(sections: dict) -> str:
+    """JSON text of a plan (sections in the given order)."""
+    return json.dumps(sections, indent=2, default=_default, allow_nan=False) + "\n"
+
+
+def write_plan(path: str | Path, sections: dict) -> Path:
+    """Write ``plan.json`` atomically (a failed run leaves the old file or none)."""
+    return atomic_write_text(path, plan_json(sections))
+
+
+# ----------------------------------------------------------------------------- CAM sections
+# (owned by the CAM stage; ``cam`` is a ``pipeline.CamResult``, ``exported`` what
+# ``pipeline.export_cam`` returned: {"files": [...], "sheets": {id: {files, gcode_lines,
+# gcode_bytes}}})
+
+
+def parts_section(cam) -> dict:
+    """``parts``: {"spring": n strips, "holder": m holder pieces}."""
+    return {
+        "spring": sum(1 for p in cam.parts if p.role == "spring"),
+        "holder": sum(1 for p in cam.parts if p.role == "holder"),
+    }
+
+
+def sheets_section(cam, exported: dict | None = None) -> list[dict]:
+    """``sheets``: one entry per sheet with material, size, files, parts, lengths, G-code size."""
+    info = (exported or {}).get("sheets", {})
+    stats = {s.sheet_id: s for s in cam.stats}
+    out = []
+    for sh in cam.sheets:
+        st, ex = stats[sh.id], info.get(sh.id, {})
+        out.append({
+            "id": sh.id,
+            "profile": sh.profile,
+            "material": sh.material,
+            "size_mm": [_num(sh.size_mm[0]), _num(sh.size_mm[1])],
+            "files": list(ex.get("files", [])),
+            "part_ids": [p.part_id for p in sh.placements],
+            "cut_length_mm": _num(st.cut_length_mm, 3),
+            "engrave_length_mm": _num(st.engrave_length_mm, 3),
+            "travel_mm": _num(st.travel_mm, 3),
+            "estimated_s": _num(st.estimated_s, 2),
+            "utilisation": _num(sh.utilisation, 4),
+            "gcode_lines": ex.get("gcode_lines"),
+            "gcode_bytes": ex.get("gcode_bytes"),
+        })
+    return out
+
+
+def cam_section(cam) -> dict:
+    """``cam``: cut style, strip cut length of both styles, profiles, machine, CAM timings."""
+    return {
+        "cut_style": cam.cut_style,
+        "strip_cut_length_mm": {k: _num(v, 3) for k, v in cam.cut_length_by_style.items()},
+        "spring_profile": cam.spring_profile.name,
+        "holder_profile": cam.holder_profile.name,
+        "machine": cam.machine.name,
+        "kerf_mm": {"spring": cam.spring_profile.kerf_mm, "holder": cam.holder_profile.kerf_mm},
+        "holders_supported": None if cam.holders is None else bool(cam.holders.supported),
+        "timings_s": {k: _num(v, 4) for k, v in cam.timings_s.items()},
+    }

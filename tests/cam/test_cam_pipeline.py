@@ -1,0 +1,107 @@
+"""make_cam / export_cam / cam_summary: the CAM stage end to end (no mesh pipeline needed)."""
+
+import json
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from springcam import pipeline
+from springcam.cam.samples import spiral_spring_set, spiral_sub_spring
+from springcam.errors import LayoutError
+from springcam.export.gcode import check_gcode
+from springcam.geometry.model import Spring, SpringSet
+from springcam.params import load_profile
+
+
+def _cone_case():
+    from springcam.geometry.model import ConeShape, Segmentation
+    from springcam.geometry.shapes import layered_revolution
+    from springcam.geometry.springs import make_springs
+    from springcam.params import spring_params
+
+    layered = layered_revolution(lambda z: 60.0 - 40.0 * np.asarray(z) / 120.0, height=120.0,
+                                 slices=24, sections=48)
+    v, f = layered.vertices, layered.faces
+    nz = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])[:, 2]
+    seg = Segmentation(f=np.where(layered.layer_normal_z() >= 0, 1, -1), cones=1,
+                       mismatch=-1.0, switches=0,
+                       branches=(tuple(range(layered.n_layers)),), parts_lower_bound=1)
+    shape = ConeShape(layered=layered, segmentation=seg, vertices=v,
+                      face_f=np.where(nz >= 0, 1, -1), a_min=0.25, min_fnz=0.25,
+                      displacement=np.zeros(len(v)), max_deviation_mm=0.0,
+                      mean_deviation_mm=0.0, iterations=0, solver_status="test")
+    return make_springs(shape, spring_params(d=3.0, a_min=0.25)), shape
+
+
+@pytest.fixture(scope="module")
+def cam():
+    return pipeline.make_cam(spiral_spring_set(4), cut_style="single")
+
+
+def test_make_cam_parts_sheets_jobs(cam):
+    assert [p.id for p in cam.parts] == ["S1.1", "S1.2", "S1.3", "S1.4"]
+    assert cam.cut_style == "single"
+    assert len(cam.jobs) == len(cam.sheets) == len(cam.stats)
+    placed = sorted(p.part_id for s in cam.sheets for p in s.placements)
+    assert placed == sorted(p.id for p in cam.parts)
+    for st, job in zip(cam.stats, cam.jobs, strict=True):
+        assert st.cut_length_mm == pytest.approx(job.length_mm("cut"), abs=1e-2)
+        assert st.estimated_s > 0
+    assert cam.cut_length_by_style["single"] < cam.cut_length_by_style["strip"]
+    assert set(cam.timings_s) >= {"cam: strips", "cam: layout", "cam: toolpaths"}
+
+
+def test_export_cam_writes_sheets_and_guide(cam, tmp_path):
+    ex = pipeline.export_cam(cam, tmp_path, origin=(0, 10))
+    sid = cam.sheets[0].id
+    assert ex["sheets"][sid]["files"] == [f"sheets/{sid}.svg", f"sheets/{sid}.dxf",
+                                          f"sheets/{sid}.gcode"]
+    text = (tmp_path / "sheets" / f"{sid}.gcode").read_text()
+    assert check_gcode(text) == []
+    assert ex["sheets"][sid]["gcode_lines"] == len(text.splitlines())
+    assert ex["sheets"][sid]["gcode_bytes"] == len(text.encode())
+    assert (tmp_path / "assembly.pdf").read_bytes().startswith(b"%PDF")
+    summary = pipeline.cam_summary(cam, ex)
+    json.dumps(summary)
+    assert summary["parts"] == {"spring": 4, "holder": 0}
+    sh = summary["sheets"][0]
+    assert set(sh) >= {"id", "material", "size_mm", "files", "part_ids", "cut_length_mm",
+                       "engrave_length_mm", "utilisation", "gcode_lines", "gcode_bytes"}
+    assert sh["size_mm"] == [400.0, 300.0] and sh["material"] == "plywood"
+    assert summary["cam"]["strip_cut_length_mm"] == cam.cut_length_by_style
+
+
+def test_narrow_gap_is_refused():
+    sub = spiral_sub_spring("S1.1", r0=50, turns=3, d=3.0, g=0.4)
+    springs = SpringSet(springs=(Spring(id="S1", sub_springs=(sub,)),), d=3.0, g=0.4, h=8.0,
+                        a_min=0.4)
+    with pytest.raises(LayoutError, match=r"part S1\.1: gap between windings"):
+        pipeline.make_cam(springs)
+
+
+def test_part_too_big_for_the_profile_sheet():
+    small = replace(load_profile("plywood-3mm"), name="tiny", sheet_mm=(80.0, 80.0))
+    with pytest.raises(LayoutError, match=r"part S1\.1 is .* tiny sheet 80 × 80 mm.*--height"):
+        pipeline.make_cam(spiral_spring_set(1), spring_profile=small)
+
+
+def test_holders_strips_and_separate_materials(tmp_path):
+    springs, shape = _cone_case()
+    holder_prof = replace(load_profile("mdf-3mm"), name="mdf-3mm")
+    cam = pipeline.make_cam(springs, shape, holder_profile=holder_prof)
+    holders = [p for p in cam.parts if p.kind == "holder"]
+    assert len(holders) >= 2 and all(p.engrave for p in holders)  # labelled
+    profiles = {s.profile for s in cam.sheets}
+    assert profiles == {"plywood-3mm", "mdf-3mm"}
+    for s in cam.sheets:
+        kinds = {cam.part(p.part_id).kind for p in s.placements}
+        assert kinds == ({"holder"} if s.profile == "mdf-3mm" else {"strip"})
+    # a tick mark for every contact point of every strip
+    contacts = cam.holders.contact_points()
+    strip = cam.part(springs.sub_springs[0].id)
+    n_ticks = sum(1 for e in strip.engrave if len(e) == 2
+                  and np.isclose(np.linalg.norm(e[1] - e[0]), 0.7 * springs.d))
+    assert n_ticks >= len(contacts[strip.id])
+    ex = pipeline.export_cam(cam, tmp_path)
+    assert sorted(ex["sheets"]) == sorted(s.id for s in cam.sheets)

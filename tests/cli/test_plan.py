@@ -1,0 +1,106 @@
+"""``springcam plan``: the plan folder (plan.json, springs.obj, optimized.ply, preview)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+from typer.testing import CliRunner
+
+from springcam import pipeline
+from springcam.cli import app
+from springcam.export.springs_obj import read_springs_obj
+from springcam.geometry.shapes import layered_revolution
+from springcam.geometry.springs import as_cone_shape
+
+runner = CliRunner()
+MESHES = Path(__file__).resolve().parents[2].parent / "shared" / "meshes"
+HAS_PIPELINE = hasattr(pipeline, "analyze") and hasattr(pipeline, "optimize")
+H = 120.0
+
+
+@pytest.fixture
+def fake_stages(monkeypatch):
+    """analyze/optimize replaced by an hourglass that is already two cones."""
+    calls = {}
+
+    def analyze(path, *, slices: int = 31, stages=None):
+        calls["analyze"] = {"path": str(path), "slices": slices}
+        return layered_revolution(lambda z: 20.0 + 30.0 * np.abs(2 * z / H - 1), height=H,
+                                  slices=slices)
+
+    def optimize(analysis, *, a_min: float, stages=None):
+        calls["optimize"] = {"a_min": a_min}
+        return as_cone_shape(analysis)
+
+    monkeypatch.setattr(pipeline, "analyze", analyze, raising=False)
+    monkeypatch.setattr(pipeline, "optimize", optimize, raising=False)
+    return calls
+
+
+def test_plan_writes_the_folder(tmp_path, fake_stages):
+    out = tmp_path / "plan"
+    result = runner.invoke(app, ["plan", "in.obj", "--out", str(out), "--a-min", "0.3",
+                                 "--slices", "31", "--json"])
+    assert result.exit_code == 0, result.output
+    summary = json.loads(result.stdout)
+    assert fake_stages["optimize"]["a_min"] == pytest.approx(0.3)
+    assert fake_stages["analyze"]["slices"] == 31
+    plan = json.loads((out / "plan.json").read_text())
+    assert plan["parts"] == {"spring": 2} == summary["parts"]
+    (spring,) = plan["springs"]
+    ids = [s["id"] for s in spring["sub_springs"]]
+    assert ids == ["S1.1", "S1.2"]
+    for s in spring["sub_springs"]:
+        assert s["turns"] > 1 and s["length_mm"] > 0 and s["min_gap_mm"] >= 0.65
+        assert s["z_range"][0] < s["z_range"][1]
+    assert plan["spring_params"]["a_min"] == pytest.approx(0.3)
+    assert {"springs", "springs: verify"} <= set(plan["timings_s"])
+    objs = read_springs_obj((out / "springs.obj").read_text())
+    assert list(objs) == ids
+    assert all(len(p) > 100 and np.all(np.diff(p[:, 2]) >= -1e-6) for p in objs.values())
+    mesh = trimesh.load(out / "optimized.ply", process=False)
+    assert len(mesh.faces) > 1000
+    assert (out / "preview" / "springs.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert not list(tmp_path.glob(".*partial"))
+
+
+def test_plan_table_output(tmp_path, fake_stages):
+    result = runner.invoke(app, ["plan", "in.obj", "--out", str(tmp_path / "p"), "--h", "8",
+                                 "--no-progress"])
+    assert result.exit_code == 0, result.output
+    assert "2 sub-springs" in result.stdout and "S1.2" in result.stdout
+
+
+def test_bad_parameters_exit_2_and_write_nothing(tmp_path, fake_stages):
+    out = tmp_path / "plan"
+    result = runner.invoke(app, ["plan", "in.obj", "--out", str(out), "--a-min", "1.5"])
+    assert result.exit_code == 2
+    assert "a_min" in result.output and "Traceback" not in result.output
+    assert not out.exists() and "analyze" not in fake_stages
+    result = runner.invoke(app, ["plan", "in.obj", "--out", str(out), "--gap", "0.01"])
+    assert result.exit_code == 2 and "kerf" in result.output
+
+
+def test_non_packable_springs_exit_2_naming_the_sub_spring(tmp_path, fake_stages):
+    # windings denser than the hourglass' slope allows → the packability proof fails
+    out = tmp_path / "plan"
+    result = runner.invoke(app, ["plan", "in.obj", "--out", str(out), "--a-min", "0.8"])
+    assert result.exit_code == 2, result.output
+    assert "sub-spring S1." in result.output and "Traceback" not in result.output
+    assert not out.exists()
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not HAS_PIPELINE, reason="analyze/optimize not in this build yet")
+def test_plan_real_mesh(tmp_path):
+    mesh = MESHES / "spot.obj"
+    if not mesh.exists():
+        pytest.skip("shared meshes not found")
+    result = runner.invoke(app, ["plan", str(mesh), "--out", str(tmp_path / "spot"), "--json"])
+    assert result.exit_code == 0, result.output
+    plan = json.loads((tmp_path / "spot" / "plan.json").read_text())
+    assert plan["parts"]["spring"] >= 1 and plan["packability"]["ok"]

@@ -1,0 +1,163 @@
+"""Shape optimisation: oracle derivatives, verification, known answers, the failure path."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from springcam.errors import GeometryError, SolverError
+from springcam.geometry import energies as en
+from springcam.geometry import shape_opt as so
+from springcam.geometry.model import ConeShape, Segmentation
+from springcam.geometry.shapes import layered_revolution
+
+
+def _seg(f):
+    f = np.asarray(f)
+    return Segmentation(f=f, cones=2, mismatch=0.0, switches=int(np.sum(f[1:] != f[:-1])),
+                        branches=(tuple(range(len(f))),), parts_lower_bound=2)
+
+
+def _bulge(slices=12, sections=24):
+    lm = layered_revolution(lambda z: 40 + 10 * np.sin(z / 120 * np.pi), height=120,
+                            slices=slices, sections=sections)
+    nl = lm.n_layers
+    return lm, _seg(np.where(np.arange(nl) < nl // 2, -1, 1))
+
+
+def _fd_jacobian(fun, u, h=1e-6):
+    eye = np.eye(len(u))
+    return np.array([(fun(u + h * e) - fun(u - h * e)) / (2 * h) for e in eye]).T
+
+
+@pytest.fixture(scope="module")
+def small_problem():
+    lm, seg = _bulge(slices=4, sections=6)
+    problem = so.build_problem(lm, seg, a_min=0.2)
+    rng = np.random.default_rng(0)
+    u = problem.x0 + rng.normal(scale=2.0, size=problem.n_vars)
+    lam = rng.normal(size=problem.n_cons)
+    return problem, u, lam
+
+
+def test_constraint_jacobian_matches_finite_differences(small_problem):
+    problem, u, _ = small_problem
+    J = problem.sparse_jacobian(u).toarray()
+    J_fd = _fd_jacobian(problem.constraints, u)
+    assert np.abs(J - J_fd).max() < 1e-7 * np.abs(J).max()
+
+
+def test_lagrangian_hessian_matches_finite_differences(small_problem):
+    problem, u, lam = small_problem
+
+    def grad_lagrangian(x):
+        return 0.7 * problem.gradient(x) + problem.sparse_jacobian(x).T @ lam
+
+    H = problem.sparse_hessian(u, lam, 0.7).toarray()
+    H_fd = _fd_jacobian(grad_lagrangian, u)
+    assert np.abs(H - H_fd).max() < 1e-6 * np.abs(H).max()
+    g_fd = _fd_jacobian(lambda x: np.array([problem.objective(x)]), u)[0]
+    assert np.abs(problem.gradient(u) - g_fd).max() < 1e-6 * np.abs(g_fd).max()
+
+
+def test_structures_are_consistent(small_problem):
+    problem, u, lam = small_problem
+    rows, cols = problem.hessianstructure()
+    assert (rows >= cols).all()  # lower triangle
+    assert len(set(zip(rows.tolist(), cols.tolist(), strict=True))) == len(rows)
+    assert len(problem.hessian(u, lam, 1.0)) == len(rows)
+    jr, jc = problem.jacobianstructure()
+    assert len(jr) == 6 * problem.n_cons == len(problem.jacobian(u))
+
+
+def test_constraint_is_the_slope_bound(small_problem):
+    problem, u, _ = small_problem
+    fnz = problem.fnz(u)
+    v = en.unstack_xy(u, problem.vertices[:, 2])
+    norm = np.linalg.norm(so.cross_products(v, problem.faces), axis=1)
+    c = problem.constraints(u) / problem.row_scale
+    assert np.allclose(c / norm, fnz - problem.a_min)
+
+
+def test_status_table_covers_ipopt_codes():
+    assert so.IPOPT_STATUS[0] == "optimal"
+    assert so.IPOPT_STATUS[-1] == "iteration_limit"
+    assert so.IPOPT_STATUS[2] == "infeasible"
+
+
+def test_a_stack_of_feasible_cones_is_left_unchanged():
+    # r decreases 0.5 mm per mm: n_z = 0.447 > 0.2 on the side, the caps are flat enough
+    lm = layered_revolution(lambda z: 60 - 0.4 * z, height=120, slices=10, sections=24)
+    seg = _seg([-1] + [1] * (lm.n_layers - 1))
+    shape = so.optimize_shape(lm, seg, a_min=0.2)
+    assert shape.max_deviation_mm < 1e-3
+    assert shape.min_fnz >= 0.2 - 1e-6
+    so.verify_shape(shape)
+
+
+@pytest.mark.parametrize("radius", [40.0, None])
+def test_a_violating_cylinder_or_bulge_becomes_feasible(radius):
+    if radius is None:
+        lm, seg = _bulge()
+    else:
+        lm = layered_revolution(radius, height=120, slices=12, sections=24)
+        seg = _seg([-1] + [1] * (lm.n_layers - 1))
+    before = so.face_fnz(lm.vertices, lm.faces, seg.face_f(lm))
+    assert np.nanmin(before) < 0.2  # the input violates the slopes
+    shape = so.optimize_shape(lm, seg, a_min=0.2)
+    so.verify_shape(shape)  # does not raise
+    assert shape.min_fnz >= 0.2 - 1e-6
+    assert np.array_equal(shape.vertices[:, 2], lm.vertices[:, 2])  # z never moves
+    assert shape.solver_status in ("optimal", "acceptable")
+    assert 0 < shape.mean_deviation_mm <= shape.max_deviation_mm < 40.0
+    assert shape.surface_max_mm <= shape.max_deviation_mm + 1e-9
+    # slices stay round: E_sim lets a circle scale but not distort
+    ring = lm.slices[5].loop
+    r = np.hypot(shape.vertices[ring, 0], shape.vertices[ring, 1])
+    assert np.ptp(r) < 0.02 * r.mean()
+
+
+def test_verify_rejects_the_unoptimised_cylinder_and_wrong_nesting():
+    lm = layered_revolution(40.0, height=120, slices=6, sections=12)
+    seg = _seg([-1] + [1] * (lm.n_layers - 1))
+    face_f = seg.face_f(lm)
+    raw = ConeShape(layered=lm, segmentation=seg, vertices=lm.vertices, face_f=face_f,
+                    a_min=0.2, min_fnz=0.0, displacement=np.zeros(len(lm.vertices)),
+                    max_deviation_mm=0.0, mean_deviation_mm=0.0, iterations=0,
+                    solver_status="none")
+    with pytest.raises(GeometryError, match="slope"):
+        so.verify_shape(raw)
+    # a contracting cone has its upper slices inside the lower ones; flip f → violations
+    cone = layered_revolution(lambda z: 60 - 0.4 * z, height=120, slices=6, sections=12)
+    up = np.ones(cone.n_layers, int)
+    assert so.nesting_violations(cone.vertices, cone, up, tol_mm=1e-9) == []
+    bad = so.nesting_violations(cone.vertices, cone, -up, tol_mm=1e-9)
+    assert bad == list(range(1, cone.n_layers - 1))
+
+
+def test_impossible_slope_raises_solver_error_cleanly():
+    lm = layered_revolution(40.0, height=120, slices=8, sections=12)
+    seg = _seg([-1] + [1] * (lm.n_layers - 1))
+    with pytest.raises(SolverError, match="a_min"):
+        so.optimize_shape(lm, seg, a_min=1.0)
+    # n_z ≥ 0.9 needs the bottom to grow by ~200 mm: IPOPT stopped early has no feasible point
+    with pytest.raises(SolverError, match="try more cones"):
+        so.optimize_shape(lm, seg, a_min=0.9, max_iter=3)
+
+
+def test_mismatched_segmentation_is_refused():
+    lm = layered_revolution(40.0, height=120, slices=8, sections=12)
+    seg = _seg([1] * 3)
+    with pytest.raises(SolverError, match="layers"):
+        so.optimize_shape(lm, seg)
+
+
+def test_shape_is_immutable():
+    lm = layered_revolution(lambda z: 60 - 0.4 * z, height=120, slices=5, sections=12)
+    shape = so.optimize_shape(lm, _seg([-1] + [1] * (lm.n_layers - 1)))
+    with pytest.raises(ValueError):
+        shape.vertices[0, 0] = 1.0
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        shape.a_min = 0.1
