@@ -105,3 +105,35 @@ def test_holders_strips_and_separate_materials(tmp_path):
     assert n_ticks >= len(contacts[strip.id])
     ex = pipeline.export_cam(cam, tmp_path)
     assert sorted(ex["sheets"]) == sorted(s.id for s in cam.sheets)
+
+
+@pytest.mark.slow
+def test_plan_writes_cam_files_and_sections(tmp_path, monkeypatch):
+    """pipeline.plan with stand-in analyze/optimize stages (a cone, not optimised)."""
+    springs, shape = _cone_case()
+
+    def analyze(path, *, stages=None):
+        return {"source": str(path)}
+
+    def optimize(analysis, *, a_min=None, stages=None):
+        return shape
+
+    monkeypatch.setattr(pipeline, "analyze", analyze, raising=False)
+    monkeypatch.setattr(pipeline, "optimize", optimize, raising=False)
+    out = tmp_path / "plan"
+    result = pipeline.plan("cone.obj", out_dir=out, d=3.0, a_min=0.25, cut_style="single",
+                           origin=(0.0, 0.0), dxf_r12=True)
+    summary = json.loads((out / "plan.json").read_text())
+    assert summary["parts"]["spring"] == len(springs.sub_springs)
+    assert summary["parts"]["holder"] >= 2
+    assert summary["cam"]["cut_style"] == "single"
+    for sh in summary["sheets"]:
+        for f in sh["files"]:
+            assert (out / f).is_file()
+        assert sh["gcode_lines"] > 0 and sh["gcode_bytes"] > 0
+    sub = summary["springs"][0]["sub_springs"][0]
+    assert sub["sheet"] in {s["id"] for s in summary["sheets"]}
+    assert (out / "assembly.pdf").is_file()
+    assert {"holders.step", "holders.stl", "assembly.glb"} <= set(result.files)
+    assert "ENTITIES" in (out / summary["sheets"][0]["files"][1]).read_text()
+    assert any(k.startswith("cam: ") for k in summary["timings_s"])

@@ -384,6 +384,6 @@ def test_zero_length_move_in_m3_syncs(machine):
     assert r.full_stops == 2  # GRBL syncs on the zero-length M3 move (mc_line)
     p, finished = run_incremental(interpret(lines, machine).items, machine)
     assert p.busy_s == pytest.approx(r.time_s, rel=1e-7) and p.full_stops == 2
-    assert finished == [2, 3, 4]
+    assert finished == [1, 2, 3, 4]
     m4 = simulate(["M4 S100", "G1 X10 F1000", "G1 X10", "G1 X20"], machine)
     assert m4.full_stops == 1

@@ -7,6 +7,7 @@ AutoCAD R12 with 2D POLYLINE entities, which old laser software still wants.
 from __future__ import annotations
 
 import io
+import logging
 
 import numpy as np
 
@@ -18,9 +19,16 @@ def to_dxf(job, *, r12: bool = False, **_ignored) -> str:
     import ezdxf
     from ezdxf import units
 
-    doc = ezdxf.new("R12" if r12 else "R2010")
-    if not r12:
-        doc.units = units.MM
+    if r12:  # R12 has no $INSUNITS; ezdxf.new warns about that whatever we pass
+        quiet = logging.getLogger("ezdxf")
+        level = quiet.level
+        quiet.setLevel(logging.ERROR)
+        try:
+            doc = ezdxf.new("R12", units=units.MM)
+        finally:
+            quiet.setLevel(level)
+    else:
+        doc = ezdxf.new("R2010", units=units.MM)
     doc.header["$MEASUREMENT"] = 1  # metric
     for name, colour in LAYERS.values():
         doc.layers.add(name, color=colour)

@@ -58,6 +58,8 @@ SNAP_FRACTION = 0.2
 #: inputs with more than DECIMATE_ABOVE × the expected faces are first decimated to DECIMATE_TO ×
 DECIMATE_ABOVE = 2.0
 DECIMATE_TO = 1.2
+#: approximation tolerance of the adaptive sizing, as a fraction of the height
+TOLERANCE = 0.002
 #: every triangle of the result must have its smallest angle at least this (degrees)
 MIN_ANGLE_DEG = 1.0
 #: and this share of triangles should have a smallest angle ≥ 15° (a warning, not an error)
@@ -420,6 +422,53 @@ def _condition(V, F, heights, tau, delta):
 # ----------------------------------------------------------------------------- the remesher
 
 
+class _Sizing:
+    """Curvature-adaptive target edge length (Dunyach et al. 2013), capped by ``e``.
+
+    ``L = sqrt(6ε/κ − 3ε²)`` keeps the distance between a chord and a surface of curvature κ
+    below ε; κ is the largest normal curvature along the edges at a vertex (creases excluded),
+    L is clamped to [min_fraction·e, e] and graded so that it grows at most ``gradation`` per
+    unit of distance. Looked up at the nearest vertex of the mesh it was computed on.
+    """
+
+    def __init__(self, V, F, crease, e, eps, *, min_fraction=0.25, gradation=0.5):
+        t = _topology(F, len(V))
+        fn = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
+        vn = np.zeros_like(V)
+        for j in range(3):
+            np.add.at(vn, F[:, j], fn)
+        vn /= np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-300)
+        a, b = t.E[:, 0], t.E[:, 1]
+        smooth = ~_member(t.ekey, np.sort(crease[:, 0] * len(V) + crease[:, 1]))
+        a, b = a[smooth], b[smooth]
+        d = V[b] - V[a]
+        d2 = np.einsum("ij,ij->i", d, d)
+        kappa_e = np.abs(np.einsum("ij,ij->i", vn[b] - vn[a], d)) / np.maximum(d2, 1e-300)
+        kappa = np.zeros(len(V))
+        np.maximum.at(kappa, a, kappa_e)
+        np.maximum.at(kappa, b, kappa_e)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            L = np.sqrt(np.maximum(6.0 * eps / kappa - 3.0 * eps * eps, 0.0))
+        L = np.clip(np.nan_to_num(L, nan=e, posinf=e), min_fraction * e, e)
+        length = np.sqrt(d2)
+        for _ in range(30):
+            before = L.copy()
+            np.minimum.at(L, a, L[b] + gradation * length)
+            np.minimum.at(L, b, L[a] + gradation * length)
+            if np.array_equal(L, before):
+                break
+        self.L = L
+        self.e = e
+        self.uniform = bool(np.all(L >= e))
+        self.tree = None if self.uniform else cKDTree(V)
+
+    def __call__(self, points) -> np.ndarray:
+        if self.uniform or len(points) == 0:
+            return np.full(len(points), self.e)
+        _, idx = self.tree.query(points)
+        return self.L[idx]
+
+
 def _refine(F, mid, V):
     """Red-green refinement: ``mid[f, j]`` is the new vertex on half-edge j of face f, or -1."""
     marked = mid >= 0
@@ -469,12 +518,13 @@ class _Remesher:
     junction). A vertex is only collapsed into one of at least its rank, along its feature.
     """
 
-    def __init__(self, V, F, vp, crease, heights, e, surface, sections, features, margin):
+    def __init__(self, V, F, vp, crease, heights, sizing, surface, sections, features, margin):
         self.V, self.F, self.vp = V, F, vp
         self.crease = np.unique(np.sort(crease, axis=1), axis=0).reshape(-1, 2)
         self.heights = heights
         self.vs = np.where(vp < 0, np.searchsorted(heights, V[:, 2]), 0)
-        self.e = e  # REMESHER_E
+        self.sizing = sizing
+        self.e = sizing.e
         self.surface, self.sections, self.features = surface, sections, features
         self.margin = margin
         bounds = np.concatenate([[-np.inf], heights, [np.inf]])
@@ -506,8 +556,9 @@ class _Remesher:
         return (z > self.slab_lo[slab]) & (z < self.slab_hi[slab])
 
     # -- split long edges
-    def split(self, max_len, rounds=12):
-        """Split every edge longer than ``max_len`` (all at once, red-green patterns per face)."""
+    def split(self, fraction=SPLIT_FRACTION, rounds=12):
+        """Split every edge longer than ``fraction`` × the local target length (all at once,
+        red-green patterns per face)."""
         total = 0
         for _ in range(rounds):
             t = _topology(self.F, len(self.V))
@@ -517,7 +568,9 @@ class _Remesher:
             loop = (vp[a] >= 0) & (vp[a] == vp[b])
             mid = 0.5 * (V[a] + V[b])
             slab = np.where(vp[a] < 0, vs[a], np.where(vp[b] < 0, vs[b], np.maximum(vp[a], vp[b])))
-            sel = np.flatnonzero((length > max_len) & (loop | self.in_slab(mid[:, 2], slab)))
+            size = self.sizing(V)
+            long = length > fraction * np.minimum(size[a], size[b])
+            sel = np.flatnonzero(long & (loop | self.in_slab(mid[:, 2], slab)))
             if len(sel) == 0:
                 break
             n = len(V)
@@ -541,9 +594,11 @@ class _Remesher:
         return total
 
     # -- collapse short edges
-    def collapse(self, min_len, max_len, rounds=12, floor=COLLAPSE_MIN_ANGLE, snap=0.0):
-        """Collapse edges shorter than ``min_len``; ``snap`` (a length) lets a crease vertex
-        that close to a plane vertex join it (the crease then runs along the plane)."""
+    def collapse(self, fraction=COLLAPSE_FRACTION, rounds=12, floor=COLLAPSE_MIN_ANGLE):
+        """Collapse edges shorter than ``fraction`` × the local target length.
+
+        A crease vertex closer than SNAP_FRACTION × that length to a plane vertex may join it
+        (the crease then runs along the plane)."""
         total = 0
         n = len(self.V)
         blocked = np.zeros(0, dtype=np.int64)
@@ -552,7 +607,9 @@ class _Remesher:
             V, vp = self.V, self.vp
             a, b = t.E[:, 0], t.E[:, 1]
             length = np.linalg.norm(V[a] - V[b], axis=1)
-            cand = np.flatnonzero((length < min_len) & ~_member(t.ekey, blocked))
+            size = self.sizing(V)
+            local = np.minimum(size[a], size[b])
+            cand = np.flatnonzero((length < fraction * local) & ~_member(t.ekey, blocked))
             if len(cand) == 0:
                 break
             rank = self.ranks()
@@ -569,7 +626,7 @@ class _Remesher:
             on_loop = (rr == 1) & (vp[rem] >= 0)
             on_crease = (rr == 1) & (vp[rem] < 0)
             ok &= ~on_loop | loop
-            ok &= ~on_crease | crs | ((vp[keep] >= 0) & (length[cand] < snap))
+            ok &= ~on_crease | crs | ((vp[keep] >= 0) & (length[cand] < SNAP_FRACTION * local[cand]))
             cand, keep, rem = cand[ok], keep[ok], rem[ok]
             if len(cand) == 0:
                 break
@@ -577,7 +634,7 @@ class _Remesher:
             P = np.where(same[:, None], 0.5 * (V[keep] + V[rem]), V[keep])
             onp = vp[keep] >= 0
             P[onp, 2] = self.heights[vp[keep][onp]]
-            valid = self._collapse_valid(t, keep, rem, P, max_len, floor)
+            valid = self._collapse_valid(t, keep, rem, P, size, floor)
             blocked = np.sort(np.concatenate([blocked, t.ekey[cand[~valid]]]))
             cand, keep, rem, P = cand[valid], keep[valid], rem[valid], P[valid]
             if len(cand) == 0:
@@ -608,7 +665,7 @@ class _Remesher:
         self.compact()
         return total
 
-    def _collapse_valid(self, t, keep, rem, P, max_len, floor):
+    def _collapse_valid(self, t, keep, rem, P, size, floor):
         V, F, vp = self.V, self.F, self.vp
         k = len(keep)
         valid = np.ones(k, dtype=bool)
@@ -657,6 +714,8 @@ class _Remesher:
         bad = flipped | (a_new <= 1e-12 * scale) | (q_new < np.minimum(floor, old_worst[own_f]))
         lens = np.linalg.norm(pos_new - np.roll(pos_new, -1, axis=1), axis=2)
         touches = is_k | np.roll(is_k, -1, axis=1)
+        sz = size[new]
+        max_len = SPLIT_FRACTION * np.minimum(sz, np.roll(sz, -1, axis=1))
         bad |= np.any(touches & (lens > max_len), axis=1)
         pv = vp[new]
         bad |= (pv[:, 0] >= 0) & (pv[:, 0] == pv[:, 1]) & (pv[:, 1] == pv[:, 2])
@@ -695,13 +754,18 @@ class _Remesher:
             vol = np.abs(np.einsum("ij,ij->i", np.cross(B - A, C - A), D - A))
             cross_len = np.linalg.norm(np.cross(B - A, D - C), axis=1)
             dev = vol / np.maximum(cross_len, 1e-300)
-            good = no_fold & (dev <= FLIP_DEVIATION * self.e)
+            size = self.sizing(V)
+            local = np.minimum(size[a[idx]], size[b[idx]])
+            good = no_fold & (dev <= FLIP_DEVIATION * local)
             score = np.full(len(t.E), -1.0)
             score[idx[good]] = gain[good]
             if not (score > 0).any():
                 break
             best = t.he_edge.reshape(-1, 3)[np.arange(len(F)), np.argmax(score[t.he_edge].reshape(-1, 3), axis=1)]
             sel = np.flatnonzero((score > 0) & (np.bincount(best, minlength=len(t.E)) == 2))
+            # two flips in one round must not create the same edge
+            _, first = np.unique(t.keys(c[sel], d[sel]), return_index=True)
+            sel = sel[np.sort(first)]
             if len(sel) == 0:
                 break
             F = F.copy()
@@ -1001,6 +1065,8 @@ def layer_mesh(
         except GeometryError:
             log.info("layering: decimation broke the mesh, working on the full input")
 
+    V_sized, F_sized, crease_sized = V, F, crease
+
     # 2. conditioning, 3. slicing
     delta = 1e-6 * dz
     V, moved = _condition(V, F, heights, 0.1 * min(e, dz), delta)
@@ -1013,15 +1079,15 @@ def layer_mesh(
     ref[np.isin(ref[:, 2], heights), 2] += delta
     sections = _SegmentProjector(*section_segments(ref, F0, heights), spacing=0.25 * e)
     features = _SegmentProjector(V0[crease0[:, 0]], V0[crease0[:, 1]], np.zeros(len(crease0)), spacing=0.25 * e)
-    rm = _Remesher(V, F, vp, crease, heights, e, _SurfaceProjector(V0, F0), sections, features, delta)
-    hi, lo = SPLIT_FRACTION * e, COLLAPSE_FRACTION * e
-    rm.collapse(0.1 * e, hi, floor=0.0, snap=SNAP_FRACTION * e)
+    sizing = _Sizing(V_sized, F_sized, crease_sized, e, TOLERANCE * H)
+    rm = _Remesher(V, F, vp, crease, heights, sizing, _SurfaceProjector(V0, F0), sections, features, delta)
+    rm.collapse(0.1, floor=0.0)
     for _ in range(iterations):
-        rm.split(hi)
-        rm.collapse(lo, hi, snap=SNAP_FRACTION * e)
+        rm.split()
+        rm.collapse()
         rm.flip()
         rm.smooth()
-    rm.collapse(0.1 * e, hi, floor=0.0, snap=SNAP_FRACTION * e)
+    rm.collapse(0.1, floor=0.0)
     rm.flip()
     rm.compact()
 

@@ -121,7 +121,7 @@ def _maxplus(a, b, nb):
     table[:, :-1] = (a[:, :, None] + b[:, None, :]).reshape(2, -1)
     vals = table[:, _maxplus_index(nb)]  # (2, nb, nb): [s, k, i]
     arg = vals.argmax(axis=2)
-    return np.take_along_axis(vals, arg[:, :, None], axis=2)[:, :, 0], arg
+    return vals.max(axis=2), arg
 
 
 def _adjacency(n, pairs):

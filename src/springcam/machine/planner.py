@@ -345,7 +345,8 @@ class Planner:
         self._v = 0.0
         self._holding = False
         self._delay_left = 0.0
-        self._barrier: list | None = None  # [line, item, finished, dwell_left]
+        self._barrier: list | None = None  # [line, item offered, finished, dwell_left]
+        self._barrier_stop: Stop | None = None
         self._completed: list[int] = []
         self._clock = 0.0
         self._busy = 0.0

@@ -574,10 +574,14 @@ def check_machine(settings: dict[int, float], machine: Machine, job: Job) -> Non
         )
     made_for = job.generated_s_max if job.generated_s_max is not None else machine.s_max
     if abs(settings[30] - made_for) > 1e-6:
-        source = "its header says" if job.generated_s_max is not None else "machine"
+        why = (
+            "its '; machine:' header"
+            if job.generated_s_max is not None
+            else (f"machine {machine.name!r}")
+        )
         raise MachineError(
             f"the controller has S max $30={settings[30]:g} but the G-code was made for "
-            f"S max {made_for:g} ({source} {machine.name!r} $30={made_for:g}): every power "
+            f"S max {made_for:g} ({why}): every power "
             f"would be wrong; regenerate with --setting 30={settings[30]:g} or send "
             f"$30={made_for:g}"
         )
