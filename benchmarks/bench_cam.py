@@ -55,7 +55,8 @@ def run(name, springs, shape=None, **kw):
         info = ex["sheets"][sh.id]
         print(f"    {sh.id}: {len(sh.placements)} parts, utilisation {sh.utilisation:.1%}, cut "
               f"{st.cut_length_mm / 1000:.2f} m, engrave {st.engrave_length_mm / 1000:.2f} m, "
-              f"travel {st.travel_mm / 1000:.2f} m, ~{st.estimated_s / 60:.1f} min, G-code "
+              f"travel {st.travel_mm / 1000:.2f} m, "
+              f"~{info.get('estimated_s', st.estimated_s) / 60:.1f} min (GRBL planner), G-code "
               f"{info['gcode_lines']} lines / {info['gcode_bytes']} B")
     print(f"    strip cut length by style: {cam.cut_length_by_style}")
     return t2 - t0

@@ -36,6 +36,92 @@ class Stages:
                 self.reporter("end", name)
 
 
+# ----------------------------------------------------------------------------- intake and analysis
+# (owned by the analysis stage: intake → axis → frame → layers → segmentation)
+
+
+@dataclass(frozen=True)
+class Analysis:
+    """What ``analyze`` found: the repaired input, its spring frame, the axis search (None
+    when the axis was given), the layered mesh (spring frame, mm) and its segmentation."""
+
+    input: object  # geometry.model.InputMesh
+    frame: object  # SpringFrame
+    axis_choice: object | None  # AxisChoice
+    layered: object  # LayeredMesh
+    segmentation: object  # Segmentation
+
+    @property
+    def axis(self):
+        return self.frame.axis
+
+
+def load(path, *, largest_body: bool = False, solidify: int | None = None,
+         stages: Stages | None = None):
+    """Read and repair a mesh file (``geometry.intake.load_mesh``) → ``InputMesh``."""
+    from springcam.geometry.intake import load_mesh
+
+    stages = stages if stages is not None else Stages()
+    with stages.stage("intake"):
+        return load_mesh(path, largest_body=largest_body, solidify=solidify)
+
+
+def _check_analysis_options(cones, slices, height_mm, face_budget, directions) -> None:
+    from springcam.errors import InputError
+
+    for name, value, lo, hi in (("cones", cones, 1, 64), ("slices", slices, 1, 500),
+                                ("face_budget", face_budget, 100, 5_000_000),
+                                ("directions", directions, 1, 100_000)):
+        if isinstance(value, bool) or not isinstance(value, int | float) or value != int(value) \
+                or not lo <= value <= hi:
+            raise InputError(f"{name} must be a whole number in {lo}..{hi}, got {value!r}")
+    if isinstance(height_mm, bool) or not isinstance(height_mm, int | float) or \
+            not 0 < float(height_mm) < float("inf"):
+        raise InputError(f"height must be a positive number of mm, got {height_mm!r}")
+
+
+def analyze(path, *, cones: int = 4, slices: int = 30, height_mm: float = 200.0, axis=None,
+            largest_body: bool = False, solidify: int | None = None, face_budget: int = 10_000,
+            directions: int = 128, stages: Stages | None = None) -> Analysis:
+    """intake → axis search → spring frame → layered remesh → segmentation.
+
+    path : mesh file (or an ``InputMesh`` already loaded)
+    axis : spring axis in input coordinates ("x,y,z", a name like "z", or 3 numbers);
+           None searches for the best one
+    """
+    import numpy as np
+
+    from springcam.geometry.axis import parse_axis, search_axis, spring_frame
+    from springcam.geometry.layering import layer_mesh
+    from springcam.geometry.model import InputMesh
+    from springcam.geometry.segmentation import segment
+
+    _check_analysis_options(cones, slices, height_mm, face_budget, directions)
+    stages = stages if stages is not None else Stages()
+    given = parse_axis(axis) if axis is not None else None
+    if isinstance(path, InputMesh):
+        mesh = path
+    else:
+        mesh = load(path, largest_body=largest_body, solidify=solidify, stages=stages)
+    choice = None
+    with stages.stage("axis"):
+        if given is None:
+            choice = search_axis(mesh, cones=int(cones), slices=int(slices),
+                                 directions=int(directions))
+            given = choice.best.axis
+    with stages.stage("frame"):
+        frame = spring_frame(mesh, given, height_mm=float(height_mm))
+        spring_vertices = frame.to_spring(mesh.vertices)
+    with stages.stage("layering"):
+        # writable copies: compiled extensions downstream may refuse read-only arrays
+        layered = layer_mesh(np.array(spring_vertices), np.array(mesh.faces),
+                             slices=int(slices), face_budget=int(face_budget))
+    with stages.stage("segmentation"):
+        segmentation = segment(layered, cones=int(cones))
+    return Analysis(input=mesh, frame=frame, axis_choice=choice, layered=layered,
+                    segmentation=segmentation)
+
+
 # ----------------------------------------------------------------------------- springs and plan
 # (owned by the springs stage; CAM extends ``plan`` at the marked hook)
 
@@ -204,6 +290,7 @@ def plan(path, *, out_dir, stages: Stages | None = None, **options) -> PlanResul
     stages = stages if stages is not None else Stages()
     cam_kw = {k: options.pop(k) for k in _CAM_OPTIONS if k in options}
     export_kw = {k: cam_kw.pop(k) for k in ("origin", "dxf_r12") if k in cam_kw}
+    _check_cam_options(cam_kw)  # bad CAM options fail before the (slow) geometry stages
     geo = plan_geometry(path, stages=stages, **options)
     # --- CAM hook: flatten sub-springs → strips, holders, sheets (adds files + sections) ---
     cam = make_cam(geo.springs, geo.shape,
@@ -360,6 +447,18 @@ class CamResult:
         raise KeyError(part_id)
 
 
+def _check_cam_options(cam_kw: dict) -> None:
+    """Parse CAM options in place (cut style, holder profile, machine) so errors come early."""
+    from springcam.cam.strips import CutStyle
+    from springcam.params import DEFAULT_HOLDER_PROFILE
+
+    if "cut_style" in cam_kw:
+        cam_kw["cut_style"] = CutStyle.parse(cam_kw["cut_style"])
+    if cam_kw.get("holder_profile") is not None:
+        cam_kw["holder_profile"] = _profile(cam_kw["holder_profile"], DEFAULT_HOLDER_PROFILE)
+    cam_kw["machine"] = _machine(cam_kw.get("machine"))
+
+
 def _profile(value, default):
     from springcam.params import Profile, load_profile
 
@@ -391,21 +490,23 @@ def make_cam(springs, shape=None, *, spring_profile=None, holder_profile=None, m
 
     springs : ``SpringSet``; shape : ``ConeShape`` the holders are cut from (None: strips
     only); spring_profile / holder_profile : ``Profile`` or name (they may differ, then the
-    parts go on separate sheets); machine : ``Machine`` or name; cut_style : ``CutStyle``
+    parts go on separate sheets; holder_profile defaults to spring_profile); machine :
+    ``Machine`` or name; cut_style : ``CutStyle``
     or "strip" / "single". Raises ``LayoutError`` for a gap narrower than kerf + min web
     or a part too big for its sheet.
     """
     import numpy as np
 
+    from springcam import tol
     from springcam.cam import kerf, layout, strips, toolpath
-    from springcam.cam.engrave import text_in
+    from springcam.cam.engrave import notch_labels, text_in
     from springcam.cam.model import Part
     from springcam.params import DEFAULT_HOLDER_PROFILE, DEFAULT_SPRING_PROFILE
 
     stages = stages if stages is not None else Stages()
     t0 = dict(stages.timings_s)
     sp = _profile(spring_profile, DEFAULT_SPRING_PROFILE)
-    hp = _profile(holder_profile, DEFAULT_HOLDER_PROFILE)
+    hp = sp if holder_profile is None else _profile(holder_profile, DEFAULT_HOLDER_PROFILE)
     mach = _machine(machine)
     style = strips.CutStyle.parse(cut_style)
     if model_height_mm is None and shape is not None and hasattr(shape, "vertices"):
@@ -418,18 +519,19 @@ def make_cam(springs, shape=None, *, spring_profile=None, holder_profile=None, m
         for s in springs.sub_springs:
             kerf.check_strip_gap(s.id, strips.strip_polygon(s.flat, springs.d), sp)
         hold = None
-        if holders and shape is not None:
-            from springcam.cam.holders import make_holders
-
-            hold = make_holders(shape, springs, spring_profile=sp, holder_profile=hp,
+        holders_mod = _optional_module("springcam.cam.holders") if holders else None
+        if holders_mod is not None and shape is not None:
+            hold = holders_mod.make_holders(shape, springs, spring_profile=sp, holder_profile=hp,
                                 clearance_mm=clearance_mm, plates=plates)
         contacts = hold.contact_points() if hold is not None else {}
         strip_parts = strips.make_strips(springs, style=style, contacts=contacts)
         by_style = strips.cut_lengths_by_style(springs)
     with stages.stage("cam: engrave"):
         holder_parts = []
+        notches = {pc.id: pc.notches for pc in hold.pieces} if hold is not None else {}
         for p in hold.parts if hold is not None else ():
             text = text_in(p.shape, p.label or p.id) if not p.engrave else []
+            text += notch_labels(p.shape, notches.get(p.id, ()))
             holder_parts.append(Part(id=p.id, kind=p.kind, role=p.role, shape=p.shape,
                                      cut_lines=p.cut_lines, engrave=tuple(p.engrave) + tuple(text),
                                      label=p.label or p.id))
@@ -444,6 +546,11 @@ def make_cam(springs, shape=None, *, spring_profile=None, holder_profile=None, m
         by_id = {p.id: p for p in parts}
         prof_of = {sp.name: sp, hp.name: hp}
         jobs = tuple(toolpath.make_job(s, by_id, prof_of[s.profile]) for s in sheets)
+    if tol.STRICT:  # self-checks of our own invariants (the test suite switches them on)
+        problems = [x for s in sheets for x in layout.check_sheet(s, by_id, prof_of[s.profile])]
+        problems += [x for j in jobs for x in toolpath.check_order(j)]
+        if problems:
+            raise AssertionError("CAM self-check failed: " + "; ".join(problems[:5]))
     stats = tuple(
         SheetStats(j.sheet.id, round(j.length_mm("cut"), 3), round(j.length_mm("engrave"), 3),
                    round(j.travel_mm, 3), round(_estimate_s(j, mach), 2))
@@ -473,6 +580,7 @@ def export_cam(cam: CamResult, folder, *, origin=(0.0, 0.0), dxf_r12: bool = Fal
         rendered = render_sheets(cam.jobs, opts, formats)
         files_by_sheet = write_sheet_files(rendered, folder)
     info = {}
+    planner = _optional_module("springcam.machine.planner")
     for sid, texts in rendered.items():
         g = texts.get("gcode")
         info[sid] = {
@@ -480,6 +588,11 @@ def export_cam(cam: CamResult, folder, *, origin=(0.0, 0.0), dxf_r12: bool = Fal
             "gcode_lines": None if g is None else g.count("\n"),
             "gcode_bytes": None if g is None else len(g.encode()),
         }
+        if g is not None and planner is not None:  # GRBL planner time of the written file
+            with stages.stage("cam: time estimate"):
+                sim = planner.simulate(g.splitlines(), cam.machine)
+            info[sid].update(estimated_s=round(float(sim.expected_s), 2),
+                             full_stops=int(sim.full_stops))
     files = [f for fs in files_by_sheet.values() for f in fs]
     if guide:
         with stages.stage("cam: guide"):

@@ -70,6 +70,8 @@ def test_export_cam_writes_sheets_and_guide(cam, tmp_path):
                        "engrave_length_mm", "utilisation", "gcode_lines", "gcode_bytes"}
     assert sh["size_mm"] == [400.0, 300.0] and sh["material"] == "plywood"
     assert summary["cam"]["strip_cut_length_mm"] == cam.cut_length_by_style
+    if sh["full_stops"] is not None:  # GRBL planner model: only the M4 and the M5 stop
+        assert sh["full_stops"] <= 2 and sh["estimated_s"] > 0
 
 
 def test_narrow_gap_is_refused():
@@ -137,3 +139,29 @@ def test_plan_writes_cam_files_and_sections(tmp_path, monkeypatch):
     assert {"holders.step", "holders.stl", "assembly.glb"} <= set(result.files)
     assert "ENTITIES" in (out / summary["sheets"][0]["files"][1]).read_text()
     assert any(k.startswith("cam: ") for k in summary["timings_s"])
+
+
+@pytest.mark.slow
+def test_plan_cli_cam_options(tmp_path, monkeypatch):
+    from typer.testing import CliRunner
+
+    from springcam.cli import app
+
+    springs, shape = _cone_case()
+    monkeypatch.setattr(pipeline, "analyze", lambda path, *, stages=None: {}, raising=False)
+    monkeypatch.setattr(pipeline, "optimize", lambda an, *, a_min=None, stages=None: shape,
+                        raising=False)
+    out = tmp_path / "out"
+    res = CliRunner().invoke(app, ["plan", str(tmp_path / "cone.obj"), "--out", str(out),
+                                   "--d", "3", "--a-min", "0.25", "--cut-style", "single",
+                                   "--holder-profile", "mdf-3mm", "--origin", "0,10",
+                                   "--dxf-r12", "--no-progress"])
+    assert res.exit_code == 0, res.output
+    summary = json.loads((out / "plan.json").read_text())
+    assert {s["profile"] for s in summary["sheets"]} == {"plywood-3mm", "mdf-3mm"}
+    gcode_file = next(f for f in summary["sheets"][0]["files"] if f.endswith(".gcode"))
+    assert "origin X0 Y10" in (out / gcode_file).read_text()
+    assert "sheet plywood-3mm-1" in res.output
+    bad = CliRunner().invoke(app, ["plan", str(tmp_path / "cone.obj"), "--out", str(out),
+                                   "--cut-style", "zigzag", "--no-progress"])
+    assert bad.exit_code == 2 and "valid: strip, single" in bad.output

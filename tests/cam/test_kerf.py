@@ -1,6 +1,8 @@
 import numpy as np
 import pytest
 import shapely
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from shapely.geometry import Polygon, box
 
 from springcam.cam import kerf, strips
@@ -24,7 +26,7 @@ def test_cut_paths_are_exactly_half_a_kerf_from_the_part(shape):
     rings = kerf.cut_paths(shape, KERF)
     assert len(rings) == 1 + len(shape.interiors)
     boundary = shape.boundary
-    for ring, is_hole in rings:
+    for ring, _is_hole in rings:
         d = shapely.distance(shapely.points(ring), boundary)
         assert np.allclose(d, KERF / 2, atol=1e-6), (d.min(), d.max())
         # away from the material: never inside the part
@@ -59,3 +61,20 @@ def test_min_gap_finds_the_gap_and_ignores_the_strip_itself():
     gap, _where = kerf.min_gap(poly, limit=1.5)
     assert gap == pytest.approx(1.2, abs=0.03)
     assert kerf.min_gap(poly, limit=1.0) is None  # the 3 mm across the strip is not a gap
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    w=st.floats(2.0, 200.0), h=st.floats(2.0, 200.0), angle=st.floats(0.0, 360.0),
+    k=st.floats(0.05, 0.5), hole=st.booleans(),
+)
+def test_offset_is_half_a_kerf_for_any_rectangle(w, h, angle, k, hole):
+    import shapely.affinity
+
+    shape = box(0, 0, w, h)
+    if hole and min(w, h) > 4 * k + 1.0:
+        shape = shape.difference(box(w / 4, h / 4, 3 * w / 4, 3 * h / 4))
+    shape = shapely.affinity.rotate(shape, angle, origin=(0, 0))
+    for ring, _ in kerf.cut_paths(shape, k):
+        d = shapely.distance(shapely.points(ring), shape.boundary)
+        assert np.allclose(d, k / 2, atol=1e-6)

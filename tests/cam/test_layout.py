@@ -94,3 +94,16 @@ def test_place_points_matches_placed_geometry():
     moved = layout.place_points(pts, pl)
     geom = layout.placed_geometry(shapely.MultiPoint(pts), pl)
     assert np.allclose(moved, shapely.get_coordinates(geom))
+
+
+def test_check_sheet_reports_overlaps(profile):
+    parts = [Part(id=f"P{k}", kind="holder", role="holder", shape=box(0, 0, 50, 40))
+             for k in range(3)]
+    sheets = layout.layout_sheets(parts, profile)
+    by_id = {p.id: p for p in parts}
+    assert layout.check_sheet(sheets[0], by_id, profile) == []
+    bad = replace(sheets[0], placements=tuple(
+        layout.Placement(p.part_id, 0.0, (10.0 + k * 50.5, 10.0))
+        for k, p in enumerate(sheets[0].placements)))
+    problems = layout.check_sheet(bad, by_id, profile)
+    assert len(problems) == 2 and "closer than 1.2 mm" in problems[0]

@@ -77,3 +77,10 @@ def test_make_strips_one_part_per_sub_spring():
     assert [p.id for p in parts] == [s.id for s in ss.sub_springs]
     assert all(p.cut_lines for p in parts)
     assert not any(p.cut_lines for p in strips.make_strips(ss))
+
+
+def test_short_strip_keeps_its_label_on_the_strip():
+    sub = spiral_sub_spring("S1.12", r0=12, turns=0.3, d=3.0, g=1.0)
+    part = strips.make_strip(sub, d=3.0, g=1.0)
+    pts = np.vstack(part.engrave)
+    assert shapely.contains_xy(part.shape.buffer(0.01), pts[:, 0], pts[:, 1]).all()

@@ -5,7 +5,6 @@ from dataclasses import replace
 import numpy as np
 import pytest
 import shapely
-from shapely.geometry import LineString
 
 from springcam import pipeline, tol
 from springcam.cam.samples import spiral_spring_set
@@ -161,4 +160,55 @@ def test_passes_repeat_paths_without_extra_m4(job, machine):
     one = gcode.to_gcode(job, machine=machine)
     assert len(text.splitlines()) > 1.5 * len([x for x in one.splitlines()
                                                if x.startswith(("G1", "G2", "G3"))])
-    assert LineString  # noqa: B018
+
+
+def test_grbl_interpreter_traces_the_source_paths(job, text, machine):
+    """H7's GRBL model (arcs chorded as mc_arc does) follows the job's paths within tol."""
+    try:
+        from springcam.machine.gcode import interpret
+    except ImportError:  # pragma: no cover
+        pytest.skip("machine.gcode not there")
+    prog = interpret(text.splitlines(), machine)
+    moves = [it for _, it in prog.items if type(it).__name__ == "Move"]
+    on = np.array([m.target[:2] for m in moves if not m.rapid and m.s > 0])
+    assert len(on) > 100
+    d = _distance_to_polylines(on, [p.points for p in job.paths])
+    assert d.max() <= tol.ARC_MM + 0.003
+    assert all(m.spindle == 4 for m in moves if not m.rapid)
+
+
+def test_golden_square_job(machine):
+    """A 10 mm square cut and one engraved stroke: the whole file, line by line."""
+    from springcam.cam.model import Placement, Sheet
+    from springcam.cam.toolpath import Job, ToolPath
+    from springcam.params import load_profile
+
+    prof = load_profile("plywood-3mm")
+    sheet = Sheet("plywood-3mm-1", "plywood-3mm", "plywood", (400.0, 300.0),
+                  (Placement("P1", 0.0, (0.0, 0.0)),), 0.001)
+    square = np.array([[10, 10], [20, 10], [20, 20], [10, 20], [10, 10]], float)
+    stroke = np.array([[12, 15], [18, 15]], float)
+    job = Job(sheet, prof, (ToolPath(stroke, "engrave", "P1"),
+                            ToolPath(square, "cut", "P1", closed=True)))
+    assert gcode.to_gcode(job, machine=machine).splitlines() == [
+        "; springcam",
+        "; material: plywood (plywood-3mm), 3 mm, kerf 0.2 mm",
+        "; sheet: plywood-3mm-1 400 x 300 mm, origin X0 Y0, 1 parts",
+        "; machine: grbl, $30=1000 $31=0",
+        "; cut: F600 S900 (90%) x1",
+        "; engrave: F3000 S250 (25%) x1",
+        "; expects $32=1 (laser mode: M4 dynamic power, G0 laser off)",
+        "G21 G90",
+        "M4 S0",
+        "; operation: engrave",
+        "G0 X12 Y15",
+        "G1 X18 Y15 F3000 S250",
+        "; operation: cut",
+        "G0 X10 Y10",
+        "G1 X20 Y10 F600 S900",
+        "G1 X20 Y20",
+        "G1 X10 Y20",
+        "G1 X10 Y10",
+        "M5",
+        "G0 X0 Y0",
+    ]

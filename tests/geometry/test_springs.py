@@ -190,8 +190,9 @@ def test_contour_loops_are_ccw_and_fraction_follows_arc_length():
     assert area > 0  # counter-clockwise seen from +z
     frac = np.array([0.0, 0.25, 0.5])
     pts, per, c = points_at_fraction(np.repeat(xy, 3, axis=0), frac, np.array([1.0, 0.0]))
-    ang = np.degrees(np.arctan2(pts[:, 1], pts[:, 0])) % 360
-    np.testing.assert_allclose(ang, [0.0, 90.0, 180.0], atol=1.0)
+    ang = np.degrees(np.arctan2(pts[:, 1], pts[:, 0]))
+    wrapped = (ang - [0.0, 90.0, 180.0] + 180.0) % 360.0 - 180.0
+    np.testing.assert_allclose(wrapped, 0.0, atol=1.0)
     np.testing.assert_allclose(c, 0.0, atol=1e-9)
 
 

@@ -102,6 +102,9 @@ def text_along(line, text: str, *, height: float, start: float | None = None,
     if len(line) < 2:
         return []
     s_cum = _arclength(line)
+    need = text_width(text, height) + (3.5 * height if arrow else 0.0)
+    if need > 0.8 * s_cum[-1]:  # a short strip: smaller text so it stays on the strip
+        height = max(MIN_TEXT_MM, height * 0.8 * s_cum[-1] / need)
     k = height / CAP_UNITS
     s = min(2.0 * height, 0.1 * s_cum[-1]) if start is None else start
     out = []
@@ -185,3 +188,31 @@ def contact_ticks(curve, points, *, d: float, inset: float = 0.15) -> list[np.nd
 
 def strokes_length(strokes) -> float:
     return float(sum(np.linalg.norm(np.diff(s, axis=0), axis=1).sum() for s in strokes))
+
+
+def notch_labels(shape, notches, *, height: float = 2.0, gap: float = 1.0) -> list[np.ndarray]:
+    """Sub-spring ids engraved on a holder beside the lowest notch of each sub-spring.
+
+    shape : the holder polygon in its (u, z) frame; notches : ``cam.holders.Notch`` values
+    (u, z = the strip's outer edge, ``inward`` = ±1 the direction the notch goes, depth).
+    The text sits ``gap`` beyond the notch's bottom, centred on its z, read left to right;
+    it is left out (or drawn smaller) where it would not fit inside the plate.
+    """
+    from shapely import box, contains
+
+    lowest: dict[tuple[str, int], object] = {}
+    for n in notches:
+        key = (n.sub_spring_id, int(n.inward))
+        if key not in lowest or n.z < lowest[key].z:
+            lowest[key] = n
+    poly = shape if shape.geom_type == "Polygon" else shape.buffer(0)
+    out: list[np.ndarray] = []
+    for (sid, inward), n in sorted(lowest.items()):
+        for h in (height, 0.7 * height, 0.5 * height):
+            w = text_width(sid, h)
+            near = n.u + inward * (n.depth + gap)
+            x0 = near if inward > 0 else near - w
+            if contains(poly, box(x0 - 0.3, n.z - h / 2 - 0.3, x0 + w + 0.3, n.z + h / 2 + 0.3)):
+                out += text_strokes(sid, height=h, origin=(x0, n.z - h / 2))
+                break
+    return out

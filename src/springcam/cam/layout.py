@@ -45,6 +45,20 @@ def place_points(points, placement: Placement) -> np.ndarray:
     return p @ np.array([[c, s], [-s, c]]) + np.asarray(placement.offset)
 
 
+class _Movable:
+    """A geometry that can be shifted cheaply: one private copy whose coordinates are
+    overwritten in place (3× faster than ``affinity.translate`` in the candidate loop)."""
+
+    def __init__(self, geom):
+        self.geom = geom
+        self._coords = shapely.get_coordinates(geom)
+        self._work = np.array([shapely.from_wkb(shapely.to_wkb(geom))], dtype=object)
+
+    def at(self, dx: float, dy: float):
+        shapely.set_coordinates(self._work, self._coords + (dx, dy))
+        return self._work[0]
+
+
 @dataclass
 class _Open:
     """A sheet being filled."""
@@ -55,6 +69,7 @@ class _Open:
     bounds: list  # their bounds
     free: list  # free regions inside placed parts (hole candidates)
     area: float = 0.0
+    tree: object = None  # STRtree of ``grown`` (rebuilt after each placement)
 
 
 def _angles(shape) -> list[float]:
@@ -108,8 +123,8 @@ def layout_sheets(
         base = collision(part.shape)
         variants = []
         for ang in _angles(part.shape):
-            g = affinity.rotate(base, ang, origin=(0.0, 0.0))
-            variants.append((ang, g, g.bounds))
+            g = _Movable(affinity.rotate(base, ang, origin=(0.0, 0.0)))
+            variants.append((ang, g, g.geom.bounds))
         if not any(_fits(b, W, H, m) for _, _, b in variants):
             _too_big(part, profile, model_height_mm, m)
         best = None
@@ -127,10 +142,11 @@ def layout_sheets(
             sheets.append(target)
         ang, g, dx, dy = best
         target.placements.append(Placement(part.id, float(ang), (float(dx), float(dy))))
-        moved = affinity.translate(g, dx, dy)
+        moved = affinity.translate(g.geom, dx, dy)
         grown = moved.buffer(spacing + 2 * tol, quad_segs=4)
         shapely.prepare(grown)
         target.grown.append(grown)
+        target.tree = None
         target.bounds.append(grown.bounds)
         target.area += part.shape.area
         hull_free = moved.convex_hull.difference(grown)
@@ -193,7 +209,7 @@ def _feasible(sh: _Open, g, bounds, dx, dy, W, H, m) -> bool:
         if x0 > b[2] or x1 < b[0] or y0 > b[3] or y1 < b[1]:
             continue
         if moved is None:
-            moved = affinity.translate(g, dx, dy)
+            moved = g.at(dx, dy)
         if grown.intersects(moved):
             return False
     return True
@@ -207,7 +223,7 @@ def _candidates(sh: _Open, g, bounds, W, H, m, spacing):
         xs.update((b[2] + 1e-3, b[0] + spacing))  # grown bounds: touching is not free
         ys.update((b[3] + 1e-3, b[1] + spacing))
     pts = [(x, y) for x in xs for y in ys]  # lower-left corners of the part's box
-    c = g.centroid
+    c = g.geom.centroid
     for piece in sh.free:
         fb = piece.bounds
         if fb[2] - fb[0] < w or fb[3] - fb[1] < h:
@@ -251,15 +267,37 @@ def _slide(sh, g, bounds, dx, dy, W, H, m):
     return dx, dy
 
 
+def _box_hits(sh: _Open, cands, bounds):
+    """For every candidate: the placed parts whose grown shape meets the candidate's box
+    (one vectorised STRtree query); a candidate with none is free."""
+    if not sh.grown or not cands:
+        return [()] * len(cands)
+    if sh.tree is None:
+        sh.tree = shapely.STRtree(sh.grown)
+    c = np.asarray([(dx, dy) for _t, _r, dx, dy in cands])
+    boxes = shapely.box(c[:, 0] + bounds[0], c[:, 1] + bounds[1], c[:, 0] + bounds[2],
+                        c[:, 1] + bounds[3])
+    ic, ig = sh.tree.query(boxes, predicate="intersects")
+    hits = [[] for _ in cands]
+    for a, b in zip(ic.tolist(), ig.tolist(), strict=True):
+        hits[a].append(b)
+    return hits
+
+
 def _best_on(sh: _Open, variants, W, H, m, spacing, tol):
     best, best_key = None, None
     for ang, g, bounds in variants:
         if not _fits(bounds, W, H, m):
             continue
-        for _top, _right, dx, dy in _candidates(sh, g, bounds, W, H, m, spacing):
+        cands = _candidates(sh, g, bounds, W, H, m, spacing)
+        hits = _box_hits(sh, cands, bounds)
+        boxy = g.geom.area >= 0.999 * (bounds[2] - bounds[0]) * (bounds[3] - bounds[1])
+        for (_top, _right, dx, dy), hit in zip(cands, hits, strict=True):
             if best_key is not None and (_top, _right) >= best_key:
                 break
-            if _feasible(sh, g, bounds, dx, dy, W, H, m):
+            if hit and boxy:  # the part is its box: a box hit is a real overlap
+                continue
+            if not hit or not any(sh.grown[i].intersects(g.at(dx, dy)) for i in hit):
                 dx, dy = _slide(sh, g, bounds, dx, dy, W, H, m)
                 key = (bounds[3] + dy, bounds[2] + dx)
                 if best_key is None or key < best_key:
@@ -274,3 +312,23 @@ def sheet_geometry(sheet: Sheet, parts_by_id) -> dict[str, object]:
 
 
 __all__ = ["PART_MARGIN_MM", "layout_sheets", "place_points", "placed_geometry", "sheet_geometry"]
+
+
+def check_sheet(sheet: Sheet, parts_by_id, profile, *, spacing_mm: float | None = None
+                ) -> list[str]:
+    """Problems of a laid-out sheet: parts outside the margins or closer than the spacing
+    (the self-check ``tol.STRICT`` runs after every layout)."""
+    spacing = profile.kerf_mm + PART_MARGIN_MM if spacing_mm is None else spacing_mm
+    W, H = sheet.size_mm
+    m = profile.margin_mm
+    inner = shapely.box(m, m, W - m, H - m)
+    geoms = sheet_geometry(sheet, parts_by_id)
+    problems = [f"{pid} crosses the sheet margin" for pid, g in geoms.items()
+                if not inner.contains(g)]
+    ids = list(geoms)
+    tree = shapely.STRtree([geoms[i] for i in ids])
+    a, b = tree.query([geoms[i] for i in ids], predicate="dwithin", distance=spacing - 1e-6)
+    for i, j in zip(a.tolist(), b.tolist(), strict=True):
+        if i < j:
+            problems.append(f"{ids[i]} and {ids[j]} are closer than {spacing:g} mm")
+    return problems

@@ -43,8 +43,7 @@ def _estimate(job, machine) -> float | None:
     from springcam.machine.planner import simulate
 
     try:
-        lines = Path(job.source).read_text().splitlines() if job.source else []
-        return simulate(lines, machine).time_s if lines else None
+        return simulate([jl.text for jl in job.lines], machine).time_s if job.lines else None
     except Exception:  # noqa: BLE001 (an estimate must never stop a job)
         return None
 
@@ -119,6 +118,7 @@ def _resume_path(gcode: Path) -> Path:
 def _stream_one(port, conn, job, machine, *, send_response: bool, title: str, resume_file=True):
     from springcam.machine import stream
 
+    stream.check_machine(conn.settings(), machine, job)  # refuse before showing progress
     estimate = _estimate(job, machine)
     display = _Display(job, estimate, title)
     resume = _resume_path(Path(job.source)) if resume_file and job.source else None
@@ -131,6 +131,7 @@ def _stream_one(port, conn, job, machine, *, send_response: bool, title: str, re
             on_progress=display,
             resume_path=resume,
             connection=conn,
+            check=False,
         )
     est = f" (simulated {_clock(estimate)})" if estimate is not None else ""
     console.print(
@@ -250,7 +251,7 @@ def _frame(port, conn, job, machine, *, power: float, feed: float) -> None:
 
     lines = stream.frame_lines(job, machine, power_pct=power, feed_mm_min=feed)
     fjob = stream.prepare_job(lines, machine, source="")
-    (x0, y0), (x1, y1) = fjob.bounds_mm
+    (x0, y0), (x1, y1) = job.burn_bounds_mm or job.bounds_mm
     how = "laser off" if power <= 0 else f"laser at {power:g} %"
     console.print(f"frame: X {x0:.1f}…{x1:.1f}  Y {y0:.1f}…{y1:.1f} mm ({how})")
     stream.stream_job(port, fjob, machine, connection=conn)

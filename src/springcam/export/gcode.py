@@ -201,7 +201,7 @@ def gcode_lines(job, *, machine, origin=(0.0, 0.0), arc_tol: float = tolerances.
         "G21 G90",
         "M4 S0",
     ]
-    lines = list(head)
+    lines = [x[:MAX_LINE] for x in head]  # long profile names: keep comment lines short too
     cur_f = cur_s = None
     pos = None
 

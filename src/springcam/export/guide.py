@@ -16,24 +16,30 @@ LINES_PER_PAGE = 52
 
 
 def _notch_levels(cam) -> dict[str, tuple[int, int, list[str]]]:
-    """sub-spring id → (first level, last level, holder ids) counted bottom to top."""
-    out: dict[str, tuple[int, int, list[str]]] = {}
+    """sub-spring id → (first, last notch counted from the bottom of a holder edge, holders).
+
+    Every holder edge (piece, side) has its notches numbered bottom to top; a sub-spring
+    takes a run of them on each edge. First/last are over all edges (they agree when the
+    edges carry the same windings).
+    """
     hold = cam.holders
-    if hold is not None and hold.pieces:
-        by_spring: dict[str, list[float]] = {}
-        per_sub: dict[str, list[tuple[float, str]]] = {}
-        for piece in hold.pieces:
-            for n in piece.notches:
-                by_spring.setdefault(piece.spring_id, []).append(round(float(n.z), 2))
-                per_sub.setdefault(n.sub_spring_id, []).append((round(float(n.z), 2),
-                                                                piece.id))
-        levels = {k: sorted(set(v)) for k, v in by_spring.items()}
-        for sid, zs in per_sub.items():
-            spring = next((k for k, v in levels.items() if zs[0][0] in v), None)
-            lv = levels.get(spring, sorted({z for z, _ in zs}))
-            idx = [lv.index(z) + 1 for z, _ in zs if z in lv]
-            out[sid] = (min(idx), max(idx), sorted({h for _, h in zs}))
-    return out
+    if hold is None or not hold.pieces:
+        return {}
+    first: dict[str, int] = {}
+    last: dict[str, int] = {}
+    where: dict[str, set[str]] = {}
+    for piece in hold.pieces:
+        edges: dict[int, list] = {}
+        for n in piece.notches:
+            edges.setdefault(int(n.inward), []).append(n)
+        for notches in edges.values():
+            notches.sort(key=lambda n: n.z)
+            for k, n in enumerate(notches, 1):
+                sid = n.sub_spring_id
+                where.setdefault(sid, set()).add(piece.id)
+                first[sid] = min(first.get(sid, k), k)
+                last[sid] = max(last.get(sid, k), k)
+    return {sid: (first[sid], last[sid], sorted(where[sid])) for sid in where}
 
 
 def steps(cam, springs=None) -> list[str]:
@@ -80,8 +86,9 @@ def steps(cam, springs=None) -> list[str]:
         if sid in levels:
             lo, hi, hs = levels[sid]
             step(f"Strip {sid} {where}, number {k} from the bottom: lift its spiral open and "
-                 f"seat its windings in notch levels {lo} to {hi} (counted from the bottom) of "
-                 f"holders {', '.join(hs)}; each engraved tick sits on a holder.")
+                 f"seat its windings, one per notch, in notches {lo} to {hi} counted from the "
+                 f"bottom of each edge of holders {', '.join(hs)} (the lowest one is engraved "
+                 f"'{sid}'); each engraved tick on the strip sits on a holder.")
         else:
             sub = next((s for s in subs if s.id == sid), None)
             zr = f" (height {sub.z_range[0]:.0f} to {sub.z_range[1]:.0f} mm)" if sub else ""

@@ -32,8 +32,9 @@ RUNNER_UPS = 4
 
 
 def slab_heights(zmin: float, zmax: float, slices: int) -> np.ndarray:
-    """(L,) evenly spaced slice planes strictly inside (zmin, zmax): the end caps are slabs too."""
-    return zmin + (zmax - zmin) * np.arange(1, slices + 1) / (slices + 1)
+    """(L,) slice planes ``zmin + (k + ½)·H/L``, as ``layering.slice_heights`` places them
+    (strictly inside; the two end caps are half a layer high)."""
+    return zmin + (np.arange(slices) + 0.5) * (zmax - zmin) / slices
 
 
 def canonical(direction) -> np.ndarray:
@@ -47,6 +48,32 @@ def canonical(direction) -> np.ndarray:
         if abs(d[c]) > 1e-12:
             return d if d[c] > 0 else -d
     return d
+
+
+_NAMED = {"x": (1.0, 0.0, 0.0), "y": (0.0, 1.0, 0.0), "z": (0.0, 0.0, 1.0)}
+
+
+def parse_axis(value) -> np.ndarray:
+    """A unit axis from "x,y,z" text, a name ("x", "-y", "+z") or a sequence of 3 numbers."""
+    if isinstance(value, str):
+        text = value.strip().lower().replace(" ", "")
+        sign = -1.0 if text.startswith("-") else 1.0
+        name = text.lstrip("+-")
+        if name in _NAMED:
+            return sign * np.array(_NAMED[name])
+        try:
+            value = [float(t) for t in text.split(",")]
+        except ValueError:
+            raise InputError(
+                f"cannot read axis {value!r}: expected three numbers 'x,y,z' (e.g. 0,0,1) or x, y, z"
+            ) from None
+    try:
+        a = np.asarray(value, dtype=np.float64).ravel()
+    except (TypeError, ValueError):
+        raise InputError(f"cannot read axis {value!r}: expected three numbers") from None
+    if a.shape != (3,) or not np.isfinite(a).all() or np.linalg.norm(a) == 0:
+        raise InputError(f"an axis must be three finite numbers, not all zero; got {value!r}")
+    return a / np.linalg.norm(a)
 
 
 def fibonacci_hemisphere(n: int) -> np.ndarray:
@@ -127,14 +154,14 @@ def scoring_mesh(vertices, faces, *, max_faces: int = SCORING_FACES) -> ScoringM
     f = np.asarray(faces, dtype=np.int64)
     n_in = len(f)
     if n_in > max_faces:
-        try:
-            import gpytoolbox
+        from springcam.geometry.intake import import_gpytoolbox
 
-            dv, df, _, _ = gpytoolbox.decimate(v, f.astype(np.int32), num_faces=int(max_faces))
+        try:
+            dv, df, _, _ = import_gpytoolbox().decimate(v, f.astype(np.int32), num_faces=int(max_faces))
             if len(df) >= 4:
                 v, f = np.asarray(dv, dtype=np.float64), np.asarray(df, dtype=np.int64)
-        except Exception as exc:  # decimation is an optimisation only
-            log.info("decimation failed (%s); scoring on the full mesh", exc)
+        except Exception as exc:  # decimation only saves time
+            log.warning("decimation failed (%s); scoring %d faces (slower)", exc, n_in)
     cross = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
     area = 0.5 * np.linalg.norm(cross, axis=1)
     adjacency, edges = trimesh.graph.face_adjacency(faces=f, return_edges=True)

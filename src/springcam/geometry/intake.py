@@ -44,6 +44,15 @@ MIN_BODY_FACES = 4
 SOLIDIFY_RANGE = (16, 512)
 
 
+def import_gpytoolbox():
+    """``import gpytoolbox`` without the DeprecationWarning its import chain emits (it reaches
+    for ``scipy.ndimage.filters``), which ``-W error`` / pytest's filterwarnings turn fatal."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
+        import gpytoolbox
+    return gpytoolbox
+
+
 # --------------------------------------------------------------------------- reading
 
 
@@ -247,10 +256,10 @@ def solidify_mesh(vertices, faces, resolution: int) -> tuple[np.ndarray, np.ndar
     resolution : grid cells along the longest side of the bounding box. Returns the
     marching-cubes surface (lightly Taubin-smoothed), outward, vertices in input units.
     """
-    import gpytoolbox
     import trimesh
     from skimage.measure import marching_cubes
 
+    gpytoolbox = import_gpytoolbox()
     v = np.asarray(vertices, dtype=np.float64)
     f = np.asarray(faces, dtype=np.int64)
     lo, hi = v.min(axis=0), v.max(axis=0)

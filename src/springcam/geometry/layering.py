@@ -60,6 +60,12 @@ DECIMATE_ABOVE = 2.0
 DECIMATE_TO = 1.2
 #: approximation tolerance of the adaptive sizing, as a fraction of the height
 TOLERANCE = 0.002
+#: vertices whose angle defect exceeds this (radians) are sharp tips, kept in place
+CORNER_DEFECT = 1.0
+#: a round of collapses or flips that changes fewer than this share of the faces is the last
+MIN_BATCH = 0.002
+#: a triangle with a smaller angle (radians) has no trustworthy normal
+SLIVER = math.radians(1.0)
 #: every triangle of the result must have its smallest angle at least this (degrees)
 MIN_ANGLE_DEG = 1.0
 #: and this share of triangles should have a smallest angle ≥ 15° (a warning, not an error)
@@ -155,9 +161,9 @@ class _Topology:
     EH: np.ndarray  # (ne, 2) the two half-edges of each edge
     he_edge: np.ndarray  # (3m,) edge of every half-edge
     ekey: np.ndarray  # (ne,) sorted keys E0·n + E1
-    vf_ptr: np.ndarray  # CSR vertex → incident faces
-    vf_idx: np.ndarray
+    F: np.ndarray
     n: int
+    _vf: tuple | None = None
 
     def keys(self, u, w) -> np.ndarray:
         return np.minimum(u, w) * self.n + np.maximum(u, w)
@@ -167,7 +173,11 @@ class _Topology:
 
     def faces_of(self, items):
         """(owner, face) pairs: every face incident to the vertices ``items``."""
-        return _ragged(self.vf_ptr, self.vf_idx, items)
+        if self._vf is None:
+            src = self.F.ravel()
+            ptr = np.concatenate([[0], np.cumsum(np.bincount(src, minlength=self.n))])
+            self._vf = (ptr, np.argsort(src) // 3)
+        return _ragged(self._vf[0], self._vf[1], items)
 
 
 def _member(keys, sorted_keys) -> np.ndarray:
@@ -207,9 +217,18 @@ def _topology(F: np.ndarray, n: int) -> _Topology:
     E = np.stack([lo[EH[:, 0]], hi[EH[:, 0]]], axis=1)
     he_edge = np.empty(3 * m, dtype=np.int64)
     he_edge[order] = np.repeat(np.arange(len(E)), 2)
-    vf = np.argsort(src, kind="stable")
-    vf_ptr = np.concatenate([[0], np.cumsum(np.bincount(src, minlength=n))])
-    return _Topology(E, EH, he_edge, ks[0::2], vf_ptr, vf // 3, n)
+    return _Topology(E, EH, he_edge, ks[0::2], F, n)
+
+
+def _angle_defect(V, F) -> np.ndarray:
+    """(n,) 2π minus the sum of the triangle angles at each vertex."""
+    total = np.zeros(len(V))
+    for j in range(3):
+        p, q, r = V[F[:, j]], V[F[:, (j + 1) % 3]], V[F[:, (j + 2) % 3]]
+        u, w = q - p, r - p
+        ang = np.arctan2(np.linalg.norm(np.cross(u, w), axis=1), np.einsum("ij,ij->i", u, w))
+        total += np.bincount(F[:, j], weights=ang, minlength=len(V))
+    return 2.0 * math.pi - total
 
 
 def _crease_edges(V, F, angle_deg: float, min_chain: float) -> np.ndarray:
@@ -432,6 +451,7 @@ class _Sizing:
     """
 
     def __init__(self, V, F, crease, e, eps, *, min_fraction=0.25, gradation=0.5):
+        self.min_fraction, self.gradation, self.eps = min_fraction, gradation, eps
         t = _topology(F, len(V))
         fn = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
         vn = np.zeros_like(V)
@@ -444,23 +464,35 @@ class _Sizing:
         d = V[b] - V[a]
         d2 = np.einsum("ij,ij->i", d, d)
         kappa_e = np.abs(np.einsum("ij,ij->i", vn[b] - vn[a], d)) / np.maximum(d2, 1e-300)
-        kappa = np.zeros(len(V))
-        np.maximum.at(kappa, a, kappa_e)
-        np.maximum.at(kappa, b, kappa_e)
+        self.kappa = np.zeros(len(V))
+        np.maximum.at(self.kappa, a, kappa_e)
+        np.maximum.at(self.kappa, b, kappa_e)
+        self.a, self.b, self.length = a, b, np.sqrt(d2)
+        area = np.linalg.norm(fn, axis=1) / 2
+        self.vertex_area = np.bincount(F.ravel(), weights=np.repeat(area, 3), minlength=len(V)) / 3
+        self.tree = cKDTree(V)
+        self.set_edge(e)
+
+    def set_edge(self, e):
+        """Use ``e`` as the largest target length."""
+        eps = self.eps
         with np.errstate(divide="ignore", invalid="ignore"):
-            L = np.sqrt(np.maximum(6.0 * eps / kappa - 3.0 * eps * eps, 0.0))
-        L = np.clip(np.nan_to_num(L, nan=e, posinf=e), min_fraction * e, e)
-        length = np.sqrt(d2)
+            L = np.sqrt(np.maximum(6.0 * eps / self.kappa - 3.0 * eps * eps, 0.0))
+        L = np.clip(np.nan_to_num(L, nan=e, posinf=e), self.min_fraction * e, e)
+        a, b, step = self.a, self.b, self.gradation * self.length
         for _ in range(30):
             before = L.copy()
-            np.minimum.at(L, a, L[b] + gradation * length)
-            np.minimum.at(L, b, L[a] + gradation * length)
+            np.minimum.at(L, a, L[b] + step)
+            np.minimum.at(L, b, L[a] + step)
             if np.array_equal(L, before):
                 break
         self.L = L
         self.e = e
         self.uniform = bool(np.all(L >= e))
-        self.tree = None if self.uniform else cKDTree(V)
+
+    def expected_faces(self) -> float:
+        """Faces of an ideal mesh following this sizing (equilateral triangles)."""
+        return float(np.sum(self.vertex_area * 4.0 / (math.sqrt(3.0) * self.L**2)))
 
     def __call__(self, points) -> np.ndarray:
         if self.uniform or len(points) == 0:
@@ -515,16 +547,18 @@ class _Remesher:
 
     Vertex *rank*: 0 free; 1 on one feature line (a slice loop, or a crease with two crease
     edges), which it may only slide along; 2 fixed (a crease crossing a plane, a crease end or
-    junction). A vertex is only collapsed into one of at least its rank, along its feature.
+    junction, a sharp tip of the input). A vertex is only collapsed into one of at least its rank, along its feature.
     """
 
-    def __init__(self, V, F, vp, crease, heights, sizing, surface, sections, features, margin):
+    def __init__(self, V, F, vp, crease, corner, heights, sizing, surface, sections, features, margin):
         self.V, self.F, self.vp = V, F, vp
+        self.corner = np.asarray(corner, dtype=bool)
         self.crease = np.unique(np.sort(crease, axis=1), axis=0).reshape(-1, 2)
         self.heights = heights
         self.vs = np.where(vp < 0, np.searchsorted(heights, V[:, 2]), 0)
         self.sizing = sizing
         self.e = sizing.e
+        self.size = sizing(V)
         self.surface, self.sections, self.features = surface, sections, features
         self.margin = margin
         bounds = np.concatenate([[-np.inf], heights, [np.inf]])
@@ -536,7 +570,8 @@ class _Remesher:
         used[self.F.ravel()] = True
         remap = np.cumsum(used) - 1
         self.F = remap[self.F]
-        self.V, self.vp, self.vs = self.V[used], self.vp[used], self.vs[used]
+        self.V, self.vp, self.vs, self.corner = self.V[used], self.vp[used], self.vs[used], self.corner[used]
+        self.size = self.size[used]
         keep = used[self.crease].all(axis=1)
         self.crease = np.sort(remap[self.crease[keep]], axis=1).reshape(-1, 2)
 
@@ -549,7 +584,7 @@ class _Remesher:
         onp = self.vp >= 0
         rank = np.zeros(n, dtype=np.int64)
         rank[onp | (cdeg == 2)] = 1
-        rank[(onp & (cdeg > 0)) | ((cdeg > 0) & (cdeg != 2))] = 2
+        rank[(onp & (cdeg > 0)) | ((cdeg > 0) & (cdeg != 2)) | self.corner] = 2
         return rank
 
     def in_slab(self, z, slab):
@@ -568,7 +603,7 @@ class _Remesher:
             loop = (vp[a] >= 0) & (vp[a] == vp[b])
             mid = 0.5 * (V[a] + V[b])
             slab = np.where(vp[a] < 0, vs[a], np.where(vp[b] < 0, vs[b], np.maximum(vp[a], vp[b])))
-            size = self.sizing(V)
+            size = self.size
             long = length > fraction * np.minimum(size[a], size[b])
             sel = np.flatnonzero(long & (loop | self.in_slab(mid[:, 2], slab)))
             if len(sel) == 0:
@@ -589,12 +624,14 @@ class _Remesher:
             self.V = np.vstack([V, P])
             self.vp = np.concatenate([vp, np.where(lp, vp[a[sel]], -1)])
             self.vs = np.concatenate([vs, np.where(lp, 0, slab[sel])])
+            self.corner = np.concatenate([self.corner, np.zeros(len(sel), dtype=bool)])
+            self.size = np.concatenate([self.size, self.sizing(P)])
             self.F = _refine(self.F, newv[t.he_edge].reshape(-1, 3), self.V)
             total += len(sel)
         return total
 
     # -- collapse short edges
-    def collapse(self, fraction=COLLAPSE_FRACTION, rounds=12, floor=COLLAPSE_MIN_ANGLE):
+    def collapse(self, fraction=COLLAPSE_FRACTION, rounds=12, floor=COLLAPSE_MIN_ANGLE, min_batch=MIN_BATCH):
         """Collapse edges shorter than ``fraction`` × the local target length.
 
         A crease vertex closer than SNAP_FRACTION × that length to a plane vertex may join it
@@ -607,15 +644,17 @@ class _Remesher:
             V, vp = self.V, self.vp
             a, b = t.E[:, 0], t.E[:, 1]
             length = np.linalg.norm(V[a] - V[b], axis=1)
-            size = self.sizing(V)
+            size = self.size
             local = np.minimum(size[a], size[b])
             cand = np.flatnonzero((length < fraction * local) & ~_member(t.ekey, blocked))
             if len(cand) == 0:
                 break
             rank = self.ranks()
             ca, cb = a[cand], b[cand]
-            score_a = 2 * rank[ca] + (vp[ca] >= 0)
-            score_b = 2 * rank[cb] + (vp[cb] >= 0)
+            # a free vertex very close to a plane vertex snaps onto it, whatever its rank
+            snap = ((vp[ca] >= 0) != (vp[cb] >= 0)) & (length[cand] < SNAP_FRACTION * local[cand])
+            score_a = np.where(snap, vp[ca] >= 0, 2 * rank[ca] + (vp[ca] >= 0))
+            score_b = np.where(snap, vp[cb] >= 0, 2 * rank[cb] + (vp[cb] >= 0))
             swap = score_b > score_a
             keep = np.where(swap, cb, ca)
             rem = np.where(swap, ca, cb)
@@ -623,14 +662,14 @@ class _Remesher:
             crs = _member(t.ekey[cand], self.crease_keys(n))
             rr = rank[rem]
             ok = (rr < 2) & ~((vp[keep] >= 0) & (vp[rem] >= 0) & ~loop)
-            on_loop = (rr == 1) & (vp[rem] >= 0)
-            on_crease = (rr == 1) & (vp[rem] < 0)
-            ok &= ~on_loop | loop
-            ok &= ~on_crease | crs | ((vp[keep] >= 0) & (length[cand] < SNAP_FRACTION * local[cand]))
-            cand, keep, rem = cand[ok], keep[ok], rem[ok]
+            ok &= ~((rr == 1) & (vp[rem] >= 0)) | loop  # a loop vertex moves along its loop
+            ok &= ~((rr == 1) & (vp[rem] < 0)) | crs  # a crease vertex along its crease
+            ok |= snap
+            cand, keep, rem, snap = cand[ok], keep[ok], rem[ok], snap[ok]
             if len(cand) == 0:
                 break
             same = (2 * rank[keep] + (vp[keep] >= 0)) == (2 * rank[rem] + (vp[rem] >= 0))
+            same &= ~snap
             P = np.where(same[:, None], 0.5 * (V[keep] + V[rem]), V[keep])
             onp = vp[keep] >= 0
             P[onp, 2] = self.heights[vp[keep][onp]]
@@ -662,6 +701,8 @@ class _Remesher:
                 self.crease = np.unique(C[C[:, 0] != C[:, 1]], axis=0).reshape(-1, 2)
             # blocked keys refer to vertex ids, which stay valid until the final compaction
             total += len(keep)
+            if len(keep) < min_batch * len(self.F):
+                break
         self.compact()
         return total
 
@@ -674,23 +715,28 @@ class _Remesher:
         # faces around both ends (the two faces of the edge are counted once)
         own_r, fr = t.faces_of(rem)
         own_k, fk = t.faces_of(keep)
-        key = np.unique(np.concatenate([own_r * len(F) + fr, own_k * len(F) + fk]))
-        own_f, faces = key // len(F), key % len(F)
-        old = F[faces]
-        # link condition: `rem` and `keep` have exactly two common neighbours
-        r_faces = np.isin(key, own_r * len(F) + fr)
-        nb_own = np.repeat(own_f[r_faces], 3)
-        nb = old[r_faces].ravel()
-        pair = np.unique(nb_own * t.n + nb)
-        nb_own, nb = pair // t.n, pair % t.n
-        other = (nb != rem[nb_own]) & (nb != keep[nb_own])
-        nb_own, nb = nb_own[other], nb[other]
+        fk_old = F[fk]
+        only_k = ~(fk_old == rem[own_k][:, None]).any(axis=1)
+        own_f = np.concatenate([own_r, own_k[only_k]])
+        old = np.vstack([F[fr], fk_old[only_k]])
+        # link condition: `rem` and `keep` have exactly two common neighbours; the neighbours
+        # of `rem` are the corners that follow it in its faces (each once)
+        fr_old = old[: len(fr)]
+        j = np.argmax(fr_old == rem[own_r][:, None], axis=1)
+        nb = fr_old[np.arange(len(fr)), (j + 1) % 3]
+        other = nb != keep[own_r]
+        nb_own, nb = own_r[other], nb[other]
         common = t.has_edge(keep[nb_own], nb)
         valid &= np.bincount(nb_own[common], minlength=k) == 2
+        # cheap test first: the new edges from `keep` to the neighbours of `rem` must not be long
+        long = np.linalg.norm(P[nb_own] - V[nb], axis=1) > SPLIT_FRACTION * np.minimum(size[keep[nb_own]], size[nb])
+        valid[nb_own[long]] = False
         # no new horizontal chord: a new neighbour of `keep` on its plane must come along a
         # same-plane edge of `rem`
         chord = ~common & (vp[nb] >= 0) & (vp[nb] == vp[keep[nb_own]]) & (vp[rem[nb_own]] != vp[nb])
         valid[nb_own[chord]] = False
+        live_c = valid[own_f]
+        own_f, old = own_f[live_c], old[live_c]
         # geometry of the faces after the collapse
         new = np.where(old == rem[own_f][:, None], keep[own_f][:, None], old)
         removed = (new[:, 0] == new[:, 1]) | (new[:, 1] == new[:, 2]) | (new[:, 2] == new[:, 0])
@@ -706,12 +752,12 @@ class _Remesher:
         old_worst = np.full(k, np.inf)
         np.minimum.at(old_worst, own_f, q_old)
         live = ~removed
-        scale = self.e * self.e
-        a_old = np.linalg.norm(n_old, axis=1)
+        # orientation against the old face, or the neighbourhood where the old face was a sliver
+        ref = np.where((q_old > SLIVER)[:, None], n_old, avg[own_f])
         a_new = np.linalg.norm(n_new, axis=1)
-        ref = np.where((a_old > 1e-4 * scale)[:, None], n_old, avg[own_f])
         flipped = np.einsum("ij,ij->i", n_new, ref) <= 1e-3 * a_new * np.linalg.norm(ref, axis=1)
-        bad = flipped | (a_new <= 1e-12 * scale) | (q_new < np.minimum(floor, old_worst[own_f]))
+        flipped &= q_new > SLIVER  # a new sliver has no normal to judge; the angle rule decides
+        bad = flipped | (q_new < np.minimum(floor, old_worst[own_f]))
         lens = np.linalg.norm(pos_new - np.roll(pos_new, -1, axis=1), axis=2)
         touches = is_k | np.roll(is_k, -1, axis=1)
         sz = size[new]
@@ -754,8 +800,7 @@ class _Remesher:
             vol = np.abs(np.einsum("ij,ij->i", np.cross(B - A, C - A), D - A))
             cross_len = np.linalg.norm(np.cross(B - A, D - C), axis=1)
             dev = vol / np.maximum(cross_len, 1e-300)
-            size = self.sizing(V)
-            local = np.minimum(size[a[idx]], size[b[idx]])
+            local = np.minimum(self.size[a[idx]], self.size[b[idx]])
             good = no_fold & (dev <= FLIP_DEVIATION * local)
             score = np.full(len(t.E), -1.0)
             score[idx[good]] = gain[good]
@@ -773,6 +818,8 @@ class _Remesher:
             F[f1[sel]] = np.stack([d[sel], b[sel], c[sel]], axis=1)
             self.F = F
             total += len(sel)
+            if len(sel) < MIN_BATCH * len(F):
+                break
         return total
 
     # -- tangential smoothing with projection
@@ -842,6 +889,7 @@ class _Remesher:
             back = np.unique(F[bad].ravel())
             new[back] = V[back]
         self.V = new
+        self.size = self.sizing(new)
 
 
 # ----------------------------------------------------------------------------- labelling & checks
@@ -1032,8 +1080,6 @@ def layer_mesh(
 
     Returns a new, checked ``LayeredMesh``.
     """
-    from gpytoolbox import decimate
-
     V0 = np.asarray(vertices, dtype=np.float64)
     F0 = np.asarray(faces, dtype=np.int64)
     if V0.ndim != 2 or V0.shape[1] != 3 or F0.ndim != 2 or F0.shape[1] != 3 or len(F0) < 4:
@@ -1053,10 +1099,13 @@ def layer_mesh(
     log.info("layering: %d faces in, L=%d, dz=%.4g, target edge %.4g (≈%d faces)", len(F0), slices, dz, e, expected)
     crease0 = _crease_edges(V0, F0, FEATURE_ANGLE, 2.0 * e)
 
-    # 1. resolution: very fine inputs are decimated first (QSlim keeps creases)
+    # 1. resolution: very fine inputs are decimated first (quadric error, keeps creases)
     V, F, crease = V0, F0, crease0
     if len(F) > DECIMATE_ABOVE * expected:
-        Vd, Fd = decimate(V, F.astype(np.int32), num_faces=int(DECIMATE_TO * expected))[:2]
+        import fast_simplification
+
+        keep = DECIMATE_TO * expected / len(F)
+        Vd, Fd = fast_simplification.simplify(V, F, target_reduction=1.0 - keep, agg=7)
         Vd, Fd = np.asarray(Vd, dtype=np.float64), np.asarray(Fd, dtype=np.int64)
         try:
             _topology(Fd, len(Vd))
@@ -1065,29 +1114,37 @@ def layer_mesh(
         except GeometryError:
             log.info("layering: decimation broke the mesh, working on the full input")
 
-    V_sized, F_sized, crease_sized = V, F, crease
+    sizing = _Sizing(V, F, crease, e, TOLERANCE * H)
+    e_max = EDGE_PER_LAYER * dz
+    for _ in range(3):  # curvature refinement costs faces: coarsen the flat parts to keep the budget
+        ratio = sizing.expected_faces() / face_budget
+        if ratio < 1.1 or sizing.e >= e_max:
+            break
+        sizing.set_edge(min(e_max, sizing.e * math.sqrt(ratio)))
+    corner = _angle_defect(V, F) > CORNER_DEFECT
 
     # 2. conditioning, 3. slicing
     delta = 1e-6 * dz
     V, moved = _condition(V, F, heights, 0.1 * min(e, dz), delta)
     if moved:
         log.info("layering: %d vertices of small caps pushed through their plane", moved)
+    n_before = len(V)
     V, F, vp, crease = slice_mesh(V, F, heights, crease)
+    corner = np.concatenate([corner, np.zeros(len(V) - n_before, dtype=bool)])
 
     # 4. constrained remeshing, projecting onto the input
     ref = V0.copy()
     ref[np.isin(ref[:, 2], heights), 2] += delta
     sections = _SegmentProjector(*section_segments(ref, F0, heights), spacing=0.25 * e)
     features = _SegmentProjector(V0[crease0[:, 0]], V0[crease0[:, 1]], np.zeros(len(crease0)), spacing=0.25 * e)
-    sizing = _Sizing(V_sized, F_sized, crease_sized, e, TOLERANCE * H)
-    rm = _Remesher(V, F, vp, crease, heights, sizing, _SurfaceProjector(V0, F0), sections, features, delta)
-    rm.collapse(0.1, floor=0.0)
+    rm = _Remesher(V, F, vp, crease, corner, heights, sizing, _SurfaceProjector(V0, F0), sections, features, delta)
+    rm.collapse(0.1, floor=0.0, min_batch=0.0)
     for _ in range(iterations):
         rm.split()
         rm.collapse()
         rm.flip()
         rm.smooth()
-    rm.collapse(0.1, floor=0.0)
+    rm.collapse(0.1, floor=0.0, min_batch=0.0)
     rm.flip()
     rm.compact()
 

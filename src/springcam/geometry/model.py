@@ -152,10 +152,14 @@ class LayeredMesh:
 class Segmentation:
     """f_l ∈ {−1, +1} per layer (−1 expanding / down-facing, +1 contracting / up-facing).
 
-    mismatch : −Σ_l f_l Σ_{t∈l} A_t n_t^z / A_total (lower is better, ≥ −1)
+    mismatch : −Σ_l f_l Σ_{t∈l} A_t n_t^z / A_total (lower is better, ≥ −1); end caps count
+               as matched whatever f their layer has
     switches : adjacent layer pairs with different f
     branches : tuple of layer-id chains, one per branch of the layer graph (bottom to top)
     parts_lower_bound : one part per run of equal f along each branch
+    end_caps : (c,) int, faces lying on the bottom or top plane of the shape (a flat base or
+               top). No winding lies on them, so they are left out of the segmentation and
+               need no slope constraint: their f·n_z may be −1 (see geometry.segmentation).
     """
 
     f: IntArray  # (nl,)
@@ -164,9 +168,11 @@ class Segmentation:
     switches: int
     branches: tuple[tuple[int, ...], ...]
     parts_lower_bound: int
+    end_caps: IntArray = field(default_factory=lambda: frozen(np.zeros(0), np.int64))
 
     def __post_init__(self):
         object.__setattr__(self, "f", frozen(self.f, np.int64))
+        object.__setattr__(self, "end_caps", frozen(self.end_caps, np.int64))
 
     def face_f(self, layered: LayeredMesh) -> np.ndarray:
         """(m,) f of every face."""

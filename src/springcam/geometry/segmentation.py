@@ -14,7 +14,8 @@ Ties are broken towards fewer switches, then towards f = +1.
 carry no winding: a spring starts and ends on their rim. They are left out of the weights
 and count as matched (their |A n_z| is credited to the mismatch whatever f their layer
 gets), so a truncated cone is one part, not two. ``end_cap_faces`` says which faces these
-are; the shape optimisation must not put a slope constraint on them.
+are (``Segmentation.end_caps``); the shape optimisation must not put a slope constraint on
+them (moving x, y cannot tilt a horizontal face).
 """
 
 from __future__ import annotations
@@ -443,6 +444,7 @@ def segment(layered: LayeredMesh, *, cones: int = 4) -> Segmentation:
     The mismatch is −Σ_l f_l w_l − cap_credit (see the module docstring on end caps).
     """
     n = layered.n_layers
+    caps = np.nonzero(end_cap_faces(layered.vertices, layered.faces))[0]
     w, cap_credit = layer_weights(layered.vertices, layered.faces, layered.face_layer, n)
     f, mismatch, switches = solve(w, layered.layer_pairs, cones=cones)
     order = np.argsort(layered.layer_slab, kind="stable")
@@ -456,4 +458,5 @@ def segment(layered: LayeredMesh, *, cones: int = 4) -> Segmentation:
         switches=int(switches),
         branches=br,
         parts_lower_bound=parts_lower_bound(f, br),
+        end_caps=caps,
     )

@@ -9,10 +9,23 @@ returns a shape that ``verify_shape`` rejects.
 
 Constraint of triangle t (paper eq. 5, c = e1 × e2 of the current positions)::
 
-    C_t = f_t c_z − a |c| ≥ 0   ⇔   f_t n_t^z ≥ a,
+    C_t = f_t c_z − a |c| ≥ 0   ⇔   f_t n_t^z ≥ a   (for |c| > 0).
 
-divided by |c̄_t| of the input (a positive constant per triangle, so the feasible set is the
-same) which makes every row dimensionless and of order one for IPOPT.
+Two row forms are implemented, both with exact Jacobian and Hessian:
+
+* ``form="area"`` (default) — C_t / |c̄_t|, divided by the input's |c̄_t| (a positive
+  constant, so the feasible set is the paper's) to make every row dimensionless. A face whose
+  f disagrees with its input orientation must flip in projection, which it can only do
+  through zero area, where C_t = 0 is feasible — so this form lets it.
+* ``form="normal"`` — C_t / |c_t| = f_t n_t^z − a: the same set for non-degenerate faces, but
+  its gradient vanishes for faces pointing exactly the wrong way (n^z = ∓1), so on real
+  meshes IPOPT left such faces stuck; kept for experiments.
+
+IPOPT gets a PSD proxy of the Lagrangian Hessian by default (``convexify``: each face's
+6×6 block λ_t ∇²g_t projected onto its PSD part; the objective is convex already) because
+with the exact, indefinite one IPOPT's inertia correction took tiny, heavily regularised
+steps on real meshes, while with the proxy they became feasible within ~10-20 iterations.
+``FeasibleStop`` then ends the solve when verified-feasible iterates stop improving.
 """
 
 from __future__ import annotations
@@ -33,7 +46,7 @@ from springcam.geometry.model import ConeShape, LayeredMesh, Segmentation
 log = logging.getLogger(__name__)
 
 #: the optimiser is asked for f·n_z ≥ a_min + MARGIN so the verified bound holds with slack
-MARGIN = 1e-5
+MARGIN = 1e-3
 
 # Kz: Hessian of c_z = Σ_i x_i (y_{i+1} − y_{i−1}) in the local order (x0, x1, x2, y0, y1, y2)
 _KZ = np.zeros((6, 6))
@@ -61,7 +74,10 @@ def face_fnz(vertices, faces, face_f) -> np.ndarray:
 
 
 class ShapeProblem:
-    """The NLP: min E(u) s.t. C_t(u) / |c̄_t| ≥ 0 for every face (an IPOPT-style oracle).
+    """The NLP: min E(u) s.t. g_t(u) ≥ 0 for every face (an IPOPT-style oracle).
+
+    g_t = f_t n_t^z − a (``form="normal"``) or C_t / |c̄_t| (``form="area"``), see the module
+    docstring; ``convexify`` switches ``hessian`` to the PSD proxy.
 
     Parameters
     ----------
@@ -70,9 +86,12 @@ class ShapeProblem:
     face_f : (m,) int, ±1
     energy : the total objective (a ``QuadraticEnergy`` on ``(2n,)`` variables)
     a_min : slope bound used in the constraints
+    form : "normal" or "area"
+    convexify : PSD proxy of the constraint Hessians in ``hessian``
     """
 
-    def __init__(self, vertices, faces, face_f, energy: en.QuadraticEnergy, *, a_min: float):
+    def __init__(self, vertices, faces, face_f, energy: en.QuadraticEnergy, *, a_min: float,
+                 form: str = "area", convexify: bool = False):
         self.vertices = np.asarray(vertices, float)
         self.faces = np.asarray(faces, np.int64)
         self.face_f = np.asarray(face_f, float)
@@ -90,7 +109,12 @@ class ShapeProblem:
         self.row_scale = 1.0 / np.maximum(norm0, floor)  # (m,)
         self._build_structures()
         self.iterations = 0
-        self.convexify = False
+        if form not in ("normal", "area"):
+            raise ValueError(f"form must be 'normal' or 'area', got {form!r}")
+        self.form = form
+        self.convexify = bool(convexify)
+        self.monitor = None  # callable(x, objective, iteration) -> continue?
+        self._last_x = None
         # the energies are normalised means (∇²E per variable ~ 1/(n ℓ²)); IPOPT's defaults
         # (multiplier init, regularisation) expect O(1) curvature in the variables' units
         diag = np.asarray(energy.Q.diagonal())
@@ -153,8 +177,12 @@ class ShapeProblem:
 
     def constraints(self, u) -> np.ndarray:
         u = np.asarray(u, float)
+        self._last_x = u  # IPOPT evaluates g at the accepted trial point just before
+        # ``intermediate``: that is how the monitor sees the current iterate
         _, _, cz, norm, *_ = self._local(u)
-        return (self.face_f * cz - self.a_min * norm) * self.row_scale
+        if self.form == "area":
+            return (self.face_f * cz - self.a_min * norm) * self.row_scale
+        return self.face_f * cz / np.maximum(norm, 1e-300) - self.a_min
 
     def _grad_norm(self, cx, cy, cz, norm, gcx, gcy, gcz):
         safe = np.maximum(norm, 1e-300)[:, None]
@@ -164,25 +192,39 @@ class ShapeProblem:
         u = np.asarray(u, float)
         cx, cy, cz, norm, gcx, gcy, gcz = self._local(u)
         gn = self._grad_norm(cx, cy, cz, norm, gcx, gcy, gcz)
-        jac = (self.face_f[:, None] * gcz - self.a_min * gn) * self.row_scale[:, None]
+        f = self.face_f[:, None]
+        if self.form == "area":
+            jac = (f * gcz - self.a_min * gn) * self.row_scale[:, None]
+        else:  # ∇(c_z/|c|) = ∇c_z/|c| − c_z ∇|c|/|c|²
+            inv = 1.0 / np.maximum(norm, 1e-300)[:, None]
+            jac = f * (gcz * inv - cz[:, None] * gn * inv * inv)
         return jac.ravel()
 
     def constraint_hessians(self, u, weights) -> np.ndarray:
-        """(m, 6, 6) Σ-ready local Hessians weights_t ∇²(C_t / |c̄_t|)."""
+        """(m, 6, 6) local Hessians weights_t ∇²g_t of the constraints, ready to sum."""
         cx, cy, cz, norm, gcx, gcy, gcz = self._local(np.asarray(u, float))
         gn = self._grad_norm(cx, cy, cz, norm, gcx, gcy, gcz)
-        safe = np.maximum(norm, 1e-300)
-        jtj = (
-            gcx[:, :, None] * gcx[:, None, :]
-            + gcy[:, :, None] * gcy[:, None, :]
-            + gcz[:, :, None] * gcz[:, None, :]
+        safe = np.maximum(norm, 1e-300)[:, None, None]
+
+        def outer(a, b):
+            return a[:, :, None] * b[:, None, :]
+
+        jtj = outer(gcx, gcx) + outer(gcy, gcy) + outer(gcz, gcz)
+        czb = cz[:, None, None]
+        # ∇²|c| = (JᵀJ + c_z ∇²c_z − ∇|c| ∇|c|ᵀ) / |c|   (c_x, c_y are linear)
+        hess_norm = (jtj + czb * _KZ - outer(gn, gn)) / safe
+        w = np.asarray(weights, float)
+        if self.form == "area":
+            w = w * self.row_scale
+            return (w * self.face_f)[:, None, None] * _KZ - (w * self.a_min)[:, None, None] * hess_norm
+        # ∇²(c_z/N) = ∇²c_z/N − (∇c_z ∇Nᵀ + ∇N ∇c_zᵀ)/N² − c_z ∇²N/N² + 2 c_z ∇N ∇Nᵀ/N³
+        h = (
+            _KZ / safe
+            - (outer(gcz, gn) + outer(gn, gcz)) / safe**2
+            - czb * hess_norm / safe**2
+            + 2 * czb * outer(gn, gn) / safe**3
         )
-        # ∇²|c| = (JᵀJ + c_z ∇²c_z) / |c| − ∇|c| ∇|c|ᵀ / |c|   (c_x, c_y are linear)
-        hess_norm = (
-            jtj + cz[:, None, None] * _KZ - gn[:, :, None] * gn[:, None, :]
-        ) / safe[:, None, None]
-        w = np.asarray(weights, float) * self.row_scale
-        return (w * self.face_f)[:, None, None] * _KZ - (w * self.a_min)[:, None, None] * hess_norm
+        return (w * self.face_f)[:, None, None] * h
 
     def hessian(self, u, lagrange, obj_factor) -> np.ndarray:
         """Values of σ ∇²E + Σ_t λ_t ∇²C_t on ``hessianstructure()`` (lower triangle).
@@ -202,8 +244,11 @@ class ShapeProblem:
         )
         return out
 
-    def intermediate(self, alg_mod, iter_count, *args):
+    def intermediate(self, alg_mod, iter_count, obj_value, *args):
+        """IPOPT's per-iteration callback: count, and let ``monitor`` stop the solve."""
         self.iterations = int(iter_count)
+        if self.monitor is not None and self._last_x is not None:
+            return bool(self.monitor(self._last_x, float(obj_value), int(iter_count)))
         return True
 
     # ------------------------------------------------------------- helpers
@@ -259,10 +304,50 @@ class SolveResult:
     seconds: float
 
 
+class FeasibleStop:
+    """Keep the best verified-feasible iterate; stop once it no longer improves.
+
+    IPOPT's own convergence test asks for dual feasibility to 1e-7, which the convexified
+    Hessian reaches only slowly, while the shape stops changing visibly long before: once an
+    iterate satisfies f·n_z ≥ ``a_min`` on every face (checked here, not taken from the
+    solver) and the objective of the best such iterate improved by less than ``rel_tol``
+    over the last ``window`` iterations, the solve stops with status ``"converged"``.
+    """
+
+    def __init__(self, problem: ShapeProblem, a_min: float, *, rel_tol: float = 1e-3,
+                 window: int = 5):
+        self.problem, self.a_min = problem, float(a_min)
+        self.rel_tol, self.window = float(rel_tol), int(window)
+        self.best_x: np.ndarray | None = None
+        self.best_obj = np.inf
+        self.history: list[float] = []
+        self.stopped = False
+
+    def feasible(self, x) -> bool:
+        fnz = self.problem.fnz(x)
+        return bool(np.all(fnz >= self.a_min))  # NaN (degenerate face) fails
+
+    def __call__(self, x, obj, iteration) -> bool:
+        if np.isfinite(obj) and obj < self.best_obj and self.feasible(x):
+            self.best_obj, self.best_x = obj, np.array(x, copy=True)
+        self.history.append(self.best_obj)
+        if len(self.history) > self.window and np.isfinite(self.best_obj):
+            before = self.history[-1 - self.window]
+            if before - self.best_obj <= self.rel_tol * abs(self.best_obj):
+                self.stopped = True
+                return False
+        return True
+
+
 def solve_ipopt(problem: ShapeProblem, *, x0=None, max_iter: int = 500, tol_: float = 1e-7,
                 print_level: int = 0, max_seconds: float = 600.0,
-                obj_scaling: float | None = None, options: dict | None = None) -> SolveResult:
-    """Solve ``problem`` with IPOPT (MUMPS, exact Hessian); never raises on solver failure."""
+                obj_scaling: float | None = None, options: dict | None = None,
+                stop: FeasibleStop | None = None) -> SolveResult:
+    """Solve ``problem`` with IPOPT (MUMPS); never raises on solver failure.
+
+    With ``stop`` the result is the best feasible iterate ``stop`` saw (status "converged"
+    when ``stop`` ended the solve), else IPOPT's final point.
+    """
     import cyipopt
 
     t0 = time.perf_counter()
@@ -294,14 +379,25 @@ def solve_ipopt(problem: ShapeProblem, *, x0=None, max_iter: int = 500, tol_: fl
     ):
         nlp.add_option(key, val)
     problem.iterations = 0
-    x, info = nlp.solve(problem.x0 if x0 is None else np.asarray(x0, float))
+    problem.monitor = stop
+    try:
+        x, info = nlp.solve(problem.x0 if x0 is None else np.asarray(x0, float))
+    finally:
+        problem.monitor = None
     code = int(info["status"])
     msg = info["status_msg"]
     if isinstance(msg, bytes):
         msg = msg.decode(errors="replace")
+    status = IPOPT_STATUS.get(code, "error")
+    x = np.asarray(x, float)
+    if stop is not None and stop.best_x is not None:
+        if stop.stopped:
+            status = "converged"
+        if not stop.feasible(x) or problem.objective(x) > stop.best_obj:
+            x = stop.best_x
     return SolveResult(
-        x=np.asarray(x, float),
-        status=IPOPT_STATUS.get(code, "error"),
+        x=x,
+        status=status,
         ipopt_status=code,
         message=str(msg),
         iterations=problem.iterations,
@@ -395,7 +491,8 @@ def surface_distance(layered: LayeredMesh, vertices) -> np.ndarray:
 
 def build_problem(layered: LayeredMesh, segmentation: Segmentation, *, a_min: float,
                   w_prox: float = 1.0, w_smooth: float = 0.1, w_sim: float = 1.0,
-                  margin: float = MARGIN) -> ShapeProblem:
+                  margin: float = MARGIN, form: str = "area",
+                  convexify: bool = True) -> ShapeProblem:
     """The oracle for ``layered`` with the f of ``segmentation`` (energies normalised)."""
     v, f = layered.vertices, layered.faces
     ell = en.length_scale(v, f)
@@ -413,7 +510,8 @@ def build_problem(layered: LayeredMesh, segmentation: Segmentation, *, a_min: fl
         raise SolverError("all energy weights are zero; give --w-prox > 0")
     energy = en.combined(terms, weights)
     face_f = segmentation.face_f(layered)
-    return ShapeProblem(v, f, face_f, energy, a_min=a_min + margin)
+    return ShapeProblem(v, f, face_f, energy, a_min=a_min + margin, form=form,
+                        convexify=convexify)
 
 
 def _check_inputs(layered: LayeredMesh, segmentation: Segmentation, a_min: float) -> None:
@@ -464,7 +562,7 @@ def optimize_shape(layered: LayeredMesh, segmentation: Segmentation, *, a_min: f
             layered, segmentation, a_min=a_min, w_prox=w_prox, w_smooth=w_smooth, w_sim=w_sim
         )
     with stages.stage("shape: ipopt"):
-        result = solve_ipopt(problem, max_iter=max_iter)
+        result = solve_ipopt(problem, max_iter=max_iter, stop=FeasibleStop(problem, a_min))
     log.info("IPOPT: %s (%s) after %d iterations, %.2f s", result.status, result.message,
              result.iterations, result.seconds)
     advice = "try more cones, a smaller --a-min, or more slices"
@@ -499,7 +597,7 @@ def optimize_shape(layered: LayeredMesh, segmentation: Segmentation, *, a_min: f
                 if min_fnz < a_min - tol.FEASIBILITY
                 else f"optimised shape rejected: {exc}; {advice}"
             ) from None
-    if result.status not in ("optimal", "acceptable"):
+    if result.status not in ("optimal", "acceptable", "converged"):
         log.warning("IPOPT stopped with %s but the shape is feasible; using it", result.status)
     with stages.stage("shape: deviation"):
         dist = surface_distance(layered, vertices)

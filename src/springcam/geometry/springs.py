@@ -66,50 +66,82 @@ def layer_intervals(vertices: np.ndarray, faces: np.ndarray) -> list[_Interval]:
     vertices : (n, 3) float; faces : (m, 3) int, outward. The contour at height z runs
     counter-clockwise seen from +z around the material for an outward-oriented surface:
     inside a face it goes from the edge crossed downward to the edge crossed upward.
+
+    All intervals are solved at once: every (interval, crossed edge) is a node, each crossed
+    face links its down-crossing node to its up-crossing node, and the cycles of that
+    permutation are ordered by pointer doubling (no Python loop over edges).
     """
     faces = np.asarray(faces, dtype=np.int64)
     if len(faces) == 0:
         return []
     z = vertices[:, 2]
-    levels = np.unique(z[faces])
+    fz = z[faces]
+    levels = np.unique(fz)
+    n_int = len(levels) - 1
+    if n_int < 1:
+        return []
     edges, face_edge = _edge_table(faces)
-    nxt = np.roll(faces, -1, axis=1)
-    out = []
-    for za, zb in zip(levels[:-1], levels[1:], strict=True):
-        zm = 0.5 * (za + zb)
-        below_a = z[faces] < zm
-        below_b = z[nxt] < zm
-        up = below_a & ~below_b  # face edge k crosses zm going up
-        down = ~below_a & below_b
-        crossed = up.any(axis=1)
-        if not crossed.any():
-            continue
-        f_up = face_edge[crossed][up[crossed]]
-        f_down = face_edge[crossed][down[crossed]]
-        succ = np.full(len(edges), -1, dtype=np.int64)
-        succ[f_down] = f_up
-        loops = []
-        seen = np.zeros(len(edges), dtype=bool)
-        succ_list = succ.tolist()
-        for start in f_down.tolist():
-            if seen[start]:
-                continue
-            cycle = [start]
-            seen[start] = True
-            e = succ_list[start]
-            while e >= 0 and not seen[e]:
-                seen[e] = True
-                cycle.append(e)
-                e = succ_list[e]
-            if e != start:  # open chain: the surface has a boundary here; skip it
-                continue
-            pair = edges[cycle]
-            lower = np.where(z[pair[:, 0]] < zm, pair[:, 0], pair[:, 1])
-            upper = np.where(z[pair[:, 0]] < zm, pair[:, 1], pair[:, 0])
-            loops.append(np.column_stack([lower, upper]))
-        if loops:
-            out.append(_Interval(float(za), float(zb), tuple(loops)))
-    return out
+    ne = len(edges)
+    za_, zb_ = fz, np.roll(fz, -1, axis=1)
+    face_id = np.repeat(np.arange(len(faces)), 3).reshape(-1, 3)
+
+    def crossings(mask, lo, hi):
+        """(face, interval, edge) of every face edge in ``mask`` crossing intervals [lo, hi)."""
+        i0 = np.searchsorted(levels, lo[mask])
+        i1 = np.searchsorted(levels, hi[mask])
+        cnt = i1 - i0
+        rep = np.repeat(np.arange(len(cnt)), cnt)
+        offs = np.arange(int(cnt.sum())) - np.repeat(np.cumsum(cnt) - cnt, cnt)
+        iv = i0[rep] + offs
+        return face_id[mask][rep], iv, face_edge[mask][rep]
+
+    fu, iu, eu = crossings(za_ < zb_, za_, zb_)
+    fd, idn, ed = crossings(za_ > zb_, zb_, za_)
+    ku, kd = fu * n_int + iu, fd * n_int + idn
+    ou, od = np.argsort(ku, kind="stable"), np.argsort(kd, kind="stable")
+    if len(ku) != len(kd) or not np.array_equal(ku[ou], kd[od]):
+        raise GeometryError("a layer's faces are not a closed strip (a crossed face has one "
+                            "crossed edge); check the layering")
+    node_up = iu[ou] * ne + eu[ou]
+    node_down = idn[od] * ne + ed[od]
+    nodes = np.unique(np.concatenate([node_up, node_down]))
+    n = len(nodes)
+    up_c = np.searchsorted(nodes, node_up)
+    down_c = np.searchsorted(nodes, node_down)
+    succ = np.arange(n)
+    succ[down_c] = up_c
+    terminal = succ == np.arange(n)  # open chain ends (a boundary): dropped below
+    steps = max(1, int(math.ceil(math.log2(max(n, 2)))) + 1)
+    label, nxt = np.arange(n), succ.copy()
+    for _ in range(steps):
+        label = np.minimum(label, label[nxt])
+        nxt = nxt[nxt]
+    closed = ~terminal[nxt]
+    # break every cycle just before its smallest node, then rank by distance to the break
+    brk = succ.copy()
+    at_min = closed & (succ == label) & (label[succ] == succ)
+    brk[at_min] = np.flatnonzero(at_min)
+    brk[~closed] = np.flatnonzero(~closed)
+    dist = (brk != np.arange(n)).astype(np.int64)
+    nxt = brk.copy()
+    for _ in range(steps):
+        dist = dist + dist[nxt]
+        nxt = nxt[nxt]
+    keep = np.flatnonzero(closed)
+    order = keep[np.lexsort((-dist[keep], label[keep]))]
+    lab = label[order]
+    cuts = np.flatnonzero(np.diff(lab)) + 1
+    node = nodes[order]
+    iv_of = node // ne
+    pair = edges[node % ne]
+    lower_first = z[pair[:, 0]] < z[pair[:, 1]]
+    lu = np.where(lower_first[:, None], pair, pair[:, ::-1])
+    loops_by_iv: dict[int, list[np.ndarray]] = {}
+    for seg in np.split(np.arange(len(order)), cuts):
+        if len(seg) >= 3:
+            loops_by_iv.setdefault(int(iv_of[seg[0]]), []).append(lu[seg])
+    return [_Interval(float(levels[i]), float(levels[i + 1]), tuple(loops_by_iv[i]))
+            for i in sorted(loops_by_iv)]
 
 
 def _loop_xy(vertices: np.ndarray, loop: np.ndarray, zs: np.ndarray) -> np.ndarray:
@@ -293,6 +325,55 @@ def make_springs(shape: ConeShape, params, *, clockwise: bool = False, start_ang
     return SpringSet(springs=tuple(springs), d=params.d, g=params.g, h=params.h, a_min=params.a_min)
 
 
+#: most (sample, contour point) pairs evaluated in one numpy batch
+_BATCH = 1_500_000
+
+
+@dataclass(frozen=True)
+class _LayerPlan:
+    za: np.ndarray  # (n_int,) interval bottoms
+    pairs: np.ndarray  # (n_int, E, 2) followed loop of every interval, padded by repetition
+    n_big: np.ndarray  # (n_int,) loops at least as long as an end contour
+    lmax: float
+    exit_centroid: np.ndarray
+
+
+def _pairs_xy(vertices: np.ndarray, pairs: np.ndarray, zs: np.ndarray) -> np.ndarray:
+    """(k, E, 2) points on edges ``pairs`` (k, E, 2) (lower, upper vertex) at heights (k,)."""
+    p, q = vertices[pairs[..., 0]], vertices[pairs[..., 1]]
+    t = (zs[:, None] - p[..., 2]) / (q[..., 2] - p[..., 2])
+    np.clip(t, 0.0, 1.0, out=t)
+    return p[..., :2] + t[..., None] * (q[..., :2] - p[..., :2])
+
+
+def _layer_plan(ly: _Layer, vertices: np.ndarray, ref, lmin: float) -> _LayerPlan:
+    picks, n_big = [], []
+    for iv in ly.intervals:
+        if len(iv.loops) == 1:
+            picks.append(iv.loops[0])
+            n_big.append(1)
+            continue
+        zm = np.array([0.5 * (iv.za + iv.zb)])
+        stats = [_shape_stats(_loop_xy(vertices, lp, zm)) for lp in iv.loops]
+        lens = np.array([st[2][0] for st in stats])
+        n_big.append(int(np.count_nonzero(lens >= lmin)))
+        if ref is None:
+            k = int(np.argmax(lens))
+        else:
+            k = int(np.argmin([np.sum((st[3][0] - ref) ** 2) for st in stats]))
+        picks.append(iv.loops[k])
+        ref = stats[k][3][0]
+    e = max(len(pk) for pk in picks)
+    pairs = np.stack([np.concatenate([pk, np.repeat(pk[-1:], e - len(pk), axis=0)]) for pk in picks])
+    za = np.array([iv.za for iv in ly.intervals])
+    zb = np.array([iv.zb for iv in ly.intervals])
+    n_int = len(za)
+    zs = np.concatenate([za, 0.5 * (za + zb), zb])
+    _, _, per, cen = _shape_stats(_pairs_xy(vertices, np.concatenate([pairs] * 3), zs))
+    return _LayerPlan(za=za, pairs=pairs, n_big=np.array(n_big), lmax=float(per.max()),
+                      exit_centroid=cen[3 * n_int - 1])
+
+
 def _wind(spring_id, layers, vertices, params, pitch, seam_dir, clockwise, chord_mm,
           *, split_below, split_above) -> Spring | None:
     # φ(z) piecewise linear over the layers' z ranges
@@ -308,15 +389,19 @@ def _wind(spring_id, layers, vertices, params, pitch, seam_dir, clockwise, chord
             f"spring {spring_id} would need {total:.0f} turns (> {MAX_TURNS}); the shape is "
             f"nearly flat along the axis; raise h or choose another axis"
         )
+    lmin = 2 * math.pi * END_RADIUS_PITCHES * pitch
+    # which loop of every interval the spring follows: where a contour splits, the one that
+    # leads to the next layer (or continues from the previous one)
+    plans, prev_c = [], None
+    for li, ly in enumerate(layers):
+        target = _entry_centroid(layers[li + 1], vertices) if li + 1 < len(layers) else None
+        plan = _layer_plan(ly, vertices, target if target is not None else prev_c, lmin)
+        plans.append(plan)
+        prev_c = plan.exit_centroid
     # samples per turn from each layer's longest contour (chords of about chord_mm)
     grids = [phib]
-    for li, ly in enumerate(layers):
-        lmax = 0.0
-        for iv in ly.intervals:
-            zm = np.array([iv.za, 0.5 * (iv.za + iv.zb), iv.zb])
-            for lp in iv.loops:
-                lmax = max(lmax, float(_perimeter(_loop_xy(vertices, lp, zm)).max()))
-        n_turn = int(np.clip(math.ceil(lmax / chord_mm), MIN_SAMPLES_PER_TURN, MAX_SAMPLES_PER_TURN))
+    for li, plan in enumerate(plans):
+        n_turn = int(np.clip(math.ceil(plan.lmax / chord_mm), MIN_SAMPLES_PER_TURN, MAX_SAMPLES_PER_TURN))
         grids.append(np.arange(math.ceil(phib[li] * n_turn), phib[li + 1] * n_turn) / n_turn)
     phi = np.unique(np.concatenate(grids))
     z = np.interp(phi, phib, zb)
@@ -326,40 +411,21 @@ def _wind(spring_id, layers, vertices, params, pitch, seam_dir, clockwise, chord
     length = np.full(len(z), np.nan)
     cent = np.full((len(z), 2), np.nan)
     nloops = np.zeros(len(z), dtype=np.int64)
-    lmin = 2 * math.pi * END_RADIUS_PITCHES * pitch
-    prev_c = None
-    for li, ly in enumerate(layers):
+    for li, plan in enumerate(plans):
         sel = np.flatnonzero(which == li)
         if len(sel) == 0:
             continue
-        # where the contour splits inside a layer, follow the loop that leads to the next layer
-        target = _entry_centroid(layers[li + 1], vertices) if li + 1 < len(layers) else None
-        levels = np.array([iv.za for iv in ly.intervals] + [ly.intervals[-1].zb])
-        iv_of = np.clip(np.searchsorted(levels, z[sel], side="right") - 1, 0, len(ly.intervals) - 1)
-        for ii in np.unique(iv_of):
-            rows = sel[iv_of == ii]
-            iv = ly.intervals[ii]
-            cands = [_loop_xy(vertices, lp, z[rows]) for lp in iv.loops]
-            pick = 0
-            if len(cands) > 1:
-                mid = len(rows) // 2
-                lens = [float(_perimeter(c[mid:mid + 1])[0]) for c in cands]
-                nloops[rows] = sum(1 for v in lens if v >= lmin)
-                ref = target if target is not None else prev_c
-                if ref is None:
-                    pick = int(np.argmax(lens))
-                else:
-                    d2 = [float(np.sum((_centroid(c[mid:mid + 1])[0] - ref) ** 2)) for c in cands]
-                    pick = int(np.argmin(d2))
-            else:
-                nloops[rows] = 1
-            xy, per, c = points_at_fraction(cands[pick], np.mod(phi[rows], 1.0), seam_dir,
-                                            clockwise=clockwise)
+        iv_of = np.clip(np.searchsorted(plan.za, z[sel], side="right") - 1, 0, len(plan.za) - 1)
+        nloops[sel] = plan.n_big[iv_of]
+        step = max(1, _BATCH // plan.pairs.shape[1])
+        for c0 in range(0, len(sel), step):
+            rows, ivs = sel[c0:c0 + step], iv_of[c0:c0 + step]
+            xy = _pairs_xy(vertices, plan.pairs[ivs], z[rows])
+            xy, per, c = points_at_fraction(xy, np.mod(phi[rows], 1.0), seam_dir, clockwise=clockwise)
             pts[rows, :2] = xy
             pts[rows, 2] = z[rows]
             length[rows] = per
             cent[rows] = c
-            prev_c = c[-1]
     n = len(z)
     keep = np.isfinite(pts[:, 0])
     # clean ends: wind into caps until the contour is too small; stop where a branch splits

@@ -176,7 +176,7 @@ class GrblConnection:
         with self._cv:
             if self.lost is None:
                 self.lost = exc
-                log.warning("connection lost: %s", exc)
+                log.info("connection lost: %s", exc)
             self._cv.notify_all()
 
     def _dispatch(self, reply: Reply) -> None:
@@ -191,7 +191,7 @@ class GrblConnection:
                 self._responses.append((reply, now))
             elif isinstance(reply, Alarm):
                 self.alarms.append(reply)
-                log.warning("GRBL %s: %s", reply.raw, reply.message)
+                log.info("GRBL %s: %s", reply.raw, reply.message)
             elif isinstance(reply, Banner):
                 self.banners += 1
                 self.banner = reply
@@ -404,7 +404,9 @@ class Job:
         return self.lines[-1].number if self.lines else 0
 
 
-_HEADER = re.compile(r"^\s*(?:;|\()\s*([A-Za-z][\w \-]*?)\s*:\s*(.*?)\s*\)?\s*$")
+_HEADER = re.compile(
+    r"^\s*(?:;\s*([A-Za-z][\w \-]*?)\s*:\s*(.*?)|\(\s*([A-Za-z][\w \-]*?)\s*:\s*(.*?)\))\s*$"
+)
 
 
 def read_header(lines: Sequence[str], *, max_lines: int = 60) -> dict[str, str]:
@@ -412,8 +414,10 @@ def read_header(lines: Sequence[str], *, max_lines: int = 60) -> dict[str, str]:
     out: dict[str, str] = {}
     for raw in list(lines)[:max_lines]:
         m = _HEADER.match(raw)
-        if m and m.group(2):
-            out.setdefault(m.group(1).strip().lower(), m.group(2).strip())
+        if m:
+            key, value = (m.group(1), m.group(2)) if m.group(1) else (m.group(3), m.group(4))
+            if value:
+                out.setdefault(key.strip().lower(), value.strip())
     return out
 
 
@@ -476,6 +480,9 @@ def prepare_job(
     burn = np.array([(not it.rapid) and it.spindle != 0 and it.s > 0 for _, it in moves], bool)
     prev = np.vstack([np.zeros((1, 3)), xyz[:-1]]) if len(moves) else xyz
     length = np.linalg.norm(xyz - prev, axis=1)
+    # boxes of the segments: start (previous target; the first starts at 0,0) and end
+    seg = np.concatenate([prev[:, :2], xyz[:, :2]])
+    seg_burn = np.concatenate([burn, burn])
     max_s = float(max((it.s for _, it in moves if it.spindle and not it.rapid), default=0.0))
     motion_lines = set(move_line.tolist())
     out = [JobLine(n, c, n in motion_lines) for n, c in cleaned if n >= start_line]
@@ -484,8 +491,8 @@ def prepare_job(
     return Job(
         lines=tuple(out),
         total_lines=total,
-        bounds_mm=_box(xyz[:, :2]),
-        burn_bounds_mm=_box(xyz[burn, :2]),
+        bounds_mm=_box(seg),
+        burn_bounds_mm=_box(seg[seg_burn]),
         max_s=max_s,
         move_line=frozen(move_line),
         move_xy=frozen(xyz[:, :2]),
@@ -648,8 +655,17 @@ class StreamStopped(MachineError):
     cause : the exception that stopped the job
     """
 
-    def __init__(self, message, *, reason, last_acked_line, resume_line, position_lost,
-                 cause=None, exit_code=2):  # fmt: skip
+    def __init__(
+        self,
+        message,
+        *,
+        reason,
+        last_acked_line,
+        resume_line,
+        position_lost,
+        cause=None,
+        exit_code=2,
+    ):
         self.reason = reason
         self.last_acked_line = last_acked_line
         self.resume_line = resume_line
@@ -707,10 +723,18 @@ class Streamer:
     idle_grace_s : seconds the controller may be Idle with lines unanswered (a lost ``ok``)
     """
 
-    def __init__(self, conn: GrblConnection, job: Job, machine: Machine, *,
-                 send_response: bool = False, on_progress: Callable[[Progress], None] | None = None,
-                 resume_path: str | Path | None = None, response_timeout: float = 30.0,
-                 idle_grace_s: float = 2.0):  # fmt: skip
+    def __init__(
+        self,
+        conn: GrblConnection,
+        job: Job,
+        machine: Machine,
+        *,
+        send_response: bool = False,
+        on_progress: Callable[[Progress], None] | None = None,
+        resume_path: str | Path | None = None,
+        response_timeout: float = 30.0,
+        idle_grace_s: float = 2.0,
+    ):
         self.conn, self.job, self.machine = conn, job, machine
         self.send_response = send_response
         self.on_progress = on_progress
@@ -857,7 +881,7 @@ class Streamer:
             )
 
     def _looks_idle(self, st: StatusReport) -> bool:
-        if st.state != "Idle":
+        if st.state not in ("Idle", "Check"):  # check mode ($C) parses without moving
             return False
         if st.planner_free is not None and st.planner_free < self.usable_blocks:
             return False
@@ -991,7 +1015,7 @@ class Streamer:
             how += f" or --resume {self.resume_path}"
         if pos_lost:
             how = "re-home ($H) or check the position, then " + how
-        log.warning("job stopped (%s): %s", reason, what)
+        log.info("job stopped (%s): %s", reason, what)
         return StreamStopped(
             f"job stopped: {what}; {safety}; {where}; {how}",
             reason=reason,
@@ -1002,8 +1026,9 @@ class Streamer:
             exit_code=code,
         )
 
-    def _write_resume(self, state: str, reason: str, *, resume: int | None = None,
-                      position_lost: bool = False) -> None:  # fmt: skip
+    def _write_resume(
+        self, state: str, reason: str, *, resume: int | None = None, position_lost: bool = False
+    ) -> None:
         if self.resume_path is None:
             return
         from springcam.export.files import atomic_write_text
@@ -1056,15 +1081,21 @@ def read_resume(path: str | Path) -> ResumeInfo:
         raise InputError(f"resume file {path} is not a springcam resume file ({exc})") from None
 
 
-def start_session(port: Port, machine: Machine, *, poll_hz: float = MAX_POLL_HZ,
-                  connection: GrblConnection | None = None) -> GrblConnection:  # fmt: skip
+def start_session(
+    port: Port,
+    machine: Machine,
+    *,
+    poll_hz: float = MAX_POLL_HZ,
+    connection: GrblConnection | None = None,
+    banner_timeout: float = 2.5,
+) -> GrblConnection:
     """Start a connection and make sure GRBL answers and is ready (Idle or Check).
 
     Raises ``MachineError`` for no answer, or a controller in Alarm/Hold/Door/Sleep.
     """
     conn = connection or GrblConnection(port, poll_hz=poll_hz)
     conn.start()
-    conn.connect()
+    conn.connect(banner_timeout=banner_timeout, status_timeout=banner_timeout)
     st = conn.request_status(2.0)
     if st is None:
         raise MachineError("GRBL sent no status report; is it GRBL 1.1?")
@@ -1078,11 +1109,20 @@ def start_session(port: Port, machine: Machine, *, poll_hz: float = MAX_POLL_HZ,
     return conn
 
 
-def stream_job(port: Port, job: Job, machine: Machine, *, send_response: bool = False,
-               on_progress: Callable[[Progress], None] | None = None,
-               resume_path: str | Path | None = None, response_timeout: float = 30.0,
-               idle_grace_s: float = 2.0, poll_hz: float = MAX_POLL_HZ, check: bool = True,
-               connection: GrblConnection | None = None) -> StreamResult:  # fmt: skip
+def stream_job(
+    port: Port,
+    job: Job,
+    machine: Machine,
+    *,
+    send_response: bool = False,
+    on_progress: Callable[[Progress], None] | None = None,
+    resume_path: str | Path | None = None,
+    response_timeout: float = 30.0,
+    idle_grace_s: float = 2.0,
+    poll_hz: float = MAX_POLL_HZ,
+    check: bool = True,
+    connection: GrblConnection | None = None,
+) -> StreamResult:
     """Stream ``job`` to the GRBL on ``port``: connect, check ``$$`` (``check_machine``),
     stream with character counting, wait for Idle after the last ``ok``.
 

@@ -62,6 +62,8 @@ HELP = "[HLP:$$ $# $G $I $N $x=val $Nx=line $J=line $SLP $C $X $H ~ ! ? ctrl-x]"
 #: GRBL's LINE_BUFFER_SIZE − 1
 MAX_LINE = 79
 NOISE = b"\xfe\xff#@!n0ise\x07"
+#: longest real time one tick of the controller may simulate (× speed)
+MAX_TICK_S = 0.002
 
 #: options taking a number, with their type (settings ``sN`` are handled apart)
 _INT_OPTIONS = (
@@ -196,6 +198,7 @@ class GrblSim:
         self._wire_budget = 0.0
         self.rx = bytearray()
         self.overflows = 0
+        self.rx_high_water = 0  # most bytes ever waiting in the RX buffer
         self.lost_bytes = bytearray()
         self.flushed_bytes = 0
         # parser
@@ -224,6 +227,7 @@ class GrblSim:
         self.seq = 0
         self.received: list[str] = []
         self.executed: list[Executed] = []
+        self.ok_lines: list[int] = []  # G-code lines whose ok was sent
         self.laser_outside_bed: list[Executed] = []
         self.alarms: list[int] = []
         self.resets = 0
@@ -332,19 +336,23 @@ class GrblSim:
             self._emit(f"error:{code}")
         elif seq is None or seq != opt.lose_ok_at:
             self._emit("ok")
+            if seq is not None:
+                self.ok_lines.append(seq)
 
     # ------------------------------------------------------------------ the controller loop
 
     def _run(self) -> None:
         while self._running:
             now = time.perf_counter()
-            dt_real = min(now - self._last_real, 0.05)
+            # a stalled thread (GIL, a busy CPU) must not make the machine jump ahead of
+            # its host: at speed=100 a 5 ms stall would be half a second of motion
+            dt_real = min(now - self._last_real, MAX_TICK_S)
             self._last_real = now
+            self._wake.clear()  # before the tick: a write during it wakes the next wait
             with self._lock:
                 self._tick(dt_real, now)
                 busy = bool(self._wire or self.planner.blocks_queued or self._current)
             self._wake.wait(0.0005 if busy else 0.005)
-            self._wake.clear()
 
     def _tick(self, dt_real: float, now: float) -> None:
         dt = dt_real * self.options.speed
@@ -384,6 +392,8 @@ class GrblSim:
                 self.lost_bytes.append(c)
             else:
                 self.rx.append(c)
+        if len(self.rx) > self.rx_high_water:
+            self.rx_high_water = len(self.rx)
 
     def _note_empty(self) -> None:
         busy = self.planner.blocks_queued > 0

@@ -1,0 +1,187 @@
+"""``springcam stream / frame / cut`` through ``typer.testing.CliRunner`` and ``grblsim://``."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+from typer.testing import CliRunner
+
+from springcam.cli import app
+from springcam.machine.gcode import clean_line
+from springcam.machine.urlhandler import protocol_grblsim as gs
+
+runner = CliRunner()
+SIM = "grblsim://?speed=2000"
+
+
+def gcode(n: int = 120, *, material: str = "plywood (plywood-3mm), 3 mm", sheet: str = "ply-1"):
+    head = [
+        "; springcam test",
+        f"; material: {material}",
+        f"; sheet: {sheet} 300 x 200 mm",
+        "; machine: grbl, $30=1000 $31=0",
+        "G21 G90",
+        "M4 S0",
+        "G0 X20 Y20",
+    ]
+    body = [
+        f"G1 X{20 + (i % 40) * 0.5:.3f} Y{20 + (i // 40) * 0.5:.3f} F3000 S700" for i in range(n)
+    ]
+    return head + body + ["M5", "G0 X0 Y0"]
+
+
+@pytest.fixture
+def job_file(tmp_path):
+    path = tmp_path / "job.gcode"
+    lines = gcode()
+    path.write_text("\n".join(lines) + "\n")
+    return path, lines
+
+
+def sent(lines):
+    return [c for c in (clean_line(x) for x in lines) if c]
+
+
+def test_stream_runs_the_whole_file(job_file):
+    path, lines = job_file
+    res = runner.invoke(app, ["stream", str(path), "--port", SIM])
+    assert res.exit_code == 0, res.output
+    assert "done" in res.stdout and f"{len(sent(lines))} lines" in res.stdout
+    sim = gs.LAST
+    assert [e.text for e in sim.executed] == sent(lines)
+    assert sim.laser_s == 0 and sim.overflows == 0
+    assert not (path.parent / "job.gcode.resume.json").exists()
+
+
+def test_stream_error_stops_and_writes_a_resume_file(job_file):
+    path, lines = job_file
+    res = runner.invoke(app, ["stream", str(path), "--port", SIM + "&error_at=60"])
+    assert res.exit_code == 2
+    assert "last acknowledged line" in res.stderr and "--start-line" in res.stderr
+    assert "Traceback" not in res.output
+    resume = path.parent / "job.gcode.resume.json"
+    data = json.loads(resume.read_text())
+    assert data["state"] == "stopped" and data["reason"] == "error"
+    assert gs.LAST.laser_s == 0 and gs.LAST.resets >= 1
+    # resume asks first; "n" leaves the machine alone
+    res2 = runner.invoke(app, ["stream", "--resume", str(resume), "--port", SIM], input="n\n")
+    assert res2.exit_code == 1 and "re-home" in res2.stderr.lower()
+    # --yes: restarts at the resume line with the modal state re-established
+    res3 = runner.invoke(app, ["stream", "--resume", str(resume), "--port", SIM, "--yes"])
+    assert res3.exit_code == 0, res3.output
+    ex = [e.text for e in gs.LAST.executed]
+    start = data["resume_line"]
+    assert ex[-len(lines[start - 1 :]) :] == sent(lines[start - 1 :])
+    assert "M4S700" in ex[: len(ex) - len(lines[start - 1 :])]
+    assert not resume.exists()
+
+
+def test_stream_start_line_confirmed(job_file):
+    path, lines = job_file
+    res = runner.invoke(app, ["stream", str(path), "-p", SIM, "--start-line", "50"], input="y\n")
+    assert res.exit_code == 0, res.output
+    ex = [e.text for e in gs.LAST.executed]
+    assert ex[-len(lines[49:]) :] == sent(lines[49:]) and ex[0] == "M5"
+
+
+@pytest.mark.parametrize(
+    "query, match",
+    [
+        ("&s32=0", "laser mode is off"),
+        ("&s30=255", "S max $30=255"),
+        ("&s130=30", "outside the bed"),
+    ],
+)
+def test_stream_refusals(job_file, query, match):
+    path, _ = job_file
+    res = runner.invoke(app, ["stream", str(path), "--port", SIM + query])
+    assert res.exit_code == 2 and match in res.stderr
+    assert gs.LAST.received == ["$$"]
+
+
+def test_stream_input_errors(tmp_path):
+    bad = tmp_path / "bad.gcode"
+    bad.write_text("G21\nG1 X" + "1" * 90 + "\n")
+    res = runner.invoke(app, ["stream", str(bad), "--port", SIM])
+    assert res.exit_code == 2 and "line 2" in res.stderr and "79" in res.stderr
+    res = runner.invoke(app, ["stream", str(tmp_path / "none.gcode"), "--port", SIM])
+    assert res.exit_code == 2 and "cannot read" in res.stderr
+    res = runner.invoke(app, ["stream", str(bad)])
+    assert res.exit_code == 2 and "--port" in res.stderr
+    good = tmp_path / "good.gcode"
+    good.write_text("G21\nG0 X1\n")
+    res = runner.invoke(app, ["stream", str(good), "--port", "grblsim://?bogus=1"])
+    assert res.exit_code == 2 and "valid options" in res.stderr
+    res = runner.invoke(app, ["stream", str(good), "--port", "/dev/does-not-exist-42"])
+    assert res.exit_code == 2 and "cannot open port" in res.stderr
+
+
+def test_frame_traces_the_box_with_the_laser_off(job_file):
+    path, _ = job_file
+    res = runner.invoke(app, ["frame", str(path), "--port", SIM])
+    assert res.exit_code == 0, res.output
+    assert "X 20.0…39.5" in res.stdout and "laser off" in res.stdout
+    sim = gs.LAST
+    assert sim.executed and not any(e.laser for e in sim.executed)
+    assert max(e.position[0] for e in sim.executed) == pytest.approx(39.5)
+    res = runner.invoke(app, ["frame", str(path), "--port", SIM, "--power", "2"])
+    assert res.exit_code == 0 and {e.s for e in gs.LAST.executed if e.laser} == {20}
+    res = runner.invoke(app, ["frame", str(path), "--port", SIM, "--power", "40"])
+    assert res.exit_code == 2 and "low power" in res.stderr
+
+
+@pytest.fixture
+def plan(tmp_path):
+    sheets = tmp_path / "plan" / "sheets"
+    sheets.mkdir(parents=True)
+    (sheets / "plywood-3mm-1.gcode").write_text("\n".join(gcode(80, sheet="ply-1")) + "\n")
+    (sheets / "felt-2mm-1.gcode").write_text(
+        "\n".join(gcode(40, material="felt (felt-2mm), 2 mm", sheet="felt-1")) + "\n"
+    )
+    return tmp_path / "plan"
+
+
+def test_cut_dry_run_needs_no_port(plan):
+    res = runner.invoke(app, ["cut", str(plan), "--dry-run"])
+    assert res.exit_code == 0, res.output
+    out = res.stdout
+    assert "felt-2mm-1.gcode" in out and "plywood-3mm-1.gcode" in out and "total" in out
+    assert "felt (felt-2mm)" in out
+
+
+def test_cut_every_sheet_with_yes(plan):
+    res = runner.invoke(app, ["cut", str(plan), "--machine", "grbl", "--port", SIM, "--yes"])
+    assert res.exit_code == 0, res.output
+    assert "sheet 1/2" in res.stdout and "sheet 2/2" in res.stdout
+    assert res.stdout.index("felt (felt-2mm)") < res.stdout.index("plywood (plywood-3mm)")
+    assert res.stdout.count("done") == 2
+    assert len(gs.LAST.executed) == len(sent(gcode(40))) + len(sent(gcode(80)))
+
+
+def test_cut_asks_frame_and_confirmation(plan):
+    # sheet 1: frame yes, cut yes; sheet 2: no frame, then refuse → stops, nothing more cut
+    res = runner.invoke(app, ["cut", str(plan), "--port", SIM], input="y\ny\nn\nn\n")
+    assert res.exit_code == 1
+    assert "frame:" in res.stdout and "nothing cut" in res.stdout
+    frame_lines = 8  # G90 G21, M5, G0, 4 × G1, M5
+    assert len(gs.LAST.executed) == frame_lines + len(sent(gcode(40)))
+
+
+def test_cut_rejects_what_it_cannot_run(tmp_path):
+    mesh = tmp_path / "bunny.obj"
+    mesh.write_text("v 0 0 0\n")
+    res = runner.invoke(app, ["cut", str(mesh), "--dry-run"])
+    assert res.exit_code == 2 and "springcam plan" in res.stderr
+    res = runner.invoke(app, ["cut", str(tmp_path), "--dry-run"])
+    assert res.exit_code == 2 and "no sheets/*.gcode" in res.stderr
+    res = runner.invoke(app, ["cut", str(tmp_path / "x.txt"), "--dry-run"])
+    assert res.exit_code == 2 and "not found" in res.stderr
+
+
+def test_cli_import_does_not_load_pyserial():
+    code = "import sys, springcam.cli; assert 'serial' not in sys.modules; print('ok')"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0 and out.stdout.strip() == "ok", out.stderr

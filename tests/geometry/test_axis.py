@@ -1,0 +1,153 @@
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from springcam.errors import InputError
+from springcam.geometry import axis as A
+from springcam.geometry.model import InputMesh
+
+MESHES = Path(__file__).resolve().parents[2].parent / "shared" / "meshes"
+
+
+def as_input(mesh, rotation=None) -> InputMesh:
+    v = np.asarray(mesh.vertices)
+    if rotation is not None:
+        v = v @ np.asarray(rotation).T
+    return InputMesh(v, mesh.faces)
+
+
+def angle_deg(a, b) -> float:
+    """Angle between two axes up to sign."""
+    c = abs(float(np.dot(a, b)) / (np.linalg.norm(a) * np.linalg.norm(b)))
+    return float(np.degrees(np.arccos(min(c, 1.0))))
+
+
+def test_fibonacci_hemisphere_is_even_and_upper():
+    d = A.fibonacci_hemisphere(128)
+    assert d.shape == (128, 3)
+    assert np.allclose(np.linalg.norm(d, axis=1), 1.0) and (d[:, 2] > 0).all()
+    cos = d @ d.T
+    np.fill_diagonal(cos, -1)
+    nearest = np.degrees(np.arccos(np.clip(cos.max(axis=1), -1, 1)))
+    # every direction has a neighbour within ~1.5 spacings and none is a duplicate
+    spacing = np.degrees(np.sqrt(2 * np.pi / 128))
+    assert nearest.max() < 1.5 * spacing and nearest.min() > 0.3 * spacing
+
+
+@pytest.mark.parametrize("axis", [(0, 0, 1), (0, 0, -1), (1, 0, 0), (0.3, -0.5, 0.8), (1e-9, 0, -1)])
+def test_rotation_to_z(axis):
+    a = np.asarray(axis, dtype=float)
+    a /= np.linalg.norm(a)
+    r = A.rotation_to_z(a)
+    assert np.allclose(r @ r.T, np.eye(3)) and np.linalg.det(r) == pytest.approx(1.0)
+    assert np.allclose(r @ a, (0, 0, 1), atol=1e-9)
+
+
+def test_spring_frame(shape):
+    mesh = as_input(shape("hourglass"))
+    axis = np.array([0.2, -0.4, 0.9])
+    frame = A.spring_frame(mesh, axis, height_mm=150.0)
+    p = frame.to_spring(mesh.vertices)
+    assert p[:, 2].min() == pytest.approx(0.0, abs=1e-9)
+    assert p[:, 2].max() == pytest.approx(150.0)
+    lo, hi = p[:, :2].min(axis=0), p[:, :2].max(axis=0)
+    assert np.allclose(lo + hi, 0.0, atol=1e-9)  # bbox centred on the axis
+    assert np.allclose(frame.to_input(p), mesh.vertices, atol=1e-9)
+    assert np.allclose(frame.rotation @ (axis / np.linalg.norm(axis)), (0, 0, 1))
+    # lengths scale uniformly, orientation is kept (a rotation, not a reflection)
+    assert np.linalg.det(frame.rotation) == pytest.approx(1.0)
+    with pytest.raises(InputError):
+        A.spring_frame(mesh, (0, 0, 0))
+    with pytest.raises(InputError):
+        A.spring_frame(mesh, (0, 0, 1), height_mm=-1)
+
+
+def test_parse_axis():
+    assert np.allclose(A.parse_axis("0,0,2"), (0, 0, 1))
+    assert np.allclose(A.parse_axis("-y"), (0, -1, 0))
+    assert np.allclose(A.parse_axis(" 1, 1, 0 "), np.array([1, 1, 0]) / np.sqrt(2))
+    assert np.allclose(A.parse_axis([0, 3, 4]), (0, 0.6, 0.8))
+    for bad in ("", "1,2", "a,b,c", "0,0,0", "nan,0,1", [1, 2]):
+        with pytest.raises(InputError):
+            A.parse_axis(bad)
+
+
+def test_slab_heights_match_the_layering():
+    h = A.slab_heights(0.0, 100.0, 4)
+    assert np.allclose(h, [12.5, 37.5, 62.5, 87.5])
+    layering = pytest.importorskip("springcam.geometry.layering")
+    if hasattr(layering, "slice_heights"):
+        assert np.allclose(layering.slice_heights(3.0, 50.0, 17), A.slab_heights(3.0, 50.0, 17))
+
+
+def test_coarse_layers_of_a_cone_are_a_chain(shape):
+    mesh = as_input(shape("cone"))
+    sm = A.scoring_mesh(mesh.vertices, mesh.faces, max_faces=10**9)
+    layers = A.coarse_layers(sm, (0, 0, 1), slices=30)
+    assert len(layers.weights) == 31
+    assert layers.pairs.tolist() == [[i, i + 1] for i in range(30)] or sorted(
+        layers.layer_slab[layers.pairs].tolist()
+    ) == [[i, i + 1] for i in range(30)]
+    assert (layers.weights > 0).all()  # the side faces up everywhere (caps left out)
+    assert layers.cap_credit > 0
+
+
+def test_coarse_layers_follow_the_topology(shape):
+    # two hills on a slab: above the slab each slab of the hills has two layers
+    mesh = as_input(shape("two_hills"))
+    sm = A.scoring_mesh(mesh.vertices, mesh.faces)
+    layers = A.coarse_layers(sm, (0, 0, 1), slices=30)
+    per_slab = np.bincount(layers.layer_slab)
+    assert per_slab.max() == 2 and per_slab[-2] == 2
+    assert len(layers.pairs) == len(layers.weights) - 1  # a tree
+
+
+def test_axis_of_a_cone_is_z(shape):
+    choice = A.search_axis(as_input(shape("cone")), directions=64)
+    assert angle_deg(choice.best.axis, (0, 0, 1)) < 1.0
+    assert choice.best.switches == 0
+    assert choice.directions_tried >= 64
+    assert all(c.mismatch >= choice.best.mismatch for c in choice.runner_ups)
+    for c in choice.runner_ups:
+        assert angle_deg(c.axis, choice.best.axis) >= A.DISTINCT_DEG - 1e-6
+
+
+def test_axis_of_a_rotated_elongated_shape_is_found(shape):
+    # an hourglass twice as tall as wide, turned arbitrarily: its axis wins clearly
+    rot = Rotation.from_euler("xyz", [37, -21, 64], degrees=True).as_matrix()
+    mesh = as_input(shape("hourglass", height=160.0, radius=40.0, waist=16.0), rot)
+    choice = A.search_axis(mesh, directions=100)
+    assert angle_deg(choice.best.axis, rot @ (0, 0, 1)) < 3.0
+    assert choice.best.axis[2] >= 0  # upper hemisphere
+    assert choice.best.switches == 1
+
+
+def test_search_axis_validates():
+    box = InputMesh(*_box())
+    with pytest.raises(InputError):
+        A.search_axis(box, cones=0)
+    with pytest.raises(InputError):
+        A.search_axis(box, slices=0)
+
+
+def _box():
+    import trimesh
+
+    b = trimesh.creation.box(extents=(1, 2, 3))
+    return b.vertices, b.faces
+
+
+@pytest.mark.slow
+def test_bunny_axis_search_time(meshes_dir):
+    from springcam.geometry.intake import load_mesh
+
+    mesh = load_mesh(meshes_dir / "stanford-bunny.obj")
+    t0 = time.perf_counter()
+    choice = A.search_axis(mesh, directions=100)
+    elapsed = time.perf_counter() - t0
+    assert choice.directions_tried >= 100
+    assert elapsed < 15.0  # target ≤ 5 s on an idle machine; the CI box is shared
+    assert -1.0 <= choice.best.mismatch < -0.3

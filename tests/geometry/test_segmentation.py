@@ -1,0 +1,204 @@
+import itertools
+import time
+
+import numpy as np
+import pytest
+
+from springcam.errors import InputError
+from springcam.geometry import segmentation as S
+from springcam.geometry.axis import spring_frame
+from springcam.geometry.model import InputMesh
+from springcam.geometry.shapes import layered_revolution
+
+
+def brute_force(w, pairs, cones):
+    """Best mismatch over all 2^n assignments with ≤ K−1 switches (vectorised)."""
+    n = len(w)
+    pairs = S._unique_pairs(pairs, n)
+    f = np.array(list(itertools.product((1, -1), repeat=n)))
+    switches = (f[:, pairs[:, 0]] != f[:, pairs[:, 1]]).sum(axis=1) if len(pairs) else np.zeros(len(f))
+    return float((-(f @ w))[switches <= cones - 1].min())
+
+
+def chain(n):
+    return np.column_stack([np.arange(n - 1), np.arange(1, n)]).reshape(-1, 2)
+
+
+def random_tree(rng, n):
+    return np.array([[rng.integers(0, i), i] for i in range(1, n)], dtype=np.int64).reshape(-1, 2)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_chain_dp_agrees_with_highs_and_brute_force(seed):
+    rng = np.random.default_rng(seed)
+    for _ in range(15):
+        n = int(rng.integers(1, 11))
+        k = int(rng.integers(1, 5))
+        w = rng.normal(size=n)
+        f_dp, m_dp, s_dp = S.segment_chain(w, cones=k)
+        f_hi, m_hi, s_hi = S.segment_graph(w, chain(n), cones=k)
+        assert m_dp == pytest.approx(m_hi, abs=1e-9)
+        assert m_dp == pytest.approx(brute_force(w, chain(n), k), abs=1e-9)
+        assert s_dp <= k - 1 and s_hi <= k - 1
+        assert m_dp == pytest.approx(-f_dp @ w) and s_dp == np.count_nonzero(np.diff(f_dp))
+        assert set(np.unique(f_dp)) <= {-1, 1}
+
+
+def test_chain_dp_agrees_with_highs_on_long_chains():
+    rng = np.random.default_rng(7)
+    for n, k in ((30, 4), (120, 4), (60, 2), (90, 7)):
+        w = rng.normal(size=n) / n
+        m_dp = S.segment_chain(w, cones=k)[1]
+        m_hi = S.segment_graph(w, chain(n), cones=k)[1]
+        assert m_dp == pytest.approx(m_hi, abs=1e-9)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_tree_dp_and_highs_agree_on_random_graphs(seed):
+    rng = np.random.default_rng(100 + seed)
+    for _ in range(12):
+        n = int(rng.integers(2, 11))
+        k = int(rng.integers(1, 5))
+        w = rng.normal(size=n)
+        tree = random_tree(rng, n)
+        exact = brute_force(w, tree, k)
+        assert S.segment_tree(w, tree, cones=k)[1] == pytest.approx(exact, abs=1e-9)
+        assert S.segment_graph(w, tree, cones=k)[1] == pytest.approx(exact, abs=1e-9)
+        cyclic = np.vstack([tree, rng.integers(0, n, size=(3, 2))])
+        exact = brute_force(w, cyclic, k)
+        f, m, s = S.solve(w, cyclic, cones=k)
+        assert m == pytest.approx(exact, abs=1e-9) and s <= k - 1
+        assert S.segment_graph(w, cyclic, cones=k)[1] == pytest.approx(exact, abs=1e-9)
+
+
+def test_tree_dp_rejects_cycles_and_forests_work():
+    with pytest.raises(ValueError):
+        S.segment_tree(np.ones(3), [[0, 1], [1, 2], [2, 0]], cones=2)
+    # two components: each picks its own sign for free
+    f, m, s = S.segment_tree(np.array([1.0, 1.0, -1.0, -1.0]), [[0, 1], [2, 3]], cones=1)
+    assert f.tolist() == [1, 1, -1, -1] and s == 0 and m == pytest.approx(-4.0)
+
+
+def test_known_answers():
+    w = np.array([-3.0, -1.0, 2.0, 0.5, -0.2, 4.0])
+    # unconstrained: f = sign(w)
+    f, m, s = S.segment_chain(w, cones=10)
+    assert f.tolist() == [-1, -1, 1, 1, -1, 1] and m == pytest.approx(-np.abs(w).sum())
+    # one cone: the sign of the total
+    f, m, s = S.segment_chain(w, cones=1)
+    assert s == 0 and f.tolist() == [1] * 6 and m == pytest.approx(-w.sum())
+    # two cones: the best single split
+    f, m, s = S.segment_chain(w, cones=2)
+    assert f.tolist() == [-1, -1, 1, 1, 1, 1] and s == 1
+
+
+def test_ties_prefer_fewer_switches():
+    w = np.array([1.0, 0.0, 0.0, 1.0, 0.0])
+    for solver in (lambda: S.segment_chain(w, cones=5), lambda: S.segment_graph(w, chain(5), cones=5)):
+        f, m, s = solver()
+        assert s == 0 and f.tolist() == [1] * 5
+
+
+def test_bad_cones():
+    for k in (0, -1, 2.5, "x"):
+        with pytest.raises(InputError):
+            S.segment_chain(np.ones(3), cones=k)
+
+
+def test_branches_of_a_fork():
+    #        4   5
+    #        |   |
+    #        2   3
+    #         \ /
+    #          1
+    #          |
+    #          0
+    pairs = np.array([[0, 1], [1, 2], [1, 3], [2, 4], [3, 5]])
+    br = S.branches(6, pairs)
+    assert sorted(br) == [(0, 1), (2, 4), (3, 5)]
+    assert sorted(i for b in br for i in b) == list(range(6))
+    assert S.parts_lower_bound(np.array([1, 1, 1, 1, 1, 1]), br) == 3
+    assert S.parts_lower_bound(np.array([-1, 1, 1, -1, 1, 1]), br) == 5
+
+
+def test_merge_splits_branches():
+    # two arms joining into one (an upside-down fork) and a plain chain above
+    pairs = np.array([[0, 2], [1, 2], [2, 3], [3, 4]])
+    assert sorted(S.branches(5, pairs)) == [(0,), (1,), (2, 3, 4)]
+
+
+H = 120.0
+
+
+def test_sphere_is_two_parts():
+    sphere = layered_revolution(lambda z: np.sqrt(np.clip(60.0**2 - (z - 60.0) ** 2, 1e-6, None)), height=H)
+    seg = S.segment(sphere, cones=4)
+    assert seg.parts_lower_bound == 2 and seg.switches == 1 and len(seg.branches) == 1
+    assert seg.f[0] == -1 and seg.f[-1] == 1  # expanding bottom, contracting top
+    assert seg.mismatch < -0.45
+    assert len(seg.end_caps) == 0  # poles, not flat caps
+
+
+def _layered(shape, quick_layering, name, slices=30):
+    mesh = shape(name)
+    m = InputMesh(mesh.vertices, mesh.faces)
+    frame = spring_frame(m, (0, 0, 1), height_mm=H)
+    return quick_layering(frame.to_spring(m.vertices), m.faces, slices=slices)
+
+
+def test_catalogue_known_answers(shape, quick_layering):
+    # cone: one contracting cone (the flat base and top are end caps)
+    seg = S.segment(_layered(shape, quick_layering, "cone"), cones=4)
+    assert seg.parts_lower_bound == 1 and np.all(seg.f == 1)
+    # hourglass: contracting below the waist, expanding above
+    layered = _layered(shape, quick_layering, "hourglass")
+    seg = S.segment(layered, cones=4)
+    assert seg.parts_lower_bound == 2 and seg.switches == 1
+    order = np.argsort(layered.layer_slab)
+    assert seg.f[order[0]] == 1 and seg.f[order[-1]] == -1
+    one = S.segment(layered, cones=1)
+    assert one.parts_lower_bound == 1 and one.mismatch > seg.mismatch
+    # sphere: expanding bottom half, contracting top half
+    layered = _layered(shape, quick_layering, "sphere")
+    seg = S.segment(layered, cones=4)
+    assert seg.parts_lower_bound == 2
+    order = np.argsort(layered.layer_slab)
+    assert seg.f[order[0]] == -1 and seg.f[order[-1]] == 1
+
+
+def test_two_hills_branch(shape, quick_layering):
+    seg = S.segment(_layered(shape, quick_layering, "two_hills"), cones=4)
+    assert len(seg.branches) == 3  # the slab, then one chain per hill
+    assert seg.parts_lower_bound >= 3
+
+
+def test_flat_end_caps_do_not_count(shape, quick_layering):
+    cone = shape("cone")
+    mesh = InputMesh(cone.vertices, cone.faces)
+    frame = spring_frame(mesh, (0, 0, 1), height_mm=120.0)
+    layered = quick_layering(frame.to_spring(mesh.vertices), mesh.faces, slices=30)
+    seg = S.segment(layered, cones=4)
+    assert seg.parts_lower_bound == 1 and seg.switches == 0
+    assert np.all(seg.f == 1)
+    caps = S.end_cap_faces(layered.vertices, layered.faces)
+    assert caps.any() and set(seg.end_caps.tolist()) == set(np.nonzero(caps)[0].tolist())
+    # the caps are horizontal faces at z = 0 and z = H
+    z = layered.vertices[layered.faces[caps]][:, :, 2]
+    assert np.allclose(np.ptp(z, axis=1), 0.0)
+    # a closed surface has Σ A n_z = 0: the sides' Σ w balances the caps' signed Σ A n_z
+    w, credit = S.layer_weights(layered.vertices, layered.faces, layered.face_layer, layered.n_layers)
+    v, f = layered.vertices, layered.faces
+    az = 0.5 * np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])[:, 2]
+    area = 0.5 * np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1)
+    assert w.sum() == pytest.approx(-az[caps].sum() / area.sum(), rel=1e-9)
+    assert credit == pytest.approx(np.abs(az[caps]).sum() / area.sum(), rel=1e-9)
+    assert seg.mismatch == pytest.approx(-w.sum() - credit)
+
+
+def test_segment_is_fast_on_many_layers():
+    layered = layered_revolution(lambda z: 30 + 10 * np.sin(z / 7.0), height=H, slices=120, sections=24)
+    S.segment(layered, cones=4)
+    t0 = time.perf_counter()
+    seg = S.segment(layered, cones=4)
+    assert time.perf_counter() - t0 < 0.1
+    assert seg.switches <= 3 and len(seg.f) == 121
