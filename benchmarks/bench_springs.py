@@ -29,7 +29,8 @@ MESHES = Path(__file__).resolve().parents[1].parent / "shared" / "meshes"
 def synthetic(repeats: int = 3) -> dict:
     height = 120.0
     lay = layered_revolution(
-        lambda z: 60.0 * np.maximum(1 - np.abs(2 * z / height - 1), 1e-3) ** 0.6,
+        # widest on the plane z = 54 so that no layer is a vertical band
+        lambda z: 60.0 * np.maximum(1 - np.abs(z - 54.0) / np.where(z < 54.0, 54.0, 66.0), 1e-3) ** 0.6,
         height=height, slices=30, sections=166,
     )
     shape = as_cone_shape(lay)
@@ -43,16 +44,16 @@ def synthetic(repeats: int = 3) -> dict:
         rep = verify_springs(out)
         vtimes.append(time.perf_counter() - t0)
     return {
-        "shape": "spindle of revolution, 30 slices", "triangles": int(len(lay.faces)),
+        "shape": "spindle of revolution, 30 slices, 166 sections", "triangles": int(len(lay.faces)),
         "springs_s": round(min(times), 3), "verify_s": round(min(vtimes), 3),
         "sub_springs": len(out.sub_springs), "turns": [round(s.turns, 2) for s in out.sub_springs],
         "min_gap_mm": round(rep.min_gap_mm, 3), "g_mm": params.g,
     }
 
 
-def real_meshes(only: list[str] | None, cones: int = 4) -> list[dict]:
-    if not (hasattr(pipeline, "analyze") and hasattr(pipeline, "optimize")):
-        print("pipeline.analyze/optimize not available yet: skipping the real meshes")
+def real_meshes(only: list[str] | None, cones: int = 4, **extra) -> list[dict]:
+    if not hasattr(pipeline, "analyze"):
+        print("pipeline.analyze not available yet: skipping the real meshes")
         return []
     rows = []
     for mesh in sorted(MESHES.glob("*.obj")):
@@ -61,7 +62,7 @@ def real_meshes(only: list[str] | None, cones: int = 4) -> list[dict]:
         stages = pipeline.Stages()
         t0 = time.perf_counter()
         try:
-            geo = pipeline.plan_geometry(mesh, cones=cones, stages=stages)
+            geo = pipeline.plan_geometry(mesh, cones=cones, stages=stages, **extra)
         except Exception as exc:  # noqa: BLE001 - a benchmark reports every failure and goes on
             rows.append({"mesh": mesh.stem, "error": f"{type(exc).__name__}: {exc}"[:200],
                          "total_s": round(time.perf_counter() - t0, 1)})

@@ -208,11 +208,11 @@ def plan_geometry(path, *, d: float | None = None, h: float | None = None,
     stages = stages if stages is not None else Stages()
     params = spring_params(d=d, g=gap, h=h, a_min=a_min, profile=spring_profile)  # fail early
     analyze_fn = globals().get("analyze")
-    optimize_fn = globals().get("optimize")
-    if analyze_fn is None or optimize_fn is None:
+    optimize_fn = globals().get("optimize") or _optimize_layers
+    if analyze_fn is None:
         from springcam.errors import SpringcamError
 
-        raise SpringcamError("this build has no analyze/optimize stage; cannot plan")
+        raise SpringcamError("this build has no analyze stage; cannot plan")
     an_kw, op_kw = _route_options(options, analyze_fn, optimize_fn)
     for k in ("stages", "a_min"):
         an_kw.pop(k, None)
@@ -224,6 +224,15 @@ def plan_geometry(path, *, d: float | None = None, h: float | None = None,
     with stages.stage("springs: verify"):
         report = verify_springs(spring_set)
     return PlanGeometry(str(path), analysis, shape, params, spring_set, report)
+
+
+def _optimize_layers(analysis, *, a_min: float, w_prox: float = 1.0, w_smooth: float = 0.1,
+                     w_sim: float = 1.0, max_iter: int = 500, stages: Stages | None = None):
+    """Shape optimisation of an ``Analysis`` (used while ``optimize`` is not in this module)."""
+    from springcam.geometry.shape_opt import optimize_shape
+
+    return optimize_shape(analysis.layered, analysis.segmentation, a_min=a_min, w_prox=w_prox,
+                          w_smooth=w_smooth, w_sim=w_sim, max_iter=max_iter, stages=stages)
 
 
 def springs_summary(spring_set, report=None) -> list[dict]:
@@ -375,10 +384,6 @@ def _write_geometry_files(geo: PlanGeometry, folder) -> list[str]:
 
 
 def _springs_preview(geo: PlanGeometry) -> bytes:
-    preview = _optional_module("springcam.export.preview")
-    fn = getattr(preview, "springs_png", None) if preview is not None else None
-    if fn is not None:
-        return fn(geo.shape.vertices, geo.shape.layered.faces, geo.springs)
     from springcam.export.springs_png import springs_png
 
     return springs_png(geo.shape.vertices, geo.shape.layered.faces, geo.springs)
@@ -613,3 +618,27 @@ def cam_summary(cam: CamResult, exported: dict | None = None) -> dict:
         "sheets": report.sheets_section(cam, exported),
         "cam": report.cam_section(cam),
     }
+
+
+# ----------------------------------------------------------------------------- shape optimisation
+# (owned by the shape stage)
+
+
+def optimize(analysis, *, a_min: float = 0.2, w_prox: float = 1.0, w_smooth: float = 0.1,
+             w_sim: float = 1.0, max_iter: int = 500, stages: Stages | None = None):
+    """Shape optimisation of an ``Analysis`` onto stacked generalized cones → ``ConeShape``.
+
+    Raises ``SolverError`` (one line, with what to try) when no verified feasible shape exists.
+    """
+    from springcam.errors import InputError
+    from springcam.geometry.shape_opt import optimize_shape
+
+    for name, value in (("w_prox", w_prox), ("w_smooth", w_smooth), ("w_sim", w_sim)):
+        if not (isinstance(value, int | float) and 0 <= float(value) < float("inf")):
+            raise InputError(f"{name} must be a number ≥ 0, got {value!r}")
+    if isinstance(a_min, bool) or not isinstance(a_min, int | float):
+        raise InputError(f"a_min must be a number in (0, 1), got {a_min!r}")
+    stages = stages if stages is not None else Stages()
+    return optimize_shape(analysis.layered, analysis.segmentation, a_min=float(a_min),
+                          w_prox=float(w_prox), w_smooth=float(w_smooth), w_sim=float(w_sim),
+                          max_iter=int(max_iter), stages=stages)

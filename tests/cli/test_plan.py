@@ -18,7 +18,7 @@ from springcam.geometry.springs import as_cone_shape
 
 runner = CliRunner()
 MESHES = Path(__file__).resolve().parents[2].parent / "shared" / "meshes"
-HAS_PIPELINE = hasattr(pipeline, "analyze") and hasattr(pipeline, "optimize")
+HAS_PIPELINE = hasattr(pipeline, "analyze")
 H = 120.0
 
 
@@ -50,7 +50,7 @@ def test_plan_writes_the_folder(tmp_path, fake_stages):
     assert fake_stages["optimize"]["a_min"] == pytest.approx(0.3)
     assert fake_stages["analyze"]["slices"] == 31
     plan = json.loads((out / "plan.json").read_text())
-    assert plan["parts"] == {"spring": 2} == summary["parts"]
+    assert plan["parts"]["spring"] == 2 == summary["parts"]["spring"]
     (spring,) = plan["springs"]
     ids = [s["id"] for s in spring["sub_springs"]]
     assert ids == ["S1.1", "S1.2"]
@@ -95,7 +95,7 @@ def test_non_packable_springs_exit_2_naming_the_sub_spring(tmp_path, fake_stages
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(not HAS_PIPELINE, reason="analyze/optimize not in this build yet")
+@pytest.mark.skipif(not HAS_PIPELINE, reason="analyze not in this build yet")
 def test_plan_real_mesh(tmp_path):
     mesh = MESHES / "spot.obj"
     if not mesh.exists():

@@ -32,10 +32,10 @@ def _fd_jacobian(fun, u, h=1e-6):
     return np.array([(fun(u + h * e) - fun(u - h * e)) / (2 * h) for e in eye]).T
 
 
-@pytest.fixture(scope="module")
-def small_problem():
+@pytest.fixture(scope="module", params=["area", "normal"])
+def small_problem(request):
     lm, seg = _bulge(slices=4, sections=6)
-    problem = so.build_problem(lm, seg, a_min=0.2)
+    problem = so.build_problem(lm, seg, a_min=0.2, form=request.param, convexify=False)
     rng = np.random.default_rng(0)
     u = problem.x0 + rng.normal(scale=2.0, size=problem.n_vars)
     lam = rng.normal(size=problem.n_cons)
@@ -62,6 +62,18 @@ def test_lagrangian_hessian_matches_finite_differences(small_problem):
     assert np.abs(problem.gradient(u) - g_fd).max() < 1e-6 * np.abs(g_fd).max()
 
 
+def test_convexified_hessian_is_psd_and_keeps_the_objective_part(small_problem):
+    problem, u, lam = small_problem
+    problem.convexify = True
+    try:
+        H = problem.sparse_hessian(u, lam, 0.7).toarray()
+        H_obj = problem.sparse_hessian(u, np.zeros_like(lam), 0.7).toarray()
+    finally:
+        problem.convexify = False
+    assert np.linalg.eigvalsh(H).min() > -1e-12
+    assert np.allclose(H_obj, 0.7 * problem.energy.hessian().toarray())
+
+
 def test_structures_are_consistent(small_problem):
     problem, u, lam = small_problem
     rows, cols = problem.hessianstructure()
@@ -77,8 +89,11 @@ def test_constraint_is_the_slope_bound(small_problem):
     fnz = problem.fnz(u)
     v = en.unstack_xy(u, problem.vertices[:, 2])
     norm = np.linalg.norm(so.cross_products(v, problem.faces), axis=1)
-    c = problem.constraints(u) / problem.row_scale
-    assert np.allclose(c / norm, fnz - problem.a_min)
+    if problem.form == "area":
+        c = problem.constraints(u) / problem.row_scale
+        assert np.allclose(c / norm, fnz - problem.a_min)
+    else:
+        assert np.allclose(problem.constraints(u), fnz - problem.a_min)
 
 
 def test_status_table_covers_ipopt_codes():
@@ -110,7 +125,7 @@ def test_a_violating_cylinder_or_bulge_becomes_feasible(radius):
     so.verify_shape(shape)  # does not raise
     assert shape.min_fnz >= 0.2 - 1e-6
     assert np.array_equal(shape.vertices[:, 2], lm.vertices[:, 2])  # z never moves
-    assert shape.solver_status in ("optimal", "acceptable")
+    assert shape.solver_status in ("optimal", "acceptable", "converged")
     assert 0 < shape.mean_deviation_mm <= shape.max_deviation_mm < 40.0
     assert shape.surface_max_mm <= shape.max_deviation_mm + 1e-9
     # slices stay round: E_sim lets a circle scale but not distort

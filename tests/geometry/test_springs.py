@@ -248,3 +248,30 @@ def test_sphere_after_shape_optimisation_two_sub_springs():
     out = make_springs(shape, params)
     assert [s.f for s in out.sub_springs] == [-1, 1]
     assert verify_springs(out).ok
+
+
+@pytest.mark.slow
+@pytest.mark.filterwarnings("ignore::DeprecationWarning", "ignore::RuntimeWarning")  # layering's deps
+@pytest.mark.parametrize("name", ["two_hills", "branch"])
+def test_branching_shapes_get_one_spring_per_branch(name):
+    from springcam.geometry import shapes
+    from springcam.geometry.layering import layer_mesh
+    from springcam.geometry.model import ConeShape
+    from springcam.geometry.segmentation import segment
+
+    mesh = shapes.CATALOGUE[name]()
+    v = np.asarray(mesh.vertices) - [0.0, 0.0, float(mesh.vertices[:, 2].min())]
+    lay = layer_mesh(v, np.asarray(mesh.faces), slices=20, face_budget=4000)
+    seg = segment(lay, cones=4)
+    shape = ConeShape(layered=lay, segmentation=seg, vertices=lay.vertices, face_f=seg.face_f(lay),
+                      a_min=0.0, min_fnz=0.0, displacement=np.zeros(len(lay.vertices)),
+                      max_deviation_mm=0.0, mean_deviation_mm=0.0, iterations=0, solver_status="as-is")
+    out = make_springs(shape, spring_params(a_min=0.15))
+    assert len(seg.branches) == 3 and len(out.springs) == 3
+    base, *arms = sorted(out.springs, key=lambda s: s.sub_springs[0].z_range[0])
+    junction = max(s.z_range[1] for s in base.sub_springs)
+    top = float(v[:, 2].max())
+    for arm in arms:
+        assert arm.sub_springs[0].z_range[0] >= junction  # clean ends at the branch slice
+        assert arm.sub_springs[-1].z_range[1] > top - 0.05 * top  # wound up into the cap
+    assert abs(arms[0].axis_xy[0] - arms[1].axis_xy[0]) > 40.0

@@ -16,7 +16,12 @@ def plan_cmd(
     mesh: Annotated[Path, typer.Argument(help="Input mesh (OBJ, STL, PLY, OFF, GLB).")],
     out: Annotated[Path, typer.Option("--out", "-o", help="Output folder (written atomically).")],
     slices: Annotated[int | None, typer.Option("--slices", "-L", min=3, help="Slice planes.")] = None,
-    cones: Annotated[int | None, typer.Option("--cones", "-K", min=1, help="Most cones.")] = None,
+    cones: Annotated[int | None, typer.Option("--cones", "-K", min=1, help="Most generalized cones (K).")] = None,
+    height: Annotated[float | None, typer.Option("--height", help="Height of the spring along its axis, mm.")] = None,
+    axis: Annotated[str | None, typer.Option("--axis", help="Spring axis x,y,z in mesh coordinates; default: search.")] = None,
+    largest_body: Annotated[bool, typer.Option("--largest-body", help="Keep only the biggest of several bodies.")] = False,
+    solidify: Annotated[int | None, typer.Option("--solidify", metavar="RES", help="Rebuild a closed surface at RES voxels (messy scans).")] = None,
+    face_budget: Annotated[int | None, typer.Option("--faces", help="Face budget of the layered remesh.")] = None,
     w_prox: Annotated[float | None, typer.Option("--w-prox", help="Proximity weight.")] = None,
     w_smooth: Annotated[float | None, typer.Option("--w-smooth", help="Smoothness weight.")] = None,
     w_sim: Annotated[float | None, typer.Option("--w-sim", help="Similarity weight.")] = None,
@@ -43,8 +48,9 @@ def plan_cmd(
 
     setup_logging(verbose)
     options = {
-        "slices": slices, "cones": cones, "w_prox": w_prox, "w_smooth": w_smooth,
-        "w_sim": w_sim, "max_iter": max_iter,
+        "slices": slices, "cones": cones, "height_mm": height, "axis": axis,
+        "largest_body": largest_body or None, "solidify": solidify, "face_budget": face_budget,
+        "w_prox": w_prox, "w_smooth": w_smooth, "w_sim": w_sim, "max_iter": max_iter,
     }
     options = {k: v for k, v in options.items() if v is not None}
     options.update(

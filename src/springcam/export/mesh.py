@@ -63,3 +63,44 @@ def shape_ply(shape) -> bytes:
         vertex_scalars={"displacement": shape.displacement, "f": vf},
         comment=f"springcam optimised shape (spring frame, mm), a_min {shape.a_min:g}",
     )
+
+
+def shape_png(shape, *, title: str | None = None, view=(18.0, -60.0), **options) -> bytes:
+    """preview/shape.png (paper Fig. 21): input | optimised by displacement | optimised by f.
+
+    The three meshes are drawn side by side in one orthographic view; displacement is
+    coloured on the viridis scale from 0 to its maximum (per vertex, averaged per face).
+    """
+    from matplotlib import colormaps
+
+    from springcam.export.preview import f_colors, render_png
+
+    layered = shape.layered
+    v_in = np.asarray(layered.vertices, float)
+    v_out = np.asarray(shape.vertices, float)
+    f = np.asarray(layered.faces)
+    width = float(max(np.ptp(v_in[:, 0]), np.ptp(v_out[:, 0]), 1e-9))
+    gap = 1.25 * width
+    # place copies along the view's screen-right direction so they appear side by side
+    az = np.radians(view[1])
+    right = np.array([-np.sin(az), np.cos(az), 0.0])
+    disp = np.asarray(shape.displacement, float)
+    top = float(disp.max(initial=0.0)) or 1.0
+    face_disp = disp[f].mean(axis=1) / top
+    cmap = colormaps["viridis"]
+    colors = np.vstack([
+        np.tile([0.75, 0.75, 0.78], (len(f), 1)),
+        cmap(face_disp)[:, :3],
+        f_colors(shape.face_f),
+    ])
+    verts = np.vstack([v_in - gap * right, v_out, v_out + gap * right])
+    faces = np.vstack([f, f + len(v_in), f + 2 * len(v_in)])
+    legend = [
+        ((0.75, 0.75, 0.78), "input"),
+        (tuple(cmap(0.0)[:3]), "displacement 0"),
+        (tuple(cmap(1.0)[:3]), f"displacement {top:.2f} mm"),
+        ((0.22, 0.66, 0.32), "f = +1 (contracting)"),
+        ((0.86, 0.27, 0.22), "f = −1 (expanding)"),
+    ]
+    return render_png(verts, faces, colors, views=[tuple(view)], title=title, legend=legend,
+                      size_px=options.pop("size_px", (1500, 640)), **options)

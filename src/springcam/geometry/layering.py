@@ -673,7 +673,7 @@ class _Remesher:
             P = np.where(same[:, None], 0.5 * (V[keep] + V[rem]), V[keep])
             onp = vp[keep] >= 0
             P[onp, 2] = self.heights[vp[keep][onp]]
-            valid = self._collapse_valid(t, keep, rem, P, size, floor)
+            valid = self._collapse_valid(t, keep, rem, P, size, floor, snap)
             blocked = np.sort(np.concatenate([blocked, t.ekey[cand[~valid]]]))
             cand, keep, rem, P = cand[valid], keep[valid], rem[valid], P[valid]
             if len(cand) == 0:
@@ -706,7 +706,7 @@ class _Remesher:
         self.compact()
         return total
 
-    def _collapse_valid(self, t, keep, rem, P, size, floor):
+    def _collapse_valid(self, t, keep, rem, P, size, floor, snap):
         V, F, vp = self.V, self.F, self.vp
         k = len(keep)
         valid = np.ones(k, dtype=bool)
@@ -728,13 +728,20 @@ class _Remesher:
         nb_own, nb = own_r[other], nb[other]
         common = t.has_edge(keep[nb_own], nb)
         valid &= np.bincount(nb_own[common], minlength=k) == 2
+        DBG = {"link": ~valid.copy(), "ncommon": np.bincount(nb_own[common], minlength=k)}
         # cheap test first: the new edges from `keep` to the neighbours of `rem` must not be long
+        # (a snap moves a vertex by a tiny step: its edges keep their lengths)
         long = np.linalg.norm(P[nb_own] - V[nb], axis=1) > SPLIT_FRACTION * np.minimum(size[keep[nb_own]], size[nb])
+        long &= ~snap[nb_own]
         valid[nb_own[long]] = False
         # no new horizontal chord: a new neighbour of `keep` on its plane must come along a
         # same-plane edge of `rem`
         chord = ~common & (vp[nb] >= 0) & (vp[nb] == vp[keep[nb_own]]) & (vp[rem[nb_own]] != vp[nb])
         valid[nb_own[chord]] = False
+        DBG["chord"] = np.isin(np.arange(k), nb_own[chord])
+        near = np.flatnonzero((np.linalg.norm(V[rem] - [-75, 40, 20], axis=1) < 1e-3) & (vp[rem] < 0))
+        for i in near[:12]:
+            print("DBG", keep[i], rem[i], V[keep[i]], vp[keep[i]], {kk: int(vv[i]) for kk, vv in DBG.items()}, 'nbrs of rem', [(int(x), V[x].round(3).tolist(), int(vp[x]), bool(c)) for x, c in zip(nb[nb_own == i], common[nb_own == i])])
         live_c = valid[own_f]
         own_f, old = own_f[live_c], old[live_c]
         # geometry of the faces after the collapse
@@ -762,7 +769,7 @@ class _Remesher:
         touches = is_k | np.roll(is_k, -1, axis=1)
         sz = size[new]
         max_len = SPLIT_FRACTION * np.minimum(sz, np.roll(sz, -1, axis=1))
-        bad |= np.any(touches & (lens > max_len), axis=1)
+        bad |= np.any(touches & (lens > max_len), axis=1) & ~snap[own_f]
         pv = vp[new]
         bad |= (pv[:, 0] >= 0) & (pv[:, 0] == pv[:, 1]) & (pv[:, 1] == pv[:, 2])
         valid[own_f[live & bad]] = False

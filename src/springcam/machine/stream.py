@@ -105,6 +105,7 @@ class GrblConnection:
         self.polls_sent = 0
         self.bytes_written = 0
         self.unknown_lines = 0
+        self.connected = False
         self.listeners: list[Callable[[Reply], None]] = []
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
@@ -293,8 +294,11 @@ class GrblConnection:
         Raises ``MachineError`` when nothing GRBL-like answers.
         """
         self.start()
+        if self.connected:
+            return
         if self.wait_banner(0, banner_timeout):
             # GRBL may still print [MSG:…] after the banner; it is ready to read now
+            self.connected = True
             return
         self._raise_if_lost()
         if self.request_status(status_timeout) is None:
@@ -303,6 +307,7 @@ class GrblConnection:
                 "no GRBL answered on the port (no banner, no status report); check the port "
                 "name, the baud rate (115200) and that the controller is powered"
             )
+        self.connected = True
 
     def _raise_if_lost(self) -> None:
         if self.lost is not None:

@@ -1,0 +1,95 @@
+"""``springcam optimize MESH``: analyse, then move the shape onto stacked generalized cones.
+
+Writes (all or nothing, through ``export.files.staged_output``) ``OUT/optimized.ply``,
+``OUT/plan.json`` (analysis and shape sections, ``timings_s``) and ``OUT/preview/shape.png``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from springcam.cli.common import Verbose, app, console, handle_errors, print_json, setup_logging
+
+
+def optimize_summary(analysis, shape, timings_s: dict, out_dir: Path | None = None) -> dict:
+    """plan.json of ``optimize`` (also its ``--json`` output)."""
+    from springcam.export.report import analysis_section, shape_section
+
+    out = {"analysis": analysis_section(analysis), "shape": shape_section(shape)}
+    if out_dir is not None:
+        out["files"] = ["optimized.ply", "plan.json", "preview/shape.png"]
+        out["out_dir"] = str(out_dir)
+    out["timings_s"] = dict(timings_s)
+    return out
+
+
+@app.command("optimize")
+@handle_errors
+def optimize_cmd(
+    mesh: Annotated[Path, typer.Argument(help="Input mesh (OBJ, STL, PLY, OFF, GLB/GLTF, 3MF).")],
+    cones: Annotated[int, typer.Option("--cones", "-K", help="Most generalized cones (K); switches ≤ K−1.")] = 4,
+    slices: Annotated[int, typer.Option("--slices", "-L", help="Slice planes (paper: 20-120).")] = 30,
+    height: Annotated[float, typer.Option("--height", help="Height of the spring along its axis, mm.")] = 200.0,
+    axis: Annotated[str | None, typer.Option("--axis", help="Spring axis x,y,z in mesh coordinates (or x / y / z); default: search.")] = None,
+    largest_body: Annotated[bool, typer.Option("--largest-body", help="Keep only the biggest of several bodies.")] = False,
+    solidify: Annotated[int | None, typer.Option("--solidify", help="Rebuild a closed surface at RES voxels along the longest side first.", metavar="RES")] = None,
+    face_budget: Annotated[int, typer.Option("--faces", help="Face budget of the layered remesh.")] = 10_000,
+    a_min: Annotated[float, typer.Option("--a-min", help="Smallest f·n_z (slope bound, paper eq. 8), in (0, 1).")] = 0.2,
+    w_prox: Annotated[float, typer.Option("--w-prox", help="Weight of proximity to the input.")] = 1.0,
+    w_smooth: Annotated[float, typer.Option("--w-smooth", help="Weight of the smoothness of the displacement.")] = 0.1,
+    w_sim: Annotated[float, typer.Option("--w-sim", help="Weight of slice similarity (conformal per slice).")] = 1.0,
+    out: Annotated[Path, typer.Option("--out", "-o", help="Output folder.")] = Path("out"),
+    json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
+    progress: Annotated[bool, typer.Option("--progress/--no-progress", help="Show stage progress on stderr.")] = True,
+    verbose: Verbose = False,
+) -> None:
+    """Optimise MESH into a packable stack of cones; write optimized.ply, plan.json and a
+    preview into --out."""
+    from springcam import pipeline
+    from springcam.cli.progress import stage_progress
+    from springcam.export.files import staged_output
+    from springcam.export.mesh import shape_ply, shape_png
+    from springcam.export.report import write_plan
+
+    setup_logging(verbose)
+    with stage_progress(progress and not json) as reporter:
+        stages = pipeline.Stages(reporter=reporter)
+        analysis = pipeline.analyze(
+            mesh, cones=cones, slices=slices, height_mm=height, axis=axis,
+            largest_body=largest_body, solidify=solidify, face_budget=face_budget, stages=stages,
+        )
+        shape = pipeline.optimize(analysis, a_min=a_min, w_prox=w_prox, w_smooth=w_smooth,
+                                  w_sim=w_sim, stages=stages)
+        with stages.stage("preview"):
+            png = shape_png(shape, title=f"{mesh.name}: input | displacement | f "
+                                         f"(K = {analysis.segmentation.cones}, a_min = {a_min:g})")
+        with stages.stage("write"), staged_output(out) as stage:
+            (stage / "optimized.ply").write_bytes(shape_ply(shape))
+            (stage / "preview").mkdir()
+            (stage / "preview" / "shape.png").write_bytes(png)
+            write_plan(stage / "plan.json", optimize_summary(analysis, shape, stages.timings_s, out))
+    summary = optimize_summary(analysis, shape, stages.timings_s, out)
+    if json:
+        print_json(summary)
+        return
+    _print_report(mesh, summary)
+
+
+def _print_report(mesh: Path, s: dict) -> None:
+    def say(text: str) -> None:
+        console.print(text, soft_wrap=True)
+
+    a, sh = s["analysis"], s["shape"]
+    say(f"[bold]{mesh.name}[/]: {a.get('layers', '?')} layers, K = {a.get('cones', '?')}, "
+        f"{a.get('switches', '?')} switches, ≥ {a.get('parts_lower_bound', '?')} parts")
+    say(f"shape     min f·n_z {sh['min_fnz']:.4f} ≥ a_min {sh['a_min']:g}  "
+        f"({sh['solver_status']}, {sh['iterations']} iterations)")
+    say(f"deviation max {sh['max_deviation_mm']:.2f} mm, mean {sh['mean_deviation_mm']:.2f} mm "
+        f"(to the input surface: max {sh['surface_max_mm'] or 0:.2f}, "
+        f"mean {sh['surface_mean_mm'] or 0:.2f} mm)")
+    times = " · ".join(f"{k} {v:.2f} s" for k, v in s["timings_s"].items())
+    say(f"time      {times}")
+    say(f"[bold]wrote[/]     {s['out_dir']}/" + ", ".join(s["files"]))

@@ -1,0 +1,123 @@
+import json
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from springcam import pipeline
+from springcam.cli import app
+
+runner = CliRunner()
+
+KEYS = {"axis", "scale", "slices", "layers", "branches", "cones", "parts_lower_bound", "mismatch", "timings_s"}
+
+
+@pytest.fixture
+def fast_layering(monkeypatch, quick_layering):
+    """The remesher replaced by the quick layering (the CLI is under test, not the remesh)."""
+    layering = pytest.importorskip("springcam.geometry.layering")
+    calls = []
+
+    def layer_mesh(vertices, faces, *, slices=30, face_budget=10_000):
+        calls.append({"slices": slices, "face_budget": face_budget})
+        return quick_layering(vertices, faces, slices=slices)
+
+    monkeypatch.setattr(layering, "layer_mesh", layer_mesh)
+    return calls
+
+
+def test_json_has_the_keys(shape_file, fast_layering):
+    path = shape_file("cone")
+    result = runner.invoke(app, ["analyze", str(path), "--json", "--slices", "24", "--height", "150"])
+    assert result.exit_code == 0, result.output
+    out = json.loads(result.stdout)
+    assert KEYS <= set(out)
+    assert out["parts_lower_bound"] == 1 and out["cones"] == 4 and out["slices"] == 24
+    assert out["branches"] == 1 and out["layers"] == 25
+    assert np.allclose(out["axis"], (0, 0, 1), atol=0.02)
+    assert out["height_mm"] == pytest.approx(150.0)
+    assert {"intake", "axis", "layering", "segmentation"} <= set(out["timings_s"])
+    assert out["axis_searched"] and out["directions_tried"] >= 100
+    assert fast_layering == [{"slices": 24, "face_budget": 10_000}]
+
+
+def test_text_report_and_preview(shape_file, tmp_path, fast_layering):
+    path = shape_file("hourglass", suffix=".obj")
+    png = tmp_path / "out" / "hourglass.png"
+    result = runner.invoke(app, ["analyze", str(path), "--axis", "0,0,1", "--cones", "3", "--preview", str(png)])
+    assert result.exit_code == 0, result.output
+    text = result.stdout
+    for word in ("axis", "scale", "layers", "branch", "K = 3", "≥ 2 packable", "mismatch", "time"):
+        assert word in text
+    assert "given" in text and "runner-up" not in text
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert [p.name for p in png.parent.iterdir()] == ["hourglass.png"]  # no temporary left
+
+
+def test_given_axis_skips_the_search(shape_file, fast_layering):
+    result = runner.invoke(app, ["analyze", str(shape_file("cone")), "--axis", "x", "--json"])
+    assert result.exit_code == 0, result.output
+    out = json.loads(result.stdout)
+    assert out["axis"] == [1.0, 0.0, 0.0] and not out["axis_searched"] and out["runner_ups"] == []
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["MISSING"], "not found"),
+        (["GARBAGE"], "STL"),
+        (["CONE", "--axis", "1,2"], "axis"),
+        (["CONE", "--cones", "0"], "cones"),
+        (["CONE", "--slices", "0"], "slices"),
+        (["CONE", "--height", "-5"], "height"),
+        (["CONE", "--solidify", "1"], "resolution"),
+        (["CONE", "--preview", "PNGDIR/out.jpg"], "PNG"),
+    ],
+)
+def test_bad_input_exits_2_with_one_line(tmp_path, shape_file, fast_layering, args, message):
+    garbage = tmp_path / "garbage.stl"
+    garbage.write_bytes(b"\x00\x01 definitely not an stl file" * 7)
+    subst = {
+        "MISSING": str(tmp_path / "missing.obj"),
+        "GARBAGE": str(garbage),
+        "CONE": str(shape_file("cone")),
+        "PNGDIR/out.jpg": str(tmp_path / "png" / "out.jpg"),
+    }
+    argv = [subst.get(a, a) for a in args]
+    if "--preview" not in argv:
+        argv += ["--preview", str(tmp_path / "p" / "x.png")]
+    before = sorted(p.name for p in tmp_path.rglob("*"))
+    result = runner.invoke(app, ["analyze", *argv])
+    assert result.exit_code == 2, result.output
+    err = result.stderr.strip()
+    assert message in err and len(err.splitlines()) == 1 and "Traceback" not in result.output
+    assert sorted(p.name for p in tmp_path.rglob("*")) == before  # nothing written
+
+
+def test_flat_mesh_exits_2(meshes_dir, tmp_path):
+    png = tmp_path / "woody.png"
+    result = runner.invoke(app, ["analyze", str(meshes_dir / "woody.obj"), "--json", "--preview", str(png)])
+    assert result.exit_code == 2
+    assert "flat" in result.stderr and result.stdout == ""
+    assert not png.exists()
+
+
+def test_analyze_returns_the_stages(shape, fast_layering):
+    from springcam.geometry.model import InputMesh
+
+    cone = shape("cone")
+    stages = pipeline.Stages()
+    a = pipeline.analyze(InputMesh(cone.vertices, cone.faces), axis="z", slices=20, stages=stages)
+    assert a.axis_choice is None and np.allclose(a.axis, (0, 0, 1))
+    assert a.segmentation.parts_lower_bound == 1 and a.layered.n_layers == 21
+    assert set(stages.timings_s) == {"axis", "frame", "layering", "segmentation"}
+
+
+@pytest.mark.slow
+def test_end_to_end_with_the_remesher(shape_file):
+    pytest.importorskip("springcam.geometry.layering")
+    result = runner.invoke(app, ["analyze", str(shape_file("hourglass")), "--json"])
+    assert result.exit_code == 0, result.output
+    out = json.loads(result.stdout)
+    assert out["parts_lower_bound"] == 2 and out["branches"] == 1
+    assert np.allclose(np.abs(out["axis"]), (0, 0, 1), atol=0.02)

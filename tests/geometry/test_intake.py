@@ -1,0 +1,219 @@
+import numpy as np
+import pytest
+import trimesh
+
+from springcam.errors import GeometryError, InputError
+from springcam.geometry import intake
+
+
+def closed_one_body(mesh) -> bool:
+    t = trimesh.Trimesh(mesh.vertices, mesh.faces, process=False)
+    return t.is_watertight and t.is_winding_consistent and len(t.split(only_watertight=False)) == 1
+
+
+def volume(mesh) -> float:
+    return trimesh.Trimesh(mesh.vertices, mesh.faces, process=False).volume
+
+
+def write_obj(path, vertices, faces):
+    lines = [f"v {x} {y} {z}" for x, y, z in vertices]
+    lines += [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in faces]
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+# ---------------------------------------------------------------- refusals
+
+
+def test_missing_file(tmp_path):
+    with pytest.raises(InputError, match="not found"):
+        intake.load_mesh(tmp_path / "nope.obj")
+
+
+def test_folder_and_unknown_format(tmp_path):
+    with pytest.raises(InputError, match="folder"):
+        intake.load_mesh(tmp_path)
+    p = tmp_path / "points.xyz"
+    p.write_text("0 0 0\n")
+    with pytest.raises(InputError, match="unknown mesh format"):
+        intake.load_mesh(p)
+
+
+@pytest.mark.parametrize("suffix", [".obj", ".stl", ".ply", ".off", ".glb", ".3mf"])
+def test_garbage_bytes(tmp_path, suffix):
+    p = tmp_path / f"garbage{suffix}"
+    p.write_bytes(np.random.default_rng(3).bytes(4096))
+    with pytest.raises(InputError) as exc:
+        intake.load_mesh(p)
+    assert "\n" not in str(exc.value)
+
+
+def test_empty_file(tmp_path):
+    p = tmp_path / "empty.stl"
+    p.write_bytes(b"")
+    with pytest.raises(InputError, match="no triangles"):
+        intake.load_mesh(p)
+
+
+def test_nan_coordinates(tmp_path):
+    box = trimesh.creation.box()
+    v = box.vertices.copy()
+    v[3, 1] = np.nan
+    with pytest.raises(InputError, match="NaN"):
+        intake.load_mesh(write_obj(tmp_path / "nan.obj", v, box.faces))
+    v[3, 1] = np.inf
+    with pytest.raises(InputError, match="NaN or infinite"):
+        intake.repair_mesh(v, box.faces)
+
+
+@pytest.mark.parametrize("name", ["woody.obj", "alligator.obj"])
+def test_flat_meshes_are_refused(meshes_dir, name):
+    with pytest.raises(GeometryError, match="flat") as exc:
+        intake.load_mesh(meshes_dir / name)
+    assert "\n" not in str(exc.value)
+    with pytest.raises(GeometryError, match="flat"):
+        intake.load_mesh(meshes_dir / name, solidify=64)
+
+
+def test_two_disjoint_boxes(tmp_path):
+    a = trimesh.creation.box(extents=(1, 1, 1))
+    b = trimesh.creation.box(extents=(2, 2, 2))
+    b.apply_translation((5, 0, 0))
+    both = trimesh.util.concatenate([a, b])
+    p = tmp_path / "two.stl"
+    both.export(p)
+    with pytest.raises(GeometryError, match="2 separate bodies.*--largest-body"):
+        intake.load_mesh(p)
+    kept = intake.load_mesh(p, largest_body=True)
+    assert closed_one_body(kept) and volume(kept) == pytest.approx(8.0)
+    assert any("largest of 2 bodies" in r for r in kept.repairs)
+
+
+def test_overlapping_boxes_are_united(tmp_path):
+    a = trimesh.creation.box(extents=(2, 2, 2))
+    b = trimesh.creation.box(extents=(2, 2, 2))
+    b.apply_translation((1, 0, 0))
+    p = tmp_path / "overlap.obj"
+    trimesh.util.concatenate([a, b]).export(p)
+    m = intake.load_mesh(p)
+    assert closed_one_body(m) and volume(m) == pytest.approx(12.0, rel=1e-5)
+    assert any("united 2" in r for r in m.repairs)
+
+
+def test_open_tube_is_refused_with_the_hole_size(tmp_path):
+    tube = trimesh.creation.cylinder(radius=1.0, height=1.0, sections=32)
+    side = np.abs(tube.face_normals[:, 2]) < 0.5
+    tube.update_faces(side)
+    tube.remove_unreferenced_vertices()
+    p = tmp_path / "tube.ply"
+    tube.export(p)
+    with pytest.raises(GeometryError, match=r"open after repair: 2 boundary loops.*largest hole spans 2"):
+        intake.load_mesh(p)
+
+
+def test_teapot_is_refused_then_solidified(meshes_dir):
+    with pytest.raises(GeometryError, match="open after repair.*--solidify"):
+        intake.load_mesh(meshes_dir / "teapot.obj")
+    m = intake.load_mesh(meshes_dir / "teapot.obj", solidify=48)
+    assert closed_one_body(m) and volume(m) > 0
+    assert any("solidified at 48 voxels" in r for r in m.repairs)
+    with pytest.raises(InputError, match="resolution"):
+        intake.load_mesh(meshes_dir / "teapot.obj", solidify=2)
+
+
+# ---------------------------------------------------------------- repairs
+
+
+def test_spot_is_one_closed_body_after_merging(meshes_dir):
+    raw = trimesh.load(meshes_dir / "spot.obj", process=False, force="mesh")
+    assert len(raw.split(only_watertight=False)) > 1  # UV seams split it
+    m = intake.load_mesh(meshes_dir / "spot.obj")
+    assert closed_one_body(m) and volume(m) > 0
+    assert any("merged" in r and "texture" in r for r in m.repairs)
+
+
+def test_bunny_is_closed_after_filling_its_holes(meshes_dir):
+    m = intake.load_mesh(meshes_dir / "stanford-bunny.obj")
+    assert closed_one_body(m) and volume(m) > 0
+    assert intake.edge_counts(m.faces) == (0, 0)
+    assert any("filled 5 small holes" in r for r in m.repairs)
+    assert len(m.faces) > 69_451  # only triangles were added
+
+
+def test_suzanne_eyes_are_united_with_the_head(meshes_dir):
+    m = intake.load_mesh(meshes_dir / "suzanne.obj")
+    assert closed_one_body(m)
+    assert any("united" in r for r in m.repairs)
+
+
+def test_clean_meshes_need_no_repairs(meshes_dir):
+    m = intake.load_mesh(meshes_dir / "cow.obj")
+    assert m.repairs == () and closed_one_body(m)
+
+
+def test_inside_out_mesh_is_turned_outward(tmp_path):
+    box = trimesh.creation.box(extents=(1, 2, 3))
+    p = write_obj(tmp_path / "inverted.obj", box.vertices, box.faces[:, ::-1])
+    m = intake.load_mesh(p)
+    assert volume(m) == pytest.approx(6.0)
+    assert any("reoriented" in r or "flipped" in r for r in m.repairs)
+
+
+def test_degenerate_and_duplicate_faces_are_dropped():
+    box = trimesh.creation.box()
+    faces = np.vstack([box.faces, box.faces[:2], [[0, 0, 1]]])
+    v, f, repairs = intake.repair_mesh(box.vertices, faces)
+    assert len(f) == 12
+    assert any("duplicate" in r for r in repairs) and any("degenerate" in r for r in repairs)
+
+
+def test_non_convex_hole_is_filled_flat():
+    # an L-shaped prism (with collinear points on its edges) without its top face
+    import shapely
+
+    outline = shapely.Polygon([(0, 0), (1, 0), (2, 0), (2, 1), (1, 1), (1, 2), (0, 2), (0, 1)])
+    prism = trimesh.creation.extrude_polygon(outline, 1.0)
+    prism.update_faces(prism.face_normals[:, 2] < 0.9)
+    prism.remove_unreferenced_vertices()
+    (loop,) = intake.boundary_loops(prism.faces)
+    assert len(loop) == 8
+    v, f, repairs = intake.repair_mesh(prism.vertices, prism.faces, hole_fraction=1.0)
+    assert intake.edge_counts(f) == (0, 0)
+    assert len(v) == len(prism.vertices)  # ear clipping, no added centre
+    assert trimesh.Trimesh(v, f, process=False).volume == pytest.approx(3.0)
+    assert any("filled 1 small holes" in r for r in repairs)
+
+
+def test_triangulate_loop_keeps_orientation_and_area():
+    # an L in the plane z = x (tilted), counter-clockwise seen from its normal
+    l2 = np.array([[0, 0], [2, 0], [2, 1], [1, 1], [1, 2], [0, 2]], dtype=float)
+    pts = np.column_stack([l2[:, 0], l2[:, 1], l2[:, 0]])
+    tris, centre = intake.triangulate_loop(pts)
+    assert not centre and len(tris) == 4
+    cross = np.cross(pts[tris[:, 1]] - pts[tris[:, 0]], pts[tris[:, 2]] - pts[tris[:, 0]])
+    normal = np.array([-1.0, 0.0, 1.0]) / np.sqrt(2)
+    assert (cross @ normal > 0).all()  # same orientation as the loop
+    assert 0.5 * np.linalg.norm(cross, axis=1).sum() == pytest.approx(3.0 * np.sqrt(2))
+
+
+@pytest.mark.parametrize("suffix", [".obj", ".stl", ".ply", ".off", ".glb", ".3mf"])
+def test_formats(shape_file, suffix):
+    m = intake.load_mesh(shape_file("cone", suffix))
+    assert closed_one_body(m)
+    assert volume(m) == pytest.approx(trimesh.Trimesh(*_cone()).volume, rel=1e-4)
+
+
+def _cone():
+    from springcam.geometry import shapes
+
+    c = shapes.cone()
+    return c.vertices, c.faces
+
+
+def test_gltf_with_its_buffers(tmp_path, shape):
+    from trimesh.exchange.gltf import export_gltf
+
+    for name, data in export_gltf(trimesh.Scene(shape("cone"))).items():
+        (tmp_path / name).write_bytes(data)
+    m = intake.load_mesh(tmp_path / "model.gltf")
+    assert closed_one_body(m)
