@@ -67,15 +67,17 @@ def load(path, *, largest_body: bool = False, solidify: int | None = None,
 
 
 def _check_analysis_options(cones, slices, height_mm, face_budget, directions) -> None:
+    from numbers import Real
+
     from springcam.errors import InputError
 
     for name, value, lo, hi in (("cones", cones, 1, 64), ("slices", slices, 1, 500),
                                 ("face_budget", face_budget, 100, 5_000_000),
                                 ("directions", directions, 1, 100_000)):
-        if isinstance(value, bool) or not isinstance(value, int | float) or value != int(value) \
-                or not lo <= value <= hi:
+        if isinstance(value, bool) or not isinstance(value, Real) or not lo <= value <= hi \
+                or value != int(value):
             raise InputError(f"{name} must be a whole number in {lo}..{hi}, got {value!r}")
-    if isinstance(height_mm, bool) or not isinstance(height_mm, int | float) or \
+    if isinstance(height_mm, bool) or not isinstance(height_mm, Real) or \
             not 0 < float(height_mm) < float("inf"):
         raise InputError(f"height must be a positive number of mm, got {height_mm!r}")
 
@@ -227,7 +229,8 @@ def plan_geometry(path, *, d: float | None = None, h: float | None = None,
 
 
 def _optimize_layers(analysis, *, a_min: float, w_prox: float = 1.0, w_smooth: float = 0.1,
-                     w_sim: float = 1.0, max_iter: int = 500, stages: Stages | None = None):
+                     w_sim: float = 1.0, max_iter: int = 300, max_seconds: float = 600.0,
+             stages: Stages | None = None):
     """Shape optimisation of an ``Analysis`` (used while ``optimize`` is not in this module)."""
     from springcam.geometry.shape_opt import optimize_shape
 
@@ -625,7 +628,8 @@ def cam_summary(cam: CamResult, exported: dict | None = None) -> dict:
 
 
 def optimize(analysis, *, a_min: float = 0.2, w_prox: float = 1.0, w_smooth: float = 0.1,
-             w_sim: float = 1.0, max_iter: int = 500, stages: Stages | None = None):
+             w_sim: float = 1.0, max_iter: int = 300, max_seconds: float = 600.0,
+             stages: Stages | None = None):
     """Shape optimisation of an ``Analysis`` onto stacked generalized cones → ``ConeShape``.
 
     Raises ``SolverError`` (one line, with what to try) when no verified feasible shape exists.
@@ -641,4 +645,5 @@ def optimize(analysis, *, a_min: float = 0.2, w_prox: float = 1.0, w_smooth: flo
     stages = stages if stages is not None else Stages()
     return optimize_shape(analysis.layered, analysis.segmentation, a_min=float(a_min),
                           w_prox=float(w_prox), w_smooth=float(w_smooth), w_sim=float(w_sim),
-                          max_iter=int(max_iter), stages=stages)
+                          max_iter=int(max_iter), max_seconds=float(max_seconds),
+                          stages=stages)

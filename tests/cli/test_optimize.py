@@ -19,6 +19,9 @@ runner = CliRunner()
 
 @pytest.fixture(scope="module")
 def bulge(tmp_path_factory):
+    from springcam.geometry.intake import import_gpytoolbox
+
+    import_gpytoolbox()  # once, warnings silenced (layering imports it, scipy deprecation)
     z = np.linspace(0.0, 120.0, 25)
     mesh = revolve(40 + 10 * np.sin(z / 120 * np.pi), z, sections=32)
     path = tmp_path_factory.mktemp("mesh") / "bulge.obj"

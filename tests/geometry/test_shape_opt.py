@@ -176,3 +176,20 @@ def test_shape_is_immutable():
         shape.vertices[0, 0] = 1.0
     with pytest.raises(dataclasses.FrozenInstanceError):
         shape.a_min = 0.1
+
+
+def test_polish_repairs_a_few_bad_faces_locally():
+    lm = layered_revolution(lambda z: 60 - 0.4 * z, height=120, slices=10, sections=24)
+    seg = _seg([-1] + [1] * (lm.n_layers - 1))
+    problem = so.build_problem(lm, seg, a_min=0.2)
+    x = problem.x0.copy()
+    n = len(lm.vertices)
+    vid = 5 * 24 + 3  # a vertex on ring 5, pushed outward: its faces lean the wrong way
+    x[vid] *= 1.25
+    x[vid + n] *= 1.25
+    bad = np.sum(~(problem.fnz(x) >= 0.2))
+    assert 0 < bad <= 6
+    fixed = so.polish(problem, x, 0.2)
+    assert np.all(problem.fnz(fixed) >= 0.2)
+    far = np.hypot(*(lm.vertices[:, :2] - lm.vertices[vid, :2]).T) > 40.0
+    assert np.array_equal(fixed[:n][far], x[:n][far])  # only the neighbourhood moved

@@ -66,6 +66,8 @@ CORNER_DEFECT = 1.0
 MIN_BATCH = 0.002
 #: a triangle with a smaller angle (radians) has no trustworthy normal
 SLIVER = math.radians(1.0)
+#: edges shorter than this fraction of the target are collapsed whatever the quality around
+CLEANUP_FRACTION = 0.1
 #: every triangle of the result must have its smallest angle at least this (degrees)
 MIN_ANGLE_DEG = 1.0
 #: and this share of triangles should have a smallest angle ≥ 15° (a warning, not an error)
@@ -445,7 +447,8 @@ class _Sizing:
     """Curvature-adaptive target edge length (Dunyach et al. 2013), capped by ``e``.
 
     ``L = sqrt(6ε/κ − 3ε²)`` keeps the distance between a chord and a surface of curvature κ
-    below ε; κ is the largest normal curvature along the edges at a vertex (creases excluded),
+    below ε; κ at a vertex is the largest dihedral angle of its edges divided by the distance
+    between the centroids of the two faces (creases excluded, they are kept as lines),
     L is clamped to [min_fraction·e, e] and graded so that it grows at most ``gradation`` per
     unit of distance. Looked up at the nearest vertex of the mesh it was computed on.
     """
@@ -454,21 +457,19 @@ class _Sizing:
         self.min_fraction, self.gradation, self.eps = min_fraction, gradation, eps
         t = _topology(F, len(V))
         fn = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
-        vn = np.zeros_like(V)
-        for j in range(3):
-            np.add.at(vn, F[:, j], fn)
-        vn /= np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-300)
-        a, b = t.E[:, 0], t.E[:, 1]
+        area = np.linalg.norm(fn, axis=1) / 2
+        un = fn / np.maximum(2 * area, 1e-300)[:, None]
+        cent = V[F].mean(axis=1)
+        f0, f1 = t.EH[:, 0] // 3, t.EH[:, 1] // 3
+        theta = np.arccos(np.clip(np.einsum("ij,ij->i", un[f0], un[f1]), -1.0, 1.0))
         smooth = ~_member(t.ekey, np.sort(crease[:, 0] * len(V) + crease[:, 1]))
-        a, b = a[smooth], b[smooth]
-        d = V[b] - V[a]
-        d2 = np.einsum("ij,ij->i", d, d)
-        kappa_e = np.abs(np.einsum("ij,ij->i", vn[b] - vn[a], d)) / np.maximum(d2, 1e-300)
+        a, b = t.E[smooth, 0], t.E[smooth, 1]
+        kappa_e = theta[smooth] / np.maximum(np.linalg.norm(cent[f0] - cent[f1], axis=1)[smooth], 1e-300)
+        d2 = np.einsum("ij,ij->i", V[b] - V[a], V[b] - V[a])
         self.kappa = np.zeros(len(V))
         np.maximum.at(self.kappa, a, kappa_e)
         np.maximum.at(self.kappa, b, kappa_e)
         self.a, self.b, self.length = a, b, np.sqrt(d2)
-        area = np.linalg.norm(fn, axis=1) / 2
         self.vertex_area = np.bincount(F.ravel(), weights=np.repeat(area, 3), minlength=len(V)) / 3
         self.tree = cKDTree(V)
         self.set_edge(e)
@@ -689,6 +690,11 @@ class _Remesher:
             np.maximum.at(m2, b, m1[a])
             sel = (m2[keep] == prio) & (m2[rem] == prio)
             keep, rem, P = keep[sel], rem[sel], P[sel]
+            # candidates next to a change get another chance
+            touched = np.zeros(n, dtype=bool)
+            touched[np.concatenate([keep, rem])] = True
+            touched[self.F[touched[self.F].any(axis=1)].ravel()] = True
+            blocked = blocked[~(touched[blocked // n] | touched[blocked % n])]
             self.V = V.copy()
             self.V[keep] = P
             remap = np.arange(n)
@@ -728,7 +734,6 @@ class _Remesher:
         nb_own, nb = own_r[other], nb[other]
         common = t.has_edge(keep[nb_own], nb)
         valid &= np.bincount(nb_own[common], minlength=k) == 2
-        DBG = {"link": ~valid.copy(), "ncommon": np.bincount(nb_own[common], minlength=k)}
         # cheap test first: the new edges from `keep` to the neighbours of `rem` must not be long
         # (a snap moves a vertex by a tiny step: its edges keep their lengths)
         long = np.linalg.norm(P[nb_own] - V[nb], axis=1) > SPLIT_FRACTION * np.minimum(size[keep[nb_own]], size[nb])
@@ -738,10 +743,6 @@ class _Remesher:
         # same-plane edge of `rem`
         chord = ~common & (vp[nb] >= 0) & (vp[nb] == vp[keep[nb_own]]) & (vp[rem[nb_own]] != vp[nb])
         valid[nb_own[chord]] = False
-        DBG["chord"] = np.isin(np.arange(k), nb_own[chord])
-        near = np.flatnonzero((np.linalg.norm(V[rem] - [-75, 40, 20], axis=1) < 1e-3) & (vp[rem] < 0))
-        for i in near[:12]:
-            print("DBG", keep[i], rem[i], V[keep[i]], vp[keep[i]], {kk: int(vv[i]) for kk, vv in DBG.items()}, 'nbrs of rem', [(int(x), V[x].round(3).tolist(), int(vp[x]), bool(c)) for x, c in zip(nb[nb_own == i], common[nb_own == i])])
         live_c = valid[own_f]
         own_f, old = own_f[live_c], old[live_c]
         # geometry of the faces after the collapse
@@ -1145,13 +1146,13 @@ def layer_mesh(
     sections = _SegmentProjector(*section_segments(ref, F0, heights), spacing=0.25 * e)
     features = _SegmentProjector(V0[crease0[:, 0]], V0[crease0[:, 1]], np.zeros(len(crease0)), spacing=0.25 * e)
     rm = _Remesher(V, F, vp, crease, corner, heights, sizing, _SurfaceProjector(V0, F0), sections, features, delta)
-    rm.collapse(0.1, floor=0.0, min_batch=0.0)
     for _ in range(iterations):
+        rm.collapse(CLEANUP_FRACTION, rounds=40, floor=0.0, min_batch=0.0)
         rm.split()
         rm.collapse()
         rm.flip()
         rm.smooth()
-    rm.collapse(0.1, floor=0.0, min_batch=0.0)
+    rm.collapse(CLEANUP_FRACTION, rounds=40, floor=0.0, min_batch=0.0)
     rm.flip()
     rm.compact()
 

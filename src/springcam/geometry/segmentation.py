@@ -332,21 +332,6 @@ def _unique_pairs(pairs, n) -> np.ndarray:
     return np.column_stack([key // n, key % n]) if len(key) else np.zeros((0, 2), dtype=np.int64)
 
 
-def graph_kind(n: int, pairs) -> str:
-    """'chain' (pairs are exactly (i, i+1)), 'forest' or 'graph' (has a cycle)."""
-    pairs = _unique_pairs(pairs, n)
-    if len(pairs) == max(n - 1, 0) and np.array_equal(pairs, np.column_stack([np.arange(n - 1), np.arange(1, n)])):
-        return "chain"
-    if len(pairs) >= n:
-        return "graph"
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-
-    m = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
-    ncomp = connected_components(m, directed=False)[0]
-    return "forest" if len(pairs) == n - ncomp else "graph"
-
-
 def solve(weights, pairs, *, cones: int) -> tuple[np.ndarray, float, int]:
     """Exact segmentation by the fastest exact method for the graph's shape.
 

@@ -253,7 +253,6 @@ class ShapeProblem:
 
     # ------------------------------------------------------------- helpers
     def fnz(self, u) -> np.ndarray:
-        n = self.n_vars // 2
         return face_fnz(en.unstack_xy(u, self.vertices[:, 2]), self.faces, self.face_f)
 
     def sparse_jacobian(self, u) -> sp.csr_matrix:
@@ -311,25 +310,41 @@ class FeasibleStop:
     Hessian reaches only slowly, while the shape stops changing visibly long before: once an
     iterate satisfies f·n_z ≥ ``a_min`` on every face (checked here, not taken from the
     solver) and the objective of the best such iterate improved by less than ``rel_tol``
-    over the last ``window`` iterations, the solve stops with status ``"converged"``.
+    over the last ``window`` iterations, the solve stops with status ``"converged"``. When
+    no iterate was feasible yet but only a few faces (≤ ``near`` of them) stay bad while the
+    objective has settled for 3·``window`` iterations, it stops with ``"stalled"`` and leaves
+    those faces to ``polish``.
     """
 
     def __init__(self, problem: ShapeProblem, a_min: float, *, rel_tol: float = 1e-3,
-                 window: int = 5):
+                 window: int = 5, near: float = 0.005):
         self.problem, self.a_min = problem, float(a_min)
         self.rel_tol, self.window = float(rel_tol), int(window)
+        self.near_faces = max(10, int(near * problem.n_cons))
         self.best_x: np.ndarray | None = None
         self.best_obj = np.inf
         self.history: list[float] = []
+        self.near_history: list[float] = []
         self.stopped = False
+        self.stalled = False
+
+    def bad_faces(self, x) -> int:
+        return int(np.sum(~(self.problem.fnz(x) >= self.a_min)))  # NaN (degenerate) is bad
 
     def feasible(self, x) -> bool:
-        fnz = self.problem.fnz(x)
-        return bool(np.all(fnz >= self.a_min))  # NaN (degenerate face) fails
+        return self.bad_faces(x) == 0
 
     def __call__(self, x, obj, iteration) -> bool:
-        if np.isfinite(obj) and obj < self.best_obj and self.feasible(x):
+        bad = self.bad_faces(x)
+        if np.isfinite(obj) and obj < self.best_obj and bad == 0:
             self.best_obj, self.best_x = obj, np.array(x, copy=True)
+        # a few faces stuck while everything else has settled: stop, ``polish`` fixes them
+        self.near_history = self.near_history + [obj] if 0 < bad <= self.near_faces else []
+        w = 3 * self.window
+        if self.best_x is None and len(self.near_history) > w:
+            if abs(self.near_history[-1 - w] - obj) <= self.rel_tol * abs(obj):
+                self.stalled = True
+                return False
         self.history.append(self.best_obj)
         if len(self.history) > self.window and np.isfinite(self.best_obj):
             before = self.history[-1 - self.window]
@@ -342,7 +357,7 @@ class FeasibleStop:
 def solve_ipopt(problem: ShapeProblem, *, x0=None, max_iter: int = 500, tol_: float = 1e-7,
                 print_level: int = 0, max_seconds: float = 600.0,
                 obj_scaling: float | None = None, options: dict | None = None,
-                stop: FeasibleStop | None = None) -> SolveResult:
+                stop: FeasibleStop | None = None, lb=None, ub=None) -> SolveResult:
     """Solve ``problem`` with IPOPT (MUMPS); never raises on solver failure.
 
     With ``stop`` the result is the best feasible iterate ``stop`` saw (status "converged"
@@ -355,8 +370,8 @@ def solve_ipopt(problem: ShapeProblem, *, x0=None, max_iter: int = 500, tol_: fl
         n=problem.n_vars,
         m=problem.n_cons,
         problem_obj=problem,
-        lb=np.full(problem.n_vars, -2e19),
-        ub=np.full(problem.n_vars, 2e19),
+        lb=np.full(problem.n_vars, -2e19) if lb is None else np.asarray(lb, float),
+        ub=np.full(problem.n_vars, 2e19) if ub is None else np.asarray(ub, float),
         cl=np.zeros(problem.n_cons),
         cu=np.full(problem.n_cons, 2e19),
     )
@@ -390,6 +405,8 @@ def solve_ipopt(problem: ShapeProblem, *, x0=None, max_iter: int = 500, tol_: fl
         msg = msg.decode(errors="replace")
     status = IPOPT_STATUS.get(code, "error")
     x = np.asarray(x, float)
+    if stop is not None and stop.stalled:
+        status = "stalled"
     if stop is not None and stop.best_x is not None:
         if stop.stopped:
             status = "converged"
@@ -451,13 +468,17 @@ def nesting_violations(vertices, layered: LayeredMesh, f, *, tol_mm: float) -> l
 def verify_shape(shape: ConeShape) -> None:
     """Check a shape without trusting the solver; raise ``GeometryError`` if it fails.
 
-    * min_t f_t n_t^z ≥ a_min − tol.FEASIBILITY (degenerate faces have no normal, skipped);
+    * min_t f_t n_t^z ≥ a_min − tol.FEASIBILITY, and no face collapsed to zero area;
     * inside every cone, consecutive slices are nested in projection (``nesting_violations``).
     """
     layered = shape.layered
     fnz = face_fnz(shape.vertices, layered.faces, shape.face_f)
     ok = np.isfinite(fnz)
-    worst = float(np.min(fnz[ok])) if ok.any() else np.inf
+    if not ok.all():
+        raise GeometryError(
+            f"slope check failed: {int((~ok).sum())} faces collapsed to zero area (no normal)"
+        )
+    worst = float(np.min(fnz)) if len(fnz) else np.inf
     if worst < shape.a_min - tol.FEASIBILITY:
         count = int(np.sum(fnz[ok] < shape.a_min - tol.FEASIBILITY))
         raise GeometryError(
@@ -514,6 +535,63 @@ def build_problem(layered: LayeredMesh, segmentation: Segmentation, *, a_min: fl
                         convexify=convexify)
 
 
+def polish(problem: ShapeProblem, x, a_min: float, *, rings: int = 2, rounds: int = 3,
+           max_iter: int = 200) -> np.ndarray:
+    """Repair the few faces a stalled solve leaves infeasible, moving only vertices near them.
+
+    IPOPT can stall with a handful of faces caught while flipping through zero area. Here the
+    vertices within ``rings`` rings of the bad faces move and everything else is held (the
+    fixed 1-ring neighbours enter as variables with equal bounds); the local objective is
+    the full energy restricted to them (the completed square of E with the rest held), the
+    constraints are those of every face touching a moving vertex. Each round widens the
+    region by one ring. Returns the repaired x (or ``x`` unchanged when it did not help).
+    """
+    x = np.array(x, float)
+    faces = problem.faces
+    n = problem.n_vars // 2
+    margin = problem.a_min - a_min
+    for k in range(rounds):
+        bad = ~(problem.fnz(x) >= a_min)
+        if not bad.any():
+            break
+        moving = np.zeros(n, bool)
+        moving[faces[bad].ravel()] = True
+        for _ in range(rings + k):
+            moving[faces[moving[faces].any(axis=1)].ravel()] = True
+        touched = moving[faces].any(axis=1)
+        sub_v = np.unique(faces[touched].ravel())
+        local = -np.ones(n, np.int64)
+        local[sub_v] = np.arange(len(sub_v))
+        sub_f = local[faces[touched]]
+        var = np.concatenate([sub_v, sub_v + n])
+        rest = np.setdiff1d(np.arange(2 * n), var)
+        Q = problem.energy.Q.tocsr()
+        Qss = Q[var][:, var].tocsc()
+        d_rest = x[rest] - problem.energy.u0[rest]
+        b = Q[var][:, rest] @ d_rest
+        from scipy.sparse.linalg import spsolve
+
+        centre = problem.energy.u0[var] - spsolve(Qss, b)
+        energy = en.QuadraticEnergy("polish", Qss.tocsr(), centre)
+        verts = np.array(problem.vertices[sub_v])
+        verts[:, 0], verts[:, 1] = x[sub_v], x[sub_v + n]
+        sub = ShapeProblem(verts, sub_f, problem.face_f[touched], energy, a_min=a_min + margin,
+                           form=problem.form, convexify=problem.convexify)
+        sub.row_scale = problem.row_scale[touched]
+        sub.obj_scaling = problem.obj_scaling
+        xs = en.stack_xy(verts)
+        free = np.concatenate([moving[sub_v], moving[sub_v]])
+        lb = np.where(free, -2e19, xs)
+        ub = np.where(free, 2e19, xs)
+        stop = FeasibleStop(sub, a_min)
+        res = solve_ipopt(sub, x0=xs, max_iter=max_iter, stop=stop, lb=lb, ub=ub)
+        cand = x.copy()
+        cand[var] = np.where(free, res.x, xs)
+        if np.sum(~(problem.fnz(cand) >= a_min)) < np.sum(bad):
+            x = cand
+    return x
+
+
 def _check_inputs(layered: LayeredMesh, segmentation: Segmentation, a_min: float) -> None:
     if not 0.0 < a_min < 1.0:
         raise SolverError(
@@ -537,7 +615,8 @@ def _check_inputs(layered: LayeredMesh, segmentation: Segmentation, a_min: float
 
 def optimize_shape(layered: LayeredMesh, segmentation: Segmentation, *, a_min: float = 0.2,
                    w_prox: float = 1.0, w_smooth: float = 0.1, w_sim: float = 1.0,
-                   max_iter: int = 500, stages=None) -> ConeShape:
+                   max_iter: int = 300, max_seconds: float = 600.0,
+                   stages=None) -> ConeShape:
     """Move x, y so every face satisfies f_t n_t^z ≥ a_min, staying close to the input.
 
     Parameters
@@ -546,7 +625,7 @@ def optimize_shape(layered: LayeredMesh, segmentation: Segmentation, *, a_min: f
     segmentation : f per layer
     a_min : smallest allowed f·n_z (paper eq. 8), in (0, 1)
     w_prox, w_smooth, w_sim : weights of the normalised energies (see ``energies``)
-    max_iter : IPOPT iteration limit
+    max_iter, max_seconds : IPOPT iteration and CPU-time limits
     stages : optional ``pipeline.Stages`` timer
 
     Raises
@@ -562,9 +641,17 @@ def optimize_shape(layered: LayeredMesh, segmentation: Segmentation, *, a_min: f
             layered, segmentation, a_min=a_min, w_prox=w_prox, w_smooth=w_smooth, w_sim=w_sim
         )
     with stages.stage("shape: ipopt"):
-        result = solve_ipopt(problem, max_iter=max_iter, stop=FeasibleStop(problem, a_min))
+        result = solve_ipopt(problem, max_iter=max_iter, max_seconds=max_seconds,
+                             stop=FeasibleStop(problem, a_min))
     log.info("IPOPT: %s (%s) after %d iterations, %.2f s", result.status, result.message,
              result.iterations, result.seconds)
+    bad = ~(problem.fnz(result.x) >= a_min)
+    if 0 < bad.sum() <= max(10, 0.005 * len(bad)):
+        with stages.stage("shape: polish"):
+            x = polish(problem, result.x, a_min)
+        log.info("polish: %d → %d infeasible faces", bad.sum(), np.sum(~(problem.fnz(x) >= a_min)))
+        if np.all(problem.fnz(x) >= a_min):
+            result = dataclasses.replace(result, x=x, status=f"{result.status}+polished")
     advice = "try more cones, a smaller --a-min, or more slices"
     if not np.all(np.isfinite(result.x)):
         raise SolverError(f"shape optimisation failed ({result.status}); {advice}")
@@ -597,7 +684,7 @@ def optimize_shape(layered: LayeredMesh, segmentation: Segmentation, *, a_min: f
                 if min_fnz < a_min - tol.FEASIBILITY
                 else f"optimised shape rejected: {exc}; {advice}"
             ) from None
-    if result.status not in ("optimal", "acceptable", "converged"):
+    if result.status.split("+")[0] not in ("optimal", "acceptable", "converged"):
         log.warning("IPOPT stopped with %s but the shape is feasible; using it", result.status)
     with stages.stage("shape: deviation"):
         dist = surface_distance(layered, vertices)

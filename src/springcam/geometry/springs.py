@@ -8,8 +8,20 @@ h_l = (d+g)·√(1−a_l²)/a_l (denser windings, better coverage), so the horiz
 between neighbouring windings, ∫ a/√(1−a²) dz over one turn, stays ≥ d + g everywhere.
 
 Slicing is done once per *critical interval* of a layer (between two consecutive distinct
-vertex heights the crossed edges and their cyclic order do not change), and every sample
-height inside the interval is then interpolated on those edges at once with numpy.
+vertex heights the crossed edges and their cyclic order do not change; all intervals of a
+layer are ordered at once by pointer doubling), and inside an interval every contour point
+moves linearly with z, so all sample heights are evaluated in one numpy broadcast.
+
+Ends and cuts: one spring per branch (maximal chain of the layer graph); a floor or lid
+(an end layer facing the other way than its neighbour) is not wound; caps are wound until
+area/perimeter of the contour drops below d; next to a contour split or merge (a branch
+slice, or a bump inside a layer) the loop has a neck narrower than the strip, so the turn
+before a split / after a merge is left out and a new sub-spring starts; sub-springs also
+end exactly where f switches.
+
+Packability (``verify_springs``) is computed, not assumed: each sub-spring's flat curve is
+simple, the union of its strip (half-turn pieces buffered by d toward the material) is one
+polygon without holes, and every two non-adjacent pieces are ≥ g apart.
 """
 
 from __future__ import annotations
@@ -29,8 +41,15 @@ log = logging.getLogger(__name__)
 CHORD_MM = 1.0
 #: samples per turn, bounds
 MIN_SAMPLES_PER_TURN, MAX_SAMPLES_PER_TURN = 64, 2048
-#: a spring ends where the contour's equivalent radius L/2π drops below this many pitches
-END_RADIUS_PITCHES = 1.0
+#: a spring ends where area/perimeter of the contour drops below this many strip widths d:
+#: a convex contour's inradius is ≥ area/perimeter, so the last winding's strip (offset d
+#: inward) cannot fold onto itself, also for long thin contours near the top of a cap
+END_WIDTHS = 1.0
+#: turns left out next to a contour split or merge (the loop's neck is narrower than the
+#: strip there; one turn away it is at least 2(d+g) wide on a shape with slope ≥ a_min)
+NECK_TURNS = 1.0
+#: sub-springs shorter than this many turns are left out (not worth a part)
+MIN_SUB_TURNS = 0.25
 #: accepted shortfall of a measured gap below g, mm: chords cut the contour's corners a
 #: little (and the laser is not more precise than this anyway)
 GAP_TOL_MM = 0.05
@@ -152,8 +171,9 @@ def _loop_xy(vertices: np.ndarray, loop: np.ndarray, zs: np.ndarray) -> np.ndarr
     return p[None, :, :2] + t[..., None] * (q - p)[None, :, :2]
 
 
-def _shape_stats(xy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Segments (k, E, 2), their lengths (k, E), perimeters (k,), area centroids (k, 2)."""
+def _shape_stats(xy: np.ndarray):
+    """Segments (k, E, 2), their lengths (k, E), perimeters (k,), area centroids (k, 2),
+    signed areas (k,)."""
     nxt = np.concatenate([xy[:, 1:], xy[:, :1]], axis=1)
     seg = nxt - xy
     seglen = np.sqrt(seg[..., 0] ** 2 + seg[..., 1] ** 2)
@@ -165,7 +185,7 @@ def _shape_stats(xy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np
     c = np.column_stack([((xy[..., 0] + nxt[..., 0]) * cross).sum(axis=1),
                          ((xy[..., 1] + nxt[..., 1]) * cross).sum(axis=1)]) / (6 * safe)
     c = np.where(ok[:, None], c, xy.mean(axis=1))
-    return seg, seglen, per, c
+    return seg, seglen, per, c, area
 
 
 def _perimeter(xy: np.ndarray) -> np.ndarray:
@@ -186,11 +206,11 @@ def points_at_fraction(xy: np.ndarray, frac: np.ndarray, seam_dir: np.ndarray, *
     (its outermost crossing), so it moves continuously with the contour; the fraction runs
     counter-clockwise from the seam (clockwise if asked).
 
-    Returns (k, 2) points, (k,) perimeters, (k, 2) centroids.
+    Returns (k, 2) points, (k,) perimeters, (k, 2) centroids, (k,) areas.
     """
     if clockwise:
         xy = xy[:, ::-1]
-    seg, seglen, per, center = _shape_stats(xy)
+    seg, seglen, per, center, area = _shape_stats(xy)
     k, e, _ = xy.shape
     ux, uy = float(seam_dir[0]), float(seam_dir[1])
     rx = xy[..., 0] - center[:, 0:1]
@@ -215,7 +235,7 @@ def points_at_fraction(xy: np.ndarray, frac: np.ndarray, seam_dir: np.ndarray, *
     lj = seglen[rows, j]
     w = np.where(lj > 0, (target - (cum[rows, j] - lj)) / np.where(lj > 0, lj, 1.0), 0.0)
     pts = xy[rows, j] + np.clip(w, 0.0, 1.0)[:, None] * seg[rows, j]
-    return pts, per, center
+    return pts, per, center, np.abs(area)
 
 
 # ----------------------------------------------------------------------------- springs
@@ -270,8 +290,11 @@ def make_springs(shape: ConeShape, params, *, clockwise: bool = False, start_ang
     chord_mm : target chord length of the polylines
 
     End layers of a branch whose f differs from the next layer's (a flat floor or lid) are
-    not wound; caps with the same f are wound until the contour's equivalent radius falls
-    below d + g. At a branch slice the spring stops where the contour splits.
+    not wound; caps with the same f are wound until area/perimeter of the contour falls
+    below d. At a branch slice the spring stops one turn before the contour splits (starts
+    one turn after a merge); a split inside a branch starts a new sub-spring the same way.
+    Sub-springs shorter than ``MIN_SUB_TURNS`` are left out. Spring ids are ``S<k>``,
+    sub-spring ids ``S<k>.<j>`` bottom to top.
     """
     layered = shape.layered
     vertices = np.asarray(shape.vertices, dtype=np.float64)
@@ -333,17 +356,10 @@ _BATCH = 1_500_000
 class _LayerPlan:
     za: np.ndarray  # (n_int,) interval bottoms
     pairs: np.ndarray  # (n_int, E, 2) followed loop of every interval, padded by repetition
+    lin: np.ndarray  # (n_int, E, 4): contour point x, y = lin[..., :2] + z·lin[..., 2:]
     n_big: np.ndarray  # (n_int,) loops at least as long as an end contour
     lmax: float
     exit_centroid: np.ndarray
-
-
-def _pairs_xy(vertices: np.ndarray, pairs: np.ndarray, zs: np.ndarray) -> np.ndarray:
-    """(k, E, 2) points on edges ``pairs`` (k, E, 2) (lower, upper vertex) at heights (k,)."""
-    p, q = vertices[pairs[..., 0]], vertices[pairs[..., 1]]
-    t = (zs[:, None] - p[..., 2]) / (q[..., 2] - p[..., 2])
-    np.clip(t, 0.0, 1.0, out=t)
-    return p[..., :2] + t[..., None] * (q[..., :2] - p[..., :2])
 
 
 def _layer_plan(ly: _Layer, vertices: np.ndarray, ref, lmin: float) -> _LayerPlan:
@@ -368,9 +384,13 @@ def _layer_plan(ly: _Layer, vertices: np.ndarray, ref, lmin: float) -> _LayerPla
     za = np.array([iv.za for iv in ly.intervals])
     zb = np.array([iv.zb for iv in ly.intervals])
     n_int = len(za)
+    p, q = vertices[pairs[..., 0]], vertices[pairs[..., 1]]
+    slope = (q[..., :2] - p[..., :2]) / (q[..., 2] - p[..., 2])[..., None]
+    lin = np.concatenate([p[..., :2] - p[..., 2:3] * slope, slope], axis=-1)
     zs = np.concatenate([za, 0.5 * (za + zb), zb])
-    _, _, per, cen = _shape_stats(_pairs_xy(vertices, np.concatenate([pairs] * 3), zs))
-    return _LayerPlan(za=za, pairs=pairs, n_big=np.array(n_big), lmax=float(per.max()),
+    lin3 = np.concatenate([lin] * 3)
+    _, _, per, cen, _ = _shape_stats(lin3[..., :2] + zs[:, None, None] * lin3[..., 2:])
+    return _LayerPlan(za=za, pairs=pairs, lin=lin, n_big=np.array(n_big), lmax=float(per.max()),
                       exit_centroid=cen[3 * n_int - 1])
 
 
@@ -389,7 +409,7 @@ def _wind(spring_id, layers, vertices, params, pitch, seam_dir, clockwise, chord
             f"spring {spring_id} would need {total:.0f} turns (> {MAX_TURNS}); the shape is "
             f"nearly flat along the axis; raise h or choose another axis"
         )
-    lmin = 2 * math.pi * END_RADIUS_PITCHES * pitch
+    lmin = 2 * math.pi * pitch  # loops shorter than a circle of radius d + g do not count
     # which loop of every interval the spring follows: where a contour splits, the one that
     # leads to the next layer (or continues from the previous one)
     plans, prev_c = [], None
@@ -408,7 +428,7 @@ def _wind(spring_id, layers, vertices, params, pitch, seam_dir, clockwise, chord
     which = np.clip(np.searchsorted(zb, z, side="right") - 1, 0, len(layers) - 1)
 
     pts = np.full((len(z), 3), np.nan)
-    length = np.full(len(z), np.nan)
+    width = np.full(len(z), np.nan)  # area/perimeter: ≤ the inradius of a convex contour
     cent = np.full((len(z), 2), np.nan)
     nloops = np.zeros(len(z), dtype=np.int64)
     for li, plan in enumerate(plans):
@@ -420,53 +440,71 @@ def _wind(spring_id, layers, vertices, params, pitch, seam_dir, clockwise, chord
         step = max(1, _BATCH // plan.pairs.shape[1])
         for c0 in range(0, len(sel), step):
             rows, ivs = sel[c0:c0 + step], iv_of[c0:c0 + step]
-            xy = _pairs_xy(vertices, plan.pairs[ivs], z[rows])
-            xy, per, c = points_at_fraction(xy, np.mod(phi[rows], 1.0), seam_dir, clockwise=clockwise)
+            # within an interval every contour point moves linearly with z
+            lin = plan.lin[ivs]
+            xy = lin[..., :2] + z[rows, None, None] * lin[..., 2:]
+            xy, per, c, area = points_at_fraction(xy, np.mod(phi[rows], 1.0), seam_dir,
+                                                  clockwise=clockwise)
             pts[rows, :2] = xy
             pts[rows, 2] = z[rows]
-            length[rows] = per
+            width[rows] = area / np.maximum(per, 1e-300)
             cent[rows] = c
     n = len(z)
     keep = np.isfinite(pts[:, 0])
-    # clean ends: wind into caps until the contour is too small; stop where a branch splits
-    good = keep & (length >= lmin)
+    # clean ends: wind into caps until the contour is too small
+    good = keep & (width >= END_WIDTHS * params.d)
+    # where the contour splits or merges, the loop has a neck narrower than the strip for
+    # the last turn before the split (first turn after a merge): leave that turn out and
+    # start a new sub-spring; at a branch slice the spring ends there
+    cut = np.zeros(n, dtype=bool)
     multi = nloops > 1
     top_multi = multi & (which == len(layers) - 1)
     if split_above and top_multi.any():
-        good &= np.arange(n) < np.flatnonzero(top_multi)[0]
+        good &= phi < phi[np.flatnonzero(top_multi)[0]] - NECK_TURNS
     bottom_multi = multi & (which == 0)
     if split_below and bottom_multi.any():
-        good &= np.arange(n) > np.flatnonzero(bottom_multi)[-1]
+        good &= phi > phi[np.flatnonzero(bottom_multi)[-1]] + NECK_TURNS
+    for i in np.flatnonzero(np.diff(nloops) != 0) + 1:
+        if not (good[i - 1] or good[i]):
+            continue
+        if nloops[i] > nloops[i - 1]:  # split going up
+            good &= ~((phi > phi[i] - NECK_TURNS) & (phi < phi[i]))
+        else:  # merge going up
+            good &= ~((phi >= phi[i - 1]) & (phi < phi[i - 1] + NECK_TURNS))
+        cut[i] = True
     if not good.any():
         return None
-    lo, hi = np.flatnonzero(good)[[0, -1]]
-    idx = np.arange(lo, hi + 1)
-    idx = idx[keep[idx]]
-    pts, phi_s, z_s, which_s = pts[idx], phi[idx], z[idx], which[idx]
+    idx = np.flatnonzero(good)
     axis_xy = np.nanmean(cent[idx], axis=0)
 
-    # split at every f switch; the sample at the switch height ends the lower piece and
-    # starts the upper one (it lies on the shared slice)
+    # sub-springs: runs of consecutive kept samples with one f, also cut at the splits
     fs = np.array([ly.f for ly in layers])
     run_of_layer = np.concatenate([[0], np.cumsum(fs[1:] != fs[:-1])])
-    runs = run_of_layer[which_s]
+    runs = run_of_layer[which]
+    start = np.zeros(n, dtype=bool)
+    start[idx[0]] = True
+    start[1:] |= good[1:] & (~good[:-1] | (runs[1:] != runs[:-1]) | cut[1:])
+    piece = np.cumsum(start)
     subs = []
-    for r in np.unique(runs):
-        rows = np.flatnonzero(runs == r)
+    for k in np.unique(piece[idx]):
+        rows = idx[piece[idx] == k]
         a, b = int(rows[0]), int(rows[-1])
-        if b + 1 < len(z_s):
+        # the sample at an f switch ends the lower piece and starts the upper one (it lies
+        # on the shared slice)
+        lids = tuple(dict.fromkeys(int(layers[w].lid) for w in which[a:b + 1]))
+        if b + 1 < n and good[b + 1] and runs[b + 1] != runs[b] and not cut[b + 1]:
             b += 1
-        sl = slice(a, b + 1)
-        p = pts[sl]
-        if len(p) < 2:
+        p = pts[a:b + 1]
+        if len(p) < 2 or phi[b] - phi[a] < MIN_SUB_TURNS:
+            if len(p) >= 2:
+                log.info("%s: dropped a %.2f-turn piece at z = %.1f mm (too short to be a part)",
+                         spring_id, phi[b] - phi[a], z[a])
             continue
-        lids = tuple(int(ly.lid) for ly, rr in zip(layers, run_of_layer, strict=True) if rr == r)
-        sub_id = f"{spring_id}.{len(subs) + 1}"
-        ph = phi_s[sl]
-        gap, _, _ = _min_gap(p[:, :2], ph, z_s[sl], params.d, clockwise)
+        ph = phi[a:b + 1]
+        gap, _, _ = _min_gap(p[:, :2], ph, z[a:b + 1], params.d, clockwise)
         subs.append(SubSpring(
-            id=sub_id, spring_id=spring_id, points=p, flat=p[:, :2], f=int(fs[which_s[a]]),
-            turns=float(ph[-1] - ph[0]),
+            id=f"{spring_id}.{len(subs) + 1}", spring_id=spring_id, points=p, flat=p[:, :2],
+            f=int(fs[which[a]]), turns=float(ph[-1] - ph[0]),
             length_mm=float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum()),
             z_range=(float(p[0, 2]), float(p[-1, 2])), layers=lids, min_gap_mm=float(gap), phi=ph,
         ))
@@ -497,7 +535,11 @@ def _strip_side(clockwise: bool) -> float:
 
 
 def _pieces(flat: np.ndarray, phi: np.ndarray) -> list[np.ndarray]:
-    """Half-turn pieces of a flat curve (index arrays), φ relative to the start."""
+    """Half-turn pieces of a flat curve (index arrays), φ relative to the start.
+
+    Consecutive pieces share two segments, so that their strips overlap (not just touch
+    at a point) and their union is the strip of the whole curve.
+    """
     rel = phi - phi[0]
     half = np.floor(rel * 2.0 + 1e-9).astype(np.int64)
     half[-1] = half[-2] if len(half) > 1 else half[-1]
@@ -506,36 +548,69 @@ def _pieces(flat: np.ndarray, phi: np.ndarray) -> list[np.ndarray]:
         rows = np.flatnonzero(half == j)
         if len(rows) == 0:
             continue
-        lo, hi = rows[0], min(rows[-1] + 1, len(flat) - 1)
+        lo, hi = max(rows[0] - 1, 0), min(rows[-1] + 2, len(flat) - 1)
         if hi > lo:
             out.append(np.arange(lo, hi + 1))
     return out
 
 
-def _min_gap(flat, phi, z, d, clockwise) -> tuple[float, float, bool]:
-    """(smallest gap between neighbouring windings' strips, height where it is, curve simple).
+def strip_polygon(flat: np.ndarray, phi: np.ndarray, d: float, *, clockwise: bool = False):
+    """The flat strip: the curve (n, 2) offset toward the material by d, as one geometry.
 
-    Strips are the half-turn pieces of the curve buffered single-sided by d toward the
-    material; a piece's winding neighbour is the piece one turn later (two pieces on).
+    Built as the union of half-turn pieces buffered single-sided (one buffer of a long
+    spiral is fragile in GEOS); a packable strip is one Polygon without holes.
     """
     import shapely
 
+    _, strips, _ = _piece_strips(flat, phi, d, clockwise)
+    return shapely.union_all(strips)
+
+
+def _piece_strips(flat, phi, d, clockwise):
+    import shapely
+
     pieces = _pieces(flat, phi)
-    if len(pieces) < 3:
-        simple = bool(shapely.is_simple(shapely.linestrings(flat)))
-        return math.inf, float(z[0]), simple
+    if not pieces:
+        pieces = [np.arange(len(flat))]
     lines = np.array([shapely.LineString(flat[p]) for p in pieces], dtype=object)
     strips = shapely.buffer(lines, _strip_side(clockwise) * d, single_sided=True, cap_style="flat",
                             join_style="mitre", mitre_limit=4.0)
-    dist = shapely.distance(strips[:-2], strips[2:])
+    return lines, strips, pieces
+
+
+def _min_gap(flat, phi, z, d, clockwise, *, full: bool = False, reach: float = 2.0):
+    """(smallest gap between neighbouring windings' strips, height where it is, simple).
+
+    Strips are the half-turn pieces of the curve buffered single-sided by d toward the
+    material; a piece's winding neighbour is the piece one turn later (two pieces on).
+    ``simple`` (only computed when ``full``): the curve does not cross itself and the union
+    of the strips is one polygon without holes.
+    """
+    import shapely
+
+    lines, strips, pieces = _piece_strips(flat, phi, d, clockwise)
+    simple = True
+    if full:
+        union = shapely.union_all(strips)
+        simple = (bool(shapely.is_simple(shapely.linestrings(flat)))
+                  and union.geom_type == "Polygon" and bool(union.is_valid) and not union.interiors)
+    if len(pieces) < 3:
+        return math.inf, float(z[0]), simple
+    # the winding neighbour (one turn on) of every piece, and any other non-adjacent piece
+    # that comes close (arc-length windings on changing contours need not line up)
+    ia = np.arange(len(pieces) - 2)
+    ib = ia + 2
+    near_a, near_b = shapely.STRtree(strips).query(strips, predicate="dwithin", distance=reach)
+    far = near_b - near_a >= 3
+    ia = np.concatenate([ia, near_a[far]])
+    ib = np.concatenate([ib, near_b[far]])
+    dist = shapely.distance(strips[ia], strips[ib])
     # overlapping strips are 0 apart; say by how much they overlap (curve distance − d < 0)
     over = dist <= 0
     if over.any():
-        dist = dist.copy()
-        dist[over] = shapely.distance(lines[:-2][over], lines[2:][over]) - d
+        dist[over] = shapely.distance(lines[ia[over]], lines[ib[over]]) - d
     j = int(np.argmin(dist))
-    simple = bool(shapely.is_simple(shapely.linestrings(flat)))
-    return float(dist[j]), float(np.median(z[pieces[j]])), simple
+    return float(dist[j]), float(np.median(z[pieces[ia[j]]])), simple
 
 
 @dataclass(frozen=True)
@@ -569,24 +644,18 @@ def verify_springs(springs: SpringSet, *, raise_on_failure: bool = True) -> Spri
     Raises ``GeometryError`` naming the first failing sub-spring, the height and the
     shortfall (unless ``raise_on_failure`` is false: then the report says what failed).
     """
-    import shapely
-
     checks = []
     for spring in springs.springs:
-        side = _strip_side(spring.clockwise)
         for sub in spring.sub_springs:
             flat = np.asarray(sub.flat)
             z = np.asarray(sub.points)[:, 2]
             phi = np.asarray(sub.phi) if sub.phi is not None else _phi_of(sub)
-            gap, at_z, simple = _min_gap(flat, phi, z, springs.d, spring.clockwise)
-            strip = shapely.buffer(shapely.linestrings(flat), side * springs.d, single_sided=True,
-                                   cap_style="flat", join_style="mitre", mitre_limit=4.0)
+            gap, at_z, simple = _min_gap(flat, phi, z, springs.d, spring.clockwise, full=True)
             gap_ok = gap >= springs.g - GAP_TOL_MM
-            strip_ok = strip.geom_type == "Polygon" and bool(strip.is_valid) and not strip.interiors
-            ok = simple and gap_ok and strip_ok
-            checks.append(SubSpringCheck(sub.id, simple and strip_ok, gap, at_z, ok))
+            ok = simple and gap_ok
+            checks.append(SubSpringCheck(sub.id, simple, gap, at_z, ok))
             if not ok and raise_on_failure:
-                if not simple or gap_ok:
+                if gap_ok:
                     raise GeometryError(
                         f"sub-spring {sub.id} is not packable: its flat strip crosses itself near "
                         f"z = {at_z:.1f} mm; raise h or a_min, or optimise the shape with more cones"
