@@ -174,7 +174,9 @@ def test_cut_rejects_what_it_cannot_run(tmp_path):
     mesh = tmp_path / "bunny.obj"
     mesh.write_text("v 0 0 0\n")
     res = runner.invoke(app, ["cut", str(mesh), "--dry-run"])
-    assert res.exit_code == 2 and "springcam plan" in res.stderr
+    # a mesh is planned first: a broken one is refused by intake, and no plan is left behind
+    assert res.exit_code == 2 and "error" in res.stderr
+    assert not (tmp_path / "bunny-plan").exists()
     res = runner.invoke(app, ["cut", str(tmp_path), "--dry-run"])
     assert res.exit_code == 2 and "no sheets/*.gcode" in res.stderr
     res = runner.invoke(app, ["cut", str(tmp_path / "x.txt"), "--dry-run"])

@@ -268,19 +268,66 @@ def _sheets(path: Path) -> list[Path]:
     suffix = path.suffix.lower()
     if suffix in GCODE_SUFFIXES:
         return [path]
-    if suffix in MESH_SUFFIXES:
-        raise InputError(
-            f"{path.name} is a mesh: `cut` does not plan meshes yet; run `springcam plan "
-            f"{path} -o OUT` and then `springcam cut OUT`"
-        )
     raise InputError(f"{path}: expected a .gcode file or a plan folder with sheets/*.gcode")
+
+
+def _plan_mesh(mesh: Path, out: Path | None, *, machine: str, **options) -> Path:
+    """Plan a mesh into a folder (the whole pipeline) and return the folder to cut."""
+    from springcam import pipeline
+    from springcam.cli.progress import stage_progress
+
+    if not mesh.exists():
+        raise InputError(f"{mesh} not found; give an existing mesh, plan folder or .gcode file")
+    folder = out or mesh.with_name(f"{mesh.stem}-plan")
+    kwargs = {
+        "height_mm": options.pop("height"),
+        "cones": options.pop("cones"),
+        "slices": options.pop("slices"),
+    }
+    kwargs = {k: v for k, v in kwargs.items() if v is not None}
+    spring_profile = options.pop("spring_profile")
+    holder_profile = options.pop("holder_profile") or spring_profile
+    console.print(f"planning [bold]{mesh.name}[/] into {folder}/ …")
+    with stage_progress(True) as reporter:
+        result = pipeline.plan(
+            mesh, out_dir=folder, stages=pipeline.Stages(reporter=reporter),
+            spring_profile=spring_profile, holder_profile=holder_profile, machine=machine,
+            **kwargs,
+        )
+    parts = result.summary.get("parts", {})
+    console.print(
+        f"plan: {parts.get('spring', 0)} strips, {parts.get('holder', 0)} holder pieces, "
+        f"{len(result.summary.get('sheets', []))} sheet(s) → {folder}/"
+    )
+    return folder
 
 
 @app.command("cut")
 @handle_errors
 def cut_cmd(
-    input: Annotated[Path, typer.Argument(help="A .gcode file or a plan folder (sheets/*.gcode).")],
+    input: Annotated[
+        Path, typer.Argument(help="A mesh (planned first), a plan folder, or a .gcode file.")
+    ],
     machine: MachineOpt = "grbl",
+    out: Annotated[
+        Path | None,
+        typer.Option("--out", "-o", help="Plan folder for a mesh input (default: <mesh>-plan)."),
+    ] = None,
+    height: Annotated[
+        float | None, typer.Option("--height", help="Mesh input: spring height along its axis, mm.")
+    ] = None,
+    cones: Annotated[
+        int | None, typer.Option("--cones", "-K", min=1, help="Mesh input: most generalized cones.")
+    ] = None,
+    slices: Annotated[
+        int | None, typer.Option("--slices", "-L", min=3, help="Mesh input: slice planes.")
+    ] = None,
+    spring_profile: Annotated[
+        str | None, typer.Option("--spring-profile", help="Mesh input: material of the springs.")
+    ] = None,
+    holder_profile: Annotated[
+        str | None, typer.Option("--holder-profile", help="Mesh input: material of the holders.")
+    ] = None,
     port: Port = "",
     yes: Yes = False,
     dry_run: Annotated[
@@ -297,6 +344,11 @@ def cut_cmd(
 
     setup_logging(verbose)
     mach = params.load_machine(machine)
+    if input.suffix.lower() in MESH_SUFFIXES and not input.is_dir():
+        input = _plan_mesh(
+            input, out, machine=machine, height=height, cones=cones, slices=slices,
+            spring_profile=spring_profile, holder_profile=holder_profile,
+        )
     files = _sheets(input)
     jobs = [stream.load_job(f, mach) for f in files]
     if dry_run:

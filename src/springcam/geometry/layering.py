@@ -1129,6 +1129,10 @@ def layer_mesh(
         if ratio < 1.1 or sizing.e >= e_max:
             break
         sizing.set_edge(min(e_max, sizing.e * math.sqrt(ratio)))
+    log.info(
+        "layering: adaptive sizing %.4g … %.4g, ≈%d faces expected",
+        sizing.L.min(), sizing.e, sizing.expected_faces(),
+    )
     corner = _angle_defect(V, F) > CORNER_DEFECT
 
     # 2. conditioning, 3. slicing
