@@ -6,12 +6,14 @@
 For every mesh in ../shared/meshes: intake (repair), axis search, layering and segmentation
 times, then the axis, mismatch, layers, branches and the lower bound on packable parts.
 Meshes that are refused (flat ones) are listed with their one-line message; meshes refused
-as open or as several bodies are retried with ``--solidify RES``.
+as open or as several bodies are retried with ``--solidify RES``. A mesh that takes longer
+than ``--timeout`` seconds is stopped (SIGALRM) and reported with the stage it was in.
 """
 
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 import time
 from pathlib import Path
@@ -27,7 +29,16 @@ def main(argv=None) -> int:
     ap.add_argument("--slices", type=int, default=30)
     ap.add_argument("--cones", type=int, default=4)
     ap.add_argument("--solidify", type=int, default=96, help="resolution for the open / multi-body retry")
+    ap.add_argument("--timeout", type=int, default=300, help="seconds per mesh (0: none)")
     args = ap.parse_args(argv)
+
+    class Timeout(Exception):
+        pass
+
+    def alarm(signum, frame):
+        raise Timeout()
+
+    signal.signal(signal.SIGALRM, alarm)
 
     from springcam import pipeline
     from springcam.errors import SpringcamError
@@ -45,9 +56,17 @@ def main(argv=None) -> int:
         attempts = [(path.name, None)]
         while attempts:
             label, solidify = attempts.pop(0)
-            stages = pipeline.Stages()
+            running: list[str] = []
+            stages = pipeline.Stages(
+                reporter=lambda event, name, seen=running: seen.append(name) if event == "start" else None
+            )
+            signal.alarm(max(int(args.timeout), 0))
             try:
                 a = pipeline.analyze(path, slices=args.slices, cones=args.cones, solidify=solidify, stages=stages)
+            except Timeout:
+                where = running[-1] if running else "?"
+                print(f"{label:<24}timed out after {args.timeout} s in stage {where!r}")
+                continue
             except SpringcamError as exc:
                 t = stages.timings_s
                 stage_times = " ".join(f"{k} {v:.2f}s" for k, v in t.items())
@@ -57,6 +76,8 @@ def main(argv=None) -> int:
                                          or "non-manifold" in text):
                     attempts.append((f"{path.name} (solidify {args.solidify})", args.solidify))
                 continue
+            finally:
+                signal.alarm(0)
             t = stages.timings_s
             s = a.segmentation
             ax = ", ".join(f"{x:+.3f}" for x in a.axis)

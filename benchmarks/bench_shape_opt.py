@@ -75,11 +75,12 @@ def meshes(names=None, cones=(2, 4, 6)):
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--synthetic", action="store_true")
+    ap.add_argument("--meshes-only", action="store_true")
     ap.add_argument("--mesh", action="append")
     ap.add_argument("--cones", type=int, action="append")
     args = ap.parse_args()
     print(HEADER)
-    if args.synthetic or not args.mesh:
+    if args.synthetic or not (args.mesh or args.meshes_only):
         synthetic()
     if not args.synthetic:
         meshes(args.mesh, tuple(args.cones or (2, 4, 6)))

@@ -44,7 +44,7 @@ def fake_stages(monkeypatch):
 def test_plan_writes_the_folder(tmp_path, fake_stages):
     out = tmp_path / "plan"
     result = runner.invoke(app, ["plan", "in.obj", "--out", str(out), "--a-min", "0.3",
-                                 "--slices", "31", "--json"])
+                                 "--slices", "31", "--json", "--no-holders"])
     assert result.exit_code == 0, result.output
     summary = json.loads(result.stdout)
     assert fake_stages["optimize"]["a_min"] == pytest.approx(0.3)
@@ -70,9 +70,20 @@ def test_plan_writes_the_folder(tmp_path, fake_stages):
 
 def test_plan_table_output(tmp_path, fake_stages):
     result = runner.invoke(app, ["plan", "in.obj", "--out", str(tmp_path / "p"), "--h", "8",
-                                 "--no-progress"])
+                                 "--no-progress", "--no-holders"])
     assert result.exit_code == 0, result.output
     assert "2 sub-springs" in result.stdout and "S1.2" in result.stdout
+
+
+@pytest.mark.slow
+def test_plan_with_holders_puts_every_sub_spring_on_a_sheet(tmp_path, fake_stages):
+    out = tmp_path / "plan"
+    result = runner.invoke(app, ["plan", "in.obj", "--out", str(out), "--a-min", "0.3", "--json"])
+    assert result.exit_code == 0, result.output
+    plan = json.loads((out / "plan.json").read_text())
+    assert plan["parts"]["spring"] == 2 and plan["parts"].get("holder", 0) >= 2
+    assert all(s["sheet"] for s in plan["springs"][0]["sub_springs"])
+    assert (out / "holders.step").exists() and (out / "springs.obj").exists()
 
 
 def test_bad_parameters_exit_2_and_write_nothing(tmp_path, fake_stages):

@@ -89,10 +89,16 @@ def test_constraint_is_the_slope_bound(small_problem):
     fnz = problem.fnz(u)
     v = en.unstack_xy(u, problem.vertices[:, 2])
     norm = np.linalg.norm(so.cross_products(v, problem.faces), axis=1)
+    m = len(problem.faces)
     if problem.form == "area":
-        c = problem.constraints(u) / problem.row_scale
+        c = problem.constraints(u)[:m] / problem.row_scale[:m]
         assert np.allclose(c / norm, fnz - problem.a_min)
+        # slice rows: signed area of every slice triangle over its input area, 1 at the input
+        assert problem.n_cons > m
+        assert np.allclose(problem.constraints(problem.x0)[m:], 1.0)
+        assert np.allclose(problem.cl[m:], so.SLICE_MIN) and np.all(problem.cl[:m] == 0)
     else:
+        assert problem.n_cons == m
         assert np.allclose(problem.constraints(u), fnz - problem.a_min)
 
 

@@ -59,7 +59,7 @@ SNAP_FRACTION = 0.2
 DECIMATE_ABOVE = 2.0
 DECIMATE_TO = 1.2
 #: approximation tolerance of the adaptive sizing, as a fraction of the height
-TOLERANCE = 0.002
+TOLERANCE = 0.003
 #: vertices whose angle defect exceeds this (radians) are sharp tips, kept in place
 CORNER_DEFECT = 1.0
 #: a round of collapses or flips that changes fewer than this share of the faces is the last
@@ -68,6 +68,11 @@ MIN_BATCH = 0.002
 SLIVER = math.radians(1.0)
 #: edges shorter than this fraction of the target are collapsed whatever the quality around
 CLEANUP_FRACTION = 0.1
+#: a remeshed surface has about this many times the faces of ideal equilateral triangles
+FACE_EXCESS = 1.15
+CLEANUP_MIN_ANGLE = math.radians(10.0)
+#: remeshing rounds on a coarse input before it is sliced
+PRE_ITERATIONS = 2
 #: every triangle of the result must have its smallest angle at least this (degrees)
 MIN_ANGLE_DEG = 1.0
 #: and this share of triangles should have a smallest angle ≥ 15° (a warning, not an error)
@@ -89,7 +94,7 @@ def target_edge_length(area: float, face_budget: int, layer_height: float) -> fl
     """Edge length giving ≈ ``face_budget`` equilateral faces on ``area``, ≤ 2 layer heights."""
     if face_budget < 20:
         raise GeometryError(f"expected a face budget of at least 20, got {face_budget}")
-    e_budget = math.sqrt(4.0 * area / (math.sqrt(3.0) * face_budget))
+    e_budget = math.sqrt(FACE_EXCESS * 4.0 * area / (math.sqrt(3.0) * face_budget))
     return min(e_budget, EDGE_PER_LAYER * layer_height)
 
 
@@ -592,8 +597,8 @@ class _Remesher:
         return (z > self.slab_lo[slab]) & (z < self.slab_hi[slab])
 
     # -- split long edges
-    def split(self, fraction=SPLIT_FRACTION, rounds=12):
-        """Split every edge longer than ``fraction`` × the local target length (all at once,
+    def split(self, fraction=SPLIT_FRACTION, rounds=20, flips=0):
+        """Split edges longer than ``fraction`` × the local target length (many at once,
         red-green patterns per face)."""
         total = 0
         for _ in range(rounds):
@@ -606,7 +611,12 @@ class _Remesher:
             slab = np.where(vp[a] < 0, vs[a], np.where(vp[b] < 0, vs[b], np.maximum(vp[a], vp[b])))
             size = self.size
             long = length > fraction * np.minimum(size[a], size[b])
-            sel = np.flatnonzero(long & (loop | self.in_slab(mid[:, 2], slab)))
+            # longest-edge bisection (Rivara): only an edge that is the longest of one of its
+            # faces is split, which keeps skinny triangles from being refined into slivers
+            he_len = length[t.he_edge].reshape(-1, 3)
+            longest = np.zeros(len(t.E), dtype=bool)
+            longest[t.he_edge.reshape(-1, 3)[np.arange(len(self.F)), np.argmax(he_len, axis=1)]] = True
+            sel = np.flatnonzero(long & longest & (loop | self.in_slab(mid[:, 2], slab)))
             if len(sel) == 0:
                 break
             n = len(V)
@@ -629,14 +639,18 @@ class _Remesher:
             self.size = np.concatenate([self.size, self.sizing(P)])
             self.F = _refine(self.F, newv[t.he_edge].reshape(-1, 3), self.V)
             total += len(sel)
+            if flips:
+                self.flip(rounds=flips)  # bisecting a flat sliver leaves slivers: flip them away
         return total
 
     # -- collapse short edges
     def collapse(self, fraction=COLLAPSE_FRACTION, rounds=12, floor=COLLAPSE_MIN_ANGLE, min_batch=MIN_BATCH):
         """Collapse edges shorter than ``fraction`` × the local target length.
 
-        A crease vertex closer than SNAP_FRACTION × that length to a plane vertex may join it
-        (the crease then runs along the plane)."""
+        A free vertex closer than SNAP_FRACTION × that length to a plane vertex may join it
+        (a crease then runs along the plane). Resulting edges must stay shorter than
+        SPLIT_FRACTION × the target unless ``fraction`` is a clean-up one (≤ CLEANUP_FRACTION):
+        those collapses move a vertex by a small step only."""
         total = 0
         n = len(self.V)
         blocked = np.zeros(0, dtype=np.int64)
@@ -674,7 +688,8 @@ class _Remesher:
             P = np.where(same[:, None], 0.5 * (V[keep] + V[rem]), V[keep])
             onp = vp[keep] >= 0
             P[onp, 2] = self.heights[vp[keep][onp]]
-            valid = self._collapse_valid(t, keep, rem, P, size, floor, snap)
+            short_step = snap | (fraction <= CLEANUP_FRACTION)
+            valid = self._collapse_valid(t, keep, rem, P, size, floor, short_step)
             blocked = np.sort(np.concatenate([blocked, t.ekey[cand[~valid]]]))
             cand, keep, rem, P = cand[valid], keep[valid], rem[valid], P[valid]
             if len(cand) == 0:
@@ -712,7 +727,7 @@ class _Remesher:
         self.compact()
         return total
 
-    def _collapse_valid(self, t, keep, rem, P, size, floor, snap):
+    def _collapse_valid(self, t, keep, rem, P, size, floor, short_step):
         V, F, vp = self.V, self.F, self.vp
         k = len(keep)
         valid = np.ones(k, dtype=bool)
@@ -737,7 +752,7 @@ class _Remesher:
         # cheap test first: the new edges from `keep` to the neighbours of `rem` must not be long
         # (a snap moves a vertex by a tiny step: its edges keep their lengths)
         long = np.linalg.norm(P[nb_own] - V[nb], axis=1) > SPLIT_FRACTION * np.minimum(size[keep[nb_own]], size[nb])
-        long &= ~snap[nb_own]
+        long &= ~short_step[nb_own]
         valid[nb_own[long]] = False
         # no new horizontal chord: a new neighbour of `keep` on its plane must come along a
         # same-plane edge of `rem`
@@ -757,20 +772,22 @@ class _Remesher:
         n_new = np.cross(pos_new[:, 1] - pos_new[:, 0], pos_new[:, 2] - pos_new[:, 0])
         avg = np.zeros((k, 3))
         np.add.at(avg, own_f, n_old)
-        old_worst = np.full(k, np.inf)
-        np.minimum.at(old_worst, own_f, q_old)
         live = ~removed
         # orientation against the old face, or the neighbourhood where the old face was a sliver
         ref = np.where((q_old > SLIVER)[:, None], n_old, avg[own_f])
         a_new = np.linalg.norm(n_new, axis=1)
         flipped = np.einsum("ij,ij->i", n_new, ref) <= 1e-3 * a_new * np.linalg.norm(ref, axis=1)
         flipped &= q_new > SLIVER  # a new sliver has no normal to judge; the angle rule decides
-        bad = flipped | (q_new < np.minimum(floor, old_worst[own_f]))
+        # a face may get worse only down to `floor` (a sliver may stay a sliver, and a tiny
+        # face is on its way out anyway)
+        old_len = np.linalg.norm(pos_old - np.roll(pos_old, -1, axis=1), axis=2).max(axis=1)
+        tiny = old_len < 2.0 * CLEANUP_FRACTION * size[keep[own_f]]
+        bad = flipped | ((q_new < np.minimum(floor, q_old)) & ~tiny & (q_old > SLIVER))
         lens = np.linalg.norm(pos_new - np.roll(pos_new, -1, axis=1), axis=2)
         touches = is_k | np.roll(is_k, -1, axis=1)
         sz = size[new]
         max_len = SPLIT_FRACTION * np.minimum(sz, np.roll(sz, -1, axis=1))
-        bad |= np.any(touches & (lens > max_len), axis=1) & ~snap[own_f]
+        bad |= np.any(touches & (lens > max_len), axis=1) & ~short_step[own_f]
         pv = vp[new]
         bad |= (pv[:, 0] >= 0) & (pv[:, 0] == pv[:, 1]) & (pv[:, 1] == pv[:, 2])
         valid[own_f[live & bad]] = False
@@ -1124,8 +1141,8 @@ def layer_mesh(
 
     sizing = _Sizing(V, F, crease, e, TOLERANCE * H)
     e_max = EDGE_PER_LAYER * dz
-    for _ in range(3):  # curvature refinement costs faces: coarsen the flat parts to keep the budget
-        ratio = sizing.expected_faces() / face_budget
+    for _ in range(6):  # curvature refinement costs faces: coarsen the flat parts to keep the budget
+        ratio = FACE_EXCESS * sizing.expected_faces() / face_budget
         if ratio < 1.1 or sizing.e >= e_max:
             break
         sizing.set_edge(min(e_max, sizing.e * math.sqrt(ratio)))
@@ -1134,9 +1151,28 @@ def layer_mesh(
         sizing.L.min(), sizing.e, sizing.expected_faces(),
     )
     corner = _angle_defect(V, F) > CORNER_DEFECT
+    delta = 1e-6 * dz
+    surface = _SurfaceProjector(V0, F0)
+    features = _SegmentProjector(V0[crease0[:, 0]], V0[crease0[:, 1]], np.zeros(len(crease0)), spacing=0.25 * e)
+
+    # coarse inputs (long, skinny CAD triangles) are refined before slicing: slicing them
+    # would make long strips of slivers
+    E = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+    size = sizing(V)
+    if np.any(np.linalg.norm(V[E[:, 0]] - V[E[:, 1]], axis=1) > 2.0 * np.minimum(size[E[:, 0]], size[E[:, 1]])):
+        free = np.full(len(V), -1, dtype=np.int64)
+        pre = _Remesher(V, F, free, crease, corner, np.zeros(0), sizing, surface, None, features, delta)
+        for _ in range(PRE_ITERATIONS):
+            pre.collapse(CLEANUP_FRACTION, rounds=40, floor=CLEANUP_MIN_ANGLE, min_batch=0.0)
+            pre.split(flips=2)
+            pre.collapse()
+            pre.flip()
+            pre.smooth()
+        pre.compact()
+        V, F, crease, corner = pre.V, pre.F, pre.crease, pre.corner
+        log.info("layering: coarse input refined to %d faces before slicing", len(F))
 
     # 2. conditioning, 3. slicing
-    delta = 1e-6 * dz
     V, moved = _condition(V, F, heights, 0.1 * min(e, dz), delta)
     if moved:
         log.info("layering: %d vertices of small caps pushed through their plane", moved)
@@ -1148,15 +1184,14 @@ def layer_mesh(
     ref = V0.copy()
     ref[np.isin(ref[:, 2], heights), 2] += delta
     sections = _SegmentProjector(*section_segments(ref, F0, heights), spacing=0.25 * e)
-    features = _SegmentProjector(V0[crease0[:, 0]], V0[crease0[:, 1]], np.zeros(len(crease0)), spacing=0.25 * e)
-    rm = _Remesher(V, F, vp, crease, corner, heights, sizing, _SurfaceProjector(V0, F0), sections, features, delta)
+    rm = _Remesher(V, F, vp, crease, corner, heights, sizing, surface, sections, features, delta)
     for _ in range(iterations):
-        rm.collapse(CLEANUP_FRACTION, rounds=40, floor=0.0, min_batch=0.0)
+        rm.collapse(CLEANUP_FRACTION, rounds=40, floor=CLEANUP_MIN_ANGLE, min_batch=0.0)
         rm.split()
         rm.collapse()
         rm.flip()
         rm.smooth()
-    rm.collapse(CLEANUP_FRACTION, rounds=40, floor=0.0, min_batch=0.0)
+    rm.collapse(CLEANUP_FRACTION, rounds=40, floor=CLEANUP_MIN_ANGLE, min_batch=0.0)
     rm.flip()
     rm.compact()
 

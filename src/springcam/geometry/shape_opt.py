@@ -45,6 +45,8 @@ from springcam.geometry.model import ConeShape, LayeredMesh, Segmentation
 
 log = logging.getLogger(__name__)
 
+#: slice triangles must keep ≥ this fraction of their input area (and their orientation)
+SLICE_MIN = 1e-3
 #: the optimiser is asked for f·n_z ≥ a_min + MARGIN so the verified bound holds with slack
 MARGIN = 1e-3
 
@@ -91,22 +93,31 @@ class ShapeProblem:
     """
 
     def __init__(self, vertices, faces, face_f, energy: en.QuadraticEnergy, *, a_min: float,
-                 form: str = "area", convexify: bool = False):
+                 form: str = "area", convexify: bool = False, slice_tris=None,
+                 slice_min: float = SLICE_MIN):
         self.vertices = np.asarray(vertices, float)
         self.faces = np.asarray(faces, np.int64)
         self.face_f = np.asarray(face_f, float)
         self.energy = energy
         self.a_min = float(a_min)
         n, m = len(self.vertices), len(self.faces)
-        self.n_vars, self.n_cons = 2 * n, m
+        extra = np.zeros((0, 3), np.int64) if slice_tris is None else np.asarray(slice_tris, np.int64)
+        if len(extra) and form != "area":
+            raise ValueError("slice orientation rows need form='area'")
+        # constraint rows: every face, then every slice triangle (c_z ≥ slice_min·|c̄_z|)
+        self._rows = np.vstack([self.faces, extra])
+        self._row_f = np.concatenate([self.face_f, np.ones(len(extra))])
+        self._row_a = np.concatenate([np.full(m, self.a_min), np.zeros(len(extra))])
+        self.cl = np.concatenate([np.zeros(m), np.full(len(extra), float(slice_min))])
+        self.n_vars, self.n_cons = 2 * n, len(self._rows)
         self.x0 = en.stack_xy(self.vertices)
-        z = self.vertices[self.faces, 2]  # (m, 3)
+        z = self.vertices[self._rows, 2]  # (r, 3)
         # ∂c_x/∂y_i = z_{i+1} − z_{i−1}; ∂c_y/∂x_i = −(z_{i+1} − z_{i−1}) (constants)
         self._zc = np.roll(z, -1, axis=1) - np.roll(z, 1, axis=1)
-        self._var = np.hstack([self.faces, self.faces + n])  # (m, 6) global variable ids
-        norm0 = np.linalg.norm(cross_products(self.vertices, self.faces), axis=1)
-        floor = 1e-8 * max(float(np.median(norm0)) if m else 1.0, 1e-300)
-        self.row_scale = 1.0 / np.maximum(norm0, floor)  # (m,)
+        self._var = np.hstack([self._rows, self._rows + n])  # (r, 6) global variable ids
+        norm0 = np.linalg.norm(cross_products(self.vertices, self._rows), axis=1)
+        floor = 1e-8 * max(float(np.median(norm0)) if len(norm0) else 1.0, 1e-300)
+        self.row_scale = 1.0 / np.maximum(norm0, floor)  # (r,)
         self._build_structures()
         self.iterations = 0
         if form not in ("normal", "area"):
@@ -158,8 +169,8 @@ class ShapeProblem:
     def _local(self, u):
         """Per-face (x, y) corners, the cross product and its local derivatives."""
         n = self.n_vars // 2
-        x = u[:n][self.faces]
-        y = u[n:][self.faces]
+        x = u[:n][self._rows]
+        y = u[n:][self._rows]
         ex1, ex2 = x[:, 1] - x[:, 0], x[:, 2] - x[:, 0]
         ey1, ey2 = y[:, 1] - y[:, 0], y[:, 2] - y[:, 0]
         cz = ex1 * ey2 - ex2 * ey1
@@ -167,7 +178,7 @@ class ShapeProblem:
         cx = np.einsum("ij,ij->i", y, zc)
         cy = -np.einsum("ij,ij->i", x, zc)
         # local gradients in order (x0, x1, x2, y0, y1, y2)
-        m = len(self.faces)
+        m = len(self._rows)
         gcz = np.hstack([np.roll(y, -1, axis=1) - np.roll(y, 1, axis=1),
                          np.roll(x, 1, axis=1) - np.roll(x, -1, axis=1)])
         gcx = np.hstack([np.zeros((m, 3)), zc])
@@ -181,8 +192,8 @@ class ShapeProblem:
         # ``intermediate``: that is how the monitor sees the current iterate
         _, _, cz, norm, *_ = self._local(u)
         if self.form == "area":
-            return (self.face_f * cz - self.a_min * norm) * self.row_scale
-        return self.face_f * cz / np.maximum(norm, 1e-300) - self.a_min
+            return (self._row_f * cz - self._row_a * norm) * self.row_scale
+        return self._row_f * cz / np.maximum(norm, 1e-300) - self._row_a
 
     def _grad_norm(self, cx, cy, cz, norm, gcx, gcy, gcz):
         safe = np.maximum(norm, 1e-300)[:, None]
@@ -192,9 +203,9 @@ class ShapeProblem:
         u = np.asarray(u, float)
         cx, cy, cz, norm, gcx, gcy, gcz = self._local(u)
         gn = self._grad_norm(cx, cy, cz, norm, gcx, gcy, gcz)
-        f = self.face_f[:, None]
+        f = self._row_f[:, None]
         if self.form == "area":
-            jac = (f * gcz - self.a_min * gn) * self.row_scale[:, None]
+            jac = (f * gcz - self._row_a[:, None] * gn) * self.row_scale[:, None]
         else:  # ∇(c_z/|c|) = ∇c_z/|c| − c_z ∇|c|/|c|²
             inv = 1.0 / np.maximum(norm, 1e-300)[:, None]
             jac = f * (gcz * inv - cz[:, None] * gn * inv * inv)
@@ -216,7 +227,8 @@ class ShapeProblem:
         w = np.asarray(weights, float)
         if self.form == "area":
             w = w * self.row_scale
-            return (w * self.face_f)[:, None, None] * _KZ - (w * self.a_min)[:, None, None] * hess_norm
+            return ((w * self._row_f)[:, None, None] * _KZ
+                    - (w * self._row_a)[:, None, None] * hess_norm)
         # ∇²(c_z/N) = ∇²c_z/N − (∇c_z ∇Nᵀ + ∇N ∇c_zᵀ)/N² − c_z ∇²N/N² + 2 c_z ∇N ∇Nᵀ/N³
         h = (
             _KZ / safe
@@ -224,7 +236,7 @@ class ShapeProblem:
             - czb * hess_norm / safe**2
             + 2 * czb * outer(gn, gn) / safe**3
         )
-        return (w * self.face_f)[:, None, None] * h
+        return (w * self._row_f)[:, None, None] * h
 
     def hessian(self, u, lagrange, obj_factor) -> np.ndarray:
         """Values of σ ∇²E + Σ_t λ_t ∇²C_t on ``hessianstructure()`` (lower triangle).
@@ -317,10 +329,10 @@ class FeasibleStop:
     """
 
     def __init__(self, problem: ShapeProblem, a_min: float, *, rel_tol: float = 1e-3,
-                 window: int = 5, near: float = 0.005):
+                 window: int = 5, near: float = 0.0005):
         self.problem, self.a_min = problem, float(a_min)
         self.rel_tol, self.window = float(rel_tol), int(window)
-        self.near_faces = max(10, int(near * problem.n_cons))
+        self.near_faces = max(3, int(near * problem.n_cons))
         self.best_x: np.ndarray | None = None
         self.best_obj = np.inf
         self.history: list[float] = []
@@ -365,6 +377,9 @@ def solve_ipopt(problem: ShapeProblem, *, x0=None, max_iter: int = 500, tol_: fl
     """
     import cyipopt
 
+    chatty = logging.getLogger("cyipopt")  # logs every callback at INFO; keep -v readable
+    if chatty.level == logging.NOTSET:
+        chatty.setLevel(logging.WARNING)
     t0 = time.perf_counter()
     nlp = cyipopt.Problem(
         n=problem.n_vars,
@@ -372,7 +387,7 @@ def solve_ipopt(problem: ShapeProblem, *, x0=None, max_iter: int = 500, tol_: fl
         problem_obj=problem,
         lb=np.full(problem.n_vars, -2e19) if lb is None else np.asarray(lb, float),
         ub=np.full(problem.n_vars, 2e19) if ub is None else np.asarray(ub, float),
-        cl=np.zeros(problem.n_cons),
+        cl=problem.cl,
         cu=np.full(problem.n_cons, 2e19),
     )
     for key, val in (
@@ -513,8 +528,14 @@ def surface_distance(layered: LayeredMesh, vertices) -> np.ndarray:
 def build_problem(layered: LayeredMesh, segmentation: Segmentation, *, a_min: float,
                   w_prox: float = 1.0, w_smooth: float = 0.1, w_sim: float = 1.0,
                   margin: float = MARGIN, form: str = "area",
-                  convexify: bool = True) -> ShapeProblem:
-    """The oracle for ``layered`` with the f of ``segmentation`` (energies normalised)."""
+                  convexify: bool = True, slice_orientation: bool = True) -> ShapeProblem:
+    """The oracle for ``layered`` with the f of ``segmentation`` (energies normalised).
+
+    ``slice_orientation`` adds one row per slice triangle (the E_sim triangulation): it must
+    keep its orientation and ≥ ``SLICE_MIN`` of its area, so slice loops cannot fold over
+    themselves — the face slopes alone allowed that on real meshes (verify_shape rejected
+    self-intersecting slices).
+    """
     v, f = layered.vertices, layered.faces
     ell = en.length_scale(v, f)
     terms, weights = [], []
@@ -524,15 +545,17 @@ def build_problem(layered: LayeredMesh, segmentation: Segmentation, *, a_min: fl
     if w_smooth:
         terms.append(en.e_smooth(v, f, scale=ell))
         weights.append(w_smooth)
+    tris = en.slice_triangles(layered) if (w_sim or slice_orientation) else None
     if w_sim:
-        terms.append(en.e_sim(layered))
+        terms.append(en.e_sim(layered, tris=tris))
         weights.append(w_sim)
     if not terms:
         raise SolverError("all energy weights are zero; give --w-prox > 0")
     energy = en.combined(terms, weights)
     face_f = segmentation.face_f(layered)
     return ShapeProblem(v, f, face_f, energy, a_min=a_min + margin, form=form,
-                        convexify=convexify)
+                        convexify=convexify,
+                        slice_tris=tris if slice_orientation and form == "area" else None)
 
 
 def polish(problem: ShapeProblem, x, a_min: float, *, rings: int = 2, rounds: int = 3,
@@ -577,7 +600,7 @@ def polish(problem: ShapeProblem, x, a_min: float, *, rings: int = 2, rounds: in
         verts[:, 0], verts[:, 1] = x[sub_v], x[sub_v + n]
         sub = ShapeProblem(verts, sub_f, problem.face_f[touched], energy, a_min=a_min + margin,
                            form=problem.form, convexify=problem.convexify)
-        sub.row_scale = problem.row_scale[touched]
+        sub.row_scale = problem.row_scale[: len(faces)][touched]
         sub.obj_scaling = problem.obj_scaling
         xs = en.stack_xy(verts)
         free = np.concatenate([moving[sub_v], moving[sub_v]])
@@ -646,7 +669,7 @@ def optimize_shape(layered: LayeredMesh, segmentation: Segmentation, *, a_min: f
     log.info("IPOPT: %s (%s) after %d iterations, %.2f s", result.status, result.message,
              result.iterations, result.seconds)
     bad = ~(problem.fnz(result.x) >= a_min)
-    if 0 < bad.sum() <= max(10, 0.005 * len(bad)):
+    if 0 < bad.sum() <= max(10, 0.002 * len(bad)):
         with stages.stage("shape: polish"):
             x = polish(problem, result.x, a_min)
         log.info("polish: %d → %d infeasible faces", bad.sum(), np.sum(~(problem.fnz(x) >= a_min)))
@@ -684,7 +707,7 @@ def optimize_shape(layered: LayeredMesh, segmentation: Segmentation, *, a_min: f
                 if min_fnz < a_min - tol.FEASIBILITY
                 else f"optimised shape rejected: {exc}; {advice}"
             ) from None
-    if result.status.split("+")[0] not in ("optimal", "acceptable", "converged"):
+    if result.status not in ("optimal", "acceptable", "converged", "stalled+polished"):
         log.warning("IPOPT stopped with %s but the shape is feasible; using it", result.status)
     with stages.stage("shape: deviation"):
         dist = surface_distance(layered, vertices)

@@ -39,6 +39,9 @@ log = logging.getLogger(__name__)
 
 #: target chord length of the spring polyline, mm (sagitta ≈ chord²/(8r): 0.02 mm at r = 6)
 CHORD_MM = 1.0
+#: contour vertices turning more than this are added to the polyline (a chord across a
+#: corner of angle θ cuts ≈ chord·θ/4 off the gap: 0.02 mm at 5°)
+SHARP_DEG = 5.0
 #: samples per turn, bounds
 MIN_SAMPLES_PER_TURN, MAX_SAMPLES_PER_TURN = 64, 2048
 #: a spring ends where area/perimeter of the contour drops below this many strip widths d:
@@ -199,14 +202,16 @@ def _centroid(xy: np.ndarray) -> np.ndarray:
 
 
 def points_at_fraction(xy: np.ndarray, frac: np.ndarray, seam_dir: np.ndarray, *,
-                       clockwise: bool = False):
+                       clockwise: bool = False, full: bool = False):
     """Points at arc-length fraction ``frac`` (k,) of closed CCW polygons ``xy`` (k, E, 2).
 
     The seam is where the ray from each polygon's centroid along ``seam_dir`` (2,) leaves it
     (its outermost crossing), so it moves continuously with the contour; the fraction runs
     counter-clockwise from the seam (clockwise if asked).
 
-    Returns (k, 2) points, (k,) perimeters, (k, 2) centroids, (k,) areas.
+    Returns (k, 2) points, (k,) perimeters, (k, 2) centroids, (k,) areas; with ``full``
+    also (k,) segment index of each point, (k,) its arc position from vertex 0 and the
+    (k, E) cumulative segment lengths (in traversal order: reversed when clockwise).
     """
     if clockwise:
         xy = xy[:, ::-1]
@@ -235,7 +240,43 @@ def points_at_fraction(xy: np.ndarray, frac: np.ndarray, seam_dir: np.ndarray, *
     lj = seglen[rows, j]
     w = np.where(lj > 0, (target - (cum[rows, j] - lj)) / np.where(lj > 0, lj, 1.0), 0.0)
     pts = xy[rows, j] + np.clip(w, 0.0, 1.0)[:, None] * seg[rows, j]
+    if full:
+        return pts, per, center, np.abs(area), j, target, cum
     return pts, per, center, np.abs(area)
+
+
+def _corner_points(lin, sharp, ivs, j, spos, cum, per, z, phi, clockwise):
+    """Contour vertices passed between consecutive samples of one batch (chords would cut
+    the contour's corners, and with them the gap between windings).
+
+    Returns (phi', z', xy', src) of the inserted points; src = index of the sample before.
+    """
+    k, e = cum.shape
+    same = ivs[1:] == ivs[:-1]
+    cnt = (j[1:] - j[:-1]) % e
+    ok = same & (cnt > 0) & (cnt < max(2, e // 4))
+    src = np.flatnonzero(ok)
+    if len(src) == 0:
+        return np.zeros(0), np.zeros(0), np.zeros((0, 2)), np.zeros(0, dtype=np.int64)
+    cnt = cnt[src]
+    rep = np.repeat(src, cnt)
+    m = j[rep] + 1 + (np.arange(int(cnt.sum())) - np.repeat(np.cumsum(cnt) - cnt, cnt))
+    wrap = m >= e
+    m = np.where(wrap, m - e, m)
+    # arc position of vertex m (its segment's start) on the earlier sample's contour
+    s_v = np.where(m > 0, cum[rep, np.maximum(m - 1, 0)], 0.0) + np.where(wrap, per[rep], 0.0)
+    s0 = spos[rep]
+    s1 = spos[rep + 1] + np.where(j[rep + 1] < j[rep], per[rep], 0.0)
+    ratio = (s_v - s0) / np.where(s1 > s0, s1 - s0, 1.0)
+    v = (e - 1 - m) if clockwise else m
+    # only corners a chord would cut noticeably, and not those a sample sits on already
+    inside = (ratio > 1e-6) & (ratio < 1.0 - 1e-6) & sharp[rep, v]
+    rep, v, ratio = rep[inside], v[inside], ratio[inside]
+    zi = z[rep] + ratio * (z[rep + 1] - z[rep])
+    ph = phi[rep] + ratio * (phi[rep + 1] - phi[rep])
+    lv = lin[rep, v]
+    xy = lv[:, :2] + zi[:, None] * lv[:, 2:]
+    return ph, zi, xy, rep
 
 
 # ----------------------------------------------------------------------------- springs
@@ -357,6 +398,7 @@ class _LayerPlan:
     za: np.ndarray  # (n_int,) interval bottoms
     pairs: np.ndarray  # (n_int, E, 2) followed loop of every interval, padded by repetition
     lin: np.ndarray  # (n_int, E, 4): contour point x, y = lin[..., :2] + z·lin[..., 2:]
+    sharp: np.ndarray  # (n_int, E) bool: contour vertex turning more than SHARP_DEG
     n_big: np.ndarray  # (n_int,) loops at least as long as an end contour
     lmax: float
     exit_centroid: np.ndarray
@@ -390,8 +432,14 @@ def _layer_plan(ly: _Layer, vertices: np.ndarray, ref, lmin: float) -> _LayerPla
     zs = np.concatenate([za, 0.5 * (za + zb), zb])
     lin3 = np.concatenate([lin] * 3)
     _, _, per, cen, _ = _shape_stats(lin3[..., :2] + zs[:, None, None] * lin3[..., 2:])
-    return _LayerPlan(za=za, pairs=pairs, lin=lin, n_big=np.array(n_big), lmax=float(per.max()),
-                      exit_centroid=cen[3 * n_int - 1])
+    mid = lin[..., :2] + (0.5 * (za + zb))[:, None, None] * lin[..., 2:]
+    e_in = mid - np.roll(mid, 1, axis=1)
+    e_out = np.roll(mid, -1, axis=1) - mid
+    cross = e_in[..., 0] * e_out[..., 1] - e_in[..., 1] * e_out[..., 0]
+    dot = (e_in * e_out).sum(axis=-1)
+    sharp = np.abs(np.arctan2(cross, dot)) > math.radians(SHARP_DEG)
+    return _LayerPlan(za=za, pairs=pairs, lin=lin, sharp=sharp, n_big=np.array(n_big),
+                      lmax=float(per.max()), exit_centroid=cen[3 * n_int - 1])
 
 
 def _wind(spring_id, layers, vertices, params, pitch, seam_dir, clockwise, chord_mm,
@@ -431,6 +479,7 @@ def _wind(spring_id, layers, vertices, params, pitch, seam_dir, clockwise, chord
     width = np.full(len(z), np.nan)  # area/perimeter: ≤ the inradius of a convex contour
     cent = np.full((len(z), 2), np.nan)
     nloops = np.zeros(len(z), dtype=np.int64)
+    extra = []
     for li, plan in enumerate(plans):
         sel = np.flatnonzero(which == li)
         if len(sel) == 0:
@@ -443,12 +492,31 @@ def _wind(spring_id, layers, vertices, params, pitch, seam_dir, clockwise, chord
             # within an interval every contour point moves linearly with z
             lin = plan.lin[ivs]
             xy = lin[..., :2] + z[rows, None, None] * lin[..., 2:]
-            xy, per, c, area = points_at_fraction(xy, np.mod(phi[rows], 1.0), seam_dir,
-                                                  clockwise=clockwise)
+            xy, per, c, area, jseg, spos, cum = points_at_fraction(
+                xy, np.mod(phi[rows], 1.0), seam_dir, clockwise=clockwise, full=True)
             pts[rows, :2] = xy
             pts[rows, 2] = z[rows]
             width[rows] = area / np.maximum(per, 1e-300)
             cent[rows] = c
+            ins_ph, ins_z, ins_xy, src = _corner_points(lin, plan.sharp[ivs], ivs, jseg, spos,
+                                                        cum, per, z[rows], phi[rows], clockwise)
+            extra.append((ins_ph, ins_z, ins_xy, rows[src]))
+    if extra:  # merge the contour corners into the samples, ordered by φ
+        ins_ph = np.concatenate([e[0] for e in extra])
+        src = np.concatenate([e[3] for e in extra])
+        ins_pts = np.column_stack([np.concatenate([e[2] for e in extra]),
+                                   np.concatenate([e[1] for e in extra])])
+        order = np.argsort(np.concatenate([phi, ins_ph]), kind="stable")
+        from_src = np.concatenate([np.arange(len(phi)), src])[order]
+        pts = np.vstack([pts, ins_pts])[order]
+        phi = np.concatenate([phi, ins_ph])[order]
+        z = pts[:, 2].copy()
+        which, width, cent, nloops = which[from_src], width[from_src], cent[from_src], nloops[from_src]
+        # drop points that coincide with their predecessor (GEOS dislikes them)
+        step_len = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+        keep_pt = np.concatenate([[True], step_len > 1e-6])
+        pts, phi, z = pts[keep_pt], phi[keep_pt], z[keep_pt]
+        which, width, cent, nloops = which[keep_pt], width[keep_pt], cent[keep_pt], nloops[keep_pt]
     n = len(z)
     keep = np.isfinite(pts[:, 0])
     # clean ends: wind into caps until the contour is too small
@@ -578,7 +646,7 @@ def _piece_strips(flat, phi, d, clockwise):
     return lines, strips, pieces
 
 
-def _min_gap(flat, phi, z, d, clockwise, *, full: bool = False, reach: float = 2.0):
+def _min_gap(flat, phi, z, d, clockwise, *, full: bool = False):
     """(smallest gap between neighbouring windings' strips, height where it is, simple).
 
     Strips are the half-turn pieces of the curve buffered single-sided by d toward the
@@ -596,14 +664,11 @@ def _min_gap(flat, phi, z, d, clockwise, *, full: bool = False, reach: float = 2
                   and union.geom_type == "Polygon" and bool(union.is_valid) and not union.interiors)
     if len(pieces) < 3:
         return math.inf, float(z[0]), simple
-    # the winding neighbour (one turn on) of every piece, and any other non-adjacent piece
-    # that comes close (arc-length windings on changing contours need not line up)
-    ia = np.arange(len(pieces) - 2)
-    ib = ia + 2
-    near_a, near_b = shapely.STRtree(strips).query(strips, predicate="dwithin", distance=reach)
-    far = near_b - near_a >= 3
-    ia = np.concatenate([ia, near_a[far]])
-    ib = np.concatenate([ib, near_b[far]])
+    # the winding neighbour (one turn on) of every piece, and the pieces half a turn before
+    # and after it (arc-length windings on changing contours need not line up); overlaps
+    # farther away also break the union checked by ``full``
+    ia = np.concatenate([np.arange(len(pieces) - k) for k in (2, 3, 4)])
+    ib = np.concatenate([np.arange(k, len(pieces)) for k in (2, 3, 4)])
     dist = shapely.distance(strips[ia], strips[ib])
     # overlapping strips are 0 apart; say by how much they overlap (curve distance − d < 0)
     over = dist <= 0
