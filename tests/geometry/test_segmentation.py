@@ -193,6 +193,11 @@ def test_flat_end_caps_do_not_count(shape, quick_layering):
     assert w.sum() == pytest.approx(-az[caps].sum() / area.sum(), rel=1e-9)
     assert credit == pytest.approx(np.abs(az[caps]).sum() / area.sum(), rel=1e-9)
     assert seg.mismatch == pytest.approx(-w.sum() - credit)
+    # face_f: caps keep their own orientation (f·n_z = +1), every other face its layer's f
+    ff = seg.face_f(layered)
+    assert (ff[caps] * np.sign(az[caps]) == 1).all()
+    assert (ff[~caps] == seg.f[layered.face_layer[~caps]]).all()
+    assert (ff[caps] == -1).any()  # the base faces down although its layer contracts
 
 
 def test_segment_is_fast_on_many_layers():

@@ -133,7 +133,7 @@ def _print_report(s: dict) -> None:
     say(f"[bold]parts     ≥ {s['parts_lower_bound']} packable sub-springs[/]")
     for i, r in enumerate(s["runner_ups"], 1):
         say(f"runner-up {i}: {_fmt_axis(r['axis'])}  mismatch {r['mismatch']:.4f}, "
-                      f"{r['switches']} switches")
+            f"{r['switches']} switch{'es' if r['switches'] != 1 else ''}")
     times = " · ".join(f"{k} {v:.2f} s" for k, v in s["timings_s"].items())
     say(f"time      {times}")
     if "preview" in s:

@@ -325,3 +325,53 @@ def combined(energies, weights) -> QuadraticEnergy:
     energies = list(energies)
     Q = sum((w * e.Q for e, w in zip(energies, weights, strict=True)), sp.csr_matrix(energies[0].Q.shape))
     return QuadraticEnergy("total", Q.tocsr(), energies[0].u0)
+
+
+def scaffold_triangles(layered) -> np.ndarray:
+    """(t, 3) int: triangles *between* the slice polygons of every plane (a scaffold).
+
+    The Delaunay triangles of a plane's slice vertices that lie outside all of its slice
+    polygons (holes count as outside): the gaps between the loops of one plane and the
+    pockets of its convex hull. Keeping these oriented stops two loops of a plane (or two
+    parts of one loop) from sliding over each other, which the face slopes alone allow.
+    No Steiner points; gaps where Delaunay edges would cross a loop are left uncovered.
+    """
+    import shapely
+    from scipy.spatial import Delaunay, QhullError
+
+    v = np.asarray(layered.vertices)[:, :2]
+    polys_by_plane: dict[int, list] = {}
+    for plane, outer, holes in slice_polygons(layered):
+        polys_by_plane.setdefault(plane, []).append(
+            shapely.Polygon(v[outer], [v[h] for h in holes])
+        )
+    loops_by_plane: dict[int, list[np.ndarray]] = {}
+    for s in layered.slices:
+        loops_by_plane.setdefault(int(s.plane), []).append(np.asarray(s.loop))
+    out = []
+    for plane, loops in loops_by_plane.items():
+        idx = np.unique(np.concatenate(loops))
+        if len(idx) < 4:
+            continue
+        try:
+            simplices = Delaunay(v[idx]).simplices
+        except (QhullError, ValueError):
+            continue
+        t = idx[simplices]
+        region = shapely.union_all([p if p.is_valid else shapely.make_valid(p)
+                                    for p in polys_by_plane.get(plane, [])])
+        q = v[t]
+        area = 0.5 * np.abs((q[:, 1, 0] - q[:, 0, 0]) * (q[:, 2, 1] - q[:, 0, 1])
+                            - (q[:, 2, 0] - q[:, 0, 0]) * (q[:, 1, 1] - q[:, 0, 1]))
+        tri_polys = shapely.polygons(np.concatenate([q, q[:, :1]], axis=1))
+        inside = shapely.area(shapely.intersection(tri_polys, region))
+        keep = (inside <= 1e-9 * np.maximum(area, 1e-300)) & (area > 1e-12 * area.max(initial=0))
+        out.append(t[keep])
+    if not out:
+        return np.zeros((0, 3), np.int64)
+    t = np.vstack(out)
+    q = v[t]
+    cross = (q[:, 1, 0] - q[:, 0, 0]) * (q[:, 2, 1] - q[:, 0, 1]) - (q[:, 2, 0] - q[:, 0, 0]) * (
+        q[:, 1, 1] - q[:, 0, 1]
+    )
+    return np.where((cross < 0)[:, None], t[:, [0, 2, 1]], t).astype(np.int64)

@@ -71,8 +71,9 @@ CLEANUP_FRACTION = 0.1
 #: a remeshed surface has about this many times the faces of ideal equilateral triangles
 FACE_EXCESS = 1.15
 CLEANUP_MIN_ANGLE = math.radians(10.0)
-#: remeshing rounds on a coarse input before it is sliced
+#: remeshing rounds on a coarse input before it is sliced, splitting edges above this fraction
 PRE_ITERATIONS = 2
+PRE_SPLIT_FRACTION = 1.8
 #: every triangle of the result must have its smallest angle at least this (degrees)
 MIN_ANGLE_DEG = 1.0
 #: and this share of triangles should have a smallest angle ≥ 15° (a warning, not an error)
@@ -680,6 +681,9 @@ class _Remesher:
             ok &= ~((rr == 1) & (vp[rem] >= 0)) | loop  # a loop vertex moves along its loop
             ok &= ~((rr == 1) & (vp[rem] < 0)) | crs  # a crease vertex along its crease
             ok |= snap
+            # two feature points (corners, tips) a hair apart become one
+            hair = (length[cand] < CLEANUP_FRACTION * local[cand]) & (loop | ((vp[keep] < 0) & (vp[rem] < 0)))
+            ok |= hair
             cand, keep, rem, snap = cand[ok], keep[ok], rem[ok], snap[ok]
             if len(cand) == 0:
                 break
@@ -689,9 +693,9 @@ class _Remesher:
             onp = vp[keep] >= 0
             P[onp, 2] = self.heights[vp[keep][onp]]
             short_step = snap | (fraction <= CLEANUP_FRACTION)
-            valid = self._collapse_valid(t, keep, rem, P, size, floor, short_step)
+            valid = self._collapse_links(t, keep, rem, P, size, short_step)
             blocked = np.sort(np.concatenate([blocked, t.ekey[cand[~valid]]]))
-            cand, keep, rem, P = cand[valid], keep[valid], rem[valid], P[valid]
+            cand, keep, rem, P, short_step = cand[valid], keep[valid], rem[valid], P[valid], short_step[valid]
             if len(cand) == 0:
                 break
             # independent set: endpoints of two collapses at graph distance ≥ 2
@@ -704,7 +708,12 @@ class _Remesher:
             np.maximum.at(m2, a, m1[b])
             np.maximum.at(m2, b, m1[a])
             sel = (m2[keep] == prio) & (m2[rem] == prio)
-            keep, rem, P = keep[sel], rem[sel], P[sel]
+            cand, keep, rem, P, short_step = cand[sel], keep[sel], rem[sel], P[sel], short_step[sel]
+            valid = self._collapse_geometry(t, keep, rem, P, size, floor, short_step)
+            blocked = np.sort(np.concatenate([blocked, t.ekey[cand[~valid]]]))
+            keep, rem, P = keep[valid], rem[valid], P[valid]
+            if len(keep) == 0:
+                continue
             # candidates next to a change get another chance
             touched = np.zeros(n, dtype=bool)
             touched[np.concatenate([keep, rem])] = True
@@ -727,7 +736,35 @@ class _Remesher:
         self.compact()
         return total
 
-    def _collapse_valid(self, t, keep, rem, P, size, floor, short_step):
+    def _collapse_links(self, t, keep, rem, P, size, short_step):
+        """(k,) bool: the topological and length conditions of collapsing rem → keep at P."""
+        V, F, vp = self.V, self.F, self.vp
+        k = len(keep)
+        valid = np.ones(k, dtype=bool)
+        if k == 0:
+            return valid
+        # link condition: `rem` and `keep` have exactly two common neighbours; the neighbours
+        # of `rem` are the corners that follow it in its faces (each once)
+        own_r, fr = t.faces_of(rem)
+        fr_old = F[fr]
+        j = np.argmax(fr_old == rem[own_r][:, None], axis=1)
+        nb = fr_old[np.arange(len(fr)), (j + 1) % 3]
+        other = nb != keep[own_r]
+        nb_own, nb = own_r[other], nb[other]
+        common = t.has_edge(keep[nb_own], nb)
+        valid &= np.bincount(nb_own[common], minlength=k) == 2
+        # the new edges from `keep` to the neighbours of `rem` must not be long (a clean-up or
+        # snap collapse moves a vertex by a tiny step: its edges keep their lengths)
+        long = np.linalg.norm(P[nb_own] - V[nb], axis=1) > SPLIT_FRACTION * np.minimum(size[keep[nb_own]], size[nb])
+        valid[nb_own[long & ~short_step[nb_own]]] = False
+        # no new horizontal chord: a new neighbour of `keep` on its plane must come along a
+        # same-plane edge of `rem`
+        chord = ~common & (vp[nb] >= 0) & (vp[nb] == vp[keep[nb_own]]) & (vp[rem[nb_own]] != vp[nb])
+        valid[nb_own[chord]] = False
+        return valid
+
+    def _collapse_geometry(self, t, keep, rem, P, size, floor, short_step):
+        """(k,) bool: no folded face, no face spoilt below ``floor``, no long edge, none flat on a plane."""
         V, F, vp = self.V, self.F, self.vp
         k = len(keep)
         valid = np.ones(k, dtype=bool)
@@ -740,29 +777,9 @@ class _Remesher:
         only_k = ~(fk_old == rem[own_k][:, None]).any(axis=1)
         own_f = np.concatenate([own_r, own_k[only_k]])
         old = np.vstack([F[fr], fk_old[only_k]])
-        # link condition: `rem` and `keep` have exactly two common neighbours; the neighbours
-        # of `rem` are the corners that follow it in its faces (each once)
-        fr_old = old[: len(fr)]
-        j = np.argmax(fr_old == rem[own_r][:, None], axis=1)
-        nb = fr_old[np.arange(len(fr)), (j + 1) % 3]
-        other = nb != keep[own_r]
-        nb_own, nb = own_r[other], nb[other]
-        common = t.has_edge(keep[nb_own], nb)
-        valid &= np.bincount(nb_own[common], minlength=k) == 2
-        # cheap test first: the new edges from `keep` to the neighbours of `rem` must not be long
-        # (a snap moves a vertex by a tiny step: its edges keep their lengths)
-        long = np.linalg.norm(P[nb_own] - V[nb], axis=1) > SPLIT_FRACTION * np.minimum(size[keep[nb_own]], size[nb])
-        long &= ~short_step[nb_own]
-        valid[nb_own[long]] = False
-        # no new horizontal chord: a new neighbour of `keep` on its plane must come along a
-        # same-plane edge of `rem`
-        chord = ~common & (vp[nb] >= 0) & (vp[nb] == vp[keep[nb_own]]) & (vp[rem[nb_own]] != vp[nb])
-        valid[nb_own[chord]] = False
-        live_c = valid[own_f]
-        own_f, old = own_f[live_c], old[live_c]
-        # geometry of the faces after the collapse
         new = np.where(old == rem[own_f][:, None], keep[own_f][:, None], old)
-        removed = (new[:, 0] == new[:, 1]) | (new[:, 1] == new[:, 2]) | (new[:, 2] == new[:, 0])
+        live = ~((new[:, 0] == new[:, 1]) | (new[:, 1] == new[:, 2]) | (new[:, 2] == new[:, 0]))
+        own_f, old, new = own_f[live], old[live], new[live]
         pos_old = V[old]
         is_k = new == keep[own_f][:, None]
         pos_new = np.where(is_k[:, :, None], P[own_f][:, None, :], pos_old)
@@ -772,7 +789,6 @@ class _Remesher:
         n_new = np.cross(pos_new[:, 1] - pos_new[:, 0], pos_new[:, 2] - pos_new[:, 0])
         avg = np.zeros((k, 3))
         np.add.at(avg, own_f, n_old)
-        live = ~removed
         # orientation against the old face, or the neighbourhood where the old face was a sliver
         ref = np.where((q_old > SLIVER)[:, None], n_old, avg[own_f])
         a_new = np.linalg.norm(n_new, axis=1)
@@ -780,17 +796,18 @@ class _Remesher:
         flipped &= q_new > SLIVER  # a new sliver has no normal to judge; the angle rule decides
         # a face may get worse only down to `floor` (a sliver may stay a sliver, and a tiny
         # face is on its way out anyway)
-        old_len = np.linalg.norm(pos_old - np.roll(pos_old, -1, axis=1), axis=2).max(axis=1)
+        nxt = [1, 2, 0]
+        old_len = np.linalg.norm(pos_old - pos_old[:, nxt], axis=2).max(axis=1)
         tiny = old_len < 2.0 * CLEANUP_FRACTION * size[keep[own_f]]
         bad = flipped | ((q_new < np.minimum(floor, q_old)) & ~tiny & (q_old > SLIVER))
-        lens = np.linalg.norm(pos_new - np.roll(pos_new, -1, axis=1), axis=2)
-        touches = is_k | np.roll(is_k, -1, axis=1)
+        lens = np.linalg.norm(pos_new - pos_new[:, nxt], axis=2)
+        touches = is_k | is_k[:, nxt]
         sz = size[new]
-        max_len = SPLIT_FRACTION * np.minimum(sz, np.roll(sz, -1, axis=1))
+        max_len = SPLIT_FRACTION * np.minimum(sz, sz[:, nxt])
         bad |= np.any(touches & (lens > max_len), axis=1) & ~short_step[own_f]
         pv = vp[new]
         bad |= (pv[:, 0] >= 0) & (pv[:, 0] == pv[:, 1]) & (pv[:, 1] == pv[:, 2])
-        valid[own_f[live & bad]] = False
+        valid[own_f[bad]] = False
         return valid
 
     # -- flips towards the max-min angle
@@ -1164,7 +1181,7 @@ def layer_mesh(
         pre = _Remesher(V, F, free, crease, corner, np.zeros(0), sizing, surface, None, features, delta)
         for _ in range(PRE_ITERATIONS):
             pre.collapse(CLEANUP_FRACTION, rounds=40, floor=CLEANUP_MIN_ANGLE, min_batch=0.0)
-            pre.split(flips=2)
+            pre.split(fraction=PRE_SPLIT_FRACTION, flips=2)
             pre.collapse()
             pre.flip()
             pre.smooth()

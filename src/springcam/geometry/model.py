@@ -175,8 +175,15 @@ class Segmentation:
         object.__setattr__(self, "end_caps", frozen(self.end_caps, np.int64))
 
     def face_f(self, layered: LayeredMesh) -> np.ndarray:
-        """(m,) f of every face."""
-        return self.f[layered.face_layer]
+        """(m,) f of every face: its layer's f; an end cap keeps its own sign(n_z), so
+        f·n_z = 1 there and slope checks and constraints hold on it as it is."""
+        out = self.f[layered.face_layer]
+        if len(self.end_caps):
+            v, tri = layered.vertices, layered.faces[self.end_caps]
+            cz = np.cross(v[tri[:, 1]] - v[tri[:, 0]], v[tri[:, 2]] - v[tri[:, 0]])[:, 2]
+            out = out.copy()
+            out[self.end_caps] = np.where(cz >= 0, 1, -1)
+        return out
 
 
 @dataclass(frozen=True)

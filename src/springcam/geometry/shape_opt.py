@@ -528,13 +528,15 @@ def surface_distance(layered: LayeredMesh, vertices) -> np.ndarray:
 def build_problem(layered: LayeredMesh, segmentation: Segmentation, *, a_min: float,
                   w_prox: float = 1.0, w_smooth: float = 0.1, w_sim: float = 1.0,
                   margin: float = MARGIN, form: str = "area",
-                  convexify: bool = True, slice_orientation: bool = True) -> ShapeProblem:
+                  convexify: bool = True, slice_orientation: bool = True,
+                  scaffold: bool = True) -> ShapeProblem:
     """The oracle for ``layered`` with the f of ``segmentation`` (energies normalised).
 
     ``slice_orientation`` adds one row per slice triangle (the E_sim triangulation): it must
     keep its orientation and ≥ ``SLICE_MIN`` of its area, so slice loops cannot fold over
     themselves — the face slopes alone allowed that on real meshes (verify_shape rejected
-    self-intersecting slices).
+    self-intersecting slices). ``scaffold`` adds the same rows for the triangles between the
+    loops of a plane (``energies.scaffold_triangles``) so separate loops cannot overlap.
     """
     v, f = layered.vertices, layered.faces
     ell = en.length_scale(v, f)
@@ -553,9 +555,11 @@ def build_problem(layered: LayeredMesh, segmentation: Segmentation, *, a_min: fl
         raise SolverError("all energy weights are zero; give --w-prox > 0")
     energy = en.combined(terms, weights)
     face_f = segmentation.face_f(layered)
+    rows = None
+    if slice_orientation and form == "area":
+        rows = np.vstack([tris, en.scaffold_triangles(layered)]) if scaffold else tris
     return ShapeProblem(v, f, face_f, energy, a_min=a_min + margin, form=form,
-                        convexify=convexify,
-                        slice_tris=tris if slice_orientation and form == "area" else None)
+                        convexify=convexify, slice_tris=rows)
 
 
 def polish(problem: ShapeProblem, x, a_min: float, *, rings: int = 2, rounds: int = 3,

@@ -15,9 +15,9 @@ moves linearly with z, so all sample heights are evaluated in one numpy broadcas
 Ends and cuts: one spring per branch (maximal chain of the layer graph); a floor or lid
 (an end layer facing the other way than its neighbour) is not wound; caps are wound until
 area/perimeter of the contour drops below d; next to a contour split or merge (a branch
-slice, or a bump inside a layer) the loop has a neck narrower than the strip, so the turn
-before a split / after a merge is left out and a new sub-spring starts; sub-springs also
-end exactly where f switches.
+slice, or a bump inside a layer) the loop has a neck narrower than the strip, so d/(d+g)
+turns before a split / after a merge are left out and a new sub-spring starts; sub-springs
+also end exactly where f switches.
 
 Packability (``verify_springs``) is computed, not assumed: each sub-spring's flat curve is
 simple, the union of its strip (half-turn pieces buffered by d toward the material) is one
@@ -48,9 +48,10 @@ MIN_SAMPLES_PER_TURN, MAX_SAMPLES_PER_TURN = 64, 2048
 #: a convex contour's inradius is ≥ area/perimeter, so the last winding's strip (offset d
 #: inward) cannot fold onto itself, also for long thin contours near the top of a cap
 END_WIDTHS = 1.0
-#: turns left out next to a contour split or merge (the loop's neck is narrower than the
-#: strip there; one turn away it is at least 2(d+g) wide on a shape with slope ≥ a_min)
-NECK_TURNS = 1.0
+#: turns left out next to a contour split or merge, in units of d/(d+g): the loop's neck
+#: closes by ≥ 2(d+g) per turn on a shape with slope ≥ a_min, so d/(d+g) turns away from the
+#: split it is ≥ 2d wide and the strip (offset d inward) no longer folds onto itself
+NECK_FACTOR = 1.0
 #: sub-springs shorter than this many turns are left out (not worth a part)
 MIN_SUB_TURNS = 0.25
 #: accepted shortfall of a measured gap below g, mm: chords cut the contour's corners a
@@ -332,8 +333,8 @@ def make_springs(shape: ConeShape, params, *, clockwise: bool = False, start_ang
 
     End layers of a branch whose f differs from the next layer's (a flat floor or lid) are
     not wound; caps with the same f are wound until area/perimeter of the contour falls
-    below d. At a branch slice the spring stops one turn before the contour splits (starts
-    one turn after a merge); a split inside a branch starts a new sub-spring the same way.
+    below d. At a branch slice the spring stops d/(d+g) turns before the contour splits
+    (starts as much after a merge); a split inside a branch starts a new sub-spring there.
     Sub-springs shorter than ``MIN_SUB_TURNS`` are left out. Spring ids are ``S<k>``,
     sub-spring ids ``S<k>.<j>`` bottom to top.
     """
@@ -521,24 +522,25 @@ def _wind(spring_id, layers, vertices, params, pitch, seam_dir, clockwise, chord
     keep = np.isfinite(pts[:, 0])
     # clean ends: wind into caps until the contour is too small
     good = keep & (width >= END_WIDTHS * params.d)
-    # where the contour splits or merges, the loop has a neck narrower than the strip for
-    # the last turn before the split (first turn after a merge): leave that turn out and
-    # start a new sub-spring; at a branch slice the spring ends there
+    # where the contour splits or merges, the loop has a neck narrower than the strip just
+    # before the split (after a merge): leave ``neck`` turns out and start a new
+    # sub-spring; at a branch slice the spring ends there
     cut = np.zeros(n, dtype=bool)
+    neck = NECK_FACTOR * params.d / pitch
     multi = nloops > 1
     top_multi = multi & (which == len(layers) - 1)
     if split_above and top_multi.any():
-        good &= phi < phi[np.flatnonzero(top_multi)[0]] - NECK_TURNS
+        good &= phi < phi[np.flatnonzero(top_multi)[0]] - neck
     bottom_multi = multi & (which == 0)
     if split_below and bottom_multi.any():
-        good &= phi > phi[np.flatnonzero(bottom_multi)[-1]] + NECK_TURNS
+        good &= phi > phi[np.flatnonzero(bottom_multi)[-1]] + neck
     for i in np.flatnonzero(np.diff(nloops) != 0) + 1:
         if not (good[i - 1] or good[i]):
             continue
         if nloops[i] > nloops[i - 1]:  # split going up
-            good &= ~((phi > phi[i] - NECK_TURNS) & (phi < phi[i]))
+            good &= ~((phi > phi[i] - neck) & (phi < phi[i]))
         else:  # merge going up
-            good &= ~((phi >= phi[i - 1]) & (phi < phi[i - 1] + NECK_TURNS))
+            good &= ~((phi >= phi[i - 1]) & (phi < phi[i - 1] + neck))
         cut[i] = True
     if not good.any():
         return None
@@ -660,8 +662,12 @@ def _min_gap(flat, phi, z, d, clockwise, *, full: bool = False):
     simple = True
     if full:
         union = shapely.union_all(strips)
+        # slivers where two consecutive pieces' strips join are not holes: a real one (two
+        # windings touching) encloses a stretch of the gap channel, far more than d²/100
+        holes = [] if union.geom_type != "Polygon" else [
+            r for r in union.interiors if shapely.Polygon(r).area > 0.01 * d * d]
         simple = (bool(shapely.is_simple(shapely.linestrings(flat)))
-                  and union.geom_type == "Polygon" and bool(union.is_valid) and not union.interiors)
+                  and union.geom_type == "Polygon" and bool(union.is_valid) and not holes)
     if len(pieces) < 3:
         return math.inf, float(z[0]), simple
     # the winding neighbour (one turn on) of every piece, and the pieces half a turn before
