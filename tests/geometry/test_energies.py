@@ -155,3 +155,22 @@ def test_slice_with_a_hole_is_triangulated_without_steiner_points():
     u = ring.vertices.copy()
     u[:, :2] = _rotate_scale(u[:, :2], 1.0, 2.0, (5, 5))
     assert energy.value(en.stack_xy(u)) == pytest.approx(0.0, abs=1e-12)
+
+
+def test_scaffold_fills_the_gap_between_two_loops_only():
+    t = 2 * np.pi * np.arange(12) / 12
+    ring = np.column_stack([10 * np.cos(t), 10 * np.sin(t), np.zeros(12)])
+    pts = np.vstack([ring - (15, 0, 0), ring + (15, 0, 0)])
+    slices = (Slice(plane=0, loop=np.arange(12), below=0, above=1),
+              Slice(plane=0, loop=12 + np.arange(12), below=0, above=2))
+    two = SimpleNamespace(vertices=pts, slices=slices)
+    tris = en.scaffold_triangles(two)
+    assert len(tris) > 0
+    centroids = pts[tris].mean(axis=1)
+    # every scaffold triangle lies outside both discs, i.e. in the gap or the hull pockets
+    assert (np.hypot(centroids[:, 0] + 15, centroids[:, 1]) > 10 * np.cos(np.pi / 12) - 1e-9).all()
+    assert (np.hypot(centroids[:, 0] - 15, centroids[:, 1]) > 10 * np.cos(np.pi / 12) - 1e-9).all()
+    q = pts[tris]
+    cross = (q[:, 1, 0] - q[:, 0, 0]) * (q[:, 2, 1] - q[:, 0, 1]) - (q[:, 2, 0] - q[:, 0, 0]) * (
+        q[:, 1, 1] - q[:, 0, 1])
+    assert (cross > 0).all()  # counter-clockwise

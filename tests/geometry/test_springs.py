@@ -13,6 +13,7 @@ from springcam.errors import GeometryError
 from springcam.geometry.model import LayeredMesh, Slice
 from springcam.geometry.shapes import layered_revolution
 from springcam.geometry.springs import (
+    RELAX_MARGIN,
     as_cone_shape,
     layer_intervals,
     make_springs,
@@ -91,11 +92,11 @@ def test_relaxation_adds_windings_in_flatter_layers(cone):
     plain = make_springs(cone, params, relax=False).sub_springs[0]
     relaxed = make_springs(cone, params, relax=True).sub_springs[0]
     a = cone.min_fnz
-    expected_h = params.local_h(a)
+    expected_h = RELAX_MARGIN * params.local_h(a)
     assert expected_h < params.h
     z = _turn_crossings(relaxed.points, angle=1.0)
     z = z[z < cone.layered.heights[-1]]
-    assert np.allclose(np.diff(z), expected_h, rtol=0.02)
+    assert np.allclose(np.diff(z), expected_h, rtol=0.01)
     assert relaxed.turns > plain.turns * 1.5
     assert verify_springs(make_springs(cone, params)).ok
 
@@ -134,7 +135,7 @@ def test_clockwise_and_start_angle(cone):
     assert turn(ccw)[-1] - turn(ccw)[0] > 0 > turn(cw)[-1] - turn(cw)[0]
     assert np.degrees(np.arctan2(ccw.flat[0, 1], ccw.flat[0, 0])) == pytest.approx(0.0, abs=1.0)
     assert np.degrees(np.arctan2(cw.flat[0, 1], cw.flat[0, 0])) == pytest.approx(90.0, abs=1.0)
-    assert cw.turns == pytest.approx(ccw.turns)
+    assert cw.turns == pytest.approx(ccw.turns, abs=0.05)  # cap end depends on the seam a little
     assert verify_springs(make_springs(cone, params, clockwise=True)).ok
 
 

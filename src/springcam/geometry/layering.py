@@ -74,6 +74,9 @@ CLEANUP_MIN_ANGLE = math.radians(10.0)
 #: remeshing rounds on a coarse input before it is sliced, splitting edges above this fraction
 PRE_ITERATIONS = 2
 PRE_SPLIT_FRACTION = 1.8
+#: final clean-up rounds while some triangle has an angle below POLISH_ANGLE_DEG
+POLISH_ROUNDS = 4
+POLISH_ANGLE_DEG = 3.0
 #: every triangle of the result must have its smallest angle at least this (degrees)
 MIN_ANGLE_DEG = 1.0
 #: and this share of triangles should have a smallest angle ≥ 15° (a warning, not an error)
@@ -408,8 +411,13 @@ class _SurfaceProjector:
 # ----------------------------------------------------------------------------- conditioning
 
 
-def _condition(V, F, heights, tau, delta):
+def _condition(V, F, heights, tau, delta, fixed=None, gap=None):
     """Push vertices off the planes, and small caps / dimples back through them.
+
+    ``fixed`` vertices (on creases, sharp tips: they only slide along their feature while
+    remeshing) closer than ``gap`` (n,) to a plane are moved to ``gap`` from it, when their
+    edges are long enough for that: no remeshing move could otherwise clear the sliver
+    between them and the slice loop.
 
     A *cap* is a connected set of vertices just above plane k (z − h_k ∈ (0, τ)) with no
     neighbour at z ≥ h_k + τ: the surface pokes less than τ through the plane there and would
@@ -428,6 +436,15 @@ def _condition(V, F, heights, tau, delta):
     E = E[E[:, 0] < E[:, 1]]  # every edge once (closed, oriented mesh)
     a, b = E[:, 0], E[:, 1]
     moved = 0
+    if fixed is not None and fixed.any():
+        shortest = np.full(len(V), np.inf)
+        length = np.linalg.norm(V[a] - V[b], axis=1)
+        np.minimum.at(shortest, a, length)
+        np.minimum.at(shortest, b, length)
+        push = fixed & (np.abs(d) < gap) & (shortest > 3.0 * gap)
+        z[push] = heights[k[push]] + np.where(d[push] >= 0, 1.0, -1.0) * gap[push]
+        d = z - heights[k]
+        moved += int(push.sum())
     for side in (1.0, -1.0):
         band = (side * d > 0) & (side * d < tau)
         if not band.any():
@@ -1190,9 +1207,10 @@ def layer_mesh(
         log.info("layering: coarse input refined to %d faces before slicing", len(F))
 
     # 2. conditioning, 3. slicing
-    V, moved = _condition(V, F, heights, 0.1 * min(e, dz), delta)
+    on_feature = corner | (np.bincount(crease.ravel(), minlength=len(V)) > 0)
+    V, moved = _condition(V, F, heights, 0.1 * min(e, dz), delta, on_feature, SNAP_FRACTION * sizing(V))
     if moved:
-        log.info("layering: %d vertices of small caps pushed through their plane", moved)
+        log.info("layering: %d vertices of small caps or features pushed off a plane", moved)
     n_before = len(V)
     V, F, vp, crease = slice_mesh(V, F, heights, crease)
     corner = np.concatenate([corner, np.zeros(len(V) - n_before, dtype=bool)])
@@ -1208,8 +1226,11 @@ def layer_mesh(
         rm.collapse()
         rm.flip()
         rm.smooth()
-    rm.collapse(CLEANUP_FRACTION, rounds=40, floor=CLEANUP_MIN_ANGLE, min_batch=0.0)
-    rm.flip()
+    for _ in range(POLISH_ROUNDS):  # last slivers: clean-up collapses and flips until none
+        rm.collapse(CLEANUP_FRACTION, rounds=40, floor=CLEANUP_MIN_ANGLE, min_batch=0.0)
+        rm.flip()
+        if triangle_min_angles(rm.V, rm.F).min() >= POLISH_ANGLE_DEG:
+            break
     rm.compact()
 
     # 5. labels and checks

@@ -529,14 +529,15 @@ def build_problem(layered: LayeredMesh, segmentation: Segmentation, *, a_min: fl
                   w_prox: float = 1.0, w_smooth: float = 0.1, w_sim: float = 1.0,
                   margin: float = MARGIN, form: str = "area",
                   convexify: bool = True, slice_orientation: bool = True,
-                  scaffold: bool = True) -> ShapeProblem:
+                  scaffold: bool = False) -> ShapeProblem:
     """The oracle for ``layered`` with the f of ``segmentation`` (energies normalised).
 
     ``slice_orientation`` adds one row per slice triangle (the E_sim triangulation): it must
     keep its orientation and ≥ ``SLICE_MIN`` of its area, so slice loops cannot fold over
     themselves — the face slopes alone allowed that on real meshes (verify_shape rejected
     self-intersecting slices). ``scaffold`` adds the same rows for the triangles between the
-    loops of a plane (``energies.scaffold_triangles``) so separate loops cannot overlap.
+    loops of a plane (``energies.scaffold_triangles``) so separate loops cannot overlap
+    (experimental, off: on cheburashka it made IPOPT far slower).
     """
     v, f = layered.vertices, layered.faces
     ell = en.length_scale(v, f)

@@ -52,6 +52,9 @@ END_WIDTHS = 1.0
 #: closes by ≥ 2(d+g) per turn on a shape with slope ≥ a_min, so d/(d+g) turns away from the
 #: split it is ≥ 2d wide and the strip (offset d inward) no longer folds onto itself
 NECK_FACTOR = 1.0
+#: relaxed spacing h_l is this much above the bound (d+g)·√(1−a_l²)/a_l: a little room for
+#: the polyline's discretisation where nothing else leaves any
+RELAX_MARGIN = 1.02
 #: sub-springs shorter than this many turns are left out (not worth a part)
 MIN_SUB_TURNS = 0.25
 #: accepted shortfall of a measured gap below g, mm: chords cut the contour's corners a
@@ -364,7 +367,7 @@ def make_springs(shape: ConeShape, params, *, clockwise: bool = False, start_ang
             a = float(a_layer[lid])
             h = params.h
             if relax and math.isfinite(a) and a > params.a_min:
-                h = max(params.local_h(a), 1e-3 * params.h)
+                h = min(params.h, max(RELAX_MARGIN * params.local_h(a), 1e-3 * params.h))
             cache[lid] = _Layer(lid, int(layer_f[lid]), float(zs.min()), float(zs.max()), a, h,
                                 tuple(layer_intervals(vertices, fl)))
         return cache[lid]
