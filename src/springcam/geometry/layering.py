@@ -3,24 +3,30 @@
 ``layer_mesh`` turns a closed, outward, single-body mesh in the spring frame into a
 ``LayeredMesh``: every face lies in one slab between two consecutive planes (or in a cap
 below the first / above the last one), every vertex lies exactly on a plane or strictly
-between two, and no edge crosses a plane. The route is
+between two, and no edge crosses a plane. The route (paper: adaptive remeshing [DVBB13]
+with the slice polygons as constraints):
 
 1. *resolution*: a target edge length ``e`` from the surface area and the face budget,
-   capped by the layer height (``e ≤ 2·Δz``: a triangle spanning one slab of a vertical wall
-   then keeps angles ≥ 45°); inputs much finer than that are decimated (QSlim), then remeshed
-   isotropically at ``e`` (Botsch-Kobbelt, ``gpytoolbox.remesh_botsch``), without constraints;
-2. *conditioning*: vertices closer than ``1e-6·Δz`` to a plane are pushed off it, and tiny
-   caps and dimples (a part of the surface that pokes less than ``τ = 0.1·min(e, Δz)`` through
-   a plane) are pushed back, so that no plane cuts off a sliver loop;
+   never above ``2·Δz`` (a triangle spanning one slab of a vertical wall then keeps angles
+   ≥ 45°); a curvature-adaptive sizing field (chord error ≤ TOLERANCE·H, Dunyach et al.
+   2013) shortens it where the surface bends, and ``e`` is raised again until the expected
+   face count meets the budget. Much finer inputs are decimated first (quadric error,
+   fast-simplification); coarse ones (long skinny CAD triangles) are remeshed once before
+   slicing. Sharp creases (dihedral > FEATURE_ANGLE) and tips are features that stay;
+2. *conditioning*: vertices closer than ``1e-6·Δz`` to a plane are pushed off it, tiny caps
+   and dimples (surface poking less than ``0.1·min(e, Δz)`` through a plane) are pushed back,
+   and crease / tip vertices are moved a little off nearby planes, so that no plane cuts a
+   sliver loop or a sliver band;
 3. *slicing*: every face is split exactly along every plane (``slice_mesh``), which makes the
-   plane sections into closed loops of mesh edges;
-4. *constrained remeshing* (our own, vectorised): split long / collapse short edges, flip
-   towards the max-min angle, tangential smoothing with projection onto the input; loop edges
-   are never flipped, loop vertices only slide along their plane section, free vertices never
-   leave their slab and no operation creates a horizontal chord;
+   plane sections into closed loops of mesh edges (``vertex_plane`` marks their vertices);
+4. *constrained remeshing* (``_Remesher``, vectorised numpy): split long / collapse short
+   edges, flip towards the max-min angle, tangential smoothing with projection onto the
+   input. Loop and crease edges are never flipped, loop vertices only slide along their
+   plane section (z stays exact), crease vertices along their crease, free vertices never
+   leave their slab, and no operation creates a horizontal chord or a face flat on a plane;
 5. *labelling and checks* (``label_layers``, ``check_layered``): slabs, layers (connected
    faces of one slab), slices (ordered loops), layer pairs; every invariant is verified and
-   a ``GeometryError`` raised if one fails.
+   a ``GeometryError`` raised if one fails (also if a triangle ends up below 1°).
 
 Plane heights: ``z_k = z_min + (k + ½)·H/L`` for ``k = 0 … L-1`` (``H`` = height of the
 input): evenly spaced, strictly inside, and the two caps are half a layer high.
@@ -30,6 +36,7 @@ from __future__ import annotations
 
 import logging
 import math
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -51,13 +58,13 @@ COLLAPSE_FRACTION = 4.0 / 5.0
 COLLAPSE_MIN_ANGLE = math.radians(20.0)
 #: a flip may not move the surface by more than this fraction of the target edge length
 FLIP_DEVIATION = 0.08
-#: dihedral angle (degrees) above which an edge is a crease to keep, and snapping distance
-#: (fraction of e) within which a crease vertex may join a slice loop
+#: dihedral angle (degrees) above which an edge is a crease to keep, and the distance
+#: (fraction of the local target) within which a free vertex may snap onto a slice loop
 FEATURE_ANGLE = 60.0
 SNAP_FRACTION = 0.2
 #: inputs with more than DECIMATE_ABOVE × the expected faces are first decimated to DECIMATE_TO ×
 DECIMATE_ABOVE = 2.0
-DECIMATE_TO = 1.2
+DECIMATE_TO = 1.0
 #: approximation tolerance of the adaptive sizing, as a fraction of the height
 TOLERANCE = 0.003
 #: vertices whose angle defect exceeds this (radians) are sharp tips, kept in place
@@ -68,9 +75,12 @@ MIN_BATCH = 0.002
 SLIVER = math.radians(1.0)
 #: edges shorter than this fraction of the target are collapsed whatever the quality around
 CLEANUP_FRACTION = 0.1
+#: ... and may lower no triangle's smallest angle below this
+CLEANUP_MIN_ANGLE = math.radians(10.0)
 #: a remeshed surface has about this many times the faces of ideal equilateral triangles
 FACE_EXCESS = 1.15
-CLEANUP_MIN_ANGLE = math.radians(10.0)
+#: an input is coarse when faces with an edge over twice the target cover this share of it
+COARSE_SHARE = 0.1
 #: remeshing rounds on a coarse input before it is sliced, splitting edges above this fraction
 PRE_ITERATIONS = 2
 PRE_SPLIT_FRACTION = 1.8
@@ -84,6 +94,14 @@ GOOD_SHARE = 0.95
 
 
 # ----------------------------------------------------------------------------- small utilities
+
+
+def _gpytoolbox():
+    """``import gpytoolbox`` without the DeprecationWarning its import chain emits."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
+        import gpytoolbox
+    return gpytoolbox
 
 
 def slice_heights(z_min: float, z_max: float, slices: int) -> np.ndarray:
@@ -131,7 +149,7 @@ def hausdorff(a_vertices, a_faces, b_vertices, b_faces, *, samples: int = 20_000
     Measured at the vertices of each mesh plus ``samples`` area-uniform random surface points
     of each, with exact closest points on the other mesh (libigl AABB via gpytoolbox).
     """
-    from gpytoolbox import squared_distance
+    squared_distance = _gpytoolbox().squared_distance
 
     def one_side(v, f, ov, of):
         pts = np.vstack([v, _sample_surface(v, f, samples, seed)])
@@ -368,8 +386,9 @@ class _SegmentProjector:
         self.label = np.asarray(label, dtype=np.int64)[owner]
         self.tree = cKDTree(0.5 * (self.A + self.B)) if len(self.A) else None
 
-    def project(self, points, label):
-        """(k, 3) closest points among the segments with the same label (unchanged if none)."""
+    def project(self, points, label, reach=np.inf):
+        """(k, 3) closest points among the segments with the same label, within ``reach``
+        (points with none are returned unchanged)."""
         out = np.array(points, dtype=np.float64)
         if self.tree is None or len(out) == 0:
             return out
@@ -384,7 +403,7 @@ class _SegmentProjector:
         dist[self.label[nearest] != np.asarray(label)[:, None]] = np.inf
         best = np.argmin(dist, axis=1)
         rows = np.arange(len(out))
-        found = np.isfinite(dist[rows, best])
+        found = dist[rows, best] <= reach
         out[found] = q[rows, best][found]
         return out
 
@@ -393,18 +412,16 @@ class _SurfaceProjector:
     """Closest points on the input surface (libigl AABB tree, built once)."""
 
     def __init__(self, vertices, faces):
-        from gpytoolbox import squared_distance_precompute
-
+        gpy = _gpytoolbox()
+        self._squared_distance = gpy.squared_distance
         self.V = np.asarray(vertices, dtype=np.float64)
         self.F = np.asarray(faces, dtype=np.int32)
-        self.tree = squared_distance_precompute(self.V, self.F)
+        self.tree = gpy.squared_distance_precompute(self.V, self.F)
 
     def project(self, points):
-        from gpytoolbox import squared_distance
-
         if len(points) == 0:
             return np.zeros((0, 3))
-        _, idx, bary = squared_distance(points, self.V, F=self.F, use_cpp=True, cpp_aabb=self.tree)
+        _, idx, bary = self._squared_distance(points, self.V, F=self.F, use_cpp=True, cpp_aabb=self.tree)
         return np.einsum("ki,kij->kj", bary, self.V[self.F[idx]])
 
 
@@ -637,29 +654,68 @@ class _Remesher:
             sel = np.flatnonzero(long & longest & (loop | self.in_slab(mid[:, 2], slab)))
             if len(sel) == 0:
                 break
-            n = len(V)
-            newv = np.full(len(t.E), -1, dtype=np.int64)
-            newv[sel] = n + np.arange(len(sel))
             P = mid[sel]
             lp = loop[sel]
             P[lp, 2] = self.heights[vp[a[sel][lp]]]
-            on_crease = _member(t.ekey[sel], self.crease_keys(n))
-            if on_crease.any():
-                cut = np.sort(t.ekey[sel][on_crease])
-                self.crease = self.crease[~_member(self.crease[:, 0] * n + self.crease[:, 1], cut)]
-                s2 = sel[on_crease]
-                halves = np.concatenate([np.stack([a[s2], newv[s2]], 1), np.stack([b[s2], newv[s2]], 1)])
-                self.crease = np.vstack([self.crease, np.sort(halves, axis=1)])
-            self.V = np.vstack([V, P])
-            self.vp = np.concatenate([vp, np.where(lp, vp[a[sel]], -1)])
-            self.vs = np.concatenate([vs, np.where(lp, 0, slab[sel])])
-            self.corner = np.concatenate([self.corner, np.zeros(len(sel), dtype=bool)])
-            self.size = np.concatenate([self.size, self.sizing(P)])
-            self.F = _refine(self.F, newv[t.he_edge].reshape(-1, 3), self.V)
+            self._split_edges(t, sel, P, lp, slab[sel])
             total += len(sel)
             if flips:
                 self.flip(rounds=flips)  # bisecting a flat sliver leaves slivers: flip them away
         return total
+
+    # -- split the base of flat slivers under their apex
+    def split_caps(self, angle=math.radians(POLISH_ANGLE_DEG)):
+        """Split the long edge of every flat sliver (an apex almost on its longest edge) at
+        the foot of the apex, so that a clean-up collapse can then merge the two. Needed where
+        that edge is a loop or crease edge, which no flip may remove."""
+        t = _topology(self.F, len(self.V))
+        V, F, vp = self.V, self.F, self.vp
+        q = _min_angles(V[F[:, 0]], V[F[:, 1]], V[F[:, 2]])
+        bad = np.flatnonzero(q < angle)
+        if len(bad) == 0:
+            return 0
+        lens = np.linalg.norm(V[F[bad]] - V[F[bad][:, [1, 2, 0]]], axis=2)
+        j = np.argmax(lens, axis=1)
+        u, w, o = F[bad, j], F[bad, (j + 1) % 3], F[bad, (j + 2) % 3]
+        d = V[w] - V[u]
+        s_ = np.einsum("ij,ij->i", V[o] - V[u], d) / np.maximum(np.einsum("ij,ij->i", d, d), 1e-300)
+        foot = V[u] + s_[:, None] * d
+        height = np.linalg.norm(V[o] - foot, axis=1)
+        edge = t.he_edge[3 * bad + j]
+        loop = (vp[u] >= 0) & (vp[u] == vp[w])
+        ok = (s_ > 0.05) & (s_ < 0.95) & (height < CLEANUP_FRACTION * self.size[o])
+        ok &= ~loop | (vp[o] < 0)  # an apex on another plane could not join the loop
+        edge, foot, loop = edge[ok], foot[ok], loop[ok]
+        edge, first = np.unique(edge, return_index=True)
+        foot, loop = foot[first], loop[first]
+        if len(edge) == 0:
+            return 0
+        a, b = t.E[edge, 0], t.E[edge, 1]
+        foot[loop, 2] = self.heights[vp[a[loop]]]
+        slab = np.where(vp[a] < 0, self.vs[a], np.where(vp[b] < 0, self.vs[b], np.maximum(vp[a], vp[b])))
+        keep = loop | self.in_slab(foot[:, 2], slab)
+        return self._split_edges(t, edge[keep], foot[keep], loop[keep], slab[keep])
+
+    def _split_edges(self, t, sel, P, loop, slab):
+        """Split the edges ``sel`` at the points ``P`` (on their plane where ``loop``)."""
+        n = len(self.V)
+        a, b = t.E[sel, 0], t.E[sel, 1]
+        newv = np.full(len(t.E), -1, dtype=np.int64)
+        newv[sel] = n + np.arange(len(sel))
+        on_crease = _member(t.ekey[sel], self.crease_keys(n))
+        if on_crease.any():
+            cut = np.sort(t.ekey[sel][on_crease])
+            self.crease = self.crease[~_member(self.crease[:, 0] * n + self.crease[:, 1], cut)]
+            s2 = sel[on_crease]
+            halves = np.concatenate([np.stack([a[on_crease], newv[s2]], 1), np.stack([b[on_crease], newv[s2]], 1)])
+            self.crease = np.vstack([self.crease, np.sort(halves, axis=1)])
+        self.V = np.vstack([self.V, P])
+        self.vp = np.concatenate([self.vp, np.where(loop, self.vp[a], -1)])
+        self.vs = np.concatenate([self.vs, np.where(loop, 0, slab)])
+        self.corner = np.concatenate([self.corner, np.zeros(len(sel), dtype=bool)])
+        self.size = np.concatenate([self.size, self.sizing(P)])
+        self.F = _refine(self.F, newv[t.he_edge].reshape(-1, 3), self.V)
+        return len(sel)
 
     # -- collapse short edges
     def collapse(self, fraction=COLLAPSE_FRACTION, rounds=12, floor=COLLAPSE_MIN_ANGLE, min_batch=MIN_BATCH):
@@ -811,12 +867,12 @@ class _Remesher:
         a_new = np.linalg.norm(n_new, axis=1)
         flipped = np.einsum("ij,ij->i", n_new, ref) <= 1e-3 * a_new * np.linalg.norm(ref, axis=1)
         flipped &= q_new > SLIVER  # a new sliver has no normal to judge; the angle rule decides
-        # a face may get worse only down to `floor` (a sliver may stay a sliver, and a tiny
-        # face is on its way out anyway)
+        # a face may get worse only down to about `floor` (a sliver may stay a sliver, and a
+        # tiny face is on its way out anyway)
         nxt = [1, 2, 0]
         old_len = np.linalg.norm(pos_old - pos_old[:, nxt], axis=2).max(axis=1)
         tiny = old_len < 2.0 * CLEANUP_FRACTION * size[keep[own_f]]
-        bad = flipped | ((q_new < np.minimum(floor, q_old)) & ~tiny & (q_old > SLIVER))
+        bad = flipped | ((q_new < 0.9 * np.minimum(floor, q_old)) & ~tiny & (q_old > SLIVER))
         lens = np.linalg.norm(pos_new - pos_new[:, nxt], axis=2)
         touches = is_k | is_k[:, nxt]
         sz = size[new]
@@ -912,8 +968,8 @@ class _Remesher:
         loop_e = (vp[a] >= 0) & (vp[a] == vp[b])
         crs_e = _member(t.ekey, self.crease_keys(n))
         for on, line, project in (
-            ((rank == 1) & (vp >= 0), loop_e, lambda p, idx: self.sections.project(p, vp[idx])),
-            ((rank == 1) & (vp < 0), crs_e, lambda p, idx: self.features.project(p, np.zeros(len(idx), np.int64))),
+            ((rank == 1) & (vp >= 0), loop_e, lambda p, idx: self.sections.project(p, vp[idx], 0.5 * self.size[idx])),
+            ((rank == 1) & (vp < 0), crs_e, lambda p, idx: self.features.project(p, np.zeros(len(idx), np.int64), 0.5 * self.size[idx])),
         ):
             idx = np.flatnonzero(on)
             if len(idx) == 0:
@@ -1127,7 +1183,7 @@ def layer_mesh(
     *,
     slices: int = 30,
     face_budget: int = 10_000,
-    iterations: int = 5,
+    iterations: int = 4,
 ) -> LayeredMesh:
     """Remesh a closed mesh into horizontal layers (paper 4.1).
 
@@ -1187,13 +1243,17 @@ def layer_mesh(
     corner = _angle_defect(V, F) > CORNER_DEFECT
     delta = 1e-6 * dz
     surface = _SurfaceProjector(V0, F0)
-    features = _SegmentProjector(V0[crease0[:, 0]], V0[crease0[:, 1]], np.zeros(len(crease0)), spacing=0.25 * e)
+    # crease vertices slide along the creases of the mesh we start from (the input's, or the
+    # decimated one's: those are what the crease edges we carry follow)
+    features = _SegmentProjector(V[crease[:, 0]], V[crease[:, 1]], np.zeros(len(crease)), spacing=0.25 * e)
 
     # coarse inputs (long, skinny CAD triangles) are refined before slicing: slicing them
     # would make long strips of slivers
-    E = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
     size = sizing(V)
-    if np.any(np.linalg.norm(V[E[:, 0]] - V[E[:, 1]], axis=1) > 2.0 * np.minimum(size[E[:, 0]], size[E[:, 1]])):
+    longest = np.max(np.linalg.norm(V[F] - V[F[:, [1, 2, 0]]], axis=2), axis=1)
+    coarse = longest > 2.0 * size[F].min(axis=1)
+    face_area = np.linalg.norm(np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]), axis=1)
+    if face_area[coarse].sum() > COARSE_SHARE * face_area.sum():
         free = np.full(len(V), -1, dtype=np.int64)
         pre = _Remesher(V, F, free, crease, corner, np.zeros(0), sizing, surface, None, features, delta)
         for _ in range(PRE_ITERATIONS):
@@ -1227,6 +1287,7 @@ def layer_mesh(
         rm.flip()
         rm.smooth()
     for _ in range(POLISH_ROUNDS):  # last slivers: clean-up collapses and flips until none
+        rm.split_caps()
         rm.collapse(CLEANUP_FRACTION, rounds=40, floor=CLEANUP_MIN_ANGLE, min_batch=0.0)
         rm.flip()
         if triangle_min_angles(rm.V, rm.F).min() >= POLISH_ANGLE_DEG:
