@@ -151,3 +151,21 @@ def test_bunny_axis_search_time(meshes_dir):
     assert choice.directions_tried >= 100
     assert elapsed < 15.0  # target ≤ 5 s on an idle machine; the CI box is shared
     assert -1.0 <= choice.best.mismatch < -0.3
+
+
+def test_part_price_prefers_fewer_parts_than_mismatch_alone():
+    """The paper's rule (part_weight=0) lays a vase down; pricing parts keeps it in few pieces."""
+    from springcam.geometry import axis as axis_mod
+    from springcam.geometry.model import InputMesh
+    from springcam.geometry.shapes import vase
+
+    m = vase()
+    mesh = InputMesh(vertices=m.vertices, faces=m.faces)
+    paper = axis_mod.search_axis(mesh, directions=100, refine=False, part_weight=0.0)
+    ours = axis_mod.search_axis(mesh, directions=100, refine=False)
+    assert ours.best.parts < paper.best.parts
+    assert ours.best.score == pytest.approx(
+        ours.best.mismatch + axis_mod.PART_WEIGHT * (ours.best.parts - 1)
+    )
+    # the paper's rule still ranks by mismatch alone
+    assert paper.best.mismatch <= ours.best.mismatch + 1e-12

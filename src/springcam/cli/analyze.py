@@ -29,7 +29,9 @@ def analysis_summary(analysis, timings_s: dict) -> dict:
         "axis_searched": choice is not None,
         "directions_tried": None if choice is None else int(choice.directions_tried),
         "runner_ups": [] if choice is None else [
-            {"axis": _vec(c.axis), "mismatch": round(float(c.mismatch), 6), "switches": int(c.switches)}
+            {"axis": _vec(c.axis), "mismatch": round(float(c.mismatch), 6),
+             "switches": int(c.switches), "parts_estimate": int(c.parts),
+             "score": round(float(c.score), 6)}
             for c in choice.runner_ups
         ],
         "scale": round(float(frame.scale), 9),
@@ -133,7 +135,8 @@ def _print_report(s: dict) -> None:
     say(f"[bold]parts     ≥ {s['parts_lower_bound']} packable sub-springs[/]")
     for i, r in enumerate(s["runner_ups"], 1):
         say(f"runner-up {i}: {_fmt_axis(r['axis'])}  mismatch {r['mismatch']:.4f}, "
-            f"{r['switches']} switch{'es' if r['switches'] != 1 else ''}")
+            f"{r['switches']} switch{'es' if r['switches'] != 1 else ''}, "
+            f"≈{r['parts_estimate']} parts")
     times = " · ".join(f"{k} {v:.2f} s" for k, v in s["timings_s"].items())
     say(f"time      {times}")
     if "preview" in s:

@@ -29,6 +29,8 @@ SCORING_FACES = 4000
 DISTINCT_DEG = 15.0
 #: how many runner-ups AxisChoice keeps
 RUNNER_UPS = 4
+#: price of each packable part beyond the first, in mismatch units (see score_direction)
+PART_WEIGHT = 0.1
 
 
 def slab_heights(zmin: float, zmax: float, slices: int) -> np.ndarray:
@@ -260,16 +262,33 @@ def coarse_layers(sm: ScoringMesh, direction, *, slices: int) -> CoarseLayers:
     )
 
 
-def score_direction(sm: ScoringMesh, direction, *, slices: int = 30, cones: int = 4) -> AxisCandidate:
-    """Best segmentation mismatch (lower is better) of one direction."""
+def score_direction(
+    sm: ScoringMesh, direction, *, slices: int = 30, cones: int = 4, part_weight: float = PART_WEIGHT
+) -> AxisCandidate:
+    """Score of one direction: best segmentation mismatch plus a price per extra part.
+
+    The paper ranks directions by mismatch alone, which favours the direction in which a
+    shape is thinnest (a vase lying down, a cow on its side): more of the surface faces
+    up or down there, but the slices break into many branches, and every branch is a
+    spring of its own. Users pay for parts (sheets, assembly), so each packable part
+    beyond the first costs ``part_weight`` in mismatch units (0 gives the paper's rule).
+    """
     d = canonical(direction)
     layers = coarse_layers(sm, d, slices=slices)
-    _, mismatch, switches = seg.solve(layers.weights, layers.pairs, cones=cones)
-    return AxisCandidate(axis=d, mismatch=float(mismatch - layers.cap_credit), switches=int(switches))
+    f, mismatch, switches = seg.solve(layers.weights, layers.pairs, cones=cones)
+    parts = seg.parts_lower_bound(f, seg.branches(len(layers.weights), layers.pairs))
+    mismatch = float(mismatch - layers.cap_credit)
+    return AxisCandidate(
+        axis=d,
+        mismatch=mismatch,
+        switches=int(switches),
+        parts=int(parts),
+        score=mismatch + float(part_weight) * (parts - 1),
+    )
 
 
 def _key(c: AxisCandidate):
-    return (round(c.mismatch, 9), c.switches, -float(c.axis[2]))
+    return (round(c.score, 9), c.parts, c.switches, -float(c.axis[2]))
 
 
 def _ring(center, radius: float, count: int) -> np.ndarray:
@@ -302,6 +321,7 @@ def search_axis(
     slices: int = 30,
     directions: int = 128,
     refine: bool = True,
+    part_weight: float = PART_WEIGHT,
 ) -> AxisChoice:
     """Find the spring axis with the smallest segmentation mismatch.
 
@@ -321,13 +341,13 @@ def search_axis(
     seeds = np.vstack([fibonacci_hemisphere(int(directions)), np.eye(3), principal])
     tried: list[AxisCandidate] = []
     for d in seeds:
-        tried.append(score_direction(sm, d, slices=slices, cones=cones))
+        tried.append(score_direction(sm, d, slices=slices, cones=cones, part_weight=part_weight))
     if refine:
         spacing = float(np.sqrt(2 * np.pi / max(int(directions), 1)))
         for start in _distinct(tried, 3, np.degrees(spacing)):
             best = start
             for radius in (0.5 * spacing, 0.25 * spacing, 0.125 * spacing):
-                ring = [score_direction(sm, d, slices=slices, cones=cones) for d in _ring(best.axis, radius, 8)]
+                ring = [score_direction(sm, d, slices=slices, cones=cones, part_weight=part_weight) for d in _ring(best.axis, radius, 8)]
                 tried.extend(ring)
                 top = min(ring, key=_key)
                 if _key(top) < _key(best):

@@ -66,9 +66,17 @@ class SpringFrame:
 
 @dataclass(frozen=True)
 class AxisCandidate:
+    """One scored direction. ``score`` = mismatch + part_weight·(parts − 1), lower is better."""
+
     axis: FloatArray  # (3,) unit, upper hemisphere
     mismatch: float
     switches: int
+    parts: int = 1  # lower bound on packable parts of this direction's segmentation
+    score: float = float("nan")
+
+    def __post_init__(self):
+        if self.score != self.score:  # NaN: no part penalty given
+            object.__setattr__(self, "score", float(self.mismatch))
 
 
 @dataclass(frozen=True)
