@@ -20,7 +20,9 @@ $(STAMP): pyproject.toml
 
 demo: install
 	$(BIN)/python examples/make_examples.py examples/shapes
-	$(BIN)/springcam analyze examples/shapes/vase.stl --preview $(OUT)/analyze.png
+	$(BIN)/springcam analyze examples/shapes/vase.stl --preview $(OUT)/preview/layers.png
+	$(BIN)/springcam plan examples/shapes/vase.stl --out $(OUT)
+	$(BIN)/springcam cut $(OUT) --machine grbl --port "grblsim://?speed=1000" --yes
 
 test: install
 	$(BIN)/python -m pytest -q
@@ -32,7 +34,7 @@ lint: install
 	$(BIN)/ruff check src tests benchmarks examples
 
 bench: install
-	$(BIN)/python benchmarks/bench_geometry.py
+	for b in benchmarks/bench_*.py; do $(BIN)/python $$b || exit 1; done
 
 clean:
 	rm -rf out .pytest_cache build *.egg-info
