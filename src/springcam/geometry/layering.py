@@ -71,8 +71,10 @@ TOLERANCE = 0.003
 CORNER_DEFECT = 1.0
 #: a round of collapses or flips that changes fewer than this share of the faces is the last
 MIN_BATCH = 0.002
-#: a triangle with a smaller angle (radians) has no trustworthy normal
+#: a triangle with a smaller angle (radians) has no trustworthy normal; one below POOR is
+#: bad already and a collapse may change it freely (it is what clean-up collapses remove)
 SLIVER = math.radians(1.0)
+POOR = math.radians(3.0)
 #: edges shorter than this fraction of the target are collapsed whatever the quality around
 CLEANUP_FRACTION = 0.1
 #: ... and may lower no triangle's smallest angle below this
@@ -872,7 +874,7 @@ class _Remesher:
         nxt = [1, 2, 0]
         old_len = np.linalg.norm(pos_old - pos_old[:, nxt], axis=2).max(axis=1)
         tiny = old_len < 2.0 * CLEANUP_FRACTION * size[keep[own_f]]
-        bad = flipped | ((q_new < 0.9 * np.minimum(floor, q_old)) & ~tiny & (q_old > SLIVER))
+        bad = flipped | ((q_new < 0.9 * np.minimum(floor, q_old)) & ~tiny & (q_old > POOR))
         lens = np.linalg.norm(pos_new - pos_new[:, nxt], axis=2)
         touches = is_k | is_k[:, nxt]
         sz = size[new]
