@@ -301,8 +301,9 @@ DEFAULT_MACHINE = "grbl"
 
 # ----------------------------------------------------------------------------- springs
 
-#: slope bound used when neither h nor a_min is given (paper: 0.05-0.2)
-DEFAULT_A_MIN = 0.1
+#: slope bound used when neither h nor a_min is given (paper: 0.05-0.2; "0.2 is typically
+#: sufficient"): h ≈ 13 mm for 2 mm strips, ~15 windings on a 200 mm shape
+DEFAULT_A_MIN = 0.2
 
 
 @dataclass(frozen=True)

@@ -8,10 +8,18 @@ progress display) what is running.
 
 from __future__ import annotations
 
+import logging
 import time
 from collections.abc import Callable
 from contextlib import contextmanager
 from dataclasses import dataclass, field
+
+from springcam import tol
+
+log = logging.getLogger(__name__)
+
+#: axes tried by ``plan_geometry`` when the searched one cannot be verified (best first)
+AXIS_ATTEMPTS = 3
 
 Reporter = Callable[[str, str], None]  # (event: "start" | "end", stage name)
 
@@ -219,12 +227,40 @@ def plan_geometry(path, *, d: float | None = None, h: float | None = None,
     for k in ("stages", "a_min"):
         an_kw.pop(k, None)
         op_kw.pop(k, None)
+    from springcam.errors import GeometryError, SolverError
+
     analysis = analyze_fn(path, stages=stages, **an_kw)
-    shape = _shape_of(optimize_fn(analysis, a_min=params.a_min, stages=stages, **op_kw))
-    spring_set = springs(shape, params, clockwise=clockwise, start_angle_deg=start_angle_deg,
-                         verify=False, stages=stages)
-    with stages.stage("springs: verify"):
-        report = verify_springs(spring_set)
+    # the shape gets a slightly steeper bound than the springs need, so that the windings'
+    # flat gaps keep a margin over g after the polyline is discretised (tol.SLOPE_MARGIN)
+    a_shape = min(params.a_min + tol.SLOPE_MARGIN, 0.95)
+    # When the axis was searched, a direction whose shape cannot be verified (a slice loop
+    # folds, a winding gap falls short) is not the end: the runner-up axes are tried next.
+    choice = getattr(analysis, "axis_choice", None)
+    fallbacks = [] if choice is None else list(choice.runner_ups)
+    fallbacks = fallbacks[: AXIS_ATTEMPTS - 1]
+    first_error = None
+    while True:
+        try:
+            shape = _shape_of(optimize_fn(analysis, a_min=a_shape, stages=stages, **op_kw))
+            spring_set = springs(shape, params, clockwise=clockwise,
+                                 start_angle_deg=start_angle_deg, verify=False, stages=stages)
+            with stages.stage("springs: verify"):
+                report = verify_springs(spring_set)
+            break
+        except (GeometryError, SolverError) as exc:
+            first_error = first_error or exc
+            if not fallbacks:
+                if exc is not first_error:
+                    raise type(first_error)(
+                        f"{first_error} (also tried the runner-up axes; give --axis to choose)"
+                    ) from exc
+                raise
+            nxt = fallbacks.pop(0)
+            log.warning("axis %s failed (%s); trying runner-up %s",
+                        [round(float(c), 4) for c in analysis.frame.axis], exc,
+                        [round(float(c), 4) for c in nxt.axis])
+            kw = dict(an_kw, axis=tuple(float(c) for c in nxt.axis))
+            analysis = analyze_fn(analysis.input, stages=stages, **kw)
     return PlanGeometry(str(path), analysis, shape, params, spring_set, report)
 
 

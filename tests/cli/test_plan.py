@@ -11,6 +11,7 @@ import trimesh
 from typer.testing import CliRunner
 
 from springcam import pipeline
+from springcam import tol
 from springcam.cli import app
 from springcam.export.springs_obj import read_springs_obj
 from springcam.geometry.shapes import layered_revolution
@@ -47,7 +48,8 @@ def test_plan_writes_the_folder(tmp_path, fake_stages):
                                  "--slices", "31", "--json", "--no-holders"])
     assert result.exit_code == 0, result.output
     summary = json.loads(result.stdout)
-    assert fake_stages["optimize"]["a_min"] == pytest.approx(0.3)
+    # the shape is optimised with the springs' bound plus a safety margin
+    assert fake_stages["optimize"]["a_min"] == pytest.approx(0.3 + tol.SLOPE_MARGIN)
     assert fake_stages["analyze"]["slices"] == 31
     plan = json.loads((out / "plan.json").read_text())
     assert plan["parts"]["spring"] == 2 == summary["parts"]["spring"]

@@ -77,7 +77,9 @@ def assert_layered(v_in, f_in, lm, *, slices, budget):
     V, F, h = lm.vertices, lm.faces, lm.heights
     H = np.ptp(v_in[:, 2])
     assert len(h) == slices
-    assert np.allclose(np.diff(h), H / slices) and h[0] > v_in[:, 2].min() and h[-1] < v_in[:, 2].max()
+    assert (
+        np.allclose(np.diff(h), H / slices) and h[0] > v_in[:, 2].min() and h[-1] < v_in[:, 2].max()
+    )
     # closed, oriented outward
     mesh = trimesh.Trimesh(V, F, process=False)
     assert mesh.is_watertight and mesh.is_winding_consistent and mesh.volume > 0
@@ -100,7 +102,9 @@ def assert_layered(v_in, f_in, lm, *, slices, budget):
     same = lm.face_layer[adj[:, 0]] == lm.face_layer[adj[:, 1]]
     g = trimesh.graph.connected_components(adj[same], nodes=np.arange(len(F)), min_len=1)
     assert len(g) == lm.n_layers
-    assert np.all((lm.layer_slab[lm.face_layer[adj[:, 0]]] == lm.layer_slab[lm.face_layer[adj[:, 1]]]) | ~same)
+    assert np.all(
+        (lm.layer_slab[lm.face_layer[adj[:, 0]]] == lm.layer_slab[lm.face_layer[adj[:, 1]]]) | ~same
+    )
     # slices: closed loops of mesh edges on their plane, between a layer below and one above
     edges = {tuple(e) for e in np.sort(mesh.edges_unique, axis=1).tolist()}
     loop_edges = set()
@@ -219,7 +223,9 @@ def test_slice_mesh_cuts_exactly_along_the_planes():
 
 
 def test_triangle_min_angles_known_answers():
-    v = np.array([[0, 0, 0], [1, 0, 0], [0.5, np.sqrt(3) / 2, 0], [0, 1, 0], [2, 0, 0]], dtype=float)
+    v = np.array(
+        [[0, 0, 0], [1, 0, 0], [0.5, np.sqrt(3) / 2, 0], [0, 1, 0], [2, 0, 0]], dtype=float
+    )
     ang = triangle_min_angles(v, np.array([[0, 1, 2], [0, 1, 3], [0, 1, 4]]))
     assert np.allclose(ang, [60.0, 45.0, 0.0])
 

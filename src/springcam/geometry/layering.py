@@ -145,7 +145,9 @@ def _min_angles(a, b, c) -> np.ndarray:
     return np.where(prod > 0, np.arcsin(np.clip(np.nan_to_num(s), 0.0, 1.0)), 0.0)
 
 
-def hausdorff(a_vertices, a_faces, b_vertices, b_faces, *, samples: int = 20_000, seed: int = 0) -> float:
+def hausdorff(
+    a_vertices, a_faces, b_vertices, b_faces, *, samples: int = 20_000, seed: int = 0
+) -> float:
     """Two-sided Hausdorff distance between two triangle meshes (approximate from below).
 
     Measured at the vertices of each mesh plus ``samples`` area-uniform random surface points
@@ -293,7 +295,11 @@ def slice_mesh(vertices, faces, heights, crease=None):
     """
     V = np.array(vertices, dtype=np.float64)
     F = np.array(faces, dtype=np.int64)
-    C = np.zeros((0, 2), dtype=np.int64) if crease is None else np.array(crease, dtype=np.int64).reshape(-1, 2)
+    C = (
+        np.zeros((0, 2), dtype=np.int64)
+        if crease is None
+        else np.array(crease, dtype=np.int64).reshape(-1, 2)
+    )
     heights = np.asarray(heights, dtype=np.float64)
     if np.any(np.isin(V[:, 2], heights)):
         raise GeometryError("internal: slice_mesh needs every vertex off the slice planes")
@@ -311,7 +317,9 @@ def slice_mesh(vertices, faces, heights, crease=None):
         roll = (np.arange(3)[None, :] + lone[:, None]) % 3
         a, b, c = np.take_along_axis(Fc, roll, axis=1).T
         n = len(V)
-        keys = np.concatenate([np.minimum(a, b) * n + np.maximum(a, b), np.minimum(a, c) * n + np.maximum(a, c)])
+        keys = np.concatenate(
+            [np.minimum(a, b) * n + np.maximum(a, b), np.minimum(a, c) * n + np.maximum(a, c)]
+        )
         ukeys, inv = np.unique(keys, return_inverse=True)
         p, q = ukeys // n, ukeys % n
         t = (h - V[p, 2]) / (V[q, 2] - V[p, 2])
@@ -325,15 +333,21 @@ def slice_mesh(vertices, faces, heights, crease=None):
             hit = np.isin(ukeys, ckeys)
             if hit.any():
                 C = C[~np.isin(ckeys, ukeys[hit])]
-                halves = np.concatenate([np.stack([p[hit], newv[hit]], 1), np.stack([q[hit], newv[hit]], 1)])
+                halves = np.concatenate(
+                    [np.stack([p[hit], newv[hit]], 1), np.stack([q[hit], newv[hit]], 1)]
+                )
                 C = np.vstack([C, np.sort(halves, axis=1)])
         pab = n + inv[: len(a)]
         pac = n + inv[len(a) :]
         # the quad (pab, b, c, pac) is cut along its shorter diagonal
         short1 = np.linalg.norm(V[pab] - V[c], axis=1) <= np.linalg.norm(V[b] - V[pac], axis=1)
         t1 = np.stack([a, pab, pac], axis=1)
-        t2 = np.where(short1[:, None], np.stack([pab, b, c], axis=1), np.stack([pab, b, pac], axis=1))
-        t3 = np.where(short1[:, None], np.stack([pab, c, pac], axis=1), np.stack([b, c, pac], axis=1))
+        t2 = np.where(
+            short1[:, None], np.stack([pab, b, c], axis=1), np.stack([pab, b, pac], axis=1)
+        )
+        t3 = np.where(
+            short1[:, None], np.stack([pab, c, pac], axis=1), np.stack([b, c, pac], axis=1)
+        )
         F = np.vstack([F[~cross], t1, t2, t3])
     return V, F, vplane, C
 
@@ -423,7 +437,9 @@ class _SurfaceProjector:
     def project(self, points):
         if len(points) == 0:
             return np.zeros((0, 3))
-        _, idx, bary = self._squared_distance(points, self.V, F=self.F, use_cpp=True, cpp_aabb=self.tree)
+        _, idx, bary = self._squared_distance(
+            points, self.V, F=self.F, use_cpp=True, cpp_aabb=self.tree
+        )
         return np.einsum("ki,kij->kj", bary, self.V[self.F[idx]])
 
 
@@ -506,7 +522,9 @@ class _Sizing:
         theta = np.arccos(np.clip(np.einsum("ij,ij->i", un[f0], un[f1]), -1.0, 1.0))
         smooth = ~_member(t.ekey, np.sort(crease[:, 0] * len(V) + crease[:, 1]))
         a, b = t.E[smooth, 0], t.E[smooth, 1]
-        kappa_e = theta[smooth] / np.maximum(np.linalg.norm(cent[f0] - cent[f1], axis=1)[smooth], 1e-300)
+        kappa_e = theta[smooth] / np.maximum(
+            np.linalg.norm(cent[f0] - cent[f1], axis=1)[smooth], 1e-300
+        )
         d2 = np.einsum("ij,ij->i", V[b] - V[a], V[b] - V[a])
         self.kappa = np.zeros(len(V))
         np.maximum.at(self.kappa, a, kappa_e)
@@ -565,10 +583,20 @@ def _refine(F, mid, V):
         u = np.take_along_axis(F[f2], roll, axis=1)
         mm = np.take_along_axis(mid[f2], roll, axis=1)
         m0, m1 = mm[:, 0], mm[:, 1]
-        diag = np.linalg.norm(V[u[:, 0]] - V[m1], axis=1) <= np.linalg.norm(V[m0] - V[u[:, 2]], axis=1)
+        diag = np.linalg.norm(V[u[:, 0]] - V[m1], axis=1) <= np.linalg.norm(
+            V[m0] - V[u[:, 2]], axis=1
+        )
         out.append(np.stack([m0, u[:, 1], m1], 1))
-        out.append(np.where(diag[:, None], np.stack([u[:, 0], m0, m1], 1), np.stack([u[:, 0], m0, u[:, 2]], 1)))
-        out.append(np.where(diag[:, None], np.stack([u[:, 0], m1, u[:, 2]], 1), np.stack([m0, m1, u[:, 2]], 1)))
+        out.append(
+            np.where(
+                diag[:, None], np.stack([u[:, 0], m0, m1], 1), np.stack([u[:, 0], m0, u[:, 2]], 1)
+            )
+        )
+        out.append(
+            np.where(
+                diag[:, None], np.stack([u[:, 0], m1, u[:, 2]], 1), np.stack([m0, m1, u[:, 2]], 1)
+            )
+        )
     f3 = np.flatnonzero(count == 3)
     if len(f3):
         u, m = F[f3], mid[f3]
@@ -593,7 +621,9 @@ class _Remesher:
     junction, a sharp tip of the input). A vertex is only collapsed into one of at least its rank, along its feature.
     """
 
-    def __init__(self, V, F, vp, crease, corner, heights, sizing, surface, sections, features, margin):
+    def __init__(
+        self, V, F, vp, crease, corner, heights, sizing, surface, sections, features, margin
+    ):
         self.V, self.F, self.vp = V, F, vp
         self.corner = np.asarray(corner, dtype=bool)
         self.crease = np.unique(np.sort(crease, axis=1), axis=0).reshape(-1, 2)
@@ -613,7 +643,12 @@ class _Remesher:
         used[self.F.ravel()] = True
         remap = np.cumsum(used) - 1
         self.F = remap[self.F]
-        self.V, self.vp, self.vs, self.corner = self.V[used], self.vp[used], self.vs[used], self.corner[used]
+        self.V, self.vp, self.vs, self.corner = (
+            self.V[used],
+            self.vp[used],
+            self.vs[used],
+            self.corner[used],
+        )
         self.size = self.size[used]
         keep = used[self.crease].all(axis=1)
         self.crease = np.sort(remap[self.crease[keep]], axis=1).reshape(-1, 2)
@@ -652,7 +687,9 @@ class _Remesher:
             # faces is split, which keeps skinny triangles from being refined into slivers
             he_len = length[t.he_edge].reshape(-1, 3)
             longest = np.zeros(len(t.E), dtype=bool)
-            longest[t.he_edge.reshape(-1, 3)[np.arange(len(self.F)), np.argmax(he_len, axis=1)]] = True
+            longest[t.he_edge.reshape(-1, 3)[np.arange(len(self.F)), np.argmax(he_len, axis=1)]] = (
+                True
+            )
             sel = np.flatnonzero(long & longest & (loop | self.in_slab(mid[:, 2], slab)))
             if len(sel) == 0:
                 break
@@ -694,7 +731,9 @@ class _Remesher:
             return 0
         a, b = t.E[edge, 0], t.E[edge, 1]
         foot[loop, 2] = self.heights[vp[a[loop]]]
-        slab = np.where(vp[a] < 0, self.vs[a], np.where(vp[b] < 0, self.vs[b], np.maximum(vp[a], vp[b])))
+        slab = np.where(
+            vp[a] < 0, self.vs[a], np.where(vp[b] < 0, self.vs[b], np.maximum(vp[a], vp[b]))
+        )
         keep = loop | self.in_slab(foot[:, 2], slab)
         return self._split_edges(t, edge[keep], foot[keep], loop[keep], slab[keep])
 
@@ -709,7 +748,9 @@ class _Remesher:
             cut = np.sort(t.ekey[sel][on_crease])
             self.crease = self.crease[~_member(self.crease[:, 0] * n + self.crease[:, 1], cut)]
             s2 = sel[on_crease]
-            halves = np.concatenate([np.stack([a[on_crease], newv[s2]], 1), np.stack([b[on_crease], newv[s2]], 1)])
+            halves = np.concatenate(
+                [np.stack([a[on_crease], newv[s2]], 1), np.stack([b[on_crease], newv[s2]], 1)]
+            )
             self.crease = np.vstack([self.crease, np.sort(halves, axis=1)])
         self.V = np.vstack([self.V, P])
         self.vp = np.concatenate([self.vp, np.where(loop, self.vp[a], -1)])
@@ -720,7 +761,9 @@ class _Remesher:
         return len(sel)
 
     # -- collapse short edges
-    def collapse(self, fraction=COLLAPSE_FRACTION, rounds=12, floor=COLLAPSE_MIN_ANGLE, min_batch=MIN_BATCH):
+    def collapse(
+        self, fraction=COLLAPSE_FRACTION, rounds=12, floor=COLLAPSE_MIN_ANGLE, min_batch=MIN_BATCH
+    ):
         """Collapse edges shorter than ``fraction`` × the local target length.
 
         A free vertex closer than SNAP_FRACTION × that length to a plane vertex may join it
@@ -757,7 +800,9 @@ class _Remesher:
             ok &= ~((rr == 1) & (vp[rem] < 0)) | crs  # a crease vertex along its crease
             ok |= snap
             # two feature points (corners, tips) a hair apart become one
-            hair = (length[cand] < CLEANUP_FRACTION * local[cand]) & (loop | ((vp[keep] < 0) & (vp[rem] < 0)))
+            hair = (length[cand] < CLEANUP_FRACTION * local[cand]) & (
+                loop | ((vp[keep] < 0) & (vp[rem] < 0))
+            )
             ok |= hair
             cand, keep, rem, snap = cand[ok], keep[ok], rem[ok], snap[ok]
             if len(cand) == 0:
@@ -770,7 +815,13 @@ class _Remesher:
             short_step = snap | (fraction <= CLEANUP_FRACTION)
             valid = self._collapse_links(t, keep, rem, P, size, short_step)
             blocked = np.sort(np.concatenate([blocked, t.ekey[cand[~valid]]]))
-            cand, keep, rem, P, short_step = cand[valid], keep[valid], rem[valid], P[valid], short_step[valid]
+            cand, keep, rem, P, short_step = (
+                cand[valid],
+                keep[valid],
+                rem[valid],
+                P[valid],
+                short_step[valid],
+            )
             if len(cand) == 0:
                 break
             # independent set: endpoints of two collapses at graph distance ≥ 2
@@ -830,7 +881,9 @@ class _Remesher:
         valid &= np.bincount(nb_own[common], minlength=k) == 2
         # the new edges from `keep` to the neighbours of `rem` must not be long (a clean-up or
         # snap collapse moves a vertex by a tiny step: its edges keep their lengths)
-        long = np.linalg.norm(P[nb_own] - V[nb], axis=1) > SPLIT_FRACTION * np.minimum(size[keep[nb_own]], size[nb])
+        long = np.linalg.norm(P[nb_own] - V[nb], axis=1) > SPLIT_FRACTION * np.minimum(
+            size[keep[nb_own]], size[nb]
+        )
         valid[nb_own[long & ~short_step[nb_own]]] = False
         # no new horizontal chord: a new neighbour of `keep` on its plane must come along a
         # same-plane edge of `rem`
@@ -923,7 +976,9 @@ class _Remesher:
             score[idx[good]] = gain[good]
             if not (score > 0).any():
                 break
-            best = t.he_edge.reshape(-1, 3)[np.arange(len(F)), np.argmax(score[t.he_edge].reshape(-1, 3), axis=1)]
+            best = t.he_edge.reshape(-1, 3)[
+                np.arange(len(F)), np.argmax(score[t.he_edge].reshape(-1, 3), axis=1)
+            ]
             sel = np.flatnonzero((score > 0) & (np.bincount(best, minlength=len(t.E)) == 2))
             # two flips in one round must not create the same edge
             _, first = np.unique(t.keys(c[sel], d[sel]), return_index=True)
@@ -963,15 +1018,27 @@ class _Remesher:
         move -= np.einsum("ij,ij->i", move, vn[free])[:, None] * vn[free]
         pos = self.surface.project(V[free] + lam * move)
         slab = self.vs[free]
-        pos[:, 2] = np.clip(pos[:, 2], self.slab_lo[slab] + self.margin, self.slab_hi[slab] - self.margin)
+        pos[:, 2] = np.clip(
+            pos[:, 2], self.slab_lo[slab] + self.margin, self.slab_hi[slab] - self.margin
+        )
         ok = self.in_slab(pos[:, 2], slab)
         new[free[ok]] = pos[ok]
         # vertices on one feature line: along it (its two feature neighbours), then back onto it
         loop_e = (vp[a] >= 0) & (vp[a] == vp[b])
         crs_e = _member(t.ekey, self.crease_keys(n))
         for on, line, project in (
-            ((rank == 1) & (vp >= 0), loop_e, lambda p, idx: self.sections.project(p, vp[idx], 0.5 * self.size[idx])),
-            ((rank == 1) & (vp < 0), crs_e, lambda p, idx: self.features.project(p, np.zeros(len(idx), np.int64), 0.5 * self.size[idx])),
+            (
+                (rank == 1) & (vp >= 0),
+                loop_e,
+                lambda p, idx: self.sections.project(p, vp[idx], 0.5 * self.size[idx]),
+            ),
+            (
+                (rank == 1) & (vp < 0),
+                crs_e,
+                lambda p, idx: self.features.project(
+                    p, np.zeros(len(idx), np.int64), 0.5 * self.size[idx]
+                ),
+            ),
         ):
             idx = np.flatnonzero(on)
             if len(idx) == 0:
@@ -981,7 +1048,9 @@ class _Remesher:
             sel = on[owner]
             owner, other = owner[sel], other[sel]
             if np.any(np.bincount(owner, minlength=n)[idx] != 2):
-                raise GeometryError("internal: a vertex on a feature line does not have two line neighbours")
+                raise GeometryError(
+                    "internal: a vertex on a feature line does not have two line neighbours"
+                )
             order = np.argsort(owner, kind="stable")
             pair = other[order].reshape(-1, 2)
             prev, nxt = V[pair[:, 0]], V[pair[:, 1]]
@@ -1000,7 +1069,9 @@ class _Remesher:
         while True:
             nf = np.cross(new[F[:, 1]] - new[F[:, 0]], new[F[:, 2]] - new[F[:, 0]])
             q_new = _min_angles(new[F[:, 0]], new[F[:, 1]], new[F[:, 2]])
-            bad = (np.einsum("ij,ij->i", nf, fn) <= 0) | (q_new < np.minimum(q_old, math.radians(2.0)))
+            bad = (np.einsum("ij,ij->i", nf, fn) <= 0) | (
+                q_new < np.minimum(q_old, math.radians(2.0))
+            )
             if not bad.any():
                 break
             back = np.unique(F[bad].ravel())
@@ -1030,7 +1101,9 @@ def label_layers(vertices, faces, heights, vertex_plane) -> LayeredMesh:
     sf = slab_v[F]
     free_any = (sf >= 0).any(axis=1)
     face_slab = np.where(free_any, sf.max(axis=1), vp[F].min(axis=1) + 1)
-    if np.any(free_any & (np.where(sf >= 0, sf, face_slab[:, None]) != face_slab[:, None]).any(axis=1)):
+    if np.any(
+        free_any & (np.where(sf >= 0, sf, face_slab[:, None]) != face_slab[:, None]).any(axis=1)
+    ):
         raise GeometryError("layering failed: a face spans two slabs; try fewer slices")
     pf = vp[F]
     on_bounds = (pf < 0) | (pf == face_slab[:, None] - 1) | (pf == face_slab[:, None])
@@ -1065,7 +1138,9 @@ def label_layers(vertices, faces, heights, vertex_plane) -> LayeredMesh:
         raise GeometryError("layering failed: faces of two slabs meet along a non-horizontal edge")
     horizontal = (vp[t.E[:, 0]] >= 0) & (vp[t.E[:, 0]] == vp[t.E[:, 1]])
     if np.any(horizontal & same):
-        raise GeometryError("layering failed: a horizontal edge inside a layer (a chord on a plane)")
+        raise GeometryError(
+            "layering failed: a horizontal edge inside a layer (a chord on a plane)"
+        )
     nxt = np.full(n, -1, dtype=np.int64)
     if np.any(np.bincount(src, minlength=n) > 1) or np.any(np.bincount(dst, minlength=n) > 1):
         raise GeometryError("layering failed: two slice loops touch at a vertex")
@@ -1093,10 +1168,14 @@ def label_layers(vertices, faces, heights, vertex_plane) -> LayeredMesh:
         above = np.unique(face_layer[f_above[es]])
         below = np.unique(face_layer[f_below[es]])
         if len(above) != 1 or len(below) != 1:
-            raise GeometryError("layering failed: a slice loop borders more than one layer on a side")
+            raise GeometryError(
+                "layering failed: a slice loop borders more than one layer on a side"
+            )
         if len(loop) < 3:
             raise GeometryError("layering failed: a slice loop with fewer than 3 vertices")
-        slices.append(Slice(plane=int(vp[loop[0]]), loop=loop, below=int(below[0]), above=int(above[0])))
+        slices.append(
+            Slice(plane=int(vp[loop[0]]), loop=loop, below=int(below[0]), above=int(above[0]))
+        )
         pairs.add((int(below[0]), int(above[0])))
     if np.any((vp >= 0) & ~seen):
         raise GeometryError("layering failed: a vertex on a plane is not on a slice loop")
@@ -1133,7 +1212,9 @@ def check_layered(layered: LayeredMesh, *, min_angle_deg: float = MIN_ANGLE_DEG)
     # layer ids may be numbered differently: compare the partitions
     pair = np.unique(np.stack([fresh.face_layer, layered.face_layer], axis=1), axis=0)
     if len(pair) != fresh.n_layers:
-        raise GeometryError("layering failed: face_layer is not the partition into connected layers")
+        raise GeometryError(
+            "layering failed: face_layer is not the partition into connected layers"
+        )
     relabel = np.empty(fresh.n_layers, dtype=np.int64)
     relabel[pair[:, 0]] = pair[:, 1]
     if np.any(layered.layer_slab[relabel] != fresh.layer_slab):
@@ -1200,7 +1281,9 @@ def layer_mesh(
     V0 = np.asarray(vertices, dtype=np.float64)
     F0 = np.asarray(faces, dtype=np.int64)
     if V0.ndim != 2 or V0.shape[1] != 3 or F0.ndim != 2 or F0.shape[1] != 3 or len(F0) < 4:
-        raise GeometryError(f"expected (n, 3) vertices and (m, 3) faces, got {V0.shape} and {F0.shape}")
+        raise GeometryError(
+            f"expected (n, 3) vertices and (m, 3) faces, got {V0.shape} and {F0.shape}"
+        )
     if not np.isfinite(V0).all():
         raise GeometryError("expected finite vertex coordinates, found NaN or inf")
     _topology(F0, len(V0))  # closed, oriented, manifold
@@ -1210,14 +1293,25 @@ def layer_mesh(
         raise GeometryError("expected a mesh with some height along z, found a flat one")
     heights = slice_heights(z_min, z_max, slices)
     dz = H / slices
-    area = float(np.linalg.norm(np.cross(V0[F0[:, 1]] - V0[F0[:, 0]], V0[F0[:, 2]] - V0[F0[:, 0]]), axis=1).sum() / 2)
+    area = float(
+        np.linalg.norm(
+            np.cross(V0[F0[:, 1]] - V0[F0[:, 0]], V0[F0[:, 2]] - V0[F0[:, 0]]), axis=1
+        ).sum()
+        / 2
+    )
     e = target_edge_length(area, face_budget, dz)
     expected = int(4.0 * area / (math.sqrt(3.0) * e * e))
-    log.info("layering: %d faces in, L=%d, dz=%.4g, target edge %.4g (≈%d faces)", len(F0), slices, dz, e, expected)
-    crease0 = _crease_edges(V0, F0, FEATURE_ANGLE, 2.0 * e)
+    log.info(
+        "layering: %d faces in, L=%d, dz=%.4g, target edge %.4g (≈%d faces)",
+        len(F0),
+        slices,
+        dz,
+        e,
+        expected,
+    )
 
     # 1. resolution: very fine inputs are decimated first (quadric error, keeps creases)
-    V, F, crease = V0, F0, crease0
+    V, F = V0, F0
     if len(F) > DECIMATE_ABOVE * expected:
         import fast_simplification
 
@@ -1227,27 +1321,33 @@ def layer_mesh(
         try:
             _topology(Fd, len(Vd))
             V, F = Vd, Fd
-            crease = _crease_edges(V, F, FEATURE_ANGLE, 2.0 * e)
         except GeometryError:
             log.info("layering: decimation broke the mesh, working on the full input")
+    crease = _crease_edges(V, F, FEATURE_ANGLE, 2.0 * e)
 
     sizing = _Sizing(V, F, crease, e, TOLERANCE * H)
     e_max = EDGE_PER_LAYER * dz
-    for _ in range(6):  # curvature refinement costs faces: coarsen the flat parts to keep the budget
+    for _ in range(
+        6
+    ):  # curvature refinement costs faces: coarsen the flat parts to keep the budget
         ratio = FACE_EXCESS * sizing.expected_faces() / face_budget
         if ratio < 1.1 or sizing.e >= e_max:
             break
         sizing.set_edge(min(e_max, sizing.e * math.sqrt(ratio)))
     log.info(
         "layering: adaptive sizing %.4g … %.4g, ≈%d faces expected",
-        sizing.L.min(), sizing.e, sizing.expected_faces(),
+        sizing.L.min(),
+        sizing.e,
+        sizing.expected_faces(),
     )
     corner = _angle_defect(V, F) > CORNER_DEFECT
     delta = 1e-6 * dz
     surface = _SurfaceProjector(V0, F0)
     # crease vertices slide along the creases of the mesh we start from (the input's, or the
     # decimated one's: those are what the crease edges we carry follow)
-    features = _SegmentProjector(V[crease[:, 0]], V[crease[:, 1]], np.zeros(len(crease)), spacing=0.25 * e)
+    features = _SegmentProjector(
+        V[crease[:, 0]], V[crease[:, 1]], np.zeros(len(crease)), spacing=0.25 * e
+    )
 
     # coarse inputs (long, skinny CAD triangles) are refined before slicing: slicing them
     # would make long strips of slivers
@@ -1257,7 +1357,9 @@ def layer_mesh(
     face_area = np.linalg.norm(np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]), axis=1)
     if face_area[coarse].sum() > COARSE_SHARE * face_area.sum():
         free = np.full(len(V), -1, dtype=np.int64)
-        pre = _Remesher(V, F, free, crease, corner, np.zeros(0), sizing, surface, None, features, delta)
+        pre = _Remesher(
+            V, F, free, crease, corner, np.zeros(0), sizing, surface, None, features, delta
+        )
         for _ in range(PRE_ITERATIONS):
             pre.collapse(CLEANUP_FRACTION, rounds=40, floor=CLEANUP_MIN_ANGLE, min_batch=0.0)
             pre.split(fraction=PRE_SPLIT_FRACTION, flips=2)
@@ -1270,7 +1372,9 @@ def layer_mesh(
 
     # 2. conditioning, 3. slicing
     on_feature = corner | (np.bincount(crease.ravel(), minlength=len(V)) > 0)
-    V, moved = _condition(V, F, heights, 0.1 * min(e, dz), delta, on_feature, SNAP_FRACTION * sizing(V))
+    V, moved = _condition(
+        V, F, heights, 0.1 * min(e, dz), delta, on_feature, SNAP_FRACTION * sizing(V)
+    )
     if moved:
         log.info("layering: %d vertices of small caps or features pushed off a plane", moved)
     n_before = len(V)
@@ -1309,6 +1413,10 @@ def layer_mesh(
         log.warning("layering: only %.1f%% of triangles have all angles ≥ 15°", 100 * good)
     log.info(
         "layering: %d faces, %d layers, %d slices, min angle %.1f°, %.1f%% ≥ 15°",
-        len(out.faces), out.n_layers, len(out.slices), ang.min(), 100 * good,
+        len(out.faces),
+        out.n_layers,
+        len(out.slices),
+        ang.min(),
+        100 * good,
     )
     return out

@@ -329,8 +329,11 @@ class FeasibleStop:
     """
 
     def __init__(self, problem: ShapeProblem, a_min: float, *, rel_tol: float = 1e-3,
-                 window: int = 5, near: float = 0.0005):
+                 window: int = 5, near: float = 0.0005, accept=None):
         self.problem, self.a_min = problem, float(a_min)
+        #: extra acceptance test of a slope-feasible iterate (the nesting check): IPOPT's
+        #: iterates can satisfy every slope yet leave a kinked, self-crossing slice loop
+        self.accept = accept
         self.rel_tol, self.window = float(rel_tol), int(window)
         self.near_faces = max(3, int(near * problem.n_cons))
         self.best_x: np.ndarray | None = None
@@ -348,7 +351,8 @@ class FeasibleStop:
 
     def __call__(self, x, obj, iteration) -> bool:
         bad = self.bad_faces(x)
-        if np.isfinite(obj) and obj < self.best_obj and bad == 0:
+        if (np.isfinite(obj) and obj < self.best_obj and bad == 0
+                and (self.accept is None or self.accept(x))):
             self.best_obj, self.best_x = obj, np.array(x, copy=True)
         # a few faces stuck while everything else has settled: stop, ``polish`` fixes them
         self.near_history = self.near_history + [obj] if 0 < bad <= self.near_faces else []
@@ -502,7 +506,9 @@ def verify_shape(shape: ConeShape) -> None:
         )
     v = np.asarray(shape.vertices)
     size = float(np.ptp(v, axis=0).max()) if len(v) else 1.0
-    bad = nesting_violations(v, layered, shape.segmentation.f, tol_mm=1e-6 * size + 1e-9)
+    bad = nesting_violations(
+        v, layered, shape.segmentation.f, tol_mm=max(1e-6 * size + 1e-9, tol.NESTING_MM)
+    )
     if bad:
         raise GeometryError(
             f"nesting check failed: slices of {len(bad)} layers (first: {bad[:5]}) are not "
@@ -669,8 +675,15 @@ def optimize_shape(layered: LayeredMesh, segmentation: Segmentation, *, a_min: f
             layered, segmentation, a_min=a_min, w_prox=w_prox, w_smooth=w_smooth, w_sim=w_sim
         )
     with stages.stage("shape: ipopt"):
+        z_in = layered.vertices[:, 2]
+        nest_tol = max(1e-6 * float(np.ptp(layered.vertices, axis=0).max()), tol.NESTING_MM)
+
+        def nested(x) -> bool:
+            v = en.unstack_xy(x, z_in)
+            return not nesting_violations(v, layered, segmentation.f, tol_mm=nest_tol)
+
         result = solve_ipopt(problem, max_iter=max_iter, max_seconds=max_seconds,
-                             stop=FeasibleStop(problem, a_min))
+                             stop=FeasibleStop(problem, a_min, accept=nested))
     log.info("IPOPT: %s (%s) after %d iterations, %.2f s", result.status, result.message,
              result.iterations, result.seconds)
     bad = ~(problem.fnz(result.x) >= a_min)
