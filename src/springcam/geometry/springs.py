@@ -52,9 +52,10 @@ END_WIDTHS = 1.0
 #: closes by ≥ 2(d+g) per turn on a shape with slope ≥ a_min, so d/(d+g) turns away from the
 #: split it is ≥ 2d wide and the strip (offset d inward) no longer folds onto itself
 NECK_FACTOR = 1.0
-#: relaxed spacing h_l is this much above the bound (d+g)·√(1−a_l²)/a_l: a little room for
-#: the polyline's discretisation where nothing else leaves any
-RELAX_MARGIN = 1.02
+#: relaxed spacing h_l is this much above the bound (d+g)·√(1−a_l²)/a_l: room for the
+#: polyline's discretisation and for a_l measured per layer while the slope varies inside it
+#: (at 1.02 the bundled vase's first turn came 0.05 mm under g in the CAM's gap check)
+RELAX_MARGIN = 1.10
 #: sub-springs shorter than this many turns are left out (not worth a part)
 MIN_SUB_TURNS = 0.25
 #: accepted shortfall of a measured gap below g, mm: chords cut the contour's corners a
