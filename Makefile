@@ -20,7 +20,7 @@ $(STAMP): pyproject.toml
 
 demo: install
 	$(BIN)/python examples/make_examples.py examples/shapes
-	$(BIN)/springcam analyze examples/shapes/vase.stl --preview $(OUT)/preview/layers.png
+	$(BIN)/springcam analyze examples/shapes/vase.stl --preview $(OUT)/preview/analyze.png
 	$(BIN)/springcam plan examples/shapes/vase.stl --out $(OUT)
 	$(BIN)/springcam cut $(OUT) --machine grbl --port "grblsim://?speed=1000" --yes
 

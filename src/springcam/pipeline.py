@@ -419,7 +419,17 @@ def _write_geometry_files(geo: PlanGeometry, folder) -> list[str]:
     (folder / "optimized.ply").write_bytes(mesh.export(file_type="ply"))
     (folder / "preview").mkdir(parents=True, exist_ok=True)
     (folder / "preview" / "springs.png").write_bytes(_springs_preview(geo))
-    return ["springs.obj", "optimized.ply", "preview/springs.png"]
+    written = ["springs.obj", "optimized.ply", "preview/springs.png"]
+    layered = getattr(geo.analysis, "layered", None)
+    segmentation = getattr(geo.analysis, "segmentation", None)
+    if layered is not None and segmentation is not None:
+        from springcam.export.mesh import shape_png
+        from springcam.export.preview import segmentation_png
+
+        (folder / "preview" / "layers.png").write_bytes(segmentation_png(layered, segmentation))
+        (folder / "preview" / "shape.png").write_bytes(shape_png(shape))
+        written += ["preview/layers.png", "preview/shape.png"]
+    return written
 
 
 def _springs_preview(geo: PlanGeometry) -> bytes:

@@ -153,19 +153,25 @@ def test_bunny_axis_search_time(meshes_dir):
     assert -1.0 <= choice.best.mismatch < -0.3
 
 
-def test_part_price_prefers_fewer_parts_than_mismatch_alone():
-    """The paper's rule (part_weight=0) lays a vase down; pricing parts keeps it in few pieces."""
+@pytest.mark.parametrize("name", ["vase", "cone", "hourglass"])
+def test_upright_shapes_of_revolution_stand_upright(name):
+    """Mismatch alone would tilt a vase; slope deficit + part price keeps it upright."""
     from springcam.geometry import axis as axis_mod
     from springcam.geometry.model import InputMesh
-    from springcam.geometry.shapes import vase
+    from springcam.geometry.shapes import CATALOGUE
 
-    m = vase()
+    m = CATALOGUE[name]()
     mesh = InputMesh(vertices=m.vertices, faces=m.faces)
-    paper = axis_mod.search_axis(mesh, directions=100, refine=False, part_weight=0.0)
-    ours = axis_mod.search_axis(mesh, directions=100, refine=False)
-    assert ours.best.parts < paper.best.parts
-    assert ours.best.score == pytest.approx(
-        ours.best.mismatch + axis_mod.PART_WEIGHT * (ours.best.parts - 1)
+    choice = axis_mod.search_axis(mesh, directions=100)
+    assert abs(choice.best.axis[2]) > 0.99
+    sm = axis_mod.scoring_mesh(mesh.vertices, mesh.faces)
+    tried = [axis_mod.score_direction(sm, d) for d in axis_mod.fibonacci_hemisphere(100)]
+    by_mismatch = min(tried, key=lambda c: c.mismatch)
+    assert by_mismatch.score > choice.best.score
+    # the score is the slope deficit plus the part price
+    layers = axis_mod.coarse_layers(sm, choice.best.axis, slices=30)
+    f, _, _ = axis_mod.seg.solve(layers.weights, layers.pairs, cones=4)
+    deficit = axis_mod.slope_deficit(sm, choice.best.axis, layers, f, a_min=axis_mod.A_MIN)
+    assert choice.best.score == pytest.approx(
+        deficit + axis_mod.PART_WEIGHT * (choice.best.parts - 1)
     )
-    # the paper's rule still ranks by mismatch alone
-    assert paper.best.mismatch <= ours.best.mismatch + 1e-12

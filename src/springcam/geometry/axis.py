@@ -29,8 +29,10 @@ SCORING_FACES = 4000
 DISTINCT_DEG = 15.0
 #: how many runner-ups AxisChoice keeps
 RUNNER_UPS = 4
-#: price of each packable part beyond the first, in mismatch units (see score_direction)
-PART_WEIGHT = 0.1
+#: price of each packable part beyond the first, in slope-deficit units (see score_direction)
+PART_WEIGHT = 0.02
+#: slope bound the deficit is measured against (the default spring a_min)
+A_MIN = 0.2
 
 
 def slab_heights(zmin: float, zmax: float, slices: int) -> np.ndarray:
@@ -193,6 +195,7 @@ class CoarseLayers:
     pairs: np.ndarray
     weights: np.ndarray
     cap_credit: float
+    cap: np.ndarray | None = None  # (m,) bool, faces on the bottom/top plane (not wound)
 
 
 def _spans(lo, hi):
@@ -259,19 +262,23 @@ def coarse_layers(sm: ScoringMesh, direction, *, slices: int) -> CoarseLayers:
         pairs=pairs.astype(np.int64),
         weights=weights,
         cap_credit=float(np.abs(az[cap]).sum() / total),
+        cap=cap,
     )
 
 
 def score_direction(
-    sm: ScoringMesh, direction, *, slices: int = 30, cones: int = 4, part_weight: float = PART_WEIGHT
+    sm: ScoringMesh, direction, *, slices: int = 30, cones: int = 4,
+    part_weight: float = PART_WEIGHT, a_min: float = A_MIN,
 ) -> AxisCandidate:
-    """Score of one direction: best segmentation mismatch plus a price per extra part.
+    """Score of one direction (lower is better): slope deficit plus a price per extra part.
 
-    The paper ranks directions by mismatch alone, which favours the direction in which a
-    shape is thinnest (a vase lying down, a cow on its side): more of the surface faces
-    up or down there, but the slices break into many branches, and every branch is a
-    spring of its own. Users pay for parts (sheets, assembly), so each packable part
-    beyond the first costs ``part_weight`` in mismatch units (0 gives the paper's rule).
+    The segmentation is the paper's (minimum mismatch for ≤ K cones). The paper then ranks
+    directions by that mismatch, which favours the direction in which a shape is thinnest
+    (a vase lying down or tilted, a cow on its side): more of the surface faces up or down,
+    but the faces that point against their cone must be turned over, which deforms the
+    shape most (bundled vase: 27 mm max deviation on the mismatch-best axis, 1.6 mm
+    upright), and the slices break into branches, each a spring of its own. So a direction
+    is scored by ``slope_deficit`` plus ``part_weight`` per packable part beyond the first.
     """
     d = canonical(direction)
     layers = coarse_layers(sm, d, slices=slices)
@@ -283,8 +290,23 @@ def score_direction(
         mismatch=mismatch,
         switches=int(switches),
         parts=int(parts),
-        score=mismatch + float(part_weight) * (parts - 1),
+        score=slope_deficit(sm, d, layers, f, a_min=a_min) + float(part_weight) * (parts - 1),
     )
+
+
+def slope_deficit(sm: ScoringMesh, direction, layers: CoarseLayers, f, *, a_min: float) -> float:
+    """Σ_t A_t·max(0, a_min − f_t n_t·d) / A: how far the faces must tilt to become packable.
+
+    A better predictor of the shape optimiser's deformation than the mismatch: a steep wall
+    (n·d ≈ 0) needs a small tilt to reach a_min, a face pointing against its layer's f must
+    be turned over, which moves it far. End caps carry no winding and cost nothing.
+    """
+    area2 = np.linalg.norm(sm.cross, axis=1)
+    nz = (sm.cross @ np.asarray(direction, float)) / np.where(area2 > 0, area2, 1.0)
+    short = np.maximum(0.0, float(a_min) - np.asarray(f)[layers.face_layer] * nz)
+    if layers.cap is not None:
+        short[layers.cap] = 0.0
+    return float((0.5 * area2 * short).sum() / (sm.total_area or 1.0))
 
 
 def _key(c: AxisCandidate):
