@@ -10,8 +10,7 @@ import pytest
 import trimesh
 from typer.testing import CliRunner
 
-from springcam import pipeline
-from springcam import tol
+from springcam import pipeline, tol
 from springcam.cli import app
 from springcam.export.springs_obj import read_springs_obj
 from springcam.geometry.shapes import layered_revolution

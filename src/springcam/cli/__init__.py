@@ -5,10 +5,9 @@ Each command group lives in its own module and registers itself on ``app``.
 
 from __future__ import annotations
 
-from springcam.cli.common import app, main  # noqa: F401
-
 # command modules register themselves on import
 from springcam.cli import info  # noqa: F401,E402
+from springcam.cli.common import app, main  # noqa: F401
 
 for _name in ("analyze", "optimize", "plan", "machine", "simulate"):
     try:

@@ -7,7 +7,22 @@ from typing import Annotated
 
 import typer
 
-from springcam.cli.common import Verbose, app, console, handle_errors, print_json, setup_logging
+from springcam.cli.common import (
+    AxisOpt,
+    ConesOpt,
+    FacesOpt,
+    HeightOpt,
+    LargestBodyOpt,
+    MeshArg,
+    SlicesOpt,
+    SolidifyOpt,
+    Verbose,
+    app,
+    console,
+    handle_errors,
+    print_json,
+    setup_logging,
+)
 
 
 def _vec(a) -> list[float]:
@@ -52,14 +67,14 @@ def analysis_summary(analysis, timings_s: dict) -> dict:
 @app.command("analyze")
 @handle_errors
 def analyze_cmd(
-    mesh: Annotated[Path, typer.Argument(help="Input mesh (OBJ, STL, PLY, OFF, GLB/GLTF, 3MF).")],
-    cones: Annotated[int, typer.Option("--cones", "-K", help="Most generalized cones (K); switches ≤ K−1.")] = 4,
-    slices: Annotated[int, typer.Option("--slices", "-L", help="Slice planes (paper: 20-120).")] = 30,
-    height: Annotated[float, typer.Option("--height", help="Height of the spring along its axis, mm.")] = 200.0,
-    axis: Annotated[str | None, typer.Option("--axis", help="Spring axis x,y,z in mesh coordinates (or x / y / z); default: search.")] = None,
-    largest_body: Annotated[bool, typer.Option("--largest-body", help="Keep only the biggest of several bodies.")] = False,
-    solidify: Annotated[int | None, typer.Option("--solidify", help="Rebuild a closed surface at RES voxels along the longest side (messy scans).", metavar="RES")] = None,
-    face_budget: Annotated[int, typer.Option("--faces", help="Face budget of the layered remesh.")] = 10_000,
+    mesh: MeshArg,
+    cones: ConesOpt = 4,
+    slices: SlicesOpt = 30,
+    height: HeightOpt = 200.0,
+    axis: AxisOpt = None,
+    largest_body: LargestBodyOpt = False,
+    solidify: SolidifyOpt = None,
+    face_budget: FacesOpt = 10_000,
     json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
     preview: Annotated[Path | None, typer.Option("--preview", help="Write a PNG of the layers coloured by f.", metavar="FILE.png")] = None,
     progress: Annotated[bool, typer.Option("--progress/--no-progress", help="Show stage progress on stderr.")] = True,

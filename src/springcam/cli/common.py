@@ -6,6 +6,7 @@ import functools
 import json
 import logging
 import sys
+from pathlib import Path
 from typing import Annotated
 
 import typer
@@ -64,6 +65,36 @@ def _json_default(obj):
 
 
 Verbose = Annotated[bool, typer.Option("--verbose", "-v", help="Log what each stage does.")]
+
+# the geometry options shared by ``analyze`` and ``optimize`` (one definition, same help)
+MeshArg = Annotated[
+    Path, typer.Argument(help="Input mesh (OBJ, STL, PLY, OFF, GLB/GLTF, 3MF).")
+]
+ConesOpt = Annotated[
+    int, typer.Option("--cones", "-K", help="Most generalized cones (K); switches ≤ K−1.")
+]
+SlicesOpt = Annotated[int, typer.Option("--slices", "-L", help="Slice planes (paper: 20-120).")]
+HeightOpt = Annotated[
+    float, typer.Option("--height", help="Height of the spring along its axis, mm.")
+]
+AxisOpt = Annotated[
+    str | None,
+    typer.Option(
+        "--axis", help="Spring axis x,y,z in mesh coordinates (or x / y / z); default: search."
+    ),
+]
+LargestBodyOpt = Annotated[
+    bool, typer.Option("--largest-body", help="Keep only the biggest of several bodies.")
+]
+SolidifyOpt = Annotated[
+    int | None,
+    typer.Option(
+        "--solidify",
+        help="Rebuild a closed surface at RES voxels along the longest side (messy scans).",
+        metavar="RES",
+    ),
+]
+FacesOpt = Annotated[int, typer.Option("--faces", help="Face budget of the layered remesh.")]
 
 
 def setup_logging(verbose: bool) -> None:

@@ -11,7 +11,22 @@ from typing import Annotated
 
 import typer
 
-from springcam.cli.common import Verbose, app, console, handle_errors, print_json, setup_logging
+from springcam.cli.common import (
+    AxisOpt,
+    ConesOpt,
+    FacesOpt,
+    HeightOpt,
+    LargestBodyOpt,
+    MeshArg,
+    SlicesOpt,
+    SolidifyOpt,
+    Verbose,
+    app,
+    console,
+    handle_errors,
+    print_json,
+    setup_logging,
+)
 
 
 def optimize_summary(analysis, shape, timings_s: dict, out_dir: Path | None = None) -> dict:
@@ -29,14 +44,14 @@ def optimize_summary(analysis, shape, timings_s: dict, out_dir: Path | None = No
 @app.command("optimize")
 @handle_errors
 def optimize_cmd(
-    mesh: Annotated[Path, typer.Argument(help="Input mesh (OBJ, STL, PLY, OFF, GLB/GLTF, 3MF).")],
-    cones: Annotated[int, typer.Option("--cones", "-K", help="Most generalized cones (K); switches ≤ K−1.")] = 4,
-    slices: Annotated[int, typer.Option("--slices", "-L", help="Slice planes (paper: 20-120).")] = 30,
-    height: Annotated[float, typer.Option("--height", help="Height of the spring along its axis, mm.")] = 200.0,
-    axis: Annotated[str | None, typer.Option("--axis", help="Spring axis x,y,z in mesh coordinates (or x / y / z); default: search.")] = None,
-    largest_body: Annotated[bool, typer.Option("--largest-body", help="Keep only the biggest of several bodies.")] = False,
-    solidify: Annotated[int | None, typer.Option("--solidify", help="Rebuild a closed surface at RES voxels along the longest side first.", metavar="RES")] = None,
-    face_budget: Annotated[int, typer.Option("--faces", help="Face budget of the layered remesh.")] = 10_000,
+    mesh: MeshArg,
+    cones: ConesOpt = 4,
+    slices: SlicesOpt = 30,
+    height: HeightOpt = 200.0,
+    axis: AxisOpt = None,
+    largest_body: LargestBodyOpt = False,
+    solidify: SolidifyOpt = None,
+    face_budget: FacesOpt = 10_000,
     a_min: Annotated[float, typer.Option("--a-min", help="Smallest f·n_z (slope bound, paper eq. 8), in (0, 1).")] = 0.2,
     w_prox: Annotated[float, typer.Option("--w-prox", help="Weight of proximity to the input.")] = 1.0,
     w_smooth: Annotated[float, typer.Option("--w-smooth", help="Weight of the smoothness of the displacement.")] = 0.1,
