@@ -353,7 +353,12 @@ def solve(weights, pairs, *, cones: int) -> tuple[np.ndarray, float, int]:
 
 
 def end_cap_faces(vertices, faces, *, rel: float = CAP_REL) -> np.ndarray:
-    """(m,) bool: faces lying on the bottom or the top plane of the shape (z = min or max).
+    """(m,) bool: faces that carry no winding and no slope constraint.
+
+    The faces lying on the bottom or the top plane of the shape (z = min or max), and any
+    other exactly horizontal face (the flat top of a bump, a terrace): z is fixed, so no
+    x, y move can tilt it, and a face pointing against its layer's f would otherwise make
+    the whole shape optimisation infeasible (cheburashka at 30 slices had one).
 
     vertices : (n, 3) float (spring frame, or any frame with the axis along z)
     faces : (m, 3) int
@@ -365,7 +370,8 @@ def end_cap_faces(vertices, faces, *, rel: float = CAP_REL) -> np.ndarray:
     lo, hi = z.min(), z.max()
     tol = rel * max(hi - lo, 1e-300)
     fz = z[faces]
-    return (fz <= lo + tol).all(axis=1) | (fz >= hi - tol).all(axis=1)
+    flat = np.ptp(fz, axis=1) <= 0.0
+    return (fz <= lo + tol).all(axis=1) | (fz >= hi - tol).all(axis=1) | flat
 
 
 def layer_weights(vertices, faces, face_layer, n_layers: int) -> tuple[np.ndarray, float]:
