@@ -88,6 +88,25 @@ def plan_cmd(
             f" m, engrave {sh['engrave_length_mm'] / 1000:.2f} m, {100 * sh['utilisation']:.0f}%"
             f" used, G-code {sh['gcode_lines']} lines / {sh['gcode_bytes']} bytes"
         )
+    shape = summary.get("shape")
+    if shape:
+        console.print(
+            f"  shape: min f·n_z {shape['min_fnz']:.3f} (bound {shape['a_min']:.3f}), deviation "
+            f"max {shape['max_deviation_mm']:.1f} mm / mean {shape['mean_deviation_mm']:.1f} mm, "
+            f"{shape['iterations']} IPOPT iterations ({shape['solver_status']})"
+        )
+    check = summary.get("assembly_check")
+    if check:
+        worst = check.get("worst") or {}
+        pair = f"{worst.get('a', '?')}/{worst.get('b', '?')} {worst.get('depth_mm', 0):.2f} mm"
+        if check.get("ok"):
+            console.print(f"  assembly check: ok (worst overlap {pair})")
+        else:
+            console.print(
+                f"  [bold yellow]assembly check: strips and holders overlap beyond the notches"
+                f" (worst {pair} > {check.get('tolerance_mm', 0):g} mm)[/]; see plan.json"
+                " assembly_check, or try more slices"
+            )
     if "cam" in summary:
         c = summary["cam"]["strip_cut_length_mm"]
         console.print(f"  strip cut length: strip style {c['strip'] / 1000:.2f} m, "
