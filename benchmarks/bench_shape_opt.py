@@ -26,11 +26,12 @@ from springcam.geometry.shapes import layered_revolution
 from springcam.pipeline import Stages, analyze
 
 MESHES = Path(__file__).resolve().parents[1].parent / "shared" / "meshes"
-HEADER = (f"{'case':<24}{'K':>3}{'faces':>8}{'status':>17}{'iter':>6}{'time s':>9}"
+HEADER = (f"{'case':<24}{'K':>5}{'faces':>8}{'status':>17}{'iter':>6}{'time s':>9}"
           f"{'min fnz':>9}{'max/H':>8}{'mean/H':>8}{'surf/H':>8}")
 
 
 def row(name, K, layered, seg, a_min=0.2):
+    K = f"{K}" if seg.cones == K else f"{K}→{seg.cones}"
     stages = Stages()
     t0 = time.perf_counter()
     height = float(np.ptp(layered.vertices[:, 2]))
@@ -38,11 +39,11 @@ def row(name, K, layered, seg, a_min=0.2):
         s = optimize_shape(layered, seg, a_min=a_min, stages=stages)
     except SpringcamError as exc:
         dt = time.perf_counter() - t0
-        print(f"{name:<24}{K:>3}{len(layered.faces):>8}{'SolverError':>17}{'':>6}{dt:>9.1f}  {exc}",
+        print(f"{name:<24}{K:>5}{len(layered.faces):>8}{'SolverError':>17}{'':>6}{dt:>9.1f}  {exc}",
               flush=True)
         return
     dt = time.perf_counter() - t0
-    print(f"{name:<24}{K:>3}{len(layered.faces):>8}{s.solver_status:>17}{s.iterations:>6}"
+    print(f"{name:<24}{K:>5}{len(layered.faces):>8}{s.solver_status:>17}{s.iterations:>6}"
           f"{dt:>9.1f}{s.min_fnz:>9.4f}{s.max_deviation_mm / height:>8.4f}"
           f"{s.mean_deviation_mm / height:>8.4f}{s.surface_max_mm / height:>8.4f}", flush=True)
 

@@ -56,6 +56,7 @@ def analysis_summary(analysis, timings_s: dict) -> dict:
         "faces": int(len(layered.faces)),
         "branches": int(len(seg.branches)),
         "cones": int(seg.cones),
+        "cones_asked": int(seg.cones_asked),
         "switches": int(seg.switches),
         "parts_lower_bound": int(seg.parts_lower_bound),
         "mismatch": round(float(seg.mismatch), 6),
@@ -145,8 +146,10 @@ def _print_report(s: dict) -> None:
     say(f"scale     {s['scale']:.6g} mm per unit → height {s['height_mm']:g} mm")
     say(f"slices    {s['slices']} planes → {s['layers']} layers, {s['branches']} branch"
                   f"{'es' if s['branches'] != 1 else ''}, {s['faces']:,} faces")
-    say(f"cones     K = {s['cones']}: {s['switches']} switch{'es' if s['switches'] != 1 else ''}, "
-                  f"mismatch {s['mismatch']:.4f}")
+    raised = (f" (asked {s['cones_asked']}: the caps of its parts need {s['cones']})"
+              if s["cones"] != s["cones_asked"] else "")
+    say(f"cones     K = {s['cones']}{raised}: {s['switches']} "
+        f"switch{'es' if s['switches'] != 1 else ''}, mismatch {s['mismatch']:.4f}")
     say(f"[bold]parts     ≥ {s['parts_lower_bound']} packable sub-springs[/]")
     for i, r in enumerate(s["runner_ups"], 1):
         say(f"runner-up {i}: {_fmt_axis(r['axis'])}  mismatch {r['mismatch']:.4f}, "

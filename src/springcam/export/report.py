@@ -81,6 +81,7 @@ def analysis_section(analysis) -> dict:
     if seg is not None:
         out["branches"] = int(len(seg.branches))
         out["cones"] = int(seg.cones)
+        out["cones_asked"] = int(seg.cones_asked)
         out["f"] = [int(x) for x in seg.f]
         out["mismatch"] = _num(seg.mismatch)
         out["switches"] = int(seg.switches)

@@ -327,7 +327,7 @@ def combined(energies, weights) -> QuadraticEnergy:
     return QuadraticEnergy("total", Q.tocsr(), energies[0].u0)
 
 
-def scaffold_triangles(layered) -> np.ndarray:
+def scaffold_triangles(layered, *, max_edge: float | None = None) -> np.ndarray:
     """(t, 3) int: triangles *between* the slice polygons of every plane (a scaffold).
 
     The Delaunay triangles of a plane's slice vertices that lie outside all of its slice
@@ -335,6 +335,8 @@ def scaffold_triangles(layered) -> np.ndarray:
     pockets of its convex hull. Keeping these oriented stops two loops of a plane (or two
     parts of one loop) from sliding over each other, which the face slopes alone allow.
     No Steiner points; gaps where Delaunay edges would cross a loop are left uncovered.
+    ``max_edge`` keeps only triangles with every edge at most that long (mm): the narrow
+    gaps, where loops could cross, without tying distant parts together.
     """
     import shapely
     from scipy.spatial import Delaunay, QhullError
@@ -366,6 +368,9 @@ def scaffold_triangles(layered) -> np.ndarray:
         tri_polys = shapely.polygons(np.concatenate([q, q[:, :1]], axis=1))
         inside = shapely.area(shapely.intersection(tri_polys, region))
         keep = (inside <= 1e-9 * np.maximum(area, 1e-300)) & (area > 1e-12 * area.max(initial=0))
+        if max_edge is not None:
+            longest = np.linalg.norm(q - np.roll(q, 1, axis=1), axis=2).max(axis=1)
+            keep &= longest <= max_edge
         out.append(t[keep])
     if not out:
         return np.zeros((0, 3), np.int64)

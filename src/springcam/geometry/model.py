@@ -171,14 +171,17 @@ class Segmentation:
     """
 
     f: IntArray  # (nl,)
-    cones: int  # the K asked for
+    cones: int  # the K used (≥ the K asked when the caps need more, see segmentation)
     mismatch: float
     switches: int
     branches: tuple[tuple[int, ...], ...]
     parts_lower_bound: int
     end_caps: IntArray = field(default_factory=lambda: frozen(np.zeros(0), np.int64))
+    cones_asked: int | None = None  # the K asked for (None: the same as ``cones``)
 
     def __post_init__(self):
+        if self.cones_asked is None:
+            object.__setattr__(self, "cones_asked", int(self.cones))
         object.__setattr__(self, "f", frozen(self.f, np.int64))
         object.__setattr__(self, "end_caps", frozen(self.end_caps, np.int64))
 
@@ -196,13 +199,16 @@ class Segmentation:
 
 @dataclass(frozen=True)
 class ConeShape:
-    """The optimised shape: the layered mesh with moved x, y (z unchanged).
+    """The optimised shape: the layered mesh with moved x, y.
+
+    z is unchanged on every slice; between slices it may be evened out inside layers with
+    dents or bumps thinner than a layer (``geometry.monotone``).
 
     vertices : (n, 3) optimised spring-frame positions; ``layered.vertices`` is the input
     face_f : (m,) int f of every face
     a_min : the slope bound the shape satisfies (min_t f_t n_t^z ≥ a_min)
     min_fnz : measured min_t f_t n_t^z
-    displacement : (n,) float, |Δxy| of every vertex, mm
+    displacement : (n,) float, |Δ| of every vertex (3D), mm
     max_deviation_mm, mean_deviation_mm : max / mean of ``displacement``
     surface_max_mm, surface_mean_mm : max / mean distance of the optimised vertices to the
         input surface (NaN if not measured)

@@ -10,6 +10,15 @@ exact O(L·K) dynamic programme for chains and ``segment_tree`` an exact O(L·K�
 forests (layer graphs of genus-0 shapes are trees), used as fast paths and as cross-checks.
 Ties are broken towards fewer switches, then towards f = +1.
 
+*Caps.* A layer with a slice below it and none above (the top of a dome, of a horn) closes
+the surface: its projection covers the area its slice loop encloses, counted positively, so
+its faces cannot all face down — f = −1 there is infeasible for any x, y move, however small
+its weight. Likewise a layer with a slice above and none below needs f = −1. These layers
+are forced (``forced_orientation``, by a weight larger than all others together); when K − 1
+switches cannot satisfy every one of them, K is raised to the smallest K that can
+(``solve_oriented``), with a warning — the shape optimisation would fail otherwise. Layers
+holding end-cap faces (below) are not forced: a flat base may carry faces either way.
+
 *End caps.* Faces lying on the bottom or top plane of the shape (a flat base, a flat top)
 carry no winding: a spring starts and ends on their rim. They are left out of the weights
 and count as matched (their |A n_z| is credited to the mismatch whatever f their layer
@@ -352,6 +361,41 @@ def solve(weights, pairs, *, cones: int) -> tuple[np.ndarray, float, int]:
     return segment_graph(w, pairs, cones=cones)
 
 
+def forced_orientation(n_layers: int, pairs, exempt=None) -> np.ndarray:
+    """(nl,) int: −1 for bottom caps, +1 for top caps, 0 for free layers (see module doc).
+
+    pairs : (p, 2) adjacent layers, lower first; exempt : (nl,) bool layers never forced
+    (those holding end-cap faces).
+    """
+    pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+    has_above = np.bincount(pairs[:, 0], minlength=n_layers) > 0
+    has_below = np.bincount(pairs[:, 1], minlength=n_layers) > 0
+    out = np.zeros(n_layers, dtype=np.int64)
+    out[has_above & ~has_below] = -1
+    out[has_below & ~has_above] = 1
+    if exempt is not None:
+        out[np.asarray(exempt, bool)] = 0
+    return out
+
+
+def solve_oriented(weights, pairs, *, cones: int, forced) -> tuple[np.ndarray, float, int, int]:
+    """``solve`` with the layers of ``forced`` (±1) held at their sign; raise K if needed.
+
+    Returns f, mismatch (of the true weights), switches and the K used (≥ ``cones``).
+    """
+    w = np.asarray(weights, dtype=np.float64).ravel()
+    forced = np.asarray(forced, dtype=np.int64).ravel()
+    big = 2.0 * (1.0 + float(np.abs(w).sum()))
+    held = forced != 0
+    k = int(cones)
+    _budget(k)
+    while True:
+        f, _, switches = solve(w + big * forced, pairs, cones=k)
+        if np.all(f[held] == forced[held]) or k > len(w) + 1:
+            return f, _mismatch(f, w), switches, k
+        k += 1
+
+
 def end_cap_faces(vertices, faces, *, rel: float = CAP_REL) -> np.ndarray:
     """(m,) bool: faces that carry no winding and no slope constraint.
 
@@ -435,16 +479,24 @@ def segment(layered: LayeredMesh, *, cones: int = 4) -> Segmentation:
     The mismatch is −Σ_l f_l w_l − cap_credit (see the module docstring on end caps).
     """
     n = layered.n_layers
-    caps = np.nonzero(end_cap_faces(layered.vertices, layered.faces))[0]
+    cap_mask = end_cap_faces(layered.vertices, layered.faces)
+    caps = np.nonzero(cap_mask)[0]
     w, cap_credit = layer_weights(layered.vertices, layered.faces, layered.face_layer, n)
-    f, mismatch, switches = solve(w, layered.layer_pairs, cones=cones)
+    exempt = np.bincount(layered.face_layer, weights=cap_mask, minlength=n) > 0
+    forced = forced_orientation(n, layered.layer_pairs, exempt)
+    f, mismatch, switches, used = solve_oriented(w, layered.layer_pairs, cones=cones,
+                                                 forced=forced)
+    if used > cones:
+        log.warning("K = %d cones cannot close this shape's %d caps (tops and bottoms of its "
+                    "parts); using K = %d", cones, int(np.count_nonzero(forced)), used)
     order = np.argsort(layered.layer_slab, kind="stable")
     rank = np.empty(n, dtype=np.int64)
     rank[order] = np.arange(n)
     br = tuple(sorted(branches(n, layered.layer_pairs), key=lambda c: (rank[c[0]], c)))
     return Segmentation(
         f=f,
-        cones=int(cones),
+        cones=int(used),
+        cones_asked=int(cones),
         mismatch=float(mismatch - cap_credit),
         switches=int(switches),
         branches=br,

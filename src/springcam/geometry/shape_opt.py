@@ -1,6 +1,8 @@
 """Shape optimisation onto stacked generalized cones (paper 4.2).
 
-Only x and y of the vertices move (variables ``u = [x…, y…]``, see ``energies``); z is fixed.
+Only x and y of the vertices move (variables ``u = [x…, y…]``, see ``energies``); z is fixed
+(slice vertices exactly; between slices, dents and bumps thinner than a layer are first
+evened out by ``monotone.monotone_heights``).
 The problem is described by ``ShapeProblem`` — an oracle with objective, gradient,
 constraints, their Jacobian and the Hessian of the Lagrangian with sparsity structures —
 which is testable without any solver; ``solve_ipopt`` is the small cyipopt adapter that maps
@@ -42,6 +44,7 @@ from springcam import tol
 from springcam.errors import GeometryError, SolverError
 from springcam.geometry import energies as en
 from springcam.geometry.model import ConeShape, LayeredMesh, Segmentation
+from springcam.geometry.monotone import monotone_heights
 
 log = logging.getLogger(__name__)
 
@@ -535,7 +538,7 @@ def build_problem(layered: LayeredMesh, segmentation: Segmentation, *, a_min: fl
                   w_prox: float = 1.0, w_smooth: float = 0.1, w_sim: float = 1.0,
                   margin: float = MARGIN, form: str = "area",
                   convexify: bool = True, slice_orientation: bool = True,
-                  scaffold: bool = False) -> ShapeProblem:
+                  scaffold: bool = False, z=None) -> ShapeProblem:
     """The oracle for ``layered`` with the f of ``segmentation`` (energies normalised).
 
     ``slice_orientation`` adds one row per slice triangle (the E_sim triangulation): it must
@@ -543,9 +546,12 @@ def build_problem(layered: LayeredMesh, segmentation: Segmentation, *, a_min: fl
     themselves — the face slopes alone allowed that on real meshes (verify_shape rejected
     self-intersecting slices). ``scaffold`` adds the same rows for the triangles between the
     loops of a plane (``energies.scaffold_triangles``) so separate loops cannot overlap
-    (experimental, off: on cheburashka it made IPOPT far slower).
+    (experimental, off: on cheburashka it made IPOPT far slower). ``z`` (n,) replaces the
+    fixed heights (``monotone.monotone_heights``); the input's by default.
     """
     v, f = layered.vertices, layered.faces
+    if z is not None:
+        v = np.column_stack([v[:, :2], np.asarray(z, float)])
     ell = en.length_scale(v, f)
     terms, weights = [], []
     if w_prox:
@@ -671,11 +677,14 @@ def optimize_shape(layered: LayeredMesh, segmentation: Segmentation, *, a_min: f
     stages = stages if stages is not None else Stages()
     _check_inputs(layered, segmentation, a_min)
     with stages.stage("shape: setup"):
+        z_in, respread = monotone_heights(layered)
+        if len(respread):
+            log.info("heights between slices re-spread in %d layers (dents, bumps)", len(respread))
         problem = build_problem(
-            layered, segmentation, a_min=a_min, w_prox=w_prox, w_smooth=w_smooth, w_sim=w_sim
+            layered, segmentation, a_min=a_min, w_prox=w_prox, w_smooth=w_smooth, w_sim=w_sim,
+            z=z_in,
         )
     with stages.stage("shape: ipopt"):
-        z_in = layered.vertices[:, 2]
         nest_tol = max(1e-6 * float(np.ptp(layered.vertices, axis=0).max()), tol.NESTING_MM)
 
         def nested(x) -> bool:
@@ -697,11 +706,10 @@ def optimize_shape(layered: LayeredMesh, segmentation: Segmentation, *, a_min: f
     if not np.all(np.isfinite(result.x)):
         raise SolverError(f"shape optimisation failed ({result.status}); {advice}")
     with stages.stage("shape: verify"):
-        z = layered.vertices[:, 2]
-        vertices = en.unstack_xy(result.x, z)
+        vertices = en.unstack_xy(result.x, z_in)
         face_f = segmentation.face_f(layered)
         fnz = face_fnz(vertices, layered.faces, face_f)
-        disp = np.hypot(*(vertices[:, :2] - layered.vertices[:, :2]).T)
+        disp = np.linalg.norm(vertices - layered.vertices, axis=1)
         min_fnz = float(np.nanmin(fnz)) if np.isfinite(fnz).any() else float("nan")
         shape = ConeShape(
             layered=layered,
