@@ -6,9 +6,11 @@
 
 Synthetic: a bulged surface of revolution, layered by construction, ≈10k triangles on 30
 slices (target ≤ 10 s) and ≈40k on 120 slices (target ≤ 60 s). Meshes: each closed mesh
-in ../shared/meshes analysed once (axis search at K = 4, 30 slices, 10k faces), then
-segmented and optimised at K = 2, 4, 6 with a_min = 0.2. Prints one row per run: status,
-iterations, seconds of the shape stage, min f·n_z, max / mean deviation over the height.
+in ../shared/meshes at K = 2, 4, 6 and a_min = 0.2 the way ``springcam optimize MESH
+--cones K`` runs it (axis search at K, 30 slices, 10k faces, runner-up axes when the shape
+fails verification). One row per run: K (asked→used), status, iterations, seconds (shape
+stage for synthetic rows; analysis + every attempt for meshes), min f·n_z, max / mean
+deviation and max distance to the input surface over the height.
 """
 
 from __future__ import annotations
@@ -23,29 +25,36 @@ from springcam.errors import SpringcamError
 from springcam.geometry.segmentation import segment
 from springcam.geometry.shape_opt import optimize_shape
 from springcam.geometry.shapes import layered_revolution
-from springcam.pipeline import Stages, analyze
+from springcam.pipeline import Stages, analyze, with_axis_fallback
 
 MESHES = Path(__file__).resolve().parents[1].parent / "shared" / "meshes"
 HEADER = (f"{'case':<24}{'K':>5}{'faces':>8}{'status':>17}{'iter':>6}{'time s':>9}"
           f"{'min fnz':>9}{'max/H':>8}{'mean/H':>8}{'surf/H':>8}")
 
 
-def row(name, K, layered, seg, a_min=0.2):
-    K = f"{K}" if seg.cones == K else f"{K}→{seg.cones}"
-    stages = Stages()
-    t0 = time.perf_counter()
-    height = float(np.ptp(layered.vertices[:, 2]))
-    try:
-        s = optimize_shape(layered, seg, a_min=a_min, stages=stages)
-    except SpringcamError as exc:
-        dt = time.perf_counter() - t0
-        print(f"{name:<24}{K:>5}{len(layered.faces):>8}{'SolverError':>17}{'':>6}{dt:>9.1f}  {exc}",
+def _print(name, K, seg, faces, height, shape=None, seconds=0.0, error=None):
+    K = f"{K}" if seg is None or seg.cones == K else f"{K}→{seg.cones}"
+    if error is not None:
+        print(f"{name:<24}{K:>5}{faces:>8}{'SolverError':>17}{'':>6}{seconds:>9.1f}  {error}",
               flush=True)
         return
-    dt = time.perf_counter() - t0
-    print(f"{name:<24}{K:>5}{len(layered.faces):>8}{s.solver_status:>17}{s.iterations:>6}"
-          f"{dt:>9.1f}{s.min_fnz:>9.4f}{s.max_deviation_mm / height:>8.4f}"
+    s = shape
+    print(f"{name:<24}{K:>5}{faces:>8}{s.solver_status:>17}{s.iterations:>6}"
+          f"{seconds:>9.1f}{s.min_fnz:>9.4f}{s.max_deviation_mm / height:>8.4f}"
           f"{s.mean_deviation_mm / height:>8.4f}{s.surface_max_mm / height:>8.4f}", flush=True)
+
+
+def row(name, K, layered, seg, a_min=0.2):
+    """One optimisation of a given layered mesh and segmentation (no axis fallback)."""
+    height = float(np.ptp(layered.vertices[:, 2]))
+    t0 = time.perf_counter()
+    try:
+        s = optimize_shape(layered, seg, a_min=a_min, stages=Stages())
+    except SpringcamError as exc:
+        _print(name, K, seg, len(layered.faces), height, seconds=time.perf_counter() - t0,
+               error=exc)
+        return
+    _print(name, K, seg, len(layered.faces), height, s, time.perf_counter() - t0)
 
 
 def synthetic():
@@ -57,20 +66,38 @@ def synthetic():
 
 
 def meshes(names=None, cones=(2, 4, 6)):
+    """What ``springcam optimize MESH --cones K`` does: axis search at K, runner-up axes
+    when the shape fails verification; the time column covers analysis and shape."""
     for path in sorted(MESHES.glob("*.obj")):
         if names and path.stem not in names:
             continue
-        try:
-            t0 = time.perf_counter()
-            analysis = analyze(path, cones=4, slices=30, largest_body=True)
-            print(f"# {path.stem}: axis {np.round(analysis.frame.axis, 3).tolist()}, "
-                  f"analysis {time.perf_counter() - t0:.1f} s", flush=True)
-        except SpringcamError as exc:
-            print(f"{path.stem:<24}  analysis failed: {exc}", flush=True)
-            continue
         for K in cones:
-            seg = segment(analysis.layered, cones=K)
-            row(path.stem, K, analysis.layered, seg)
+            t0 = time.perf_counter()
+            kw = dict(cones=K, slices=30, largest_body=True)
+            try:
+                analysis = analyze(path, **kw)
+            except SpringcamError as exc:
+                print(f"{path.stem:<24}{K:>5}  analysis failed: {exc}", flush=True)
+                break
+            tried = []
+
+            def attempt(an, tried=tried):
+                tried.append(an)
+                return optimize_shape(an.layered, an.segmentation, a_min=0.2, stages=Stages())
+
+            try:
+                an, s = with_axis_fallback(analysis, attempt, analyze_kw=kw, stages=Stages())
+            except SpringcamError as exc:
+                an = tried[-1] if tried else analysis
+                _print(path.stem, K, an.segmentation, len(an.layered.faces),
+                       float(np.ptp(an.layered.vertices[:, 2])),
+                       seconds=time.perf_counter() - t0, error=exc)
+                continue
+            axis = np.round(an.frame.axis, 3).tolist()
+            _print(path.stem, K, an.segmentation, len(an.layered.faces),
+                   float(np.ptp(an.layered.vertices[:, 2])), s, time.perf_counter() - t0)
+            print(f"#   axis {axis}" + (f" (runner-up {len(tried) - 1})" if len(tried) > 1 else ""),
+                  flush=True)
 
 
 def main():

@@ -74,6 +74,24 @@ def load(path, *, largest_body: bool = False, solidify: int | None = None,
         return load_mesh(path, largest_body=largest_body, solidify=solidify)
 
 
+#: tilt of a searched axis along which the layering failed, before its runner-ups are tried
+LAYERING_TILT_DEG = 0.5
+
+
+def _tilt(axis, degrees: float = LAYERING_TILT_DEG):
+    """``axis`` rotated by ``degrees`` about a perpendicular direction (still a unit vector)."""
+    import numpy as np
+
+    from springcam.geometry.axis import canonical
+
+    a = np.asarray(axis, float) / np.linalg.norm(axis)
+    ref = np.eye(3)[int(np.argmin(np.abs(a)))]
+    side = np.cross(a, ref)
+    side /= np.linalg.norm(side)
+    t = np.radians(degrees)
+    return canonical(np.cos(t) * a + np.sin(t) * side)
+
+
 def _check_analysis_options(cones, slices, height_mm, face_budget, directions) -> None:
     from numbers import Real
 
@@ -99,8 +117,11 @@ def analyze(path, *, cones: int = 4, slices: int = 30, height_mm: float = 200.0,
     axis : spring axis in input coordinates ("x,y,z", a name like "z", or 3 numbers);
            None searches for the best one
     """
+    import dataclasses
+
     import numpy as np
 
+    from springcam.errors import GeometryError
     from springcam.geometry.axis import parse_axis, search_axis, spring_frame
     from springcam.geometry.layering import layer_mesh
     from springcam.geometry.model import InputMesh
@@ -119,13 +140,34 @@ def analyze(path, *, cones: int = 4, slices: int = 30, height_mm: float = 200.0,
             choice = search_axis(mesh, cones=int(cones), slices=int(slices),
                                  directions=int(directions))
             given = choice.best.axis
-    with stages.stage("frame"):
-        frame = spring_frame(mesh, given, height_mm=float(height_mm))
-        spring_vertices = frame.to_spring(mesh.vertices)
-    with stages.stage("layering"):
-        # writable copies: compiled extensions downstream may refuse read-only arrays
-        layered = layer_mesh(np.array(spring_vertices), np.array(mesh.faces),
-                             slices=int(slices), face_budget=int(face_budget))
+    # a searched axis along which the remesh fails (a sliver it cannot clean up, from a
+    # coincidence of the mesh with the planes) is tilted by LAYERING_TILT_DEG, then gives
+    # way to the next runner-up; a given axis is final
+    tilted = False
+    while True:
+        with stages.stage("frame"):
+            frame = spring_frame(mesh, given, height_mm=float(height_mm))
+            spring_vertices = frame.to_spring(mesh.vertices)
+        try:
+            with stages.stage("layering"):
+                # writable copies: compiled extensions downstream may refuse read-only arrays
+                layered = layer_mesh(np.array(spring_vertices), np.array(mesh.faces),
+                                     slices=int(slices), face_budget=int(face_budget))
+            break
+        except GeometryError as exc:
+            if choice is None or (tilted and not choice.runner_ups):
+                raise
+            if not tilted:
+                nxt = dataclasses.replace(choice.best, axis=_tilt(choice.best.axis))
+                rest = choice.runner_ups
+            else:
+                nxt, rest = choice.runner_ups[0], choice.runner_ups[1:]
+            tilted = not tilted
+            log.warning("layering along axis %s failed (%s); trying %s",
+                        [round(float(c), 4) for c in given], exc,
+                        [round(float(c), 4) for c in nxt.axis])
+            choice = dataclasses.replace(choice, best=nxt, runner_ups=rest)
+            given = nxt.axis
     with stages.stage("segmentation"):
         segmentation = segment(layered, cones=int(cones))
     return Analysis(input=mesh, frame=frame, axis_choice=choice, layered=layered,
@@ -227,26 +269,46 @@ def plan_geometry(path, *, d: float | None = None, h: float | None = None,
     for k in ("stages", "a_min"):
         an_kw.pop(k, None)
         op_kw.pop(k, None)
-    from springcam.errors import GeometryError, SolverError
 
     analysis = analyze_fn(path, stages=stages, **an_kw)
     # the shape gets a slightly steeper bound than the springs need, so that the windings'
     # flat gaps keep a margin over g after the polyline is discretised (tol.SLOPE_MARGIN)
     a_shape = min(params.a_min + tol.SLOPE_MARGIN, 0.95)
-    # When the axis was searched, a direction whose shape cannot be verified (a slice loop
-    # folds, a winding gap falls short) is not the end: the runner-up axes are tried next.
+
+    def attempt(an):
+        shape = _shape_of(optimize_fn(an, a_min=a_shape, stages=stages, **op_kw))
+        spring_set = springs(shape, params, clockwise=clockwise,
+                             start_angle_deg=start_angle_deg, verify=False, stages=stages)
+        with stages.stage("springs: verify"):
+            report = verify_springs(spring_set)
+        return shape, spring_set, report
+
+    analysis, (shape, spring_set, report) = with_axis_fallback(
+        analysis, attempt, analyze_kw=an_kw, stages=stages, analyze_fn=analyze_fn
+    )
+    return PlanGeometry(str(path), analysis, shape, params, spring_set, report)
+
+
+def with_axis_fallback(analysis, attempt, *, analyze_kw: dict, stages: Stages,
+                       attempts: int | None = None, analyze_fn=None):
+    """``attempt(analysis)``, retried along the runner-up axes when it cannot be verified.
+
+    When the axis was searched, a direction whose shape fails (IPOPT finds no feasible
+    shape, a slice loop folds, a winding gap falls short) is not the end: the mesh is
+    analysed again along the next runner-up (``AXIS_ATTEMPTS`` directions in all). A given
+    axis is never changed. Returns ``(analysis, result)``; raises the first error, noting the
+    runner-ups were tried, when none works.
+    """
+    from springcam.errors import GeometryError, SolverError
+
+    analyze_fn = analyze_fn or analyze
+    attempts = AXIS_ATTEMPTS if attempts is None else int(attempts)
     choice = getattr(analysis, "axis_choice", None)
-    fallbacks = [] if choice is None else list(choice.runner_ups)
-    fallbacks = fallbacks[: AXIS_ATTEMPTS - 1]
+    fallbacks = [] if choice is None else list(choice.runner_ups)[: max(attempts - 1, 0)]
     first_error = None
     while True:
         try:
-            shape = _shape_of(optimize_fn(analysis, a_min=a_shape, stages=stages, **op_kw))
-            spring_set = springs(shape, params, clockwise=clockwise,
-                                 start_angle_deg=start_angle_deg, verify=False, stages=stages)
-            with stages.stage("springs: verify"):
-                report = verify_springs(spring_set)
-            break
+            return analysis, attempt(analysis)
         except (GeometryError, SolverError) as exc:
             first_error = first_error or exc
             if not fallbacks:
@@ -259,9 +321,9 @@ def plan_geometry(path, *, d: float | None = None, h: float | None = None,
             log.warning("axis %s failed (%s); trying runner-up %s",
                         [round(float(c), 4) for c in analysis.frame.axis], exc,
                         [round(float(c), 4) for c in nxt.axis])
-            kw = dict(an_kw, axis=tuple(float(c) for c in nxt.axis))
+            kw = dict(analyze_kw, axis=tuple(float(c) for c in nxt.axis))
+            kw.pop("stages", None)
             analysis = analyze_fn(analysis.input, stages=stages, **kw)
-    return PlanGeometry(str(path), analysis, shape, params, spring_set, report)
 
 
 def _optimize_layers(analysis, *, a_min: float, w_prox: float = 1.0, w_smooth: float = 0.1,

@@ -207,3 +207,44 @@ def test_segment_is_fast_on_many_layers():
     seg = S.segment(layered, cones=4)
     assert time.perf_counter() - t0 < 0.1
     assert seg.switches <= 3 and len(seg.f) == 121
+
+
+# --------------------------------------------------------------------------- caps
+
+
+def test_forced_orientation_marks_bottom_and_top_caps():
+    # 0 → 1 → 2, and 1 → 3 (a second top); 4 alone (no neighbours) is left free
+    pairs = np.array([[0, 1], [1, 2], [1, 3]])
+    forced = S.forced_orientation(5, pairs)
+    assert forced.tolist() == [-1, 0, 1, 1, 0]
+    exempt = np.array([True, False, False, False, False])
+    assert S.forced_orientation(5, pairs, exempt).tolist() == [0, 0, 1, 1, 0]
+
+
+def test_solve_oriented_holds_caps_against_the_weights_and_raises_k():
+    # a chain whose weights all say "expanding": the top cap must still close (f = +1)
+    w = np.array([-0.3, -0.3, -0.3, -0.01])
+    forced = S.forced_orientation(4, chain(4))
+    f, mismatch, switches, used = S.solve_oriented(w, chain(4), cones=1, forced=forced)
+    assert f[0] == -1 and f[-1] == 1
+    assert used == 2 and switches == 1
+    assert mismatch == pytest.approx(-(f @ w))  # the true weights, not the forcing ones
+    # with room for the switch, K stays as asked and the answer is the unforced optimum
+    f2, _, _, used2 = S.solve_oriented(w, chain(4), cones=2, forced=forced)
+    assert used2 == 2 and f2.tolist() == [-1, -1, -1, 1]
+
+
+def test_segment_closes_every_cap_of_a_real_mesh(meshes_dir):
+    """Every top cap contracts, every bottom cap expands (else no x, y move can fix it)."""
+    from springcam.pipeline import analyze
+
+    an = analyze(meshes_dir / "suzanne.obj", cones=2, slices=30)
+    seg = an.segmentation
+    caps = np.zeros(an.layered.n_layers, bool)
+    caps[an.layered.face_layer[seg.end_caps]] = True
+    forced = S.forced_orientation(an.layered.n_layers, an.layered.layer_pairs, caps)
+    assert np.count_nonzero(forced) >= 2
+    held = forced != 0
+    assert np.all(seg.f[held] == forced[held])
+    assert seg.cones_asked == 2 and seg.cones >= 2
+    assert seg.switches <= seg.cones - 1

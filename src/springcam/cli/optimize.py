@@ -72,12 +72,16 @@ def optimize_cmd(
     setup_logging(verbose)
     with stage_progress(progress and not json) as reporter:
         stages = pipeline.Stages(reporter=reporter)
-        analysis = pipeline.analyze(
-            mesh, cones=cones, slices=slices, height_mm=height, axis=axis,
-            largest_body=largest_body, solidify=solidify, face_budget=face_budget, stages=stages,
+        an_kw = dict(cones=cones, slices=slices, height_mm=height, axis=axis,
+                     largest_body=largest_body, solidify=solidify, face_budget=face_budget)
+        analysis = pipeline.analyze(mesh, stages=stages, **an_kw)
+        # a searched axis whose shape cannot be verified falls back to the runner-ups
+        analysis, shape = pipeline.with_axis_fallback(
+            analysis,
+            lambda an: pipeline.optimize(an, a_min=a_min, w_prox=w_prox, w_smooth=w_smooth,
+                                         w_sim=w_sim, stages=stages),
+            analyze_kw=an_kw, stages=stages,
         )
-        shape = pipeline.optimize(analysis, a_min=a_min, w_prox=w_prox, w_smooth=w_smooth,
-                                  w_sim=w_sim, stages=stages)
         with stages.stage("preview"):
             png = shape_png(shape, title=f"{mesh.name}: input | displacement | f "
                                          f"(K = {analysis.segmentation.cones}, a_min = {a_min:g})")

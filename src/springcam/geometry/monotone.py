@@ -35,17 +35,20 @@ def critical_vertices(vertices, faces, candidates) -> np.ndarray:
     """(n,) bool: ``candidates`` whose z is not regular in their one-ring.
 
     A vertex is regular when its ring splits into one arc above and one arc below it (two
-    sign changes of z − z_v around it, no neighbour at the same height); minima, maxima,
-    saddles and ties are critical.
+    sign changes of z − z_v around it); minima, maxima and saddles are critical. Equal
+    heights are ordered by vertex index (simulation of simplicity), so a row of vertices at
+    one height — a structured band — is regular.
     """
     z = np.asarray(vertices, float)[:, 2]
     f = np.asarray(faces, np.int64)
     n = len(z)
     a, b, c = f.ravel(), np.roll(f, -1, axis=1).ravel(), np.roll(f, -2, axis=1).ravel()
-    sb, sc = np.sign(z[b] - z[a]), np.sign(z[c] - z[a])
-    changes = np.bincount(a, weights=(sb != sc), minlength=n)
-    ties = np.bincount(a, weights=(sb == 0), minlength=n)
-    return np.asarray(candidates, bool) & ((changes != 2) | (ties > 0))
+
+    def above(j):
+        return (z[j] > z[a]) | ((z[j] == z[a]) & (j > a))
+
+    changes = np.bincount(a, weights=(above(b) != above(c)), minlength=n)
+    return np.asarray(candidates, bool) & (changes != 2)
 
 
 def _two_sided_layers(layered: LayeredMesh) -> np.ndarray:

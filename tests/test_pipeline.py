@@ -1,0 +1,78 @@
+"""The pipeline's fallbacks along a searched axis (layering tilt, runner-up axes)."""
+
+import numpy as np
+import pytest
+
+from springcam import pipeline
+from springcam.errors import GeometryError, SolverError
+from springcam.geometry import layering
+
+
+def _angle_deg(a, b):
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    return float(np.degrees(np.arccos(np.clip(abs(a @ b) / np.linalg.norm(a) / np.linalg.norm(b), -1, 1))))
+
+
+def test_tilt_is_a_small_rotation():
+    for axis in ((0, 0, 1), (1, 0, 0), (0.3, -0.4, 0.866)):
+        t = pipeline._tilt(axis)
+        assert np.linalg.norm(t) == pytest.approx(1.0)
+        assert _angle_deg(axis, t) == pytest.approx(pipeline.LAYERING_TILT_DEG, abs=1e-6)
+
+
+def test_layering_failure_tilts_a_searched_axis_then_tries_the_runner_ups(shape_file, monkeypatch):
+    real = layering.layer_mesh
+    calls = []
+
+    def flaky(vertices, faces, **kw):
+        calls.append(1)
+        if len(calls) <= 2:  # the searched axis and its tilt fail
+            raise GeometryError("layering failed: a triangle has a 0.5° angle")
+        return real(vertices, faces, **kw)
+
+    monkeypatch.setattr(layering, "layer_mesh", flaky)
+    path = shape_file("cone")
+    searched = pipeline.analyze(path, cones=2, slices=12, face_budget=3000)
+    assert len(calls) == 3
+    # runner-up 1 of the original search is what was used, and it is no runner-up any more
+    calls.clear()
+    monkeypatch.setattr(layering, "layer_mesh", real)
+    plain = pipeline.analyze(path, cones=2, slices=12, face_budget=3000)
+    first_runner_up = plain.axis_choice.runner_ups[0].axis
+    assert _angle_deg(searched.frame.axis, first_runner_up) < 1e-6
+    assert len(searched.axis_choice.runner_ups) == len(plain.axis_choice.runner_ups) - 1
+
+
+def test_layering_failure_along_a_given_axis_is_final(shape_file, monkeypatch):
+    def broken(vertices, faces, **kw):
+        raise GeometryError("layering failed: a triangle has a 0.5° angle")
+
+    monkeypatch.setattr(layering, "layer_mesh", broken)
+    with pytest.raises(GeometryError, match="0.5°"):
+        pipeline.analyze(shape_file("cone"), axis="z", slices=12, face_budget=3000)
+
+
+def test_axis_fallback_tries_runner_ups_and_reports_the_first_error(shape_file):
+    analysis = pipeline.analyze(shape_file("cone"), cones=2, slices=12, face_budget=3000)
+    seen = []
+
+    def fails_first(an):
+        seen.append(np.array(an.frame.axis))
+        if len(seen) == 1:
+            raise SolverError("no feasible shape")
+        return "shape"
+
+    an, result = pipeline.with_axis_fallback(
+        analysis, fails_first, analyze_kw=dict(cones=2, slices=12, face_budget=3000),
+        stages=pipeline.Stages(),
+    )
+    assert result == "shape" and len(seen) == 2
+    assert _angle_deg(seen[1], analysis.axis_choice.runner_ups[0].axis) < 1e-6
+
+    def always_fails(an):
+        raise SolverError("no feasible shape")
+
+    with pytest.raises(SolverError, match="also tried the runner-up axes"):
+        pipeline.with_axis_fallback(analysis, always_fails,
+                                    analyze_kw=dict(cones=2, slices=12, face_budget=3000),
+                                    stages=pipeline.Stages())
