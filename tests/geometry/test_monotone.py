@@ -91,3 +91,25 @@ def test_monotone_heights_leave_a_clean_mesh_alone():
     z, layers = monotone_heights(lay)
     assert len(layers) == 0
     assert np.array_equal(z, lay.vertices[:, 2])
+
+
+def test_a_nose_thinner_than_a_layer_does_not_stop_the_shape_optimisation(nosed_cylinder):
+    from springcam.geometry.segmentation import segment
+    from springcam.geometry.shape_opt import optimize_shape, verify_shape
+
+    lay = nosed_cylinder
+    shape = optimize_shape(lay, segment(lay, cones=2), a_min=0.2)
+    verify_shape(shape)  # slopes and nesting, measured again here
+    assert shape.min_fnz >= 0.2 - 1e-6
+    on_plane = lay.vertex_plane >= 0
+    assert np.array_equal(shape.vertices[on_plane, 2], lay.vertices[on_plane, 2])
+    owner = np.full(len(lay.vertices), -1)
+    owner[lay.faces.ravel()] = np.repeat(lay.face_layer, 3)
+    slab = lay.layer_slab[owner[~on_plane]]
+    zb = shape.vertices[~on_plane, 2]
+    inner = (slab > 0) & (slab < len(lay.heights))
+    assert np.all(zb[inner] > lay.heights[slab[inner] - 1])
+    assert np.all(zb[inner] < lay.heights[slab[inner]])
+    # the deviation is measured in 3D, so the re-spread heights count in it
+    assert shape.max_deviation_mm == pytest.approx(
+        np.linalg.norm(shape.vertices - lay.vertices, axis=1).max())

@@ -199,3 +199,16 @@ def test_polish_repairs_a_few_bad_faces_locally():
     assert np.all(problem.fnz(fixed) >= 0.2)
     far = np.hypot(*(lm.vertices[:, :2] - lm.vertices[vid, :2]).T) > 40.0
     assert np.array_equal(fixed[:n][far], x[:n][far])  # only the neighbourhood moved
+
+
+@pytest.mark.slow
+def test_cheburashka_becomes_a_verified_stack_of_cones(meshes_dir):
+    """A real mesh whose nose tip (a dent thinner than a layer) used to stall IPOPT."""
+    from springcam.pipeline import analyze
+
+    an = analyze(meshes_dir / "cheburashka.obj", cones=4, slices=30)
+    shape = so.optimize_shape(an.layered, an.segmentation, a_min=0.2)
+    so.verify_shape(shape)
+    fnz = so.face_fnz(shape.vertices, an.layered.faces, shape.face_f)
+    assert np.nanmin(fnz) >= 0.2 - 1e-6
+    assert not so.nesting_violations(shape.vertices, an.layered, an.segmentation.f, tol_mm=0.2)
