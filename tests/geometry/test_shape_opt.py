@@ -212,3 +212,42 @@ def test_cheburashka_becomes_a_verified_stack_of_cones(meshes_dir):
     fnz = so.face_fnz(shape.vertices, an.layered.faces, shape.face_f)
     assert np.nanmin(fnz) >= 0.2 - 1e-6
     assert not so.nesting_violations(shape.vertices, an.layered, an.segmentation.f, tol_mm=0.2)
+
+
+def test_scaffold_rows_hold_only_narrow_gaps():
+    """Scaffold triangles lie outside every slice polygon and respect ``max_edge``."""
+    lay = layered_revolution(lambda z: 30 + 0 * z, height=60, slices=6, sections=24)
+    all_rows = en.scaffold_triangles(lay)
+    short = en.scaffold_triangles(lay, max_edge=5.0)
+    assert len(short) <= len(all_rows)
+    q = lay.vertices[short][:, :, :2]
+    assert np.all(np.linalg.norm(q - np.roll(q, 1, axis=1), axis=2) <= 5.0 + 1e-9)
+
+
+def test_a_crossed_gap_is_solved_again_with_the_gaps_held(monkeypatch):
+    calls = []
+    real = so._attempt
+
+    def first_crosses(*args, scaffold, **kw):
+        calls.append(scaffold)
+        if not scaffold:
+            raise so._NotNested("optimised shape rejected: nesting check failed")
+        return real(*args, scaffold=scaffold, **kw)
+
+    monkeypatch.setattr(so, "_attempt", first_crosses)
+    lay, seg = _bulge()
+    shape = so.optimize_shape(lay, seg, a_min=0.2)
+    assert calls == [False, True]
+    assert shape.solver_status.endswith("+gaps")
+    so.verify_shape(shape)
+
+
+@pytest.mark.slow
+def test_fandisk_at_two_cones_keeps_its_slot_open(meshes_dir):
+    """fandisk's narrow slot was crossed by the loop above it; held open it verifies."""
+    from springcam.pipeline import analyze
+
+    an = analyze(meshes_dir / "fandisk.obj", cones=2, slices=30)
+    shape = so.optimize_shape(an.layered, an.segmentation, a_min=0.2)
+    so.verify_shape(shape)
+    assert shape.min_fnz >= 0.2 - 1e-6

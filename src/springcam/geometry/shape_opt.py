@@ -52,6 +52,9 @@ log = logging.getLogger(__name__)
 SLICE_MIN = 1e-3
 #: the optimiser is asked for f·n_z ≥ a_min + MARGIN so the verified bound holds with slack
 MARGIN = 1e-3
+#: scaffold triangles (gaps between slice loops held open) have edges ≤ this many median
+#: edge lengths: the narrow gaps, where loops cross, without tying far parts together
+SCAFFOLD_EDGE = 1.5
 
 # Kz: Hessian of c_z = Σ_i x_i (y_{i+1} − y_{i−1}) in the local order (x0, x1, x2, y0, y1, y2)
 _KZ = np.zeros((6, 6))
@@ -570,7 +573,11 @@ def build_problem(layered: LayeredMesh, segmentation: Segmentation, *, a_min: fl
     face_f = segmentation.face_f(layered)
     rows = None
     if slice_orientation and form == "area":
-        rows = np.vstack([tris, en.scaffold_triangles(layered)]) if scaffold else tris
+        rows = tris
+        if scaffold:
+            e = v[f] - v[f[:, [1, 2, 0]]]
+            edge = float(np.median(np.linalg.norm(e, axis=2)))
+            rows = np.vstack([tris, en.scaffold_triangles(layered, max_edge=SCAFFOLD_EDGE * edge)])
     return ShapeProblem(v, f, face_f, energy, a_min=a_min + margin, form=form,
                         convexify=convexify, slice_tris=rows)
 
@@ -680,10 +687,30 @@ def optimize_shape(layered: LayeredMesh, segmentation: Segmentation, *, a_min: f
         z_in, respread = monotone_heights(layered)
         if len(respread):
             log.info("heights between slices re-spread in %d layers (dents, bumps)", len(respread))
-        problem = build_problem(
-            layered, segmentation, a_min=a_min, w_prox=w_prox, w_smooth=w_smooth, w_sim=w_sim,
-            z=z_in,
-        )
+    weights = dict(w_prox=w_prox, w_smooth=w_smooth, w_sim=w_sim)
+    try:
+        return _attempt(layered, segmentation, z_in, a_min, weights, max_iter, max_seconds,
+                        stages, scaffold=False)
+    except _NotNested as first:
+        # a slot or a gap between loops was crossed: again, with the gaps held open
+        log.info("%s; solving again with the narrow gaps between loops held open", first)
+        try:
+            return _attempt(layered, segmentation, z_in, a_min, weights, max_iter, max_seconds,
+                            stages, scaffold=True)
+        except _NotNested:
+            raise SolverError(str(first)) from None
+
+
+class _NotNested(SolverError):
+    """The slopes hold but a slice loop crossed another (or itself)."""
+
+
+def _attempt(layered, segmentation, z_in, a_min, weights, max_iter, max_seconds, stages, *,
+             scaffold: bool) -> ConeShape:
+    """One IPOPT solve (+ polish) and the verification; ``_NotNested`` if only nesting fails."""
+    with stages.stage("shape: setup"):
+        problem = build_problem(layered, segmentation, a_min=a_min, z=z_in, scaffold=scaffold,
+                                **weights)
     with stages.stage("shape: ipopt"):
         nest_tol = max(1e-6 * float(np.ptp(layered.vertices, axis=0).max()), tol.NESTING_MM)
 
@@ -722,17 +749,19 @@ def optimize_shape(layered: LayeredMesh, segmentation: Segmentation, *, a_min: f
             max_deviation_mm=float(disp.max(initial=0.0)),
             mean_deviation_mm=float(disp.mean()) if len(disp) else 0.0,
             iterations=result.iterations,
-            solver_status=result.status,
+            solver_status=result.status + ("+gaps" if scaffold else ""),
         )
         try:
             verify_shape(shape)
         except GeometryError as exc:
-            raise SolverError(
-                f"shape optimisation found no feasible shape (IPOPT: {result.status}, "
-                f"min f·n_z = {min_fnz:.3f} < {a_min:g}); {advice}"
-                if min_fnz < a_min - tol.FEASIBILITY
-                else f"optimised shape rejected: {exc}; {advice}"
-            ) from None
+            if min_fnz < a_min - tol.FEASIBILITY or not np.isfinite(min_fnz):
+                raise SolverError(
+                    f"shape optimisation found no feasible shape (IPOPT: {result.status}, "
+                    f"min f·n_z = {min_fnz:.3f} < {a_min:g}); {advice}"
+                ) from None
+            if not scaffold and "nesting" in str(exc):
+                raise _NotNested(f"optimised shape rejected: {exc}; {advice}") from None
+            raise SolverError(f"optimised shape rejected: {exc}; {advice}") from None
     if result.status not in ("optimal", "acceptable", "converged", "stalled+polished"):
         log.warning("IPOPT stopped with %s but the shape is feasible; using it", result.status)
     with stages.stage("shape: deviation"):
