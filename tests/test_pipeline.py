@@ -76,3 +76,28 @@ def test_axis_fallback_tries_runner_ups_and_reports_the_first_error(shape_file):
         pipeline.with_axis_fallback(analysis, always_fails,
                                     analyze_kw=dict(cones=2, slices=12, face_budget=3000),
                                     stages=pipeline.Stages())
+
+
+def test_a_failing_seam_is_turned_before_the_axis_is_given_up(shape_file, monkeypatch):
+    """The packability proof fails at the asked seam: the plan turns it by 90° steps."""
+    from springcam.geometry import springs as springs_mod
+
+    real = springs_mod.verify_springs
+    angles = []
+    real_make = springs_mod.make_springs
+
+    def recording_make(shape, params, *, start_angle_deg=0.0, **kw):
+        angles.append(start_angle_deg)
+        return real_make(shape, params, start_angle_deg=start_angle_deg, **kw)
+
+    def fails_first(spring_set, **kw):
+        if len(angles) == 1:
+            raise GeometryError("sub-spring S1.1 is not packable: its flat strip crosses itself")
+        return real(spring_set, **kw)
+
+    monkeypatch.setattr(springs_mod, "make_springs", recording_make)
+    monkeypatch.setattr(springs_mod, "verify_springs", fails_first)
+    geo = pipeline.plan_geometry(shape_file("cone"), axis="z", slices=12, face_budget=3000,
+                                 start_angle_deg=30.0)
+    assert angles == [30.0, 120.0]
+    assert geo.start_angle_deg == 120.0 and geo.report.ok

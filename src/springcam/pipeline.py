@@ -20,6 +20,8 @@ log = logging.getLogger(__name__)
 
 #: axes tried by ``plan_geometry`` when the searched one cannot be verified (best first)
 AXIS_ATTEMPTS = 3
+#: seam turns tried (added to --start-angle) before a spring layout is given up
+SEAM_STEPS_DEG = (0.0, 90.0, 180.0, 270.0)
 
 Reporter = Callable[[str, str], None]  # (event: "start" | "end", stage name)
 
@@ -206,6 +208,7 @@ class PlanGeometry:
     params: object  # SpringParams
     springs: object  # SpringSet
     report: object  # geometry.springs.SpringReport
+    start_angle_deg: float = 0.0  # the seam the springs were wound with
 
 
 @dataclass(frozen=True)
@@ -254,6 +257,7 @@ def plan_geometry(path, *, d: float | None = None, h: float | None = None,
     ``options`` go to ``analyze`` or ``optimize`` by name (their own keyword arguments);
     the slope bound passed to the optimiser is the one the spring parameters imply.
     """
+    from springcam.errors import GeometryError
     from springcam.geometry.springs import verify_springs
     from springcam.params import spring_params
 
@@ -277,16 +281,30 @@ def plan_geometry(path, *, d: float | None = None, h: float | None = None,
 
     def attempt(an):
         shape = _shape_of(optimize_fn(an, a_min=a_shape, stages=stages, **op_kw))
-        spring_set = springs(shape, params, clockwise=clockwise,
-                             start_angle_deg=start_angle_deg, verify=False, stages=stages)
-        with stages.stage("springs: verify"):
-            report = verify_springs(spring_set)
-        return shape, spring_set, report
+        # where the windings are split into half turns depends on the seam; a layout whose
+        # proof fails at one seam often passes at another, which costs a second, not an axis
+        first = None
+        for step in SEAM_STEPS_DEG:
+            angle = (start_angle_deg + step) % 360.0
+            spring_set = springs(shape, params, clockwise=clockwise, start_angle_deg=angle,
+                                 verify=False, stages=stages)
+            try:
+                with stages.stage("springs: verify"):
+                    report = verify_springs(spring_set)
+            except GeometryError as exc:
+                first = first or exc
+                continue
+            if step:
+                log.warning("%s; with the seam turned to %g° every sub-spring packs", first,
+                            angle)
+            return shape, spring_set, report, angle
+        raise first
 
-    analysis, (shape, spring_set, report) = with_axis_fallback(
+    analysis, (shape, spring_set, report, seam) = with_axis_fallback(
         analysis, attempt, analyze_kw=an_kw, stages=stages, analyze_fn=analyze_fn
     )
-    return PlanGeometry(str(path), analysis, shape, params, spring_set, report)
+
+    return PlanGeometry(str(path), analysis, shape, params, spring_set, report, seam)
 
 
 def with_axis_fallback(analysis, attempt, *, analyze_kw: dict, stages: Stages,
@@ -420,7 +438,8 @@ def plan(path, *, out_dir, stages: Stages | None = None, **options) -> PlanResul
     summary.update(_report_sections(geo))
     p = geo.params
     summary["spring_params"] = {"d_mm": p.d, "g_mm": p.g, "h_mm": p.h, "a_min": p.a_min,
-                                "profile": p.profile}
+                                "profile": p.profile,
+                                "start_angle_deg": float(getattr(geo, "start_angle_deg", 0.0))}
     summary["springs"] = springs_summary(geo.springs, geo.report)
     summary["parts"] = {"spring": len(geo.springs.sub_springs)}
     summary["packability"] = {"ok": bool(geo.report.ok),

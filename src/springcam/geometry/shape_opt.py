@@ -124,6 +124,8 @@ class ShapeProblem:
         norm0 = np.linalg.norm(cross_products(self.vertices, self._rows), axis=1)
         floor = 1e-8 * max(float(np.median(norm0)) if len(norm0) else 1.0, 1e-300)
         self.row_scale = 1.0 / np.maximum(norm0, floor)  # (r,)
+        # ∇²|c| ~ 1/|c| blows up on a face collapsed to a point: floor it (finite Hessian)
+        self._norm_floor = 1e-6 * np.maximum(norm0, floor)
         self._build_structures()
         self.iterations = 0
         if form not in ("normal", "area"):
@@ -221,7 +223,8 @@ class ShapeProblem:
         """(m, 6, 6) local Hessians weights_t ∇²g_t of the constraints, ready to sum."""
         cx, cy, cz, norm, gcx, gcy, gcz = self._local(np.asarray(u, float))
         gn = self._grad_norm(cx, cy, cz, norm, gcx, gcy, gcz)
-        safe = np.maximum(norm, 1e-300)[:, None, None]
+        floor = self._norm_floor if len(self._norm_floor) == len(norm) else 1e-300
+        safe = np.maximum(norm, floor)[:, None, None]
 
         def outer(a, b):
             return a[:, :, None] * b[:, None, :]
