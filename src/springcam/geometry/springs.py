@@ -33,6 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from springcam.errors import GeometryError
+from springcam.geometry.gaps import min_gap
 from springcam.geometry.model import ConeShape, Spring, SpringSet, SubSpring
 
 log = logging.getLogger(__name__)
@@ -714,7 +715,7 @@ class SpringReport:
 
 
 def verify_springs(springs: SpringSet, *, raise_on_failure: bool = True) -> SpringReport:
-    """Check every sub-spring's flat strip: a simple polygon, neighbouring windings ≥ g apart.
+    """Check every sub-spring's flat strip: a simple polygon, no two parts of it < g apart.
 
     Raises ``GeometryError`` naming the first failing sub-spring, the height and the
     shortfall (unless ``raise_on_failure`` is false: then the report says what failed).
@@ -726,6 +727,14 @@ def verify_springs(springs: SpringSet, *, raise_on_failure: bool = True) -> Spri
             z = np.asarray(sub.points)[:, 2]
             phi = np.asarray(sub.phi) if sub.phi is not None else _phi_of(sub)
             gap, at_z, simple = _min_gap(flat, phi, z, springs.d, spring.clockwise, full=True)
+            if simple:
+                # any two parts of the strip closer than g (not only neighbouring windings:
+                # a strip's end beside the next turn too), measured as CAM measures parts
+                found = min_gap(strip_polygon(flat, phi, springs.d, clockwise=spring.clockwise),
+                                limit=springs.g - GAP_TOL_MM)
+                if found is not None and found[0] < gap:
+                    gap = found[0]
+                    at_z = float(z[int(np.argmin(np.linalg.norm(flat - found[1], axis=1)))])
             gap_ok = gap >= springs.g - GAP_TOL_MM
             ok = simple and gap_ok
             checks.append(SubSpringCheck(sub.id, simple, gap, at_z, ok))
