@@ -101,3 +101,22 @@ def test_a_failing_seam_is_turned_before_the_axis_is_given_up(shape_file, monkey
                                  start_angle_deg=30.0)
     assert angles == [30.0, 120.0]
     assert geo.start_angle_deg == 120.0 and geo.report.ok
+
+
+def test_a_layout_cam_would_refuse_is_rewound_before_cam(shape_file, monkeypatch):
+    """CAM's kerf + web test runs inside the geometry attempts, so it can still turn the seam."""
+    from springcam.cam import kerf
+    from springcam.errors import LayoutError
+
+    calls = []
+    real = kerf.check_strip_gap
+
+    def refuses_first(part_id, strip, profile):
+        calls.append(part_id)
+        if len(calls) == 1:
+            raise LayoutError(f"part {part_id}: gap between windings is 0.59 mm")
+        return real(part_id, strip, profile)
+
+    monkeypatch.setattr(kerf, "check_strip_gap", refuses_first)
+    geo = pipeline.plan_geometry(shape_file("cone"), axis="z", slices=12, face_budget=3000)
+    assert geo.start_angle_deg == 90.0 and geo.report.ok

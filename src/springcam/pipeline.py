@@ -257,7 +257,7 @@ def plan_geometry(path, *, d: float | None = None, h: float | None = None,
     ``options`` go to ``analyze`` or ``optimize`` by name (their own keyword arguments);
     the slope bound passed to the optimiser is the one the spring parameters imply.
     """
-    from springcam.errors import GeometryError
+    from springcam.errors import GeometryError, LayoutError
     from springcam.geometry.springs import verify_springs
     from springcam.params import spring_params
 
@@ -291,8 +291,9 @@ def plan_geometry(path, *, d: float | None = None, h: float | None = None,
             try:
                 with stages.stage("springs: verify"):
                     report = verify_springs(spring_set)
-            except GeometryError as exc:
-                first = first or exc
+                    _check_cuttable(spring_set, spring_profile or params.profile or None)
+            except (GeometryError, LayoutError) as exc:
+                first = first or GeometryError(str(exc))
                 continue
             if step:
                 log.warning("%s; with the seam turned to %g° every sub-spring packs", first,
@@ -305,6 +306,20 @@ def plan_geometry(path, *, d: float | None = None, h: float | None = None,
     )
 
     return PlanGeometry(str(path), analysis, shape, params, spring_set, report, seam)
+
+
+def _check_cuttable(spring_set, spring_profile=None) -> None:
+    """CAM's own test of every strip (kerf + web between windings), run while the geometry
+    can still change: a layout the proof accepts but CAM would refuse is tried again."""
+    cam_kerf = _optional_module("springcam.cam.kerf")
+    cam_strips = _optional_module("springcam.cam.strips")
+    if cam_kerf is None or cam_strips is None:
+        return
+    from springcam.params import DEFAULT_SPRING_PROFILE
+
+    sp = _profile(spring_profile, DEFAULT_SPRING_PROFILE)
+    for s in spring_set.sub_springs:
+        cam_kerf.check_strip_gap(s.id, cam_strips.strip_polygon(s.flat, spring_set.d), sp)
 
 
 def with_axis_fallback(analysis, attempt, *, analyze_kw: dict, stages: Stages,

@@ -134,7 +134,8 @@ def test_clockwise_and_start_angle(cone):
     turn = lambda s: np.unwrap(np.arctan2(s.flat[:, 1], s.flat[:, 0]))  # noqa: E731
     assert turn(ccw)[-1] - turn(ccw)[0] > 0 > turn(cw)[-1] - turn(cw)[0]
     assert np.degrees(np.arctan2(ccw.flat[0, 1], ccw.flat[0, 0])) == pytest.approx(0.0, abs=1.0)
-    assert np.degrees(np.arctan2(cw.flat[0, 1], cw.flat[0, 0])) == pytest.approx(90.0, abs=1.0)
+    # (a crowded start may be shortened by one TRIM_STEP_MM: ≈ 3° on this cone)
+    assert np.degrees(np.arctan2(cw.flat[0, 1], cw.flat[0, 0])) == pytest.approx(90.0, abs=4.0)
     assert cw.turns == pytest.approx(ccw.turns, abs=0.05)  # cap end depends on the seam a little
     assert verify_springs(make_springs(cone, params, clockwise=True)).ok
 
@@ -279,3 +280,27 @@ def test_branching_shapes_get_one_spring_per_branch(name):
         assert arm.sub_springs[0].z_range[0] >= junction  # clean ends at the branch slice
         assert arm.sub_springs[-1].z_range[1] > top - 0.05 * top  # wound up into the cap
     assert abs(arms[0].axis_xy[0] - arms[1].axis_xy[0]) > 40.0
+
+
+def test_a_crowded_end_is_trimmed_until_the_cut_fits():
+    """A spiral whose last stretch curls in beside the winding before it loses that stretch."""
+    from springcam.geometry.gaps import min_gap
+    from springcam.geometry.springs import strip_polygon, trim_crowded_ends
+
+    # a clean Archimedean spiral (pitch 4 mm, strip 2 mm: gap 2 mm), whose last 40° swing in
+    # to 0.3 mm from the previous winding
+    t = np.linspace(0, 3 * 2 * np.pi, 600)
+    r = 60 - 4 * t / (2 * np.pi)
+    curl = t > t[-1] - np.radians(40)
+    r[curl] += np.linspace(0, 3.7, curl.sum())
+    pts = np.column_stack([r * np.cos(t), r * np.sin(t), 10 * t / (2 * np.pi)])
+    phi = t / (2 * np.pi)
+    assert min_gap(strip_polygon(pts[:, :2], phi, 2.0), limit=0.65) is not None
+    p2, phi2 = trim_crowded_ends(pts, phi, 2.0, 0.65, False)
+    assert len(p2) < len(pts) and np.array_equal(p2, pts[: len(p2)])  # the end went
+    assert phi[-1] - phi2[-1] <= 0.5
+    assert min_gap(strip_polygon(p2[:, :2], phi2, 2.0), limit=0.65) is None
+    # a spiral that is fine everywhere is returned as it is
+    clean, cphi = pts[~curl], phi[~curl]
+    p3, phi3 = trim_crowded_ends(clean, cphi, 2.0, 0.65, False)
+    assert p3 is clean and phi3 is cphi

@@ -62,6 +62,10 @@ MIN_SUB_TURNS = 0.25
 #: accepted shortfall of a measured gap below g, mm: chords cut the contour's corners a
 #: little (and the laser is not more precise than this anyway)
 GAP_TOL_MM = 0.05
+#: a crowded spring end is shortened in steps of this arc length (mm) …
+TRIM_STEP_MM = 2.0
+#: … by at most this many turns
+TRIM_MAX_TURNS = 0.5
 #: most turns a single spring may have (guards against a near-flat shape and a tiny h)
 MAX_TURNS = 5000
 
@@ -576,7 +580,10 @@ def _wind(spring_id, layers, vertices, params, pitch, seam_dir, clockwise, chord
                          spring_id, phi[b] - phi[a], z[a])
             continue
         ph = phi[a:b + 1]
-        gap, _, _ = _min_gap(p[:, :2], ph, z[a:b + 1], params.d, clockwise)
+        p, ph = trim_crowded_ends(p, ph, params.d, params.g - GAP_TOL_MM, clockwise)
+        if len(p) < 2 or ph[-1] - ph[0] < MIN_SUB_TURNS:
+            continue
+        gap, _, _ = _min_gap(p[:, :2], ph, p[:, 2], params.d, clockwise)
         subs.append(SubSpring(
             id=f"{spring_id}.{len(subs) + 1}", spring_id=spring_id, points=p, flat=p[:, :2],
             f=int(fs[which[a]]), turns=float(ph[-1] - ph[0]),
@@ -586,6 +593,40 @@ def _wind(spring_id, layers, vertices, params, pitch, seam_dir, clockwise, chord
     if not subs:
         return None
     return Spring(id=spring_id, sub_springs=tuple(subs), axis_xy=axis_xy, clockwise=clockwise)
+
+
+def trim_crowded_ends(points: np.ndarray, phi: np.ndarray, d: float, need: float,
+                      clockwise: bool, *, step_mm: float = TRIM_STEP_MM,
+                      max_turns: float = TRIM_MAX_TURNS) -> tuple[np.ndarray, np.ndarray]:
+    """Shorten a sub-spring whose end runs closer than ``need`` to its neighbouring winding.
+
+    Where a spring ends (at a cap, or where f switches) its last stretch can curl in beside
+    the winding before it, closer than the cut needs (kerf + web) although every winding
+    pair is far enough apart. Such an end is shortened in ``step_mm`` steps, by at most
+    ``max_turns``, first at the end, then at the start; if that does not clear the gap the
+    curve is returned as it was (the proof then reports it).
+    """
+    flat = points[:, :2]
+    if need <= 0 or min_gap(strip_polygon(flat, phi, d, clockwise=clockwise), limit=need) is None:
+        return points, phi
+    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(flat, axis=0), axis=1))])
+    for from_end in (True, False):
+        k = 1
+        while True:
+            if from_end:
+                keep = (arc <= arc[-1] - k * step_mm)
+                lost = phi[-1] - phi[keep][-1] if keep.any() else np.inf
+            else:
+                keep = (arc >= k * step_mm)
+                lost = phi[keep][0] - phi[0] if keep.any() else np.inf
+            if keep.sum() < 2 or lost > max_turns:
+                break
+            sub_phi = phi[keep]
+            poly = strip_polygon(flat[keep], sub_phi, d, clockwise=clockwise)
+            if min_gap(poly, limit=need) is None:
+                return points[keep], sub_phi
+            k += 1
+    return points, phi
 
 
 def _entry_centroid(ly: _Layer, vertices: np.ndarray) -> np.ndarray:
