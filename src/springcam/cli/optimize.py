@@ -102,7 +102,9 @@ def _print_report(mesh: Path, s: dict) -> None:
         console.print(text, soft_wrap=True)
 
     a, sh = s["analysis"], s["shape"]
-    say(f"[bold]{mesh.name}[/]: {a.get('layers', '?')} layers, K = {a.get('cones', '?')}, "
+    asked = a.get("cones_asked", a.get("cones"))
+    raised = f" (asked {asked}: the caps need more)" if asked != a.get("cones") else ""
+    say(f"[bold]{mesh.name}[/]: {a.get('layers', '?')} layers, K = {a.get('cones', '?')}{raised}, "
         f"{a.get('switches', '?')} switches, ≥ {a.get('parts_lower_bound', '?')} parts")
     say(f"shape     min f·n_z {sh['min_fnz']:.4f} ≥ a_min {sh['a_min']:g}  "
         f"({sh['solver_status']}, {sh['iterations']} iterations)")
