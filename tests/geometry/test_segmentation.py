@@ -217,8 +217,10 @@ def test_forced_orientation_marks_bottom_and_top_caps():
     pairs = np.array([[0, 1], [1, 2], [1, 3]])
     forced = S.forced_orientation(5, pairs)
     assert forced.tolist() == [-1, 0, 1, 1, 0]
-    exempt = np.array([True, False, False, False, False])
-    assert S.forced_orientation(5, pairs, exempt).tolist() == [0, 0, 1, 1, 0]
+    # a layer holding an end-cap face (a flat base) is never forced
+    face_layer = np.array([0, 0, 1, 2, 3])
+    cap = np.array([True, False, False, False, False])
+    assert S.forced_orientation(5, pairs, face_layer, cap).tolist() == [0, 0, 1, 1, 0]
 
 
 def test_solve_oriented_holds_caps_against_the_weights_and_raises_k():
@@ -240,9 +242,10 @@ def test_segment_closes_every_cap_of_a_real_mesh(meshes_dir):
 
     an = analyze(meshes_dir / "suzanne.obj", cones=2, slices=30)
     seg = an.segmentation
-    caps = np.zeros(an.layered.n_layers, bool)
-    caps[an.layered.face_layer[seg.end_caps]] = True
-    forced = S.forced_orientation(an.layered.n_layers, an.layered.layer_pairs, caps)
+    cap = np.zeros(len(an.layered.faces), bool)
+    cap[seg.end_caps] = True
+    forced = S.forced_orientation(an.layered.n_layers, an.layered.layer_pairs,
+                                  an.layered.face_layer, cap)
     assert np.count_nonzero(forced) >= 2
     held = forced != 0
     assert np.all(seg.f[held] == forced[held])

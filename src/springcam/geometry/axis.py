@@ -283,10 +283,7 @@ def score_direction(
     d = canonical(direction)
     layers = coarse_layers(sm, d, slices=slices)
     n = len(layers.weights)
-    exempt = None
-    if layers.cap is not None:
-        exempt = np.bincount(layers.face_layer, weights=layers.cap, minlength=n) > 0
-    forced = seg.forced_orientation(n, layers.pairs, exempt)
+    forced = seg.forced_orientation(n, layers.pairs, layers.face_layer, layers.cap)
     f, mismatch, switches, _ = seg.solve_oriented(layers.weights, layers.pairs, cones=cones,
                                                   forced=forced)
     parts = seg.parts_lower_bound(f, seg.branches(len(layers.weights), layers.pairs))

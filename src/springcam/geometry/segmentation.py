@@ -361,11 +361,11 @@ def solve(weights, pairs, *, cones: int) -> tuple[np.ndarray, float, int]:
     return segment_graph(w, pairs, cones=cones)
 
 
-def forced_orientation(n_layers: int, pairs, exempt=None) -> np.ndarray:
+def forced_orientation(n_layers: int, pairs, face_layer=None, cap_faces=None) -> np.ndarray:
     """(nl,) int: −1 for bottom caps, +1 for top caps, 0 for free layers (see module doc).
 
-    pairs : (p, 2) adjacent layers, lower first; exempt : (nl,) bool layers never forced
-    (those holding end-cap faces).
+    pairs : (p, 2) adjacent layers, lower first. face_layer (m,) and cap_faces (m,) bool
+    (the end caps): a layer holding an end-cap face is never forced.
     """
     pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
     has_above = np.bincount(pairs[:, 0], minlength=n_layers) > 0
@@ -373,8 +373,10 @@ def forced_orientation(n_layers: int, pairs, exempt=None) -> np.ndarray:
     out = np.zeros(n_layers, dtype=np.int64)
     out[has_above & ~has_below] = -1
     out[has_below & ~has_above] = 1
-    if exempt is not None:
-        out[np.asarray(exempt, bool)] = 0
+    if face_layer is not None and cap_faces is not None:
+        exempt = np.bincount(face_layer, weights=np.asarray(cap_faces, float),
+                             minlength=n_layers) > 0
+        out[exempt] = 0
     return out
 
 
@@ -482,8 +484,7 @@ def segment(layered: LayeredMesh, *, cones: int = 4) -> Segmentation:
     cap_mask = end_cap_faces(layered.vertices, layered.faces)
     caps = np.nonzero(cap_mask)[0]
     w, cap_credit = layer_weights(layered.vertices, layered.faces, layered.face_layer, n)
-    exempt = np.bincount(layered.face_layer, weights=cap_mask, minlength=n) > 0
-    forced = forced_orientation(n, layered.layer_pairs, exempt)
+    forced = forced_orientation(n, layered.layer_pairs, layered.face_layer, cap_mask)
     f, mismatch, switches, used = solve_oriented(w, layered.layer_pairs, cones=cones,
                                                  forced=forced)
     if used > cones:

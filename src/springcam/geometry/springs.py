@@ -700,12 +700,14 @@ def _min_gap(flat, phi, z, d, clockwise, *, full: bool = False):
     Strips are the half-turn pieces of the curve buffered single-sided by d toward the
     material; a piece's winding neighbour is the piece one turn later (two pieces on).
     ``simple`` (only computed when ``full``): the curve does not cross itself and the union
-    of the strips is one polygon without holes.
+    of the strips is one polygon without holes; with ``full`` that union (the strip polygon)
+    is returned fourth.
     """
     import shapely
 
     lines, strips, pieces = _piece_strips(flat, phi, d, clockwise)
     simple = True
+    union = None
     if full:
         union = shapely.union_all(strips)
         # slivers where two consecutive pieces' strips join are not holes: a real one (two
@@ -715,7 +717,7 @@ def _min_gap(flat, phi, z, d, clockwise, *, full: bool = False):
         simple = (bool(shapely.is_simple(shapely.linestrings(flat)))
                   and union.geom_type == "Polygon" and bool(union.is_valid) and not holes)
     if len(pieces) < 3:
-        return math.inf, float(z[0]), simple
+        return (math.inf, float(z[0]), simple) + ((union,) if full else ())
     # the winding neighbour (one turn on) of every piece, and the pieces half a turn before
     # and after it (arc-length windings on changing contours need not line up); overlaps
     # farther away also break the union checked by ``full``
@@ -727,7 +729,8 @@ def _min_gap(flat, phi, z, d, clockwise, *, full: bool = False):
     if over.any():
         dist[over] = shapely.distance(lines[ia[over]], lines[ib[over]]) - d
     j = int(np.argmin(dist))
-    return float(dist[j]), float(np.median(z[pieces[ia[j]]])), simple
+    out = float(dist[j]), float(np.median(z[pieces[ia[j]]])), simple
+    return out + ((union,) if full else ())
 
 
 @dataclass(frozen=True)
@@ -767,12 +770,12 @@ def verify_springs(springs: SpringSet, *, raise_on_failure: bool = True) -> Spri
             flat = np.asarray(sub.flat)
             z = np.asarray(sub.points)[:, 2]
             phi = np.asarray(sub.phi) if sub.phi is not None else _phi_of(sub)
-            gap, at_z, simple = _min_gap(flat, phi, z, springs.d, spring.clockwise, full=True)
+            gap, at_z, simple, strip = _min_gap(flat, phi, z, springs.d, spring.clockwise,
+                                                full=True)
             if simple:
                 # any two parts of the strip closer than g (not only neighbouring windings:
                 # a strip's end beside the next turn too), measured as CAM measures parts
-                found = min_gap(strip_polygon(flat, phi, springs.d, clockwise=spring.clockwise),
-                                limit=springs.g - GAP_TOL_MM)
+                found = min_gap(strip, limit=springs.g - GAP_TOL_MM)
                 if found is not None and found[0] < gap:
                     gap = found[0]
                     at_z = float(z[int(np.argmin(np.linalg.norm(flat - found[1], axis=1)))])
