@@ -648,7 +648,7 @@ def make_cam(springs, shape=None, *, spring_profile=None, holder_profile=None, m
     import numpy as np
 
     from springcam import tol
-    from springcam.cam import kerf, layout, strips, toolpath
+    from springcam.cam import layout, strips, toolpath
     from springcam.cam.engrave import notch_labels, text_in
     from springcam.cam.model import Part
     from springcam.params import DEFAULT_HOLDER_PROFILE, DEFAULT_SPRING_PROFILE
@@ -666,8 +666,7 @@ def make_cam(springs, shape=None, *, spring_profile=None, holder_profile=None, m
         z = np.concatenate([np.asarray(s.points)[:, 2] for s in springs.sub_springs])
         model_height_mm = float(z.max() - z.min()) if len(z) else None
     with stages.stage("cam: strips"):
-        for s in springs.sub_springs:
-            kerf.check_strip_gap(s.id, strips.strip_polygon(s.flat, springs.d), sp)
+        _check_cuttable(springs, sp)
         hold = None
         holders_mod = _optional_module("springcam.cam.holders") if holders else None
         if holders_mod is not None and shape is not None:
