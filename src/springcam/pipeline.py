@@ -60,6 +60,7 @@ class Analysis:
     axis_choice: object | None  # AxisChoice
     layered: object  # LayeredMesh
     segmentation: object  # Segmentation
+    features: object = None  # geometry.features.FeatureReport (None: not run)
 
     @property
     def axis(self):
@@ -112,12 +113,16 @@ def _check_analysis_options(cones, slices, height_mm, face_budget, directions) -
 
 def analyze(path, *, cones: int = 4, slices: int = 30, height_mm: float = 200.0, axis=None,
             largest_body: bool = False, solidify: int | None = None, face_budget: int = 10_000,
-            directions: int = 128, stages: Stages | None = None) -> Analysis:
-    """intake → axis search → spring frame → layered remesh → segmentation.
+            directions: int = 128, min_feature_mm: float | None = None,
+            stages: Stages | None = None) -> Analysis:
+    """intake → axis search → spring frame → minimum feature → layered remesh → segmentation.
 
     path : mesh file (or an ``InputMesh`` already loaded)
     axis : spring axis in input coordinates ("x,y,z", a name like "z", or 3 numbers);
            None searches for the best one
+    min_feature_mm : parts thinner and slots narrower than this across the axis (and than
+           one slab along it) go before the layering (``geometry.features``); None = one
+           winding pitch d + g of the default springs, 0 = off
     """
     import dataclasses
 
@@ -125,11 +130,16 @@ def analyze(path, *, cones: int = 4, slices: int = 30, height_mm: float = 200.0,
 
     from springcam.errors import GeometryError
     from springcam.geometry.axis import parse_axis, search_axis, spring_frame
+    from springcam.geometry.features import filter_features
     from springcam.geometry.layering import layer_mesh
     from springcam.geometry.model import InputMesh
     from springcam.geometry.segmentation import segment
 
     _check_analysis_options(cones, slices, height_mm, face_budget, directions)
+    if min_feature_mm is None:
+        from springcam.params import spring_params
+
+        min_feature_mm = spring_params().pitch
     stages = stages if stages is not None else Stages()
     given = parse_axis(axis) if axis is not None else None
     if isinstance(path, InputMesh):
@@ -150,10 +160,14 @@ def analyze(path, *, cones: int = 4, slices: int = 30, height_mm: float = 200.0,
         with stages.stage("frame"):
             frame = spring_frame(mesh, given, height_mm=float(height_mm))
             spring_vertices = frame.to_spring(mesh.vertices)
+        with stages.stage("features"):
+            spring_vertices, spring_faces, features = filter_features(
+                spring_vertices, mesh.faces, min_feature_mm,
+                layer_mm=float(height_mm) / int(slices))
         try:
             with stages.stage("layering"):
                 # writable copies: compiled extensions downstream may refuse read-only arrays
-                layered = layer_mesh(np.array(spring_vertices), np.array(mesh.faces),
+                layered = layer_mesh(np.array(spring_vertices), np.array(spring_faces),
                                      slices=int(slices), face_budget=int(face_budget))
             break
         except GeometryError as exc:
@@ -173,7 +187,7 @@ def analyze(path, *, cones: int = 4, slices: int = 30, height_mm: float = 200.0,
     with stages.stage("segmentation"):
         segmentation = segment(layered, cones=int(cones))
     return Analysis(input=mesh, frame=frame, axis_choice=choice, layered=layered,
-                    segmentation=segmentation)
+                    segmentation=segmentation, features=features)
 
 
 # ----------------------------------------------------------------------------- springs and plan
@@ -220,15 +234,19 @@ class PlanResult:
     timings_s: dict
 
 
-def _route_options(options: dict, *funcs) -> list[dict]:
-    """Split keyword options between stage functions by their signatures (unknown → error)."""
+def _params_of(fn) -> set:
     import inspect
 
+    return set(inspect.signature(fn).parameters)
+
+
+def _route_options(options: dict, *funcs) -> list[dict]:
+    """Split keyword options between stage functions by their signatures (unknown → error)."""
     from springcam.errors import InputError
 
     out, used = [], set()
     for fn in funcs:
-        names = set(inspect.signature(fn).parameters) if fn is not None else set()
+        names = _params_of(fn) if fn is not None else set()
         out.append({k: v for k, v in options.items() if k in names})
         used |= names
     unknown = sorted(set(options) - used)
@@ -273,6 +291,8 @@ def plan_geometry(path, *, d: float | None = None, h: float | None = None,
     for k in ("stages", "a_min"):
         an_kw.pop(k, None)
         op_kw.pop(k, None)
+    if an_kw.get("min_feature_mm") is None and "min_feature_mm" in _params_of(analyze_fn):
+        an_kw["min_feature_mm"] = params.pitch  # what these springs cannot wind around
 
     analysis = analyze_fn(path, stages=stages, **an_kw)
     # the shape gets a slightly steeper bound than the springs need, so that the windings'

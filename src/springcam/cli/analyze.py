@@ -14,11 +14,13 @@ from springcam.cli.common import (
     HeightOpt,
     LargestBodyOpt,
     MeshArg,
+    MinFeatureOpt,
     SlicesOpt,
     SolidifyOpt,
     Verbose,
     app,
     console,
+    features_line,
     handle_errors,
     print_json,
     setup_logging,
@@ -31,6 +33,8 @@ def _vec(a) -> list[float]:
 
 def analysis_summary(analysis, timings_s: dict) -> dict:
     """The ``--json`` object of ``analyze`` (JSON-ready)."""
+    from springcam.export.report import features_section
+
     mesh, frame, layered, seg = analysis.input, analysis.frame, analysis.layered, analysis.segmentation
     choice = analysis.axis_choice
     return {
@@ -50,6 +54,7 @@ def analysis_summary(analysis, timings_s: dict) -> dict:
             for c in choice.runner_ups
         ],
         "scale": round(float(frame.scale), 9),
+        "features": features_section(analysis.features),
         "height_mm": round(float(layered.vertices[:, 2].max() - layered.vertices[:, 2].min()), 4),
         "slices": int(len(layered.heights)),
         "layers": int(layered.n_layers),
@@ -76,6 +81,7 @@ def analyze_cmd(
     largest_body: LargestBodyOpt = False,
     solidify: SolidifyOpt = None,
     face_budget: FacesOpt = 10_000,
+    min_feature: MinFeatureOpt = None,
     json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
     preview: Annotated[Path | None, typer.Option("--preview", help="Write a PNG of the layers coloured by f.", metavar="FILE.png")] = None,
     progress: Annotated[bool, typer.Option("--progress/--no-progress", help="Show stage progress on stderr.")] = True,
@@ -102,6 +108,7 @@ def analyze_cmd(
             largest_body=largest_body,
             solidify=solidify,
             face_budget=face_budget,
+            min_feature_mm=min_feature,
             stages=stages,
         )
         png = None
@@ -144,6 +151,9 @@ def _print_report(s: dict) -> None:
     how = f"best of {s['directions_tried']} directions" if s["axis_searched"] else "given"
     say(f"axis      {_fmt_axis(s['axis'])}  ({how})")
     say(f"scale     {s['scale']:.6g} mm per unit → height {s['height_mm']:g} mm")
+    feat = s.get("features")
+    if feat and feat["size_mm"]:
+        say(f"features  {features_line(feat)}")
     say(f"slices    {s['slices']} planes → {s['layers']} layers, {s['branches']} branch"
                   f"{'es' if s['branches'] != 1 else ''}, {s['faces']:,} faces")
     raised = (f" (asked {s['cones_asked']}: the caps of its parts need {s['cones']})"

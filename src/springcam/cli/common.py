@@ -94,7 +94,28 @@ SolidifyOpt = Annotated[
         metavar="RES",
     ),
 ]
+MinFeatureOpt = Annotated[
+    float | None,
+    typer.Option(
+        "--min-feature",
+        help="Remove parts thinner and fill slots narrower than this before layering, mm "
+        "(default: one winding pitch, strip width + gap; 0 = off).",
+        metavar="MM",
+    ),
+]
 FacesOpt = Annotated[int, typer.Option("--faces", help="Face budget of the layered remesh.")]
+
+
+def features_line(feat: dict) -> str:
+    """One line on the minimum-feature filter (shared by analyze and optimize)."""
+    sizes = f"{feat['size_mm']:g} mm across / {feat['layer_mm']:.3g} mm along the axis"
+    if not feat["applied"]:
+        return f"nothing thinner than {sizes} (input kept)"
+    text = (f"thinner than {sizes} removed (up to {feat['removed_mm']:.1f} mm deep), "
+            f"gaps filled up to {feat['filled_mm']:.1f} mm deep")
+    if feat["bodies_dropped"]:
+        text += f", {feat['bodies_dropped']} loose piece(s) dropped"
+    return text + "; --min-feature 0 keeps them"
 
 
 def setup_logging(verbose: bool) -> None:

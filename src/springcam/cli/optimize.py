@@ -18,11 +18,13 @@ from springcam.cli.common import (
     HeightOpt,
     LargestBodyOpt,
     MeshArg,
+    MinFeatureOpt,
     SlicesOpt,
     SolidifyOpt,
     Verbose,
     app,
     console,
+    features_line,
     handle_errors,
     print_json,
     setup_logging,
@@ -52,6 +54,7 @@ def optimize_cmd(
     largest_body: LargestBodyOpt = False,
     solidify: SolidifyOpt = None,
     face_budget: FacesOpt = 10_000,
+    min_feature: MinFeatureOpt = None,
     a_min: Annotated[float, typer.Option("--a-min", help="Smallest f·n_z (slope bound, paper eq. 8), in (0, 1).")] = 0.2,
     w_prox: Annotated[float, typer.Option("--w-prox", help="Weight of proximity to the input.")] = 1.0,
     w_smooth: Annotated[float, typer.Option("--w-smooth", help="Weight of the smoothness of the displacement.")] = 0.1,
@@ -73,7 +76,8 @@ def optimize_cmd(
     with stage_progress(progress and not json) as reporter:
         stages = pipeline.Stages(reporter=reporter)
         an_kw = dict(cones=cones, slices=slices, height_mm=height, axis=axis,
-                     largest_body=largest_body, solidify=solidify, face_budget=face_budget)
+                     largest_body=largest_body, solidify=solidify, face_budget=face_budget,
+                     min_feature_mm=min_feature)
         analysis = pipeline.analyze(mesh, stages=stages, **an_kw)
         # a searched axis whose shape cannot be verified falls back to the runner-ups
         analysis, shape = pipeline.with_axis_fallback(
@@ -106,6 +110,9 @@ def _print_report(mesh: Path, s: dict) -> None:
     raised = f" (asked {asked}: the caps need more)" if asked != a.get("cones") else ""
     say(f"[bold]{mesh.name}[/]: {a.get('layers', '?')} layers, K = {a.get('cones', '?')}{raised}, "
         f"{a.get('switches', '?')} switches, ≥ {a.get('parts_lower_bound', '?')} parts")
+    feat = a.get("features")
+    if feat and feat["size_mm"]:
+        say(f"features  {features_line(feat)}")
     say(f"shape     min f·n_z {sh['min_fnz']:.4f} ≥ a_min {sh['a_min']:g}  "
         f"({sh['solver_status']}, {sh['iterations']} iterations)")
     say(f"deviation max {sh['max_deviation_mm']:.2f} mm, mean {sh['mean_deviation_mm']:.2f} mm "

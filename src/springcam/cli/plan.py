@@ -7,7 +7,15 @@ from typing import Annotated
 
 import typer
 
-from springcam.cli.common import Verbose, app, console, handle_errors, print_json, setup_logging
+from springcam.cli.common import (
+    MinFeatureOpt,
+    Verbose,
+    app,
+    console,
+    handle_errors,
+    print_json,
+    setup_logging,
+)
 
 
 @app.command("plan")
@@ -22,6 +30,7 @@ def plan_cmd(
     largest_body: Annotated[bool, typer.Option("--largest-body", help="Keep only the biggest of several bodies.")] = False,
     solidify: Annotated[int | None, typer.Option("--solidify", metavar="RES", help="Rebuild a closed surface at RES voxels (messy scans).")] = None,
     face_budget: Annotated[int | None, typer.Option("--faces", help="Face budget of the layered remesh.")] = None,
+    min_feature: MinFeatureOpt = None,
     w_prox: Annotated[float | None, typer.Option("--w-prox", help="Proximity weight.")] = None,
     w_smooth: Annotated[float | None, typer.Option("--w-smooth", help="Smoothness weight.")] = None,
     w_sim: Annotated[float | None, typer.Option("--w-sim", help="Similarity weight.")] = None,
@@ -51,7 +60,7 @@ def plan_cmd(
     options = {
         "slices": slices, "cones": cones, "height_mm": height, "axis": axis,
         "largest_body": largest_body or None, "solidify": solidify, "face_budget": face_budget,
-        "w_prox": w_prox, "w_smooth": w_smooth, "w_sim": w_sim, "max_iter": max_iter,
+        "min_feature_mm": min_feature, "w_prox": w_prox, "w_smooth": w_smooth, "w_sim": w_sim, "max_iter": max_iter,
     }
     options = {k: v for k, v in options.items() if v is not None}
     if not holders:

@@ -71,6 +71,9 @@ def analysis_section(analysis) -> dict:
     if frame is not None:
         out["axis"] = [_num(a) for a in np.asarray(frame.axis)]
         out["scale"] = _num(frame.scale)
+    features = features_section(_get(analysis, "features"))
+    if features is not None:
+        out["features"] = features
     layered = _get(analysis, "layered")
     if layered is not None:
         out["height_mm"] = _num(np.ptp(layered.vertices[:, 2]), 4)
@@ -87,6 +90,21 @@ def analysis_section(analysis) -> dict:
         out["switches"] = int(seg.switches)
         out["parts_lower_bound"] = int(seg.parts_lower_bound)
     return out
+
+
+def features_section(report) -> dict | None:
+    """What the minimum-feature filter did (``geometry.features.FeatureReport``), mm."""
+    if report is None:
+        return None
+    return {
+        "size_mm": _num(report.size_mm, 4),
+        "layer_mm": _num(report.layer_mm, 4),
+        "applied": bool(report.applied),
+        "removed_mm": _num(report.removed_mm, 3),
+        "filled_mm": _num(report.filled_mm, 3),
+        "bodies_dropped": int(report.bodies_dropped),
+        "voxel_mm": _num(report.voxel_mm, 4),
+    }
 
 
 def _default(obj):
