@@ -96,8 +96,14 @@ def meshes(names=None, cones=(2, 4, 6)):
             axis = np.round(an.frame.axis, 3).tolist()
             _print(path.stem, K, an.segmentation, len(an.layered.faces),
                    float(np.ptp(an.layered.vertices[:, 2])), s, time.perf_counter() - t0)
-            print(f"#   axis {axis}" + (f" (runner-up {len(tried) - 1})" if len(tried) > 1 else ""),
-                  flush=True)
+            axes = []  # distinct axes tried, in order
+            for t in tried:
+                if not any(np.allclose(t.frame.axis, a) for a in axes):
+                    axes.append(np.asarray(t.frame.axis))
+            notes = [f"runner-up {len(axes) - 1}"] if len(axes) > 1 else []
+            if an.features is not None and an.features.applied:
+                notes.append(f"without thin parts: {an.features.summary()}")
+            print(f"#   axis {axis}" + (f" ({'; '.join(notes)})" if notes else ""), flush=True)
 
 
 def main():

@@ -62,20 +62,71 @@ def test_axis_fallback_tries_runner_ups_and_reports_the_first_error(shape_file):
             raise SolverError("no feasible shape")
         return "shape"
 
-    an, result = pipeline.with_axis_fallback(
-        analysis, fails_first, analyze_kw=dict(cones=2, slices=12, face_budget=3000),
-        stages=pipeline.Stages(),
-    )
+    kw = dict(cones=2, slices=12, face_budget=3000, min_feature_mm=0)  # no filter retry
+    an, result = pipeline.with_axis_fallback(analysis, fails_first, analyze_kw=kw,
+                                             stages=pipeline.Stages())
     assert result == "shape" and len(seen) == 2
     assert _angle_deg(seen[1], analysis.axis_choice.runner_ups[0].axis) < 1e-6
 
     def always_fails(an):
         raise SolverError("no feasible shape")
 
-    with pytest.raises(SolverError, match="also tried the runner-up axes"):
-        pipeline.with_axis_fallback(analysis, always_fails,
-                                    analyze_kw=dict(cones=2, slices=12, face_budget=3000),
+    with pytest.raises(SolverError, match="also tried along the runner-up axes"):
+        pipeline.with_axis_fallback(analysis, always_fails, analyze_kw=kw,
                                     stages=pipeline.Stages())
+
+
+def _box_with_tail():
+    import manifold3d as m3d
+    import trimesh
+
+    from springcam.geometry.model import InputMesh
+
+    box = trimesh.creation.box(extents=(40, 40, 120))
+    tail = trimesh.creation.cylinder(radius=0.5, height=30, sections=12)
+    tail.apply_transform(trimesh.geometry.align_vectors([0, 0, 1], [1, 0, 0]))
+    tail.apply_translation((30, 0, 10))
+    parts = [m3d.Manifold(m3d.Mesh(np.asarray(m.vertices, np.float32),
+                                   np.asarray(m.faces, np.uint32))) for m in (box, tail)]
+    mesh = (parts[0] + parts[1]).to_mesh()
+    return InputMesh(np.asarray(mesh.vert_properties)[:, :3], np.asarray(mesh.tri_verts),
+                     source="box-with-tail")
+
+
+def test_a_failing_shape_is_tried_without_its_thin_parts_first():
+    """Before any runner-up axis, the same axis is tried with the minimum-feature filter."""
+    src = _box_with_tail()
+    kw = dict(cones=2, slices=12, face_budget=3000)
+    analysis = pipeline.analyze(src, **kw)
+    assert analysis.features is None  # layered as it is at first
+    seen = []
+
+    def fails_with_tail(an):
+        seen.append(an)
+        if an.features is None or not an.features.applied:
+            raise SolverError("no feasible shape")
+        return "shape"
+
+    an, result = pipeline.with_axis_fallback(analysis, fails_with_tail, analyze_kw=kw,
+                                             stages=pipeline.Stages(), feature_mm=3.0)
+    assert result == "shape" and len(seen) == 2
+    assert an.features.applied and an.features.size_mm == 3.0
+    assert _angle_deg(an.frame.axis, analysis.frame.axis) < 1e-6  # same axis
+    assert an.axis_choice is analysis.axis_choice  # the runner-ups are still there
+
+    def always_fails(an):
+        raise SolverError("no feasible shape")
+
+    with pytest.raises(SolverError, match="also tried without thin parts and along the runner"):
+        pipeline.with_axis_fallback(analysis, always_fails, analyze_kw=kw,
+                                    stages=pipeline.Stages(), attempts=2)
+    # --min-feature 0 means never
+    seen.clear()
+    with pytest.raises(SolverError):
+        pipeline.with_axis_fallback(analysis, fails_with_tail,
+                                    analyze_kw=dict(kw, min_feature_mm=0),
+                                    stages=pipeline.Stages(), attempts=1)
+    assert len(seen) == 1
 
 
 def test_a_failing_seam_is_turned_before_the_axis_is_given_up(shape_file, monkeypatch):

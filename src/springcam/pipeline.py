@@ -121,8 +121,9 @@ def analyze(path, *, cones: int = 4, slices: int = 30, height_mm: float = 200.0,
     axis : spring axis in input coordinates ("x,y,z", a name like "z", or 3 numbers);
            None searches for the best one
     min_feature_mm : parts thinner and slots narrower than this across the axis (and than
-           one slab along it) go before the layering (``geometry.features``); None = one
-           winding pitch d + g of the default springs, 0 = off
+           one slab along it) go before the layering (``geometry.features``); None or 0:
+           the mesh is layered as it is (``with_axis_fallback`` turns the filter on, at one
+           winding pitch, when None and the shape fails)
     """
     import dataclasses
 
@@ -136,10 +137,6 @@ def analyze(path, *, cones: int = 4, slices: int = 30, height_mm: float = 200.0,
     from springcam.geometry.segmentation import segment
 
     _check_analysis_options(cones, slices, height_mm, face_budget, directions)
-    if min_feature_mm is None:
-        from springcam.params import spring_params
-
-        min_feature_mm = spring_params().pitch
     stages = stages if stages is not None else Stages()
     given = parse_axis(axis) if axis is not None else None
     if isinstance(path, InputMesh):
@@ -160,10 +157,12 @@ def analyze(path, *, cones: int = 4, slices: int = 30, height_mm: float = 200.0,
         with stages.stage("frame"):
             frame = spring_frame(mesh, given, height_mm=float(height_mm))
             spring_vertices = frame.to_spring(mesh.vertices)
-        with stages.stage("features"):
-            spring_vertices, spring_faces, features = filter_features(
-                spring_vertices, mesh.faces, min_feature_mm,
-                layer_mm=float(height_mm) / int(slices))
+        spring_faces, features = mesh.faces, None
+        if min_feature_mm is not None:
+            with stages.stage("features"):
+                spring_vertices, spring_faces, features = filter_features(
+                    spring_vertices, mesh.faces, min_feature_mm,
+                    layer_mm=float(height_mm) / int(slices))
         try:
             with stages.stage("layering"):
                 # writable copies: compiled extensions downstream may refuse read-only arrays
@@ -291,8 +290,6 @@ def plan_geometry(path, *, d: float | None = None, h: float | None = None,
     for k in ("stages", "a_min"):
         an_kw.pop(k, None)
         op_kw.pop(k, None)
-    if an_kw.get("min_feature_mm") is None and "min_feature_mm" in _params_of(analyze_fn):
-        an_kw["min_feature_mm"] = params.pitch  # what these springs cannot wind around
 
     analysis = analyze_fn(path, stages=stages, **an_kw)
     # the shape gets a slightly steeper bound than the springs need, so that the windings'
@@ -322,7 +319,8 @@ def plan_geometry(path, *, d: float | None = None, h: float | None = None,
         raise first
 
     analysis, (shape, spring_set, report, seam) = with_axis_fallback(
-        analysis, attempt, analyze_kw=an_kw, stages=stages, analyze_fn=analyze_fn
+        analysis, attempt, analyze_kw=an_kw, stages=stages, analyze_fn=analyze_fn,
+        feature_mm=params.pitch,  # what these springs cannot wind around
     )
 
     return PlanGeometry(str(path), analysis, shape, params, spring_set, report, seam)
@@ -343,39 +341,68 @@ def _check_cuttable(spring_set, spring_profile=None) -> None:
 
 
 def with_axis_fallback(analysis, attempt, *, analyze_kw: dict, stages: Stages,
-                       attempts: int | None = None, analyze_fn=None):
-    """``attempt(analysis)``, retried along the runner-up axes when it cannot be verified.
+                       attempts: int | None = None, analyze_fn=None,
+                       feature_mm: float | None = None):
+    """``attempt(analysis)``, retried without thin features, then along the runner-up axes,
+    when it cannot be verified.
 
-    When the axis was searched, a direction whose shape fails (IPOPT finds no feasible
-    shape, a slice loop folds, a winding gap falls short) is not the end: the mesh is
-    analysed again along the next runner-up (``AXIS_ATTEMPTS`` directions in all). A given
-    axis is never changed. Returns ``(analysis, result)``; raises the first error, noting the
-    runner-ups were tried, when none works.
+    A shape that fails (IPOPT finds no feasible shape, a slice loop folds, a winding gap
+    falls short) is first analysed again along the same axis with the minimum-feature filter
+    at ``feature_mm`` (default: one winding pitch of the default springs), unless
+    ``analyze_kw`` sets ``min_feature_mm`` itself (0 = never). When the axis was searched,
+    the next runner-ups follow (``AXIS_ATTEMPTS`` directions in all); a given axis is never
+    changed. Returns ``(analysis, result)``; raises the first error, noting what else was
+    tried, when nothing works.
     """
+    import dataclasses
+
     from springcam.errors import GeometryError, SolverError
 
     analyze_fn = analyze_fn or analyze
     attempts = AXIS_ATTEMPTS if attempts is None else int(attempts)
     choice = getattr(analysis, "axis_choice", None)
     fallbacks = [] if choice is None else list(choice.runner_ups)[: max(attempts - 1, 0)]
-    first_error = None
+    analyze_kw = dict(analyze_kw)
+    analyze_kw.pop("stages", None)
+    can_filter = analyze_kw.get("min_feature_mm") is None and \
+        "min_feature_mm" in _params_of(analyze_fn)
+    first_error, filtered, tried_axes = None, False, False
     while True:
         try:
             return analysis, attempt(analysis)
         except (GeometryError, SolverError) as exc:
             first_error = first_error or exc
+            if can_filter:
+                can_filter = False
+                if feature_mm is None:
+                    from springcam.params import spring_params
+
+                    feature_mm = spring_params().pitch
+                analyze_kw["min_feature_mm"] = float(feature_mm)
+                log.warning("%s; trying again without parts thinner than %g mm", exc, feature_mm)
+                kw = dict(analyze_kw, axis=tuple(float(c) for c in analysis.frame.axis))
+                again = analyze_fn(analysis.input, stages=stages, **kw)
+                if getattr(again, "features", None) is not None and again.features.applied:
+                    if dataclasses.is_dataclass(again):
+                        again = dataclasses.replace(again, axis_choice=choice)
+                    analysis, filtered = again, True
+                    continue
+                log.warning("the shape has no such parts")
             if not fallbacks:
                 if exc is not first_error:
+                    also = ["without thin parts"] if filtered else []
+                    also += ["along the runner-up axes"] if tried_axes else []
                     raise type(first_error)(
-                        f"{first_error} (also tried the runner-up axes; give --axis to choose)"
+                        f"{first_error} (also tried {' and '.join(also)}; "
+                        "give --axis to choose)"
                     ) from exc
                 raise
+            tried_axes = True
             nxt = fallbacks.pop(0)
             log.warning("axis %s failed (%s); trying runner-up %s",
                         [round(float(c), 4) for c in analysis.frame.axis], exc,
                         [round(float(c), 4) for c in nxt.axis])
             kw = dict(analyze_kw, axis=tuple(float(c) for c in nxt.axis))
-            kw.pop("stages", None)
             analysis = analyze_fn(analysis.input, stages=stages, **kw)
 
 

@@ -110,8 +110,8 @@ def test_analyze_returns_the_stages(shape, fast_layering):
     a = pipeline.analyze(InputMesh(cone.vertices, cone.faces), axis="z", slices=20, stages=stages)
     assert a.axis_choice is None and np.allclose(a.axis, (0, 0, 1))
     assert a.segmentation.parts_lower_bound == 1 and a.layered.n_layers == 21
-    assert set(stages.timings_s) == {"axis", "frame", "features", "layering", "segmentation"}
-    assert a.features is not None and not a.features.applied  # a cone has no thin part
+    assert set(stages.timings_s) == {"axis", "frame", "layering", "segmentation"}
+    assert a.features is None  # the minimum-feature filter runs only when asked (or needed)
 
 
 @pytest.mark.slow

@@ -134,12 +134,14 @@ def test_analysis_reports_the_filter(shape):
     tail = _rod(0.5, 30, centre=(30, 0, 10))
     mesh = _union(body, tail)
     src = InputMesh(mesh.vertices, mesh.faces, source="tail")
-    an = pipeline.analyze(src, cones=2, slices=12, axis="z", face_budget=3000)
+    an = pipeline.analyze(src, cones=2, slices=12, axis="z", face_budget=3000,
+                          min_feature_mm=2.7)
     assert an.features.applied and an.features.size_mm == pytest.approx(2.7)
+    assert an.features.layer_mm == pytest.approx(200 / 12)  # one slab along the axis
     # the layered mesh has no tail: its footprint is the box's (scaled to 200 mm)
     s = an.frame.scale
     assert np.ptp(an.layered.vertices[:, 0]) < 41 * s
     off = pipeline.analyze(src, cones=2, slices=12, axis="z", face_budget=3000,
                            min_feature_mm=0)
-    assert not off.features.applied
+    assert not off.features.applied and off.features.summary() == "off"
     assert np.ptp(off.layered.vertices[:, 0]) > 50 * s

@@ -214,6 +214,26 @@ def test_cheburashka_becomes_a_verified_stack_of_cones(meshes_dir):
     assert not so.nesting_violations(shape.vertices, an.layered, an.segmentation.f, tol_mm=0.2)
 
 
+@pytest.mark.slow
+@pytest.mark.parametrize("name, K, axis", [
+    ("cow", 4, "-0.9913,-0.1300,0.0196"),  # along the body: legs, tail, horns and ears stick out
+    ("suzanne", 6, None),  # the slot between each ear and the head
+])
+def test_meshes_with_thin_parts_verify_without_them(meshes_dir, name, K, axis):
+    """Without the minimum-feature filter these stall IPOPT (min f·n_z ≈ −0.9) or fail the
+    nesting check; with it (one winding pitch across, one slab along the axis) they verify."""
+    from springcam.pipeline import analyze
+
+    an = analyze(meshes_dir / f"{name}.obj", cones=K, slices=30, axis=axis, largest_body=True,
+                 min_feature_mm=2.7)
+    assert an.features.applied
+    shape = so.optimize_shape(an.layered, an.segmentation, a_min=0.2)
+    so.verify_shape(shape)
+    fnz = so.face_fnz(shape.vertices, an.layered.faces, shape.face_f)
+    assert np.nanmin(fnz) >= 0.2 - 1e-6
+    assert not so.nesting_violations(shape.vertices, an.layered, an.segmentation.f, tol_mm=0.2)
+
+
 def test_scaffold_rows_hold_only_narrow_gaps():
     """Scaffold triangles lie outside every slice polygon and respect ``max_edge``."""
     lay = layered_revolution(lambda z: 30 + 0 * z, height=60, slices=6, sections=24)

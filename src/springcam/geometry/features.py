@@ -127,7 +127,7 @@ def ellipsoid(radii_vox) -> np.ndarray:
     r = np.broadcast_to(np.asarray(radii_vox, dtype=np.float64), (3,))
     n = np.ceil(r).astype(int)
     g = np.meshgrid(*[np.arange(-k, k + 1) for k in n], indexing="ij")
-    return sum((gi / ri) ** 2 for gi, ri in zip(g, r)) <= 1.0 + 1e-9
+    return sum((gi / ri) ** 2 for gi, ri in zip(g, r, strict=True)) <= 1.0 + 1e-9
 
 
 def open_close(inside: np.ndarray, radii_vox) -> tuple[np.ndarray, int]:
