@@ -122,3 +122,24 @@ def test_end_to_end_with_the_remesher(shape_file):
     out = json.loads(result.stdout)
     assert out["parts_lower_bound"] == 2 and out["branches"] == 1
     assert np.allclose(np.abs(out["axis"]), (0, 0, 1), atol=0.02)
+
+
+def test_min_feature_option_reports_what_it_removed(tmp_path):
+    import trimesh
+
+    from tests.test_pipeline import _box_with_tail
+
+    src = _box_with_tail()
+    path = tmp_path / "tail.stl"
+    trimesh.Trimesh(src.vertices, src.faces).export(path)
+    base = ["analyze", str(path), "--axis", "z", "-L", "12", "--faces", "3000", "--no-progress"]
+    result = runner.invoke(app, [*base, "--min-feature", "2.7", "--json"])
+    assert result.exit_code == 0, result.output
+    feat = json.loads(result.stdout)["features"]
+    assert feat["applied"] and feat["size_mm"] == 2.7 and feat["removed_mm"] > 10
+    text = runner.invoke(app, [*base, "--min-feature", "2.7"]).stdout
+    assert "thinner than 2.7 mm across" in text and "--min-feature 0 keeps them" in text
+    plain = json.loads(runner.invoke(app, [*base, "--json"]).stdout)
+    assert plain["features"] is None
+    bad = runner.invoke(app, [*base, "--min-feature", "-1"])
+    assert bad.exit_code == 2 and "--min-feature must be ≥ 0" in bad.stderr

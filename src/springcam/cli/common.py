@@ -107,15 +107,14 @@ FacesOpt = Annotated[int, typer.Option("--faces", help="Face budget of the layer
 
 
 def features_line(feat: dict) -> str:
-    """One line on the minimum-feature filter (shared by analyze and optimize)."""
-    sizes = f"{feat['size_mm']:g} mm across / {feat['layer_mm']:.3g} mm along the axis"
-    if not feat["applied"]:
-        return f"nothing thinner than {sizes} (input kept)"
-    text = (f"thinner than {sizes} removed (up to {feat['removed_mm']:.1f} mm deep), "
-            f"gaps filled up to {feat['filled_mm']:.1f} mm deep")
-    if feat["bodies_dropped"]:
-        text += f", {feat['bodies_dropped']} loose piece(s) dropped"
-    return text + "; --min-feature 0 keeps them"
+    """One line on the minimum-feature filter from its plan.json section."""
+    import dataclasses
+
+    from springcam.geometry.features import FeatureReport
+
+    names = [f.name for f in dataclasses.fields(FeatureReport)]
+    text = FeatureReport(**{k: feat[k] for k in names}).summary()
+    return text + ("; --min-feature 0 keeps them" if feat["applied"] else "")
 
 
 def setup_logging(verbose: bool) -> None:

@@ -156,9 +156,9 @@ def filter_features(vertices, faces, size_mm: float, *, layer_mm: float | None =
     vertices are in mm (the spring frame). Returns the new (or the same) vertices and faces
     and a ``FeatureReport``. Raises ``GeometryError`` when nothing is left.
     """
-    import trimesh
     from scipy import ndimage
-    from skimage.measure import marching_cubes
+
+    from springcam.geometry.intake import grid_surface
 
     v = np.asarray(vertices, dtype=np.float64)
     f = np.asarray(faces, dtype=np.int64)
@@ -199,15 +199,6 @@ def filter_features(vertices, faces, size_mm: float, *, layer_mm: float | None =
     if not applied:
         return v, f, report
     field = ndimage.gaussian_filter(kept.astype(np.float64), sigma=0.7)
-    verts, tris, _, _ = marching_cubes(field, level=0.5, spacing=tuple(step))
-    verts = verts + np.array([a[0] for a in axes])
-    mesh = trimesh.Trimesh(verts, tris, process=False)
-    mesh.merge_vertices()
-    mesh.update_faces(mesh.nondegenerate_faces())
-    mesh.remove_unreferenced_vertices()
-    trimesh.smoothing.filter_taubin(mesh, lamb=0.5, nu=0.53, iterations=6)
-    nv, nf = np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces, dtype=np.int64)
-    if mesh.volume < 0:  # marching cubes winds the other way round
-        nf = nf[:, ::-1].copy()
+    nv, nf = grid_surface(field, [a[0] for a in axes], step)
     log.info("min feature %.2f mm: %s", size, report.summary())
     return nv, nf, report

@@ -256,9 +256,6 @@ def solidify_mesh(vertices, faces, resolution: int) -> tuple[np.ndarray, np.ndar
     resolution : grid cells along the longest side of the bounding box. Returns the
     marching-cubes surface (lightly Taubin-smoothed), outward, vertices in input units.
     """
-    import trimesh
-    from skimage.measure import marching_cubes
-
     gpytoolbox = import_gpytoolbox()
     v = np.asarray(vertices, dtype=np.float64)
     f = np.asarray(faces, dtype=np.int64)
@@ -276,8 +273,17 @@ def solidify_mesh(vertices, faces, resolution: int) -> tuple[np.ndarray, np.ndar
             "solidify found no inside: the surface does not enclose any volume at this "
             "resolution; try a higher --solidify resolution"
         )
-    verts, tris, _, _ = marching_cubes(field, level=0.5, spacing=(step, step, step))
-    verts = verts + np.array([a[0] for a in axes])
+    return grid_surface(field, [a[0] for a in axes], (step, step, step))
+
+
+def grid_surface(field, origin, spacing, level: float = 0.5) -> tuple[np.ndarray, np.ndarray]:
+    """The ``level`` surface of a scalar grid (marching cubes, lightly Taubin-smoothed),
+    outward; ``origin`` is where voxel (0, 0, 0) sits, ``spacing`` the voxel size per axis."""
+    import trimesh
+    from skimage.measure import marching_cubes
+
+    verts, tris, _, _ = marching_cubes(field, level=level, spacing=tuple(spacing))
+    verts = verts + np.asarray(origin, dtype=np.float64)
     mesh = trimesh.Trimesh(verts, tris, process=False)
     mesh.merge_vertices()
     mesh.update_faces(mesh.nondegenerate_faces())
