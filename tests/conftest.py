@@ -80,3 +80,37 @@ def quick_layering():
         )
 
     return make
+
+
+@pytest.fixture(scope="session")
+def solid_union():
+    """``solid_union(*trimesh meshes) -> trimesh.Trimesh``: their boolean union (manifold3d)."""
+    import manifold3d as m3d
+    import trimesh
+
+    def union(*meshes):
+        out = None
+        for m in meshes:
+            man = m3d.Manifold(m3d.Mesh(np.asarray(m.vertices, np.float32),
+                                        np.asarray(m.faces, np.uint32)))
+            out = man if out is None else out + man
+        mesh = out.to_mesh()
+        return trimesh.Trimesh(np.asarray(mesh.vert_properties)[:, :3], np.asarray(mesh.tri_verts))
+
+    return union
+
+
+@pytest.fixture(scope="session")
+def box_with_tail(solid_union):
+    """A 40 × 40 × 120 box with a 1 mm thick, 10 mm long tail (``InputMesh``): the smallest
+    shape the minimum-feature filter has something to remove from."""
+    import trimesh
+
+    from springcam.geometry.model import InputMesh
+
+    box = trimesh.creation.box(extents=(40, 40, 120))
+    tail = trimesh.creation.cylinder(radius=0.5, height=30, sections=12)
+    tail.apply_transform(trimesh.geometry.align_vectors([0, 0, 1], [1, 0, 0]))
+    tail.apply_translation((30, 0, 10))
+    mesh = solid_union(box, tail)
+    return InputMesh(mesh.vertices, mesh.faces, source="box-with-tail")

@@ -76,26 +76,9 @@ def test_axis_fallback_tries_runner_ups_and_reports_the_first_error(shape_file):
                                     stages=pipeline.Stages())
 
 
-def _box_with_tail():
-    import manifold3d as m3d
-    import trimesh
-
-    from springcam.geometry.model import InputMesh
-
-    box = trimesh.creation.box(extents=(40, 40, 120))
-    tail = trimesh.creation.cylinder(radius=0.5, height=30, sections=12)
-    tail.apply_transform(trimesh.geometry.align_vectors([0, 0, 1], [1, 0, 0]))
-    tail.apply_translation((30, 0, 10))
-    parts = [m3d.Manifold(m3d.Mesh(np.asarray(m.vertices, np.float32),
-                                   np.asarray(m.faces, np.uint32))) for m in (box, tail)]
-    mesh = (parts[0] + parts[1]).to_mesh()
-    return InputMesh(np.asarray(mesh.vert_properties)[:, :3], np.asarray(mesh.tri_verts),
-                     source="box-with-tail")
-
-
-def test_a_failing_shape_is_tried_without_its_thin_parts_first():
+def test_a_failing_shape_is_tried_without_its_thin_parts_first(box_with_tail):
     """Before any runner-up axis, the same axis is tried with the minimum-feature filter."""
-    src = _box_with_tail()
+    src = box_with_tail
     kw = dict(cones=2, slices=12, face_budget=3000)
     analysis = pipeline.analyze(src, **kw)
     assert analysis.features is None  # layered as it is at first

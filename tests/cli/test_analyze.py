@@ -124,12 +124,10 @@ def test_end_to_end_with_the_remesher(shape_file):
     assert np.allclose(np.abs(out["axis"]), (0, 0, 1), atol=0.02)
 
 
-def test_min_feature_option_reports_what_it_removed(tmp_path):
+def test_min_feature_option_reports_what_it_removed(tmp_path, box_with_tail):
     import trimesh
 
-    from tests.test_pipeline import _box_with_tail
-
-    src = _box_with_tail()
+    src = box_with_tail
     path = tmp_path / "tail.stl"
     trimesh.Trimesh(src.vertices, src.faces).export(path)
     base = ["analyze", str(path), "--axis", "z", "-L", "12", "--faces", "3000", "--no-progress"]

@@ -10,17 +10,6 @@ from springcam.errors import GeometryError, InputError
 from springcam.geometry import features as F
 
 
-def _union(*meshes) -> trimesh.Trimesh:
-    import manifold3d as m3d
-
-    out = None
-    for m in meshes:
-        man = m3d.Manifold(m3d.Mesh(np.asarray(m.vertices, np.float32), np.asarray(m.faces, np.uint32)))
-        out = man if out is None else out + man
-    mesh = out.to_mesh()
-    return trimesh.Trimesh(np.asarray(mesh.vert_properties)[:, :3], np.asarray(mesh.tri_verts))
-
-
 def _box(extents, centre=(0, 0, 0)):
     b = trimesh.creation.box(extents=extents)
     b.apply_translation(centre)
@@ -58,10 +47,10 @@ def test_inside_grid_counts_cavities_as_outside():
     assert not inside[m > 15.5].any()
 
 
-def test_a_thin_tail_is_removed():
+def test_a_thin_tail_is_removed(solid_union):
     body = _box((40, 40, 40))
     tail = _rod(0.6, 24, centre=(30, 0, 0))  # 1.2 mm thick, 10 mm sticking out + inside
-    mesh = _union(body, tail)
+    mesh = solid_union(body, tail)
     assert mesh.bounds[1][0] > 40
     v, f, rep = F.filter_features(mesh.vertices, mesh.faces, 2.7)
     assert rep.applied
@@ -73,13 +62,13 @@ def test_a_thin_tail_is_removed():
     assert abs(out.volume - body.volume) / body.volume < 0.03
 
 
-def test_a_narrow_slot_is_filled_and_a_wide_one_kept():
+def test_a_narrow_slot_is_filled_and_a_wide_one_kept(solid_union):
     for gap, filled in ((1.2, True), (8.0, False)):
         half = 10 + gap / 2
         left = _box((20, 40, 40), centre=(-half, 0, 0))
         right = _box((20, 40, 40), centre=(half, 0, 0))
         bottom = _box((40 + gap, 40, 10), centre=(0, 0, -25))
-        mesh = _union(left, right, bottom)
+        mesh = solid_union(left, right, bottom)
         v, f, rep = F.filter_features(mesh.vertices, mesh.faces, 2.7)
         assert rep.applied == filled, (gap, rep)
         probe = np.array([[0.0, 0.0, 5.0]])  # in the middle of the slot
@@ -97,12 +86,12 @@ def test_a_smooth_shape_is_returned_unchanged():
     assert np.array_equal(v, sphere.vertices) and np.array_equal(f, sphere.faces)
 
 
-def test_loose_pieces_are_dropped():
+def test_loose_pieces_are_dropped(solid_union):
     a = trimesh.creation.icosphere(subdivisions=3, radius=15.0)
     b = trimesh.creation.icosphere(subdivisions=3, radius=8.0)
     b.apply_translation((30, 0, 0))
     neck = _rod(0.5, 20, centre=(15, 0, 0))  # 1 mm neck between them
-    mesh = _union(a, b, neck)
+    mesh = solid_union(a, b, neck)
     v, f, rep = F.filter_features(mesh.vertices, mesh.faces, 2.7)
     assert rep.applied and rep.bodies_dropped == 1
     out = trimesh.Trimesh(v, f)
@@ -126,14 +115,10 @@ def test_a_shape_thinner_than_the_size_everywhere_is_refused():
         F.filter_features(plate.vertices, plate.faces, 2.7)
 
 
-def test_analysis_reports_the_filter(shape):
+def test_analysis_reports_the_filter(box_with_tail):
     from springcam import pipeline
-    from springcam.geometry.model import InputMesh
 
-    body = _box((40, 40, 120))
-    tail = _rod(0.5, 30, centre=(30, 0, 10))
-    mesh = _union(body, tail)
-    src = InputMesh(mesh.vertices, mesh.faces, source="tail")
+    src = box_with_tail
     an = pipeline.analyze(src, cones=2, slices=12, axis="z", face_budget=3000,
                           min_feature_mm=2.7)
     assert an.features.applied and an.features.size_mm == pytest.approx(2.7)

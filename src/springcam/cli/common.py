@@ -99,7 +99,8 @@ MinFeatureOpt = Annotated[
     typer.Option(
         "--min-feature",
         help="Remove parts thinner and fill slots narrower than this before layering, mm "
-        "(default: one winding pitch, strip width + gap; 0 = off).",
+        "(default: only when the shape fails, at one winding pitch, strip width + gap; "
+        "0 = never).",
         metavar="MM",
     ),
 ]

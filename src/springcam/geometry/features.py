@@ -3,12 +3,14 @@
 A winding needs d + g of horizontal room (strip width plus the flat-sheet gap), and the
 cone slopes then ask every branch to change its radius by ≥ 0.2 per unit of height. A
 part thinner than one winding pitch (the cow's tail, its horns) or a slot narrower than it
-(suzanne's ear against her head) cannot become such a cone without folding, and IPOPT
-stalls on the whole shape because of it. So the solid is opened and then closed by a ball
-of diameter ``size_mm`` on a voxel grid (generalized winding number, exact Euclidean
-distance transforms), the biggest body is kept, and marching cubes gives it back as a
-surface. Shapes with nothing below the size are returned untouched, so smooth or blocky
-inputs (a vase, a CAD part) keep their own triangles.
+(suzanne's ear against her head) cannot become such a cone without folding. Along the axis
+the limit is the slab: a fin or ledge thinner than one slab has its upper and lower faces
+in the same layer, pointing opposite ways, and that whole layer would have to turn over
+(IPOPT stalls on the whole shape because of it). So the solid is opened and then closed by
+an axis-aligned ellipsoid (diameter ``size_mm`` across the axis, ``layer_mm`` along it) on
+a voxel grid (z-ray parity inside test, binary morphology), the biggest body is kept, and
+marching cubes gives it back as a surface. Shapes with nothing that deep to remove or fill
+are returned untouched, so smooth or blocky inputs keep their own triangles.
 """
 
 from __future__ import annotations
@@ -26,8 +28,8 @@ log = logging.getLogger(__name__)
 VOXELS_PER_FEATURE = 3.0
 #: grid points at most; the voxel grows when a big shape would need more
 MAX_VOXELS = 12_000_000
-#: material removed or gap filled deeper than this many feature sizes counts as a real feature
-#: (opening and closing trim or fill corners by ≤ 0.37 size, voxel steps add ≈ 0.3 size)
+#: material removed or gap filled deeper than this many ellipsoid diameters counts as a real
+#: feature (opening and closing trim or fill corners by ≤ 0.37 diameter, voxels add ≈ 0.3)
 ADOPT_DEPTH = 1.0
 
 
@@ -139,7 +141,6 @@ def open_close(inside: np.ndarray, radii_vox) -> tuple[np.ndarray, int]:
     ball = ellipsoid(radii_vox)
     opened = ndimage.binary_dilation(ndimage.binary_erosion(inside, ball), ball)
     closed = ndimage.binary_erosion(ndimage.binary_dilation(opened, ball), ball)
-    closed &= np.pad(np.ones(np.subtract(closed.shape, 2), bool), 1)  # erosion keeps edges
     labels, n = ndimage.label(closed)
     if n == 0:
         return closed, 0
