@@ -200,7 +200,13 @@ def _holder_manifold(piece, thickness: float):
 
     poly = shapely.orient_polygons(piece.polygon)
     ext, holes = _rings(poly)
-    cs = manifold3d.CrossSection([ext, *holes], manifold3d.FillRule.Positive)
+    # Oriented rings (holes clockwise) fill the same under every manifold3d: 3.x takes the
+    # fill rule as an argument, 4.x dropped it and always unions with the Positive rule.
+    fill_rule = getattr(manifold3d, "FillRule", None)
+    if fill_rule is None:
+        cs = manifold3d.CrossSection([ext, *holes])
+    else:
+        cs = manifold3d.CrossSection([ext, *holes], fill_rule.Positive)
     man = manifold3d.Manifold.extrude(cs, thickness).translate((0.0, 0.0, -thickness / 2))
     return man.transform(piece.placement.matrix[:3, :4])
 
