@@ -28,8 +28,6 @@ springs, path)``, ``assembly_check(holders, springs) -> AssemblyReport``.
 from __future__ import annotations
 
 import logging
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -38,7 +36,7 @@ import shapely
 
 from springcam.cam.holders import inward_side
 from springcam.errors import GeometryError
-from springcam.export.files import atomic_write_bytes
+from springcam.export.files import atomic_path, atomic_write_bytes
 
 log = logging.getLogger(__name__)
 
@@ -114,17 +112,10 @@ def write_holder_files(holders, step_path, stl_path=None, *, tolerance: float = 
     out["step"] = atomic_write_bytes(step_path, buf.getvalue())
     if stl_path is not None:
         stl_path = Path(stl_path)
-        stl_path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{stl_path.name}.", suffix=".stl", dir=stl_path.parent)
-        os.close(fd)
-        try:
-            if not bd.export_stl(compound, tmp, tolerance=tolerance,
+        with atomic_path(stl_path, suffix=".stl") as tmp:  # build123d writes files itself
+            if not bd.export_stl(compound, str(tmp), tolerance=tolerance,
                                  angular_tolerance=angular_tolerance):
                 raise GeometryError(f"{stl_path}: STL export of the holders failed")
-            os.replace(tmp, stl_path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
         out["stl"] = stl_path
     return out
 
