@@ -171,3 +171,44 @@ def test_export_solids_writes_three_files_and_the_check(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted(info["files"])
     assert info["assembly_check"]["ok"] is True
     assert set(info["timings_s"]) == {"holders.step+stl", "assembly.glb", "assembly check"}
+
+
+def _glb_json(path) -> dict:
+    """The JSON chunk of a binary glTF (header, then chunk length + type 'JSON')."""
+    import json
+    import struct
+
+    data = Path(path).read_bytes()
+    magic, version, length = struct.unpack_from("<4sII", data, 0)
+    assert magic == b"glTF" and version == 2 and length == len(data)
+    chunk_len, chunk_type = struct.unpack_from("<I4s", data, 12)
+    assert chunk_type == b"JSON"
+    return json.loads(data[20:20 + chunk_len])
+
+
+def test_glb_is_in_metres_with_y_up(cone, tmp_path):
+    """glTF is metres, Y up: the vase stands on +Y at H/1000, and nothing is mirrored."""
+    _, springs, holders = cone
+    path = solids.write_assembly_glb(holders, springs, tmp_path / "assembly.glb")
+    gltf = _glb_json(path)
+    lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
+    for mesh in gltf["meshes"]:
+        for prim in mesh["primitives"]:
+            acc = gltf["accessors"][prim["attributes"]["POSITION"]]
+            lo, hi = np.minimum(lo, acc["min"]), np.maximum(hi, acc["max"])
+    nodes = [n for n in gltf["nodes"] if "matrix" in n or "scale" in n or "rotation" in n]
+    for n in nodes:  # no node may undo or repeat the frame change
+        assert np.allclose(n.get("matrix", np.eye(4).ravel()), np.eye(4).ravel())
+        assert n.get("scale", [1, 1, 1]) == [1, 1, 1]
+    mm = np.vstack([m.vertices for _, _, m in solids.assembly_meshes(holders, springs)])
+    mlo, mhi = mm.min(axis=0), mm.max(axis=0)
+    H = mhi[2] - mlo[2]
+    assert H > 10  # a real assembly in mm
+    assert hi[1] - lo[1] == pytest.approx(H / 1000, rel=1e-4)  # height along +Y, metres
+    assert lo[1] == pytest.approx(mlo[2] / 1000, abs=1e-6)
+    assert [lo[0], hi[0]] == pytest.approx([mlo[0] / 1000, mhi[0] / 1000], abs=1e-6)
+    assert [lo[2], hi[2]] == pytest.approx([-mhi[1] / 1000, -mlo[1] / 1000], abs=1e-6)
+    scene = trimesh.load(path)
+    for mesh in scene.geometry.values():  # a rotation, not a mirror: solids keep volume > 0
+        if mesh.is_watertight:
+            assert mesh.volume > 0

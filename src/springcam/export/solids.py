@@ -6,7 +6,8 @@
   build123d/OCP is imported inside these functions only.
 * ``strip_mesh`` / ``holder_mesh``: fast triangle meshes (numpy ribbon tube for a strip:
   its d × t profile swept along the 3D polyline; manifold3d extrusion for a plate).
-* ``assembly_scene`` / ``write_assembly_glb``: one node per part, coloured per kind.
+* ``assembly_scene`` / ``write_assembly_glb``: one node per part, coloured per kind; the
+  GLB in glTF's frame (metres, Y up), everything else in the spring frame (mm, Z up).
 * ``assembly_check``: manifold3d intersections of every strip with every holder piece (and
   of holder pieces with each other): strips must sit in their notches, plates in their
   slots; reports the worst overlap (volume, depth) per pair.
@@ -237,9 +238,21 @@ def assembly_scene(holders, springs, *, strip_thickness: float | None = None):
     return scene
 
 
+#: spring frame (mm, Z up) → glTF frame (metres, Y up: glTF 2.0 §3.4): (x, y, z) ↦
+#: (x, z, −y) / 1000, a rotation of −90° about X and a uniform scale, so nothing is mirrored
+GLTF_FROM_SPRING = np.array([[1e-3, 0.0, 0.0, 0.0],
+                             [0.0, 0.0, 1e-3, 0.0],
+                             [0.0, -1e-3, 0.0, 0.0],
+                             [0.0, 0.0, 0.0, 1.0]])
+
+
 def write_assembly_glb(holders, springs, path, *, strip_thickness: float | None = None) -> Path:
-    """Write ``assembly.glb`` atomically."""
+    """Write ``assembly.glb`` atomically, in glTF's own frame (metres, Y up) so viewers and
+    Blender show it at its real size standing upright; STEP/STL/plan.json stay in mm, Z up.
+    The transform is baked into the vertices (accessor min/max are metres too)."""
     scene = assembly_scene(holders, springs, strip_thickness=strip_thickness)
+    for mesh in scene.geometry.values():
+        mesh.apply_transform(GLTF_FROM_SPRING)
     return atomic_write_bytes(path, scene.export(file_type="glb"))
 
 
@@ -397,6 +410,7 @@ __all__ = [
     "ASSEMBLY_TOLERANCE_MM",
     "AssemblyReport",
     "COLOURS",
+    "GLTF_FROM_SPRING",
     "Overlap",
     "assembly_check",
     "assembly_meshes",
