@@ -52,4 +52,28 @@ def test_svg_header_groups_and_hairlines(job):
     colours = {g.get("id"): g.get("stroke") for g in groups}
     assert colours == {"engrave": "#0000ff", "cut": "#ff0000"}
     for g in groups:
-        assert g.get("fill") == "none" and float(g.get("stroke-width")) <= 0.025
+        assert g.get("fill") == "none"
+
+
+def test_svg_strokes_are_visible_hairlines(job):
+    """0.1 mm (was 0.01: invisible at normal zoom and in a 100 dpi export)."""
+    import io
+
+    import svgelements
+
+    svg = svgelements.SVG.parse(io.StringIO(to_svg(job)), ppi=25.4)  # 1 px = 1 mm
+    paths = [e for e in svg.elements() if isinstance(e, svgelements.Path)]
+    assert paths
+    for e in paths:
+        assert e.stroke_width == pytest.approx(0.1)
+        assert e.implicit_stroke_width == pytest.approx(0.1)
+
+
+def test_svg_desc_says_the_kerf_is_in_the_paths(job):
+    from lxml import etree
+
+    root = etree.fromstring(to_svg(job).encode())
+    desc = root.find("{http://www.w3.org/2000/svg}desc").text
+    k = job.profile.kerf_mm
+    assert "kerf offset included" in desc and f"kerf/2 = {k / 2:g} mm" in desc
+    assert "offset to 0" in desc

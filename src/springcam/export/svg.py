@@ -2,6 +2,11 @@
 group per operation (red ``#ff0000`` cut, blue ``#0000ff`` engrave), so Inkscape and
 LightBurn open it at true size and map the colours to their cut/engrave layers.
 
+Strokes are 0.1 mm: thin enough to read as hairlines, wide enough to show in Inkscape at
+normal zoom and in a 100 dpi export (0.01 mm looked like an empty sheet); LightBurn cuts
+the path's centre line whatever the width. ``<desc>`` carries the kerf note
+(``sheets.kerf_note``): the paths already include the kerf offset.
+
 The sheet frame has its origin at the lower-left; SVG's y axis points down, so y is written
 as ``H − y`` (no transforms: every importer reads plain coordinates the same way).
 """
@@ -13,7 +18,7 @@ from xml.sax.saxutils import escape
 import numpy as np
 
 COLOURS = {"cut": "#ff0000", "engrave": "#0000ff"}
-HAIRLINE_MM = 0.01
+HAIRLINE_MM = 0.1
 OP_ORDER = ("engrave", "cut")
 
 
@@ -34,6 +39,8 @@ def path_d(points, height: float, closed: bool) -> str:
 
 def to_svg(job, **_ignored) -> str:
     """The job as an SVG document (text)."""
+    from springcam.export.sheets import kerf_note
+
     W, H = job.sheet.size_mm
     out = [
         '<?xml version="1.0" encoding="UTF-8"?>',
@@ -41,6 +48,7 @@ def to_svg(job, **_ignored) -> str:
         f'xmlns:inkscape="http://www.inkscape.org/namespaces/inkscape" version="1.1" '
         f'width="{_fmt(W)}mm" height="{_fmt(H)}mm" viewBox="0 0 {_fmt(W)} {_fmt(H)}">',
         f"<title>springcam {escape(job.sheet.id)} ({escape(job.sheet.material)})</title>",
+        f"<desc>{escape(kerf_note(job.profile.kerf_mm))}</desc>",
     ]
     for op in OP_ORDER:
         paths = [p for p in job.paths if p.op == op]
