@@ -107,6 +107,12 @@ def test_header_and_footer(text, job):
     assert "G21 G90" in lines[:12]
     assert lines[-2:] == ["M5", "G0 X0 Y0"]
     assert "; operation: engrave" in lines and "; operation: cut" in lines
+    head = lines[:lines.index("G21 G90")]
+    k = job.profile.kerf_mm
+    note = " ".join(head)
+    assert "kerf offset included" in note and f"kerf/2 = {k / 2:g} mm" in note
+    assert "offset to 0" in note
+    assert all(len(x) <= 60 for x in head)  # senders with short comment buffers
 
 
 def test_power_is_scaled_to_s_max(job, machine):
@@ -198,6 +204,9 @@ def test_golden_square_job(machine):
         "; cut: F600 S900 (90%) x1",
         "; engrave: F3000 S250 (25%) x1",
         "; expects $32=1 (laser mode: M4 dynamic power, G0 laser off)",
+        "; kerf offset included: cut paths are the beam centre,",
+        "; kerf/2 = 0.1 mm outside each part (kerf 0.2 mm);",
+        "; set the laser software's kerf/offset to 0.",
         "G21 G90",
         "M4 S0",
         "; operation: engrave",

@@ -19,6 +19,7 @@ from shapely.geometry import LineString
 
 from springcam import tol as tolerances
 from springcam.errors import LayoutError
+from springcam.export.sheets import kerf_note_lines
 
 MAX_LINE = 79
 ALLOWED_WORDS = {"G": {0, 1, 2, 3, 4, 21, 90}, "M": {4, 5}}
@@ -198,6 +199,7 @@ def gcode_lines(job, *, machine, origin=(0.0, 0.0), arc_tol: float = tolerances.
         f"; engrave: F{_num(prof.engrave.speed_mm_min)} S{s_of['engrave']} "
         f"({prof.engrave.power_pct:g}%) x{prof.engrave.passes}",
         "; expects $32=1 (laser mode: M4 dynamic power, G0 laser off)",
+        *(f"; {x}" for x in kerf_note_lines(prof.kerf_mm)),
         "G21 G90",
         "M4 S0",
     ]
