@@ -496,7 +496,7 @@ def plan(path, *, out_dir, stages: Stages | None = None, **options) -> PlanResul
         return list(cam_files["files"]) + solid_files
 
     writers = [_write_geometry_files, _write_cam]
-    summary: dict = {"input": str(path)}
+    summary: dict = {"input": _input_path(path)}
     summary.update(_report_sections(geo))
     p = geo.params
     summary["spring_params"] = {"d_mm": p.d, "g_mm": p.g, "h_mm": p.h, "a_min": p.a_min,
@@ -517,11 +517,20 @@ def plan(path, *, out_dir, stages: Stages | None = None, **options) -> PlanResul
                 sub["sheet"] = part_sheet.get(sub["id"])
         if "assembly_check" in cam_files:
             summary["assembly_check"] = cam_files["assembly_check"]
+        files.append("plan.json")
+        summary["files"] = sorted(files)  # everything this run wrote, relative to the plan
         summary["timings_s"] = dict(stages.timings_s)
         (tmp / "plan.json").write_text(json.dumps(summary, indent=2, default=_json_default) + "\n")
-        files.append("plan.json")
     summary["timings_s"] = dict(stages.timings_s)
     return PlanResult(str(out_dir), tuple(files), summary, geo, dict(stages.timings_s))
+
+
+def _input_path(path) -> str:
+    """The mesh path as plan.json stores it: absolute, so it resolves from the plan folder
+    (a path relative to the shell's folder did not)."""
+    from pathlib import Path
+
+    return str(Path(path).expanduser().resolve())
 
 
 def _optional_module(name: str):

@@ -1,0 +1,88 @@
+"""The plan folder as other tools and people see it: plan.json lists every file the plan
+wrote, its input path resolves from the folder, and every file is readable (umask modes)."""
+
+import json
+import os
+import stat
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from springcam import pipeline
+
+
+def _cone_shape():
+    """A cone as an already 'optimised' shape (the slow geometry stages are stood in for)."""
+    from springcam.geometry.model import ConeShape, Segmentation
+    from springcam.geometry.shapes import layered_revolution
+
+    layered = layered_revolution(lambda z: 60.0 - 40.0 * np.asarray(z) / 120.0, height=120.0,
+                                 slices=24, sections=48)
+    v, f = layered.vertices, layered.faces
+    nz = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])[:, 2]
+    seg = Segmentation(f=np.where(layered.layer_normal_z() >= 0, 1, -1), cones=1,
+                       mismatch=-1.0, switches=0,
+                       branches=(tuple(range(layered.n_layers)),), parts_lower_bound=1)
+    return ConeShape(layered=layered, segmentation=seg, vertices=v,
+                     face_f=np.where(nz >= 0, 1, -1), a_min=0.25, min_fnz=0.25,
+                     displacement=np.zeros(len(v)), max_deviation_mm=0.0,
+                     mean_deviation_mm=0.0, iterations=0, solver_status="test")
+
+
+@pytest.fixture(scope="module")
+def planned(tmp_path_factory):
+    """One plan of a cone, run from the mesh's folder with a relative path, umask 022."""
+    root = tmp_path_factory.mktemp("plan")
+    shape = _cone_shape()
+    import trimesh
+
+    trimesh.Trimesh(shape.vertices, shape.layered.faces).export(root / "cone.obj")
+    old = os.umask(0o022)
+    try:
+        with pytest.MonkeyPatch.context() as mp:
+            mp.setattr(pipeline, "analyze", lambda path, *, stages=None: {}, raising=False)
+            mp.setattr(pipeline, "optimize", lambda an, *, a_min=None, stages=None: shape,
+                       raising=False)
+            mp.chdir(root)
+            result = pipeline.plan("cone.obj", out_dir="out", d=3.0, a_min=0.25,
+                                   cut_style="single")
+    finally:
+        os.umask(old)
+    out = root / "out"
+    return out, json.loads((out / "plan.json").read_text()), result
+
+
+def _written(out: Path) -> set[str]:
+    return {p.relative_to(out).as_posix() for p in out.rglob("*") if p.is_file()}
+
+
+@pytest.mark.slow
+def test_plan_json_lists_every_file_it_wrote(planned):
+    out, summary, result = planned
+    listed = summary["files"]
+    assert len(listed) == len(set(listed))
+    assert set(listed) == _written(out)  # nothing missing, nothing extra
+    assert set(listed) == set(result.files)
+    expected = {"plan.json", "springs.obj", "optimized.ply", "preview/springs.png",
+                "holders.step", "holders.stl", "assembly.glb", "assembly.pdf"}
+    assert expected <= set(listed)
+    sheet_files = {f for sh in summary["sheets"] for f in sh["files"]}
+    assert sheet_files and sheet_files <= set(listed)
+    assert {Path(f).suffix for f in sheet_files} == {".svg", ".dxf", ".gcode"}
+
+
+@pytest.mark.slow
+def test_plan_input_resolves_from_the_plan_folder(planned):
+    out, summary, _ = planned
+    mesh = out / summary["input"]  # an absolute path ignores the folder it is joined to
+    assert Path(summary["input"]).is_absolute()
+    assert mesh.is_file() and mesh.samefile(out.parent / "cone.obj")
+
+
+@pytest.mark.slow
+def test_plan_files_are_readable_by_others_under_umask_022(planned):
+    out, _, _ = planned
+    for p in [out, *out.rglob("*")]:
+        mode = stat.S_IMODE(p.stat().st_mode)
+        assert mode == (0o755 if p.is_dir() else 0o644), (p, oct(mode))
