@@ -6,7 +6,8 @@
   build123d/OCP is imported inside these functions only.
 * ``strip_mesh`` / ``holder_mesh``: fast triangle meshes (numpy ribbon tube for a strip:
   its d × t profile swept along the 3D polyline; manifold3d extrusion for a plate).
-* ``assembly_scene`` / ``write_assembly_glb``: one node per part, coloured per kind.
+* ``assembly_scene`` / ``write_assembly_glb``: one node per part, coloured per kind; the
+  GLB in glTF's frame (metres, Y up), everything else in the spring frame (mm, Z up).
 * ``assembly_check``: manifold3d intersections of every strip with every holder piece (and
   of holder pieces with each other): strips must sit in their notches, plates in their
   slots; reports the worst overlap (volume, depth) per pair.
@@ -28,8 +29,6 @@ springs, path)``, ``assembly_check(holders, springs) -> AssemblyReport``.
 from __future__ import annotations
 
 import logging
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -38,7 +37,7 @@ import shapely
 
 from springcam.cam.holders import inward_side
 from springcam.errors import GeometryError
-from springcam.export.files import atomic_write_bytes
+from springcam.export.files import atomic_path, atomic_write_bytes
 
 log = logging.getLogger(__name__)
 
@@ -114,17 +113,10 @@ def write_holder_files(holders, step_path, stl_path=None, *, tolerance: float = 
     out["step"] = atomic_write_bytes(step_path, buf.getvalue())
     if stl_path is not None:
         stl_path = Path(stl_path)
-        stl_path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{stl_path.name}.", suffix=".stl", dir=stl_path.parent)
-        os.close(fd)
-        try:
-            if not bd.export_stl(compound, tmp, tolerance=tolerance,
+        with atomic_path(stl_path, suffix=".stl") as tmp:  # build123d writes files itself
+            if not bd.export_stl(compound, str(tmp), tolerance=tolerance,
                                  angular_tolerance=angular_tolerance):
                 raise GeometryError(f"{stl_path}: STL export of the holders failed")
-            os.replace(tmp, stl_path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
         out["stl"] = stl_path
     return out
 
@@ -246,9 +238,21 @@ def assembly_scene(holders, springs, *, strip_thickness: float | None = None):
     return scene
 
 
+#: spring frame (mm, Z up) → glTF frame (metres, Y up: glTF 2.0 §3.4): (x, y, z) ↦
+#: (x, z, −y) / 1000, a rotation of −90° about X and a uniform scale, so nothing is mirrored
+GLTF_FROM_SPRING = np.array([[1e-3, 0.0, 0.0, 0.0],
+                             [0.0, 0.0, 1e-3, 0.0],
+                             [0.0, -1e-3, 0.0, 0.0],
+                             [0.0, 0.0, 0.0, 1.0]])
+
+
 def write_assembly_glb(holders, springs, path, *, strip_thickness: float | None = None) -> Path:
-    """Write ``assembly.glb`` atomically."""
+    """Write ``assembly.glb`` atomically, in glTF's own frame (metres, Y up) so viewers and
+    Blender show it at its real size standing upright; STEP/STL/plan.json stay in mm, Z up.
+    The transform is baked into the vertices (accessor min/max are metres too)."""
     scene = assembly_scene(holders, springs, strip_thickness=strip_thickness)
+    for mesh in scene.geometry.values():
+        mesh.apply_transform(GLTF_FROM_SPRING)
     return atomic_write_bytes(path, scene.export(file_type="glb"))
 
 
@@ -406,6 +410,7 @@ __all__ = [
     "ASSEMBLY_TOLERANCE_MM",
     "AssemblyReport",
     "COLOURS",
+    "GLTF_FROM_SPRING",
     "Overlap",
     "assembly_check",
     "assembly_meshes",
