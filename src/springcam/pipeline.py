@@ -787,15 +787,26 @@ def export_cam(cam: CamResult, folder, *, origin=(0.0, 0.0), dxf_r12: bool = Fal
         if g is not None and planner is not None:  # GRBL planner time of the written file
             with stages.stage("cam: time estimate"):
                 sim = planner.simulate(g.splitlines(), cam.machine)
+            # the time a user sees: planner or serial line, whichever is slower
             info[sid].update(estimated_s=round(float(sim.expected_s), 2),
-                             full_stops=int(sim.full_stops))
+                             full_stops=int(sim.full_stops),
+                             time_limited_by="serial line" if sim.serial_s > sim.time_s
+                             else "planner")  # fmt: skip
     files = [f for fs in files_by_sheet.values() for f in fs]
     if guide:
         with stages.stage("cam: guide"):
+            from dataclasses import replace
+
             from springcam.export.files import atomic_write_bytes
             from springcam.export.guide import assembly_pdf
 
-            atomic_write_bytes(Path(folder) / "assembly.pdf", assembly_pdf(cam))
+            timed = tuple(  # the guide shows the same times as plan.json
+                replace(st, estimated_s=info[st.sheet_id]["estimated_s"])
+                if "estimated_s" in info.get(st.sheet_id, {}) else st
+                for st in cam.stats
+            )  # fmt: skip
+            atomic_write_bytes(Path(folder) / "assembly.pdf",
+                               assembly_pdf(replace(cam, stats=timed)))  # fmt: skip
             files.append("assembly.pdf")
     return {"files": files, "sheets": info}
 

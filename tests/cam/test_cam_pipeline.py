@@ -72,6 +72,14 @@ def test_export_cam_writes_sheets_and_guide(cam, tmp_path):
     assert summary["cam"]["strip_cut_length_mm"] == cam.cut_length_by_style
     if sh["full_stops"] is not None:  # GRBL planner model: only the M4 and the M5 stop
         assert sh["full_stops"] <= 2 and sh["estimated_s"] > 0
+        # the time shown is the one with the serial line (simulate's expected_s), and says
+        # which limit binds
+        from springcam.machine.planner import simulate
+
+        sim = simulate(text.splitlines(), cam.machine)
+        assert sh["estimated_s"] == pytest.approx(round(sim.expected_s, 2))
+        assert sh["time_limited_by"] == ("serial line" if sim.serial_s > sim.time_s
+                                         else "planner")  # fmt: skip
 
 
 def test_narrow_gap_is_refused():

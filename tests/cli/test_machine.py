@@ -187,3 +187,48 @@ def test_cli_import_does_not_load_pyserial():
     code = "import sys, springcam.cli; assert 'serial' not in sys.modules; print('ok')"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert out.returncode == 0 and out.stdout.strip() == "ok", out.stderr
+
+
+PAUSED = ["G21 G90", "M4 S0", "G1 X5 F3000 S500", "M0", "G1 X10", "M5", "G0 X0 Y0"]
+
+
+@pytest.mark.parametrize(("args", "stdin"), [(["--yes"], None), ([], "\n")])
+def test_stream_m0_says_it_paused_and_resumes(tmp_path, args, stdin):
+    path = tmp_path / "paused.gcode"
+    path.write_text("\n".join(PAUSED) + "\n")
+    res = runner.invoke(app, ["stream", str(path), "--port", "grblsim://?speed=20", *args],
+                        input=stdin)  # fmt: skip
+    assert res.exit_code == 0, res.output
+    err = " ".join(res.stderr.split())
+    assert "pauses 1 time(s) at M0 (line 4)" in err  # said before it starts
+    assert "paused at line 4 (M0" in err and "press Enter" in err and "Ctrl-C" in err
+    assert ("--yes: resuming" in err) == bool(args)
+    assert [e.text for e in gs.LAST.executed] == sent(PAUSED) and gs.LAST.laser_s == 0
+
+
+def test_simulate_counts_m0_as_a_stop_and_says_it_pauses(tmp_path):
+    path = tmp_path / "paused.gcode"
+    path.write_text("\n".join(PAUSED) + "\n")
+    res = runner.invoke(app, ["simulate", str(path), "--json"])
+    data = json.loads(res.stdout)
+    assert data["pauses"] == [4] and data["full_stops"] == 3  # M0, M5, the end
+    res = runner.invoke(app, ["simulate", str(path)])
+    assert "pauses 1 time(s) at M0 (line 4)" in " ".join(res.stdout.split())
+
+
+def test_stream_time_is_the_serial_bound_estimate(tmp_path):
+    from springcam.cli.machine import _clock
+    from springcam.machine.planner import simulate
+    from springcam.params import load_machine
+
+    lines = ["G21 G90", "G1 F1500"] + [f"G1X{0.01 * i:07.3f}Y1.0" for i in range(1, 2001)]
+    path = tmp_path / "dense.gcode"
+    path.write_text("\n".join(lines) + "\n")
+    sim = simulate([c for c in sent(lines)], load_machine("grbl"))
+    assert sim.serial_s > 2 * sim.time_s  # the serial line binds
+    res = runner.invoke(app, ["stream", str(path), "--port", SIM])
+    assert res.exit_code == 0, res.output
+    out = " ".join(res.stdout.split())
+    assert f"(simulated {_clock(sim.expected_s)}, serial line-bound)" in out
+    dry = runner.invoke(app, ["cut", str(path), "--dry-run"])
+    assert _clock(sim.expected_s) in dry.stdout and "serial line" in dry.stdout

@@ -347,8 +347,12 @@ def test_pause_and_reset(machine):
     assert not p.push(2, Stop("pause"))  # M0
     while not p.holding:
         p.advance(0.01)
-    assert p.push(2, Stop("pause")) and p.state == "Hold:0"
+    # GRBL answers the M0 line's ok only at cycle start (the parser waits in the hold)
+    assert not p.push(2, Stop("pause")) and p.state == "Hold:0"
+    p.advance(1.0)
+    assert not p.push(2, Stop("pause")) and p.state == "Hold:0"
     p.resume()
+    assert p.push(2, Stop("pause")) and p.state == "Idle"
     p.push(3, Move((50.0, 0, 0), 3000.0))
     p.advance(0.3)
     x = p.position[0]

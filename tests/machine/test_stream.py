@@ -141,6 +141,83 @@ def test_frame_lines():
 # ---------------------------------------------------------------- clean runs
 
 
+PAUSED_JOB = ["G21 G90", "M4 S0", "G1 X5 F3000 S500", "M0", "G1 X10", "M5", "G0 X0 Y0"]
+
+
+def test_m0_pause_is_reported_live_and_resumable(sim):
+    import threading
+    import time
+
+    port = sim("speed=50")
+    holds, states = [], []
+
+    def on_progress(p):
+        if p.status is not None:
+            states.append((p.status.label, p.status.mpos, p.line))
+
+    def on_hold(event):
+        holds.append(event)
+        threading.Timer(0.4, port.sim.press, args=("start",)).start()  # the operator, later
+        return False
+
+    t0 = time.monotonic()
+    job, res = run(port, PAUSED_JOB, on_progress=on_progress, on_hold=on_hold)
+    assert time.monotonic() - t0 > 0.4  # it waited in the hold, then finished
+    assert [h.kind for h in holds] == ["pause"] and holds[0].line == 4
+    msg = holds[0].message
+    assert "paused at line 4 (M0" in msg and "press Enter" in msg and "Ctrl-C" in msg
+    assert "X5.0" in msg
+    # the progress showed the machine's state, not the last ok's: Hold:0 at X5 while the
+    # M0 line was still unanswered (GRBL answers it only at cycle start)
+    held = [s for s in states if s[0] == "Hold:0" and s[2] == 3]
+    assert len(held) >= 2 and all(m[0] == pytest.approx(5.0) for _, m, _ in held)
+    assert res.last_line == len(PAUSED_JOB)
+    assert [e.text for e in port.sim.executed] == [clean_line(x) for x in PAUSED_JOB]
+    assert port.sim.laser_s == 0
+
+
+def test_m0_resumed_at_once_when_on_hold_says_so(sim):
+    port = sim()
+    holds = []
+    job, res = run(port, PAUSED_JOB, on_hold=lambda e: holds.append(e) or True)
+    assert [h.kind for h in holds] == ["pause"] and res.last_line == len(PAUSED_JOB)
+
+
+@pytest.mark.parametrize(("query", "kind", "state"), [("hold_at=30", "hold", "Hold"),
+                                                      ("door_at=30", "door", "Door")])  # fmt: skip
+def test_machine_button_hold_and_door_are_reported(sim, query, kind, state):
+    import threading
+
+    port = sim("speed=50&" + query)
+    holds = []
+
+    def on_hold(event):
+        holds.append(event)
+        threading.Timer(0.3, port.sim.press, args=("start",)).start()
+        return False
+
+    lines = job_lines(60)
+    job, res = run(port, lines, on_hold=on_hold)
+    assert [h.kind for h in holds] == [kind] and holds[0].status.state == state
+    assert "laser off" in holds[0].message and "'~'" in holds[0].message
+    if kind == "door":
+        assert "close the door" in holds[0].message
+    assert [e.text for e in port.sim.executed] == [clean_line(x) for x in lines]
+
+
+def test_ctrl_c_in_a_pause_stops_safely(sim):
+    port = sim("speed=50")
+
+    def on_hold(event):
+        raise KeyboardInterrupt
+
+    with pytest.raises(stream.StreamStopped) as info:
+        run(port, PAUSED_JOB, on_hold=on_hold)
+    exc = info.value
+    assert exc.reason == "interrupted" and exc.last_acked_line == 3
+    assert_safe_stop(port, exc, PAUSED_JOB)
+
+
 def test_whole_job_no_line_lost_or_duplicated(sim, tmp_path):
     port = sim("s10=3")
     lines = job_lines(300)
@@ -149,7 +226,9 @@ def test_whole_job_no_line_lost_or_duplicated(sim, tmp_path):
     job, res = run(port, lines, resume_path=resume, on_progress=lambda p: seen.append(p.acked))
     sim_ = port.sim
     assert [e.text for e in sim_.executed] == [clean_line(x) for x in lines]
-    assert seen == list(range(1, len(lines) + 1))
+    # one call per ok, and more as status reports arrive (the live state)
+    steps = [a for i, a in enumerate(seen) if a and (i == 0 or a != seen[i - 1])]
+    assert steps == list(range(1, len(lines) + 1)) and seen == sorted(seen)
     assert res.last_line == len(lines) and res.status.state == "Idle"
     assert res.max_buffered <= MACHINE.rx_buffer - 1 and sim_.rx_high_water <= 127
     assert sim_.overflows == 0 and sim_.laser_s == 0 and not sim_.laser_outside_bed

@@ -38,20 +38,31 @@ def _clock(seconds: float | None) -> str:
     return f"{h}:{m:02d}:{s:02d}" if h else f"{m}:{s:02d}"
 
 
-def _estimate(job, machine) -> float | None:
-    """Simulated run time of a job (GRBL planner), or None when it cannot be computed."""
+def _estimate(job, machine):
+    """Simulated run of a job (``SimResult``: GRBL planner and serial line), or None."""
     from springcam.machine.planner import simulate
 
     try:
-        return simulate([jl.text for jl in job.lines], machine).time_s if job.lines else None
+        return simulate([jl.text for jl in job.lines], machine) if job.lines else None
     except Exception:  # noqa: BLE001 (an estimate must never stop a job)
         return None
+
+
+def _expected(sim) -> float | None:
+    """The time a user is shown: ``expected_s``, the slower of planner and serial line."""
+    return None if sim is None else sim.expected_s
+
+
+def _bound(sim) -> str:
+    """Which limit sets the time: "planner" or "serial line" (``simulate --json``'s
+    ``time_s`` against ``serial_s``)."""
+    return "serial line" if sim.serial_s > sim.time_s else "planner"
 
 
 class _Display:
     """A rich progress bar fed by ``stream.Progress`` (lines, %, elapsed, remaining, state)."""
 
-    def __init__(self, job, estimate_s: float | None, title: str):
+    def __init__(self, job, estimate_s: float | None, title: str, bound: str = ""):
         import numpy as np
         from rich.progress import BarColumn, Progress, TaskProgressColumn, TextColumn
 
@@ -65,7 +76,10 @@ class _Display:
             BarColumn(),
             TaskProgressColumn(),
             TextColumn("{task.completed:>6.0f}/{task.total:.0f} lines"),
-            TextColumn("elapsed {task.fields[elapsed]} · left {task.fields[left]}"),
+            TextColumn(
+                "elapsed {task.fields[elapsed]} · left {task.fields[left]}"
+                + (f" ({bound}-bound)" if bound else "")
+            ),
             TextColumn("[cyan]{task.fields[state]}"),
             console=err_console,
             transient=False,
@@ -115,12 +129,52 @@ def _resume_path(gcode: Path) -> Path:
     return gcode.with_name(gcode.name + ".resume.json")
 
 
-def _stream_one(port, conn, job, machine, *, send_response: bool, title: str, resume_file=True):
+def _on_hold(conn, *, yes: bool):
+    """``on_hold`` for the CLI: say what happened and how to go on; Enter sends ``~``.
+
+    An M0 with ``--yes`` resumes at once (yes to every question); a door or a feed hold
+    from the machine always waits for the operator.
+    """
+    import threading
+
+    from springcam.machine.grbl import Realtime
+
+    def wait_enter() -> None:
+        try:
+            input()
+        except (EOFError, OSError, ValueError):  # no terminal: the machine's button resumes
+            return
+        try:
+            if conn.status is not None and conn.status.state in ("Hold", "Door"):
+                conn.realtime(Realtime.CYCLE_START)
+        except Exception:  # noqa: BLE001 (the streamer reports a lost link itself)
+            pass
+
+    def on_hold(event) -> bool:
+        err_console.print(f"[yellow]{event.message}[/]")
+        if event.kind == "pause" and yes:
+            err_console.print("  --yes: resuming (sending '~')")
+            return True
+        threading.Thread(target=wait_enter, name="resume-on-enter", daemon=True).start()
+        return False
+
+    return on_hold
+
+
+def _stream_one(
+    port, conn, job, machine, *, send_response: bool, title: str, resume_file=True, yes=False
+):
     from springcam.machine import stream
 
     stream.check_machine(conn.settings(), machine, job)  # refuse before showing progress
-    estimate = _estimate(job, machine)
-    display = _Display(job, estimate, title)
+    sim = _estimate(job, machine)
+    estimate = _expected(sim)
+    if sim is not None and sim.pauses:
+        err_console.print(
+            f"[yellow]the job pauses {len(sim.pauses)} time(s) at M0 (line "
+            f"{', '.join(map(str, sim.pauses))}): GRBL waits there for cycle start[/]"
+        )
+    display = _Display(job, estimate, title, _bound(sim) if sim is not None else "")
     resume = _resume_path(Path(job.source)) if resume_file and job.source else None
     with display:
         result = stream.stream_job(
@@ -132,8 +186,9 @@ def _stream_one(port, conn, job, machine, *, send_response: bool, title: str, re
             resume_path=resume,
             connection=conn,
             check=False,
+            on_hold=_on_hold(conn, yes=yes),
         )
-    est = f" (simulated {_clock(estimate)})" if estimate is not None else ""
+    est = f" (simulated {_clock(estimate)}, {_bound(sim)}-bound)" if estimate is not None else ""
     console.print(
         f"[green]done[/]: {title}, {result.lines_sent} lines in {_clock(result.elapsed_s)}{est}"
     )
@@ -213,7 +268,7 @@ def stream_cmd(
         _confirm_position(start_line, yes, position_lost)
     p, conn = _open(port, mach)
     try:
-        _stream_one(p, conn, job, mach, send_response=send_response, title=Path(file).name)
+        _stream_one(p, conn, job, mach, send_response=send_response, title=Path(file).name, yes=yes)
     finally:
         _close(p, conn)
 
@@ -352,15 +407,19 @@ def cut_cmd(
     files = _sheets(input)
     jobs = [stream.load_job(f, mach) for f in files]
     if dry_run:
-        table = Table(title=f"{len(jobs)} sheet(s) on {mach.name} (simulated GRBL planner)")
-        for col in ("sheet", "material", "lines", "time"):
+        table = Table(
+            title=f"{len(jobs)} sheet(s) on {mach.name} (simulated GRBL planner and serial line)"
+        )
+        for col in ("sheet", "material", "lines", "time", "limited by"):
             table.add_column(col)
         total = 0.0
         for f, job in zip(files, jobs, strict=True):
-            t = _estimate(job, mach) or 0.0
+            sim = _estimate(job, mach)
+            t = _expected(sim) or 0.0
             total += t
-            table.add_row(f.name, job.header.get("material", "?"), str(len(job.lines)), _clock(t))
-        table.add_row("total", "", str(sum(len(j.lines) for j in jobs)), _clock(total))
+            table.add_row(f.name, job.header.get("material", "?"), str(len(job.lines)), _clock(t),
+                          _bound(sim) if sim is not None else "?")  # fmt: skip
+        table.add_row("total", "", str(sum(len(j.lines) for j in jobs)), _clock(total), "")
         console.print(table)
         return
     if not port:
@@ -378,6 +437,6 @@ def cut_cmd(
                 if not typer.confirm("  sheet loaded and in place — start cutting?", default=False):
                     console.print("  stopped before this sheet; nothing cut")
                     raise typer.Exit(1)
-            _stream_one(p, conn, job, mach, send_response=send_response, title=f.name)
+            _stream_one(p, conn, job, mach, send_response=send_response, title=f.name, yes=yes)
     finally:
         _close(p, conn)

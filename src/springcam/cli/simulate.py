@@ -92,9 +92,12 @@ def simulate_cmd(
         out["machine"] = mach.name
         print_json(out)
         return
+    bound = "serial line" if result.serial_s > result.time_s else "planner"
     console.print(
-        f"estimated time [bold]{_clock(result.time_s)}[/] ({result.time_s:.1f} s); "
-        f"naive {_clock(result.naive_s)} ({result.naive_s:.1f} s); GRBL takes {diff:+.1f} %"
+        f"estimated time [bold]{_clock(result.expected_s)}[/] ({result.expected_s:.1f} s, "
+        f"{bound}-bound: planner {result.time_s:.1f} s, serial line {result.serial_s:.1f} s "
+        f"at {mach.baud} baud); naive {_clock(result.naive_s)} ({result.naive_s:.1f} s); "
+        f"GRBL takes {diff:+.1f} %"
     )
     console.print(
         f"{result.lines} lines, {result.blocks} planner blocks, {result.full_stops} full stops "
@@ -110,7 +113,15 @@ def simulate_cmd(
     if result.serial_s > result.time_s:
         console.print(
             f"[yellow]the serial line needs {result.serial_s:.1f} s at {mach.baud} baud: "
-            "longer than the motion, so the job will run slower than estimated[/]"
+            "longer than the motion, so GRBL waits for the line (fewer, longer segments "
+            "would run faster)[/]"
+        )
+    if result.pauses:
+        where = ", ".join(map(str, result.pauses))
+        console.print(
+            f"[yellow]the job pauses {len(result.pauses)} time(s) at M0 (line {where}): each "
+            "is a full stop, then GRBL waits in Hold:0 for cycle start ('~'); that wait is "
+            "not in the time[/]"
         )
     if result.errors:
         line, code, _ = result.errors[0]

@@ -160,6 +160,7 @@ def sheets_section(cam, exported: dict | None = None) -> list[dict]:
             "travel_mm": _num(st.travel_mm, 3),
             "estimated_s": _num(ex.get("estimated_s", st.estimated_s), 2),
             "full_stops": ex.get("full_stops"),
+            "time_limited_by": ex.get("time_limited_by"),
             "utilisation": _num(sh.utilisation, 4),
             "gcode_lines": ex.get("gcode_lines"),
             "gcode_bytes": ex.get("gcode_bytes"),

@@ -32,7 +32,8 @@ Example (the loop of a simulated controller)::
 
 ``push(line_no, item)`` returns False when GRBL would not take the item yet: the 15 usable
 blocks are full, or a :class:`~springcam.machine.gcode.Stop` (M3/M4/M5 change, G4, M2, …)
-has not finished — a Stop is accepted only once the planner has emptied, the ``$1`` idle
+has not finished (an M0 pause finishes at cycle start, :meth:`Planner.resume`, as GRBL's
+parser waits inside the hold before it answers ``ok``) — a Stop is accepted only once the planner has emptied, the ``$1`` idle
 delay and the dwell have passed, exactly when GRBL would answer ``ok`` to its line; keep
 pushing the same item until it returns True.
 
@@ -347,6 +348,7 @@ class Planner:
         self._delay_left = 0.0
         self._barrier: list | None = None  # [line, item offered, finished, dwell_left]
         self._barrier_stop: Stop | None = None
+        self._pause: tuple | None = None  # (line, item) of an M0 waiting for cycle start
         self._completed: list[int] = []
         self._clock = 0.0
         self._busy = 0.0
@@ -532,6 +534,13 @@ class Planner:
         the same Stop again after :meth:`advance`: it returns True once done, which is
         when GRBL sends ``ok`` for its line).
         """
+        if self._pause is not None:  # M0: GRBL answers its ok only after cycle start
+            if self._holding:
+                return False
+            pline, pitem = self._pause
+            self._pause = None
+            if pline == line_no and pitem == item:
+                return True
         if self._barrier is not None:
             bline, bitem, finished, _ = self._barrier
             if not finished:
@@ -564,6 +573,9 @@ class Planner:
         if self.idle and item.dwell_s <= 0:
             self._apply_stop(item)
             self._completed.append(line_no)
+            if item.reason == "pause":
+                self._pause = (line_no, item if key is None else key)
+                return False
             return True
         self._barrier = [
             line_no,
@@ -632,6 +644,9 @@ class Planner:
                     self._barrier[2] = True
                     self._apply_stop(self._barrier_stop)
                     done.append(self._barrier[0])
+                    if self._barrier_stop.reason == "pause":
+                        self._pause = (self._barrier[0], self._barrier[1])
+                        self._barrier = None
                     if refill is not None:
                         refill()
             else:
@@ -731,6 +746,8 @@ class SimResult:
     stop_s, dwell_s : time spent in ``$1`` idle delays and in G4 dwells
     serial_s : time to send the job at the machine's baud rate (a floor for dense jobs)
     errors : (line_no, code, message) of lines GRBL would refuse (skipped, as GRBL does)
+    pauses : lines of M0 program pauses: each is a full stop, then GRBL waits in Hold:0
+             for cycle start (``~``); that wait is not in any time here
     """
 
     time_s: float
@@ -749,6 +766,7 @@ class SimResult:
     dwell_s: float = 0.0
     serial_s: float = 0.0
     errors: tuple = ()
+    pauses: tuple = ()
 
     @property
     def expected_s(self) -> float:
@@ -777,6 +795,7 @@ class SimResult:
             "serial_s": self.serial_s,
             "expected_s": self.expected_s,
             "errors": [list(e) for e in self.errors],
+            "pauses": list(self.pauses),
         }
 
 
@@ -964,6 +983,9 @@ def simulate_items(
         dwell_s=plan.dwell_s,
         serial_s=sent_bytes * 10.0 / getattr(machine, "baud", 115200),
         errors=tuple(errors),
+        pauses=tuple(
+            int(ln) for ln, it in items if isinstance(it, Stop) and it.reason == "pause"
+        ),
     )
 
 

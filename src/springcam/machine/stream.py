@@ -704,6 +704,43 @@ class StreamResult:
     status: StatusReport | None
 
 
+@dataclass(frozen=True)
+class HoldEvent:
+    """The controller stopped in a hold mid-job (handed to ``on_hold`` once per hold).
+
+    kind : "pause" (an M0 in the job: GRBL waits for cycle start), "door" (safety door),
+           "hold" (feed hold: the machine's button or a ``!`` from elsewhere)
+    line : file line of the M0, else of the last acknowledged line
+    status : the status report that showed the hold
+    """
+
+    kind: str
+    line: int
+    status: StatusReport
+
+    @property
+    def message(self) -> str:
+        """What happened and how to go on (one sentence for the user)."""
+        st = self.status
+        pos = st.mpos or st.wpos
+        at = f" at X{pos[0]:.1f} Y{pos[1]:.1f}" if pos else ""
+        what = {
+            "pause": f"the job paused at line {self.line} (M0, program pause){at}",
+            "door": f"the safety door opened{at} (GRBL {st.label}, laser off)",
+            "hold": f"the controller is in feed hold{at} (GRBL {st.label}, laser off; "
+            "the machine's hold button or a '!')",
+        }[self.kind]
+        how = "close the door, then " if self.kind == "door" else ""
+        return (
+            f"{what}: {how}press Enter (sends '~', cycle start) or the machine's cycle-start "
+            "button to resume; Ctrl-C aborts safely (feed hold, soft reset, laser off)"
+        )
+
+
+#: an M0 (program pause) word in a cleaned line (M00 too; not M01…M09)
+_M0 = re.compile(r"M0*0(?![\d.])")
+
+
 class _LostOk(MachineError):
     pass
 
@@ -726,6 +763,9 @@ class Streamer:
     response_timeout : seconds without an ``ok`` *and* without visible motion before the
                        link counts as broken
     idle_grace_s : seconds the controller may be Idle with lines unanswered (a lost ``ok``)
+    on_hold : called with a ``HoldEvent`` when the controller enters a hold (M0, door, feed
+              hold) mid-job; return True to send cycle start ``~`` at once (``resume()``
+              does the same later, from any thread). The job waits in the hold meanwhile.
     """
 
     def __init__(
@@ -739,8 +779,12 @@ class Streamer:
         resume_path: str | Path | None = None,
         response_timeout: float = 30.0,
         idle_grace_s: float = 2.0,
+        on_hold: Callable[[HoldEvent], bool | None] | None = None,
     ):
         self.conn, self.job, self.machine = conn, job, machine
+        self.on_hold = on_hold
+        self.holds: list[HoldEvent] = []
+        self._in_hold = False
         self.send_response = send_response
         self.on_progress = on_progress
         self.resume_path = Path(resume_path) if resume_path else None
@@ -763,6 +807,10 @@ class Streamer:
         self._resume_written = 0.0
 
     # ------------------------------------------------------------------ public
+
+    def resume(self) -> None:
+        """Send cycle start ``~`` (resume after a hold or an M0); safe from any thread."""
+        self.conn.realtime(Realtime.CYCLE_START)
 
     def run(self) -> StreamResult:
         conn = self.conn
@@ -865,6 +913,9 @@ class Streamer:
             if sig != self._prev_sig or st.state in ("Hold", "Door", "Home"):
                 self._last_progress = max(self._last_progress, conn.status_time)
             self._prev_sig = sig
+            self._note_hold(st)
+            if self.on_progress is not None:  # the live state, not the last ok's
+                self.on_progress(self._progress())
             if (
                 self._pending
                 and self._looks_idle(st)
@@ -884,6 +935,29 @@ class Streamer:
                 f"no reply from the controller for {self.response_timeout:g} s"
                 + (f" (waiting for the ok of line {first})" if first else "")
             )
+
+    def _note_hold(self, st: StatusReport) -> None:
+        """Tell ``on_hold`` once when the controller enters a hold (M0, door, feed hold)."""
+        held = st.state in ("Hold", "Door")
+        if not held:
+            self._in_hold = False
+            return
+        if self._in_hold:
+            return
+        self._in_hold = True
+        first = self.job.lines[self._pending[0][0]] if self._pending else None
+        planner_empty = st.planner_free is None or st.planner_free >= self.usable_blocks
+        if st.state == "Door":
+            kind, line = "door", self.last_acked_line
+        elif first is not None and _M0.search(first.text) and planner_empty:
+            kind, line = "pause", first.number
+        else:
+            kind, line = "hold", self.last_acked_line
+        event = HoldEvent(kind, line, st)
+        self.holds.append(event)
+        log.info("%s", event.message)
+        if self.on_hold is not None and self.on_hold(event):
+            self.resume()
 
     def _looks_idle(self, st: StatusReport) -> bool:
         if st.state not in ("Idle", "Check"):  # check mode ($C) parses without moving
@@ -1127,6 +1201,7 @@ def stream_job(
     poll_hz: float = MAX_POLL_HZ,
     check: bool = True,
     connection: GrblConnection | None = None,
+    on_hold: Callable[[HoldEvent], bool | None] | None = None,
 ) -> StreamResult:
     """Stream ``job`` to the GRBL on ``port``: connect, check ``$$`` (``check_machine``),
     stream with character counting, wait for Idle after the last ``ok``.
@@ -1143,7 +1218,7 @@ def stream_job(
         return Streamer(conn, job, machine, send_response=send_response,
                         on_progress=on_progress, resume_path=resume_path,
                         response_timeout=response_timeout,
-                        idle_grace_s=idle_grace_s).run()  # fmt: skip
+                        idle_grace_s=idle_grace_s, on_hold=on_hold).run()  # fmt: skip
     finally:
         if own:
             conn.close()

@@ -30,6 +30,8 @@ URL options (``grblsim://?speed=1000&error_at=5``)::
     error_at=L      answer G-code line L with error:C (error_code=C, default 20)
     alarm_at=L      raise ALARM:C when line L arrives (alarm_code=C, default 1)
     disconnect_at=L the cable drops when line L arrives (reads/writes raise afterwards)
+    hold_at=L       someone presses the machine's feed-hold button when line L arrives
+    door_at=L       the safety door opens when line L arrives
     lose_ok_at=L    run line L but never send its ok
     garbage=L[,L…]  send a line of noise before the reply to line L
     slow_ok=MS      the parser needs MS real milliseconds per line
@@ -73,6 +75,8 @@ _INT_OPTIONS = (
     "alarm_at",
     "alarm_code",
     "disconnect_at",
+    "hold_at",
+    "door_at",
     "lose_ok_at",
 )
 _FLOAT_OPTIONS = ("speed", "slow_ok", "boot_ms")
@@ -98,6 +102,8 @@ class SimOptions:
     alarm_at: int | None = None
     alarm_code: int = 1
     disconnect_at: int | None = None
+    hold_at: int | None = None
+    door_at: int | None = None
     lose_ok_at: int | None = None
     garbage: frozenset[int] = frozenset()
     slow_ok: float = 0.0
@@ -306,6 +312,14 @@ class GrblSim:
                     return True
             time.sleep(0.002)
         return False
+
+    def press(self, button: str) -> None:
+        """A button on the machine: "hold" (feed hold), "start" (cycle start), "door"
+        (safety door opens); pins, so they work whatever the serial line carries."""
+        byte = {"hold": Realtime.FEED_HOLD, "start": Realtime.CYCLE_START,
+                "door": Realtime.SAFETY_DOOR}[button]  # fmt: skip
+        with self._lock:
+            self._realtime(int(byte))
 
     # ------------------------------------------------------------------ properties for tests
 
@@ -668,6 +682,10 @@ class GrblSim:
         if seq == opt.alarm_at:
             self._alarm(opt.alarm_code, critical=opt.alarm_code in (1, 2))
             return
+        if seq == opt.hold_at:
+            self._realtime(Realtime.FEED_HOLD)  # the machine's button: a pin, not the serial
+        if seq == opt.door_at:
+            self._realtime(Realtime.SAFETY_DOOR)
         if seq == opt.error_at:
             self._answer(seq, opt.error_code)
             return
