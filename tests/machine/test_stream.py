@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 
 import pytest
 
@@ -136,6 +137,18 @@ def test_frame_lines():
     assert "M4 S20" in low and low[-1] == "M5"
     with pytest.raises(InputError, match="not a low power"):
         stream.frame_lines(job, MACHINE, power_pct=50)
+
+
+def test_lost_connection_counts_arc_moves(sim):
+    port = sim("disconnect_at=8")
+    lines = ["G21 G90", "M4 S0", "G0 X50 Y50", "G1 X60 F3000 S500"]
+    lines += ["G2 X60 Y70 I0 J10", "G3 X60 Y50 I0 J-10"] * 4
+    with pytest.raises(stream.StreamStopped) as info:
+        run(port, lines)
+    msg = str(info.value)
+    assert "arc line(s) among them" in msg and "could NOT send" in msg
+    moves = int(re.search(r"up to (\d+) move", msg).group(1))
+    assert moves > 100  # a 10 mm half circle alone is ≈ 78 planner blocks
 
 
 # ---------------------------------------------------------------- clean runs
@@ -352,6 +365,14 @@ def test_lost_connection(sim):
     exc = info.value
     assert exc.reason == "disconnected" and exc.position_lost
     assert "could NOT send feed hold" in str(exc) and exc.last_acked_line < 100
+    # what may still run, from the streamer's own bookkeeping: not "≤ 15 moves"
+    m = re.search(r"up to (\d+) move\(s\) of file lines (\d+)–(\d+): (\d+) line\(s\) sent "
+                  r"without an ok \((\d+) bytes in its serial buffer\)", str(exc))  # fmt: skip
+    assert m, str(exc)
+    moves, first, last, unacked, nbytes = map(int, m.groups())
+    assert first == exc.resume_line and last >= 99 and moves == last - first + 1
+    assert unacked == last - exc.last_acked_line and 0 < nbytes <= 127
+    assert "≤ 15" not in str(exc)
     assert max(executed_numbers(port)) == 99  # the board ran what it had
     assert_safe_stop(port, exc, lines, reset=False)
 

@@ -1013,6 +1013,30 @@ class Streamer:
                 return jl.number
         return self.job.total_lines + 1
 
+    def may_still_run(self, resume: int | None = None) -> str:
+        """What a controller we can no longer reach may still execute, from our bookkeeping:
+        the acknowledged lines whose moves may still be in its planner (from ``resume``)
+        and every line sent without an ``ok`` (in its RX buffer or being parsed). Moves are
+        counted from the job's own planner moves: an arc line is many of them."""
+        resume = self.resume_line() if resume is None else resume
+        upto = self._pending[-1][0] + 1 if self._pending else self.acked
+        numbers = [jl.number for jl in self.job.lines[:upto] if jl.number]
+        last = numbers[-1] if numbers else 0
+        if last < resume:
+            return "nothing more (everything it acknowledged had run)"
+        ml = self.job.move_line
+        span = ml[(ml >= resume) & (ml <= last)]
+        _, per_line = np.unique(span, return_counts=True)
+        arcs = int((per_line > 1).sum())
+        what = (
+            f"up to {span.size} move(s) of file lines {resume}–{last}: "
+            f"{len(self._pending)} line(s) sent without an ok ({self.buffered} bytes in its "
+            "serial buffer) and acknowledged lines whose moves may still be in its planner"
+        )
+        if arcs:
+            what += f" ({arcs} arc line(s) among them, {int(per_line.max())} moves the longest)"
+        return what
+
     def _emergency_stop(self) -> tuple[bool, bool]:
         """Feed hold, wait for the stop (≤ 1 s), soft reset, wait for the banner.
 
@@ -1079,8 +1103,8 @@ class Streamer:
                 )
         else:
             safety = (
-                "could NOT send feed hold/reset: the controller may still run what it had "
-                "buffered (≤ 15 moves) — switch the laser off at the machine"
+                "could NOT send feed hold/reset: the controller may still run "
+                f"{self.may_still_run(resume)} — switch the laser off at the machine"
             )
         self._write_resume("stopped", reason, resume=resume, position_lost=pos_lost)
         total = self.job.last_line
