@@ -53,7 +53,7 @@ def test_stream_runs_the_whole_file(job_file):
     sim = gs.LAST
     assert [e.text for e in sim.executed] == sent(lines)
     assert sim.laser_s == 0 and sim.overflows == 0
-    assert not (path.parent / "job.gcode.resume.json").exists()
+    assert not list(path.parent.glob("*.resume.json"))
 
 
 def test_stream_error_stops_and_writes_a_resume_file(job_file):
@@ -62,7 +62,7 @@ def test_stream_error_stops_and_writes_a_resume_file(job_file):
     assert res.exit_code == 2
     assert "last acknowledged line" in res.stderr and "--start-line" in res.stderr
     assert "Traceback" not in res.output
-    resume = path.parent / "job.gcode.resume.json"
+    resume = path.parent / "job.gcode.grblsim.resume.json"  # keyed by job and port
     data = json.loads(resume.read_text())
     assert data["state"] == "stopped" and data["reason"] == "error"
     assert gs.LAST.laser_s == 0 and gs.LAST.resets >= 1
@@ -232,3 +232,34 @@ def test_stream_time_is_the_serial_bound_estimate(tmp_path):
     assert f"(simulated {_clock(sim.expected_s)}, serial line-bound)" in out
     dry = runner.invoke(app, ["cut", str(path), "--dry-run"])
     assert _clock(sim.expected_s) in dry.stdout and "serial line" in dry.stdout
+
+
+def test_resume_files_of_two_runs_are_kept_apart(job_file):
+    path, lines = job_file
+    folder = path.parent
+    res = runner.invoke(app, ["stream", str(path), "--port", SIM + "&error_at=60"])
+    assert res.exit_code == 2
+    first = folder / "job.gcode.grblsim.resume.json"
+    stopped = json.loads(first.read_text())
+    assert stopped["state"] == "stopped" and str(first) in " ".join(res.stderr.split())
+    # a clean run of the same G-code on the same port keeps the interrupted run's file
+    res = runner.invoke(app, ["stream", str(path), "--port", SIM])
+    assert res.exit_code == 0, res.output
+    assert json.loads(first.read_text()) == stopped
+    assert "kept from an earlier stopped run" in res.stderr and str(first) in res.stderr
+    assert sorted(p.name for p in folder.glob("*.resume.json")) == [first.name]
+    # two interrupted runs on two ports: two files, neither overwrites the other
+    res = runner.invoke(app, ["stream", str(path), "--port", "grblsim://?speed=2000&error_at=90",
+                              "--machine", "grbl"])  # fmt: skip
+    assert res.exit_code == 2
+    second = folder / "job.gcode.grblsim.2.resume.json"
+    assert json.loads(second.read_text())["last_acked_line"] > stopped["last_acked_line"]
+    assert json.loads(first.read_text()) == stopped
+    from springcam.machine.stream import resume_path_for
+
+    assert resume_path_for(path, "/dev/ttyUSB0").name == "job.gcode.dev-ttyUSB0.resume.json"
+    assert resume_path_for(path, "COM3").name == "job.gcode.COM3.resume.json"
+    # resuming from a file finishes the job and removes that file only
+    res = runner.invoke(app, ["stream", "--resume", str(first), "--port", SIM, "--yes"])
+    assert res.exit_code == 0, res.output
+    assert not first.exists() and second.exists()

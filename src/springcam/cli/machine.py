@@ -125,10 +125,6 @@ class _Display:
         self.progress.stop()
 
 
-def _resume_path(gcode: Path) -> Path:
-    return gcode.with_name(gcode.name + ".resume.json")
-
-
 def _on_hold(conn, *, yes: bool):
     """``on_hold`` for the CLI: say what happened and how to go on; Enter sends ``~``.
 
@@ -162,8 +158,9 @@ def _on_hold(conn, *, yes: bool):
 
 
 def _stream_one(
-    port, conn, job, machine, *, send_response: bool, title: str, resume_file=True, yes=False
-):
+    port, conn, job, machine, *, send_response: bool, title: str, resume_file=True, yes=False,
+    port_name: str = "", resuming: Path | None = None,
+):  # fmt: skip
     from springcam.machine import stream
 
     stream.check_machine(conn.settings(), machine, job)  # refuse before showing progress
@@ -175,7 +172,16 @@ def _stream_one(
             f"{', '.join(map(str, sim.pauses))}): GRBL waits there for cycle start[/]"
         )
     display = _Display(job, estimate, title, _bound(sim) if sim is not None else "")
-    resume = _resume_path(Path(job.source)) if resume_file and job.source else None
+    resume = None
+    if resume_file and job.source:
+        earlier = [p for p in stream.pending_resumes(job.source) if p != resuming]
+        resume = stream.resume_path_for(job.source, port_name or "port", resuming=resuming)
+        if earlier:
+            err_console.print(
+                f"[yellow]kept from an earlier stopped run: {', '.join(map(str, earlier))}[/] "
+                "(resume with --resume FILE; delete a file to discard it)",
+                soft_wrap=True,  # paths stay whole, to copy
+            )
     with display:
         result = stream.stream_job(
             port,
@@ -268,7 +274,8 @@ def stream_cmd(
         _confirm_position(start_line, yes, position_lost)
     p, conn = _open(port, mach)
     try:
-        _stream_one(p, conn, job, mach, send_response=send_response, title=Path(file).name, yes=yes)
+        _stream_one(p, conn, job, mach, send_response=send_response, title=Path(file).name,
+                    yes=yes, port_name=port, resuming=resume)  # fmt: skip
     finally:
         _close(p, conn)
 
@@ -437,6 +444,7 @@ def cut_cmd(
                 if not typer.confirm("  sheet loaded and in place — start cutting?", default=False):
                     console.print("  stopped before this sheet; nothing cut")
                     raise typer.Exit(1)
-            _stream_one(p, conn, job, mach, send_response=send_response, title=f.name, yes=yes)
+            _stream_one(p, conn, job, mach, send_response=send_response, title=f.name, yes=yes,
+                        port_name=port)  # fmt: skip
     finally:
         _close(p, conn)

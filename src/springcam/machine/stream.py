@@ -1155,6 +1155,48 @@ class Streamer:
         self._resume_written = self.conn.clock()
 
 
+def _port_key(port: str) -> str:
+    """A file-name-safe name of a port: /dev/ttyUSB0 → dev-ttyUSB0, grblsim://?… → grblsim."""
+    import urllib.parse
+
+    parts = urllib.parse.urlsplit(port)
+    base = parts.scheme + "-" + parts.netloc + parts.path if "://" in port else port
+    return re.sub(r"[^A-Za-z0-9_]+", "-", base).strip("-") or "port"
+
+
+def resume_path_for(gcode: str | Path, port: str, *, resuming: Path | None = None) -> Path:
+    """The resume file a run of ``gcode`` on ``port`` keeps: ``<gcode>.<port>.resume.json``.
+
+    Keyed by port and job, so runs on two machines never share one; and a file an earlier
+    run left (it stopped, or the computer died mid-job) is never overwritten or deleted by a
+    new run: that one takes the next free ``<gcode>.<port>.N.resume.json``. The file stays
+    until the user resumes from it (``resuming``: that run updates it and removes it when it
+    finishes) or deletes it.
+    """
+    gcode = Path(gcode)
+    if resuming is not None:
+        return Path(resuming)
+    stem = f"{gcode.name}.{_port_key(port)}"
+    path = gcode.with_name(stem + ".resume.json")
+    n = 2
+    while path.exists():
+        path = gcode.with_name(f"{stem}.{n}.resume.json")
+        n += 1
+    return path
+
+
+def pending_resumes(gcode: str | Path) -> list[Path]:
+    """Resume files earlier runs of ``gcode`` left (on any port), oldest first."""
+    gcode = Path(gcode)
+    found = list(gcode.parent.glob(glob_escape(gcode.name) + ".*resume.json"))
+    return sorted(found, key=lambda p: (p.stat().st_mtime, p.name))
+
+
+def glob_escape(name: str) -> str:
+    """``name`` with glob metacharacters quoted."""
+    return re.sub(r"([*?\[])", r"[\1]", name)
+
+
 @dataclass(frozen=True)
 class ResumeInfo:
     gcode: str
