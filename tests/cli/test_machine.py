@@ -263,3 +263,70 @@ def test_resume_files_of_two_runs_are_kept_apart(job_file):
     res = runner.invoke(app, ["stream", "--resume", str(first), "--port", SIM, "--yes"])
     assert res.exit_code == 0, res.output
     assert not first.exists() and second.exists()
+
+
+@pytest.fixture
+def read_only(tmp_path, monkeypatch):
+    """A folder holding a mesh that cannot be written (chmod; a probe patch under root,
+    where chmod does not stop writes)."""
+    import os
+    import stat
+
+    from springcam.cli import machine as cli_machine
+
+    folder = tmp_path / "share"
+    folder.mkdir()
+    mesh = folder / "blob.obj"
+    mesh.write_text("v 0 0 0\n")
+    folder.chmod(stat.S_IRUSR | stat.S_IXUSR)
+    real = cli_machine._can_write
+    if os.geteuid() == 0:
+        monkeypatch.setattr(
+            cli_machine, "_can_write", lambda f: f.resolve() != folder.resolve() and real(f)
+        )
+    assert not cli_machine._can_write(folder)
+    yield mesh
+    folder.chmod(stat.S_IRWXU)
+
+
+def test_cut_mesh_in_a_read_only_folder_plans_into_the_working_folder(
+    read_only, tmp_path, monkeypatch
+):
+    from springcam import pipeline
+
+    work = tmp_path / "work"
+    work.mkdir()
+    monkeypatch.chdir(work)
+    seen = {}
+
+    def fake_plan(mesh, *, out_dir, stages=None, **options):  # the pipeline is tested apart
+        seen["out_dir"] = out_dir
+        sheets = out_dir / "sheets"
+        sheets.mkdir(parents=True)
+        (sheets / "plywood-3mm-1.gcode").write_text("\n".join(gcode(40)) + "\n")
+        return pipeline.PlanResult(str(out_dir), (), {"parts": {"spring": 1}, "sheets": [{}]},
+                                   None, {})  # fmt: skip
+
+    monkeypatch.setattr(pipeline, "plan", fake_plan)
+    res = runner.invoke(app, ["cut", str(read_only), "--dry-run"])
+    assert res.exit_code == 0, res.output
+    target = work / "blob-plan"
+    assert seen["out_dir"] == target and (target / "sheets" / "plywood-3mm-1.gcode").exists()
+    out = " ".join(res.stdout.split())
+    assert "is not writable: the plan goes to" in out and str(target) in out
+    assert sorted(p.name for p in read_only.parent.iterdir()) == ["blob.obj"]
+    # --out still wins; nowhere writable is a one-line refusal
+    from springcam.cli.machine import plan_folder
+
+    assert plan_folder(read_only, tmp_path / "x") == (tmp_path / "x", "")
+    monkeypatch.chdir(read_only.parent)
+    res = runner.invoke(app, ["cut", str(read_only), "--dry-run"])
+    assert res.exit_code == 2 and "give --out" in res.stderr and "Traceback" not in res.output
+
+
+def test_plan_folder_default_is_next_to_the_mesh(tmp_path):
+    from springcam.cli.machine import plan_folder
+
+    mesh = tmp_path / "cow.obj"
+    mesh.write_text("v 0 0 0\n")
+    assert plan_folder(mesh, None) == (tmp_path / "cow-plan", "")

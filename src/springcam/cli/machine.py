@@ -333,6 +333,46 @@ def _sheets(path: Path) -> list[Path]:
     raise InputError(f"{path}: expected a .gcode file or a plan folder with sheets/*.gcode")
 
 
+def _can_write(folder: Path) -> bool:
+    """Whether files can be created in ``folder``: ``os.access`` and a real probe file
+    (``os.access`` says yes on read-only mounts, and to root everywhere)."""
+    import os
+    import tempfile
+
+    if not os.access(folder, os.W_OK | os.X_OK):
+        return False
+    try:
+        with tempfile.NamedTemporaryFile(dir=folder, prefix=".springcam-probe-"):
+            pass
+    except OSError:
+        return False
+    return True
+
+
+def plan_folder(mesh: Path, out: Path | None) -> tuple[Path, str]:
+    """Where ``cut MESH`` writes its plan, and a note when that is not the default.
+
+    ``--out`` wins; else ``<mesh>-plan`` next to the mesh; when that folder cannot be
+    written (a network share, a USB stick, a packaged example), ``<mesh>-plan`` in the
+    current working directory. InputError when neither can be written.
+    """
+    if out is not None:
+        return out, ""
+    default = mesh.with_name(f"{mesh.stem}-plan")
+    where = default if default.is_dir() else mesh.parent
+    if _can_write(where):
+        return default, ""
+    fallback = Path.cwd() / f"{mesh.stem}-plan"
+    if fallback.resolve() != default.resolve() and _can_write(
+        fallback if fallback.is_dir() else fallback.parent
+    ):
+        return fallback, f"{where} is not writable: the plan goes to {fallback}/ instead"
+    raise InputError(
+        f"cannot write the plan next to {mesh} ({where} is not writable) nor in the current "
+        "folder; give --out FOLDER somewhere writable"
+    )
+
+
 def _plan_mesh(mesh: Path, out: Path | None, *, machine: str, **options) -> Path:
     """Plan a mesh into a folder (the whole pipeline) and return the folder to cut."""
     from springcam import pipeline
@@ -340,7 +380,9 @@ def _plan_mesh(mesh: Path, out: Path | None, *, machine: str, **options) -> Path
 
     if not mesh.exists():
         raise InputError(f"{mesh} not found; give an existing mesh, plan folder or .gcode file")
-    folder = out or mesh.with_name(f"{mesh.stem}-plan")
+    folder, note = plan_folder(mesh, out)
+    if note:
+        console.print(f"[yellow]{note}[/]", soft_wrap=True)
     kwargs = {
         "height_mm": options.pop("height"),
         "cones": options.pop("cones"),
