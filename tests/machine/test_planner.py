@@ -14,6 +14,8 @@ from springcam.machine.planner import (
     junction_speed_sq,
     plan_job,
     simulate,
+    simulate_items,
+    solo_segments,
 )
 from springcam.params import load_machine
 
@@ -114,25 +116,77 @@ def test_polygon_circle_junctions(machine):
     assert np.allclose(plan.v_entry[2:], expect, rtol=1e-4)  # block 1 starts after the G0
 
 
+def fine_job(seg, total_mm=100.0):
+    n = int(round(total_mm / seg))
+    return ["G1 F6000"] + [f"G1 X{seg * i:.3f}" for i in range(1, n + 1)]
+
+
 def test_fine_segments_limited_by_lookahead(machine):
-    def job(seg):
-        n = int(round(100 / seg))
-        return ["G1 F6000"] + [f"G1 X{seg * i:.3f}" for i in range(1, n + 1)]
+    def planned(lines, m):  # every line there at once: the planner alone
+        return simulate_items(interpret(lines, m).items, m).time_s
 
     unlimited = replace(machine, planner_blocks=100_000)
-    t01, t05 = simulate(job(0.1), machine).time_s, simulate(job(0.5), machine).time_s
-    t01_unlimited = simulate(job(0.1), unlimited).time_s
+    t05 = planned(fine_job(0.5), machine)
     assert t05 == pytest.approx(1.125, rel=1e-9)  # not limited: one 100 mm trapezoid
-    assert t01_unlimited == pytest.approx(t05, rel=1e-9)
-    # GRBL.md measured 2.15 s (0.1 mm), 1.32 s (≥ 0.5 mm), 1.33 s (unlimited): every
-    # measurement sits 0.195–0.205 s above the simulation (start-up and status polling of
-    # the test rig), so the planner's own effect, the difference, is what must match
-    assert (t01 - t05) == pytest.approx(2.15 - 1.32, abs=0.01)
-    for measured, sim in ((2.15, t01), (1.32, t05), (1.33, t01_unlimited)):
-        assert measured - sim == pytest.approx(0.2, abs=0.01)
+    assert planned(fine_job(0.1), unlimited) == pytest.approx(t05, rel=1e-9)
+    assert planned(fine_job(0.1), machine) > t05 + 0.7
     # steady speed: a stop must fit in the 14 blocks after the executing one
-    plan = plan_of(job(0.1), machine)
+    plan = plan_of(fine_job(0.1), machine)
     assert np.median(plan.v_entry) == pytest.approx(math.sqrt(2 * A * 14 * 0.1), rel=1e-6)
+
+
+# GRBL 1.1h compiled for a PC, streamed over a pseudo-terminal at 115200 baud (issue 14,
+# GRBL.md 6): 100 mm of 0.1 mm segments at F6000 run 1.964 s (1000 mm/s²) and 4.352 s
+# (200 mm/s²) of motion, Idle 25 ms ($1) later; one 100 mm line 1.101 s of motion.
+FIRMWARE = [(1000.0, 1.964, 1.989), (200.0, 4.352, 4.377)]
+
+
+@pytest.mark.parametrize(("accel", "motion_s", "idle_s"), FIRMWARE)
+def test_dense_segments_match_the_firmware(machine, accel, motion_s, idle_s):
+    m = machine.with_settings({120: accel, 121: accel})
+    r = simulate(fine_job(0.1), m)
+    assert r.time_s == pytest.approx(idle_s, rel=0.0025)  # the issue's bound; it is ≈ 0.08 %
+    assert r.time_s == pytest.approx(idle_s, rel=0.001)
+    assert r.time_s - r.stop_s == pytest.approx(motion_s, rel=0.001)
+    assert r.full_stops == 1  # the start-up stops below never let the stepper go idle
+
+
+def test_one_line_matches_the_firmware(machine):
+    r = simulate(["G1 X100 F6000"], machine)
+    assert r.time_s - r.stop_s == pytest.approx(1.101, rel=0.001)
+
+
+def test_start_up_runs_short_first_blocks_from_rest(machine):
+    """Why the dense job was 1.9 % short: at its start GRBL plans each line as it arrives
+    (0.78 ms apart at 115200 baud) and the stepper prepares a lone 0.1 mm block whole (two
+    10 ms segments at 1000 mm/s²), so that block leaves the planner before the next line
+    comes: the next is planned into an empty planner and starts from rest. At 200 mm/s² a
+    block is four segments; the second block is still in the planner when the third comes."""
+    for accel, rest in ((1000.0, [0, 1, 2]), (200.0, [0, 1])):
+        m = machine.with_settings({120: accel, 121: accel})
+        prog = interpret(fine_job(0.1), m)
+        plan = plan_job(prog.items, m, sent_through=prog.sent_through)
+        assert np.flatnonzero(plan.v_entry[:10] == 0).tolist() == rest
+        lone = 2 * math.sqrt(0.1 / accel)  # rest to rest over 0.1 mm
+        assert plan.time[: len(rest) - 1] == pytest.approx([lone] * (len(rest) - 1))
+        # without the serial line (all lines there at once) only the first starts from rest
+        assert np.flatnonzero(plan_of(fine_job(0.1), m).v_entry[:10] == 0).tolist() == [0]
+    # a long first block has many segments: never prepared whole, no start-up stop
+    prog = interpret(["G1 F6000", "G1 X10", "G1 X10.1", "G1 X10.2"], machine)
+    plan = plan_job(prog.items, machine, sent_through=prog.sent_through)
+    assert np.flatnonzero(plan.v_entry == 0).tolist() == [0]
+
+
+def test_solo_segments_as_the_stepper_cuts_them():
+    # 0.1 mm from rest to rest at 1000 mm/s²: a triangle peaking at 10 mm/s after 10 ms
+    assert solo_segments(0.1, 100, 1000, 80) == pytest.approx([0.01, 0.01])
+    # at 200 mm/s² the first 10 ms cover 0.01 mm = 0.8 steps < 1.25: stretched to 20 ms
+    segs = solo_segments(0.1, 100, 200, 80)
+    assert segs[:3] == pytest.approx([0.02, 0.01, 0.01])
+    assert sum(segs) == pytest.approx(2 * math.sqrt(0.1 / 200))
+    # a long line: 10 ms segments, the time is the trapezoid's
+    long = solo_segments(100, 100, 1000, 80)
+    assert sum(long) == pytest.approx(1.1) and max(long) == pytest.approx(0.01)
 
 
 def test_diagonal_rapid(machine):
@@ -252,7 +306,31 @@ def test_incremental_matches_batch_on_fine_segments(machine):
     ]
     prog = interpret(lines, machine)
     p, _ = run_incremental(prog.items, machine, dt=0.02)
-    assert p.busy_s == pytest.approx(simulate(lines, machine).time_s, rel=1e-7)
+    batch = simulate_items(prog.items, machine)  # every line there at once, as pushed here
+    assert p.busy_s == pytest.approx(batch.time_s, rel=1e-7)
+
+
+def test_incremental_start_up_follows_the_serial_line(machine):
+    """Lines pushed as they arrive at 115200 baud: the same start-up as the batch model."""
+    prog = interpret(fine_job(0.1, 20.0), machine)
+    arrival = np.asarray(prog.sent_through) * 10 / machine.baud
+    p, pending, dt = Planner(machine), list(prog.items), 1e-4
+
+    def refill():
+        while pending and arrival[pending[0][0] - 1] <= p.clock_s and p.push(*pending[0]):
+            pending.pop(0)
+
+    speeds = []
+    while pending or not p.idle:
+        refill()
+        p.advance(dt, refill=refill)
+        speeds.append(p.speed)
+    batch = simulate(fine_job(0.1, 20.0), machine)
+    # the first blocks run rest to rest: the speed drops to 0 twice in the first 40 ms
+    early = np.asarray(speeds[: int(0.045 / dt)])
+    low = early < 0.05 * 600  # below 5 % of the 10 mm/s peak of a lone block
+    assert early.max() == pytest.approx(600, rel=0.01) and np.sum(low[1:] & ~low[:-1]) >= 2
+    assert p.busy_s == pytest.approx(batch.time_s, rel=2e-3)
 
 
 def test_push_refuses_when_full(machine):

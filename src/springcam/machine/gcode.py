@@ -758,6 +758,8 @@ class Program:
 
     items : (line_no, Move | Stop) in order (line_no counts from 1)
     lines : number of lines read · sent_bytes : Σ (cleaned length + 1) of non-empty lines
+    sent_through : bytes sent up to and including each line (index line_no − 1): when a
+                   line has arrived at GRBL, streamed from the job's start
     operations : line_no → operation label, from ``; operation: NAME`` comments (empty
                  when the file has none)
     errors : (line_no, code, message) of lines GRBL refuses (they are skipped)
@@ -768,6 +770,7 @@ class Program:
     sent_bytes: int
     operations: dict = field(hash=False)
     errors: tuple = ()
+    sent_through: tuple = field(default=(), hash=False)
 
 
 _OP_PREFIXES = ("operation:", "operation =", "operation=", "op:")
@@ -793,6 +796,7 @@ def interpret(lines, machine=None) -> Program:
     ops: dict[int, str] = {}
     label = None
     sent = 0
+    through: list[int] = []
     n = 0
     for n, raw in enumerate(lines, 1):
         raw = raw.rstrip("\r\n")
@@ -804,6 +808,7 @@ def interpret(lines, machine=None) -> Program:
         clean = clean_line(raw)
         if clean:
             sent += len(clean) + 1
+        through.append(sent)
         if clean.startswith("$"):
             continue
         try:
@@ -814,4 +819,4 @@ def interpret(lines, machine=None) -> Program:
     if ops:
         for i in range(1, n + 1):
             ops.setdefault(i, "job")
-    return Program(tuple(items), n, sent, ops, tuple(errors))
+    return Program(tuple(items), n, sent, ops, tuple(errors), tuple(through))

@@ -41,9 +41,11 @@ The model (GRBL 1.1h ``planner.c``, ``stepper.c``, ``motion_control.c``; see
 ``/work/shared/GRBL.md``): targets rounded to whole steps; block acceleration and rapid rate
 limited per axis; junction speed from ``$11``; a block's exit speed must allow a stop within
 the 14 blocks that follow it (16 slots, 15 usable, the block being executed is one of them);
-every full stop costs ``$1`` ms. Not modelled: the ≈ 50 ms the stepper's segment buffer
-runs ahead of the planner, the start-up before the planner first fills, serial throughput
-(reported separately as ``serial_s``), AVR parsing time.
+every full stop costs ``$1`` ms; at a job's start the lines arrive one by one at the baud
+rate and the stepper's segment buffer takes whole short blocks out of the planner, so the
+first blocks may each start from rest (:class:`StartUp`; ``simulate`` knows the line
+lengths, ``plan_job`` needs ``sent_through`` for it). Not modelled otherwise: serial
+throughput (reported separately as ``serial_s``), AVR parsing time.
 """
 
 from __future__ import annotations
@@ -65,6 +67,13 @@ MINIMUM_FEED_RATE = 1.0 / 60.0
 MINIMUM_JUNCTION_SPEED = 0.0
 #: GRBL's SOME_LARGE_VALUE (straight junctions)
 SOME_LARGE_VALUE = 1.0e38
+#: GRBL's ACCELERATION_TICKS_PER_SECOND: the stepper cuts blocks into segments of 1/100 s
+ACCELERATION_TICKS_PER_SECOND = 100.0
+DT_SEGMENT = 1.0 / ACCELERATION_TICKS_PER_SECOND
+#: GRBL's SEGMENT_BUFFER_SIZE (6): the stepper holds 5 prepared segments ahead of the motors
+SEGMENT_BUFFER = 5
+#: GRBL's REQ_MM_INCREMENT_SCALAR: a segment is stretched until it holds 1.25 steps
+REQ_MM_INCREMENT_SCALAR = 1.25
 
 
 # ----------------------------------------------------------------------------- limits
@@ -230,6 +239,122 @@ def entry_speeds_sq(max_entry_sq, accel, length, *, lookahead: int = 14) -> np.n
     return np.concatenate([v2, [0.0]])
 
 
+# ----------------------------------------------------------------------------- start-up
+
+
+def solo_segments(length: float, nominal: float, accel: float, steps_per_mm: float) -> list:
+    """Durations (s) of the segments GRBL's ``st_prep_buffer`` cuts a block into when the
+    block is alone in the planner: from rest to rest, ``DT_SEGMENT`` each, a segment never
+    spanning two blocks and stretched to hold ``REQ_MM_INCREMENT_SCALAR`` steps.
+    """
+    L, vn, a = float(length), float(nominal), float(accel)
+    inv2a = 0.5 / a
+    # the profile (stepper.c, normal operation, entry = exit = 0)
+    intersect = 0.5 * L
+    decelerate_after = inv2a * vn * vn
+    if decelerate_after < intersect:  # trapezoid
+        maximum, accelerate_until = vn, L - decelerate_after
+    else:  # triangle
+        accelerate_until = decelerate_after = intersect
+        maximum = math.sqrt(2.0 * a * intersect)
+    ramp, cur, block_mm = "accel", 0.0, L
+    req = REQ_MM_INCREMENT_SCALAR / float(steps_per_mm)
+    out = []
+    while block_mm > 0.0:
+        dt_max, dt, tv, mm = DT_SEGMENT, 0.0, DT_SEGMENT, block_mm
+        minimum = max(mm - req, 0.0)
+        while True:
+            if ramp == "accel":
+                sv = a * tv
+                mm -= tv * (cur + 0.5 * sv)
+                if mm < accelerate_until:  # end of the acceleration ramp
+                    mm = accelerate_until
+                    tv = 2.0 * (block_mm - mm) / (cur + maximum)
+                    ramp = "decel" if mm == decelerate_after else "cruise"
+                    cur = maximum
+                else:
+                    cur += sv
+            elif ramp == "cruise":
+                if mm - maximum * tv < decelerate_after:
+                    tv = (mm - decelerate_after) / maximum
+                    mm, ramp = decelerate_after, "decel"
+                else:
+                    mm -= maximum * tv
+            else:
+                sv = a * tv
+                if cur > sv and mm - tv * (cur - 0.5 * sv) > 0.0:
+                    mm -= tv * (cur - 0.5 * sv)
+                    cur -= sv
+                else:  # end of the block
+                    tv = 2.0 * mm / cur if cur > 0 else 0.0
+                    mm, cur = 0.0, 0.0
+            dt += tv
+            if mm <= 0.0:
+                break
+            if dt < dt_max:
+                tv = dt_max - dt
+            elif mm > minimum:
+                dt_max += DT_SEGMENT
+                tv = dt_max - dt
+            else:
+                break
+        out.append(dt)
+        block_mm = mm
+    return out
+
+
+class StartUp:
+    """A job's start as GRBL runs it: lines arrive one by one at the serial line's pace.
+
+    GRBL plans each line as its bytes arrive and starts the cycle as soon as its serial
+    buffer runs dry, i.e. with the first block. The stepper prepares up to
+    ``SEGMENT_BUFFER`` segments ahead; a block whose segments are all prepared before the
+    next line arrives has left the planner (``plan_discard_current_block``), so the next
+    block is planned into an empty planner and starts from rest. Short first blocks (0.1 mm
+    at 1000 mm/s² is two 10 ms segments) therefore run as separate stops until one is still
+    in the planner when its successor arrives; from there on the normal look-ahead plans.
+    (After a stop mid-job GRBL's serial buffer is full: the lines are there at once.)
+
+    ``arrive(t, …)`` for each block in order, t in seconds: True when that block must start
+    from rest; once it returns False (the start-up is over) it stays False.
+    """
+
+    def __init__(self) -> None:
+        self.active = True
+        self._ends: list[float] = []  # end times of the prepared segments (motors in order)
+        self._commit: float | None = None  # when the last block was wholly prepared
+
+    def arrive(self, t: float, length: float, nominal: float, accel: float, spm: float) -> bool:
+        if not self.active:
+            return False
+        alone = self._commit is not None and self._commit < t
+        if self._commit is not None and not alone:
+            self.active = False  # the previous block is still in the planner: normal plan
+            return False
+        segs = solo_segments(length, nominal, accel, spm)
+        start = max(self._ends[-1], t) if self._ends else t
+        ends = self._ends + (start + np.cumsum(segs)).tolist()
+        g = len(ends) - 1  # a new segment needs a free slot: the one 5 back has run
+        self._commit = max(t, ends[g - SEGMENT_BUFFER]) if g >= SEGMENT_BUFFER else t
+        self._ends = ends[-(SEGMENT_BUFFER + 1) :]
+        return alone
+
+
+def start_from_rest(arrival, length, nominal, accel, spm, run_start) -> np.ndarray:
+    """(n,) bool: blocks of the job's first run that start from rest (see :class:`StartUp`)."""
+    n = len(length)
+    out = np.zeros(n, bool)
+    s = StartUp()
+    for i in range(n):
+        if i > 0 and run_start[i]:
+            break
+        if s.arrive(float(arrival[i]), length[i], nominal[i], accel[i], spm[i]):
+            out[i] = True
+        elif not s.active:
+            break
+    return out
+
+
 # ----------------------------------------------------------------------------- incremental
 
 
@@ -238,7 +363,7 @@ class _Block:
 
     __slots__ = (
         "line", "also", "move", "start", "end", "unit", "total", "mm", "accel", "rapid_rate",
-        "programmed", "max_junction2", "max_entry2", "entry2",
+        "programmed", "max_junction2", "max_entry2", "entry2", "spm",
     )  # fmt: skip
 
     def position(self) -> tuple[float, float, float]:
@@ -349,6 +474,7 @@ class Planner:
         self._barrier: list | None = None  # [line, item offered, finished, dwell_left]
         self._barrier_stop: Stop | None = None
         self._pause: tuple | None = None  # (line, item) of an M0 waiting for cycle start
+        self._startup = StartUp()
         self._completed: list[int] = []
         self._clock = 0.0
         self._busy = 0.0
@@ -469,6 +595,7 @@ class Planner:
         b.start = tuple(self._steps[i] / spm[i] for i in range(3))
         b.end = tuple(target_steps[i] / spm[i] for i in range(3))
         b.unit, b.total, b.mm = unit, length, length
+        b.spm = max(abs(target_steps[i] - self._steps[i]) for i in range(3)) / length
         b.accel = _limit1(lim.accel, unit)
         b.rapid_rate = _limit1(lim.max_rate, unit)
         b.programmed = b.rapid_rate if move.rapid else move.feed / 60.0
@@ -554,6 +681,7 @@ class Planner:
             raise TypeError(f"Planner.push takes a Move or a Stop, not {type(item).__name__}")
         if len(self._blocks) >= self.limits.usable_blocks:
             return False
+        was_idle = self.idle and not self._holding
         b = self._make_block(line_no, item)
         if b is None:
             if self.limits.laser_mode and item.spindle == 3:
@@ -564,6 +692,10 @@ class Planner:
             else:
                 self._completed.append(line_no)
             return True
+        if was_idle:  # lines now come one by one from the serial line (StartUp)
+            self._startup = StartUp()
+        if self._startup.arrive(self._clock, b.total, self._nominal(b), b.accel, b.spm):
+            b.max_junction2 = b.max_entry2 = 0.0  # the block before it has left the planner
         self._blocks.append(b)
         self._recalculate()
         return True
@@ -597,6 +729,7 @@ class Planner:
     def hold(self) -> None:
         """Feed hold (``!``): decelerate to a stop along the path, laser off."""
         self._holding = True
+        self._startup.active = False
 
     def resume(self) -> None:
         """Cycle start (``~``) after a hold: re-plan from rest and go on."""
@@ -816,6 +949,7 @@ def simulate(lines: Iterable[str], machine, *, overrides=None) -> SimResult:
         op_of_line=job.operations,
         errors=job.errors,
         sent_bytes=job.sent_bytes,
+        sent_through=job.sent_through,
     )
 
 
@@ -859,11 +993,14 @@ class JobPlan:
         return float(self.time.sum()) + self.full_stops * self.idle_delay_s + self.dwell_s
 
 
-def plan_job(items, machine, *, overrides=None) -> JobPlan:
+def plan_job(items, machine, *, overrides=None, sent_through=None) -> JobPlan:
     """Plan a job streamed as fast as GRBL accepts it: one array entry per planner block.
 
     items : sequence of (line_no, :class:`Move` | :class:`Stop`) (``gcode.interpret``)
     machine : :class:`~springcam.params.Machine` · overrides : feed / rapid / spindle %
+    sent_through : bytes streamed up to each line (``Program.sent_through``): with it the
+                   job's start follows the serial line (:class:`StartUp`); without it
+                   every line is taken to be there at once
     """
     lim = machine_limits(machine)
     ovr = _overrides(overrides)
@@ -909,6 +1046,11 @@ def plan_job(items, machine, *, overrides=None) -> JobPlan:
     rp = rapid[k]
     nominal = np.where(rp, rate * ovr.rapid / 100.0, np.minimum(feed[k] * ovr.feed / 100.0, rate))
     nominal = np.maximum(nominal, MINIMUM_FEED_RATE)
+    if sent_through is not None and len(sent_through) and n > 1:
+        through = np.asarray(sent_through, float)
+        arrival = through[line_of[k] - 1] * 10.0 / getattr(machine, "baud", 115200)
+        spm_block = np.abs(dsteps[k]).max(axis=1) / length  # GRBL's step_event_count / mm
+        vj2[start_from_rest(arrival, length, nominal, accel, spm_block, run_start)] = 0.0
     prev_nominal = np.concatenate([[0.0], nominal[:-1]]) if n else nominal
     max_entry2 = np.minimum(np.minimum(nominal, prev_nominal) ** 2, vj2)
     v = np.sqrt(entry_speeds_sq(max_entry2, accel, length, lookahead=lim.lookahead))
@@ -942,11 +1084,12 @@ def _bounds(start, end, mask):
 
 
 def simulate_items(
-    items, machine, *, overrides=None, lines=None, op_of_line=None, errors=(), sent_bytes=0
-) -> SimResult:
+    items, machine, *, overrides=None, lines=None, op_of_line=None, errors=(), sent_bytes=0,
+    sent_through=None,
+) -> SimResult:  # fmt: skip
     """:func:`simulate` on interpreted items: a sequence of (line_no, Move | Stop)."""
     items = list(items)
-    plan = plan_job(items, machine, overrides=overrides)
+    plan = plan_job(items, machine, overrides=overrides, sent_through=sent_through)
     t, laser, delay = plan.time, plan.laser, plan.idle_delay_s
     stop_s = plan.full_stops * delay
     if op_of_line:
