@@ -300,3 +300,28 @@ def grbl_clean(line: str) -> str:
     from springcam.machine.gcode import clean_line
 
     return clean_line(line)
+
+
+@pytest.mark.parametrize(
+    ("accel", "idle_s"),
+    [(1000.0, 1.989), pytest.param(200.0, 4.377, marks=pytest.mark.slow)],
+)
+def test_dense_segments_run_as_long_as_on_the_firmware(accel, idle_s):
+    """Issue 14: 100 mm of 0.1 mm segments at F6000, streamed at 115200 baud; GRBL 1.1h
+    took 1.989 s (200 mm/s²: 4.377 s) from the first motion to Idle. The simulated
+    controller plans each line as it arrives, so its start-up is the firmware's."""
+    from springcam.machine import stream
+    from springcam.machine.port import open_port
+    from springcam.params import load_machine
+
+    machine = load_machine("grbl").with_settings({120: accel, 121: accel})
+    lines = ["G1 F6000"] + [f"G1 X{0.1 * i:.3f}" for i in range(1, 1001)]
+    port = open_port(f"grblsim://?speed=3&s120={accel:g}&s121={accel:g}")
+    try:
+        job = stream.prepare_job(lines, machine, source="dense.gcode")
+        stream.stream_job(port, job, machine, idle_grace_s=0.5)
+        sim = port.sim
+        assert sim.planner.full_stops == 1  # never starved by the serial line
+        assert sim.planner.busy_s == pytest.approx(idle_s, rel=0.0025)
+    finally:
+        port.close()

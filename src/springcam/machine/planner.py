@@ -543,6 +543,12 @@ class Planner:
         return self._holding
 
     @property
+    def in_start_up(self) -> bool:
+        """True while the arrival time of each new block matters (:class:`StartUp`): the
+        planner is idle, or the blocks so far were each prepared whole before the next."""
+        return self._startup.active or self.idle
+
+    @property
     def state(self) -> str:
         """``Idle``, ``Run``, ``Hold:1`` (decelerating) or ``Hold:0`` (stopped in hold)."""
         if self._holding:

@@ -66,6 +66,8 @@ MAX_LINE = 79
 NOISE = b"\xfe\xff#@!n0ise\x07"
 #: longest real time one tick of the controller may simulate (× speed)
 MAX_TICK_S = 0.002
+#: bytes per step of the serial line while a job starts (lines must arrive one by one)
+START_UP_BYTES = 4
 
 #: options taking a number, with their type (settings ``sN`` are handled apart)
 _INT_OPTIONS = (
@@ -370,6 +372,19 @@ class GrblSim:
 
     def _tick(self, dt_real: float, now: float) -> None:
         dt = dt_real * self.options.speed
+        # at a job's start GRBL plans each line as it arrives (planner.StartUp): step the
+        # serial line a few bytes at a time so each line reaches the planner at its time
+        piece = START_UP_BYTES * 10.0 / self.baud
+        while dt > piece and self._wire and self.planner.in_start_up:
+            self._step(piece, now)
+            dt -= piece
+        self._step(dt, now)
+        if self._status_requested:
+            self._status_requested = False
+            self._emit(grbl.format_status(self.status_report()))
+            self.status_reports += 1
+
+    def _step(self, dt: float, now: float) -> None:
         self.clock_s += dt
         if self.booting_until and now >= self.booting_until:
             self._finish_boot()
@@ -382,10 +397,6 @@ class GrblSim:
             self._advance(dt)
             self._parse(now)
         self._note_empty()
-        if self._status_requested:
-            self._status_requested = False
-            self._emit(grbl.format_status(self.status_report()))
-            self.status_reports += 1
 
     def _deliver(self, dt: float) -> None:
         """Move bytes from the wire into the RX buffer at the baud rate (10 bits a byte)."""
