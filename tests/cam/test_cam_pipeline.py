@@ -173,3 +173,19 @@ def test_plan_cli_cam_options(tmp_path, monkeypatch):
     bad = CliRunner().invoke(app, ["plan", str(tmp_path / "cone.obj"), "--out", str(out),
                                    "--cut-style", "zigzag", "--no-progress"])
     assert bad.exit_code == 2 and "valid: strip, single" in bad.output
+
+
+def test_guide_shows_the_plan_json_times(cam, tmp_path, monkeypatch):
+    import springcam.export.guide as guide
+
+    seen = {}
+    real = guide.assembly_pdf
+
+    def spy(c):
+        seen["stats"] = {st.sheet_id: st.estimated_s for st in c.stats}
+        return real(c)
+
+    monkeypatch.setattr(guide, "assembly_pdf", spy)
+    ex = pipeline.export_cam(cam, tmp_path)
+    assert seen["stats"] == {sid: v["estimated_s"] for sid, v in ex["sheets"].items()}
+    assert all(v["time_limited_by"] in ("planner", "serial line") for v in ex["sheets"].values())
