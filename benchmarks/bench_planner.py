@@ -105,8 +105,8 @@ def main() -> None:
         devs = [_dev(simulate(job, m)) for m in (machine, slow)]
         print(f"  circles r {radius:3.0f} mm F1500: {devs[0]:+6.1f} {devs[1]:+6.1f}")
 
-    print("\n100 mm straight at F6000 (GRBL.md: 0.1 mm 2.15 s, >= 0.5 mm 1.32 s, "
-          "0.1 mm with unlimited look-ahead 1.33 s)")  # fmt: skip
+    print("\n100 mm straight at F6000, to Idle ($1 = 25 ms) (GRBL 1.1h, issue 14: 0.1 mm "
+          "1.989 s; one 100 mm line 1.101 s of motion)")  # fmt: skip
     from dataclasses import replace
 
     unlimited = replace(machine, planner_blocks=100_000)
