@@ -242,10 +242,13 @@ def entry_speeds_sq(max_entry_sq, accel, length, *, lookahead: int = 14) -> np.n
 # ----------------------------------------------------------------------------- start-up
 
 
-def solo_segments(length: float, nominal: float, accel: float, steps_per_mm: float) -> list:
+def solo_segments(
+    length: float, nominal: float, accel: float, steps_per_mm: float, *, limit: int | None = None
+) -> list:
     """Durations (s) of the segments GRBL's ``st_prep_buffer`` cuts a block into when the
     block is alone in the planner: from rest to rest, ``DT_SEGMENT`` each, a segment never
     spanning two blocks and stretched to hold ``REQ_MM_INCREMENT_SCALAR`` steps.
+    ``limit`` stops after that many segments (a long block: only "many" matters).
     """
     L, vn, a = float(length), float(nominal), float(accel)
     inv2a = 0.5 / a
@@ -300,7 +303,13 @@ def solo_segments(length: float, nominal: float, accel: float, steps_per_mm: flo
                 break
         out.append(dt)
         block_mm = mm
+        if limit is not None and len(out) >= limit:
+            break
     return out
+
+
+#: a lone block of this many segments (≥ 0.5 s) is never wholly prepared before the next line
+_MANY_SEGMENTS = 50
 
 
 class StartUp:
@@ -331,7 +340,10 @@ class StartUp:
         if self._commit is not None and not alone:
             self.active = False  # the previous block is still in the planner: normal plan
             return False
-        segs = solo_segments(length, nominal, accel, spm)
+        segs = solo_segments(length, nominal, accel, spm, limit=_MANY_SEGMENTS)
+        if len(segs) >= _MANY_SEGMENTS:  # prepared whole only ≥ 0.5 s later: it stays
+            self._commit = math.inf
+            return alone
         start = max(self._ends[-1], t) if self._ends else t
         ends = self._ends + (start + np.cumsum(segs)).tolist()
         g = len(ends) - 1  # a new segment needs a free slot: the one 5 back has run
