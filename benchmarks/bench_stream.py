@@ -56,7 +56,7 @@ def main() -> None:
     t0 = {}
 
     def progress(p):
-        if "t" not in t0:
+        if "t" not in t0 and p.acked:  # the first ok (status reports call it too)
             t0["t"], t0["sim"] = time.perf_counter(), sim.clock_s
 
     try:
