@@ -16,6 +16,9 @@ so a pyserial port, ``grblsim://`` or a test double all work. Layers:
   (``error:``, ``ALARM``, lost connection, lost ``ok``, Ctrl-C, an exception in our code)
   sends feed hold ``!`` then soft reset 0x18 (laser off) and raises ``StreamStopped``
   naming the last acknowledged line; a resume file is kept up to date while streaming.
+  Every status report reaches ``on_progress`` (the live state); a hold (M0 — GRBL answers
+  its line only at cycle start —, the safety door, the machine's feed-hold button) is
+  reported once through ``on_hold`` with what to do, and the job waits in it.
 """
 
 from __future__ import annotations
