@@ -72,6 +72,14 @@ def test_export_cam_writes_sheets_and_guide(cam, tmp_path):
     assert summary["cam"]["strip_cut_length_mm"] == cam.cut_length_by_style
     if sh["full_stops"] is not None:  # GRBL planner model: only the M4 and the M5 stop
         assert sh["full_stops"] <= 2 and sh["estimated_s"] > 0
+        # the time shown is the one with the serial line (simulate's expected_s), and says
+        # which limit binds
+        from springcam.machine.planner import simulate
+
+        sim = simulate(text.splitlines(), cam.machine)
+        assert sh["estimated_s"] == pytest.approx(round(sim.expected_s, 2))
+        assert sh["time_limited_by"] == ("serial line" if sim.serial_s > sim.time_s
+                                         else "planner")  # fmt: skip
 
 
 def test_narrow_gap_is_refused():
@@ -165,3 +173,19 @@ def test_plan_cli_cam_options(tmp_path, monkeypatch):
     bad = CliRunner().invoke(app, ["plan", str(tmp_path / "cone.obj"), "--out", str(out),
                                    "--cut-style", "zigzag", "--no-progress"])
     assert bad.exit_code == 2 and "valid: strip, single" in bad.output
+
+
+def test_guide_shows_the_plan_json_times(cam, tmp_path, monkeypatch):
+    import springcam.export.guide as guide
+
+    seen = {}
+    real = guide.assembly_pdf
+
+    def spy(c):
+        seen["stats"] = {st.sheet_id: st.estimated_s for st in c.stats}
+        return real(c)
+
+    monkeypatch.setattr(guide, "assembly_pdf", spy)
+    ex = pipeline.export_cam(cam, tmp_path)
+    assert seen["stats"] == {sid: v["estimated_s"] for sid, v in ex["sheets"].items()}
+    assert all(v["time_limited_by"] in ("planner", "serial line") for v in ex["sheets"].values())

@@ -53,7 +53,7 @@ def test_stream_runs_the_whole_file(job_file):
     sim = gs.LAST
     assert [e.text for e in sim.executed] == sent(lines)
     assert sim.laser_s == 0 and sim.overflows == 0
-    assert not (path.parent / "job.gcode.resume.json").exists()
+    assert not list(path.parent.glob("*.resume.json"))
 
 
 def test_stream_error_stops_and_writes_a_resume_file(job_file):
@@ -62,7 +62,7 @@ def test_stream_error_stops_and_writes_a_resume_file(job_file):
     assert res.exit_code == 2
     assert "last acknowledged line" in res.stderr and "--start-line" in res.stderr
     assert "Traceback" not in res.output
-    resume = path.parent / "job.gcode.resume.json"
+    resume = path.parent / "job.gcode.grblsim.resume.json"  # keyed by job and port
     data = json.loads(resume.read_text())
     assert data["state"] == "stopped" and data["reason"] == "error"
     assert gs.LAST.laser_s == 0 and gs.LAST.resets >= 1
@@ -187,3 +187,146 @@ def test_cli_import_does_not_load_pyserial():
     code = "import sys, springcam.cli; assert 'serial' not in sys.modules; print('ok')"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert out.returncode == 0 and out.stdout.strip() == "ok", out.stderr
+
+
+PAUSED = ["G21 G90", "M4 S0", "G1 X5 F3000 S500", "M0", "G1 X10", "M5", "G0 X0 Y0"]
+
+
+@pytest.mark.parametrize(("args", "stdin"), [(["--yes"], None), ([], "\n")])
+def test_stream_m0_says_it_paused_and_resumes(tmp_path, args, stdin):
+    path = tmp_path / "paused.gcode"
+    path.write_text("\n".join(PAUSED) + "\n")
+    res = runner.invoke(app, ["stream", str(path), "--port", "grblsim://?speed=20", *args],
+                        input=stdin)  # fmt: skip
+    assert res.exit_code == 0, res.output
+    err = " ".join(res.stderr.split())
+    assert "pauses 1 time(s) at M0 (line 4)" in err  # said before it starts
+    assert "paused at line 4 (M0" in err and "press Enter" in err and "Ctrl-C" in err
+    assert ("--yes: resuming" in err) == bool(args)
+    assert [e.text for e in gs.LAST.executed] == sent(PAUSED) and gs.LAST.laser_s == 0
+
+
+def test_simulate_counts_m0_as_a_stop_and_says_it_pauses(tmp_path):
+    path = tmp_path / "paused.gcode"
+    path.write_text("\n".join(PAUSED) + "\n")
+    res = runner.invoke(app, ["simulate", str(path), "--json"])
+    data = json.loads(res.stdout)
+    assert data["pauses"] == [4] and data["full_stops"] == 3  # M0, M5, the end
+    res = runner.invoke(app, ["simulate", str(path)])
+    assert "pauses 1 time(s) at M0 (line 4)" in " ".join(res.stdout.split())
+
+
+def test_stream_time_is_the_serial_bound_estimate(tmp_path):
+    from springcam.cli.machine import _clock
+    from springcam.machine.planner import simulate
+    from springcam.params import load_machine
+
+    lines = ["G21 G90", "G1 F1500"] + [f"G1X{0.01 * i:07.3f}Y1.0" for i in range(1, 2001)]
+    path = tmp_path / "dense.gcode"
+    path.write_text("\n".join(lines) + "\n")
+    sim = simulate([c for c in sent(lines)], load_machine("grbl"))
+    assert sim.serial_s > 2 * sim.time_s  # the serial line binds
+    res = runner.invoke(app, ["stream", str(path), "--port", SIM])
+    assert res.exit_code == 0, res.output
+    out = " ".join(res.stdout.split())
+    assert f"(simulated {_clock(sim.expected_s)}, serial line-bound)" in out
+    dry = runner.invoke(app, ["cut", str(path), "--dry-run"])
+    assert _clock(sim.expected_s) in dry.stdout and "serial line" in dry.stdout
+
+
+def test_resume_files_of_two_runs_are_kept_apart(job_file):
+    path, lines = job_file
+    folder = path.parent
+    res = runner.invoke(app, ["stream", str(path), "--port", SIM + "&error_at=60"])
+    assert res.exit_code == 2
+    first = folder / "job.gcode.grblsim.resume.json"
+    stopped = json.loads(first.read_text())
+    assert stopped["state"] == "stopped" and str(first) in " ".join(res.stderr.split())
+    # a clean run of the same G-code on the same port keeps the interrupted run's file
+    res = runner.invoke(app, ["stream", str(path), "--port", SIM])
+    assert res.exit_code == 0, res.output
+    assert json.loads(first.read_text()) == stopped
+    assert "kept from an earlier stopped run" in res.stderr and str(first) in res.stderr
+    assert sorted(p.name for p in folder.glob("*.resume.json")) == [first.name]
+    # two interrupted runs on two ports: two files, neither overwrites the other
+    res = runner.invoke(app, ["stream", str(path), "--port", "grblsim://?speed=2000&error_at=90",
+                              "--machine", "grbl"])  # fmt: skip
+    assert res.exit_code == 2
+    second = folder / "job.gcode.grblsim.2.resume.json"
+    assert json.loads(second.read_text())["last_acked_line"] > stopped["last_acked_line"]
+    assert json.loads(first.read_text()) == stopped
+    from springcam.machine.stream import resume_path_for
+
+    assert resume_path_for(path, "/dev/ttyUSB0").name == "job.gcode.dev-ttyUSB0.resume.json"
+    assert resume_path_for(path, "COM3").name == "job.gcode.COM3.resume.json"
+    # resuming from a file finishes the job and removes that file only
+    res = runner.invoke(app, ["stream", "--resume", str(first), "--port", SIM, "--yes"])
+    assert res.exit_code == 0, res.output
+    assert not first.exists() and second.exists()
+
+
+@pytest.fixture
+def read_only(tmp_path, monkeypatch):
+    """A folder holding a mesh that cannot be written (chmod; a probe patch under root,
+    where chmod does not stop writes)."""
+    import os
+    import stat
+
+    from springcam.cli import machine as cli_machine
+
+    folder = tmp_path / "share"
+    folder.mkdir()
+    mesh = folder / "blob.obj"
+    mesh.write_text("v 0 0 0\n")
+    folder.chmod(stat.S_IRUSR | stat.S_IXUSR)
+    real = cli_machine._can_write
+    if os.geteuid() == 0:
+        monkeypatch.setattr(
+            cli_machine, "_can_write", lambda f: f.resolve() != folder.resolve() and real(f)
+        )
+    assert not cli_machine._can_write(folder)
+    yield mesh
+    folder.chmod(stat.S_IRWXU)
+
+
+def test_cut_mesh_in_a_read_only_folder_plans_into_the_working_folder(
+    read_only, tmp_path, monkeypatch
+):
+    from springcam import pipeline
+
+    work = tmp_path / "work"
+    work.mkdir()
+    monkeypatch.chdir(work)
+    seen = {}
+
+    def fake_plan(mesh, *, out_dir, stages=None, **options):  # the pipeline is tested apart
+        seen["out_dir"] = out_dir
+        sheets = out_dir / "sheets"
+        sheets.mkdir(parents=True)
+        (sheets / "plywood-3mm-1.gcode").write_text("\n".join(gcode(40)) + "\n")
+        return pipeline.PlanResult(str(out_dir), (), {"parts": {"spring": 1}, "sheets": [{}]},
+                                   None, {})  # fmt: skip
+
+    monkeypatch.setattr(pipeline, "plan", fake_plan)
+    res = runner.invoke(app, ["cut", str(read_only), "--dry-run"])
+    assert res.exit_code == 0, res.output
+    target = work / "blob-plan"
+    assert seen["out_dir"] == target and (target / "sheets" / "plywood-3mm-1.gcode").exists()
+    out = " ".join(res.stdout.split())
+    assert "is not writable: the plan goes to" in out and str(target) in out
+    assert sorted(p.name for p in read_only.parent.iterdir()) == ["blob.obj"]
+    # --out still wins; nowhere writable is a one-line refusal
+    from springcam.cli.machine import plan_folder
+
+    assert plan_folder(read_only, tmp_path / "x") == (tmp_path / "x", "")
+    monkeypatch.chdir(read_only.parent)
+    res = runner.invoke(app, ["cut", str(read_only), "--dry-run"])
+    assert res.exit_code == 2 and "give --out" in res.stderr and "Traceback" not in res.output
+
+
+def test_plan_folder_default_is_next_to_the_mesh(tmp_path):
+    from springcam.cli.machine import plan_folder
+
+    mesh = tmp_path / "cow.obj"
+    mesh.write_text("v 0 0 0\n")
+    assert plan_folder(mesh, None) == (tmp_path / "cow-plan", "")

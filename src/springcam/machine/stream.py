@@ -16,6 +16,9 @@ so a pyserial port, ``grblsim://`` or a test double all work. Layers:
   (``error:``, ``ALARM``, lost connection, lost ``ok``, Ctrl-C, an exception in our code)
   sends feed hold ``!`` then soft reset 0x18 (laser off) and raises ``StreamStopped``
   naming the last acknowledged line; a resume file is kept up to date while streaming.
+  Every status report reaches ``on_progress`` (the live state); a hold (M0 — GRBL answers
+  its line only at cycle start —, the safety door, the machine's feed-hold button) is
+  reported once through ``on_hold`` with what to do, and the job waits in it.
 """
 
 from __future__ import annotations
@@ -704,6 +707,43 @@ class StreamResult:
     status: StatusReport | None
 
 
+@dataclass(frozen=True)
+class HoldEvent:
+    """The controller stopped in a hold mid-job (handed to ``on_hold`` once per hold).
+
+    kind : "pause" (an M0 in the job: GRBL waits for cycle start), "door" (safety door),
+           "hold" (feed hold: the machine's button or a ``!`` from elsewhere)
+    line : file line of the M0, else of the last acknowledged line
+    status : the status report that showed the hold
+    """
+
+    kind: str
+    line: int
+    status: StatusReport
+
+    @property
+    def message(self) -> str:
+        """What happened and how to go on (one sentence for the user)."""
+        st = self.status
+        pos = st.mpos or st.wpos
+        at = f" at X{pos[0]:.1f} Y{pos[1]:.1f}" if pos else ""
+        what = {
+            "pause": f"the job paused at line {self.line} (M0, program pause){at}",
+            "door": f"the safety door opened{at} (GRBL {st.label}, laser off)",
+            "hold": f"the controller is in feed hold{at} (GRBL {st.label}, laser off; "
+            "the machine's hold button or a '!')",
+        }[self.kind]
+        how = "close the door, then " if self.kind == "door" else ""
+        return (
+            f"{what}: {how}press Enter (sends '~', cycle start) or the machine's cycle-start "
+            "button to resume; Ctrl-C aborts safely (feed hold, soft reset, laser off)"
+        )
+
+
+#: an M0 (program pause) word in a cleaned line (M00 too; not M01…M09)
+_M0 = re.compile(r"M0*0(?![\d.])")
+
+
 class _LostOk(MachineError):
     pass
 
@@ -726,6 +766,9 @@ class Streamer:
     response_timeout : seconds without an ``ok`` *and* without visible motion before the
                        link counts as broken
     idle_grace_s : seconds the controller may be Idle with lines unanswered (a lost ``ok``)
+    on_hold : called with a ``HoldEvent`` when the controller enters a hold (M0, door, feed
+              hold) mid-job; return True to send cycle start ``~`` at once (``resume()``
+              does the same later, from any thread). The job waits in the hold meanwhile.
     """
 
     def __init__(
@@ -739,8 +782,12 @@ class Streamer:
         resume_path: str | Path | None = None,
         response_timeout: float = 30.0,
         idle_grace_s: float = 2.0,
+        on_hold: Callable[[HoldEvent], bool | None] | None = None,
     ):
         self.conn, self.job, self.machine = conn, job, machine
+        self.on_hold = on_hold
+        self.holds: list[HoldEvent] = []
+        self._in_hold = False
         self.send_response = send_response
         self.on_progress = on_progress
         self.resume_path = Path(resume_path) if resume_path else None
@@ -763,6 +810,10 @@ class Streamer:
         self._resume_written = 0.0
 
     # ------------------------------------------------------------------ public
+
+    def resume(self) -> None:
+        """Send cycle start ``~`` (resume after a hold or an M0); safe from any thread."""
+        self.conn.realtime(Realtime.CYCLE_START)
 
     def run(self) -> StreamResult:
         conn = self.conn
@@ -865,6 +916,9 @@ class Streamer:
             if sig != self._prev_sig or st.state in ("Hold", "Door", "Home"):
                 self._last_progress = max(self._last_progress, conn.status_time)
             self._prev_sig = sig
+            self._note_hold(st)
+            if self.on_progress is not None:  # the live state, not the last ok's
+                self.on_progress(self._progress())
             if (
                 self._pending
                 and self._looks_idle(st)
@@ -884,6 +938,29 @@ class Streamer:
                 f"no reply from the controller for {self.response_timeout:g} s"
                 + (f" (waiting for the ok of line {first})" if first else "")
             )
+
+    def _note_hold(self, st: StatusReport) -> None:
+        """Tell ``on_hold`` once when the controller enters a hold (M0, door, feed hold)."""
+        held = st.state in ("Hold", "Door")
+        if not held:
+            self._in_hold = False
+            return
+        if self._in_hold:
+            return
+        self._in_hold = True
+        first = self.job.lines[self._pending[0][0]] if self._pending else None
+        planner_empty = st.planner_free is None or st.planner_free >= self.usable_blocks
+        if st.state == "Door":
+            kind, line = "door", self.last_acked_line
+        elif first is not None and _M0.search(first.text) and planner_empty:
+            kind, line = "pause", first.number
+        else:
+            kind, line = "hold", self.last_acked_line
+        event = HoldEvent(kind, line, st)
+        self.holds.append(event)
+        log.info("%s", event.message)
+        if self.on_hold is not None and self.on_hold(event):
+            self.resume()
 
     def _looks_idle(self, st: StatusReport) -> bool:
         if st.state not in ("Idle", "Check"):  # check mode ($C) parses without moving
@@ -938,6 +1015,30 @@ class Streamer:
             if jl.number:
                 return jl.number
         return self.job.total_lines + 1
+
+    def may_still_run(self, resume: int | None = None) -> str:
+        """What a controller we can no longer reach may still execute, from our bookkeeping:
+        the acknowledged lines whose moves may still be in its planner (from ``resume``)
+        and every line sent without an ``ok`` (in its RX buffer or being parsed). Moves are
+        counted from the job's own planner moves: an arc line is many of them."""
+        resume = self.resume_line() if resume is None else resume
+        upto = self._pending[-1][0] + 1 if self._pending else self.acked
+        numbers = [jl.number for jl in self.job.lines[:upto] if jl.number]
+        last = numbers[-1] if numbers else 0
+        if last < resume:
+            return "nothing more (everything it acknowledged had run)"
+        ml = self.job.move_line
+        span = ml[(ml >= resume) & (ml <= last)]
+        _, per_line = np.unique(span, return_counts=True)
+        arcs = int((per_line > 1).sum())
+        what = (
+            f"up to {span.size} move(s) of file lines {resume}–{last}: "
+            f"{len(self._pending)} line(s) sent without an ok ({self.buffered} bytes in its "
+            "serial buffer) and acknowledged lines whose moves may still be in its planner"
+        )
+        if arcs:
+            what += f" ({arcs} arc line(s) among them, {int(per_line.max())} moves the longest)"
+        return what
 
     def _emergency_stop(self) -> tuple[bool, bool]:
         """Feed hold, wait for the stop (≤ 1 s), soft reset, wait for the banner.
@@ -1005,8 +1106,8 @@ class Streamer:
                 )
         else:
             safety = (
-                "could NOT send feed hold/reset: the controller may still run what it had "
-                "buffered (≤ 15 moves) — switch the laser off at the machine"
+                "could NOT send feed hold/reset: the controller may still run "
+                f"{self.may_still_run(resume)} — switch the laser off at the machine"
             )
         self._write_resume("stopped", reason, resume=resume, position_lost=pos_lost)
         total = self.job.last_line
@@ -1055,6 +1156,48 @@ class Streamer:
         except OSError as exc:  # never let the resume file stop a job
             log.warning("cannot write resume file %s: %s", self.resume_path, exc)
         self._resume_written = self.conn.clock()
+
+
+def _port_key(port: str) -> str:
+    """A file-name-safe name of a port: /dev/ttyUSB0 → dev-ttyUSB0, grblsim://?… → grblsim."""
+    import urllib.parse
+
+    parts = urllib.parse.urlsplit(port)
+    base = parts.scheme + "-" + parts.netloc + parts.path if "://" in port else port
+    return re.sub(r"[^A-Za-z0-9_]+", "-", base).strip("-") or "port"
+
+
+def resume_path_for(gcode: str | Path, port: str, *, resuming: Path | None = None) -> Path:
+    """The resume file a run of ``gcode`` on ``port`` keeps: ``<gcode>.<port>.resume.json``.
+
+    Keyed by port and job, so runs on two machines never share one; and a file an earlier
+    run left (it stopped, or the computer died mid-job) is never overwritten or deleted by a
+    new run: that one takes the next free ``<gcode>.<port>.N.resume.json``. The file stays
+    until the user resumes from it (``resuming``: that run updates it and removes it when it
+    finishes) or deletes it.
+    """
+    gcode = Path(gcode)
+    if resuming is not None:
+        return Path(resuming)
+    stem = f"{gcode.name}.{_port_key(port)}"
+    path = gcode.with_name(stem + ".resume.json")
+    n = 2
+    while path.exists():
+        path = gcode.with_name(f"{stem}.{n}.resume.json")
+        n += 1
+    return path
+
+
+def pending_resumes(gcode: str | Path) -> list[Path]:
+    """Resume files earlier runs of ``gcode`` left (on any port), oldest first."""
+    gcode = Path(gcode)
+    found = list(gcode.parent.glob(glob_escape(gcode.name) + ".*resume.json"))
+    return sorted(found, key=lambda p: (p.stat().st_mtime, p.name))
+
+
+def glob_escape(name: str) -> str:
+    """``name`` with glob metacharacters quoted."""
+    return re.sub(r"([*?\[])", r"[\1]", name)
 
 
 @dataclass(frozen=True)
@@ -1127,6 +1270,7 @@ def stream_job(
     poll_hz: float = MAX_POLL_HZ,
     check: bool = True,
     connection: GrblConnection | None = None,
+    on_hold: Callable[[HoldEvent], bool | None] | None = None,
 ) -> StreamResult:
     """Stream ``job`` to the GRBL on ``port``: connect, check ``$$`` (``check_machine``),
     stream with character counting, wait for Idle after the last ``ok``.
@@ -1143,7 +1287,7 @@ def stream_job(
         return Streamer(conn, job, machine, send_response=send_response,
                         on_progress=on_progress, resume_path=resume_path,
                         response_timeout=response_timeout,
-                        idle_grace_s=idle_grace_s).run()  # fmt: skip
+                        idle_grace_s=idle_grace_s, on_hold=on_hold).run()  # fmt: skip
     finally:
         if own:
             conn.close()

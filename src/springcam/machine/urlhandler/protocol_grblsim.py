@@ -30,6 +30,8 @@ URL options (``grblsim://?speed=1000&error_at=5``)::
     error_at=L      answer G-code line L with error:C (error_code=C, default 20)
     alarm_at=L      raise ALARM:C when line L arrives (alarm_code=C, default 1)
     disconnect_at=L the cable drops when line L arrives (reads/writes raise afterwards)
+    hold_at=L       someone presses the machine's feed-hold button when line L arrives
+    door_at=L       the safety door opens when line L arrives
     lose_ok_at=L    run line L but never send its ok
     garbage=L[,L…]  send a line of noise before the reply to line L
     slow_ok=MS      the parser needs MS real milliseconds per line
@@ -64,6 +66,8 @@ MAX_LINE = 79
 NOISE = b"\xfe\xff#@!n0ise\x07"
 #: longest real time one tick of the controller may simulate (× speed)
 MAX_TICK_S = 0.002
+#: bytes per step of the serial line while a job starts (lines must arrive one by one)
+START_UP_BYTES = 4
 
 #: options taking a number, with their type (settings ``sN`` are handled apart)
 _INT_OPTIONS = (
@@ -73,6 +77,8 @@ _INT_OPTIONS = (
     "alarm_at",
     "alarm_code",
     "disconnect_at",
+    "hold_at",
+    "door_at",
     "lose_ok_at",
 )
 _FLOAT_OPTIONS = ("speed", "slow_ok", "boot_ms")
@@ -98,6 +104,8 @@ class SimOptions:
     alarm_at: int | None = None
     alarm_code: int = 1
     disconnect_at: int | None = None
+    hold_at: int | None = None
+    door_at: int | None = None
     lose_ok_at: int | None = None
     garbage: frozenset[int] = frozenset()
     slow_ok: float = 0.0
@@ -307,6 +315,14 @@ class GrblSim:
             time.sleep(0.002)
         return False
 
+    def press(self, button: str) -> None:
+        """A button on the machine: "hold" (feed hold), "start" (cycle start), "door"
+        (safety door opens); pins, so they work whatever the serial line carries."""
+        byte = {"hold": Realtime.FEED_HOLD, "start": Realtime.CYCLE_START,
+                "door": Realtime.SAFETY_DOOR}[button]  # fmt: skip
+        with self._lock:
+            self._realtime(int(byte))
+
     # ------------------------------------------------------------------ properties for tests
 
     @property
@@ -356,6 +372,19 @@ class GrblSim:
 
     def _tick(self, dt_real: float, now: float) -> None:
         dt = dt_real * self.options.speed
+        # at a job's start GRBL plans each line as it arrives (planner.StartUp): step the
+        # serial line a few bytes at a time so each line reaches the planner at its time
+        piece = START_UP_BYTES * 10.0 / self.baud
+        while dt > piece and self._wire and self.planner.in_start_up:
+            self._step(piece, now)
+            dt -= piece
+        self._step(dt, now)
+        if self._status_requested:
+            self._status_requested = False
+            self._emit(grbl.format_status(self.status_report()))
+            self.status_reports += 1
+
+    def _step(self, dt: float, now: float) -> None:
         self.clock_s += dt
         if self.booting_until and now >= self.booting_until:
             self._finish_boot()
@@ -368,10 +397,6 @@ class GrblSim:
             self._advance(dt)
             self._parse(now)
         self._note_empty()
-        if self._status_requested:
-            self._status_requested = False
-            self._emit(grbl.format_status(self.status_report()))
-            self.status_reports += 1
 
     def _deliver(self, dt: float) -> None:
         """Move bytes from the wire into the RX buffer at the baud rate (10 bits a byte)."""
@@ -668,6 +693,10 @@ class GrblSim:
         if seq == opt.alarm_at:
             self._alarm(opt.alarm_code, critical=opt.alarm_code in (1, 2))
             return
+        if seq == opt.hold_at:
+            self._realtime(Realtime.FEED_HOLD)  # the machine's button: a pin, not the serial
+        if seq == opt.door_at:
+            self._realtime(Realtime.SAFETY_DOOR)
         if seq == opt.error_at:
             self._answer(seq, opt.error_code)
             return
