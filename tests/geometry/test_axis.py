@@ -1,4 +1,3 @@
-import time
 from pathlib import Path
 
 import numpy as np
@@ -141,15 +140,13 @@ def _box():
 
 
 @pytest.mark.slow
-def test_bunny_axis_search_time(meshes_dir):
+def test_bunny_axis_search(meshes_dir):
+    # its time is measured in benchmarks/bench_geometry.py, not asserted here
     from springcam.geometry.intake import load_mesh
 
     mesh = load_mesh(meshes_dir / "stanford-bunny.obj")
-    t0 = time.perf_counter()
     choice = A.search_axis(mesh, directions=100)
-    elapsed = time.perf_counter() - t0
     assert choice.directions_tried >= 100
-    assert elapsed < 15.0  # target ≤ 5 s on an idle machine; the CI box is shared
     assert -1.0 <= choice.best.mismatch < -0.3
 
 

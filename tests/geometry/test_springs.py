@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import time
 from dataclasses import replace
 
 import numpy as np
@@ -208,17 +207,13 @@ def test_spring_set_is_frozen_and_carries_params(cone):
     assert sub.phi is not None and sub.phi[0] == 0.0 and sub.phi[-1] == pytest.approx(sub.turns)
 
 
-def test_springs_on_10k_triangles_in_under_2_s():
+def test_springs_on_10k_triangles():
     lay = layered_revolution(spindle_r, height=H, slices=31, sections=166)
     assert 10_000 <= len(lay.faces) <= 10_600
     shape = as_cone_shape(lay)
     params = spring_params(a_min=0.3)
-    make_springs(shape, params)  # warm caches/imports
-    t0 = time.perf_counter()
-    out = make_springs(shape, params)
-    dt = time.perf_counter() - t0
+    out = make_springs(shape, params)  # its speed: benchmarks (not a timed assertion)
     assert len(out.sub_springs) == 2
-    assert dt < 6.0  # target 2 s (0.4 s on an idle core); slack for the shared machine
 
 
 def test_floor_and_lid_are_not_wound():

@@ -1,7 +1,6 @@
 """GRBL 1.1 planner simulation against hand-computed profiles and firmware measurements."""
 
 import math
-import time
 from dataclasses import replace
 
 import numpy as np
@@ -271,9 +270,7 @@ def test_ten_thousand_lines_fast(machine):
         (f"G0 X{x:.3f} Y{y:.3f}" if i % 20 == 0 else f"G1 X{x:.3f} Y{y:.3f} S700 F3000")
         for i, (x, y) in enumerate(pts)
     ]
-    t0 = time.perf_counter()
-    r = simulate(lines, machine)
-    assert time.perf_counter() - t0 < 3.0  # ≈ 0.3 s alone; the machine is shared
+    r = simulate(lines, machine)  # its speed: benchmarks/bench_planner.py
     assert r.blocks == 10_000
 
 
