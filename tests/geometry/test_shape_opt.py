@@ -7,6 +7,7 @@ import dataclasses
 import numpy as np
 import pytest
 
+from springcam import tol
 from springcam.errors import GeometryError, SolverError
 from springcam.geometry import energies as en
 from springcam.geometry import shape_opt as so
@@ -271,3 +272,73 @@ def test_fandisk_at_two_cones_keeps_its_slot_open(meshes_dir):
     shape = so.optimize_shape(an.layered, an.segmentation, a_min=0.2)
     so.verify_shape(shape)
     assert shape.min_fnz >= 0.2 - 1e-6
+
+
+# ------------------------------------------------------------ holes along the axis
+
+
+def _layer_f(lm):
+    """f of every layer by the sign of its area-weighted n_z (the input's own directions)."""
+    c = so.cross_products(lm.vertices, lm.faces)
+    return np.where(np.bincount(lm.face_layer, c[:, 2], minlength=lm.n_layers) >= 0, 1, -1)
+
+
+@pytest.fixture(scope="module")
+def flat_torus():
+    """A torus lying flat (its hole along z), layered with a plane at its equator: every
+    layer is a true cone, the inner wall's layers bounded by hole loops alone."""
+    import trimesh
+
+    from springcam.geometry.layering import layer_mesh
+
+    mesh = trimesh.creation.torus(major_radius=40, minor_radius=15, major_sections=24,
+                                  minor_sections=12)
+    mesh.apply_translation((0, 0, 15))
+    return layer_mesh(mesh.vertices, mesh.faces, slices=5, face_budget=800)
+
+
+@pytest.fixture(scope="module")
+def box_with_bore():
+    """An 80 × 80 × 50 box with a vertical bore widening upward (r 10 → 30), manifold3d."""
+    import manifold3d as m3d
+    import trimesh
+
+    from springcam.geometry.layering import layer_mesh
+
+    box = m3d.Manifold.cube((80, 80, 50), center=True).translate((0, 0, 25))
+    bore = m3d.Manifold.cylinder(52, 10, 30.8, 48).translate((0, 0, -1))
+    out = (box - bore).to_mesh()
+    mesh = trimesh.Trimesh(np.asarray(out.vert_properties)[:, :3], np.asarray(out.tri_verts))
+    return layer_mesh(mesh.vertices, mesh.faces, slices=6, face_budget=1500)
+
+
+@pytest.mark.parametrize("name", ["flat_torus", "box_with_bore"])
+def test_hole_layers_nest_by_their_loop_orientation(request, name):
+    from springcam.geometry import regions
+
+    lm = request.getfixturevalue(name)
+    signs = regions.loop_signs(lm.vertices, [s.loop for s in lm.slices])
+    radius = np.array([np.hypot(*lm.vertices[s.loop, :2].T).max() for s in lm.slices])
+    holes = signs < 0
+    # the layering orients a hole's loop clockwise seen from +z, an outer loop counter-clockwise
+    assert holes.any() and (signs != 0).all()
+    for plane in {s.plane for s in lm.slices}:
+        on = np.array([s.plane == plane for s in lm.slices])
+        assert radius[on & holes].max() < radius[on & ~holes].min()
+    hole_layers = {s.below for s, h in zip(lm.slices, holes, strict=True) if h} & {
+        s.above for s, h in zip(lm.slices, holes, strict=True) if h}
+    assert hole_layers
+    f = _layer_f(lm)
+    # the input's own directions: every layer nested (its walls are cones or vertical)
+    assert so.nesting_violations(lm.vertices, lm, f, tol_mm=1e-6) == []
+    # the opposite directions: every hole layer (a tapered bore, the torus' inner wall) fails
+    assert hole_layers <= set(so.nesting_violations(lm.vertices, lm, -f, tol_mm=1e-6))
+
+
+def test_a_box_with_a_bore_optimises_and_verifies(box_with_bore):
+    lm = box_with_bore
+    f = np.where(np.arange(lm.n_layers) == 0, -1, 1)  # bottom cap expands, the rest contracts
+    shape = so.optimize_shape(lm, _seg(f), a_min=0.2)
+    so.verify_shape(shape)
+    assert shape.min_fnz >= 0.2 - 1e-6
+    assert so.nesting_violations(shape.vertices, lm, f, tol_mm=tol.NESTING_MM) == []

@@ -195,13 +195,13 @@ def e_smooth(vertices, faces, *, scale: float | None = None,
 
 
 def slice_polygons(layered) -> list[tuple[int, list[np.ndarray], list[list[np.ndarray]]]]:
-    """Group the slice loops of every plane into polygons with holes (even–odd nesting).
+    """Group the slice loops of every plane into polygons with holes (by orientation).
 
     Returns a list of ``(plane, [outer loop], [hole loops])`` entries, one per polygon; loops
-    are ``(k,)`` int vertex indices. A loop nested inside an odd number of other loops of the
-    same plane is a hole of the innermost loop that contains it.
+    are ``(k,)`` int vertex indices. Counter-clockwise loops are outer boundaries, clockwise
+    ones holes of the smallest outer loop around them (``regions.plane_polygons``).
     """
-    from shapely import Point, Polygon, prepared
+    from springcam.geometry import regions
 
     v = np.asarray(layered.vertices)
     by_plane: dict[int, list[np.ndarray]] = {}
@@ -210,25 +210,8 @@ def slice_polygons(layered) -> list[tuple[int, list[np.ndarray], list[list[np.nd
             by_plane.setdefault(int(s.plane), []).append(np.asarray(s.loop))
     out = []
     for plane, loops in sorted(by_plane.items()):
-        if len(loops) == 1:
-            out.append((plane, loops[0], []))
-            continue
-        polys = [Polygon(v[lp, :2]) for lp in loops]
-        prep = [prepared.prep(p) for p in polys]
-        inside = [
-            [j for j in range(len(loops)) if j != i and prep[j].contains(Point(v[loops[i][0], :2]))]
-            for i in range(len(loops))
-        ]
-        depth = [len(x) for x in inside]
-        for i, lp in enumerate(loops):
-            if depth[i] % 2:
-                continue
-            holes = [
-                loops[h]
-                for h in range(len(loops))
-                if depth[h] == depth[i] + 1 and i in inside[h]
-            ]
-            out.append((plane, lp, holes))
+        signs = regions.loop_signs(v, loops)
+        out.extend((plane, outer, holes) for outer, holes in regions.plane_polygons(v, loops, signs))
     return out
 
 

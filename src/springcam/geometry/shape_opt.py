@@ -453,38 +453,43 @@ def solve_ipopt(problem: ShapeProblem, *, x0=None, max_iter: int = 500, tol_: fl
 # ----------------------------------------------------------------- verification
 
 
-def _loops_region(vertices, loops):
-    """Union of the polygons (even–odd) bounded by ``loops`` in xy, or None."""
-    import shapely
-
-    polys = [shapely.Polygon(vertices[lp, :2]) for lp in loops if len(lp) >= 3]
-    if not polys:
-        return None
-    region = None
-    for p in polys:
-        p = p if p.is_valid else shapely.make_valid(p)
-        region = p if region is None else shapely.symmetric_difference(region, p)
-    return region
-
-
 def nesting_violations(vertices, layered: LayeredMesh, f, *, tol_mm: float) -> list[int]:
     """Layers whose slices are not nested in projection as their f requires.
 
-    For a contracting layer (f = +1) the region of its upper slices must lie inside the region
-    of its lower slices (within ``tol_mm``), for an expanding one (f = −1) the other way round.
-    Layers without slices on both sides (caps, tips) have nothing to check.
+    For a contracting layer (f = +1) the material region of its upper slices must lie inside
+    the region of its lower slices (within ``tol_mm``), for an expanding one (f = −1) the
+    other way round. A side's region is its outer loops minus its hole loops, their roles
+    taken from the input's orientation (``regions``): a hole layer (a bore along the axis)
+    bounded by hole loops alone is the plane minus the holes, so its containment runs the
+    right way. Layers without slices on both sides (caps, tips) have nothing to check.
     """
+    import shapely
+
+    from springcam.geometry import regions
+
     v = np.asarray(vertices, float)
+    signs = regions.loop_signs(layered.vertices, [s.loop for s in layered.slices])
     lower: dict[int, list] = {}
     upper: dict[int, list] = {}
-    for s in layered.slices:
+    for s, sign in zip(layered.slices, signs, strict=True):
         if s.above >= 0:
-            lower.setdefault(int(s.above), []).append(s.loop)
+            lower.setdefault(int(s.above), []).append((s.loop, sign))
         if s.below >= 0:
-            upper.setdefault(int(s.below), []).append(s.loop)
+            upper.setdefault(int(s.below), []).append((s.loop, sign))
+    if not v.size:
+        return []
+    # "everywhere" for a side bounded by holes alone: well beyond every vertex and tol_mm
+    pad = 10.0 * tol_mm + 1.0 + float(np.ptp(v[:, :2], axis=0).max())
+    lo_xy, hi_xy = v[:, :2].min(axis=0) - pad, v[:, :2].max(axis=0) + pad
+    frame = shapely.box(lo_xy[0], lo_xy[1], hi_xy[0], hi_xy[1])
+
+    def region(side):
+        loops, side_signs = zip(*side, strict=True)
+        return regions.loops_region(v, loops, side_signs, frame=frame)
+
     bad = []
     for layer in sorted(set(lower) & set(upper)):
-        lo, up = _loops_region(v, lower[layer]), _loops_region(v, upper[layer])
+        lo, up = region(lower[layer]), region(upper[layer])
         if lo is None or up is None:
             continue
         inner, outer = (up, lo) if f[layer] > 0 else (lo, up)
