@@ -9,12 +9,10 @@ progress display) what is running.
 from __future__ import annotations
 
 import logging
-import time
-from collections.abc import Callable
-from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 from springcam import tol
+from springcam.stages import Stages
 
 log = logging.getLogger(__name__)
 
@@ -22,29 +20,6 @@ log = logging.getLogger(__name__)
 AXIS_ATTEMPTS = 3
 #: seam turns tried (added to --start-angle) before a spring layout is given up
 SEAM_STEPS_DEG = (0.0, 90.0, 180.0, 270.0)
-
-Reporter = Callable[[str, str], None]  # (event: "start" | "end", stage name)
-
-
-@dataclass
-class Stages:
-    """Stage timer; ``timings_s`` is what plan.json and ``--json`` report."""
-
-    reporter: Reporter | None = None
-    timings_s: dict[str, float] = field(default_factory=dict)
-
-    @contextmanager
-    def stage(self, name: str):
-        if self.reporter:
-            self.reporter("start", name)
-        t0 = time.perf_counter()
-        try:
-            yield
-        finally:
-            self.timings_s[name] = round(self.timings_s.get(name, 0.0) + time.perf_counter() - t0, 4)
-            if self.reporter:
-                self.reporter("end", name)
-
 
 # ----------------------------------------------------------------------------- intake and analysis
 # (owned by the analysis stage: intake → axis → frame → layers → segmentation)

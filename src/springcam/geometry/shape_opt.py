@@ -45,6 +45,7 @@ from springcam.errors import GeometryError, SolverError
 from springcam.geometry import energies as en
 from springcam.geometry.model import ConeShape, LayeredMesh, Segmentation
 from springcam.geometry.monotone import monotone_heights
+from springcam.stages import Stages
 
 log = logging.getLogger(__name__)
 
@@ -681,14 +682,12 @@ def optimize_shape(layered: LayeredMesh, segmentation: Segmentation, *, a_min: f
     a_min : smallest allowed f·n_z (paper eq. 8), in (0, 1)
     w_prox, w_smooth, w_sim : weights of the normalised energies (see ``energies``)
     max_iter, max_seconds : IPOPT iteration and CPU-time limits
-    stages : optional ``pipeline.Stages`` timer
+    stages : optional ``springcam.stages.Stages`` timer
 
     Raises
     ------
     SolverError : when no verified feasible shape was found (with what to try).
     """
-    from springcam.pipeline import Stages
-
     stages = stages if stages is not None else Stages()
     _check_inputs(layered, segmentation, a_min)
     with stages.stage("shape: setup"):
