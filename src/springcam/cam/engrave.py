@@ -14,6 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
+from springcam.cam.curves import inward_sign
+
 FONT_FILE = Path(__file__).resolve().parents[1] / "data" / "fonts" / "hershey-simplex.json"
 CAP_UNITS = 21.0  # Hershey cap height in font units
 MAX_TEXT_MM = 5.0
@@ -165,8 +167,6 @@ def contact_ticks(curve, points, *, d: float, inset: float = 0.15) -> list[np.nd
     The strip lies on the inside of ``curve`` (its outer edge); each tick is a straight
     segment along the inward normal from ``inset·d`` to ``(1 − inset)·d``.
     """
-    from springcam.cam.strips import inward_sign
-
     curve = np.asarray(curve, dtype=np.float64)
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
     if len(pts) == 0 or len(curve) < 2:

@@ -47,6 +47,7 @@ import numpy as np
 import shapely
 from shapely.geometry import LineString, Point, Polygon, box
 
+from springcam.cam.curves import inward_sign as inward_side
 from springcam.cam.model import Part
 from springcam.errors import GeometryError, InputError
 from springcam.typed import FloatArray, frozen
@@ -298,24 +299,6 @@ class _Crossing:
     z: float
     u: float
     phi: float  # unwrapped winding angle about the sub-spring's own axis
-
-
-def inward_side(flat) -> float:
-    """+1 if the inside of the winding (where the strip lies) is left of the curve, else −1.
-
-    Same rule as ``cam.strips.inward_sign``: the side the curve turns towards overall.
-    """
-    c = np.asarray(flat, dtype=np.float64)[:, :2]
-    seg = np.diff(c, axis=0)
-    seg = seg[np.linalg.norm(seg, axis=1) > 1e-12]
-    ang = np.unwrap(np.arctan2(seg[:, 1], seg[:, 0]))
-    total = ang[-1] - ang[0] if len(ang) else 0.0
-    if abs(total) < 1e-9:
-        m = c.mean(axis=0)
-        dv = c[-1] - c[0]
-        cross = dv[0] * (m[1] - c[0, 1]) - dv[1] * (m[0] - c[0, 0])
-        return 1.0 if cross >= 0 else -1.0
-    return 1.0 if total > 0 else -1.0
 
 
 def _footprint(sub, side, axis, e2, seg, u_p, z_cross, inward, d, thick):

@@ -19,6 +19,8 @@ from enum import StrEnum
 import numpy as np
 from shapely.geometry import LineString, Polygon
 
+from springcam.cam import engrave
+from springcam.cam.curves import inward_sign, turning
 from springcam.cam.model import Part
 from springcam.errors import GeometryError, InputError
 
@@ -57,25 +59,6 @@ def _clean(flat) -> np.ndarray:
         raise GeometryError(f"a sub-spring curve needs ≥ 2 points, found {len(c)}")
     keep = np.r_[True, np.linalg.norm(np.diff(c, axis=0), axis=1) > 1e-9]
     return c[keep]
-
-
-def turning(curve: np.ndarray) -> np.ndarray:
-    """(n,) cumulative signed turning of the tangent along ``curve`` (rad, 0 at the start)."""
-    seg = np.diff(curve, axis=0)
-    ang = np.unwrap(np.arctan2(seg[:, 1], seg[:, 0]))
-    ang = ang - ang[0]
-    return np.r_[ang[:1], 0.5 * (ang[:-1] + ang[1:]), ang[-1:]]
-
-
-def inward_sign(curve: np.ndarray) -> float:
-    """+1 if the inside of the winding is to the left of the curve's direction, else −1."""
-    total = turning(curve)[-1]
-    if abs(total) < 1e-9:  # straight: use the chord's side of the centroid
-        c = curve.mean(axis=0)
-        d = curve[-1] - curve[0]
-        cross = d[0] * (c[1] - curve[0, 1]) - d[1] * (c[0] - curve[0, 0])
-        return 1.0 if cross >= 0 else -1.0
-    return 1.0 if total > 0 else -1.0
 
 
 def _as_line(geom, what: str) -> np.ndarray:
@@ -170,8 +153,6 @@ def make_strip(
     contacts : (k, 2) points on (or near) the flat curve where a holder touches the strip;
                each gets a tick mark engraved across the strip.
     """
-    from springcam.cam import engrave
-
     style = CutStyle.parse(style)
     curve = _clean(sub.flat)
     strip = strip_polygon(curve, d)
@@ -247,7 +228,6 @@ __all__ = [
     "centreline",
     "cut_length",
     "cut_lengths_by_style",
-    "inward_sign",
     "make_strip",
     "make_strips",
     "single_cut_geometry",
