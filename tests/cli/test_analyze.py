@@ -141,3 +141,42 @@ def test_min_feature_option_reports_what_it_removed(tmp_path, box_with_tail):
     assert plain["features"] is None
     bad = runner.invoke(app, [*base, "--min-feature", "-1"])
     assert bad.exit_code == 2 and "--min-feature must be ≥ 0" in bad.stderr
+
+
+def test_json_and_plan_record_the_whole_spring_frame(shape, tmp_path):
+    """scale·R·p_input + offset from the recorded numbers lands the input where the layered
+    mesh is (the real remesher: it moves vertices along the surface, not the surface)."""
+    import trimesh
+
+    from springcam.export.report import analysis_section, plan_json
+    from springcam.geometry.intake import read_mesh
+
+    cone = shape("cone")  # 120 mm tall along +z; tilted, moved and in metres here
+    rot = trimesh.transformations.rotation_matrix(0.7, (1.0, 2.0, 0.5))[:3, :3]
+    cone.vertices = 0.001 * cone.vertices @ rot.T + (3.0, -2.0, 0.5)
+    path = tmp_path / "cone.stl"
+    cone.export(str(path))
+    axis = ",".join(f"{c:.12f}" for c in rot @ (0.0, 0.0, 1.0))
+    args = ["--axis", axis, "--slices", "12", "--height", "150", "--faces", "3000"]
+    result = runner.invoke(app, ["analyze", str(path), "--json", *args])
+    assert result.exit_code == 0, result.output
+    frame = json.loads(result.stdout)["frame"]
+    R, scale, offset = np.array(frame["rotation"]), frame["scale"], np.array(frame["offset"])
+    assert np.allclose(R @ R.T, np.eye(3), atol=1e-12) and np.linalg.det(R) > 0
+    assert scale == pytest.approx(150.0 / 0.12, rel=1e-5)  # the STL holds float32
+    src, faces = read_mesh(path)  # the input as the file holds it
+    mapped = scale * src @ R.T + offset
+    a = pipeline.analyze(path, axis=axis, slices=12, height_mm=150.0, face_budget=3000)
+    layered = np.asarray(a.layered.vertices)
+    lo, hi = layered.min(axis=0), layered.max(axis=0)
+    assert np.allclose(mapped.min(axis=0), lo, atol=0.01 * 150) and np.allclose(
+        mapped.max(axis=0), hi, atol=0.01 * 150)
+    assert mapped[:, 2].min() == pytest.approx(0.0, abs=1e-6)
+    assert np.ptp(mapped[:, 2]) == pytest.approx(150.0, rel=1e-9)
+    # every layered vertex lies on the mapped input surface (within the remesh's tolerance)
+    mapped_mesh = trimesh.Trimesh(mapped, faces, process=False)
+    _, dist, _ = trimesh.proximity.closest_point(mapped_mesh, layered[:: max(1, len(layered) // 300)])
+    assert dist.max() < 0.01 * 150
+    # plan.json's analysis section carries the same frame, exactly
+    section = json.loads(plan_json({"analysis": analysis_section(a)}))["analysis"]
+    assert section["frame"] == frame

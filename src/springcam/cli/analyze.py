@@ -33,7 +33,7 @@ def _vec(a) -> list[float]:
 
 def analysis_summary(analysis, timings_s: dict) -> dict:
     """The ``--json`` object of ``analyze`` (JSON-ready)."""
-    from springcam.export.report import features_section
+    from springcam.export.report import features_section, frame_section
 
     mesh, frame, layered, seg = analysis.input, analysis.frame, analysis.layered, analysis.segmentation
     choice = analysis.axis_choice
@@ -54,6 +54,7 @@ def analysis_summary(analysis, timings_s: dict) -> dict:
             for c in choice.runner_ups
         ],
         "scale": round(float(frame.scale), 9),
+        "frame": frame_section(frame),
         "features": features_section(analysis.features),
         "height_mm": round(float(layered.vertices[:, 2].max() - layered.vertices[:, 2].min()), 4),
         "slices": int(len(layered.heights)),

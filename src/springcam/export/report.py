@@ -52,11 +52,25 @@ def _get(obj, *names, default=None):
     return default
 
 
+def frame_section(frame) -> dict:
+    """The whole spring frame (``geometry.model.SpringFrame``): ``p_spring = scale·R·p_input
+    + offset`` (mm), so any tool can put the input beside the result.
+
+    {rotation (3×3, rows), scale, offset (3,)}; full float precision, since the scale of an
+    input in metres or microns multiplies every rounding error.
+    """
+    return {
+        "rotation": [[float(x) for x in row] for row in np.asarray(frame.rotation)],
+        "scale": float(frame.scale),
+        "offset": [float(x) for x in np.asarray(frame.offset)],
+    }
+
+
 def analysis_section(analysis) -> dict:
     """The ``analysis`` section of ``pipeline.analyze``'s result.
 
-    {input, axis, scale, height_mm, slices, layers, branches, cones, f, mismatch, switches,
-     parts_lower_bound}; fields the analysis does not carry are left out.
+    {input, axis, scale, frame, height_mm, slices, layers, branches, cones, f, mismatch,
+     switches, parts_lower_bound}; fields the analysis does not carry are left out.
     """
     out: dict = {}
     src = _get(analysis, "input")
@@ -71,6 +85,7 @@ def analysis_section(analysis) -> dict:
     if frame is not None:
         out["axis"] = [_num(a) for a in np.asarray(frame.axis)]
         out["scale"] = _num(frame.scale)
+        out["frame"] = frame_section(frame)
     features = features_section(_get(analysis, "features"))
     if features is not None:
         out["features"] = features
