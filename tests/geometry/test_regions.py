@@ -28,6 +28,9 @@ def test_signs_follow_the_winding():
     assert area[0] == pytest.approx(0.5 * 24 * 100 * np.sin(2 * np.pi / 24), rel=1e-12)
     assert area[1] < 0
     assert regions.loop_signs(pts, loops).tolist() == [1, -1]
+    # a degenerate loop between them has no area and changes no other loop's
+    mixed = regions.signed_areas(pts, [loops[0], np.array([0, 1]), loops[1]])
+    assert mixed[1] == 0 and mixed[[0, 2]] == pytest.approx(area, rel=1e-12)
 
 
 def test_a_lone_hole_loop_is_material_around_it_not_a_disk():

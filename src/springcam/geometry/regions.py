@@ -29,12 +29,18 @@ def signed_areas(points2d, loops) -> FloatArray:
     loops : k sequences of vertex indices (closed: the last connects to the first)
     """
     p = np.asarray(points2d, float)
-    out = np.zeros(len(loops))
-    for i, lp in enumerate(loops):
-        q = p[np.asarray(lp, np.int64), :2]
-        if len(q) >= 3:
-            nx = np.roll(q, -1, axis=0)
-            out[i] = 0.5 * float(np.sum(q[:, 0] * nx[:, 1] - nx[:, 0] * q[:, 1]))
+    lens = np.array([len(lp) for lp in loops], dtype=np.int64)
+    out = np.zeros(len(lens))
+    ok = lens >= 3
+    if not ok.any():
+        return out
+    idx = np.concatenate([np.asarray(lp, np.int64) for lp, k in zip(loops, ok, strict=True) if k])
+    starts = np.r_[0, np.cumsum(lens[ok])[:-1]]
+    nxt = np.arange(1, len(idx) + 1)
+    nxt[np.cumsum(lens[ok]) - 1] = starts  # every loop closes on its first vertex
+    q = p[idx, :2]
+    cross = q[:, 0] * q[nxt, 1] - q[nxt, 0] * q[:, 1]
+    out[ok] = 0.5 * np.add.reduceat(cross, starts)
     return out
 
 
