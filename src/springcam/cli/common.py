@@ -11,10 +11,52 @@ from typing import Annotated
 
 import typer
 from rich.console import Console
+from rich.markup import escape
+from typer.core import TyperGroup
 
 from springcam.errors import SpringcamError
+from springcam.options import RANGES
+
+try:  # typer ≥ 0.2x vendors click
+    from typer._click import exceptions as _click_exc
+except ImportError:  # pragma: no cover (older typer depends on click itself)
+    from click import exceptions as _click_exc
+
+
+class OptionError(_click_exc.UsageError):
+    """A command-line value outside its range (``options.RANGES``), raised while parsing."""
+
+
+class OneLineGroup(TyperGroup):
+    """The app's group: usage errors (a bad or missing option, a value out of range) are
+    one red line on stderr with exit 2, like every other refusal, not a usage box."""
+
+    def main(self, args=None, prog_name=None, complete_var=None, standalone_mode=True, **extra):
+        if not standalone_mode:
+            return super().main(args, prog_name, complete_var, standalone_mode=False, **extra)
+        try:
+            rv = super().main(args, prog_name, complete_var, standalone_mode=False, **extra)
+        except _click_exc.NoArgsIsHelpError as exc:
+            exc.show()
+            sys.exit(exc.exit_code)
+        except _click_exc.UsageError as exc:
+            ctx = getattr(exc, "ctx", None)
+            where = f"; see '{ctx.command_path} --help'" if ctx is not None else ""
+            text = " ".join(exc.format_message().split()).rstrip(".")
+            err_console.print(f"[bold red]error:[/] {escape(text)}{escape(where)}", soft_wrap=True)
+            sys.exit(exc.exit_code)
+        except _click_exc.ClickException as exc:
+            err_console.print(f"[bold red]error:[/] {escape(' '.join(exc.format_message().split()))}",
+                              soft_wrap=True)
+            sys.exit(exc.exit_code)
+        except _click_exc.Abort:
+            err_console.print("[bold red]aborted[/]")
+            sys.exit(1)
+        sys.exit(rv if isinstance(rv, int) else 0)
+
 
 app = typer.Typer(
+    cls=OneLineGroup,
     name="springcam",
     help="Turn a 3D mesh into a packable spring and cut it with a GRBL laser.",
     no_args_is_help=True,
@@ -28,7 +70,7 @@ err_console = Console(stderr=True, highlight=False)
 
 def fail(message: str, code: int = 2):
     """Print one red line and exit (never a traceback)."""
-    err_console.print(f"[bold red]error:[/] {message}", soft_wrap=True)
+    err_console.print(f"[bold red]error:[/] {escape(message)}", soft_wrap=True)
     raise typer.Exit(code)
 
 
@@ -64,6 +106,29 @@ def _json_default(obj):
     raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
 
 
+def ranged(name: str):
+    """A typer option callback refusing values outside ``options.RANGES[name]`` (one line,
+    exit 2, before the command runs); None (an option not given) passes."""
+    rng = RANGES[name]
+
+    def check(ctx: typer.Context, param: typer.CallbackParam, value):
+        if value is None or ctx.resilient_parsing:
+            return value
+        flag = max(param.opts, key=len) if param.opts else rng.flag
+        msg = rng.message(value, flag)
+        if msg is not None:
+            raise OptionError(msg, ctx)
+        return value
+
+    check.option_range = name
+    return check
+
+
+def range_help(name: str, text: str) -> str:
+    """Help text ending with the option's range, from the same table."""
+    return f"{text} Range: {RANGES[name].describe()}."
+
+
 Verbose = Annotated[bool, typer.Option("--verbose", "-v", help="Log what each stage does.")]
 
 # the geometry options shared by ``analyze`` and ``optimize`` (one definition, same help)
@@ -71,11 +136,19 @@ MeshArg = Annotated[
     Path, typer.Argument(help="Input mesh (OBJ, STL, PLY, OFF, GLB/GLTF, 3MF).")
 ]
 ConesOpt = Annotated[
-    int, typer.Option("--cones", "-K", help="Most generalized cones (K); switches ≤ K−1.")
+    int,
+    typer.Option("--cones", "-K", callback=ranged("cones"),
+                 help=range_help("cones", "Most generalized cones (K); switches ≤ K−1.")),
 ]
-SlicesOpt = Annotated[int, typer.Option("--slices", "-L", help="Slice planes (paper: 20-120).")]
+SlicesOpt = Annotated[
+    int,
+    typer.Option("--slices", "-L", callback=ranged("slices"),
+                 help=range_help("slices", "Slice planes (paper: 20-120).")),
+]
 HeightOpt = Annotated[
-    float, typer.Option("--height", help="Height of the spring along its axis, mm.")
+    float,
+    typer.Option("--height", callback=ranged("height_mm"),
+                 help=range_help("height_mm", "Height of the spring along its axis, mm.")),
 ]
 AxisOpt = Annotated[
     str | None,
@@ -90,7 +163,9 @@ SolidifyOpt = Annotated[
     int | None,
     typer.Option(
         "--solidify",
-        help="Rebuild a closed surface at RES voxels along the longest side (messy scans).",
+        callback=ranged("solidify"),
+        help=range_help("solidify", "Rebuild a closed surface at RES voxels along the longest "
+                        "side (messy scans)."),
         metavar="RES",
     ),
 ]
@@ -98,13 +173,24 @@ MinFeatureOpt = Annotated[
     float | None,
     typer.Option(
         "--min-feature",
-        help="Remove parts thinner and fill slots narrower than this before layering, mm "
-        "(default: only when the shape fails, at one winding pitch, strip width + gap; "
-        "0 = never).",
+        callback=ranged("min_feature_mm"),
+        help=range_help("min_feature_mm",
+                        "Remove parts thinner and fill slots narrower than this before "
+                        "layering, mm (default: only when the shape fails, at one winding "
+                        "pitch, strip width + gap; 0 = never)."),
         metavar="MM",
     ),
 ]
-FacesOpt = Annotated[int, typer.Option("--faces", help="Face budget of the layered remesh.")]
+FacesOpt = Annotated[
+    int,
+    typer.Option("--faces", callback=ranged("face_budget"),
+                 help=range_help("face_budget", "Face budget of the layered remesh.")),
+]
+
+
+def ranged_option(name: str, *decls: str, help: str, **kw):
+    """``typer.Option(*decls)`` validated by ``ranged(name)``, its range in the help."""
+    return typer.Option(*decls, callback=ranged(name), help=range_help(name, help), **kw)
 
 
 def features_line(feat: dict) -> str:

@@ -13,7 +13,15 @@ from typing import Annotated
 
 import typer
 
-from springcam.cli.common import Verbose, app, console, err_console, handle_errors, setup_logging
+from springcam.cli.common import (
+    Verbose,
+    app,
+    console,
+    err_console,
+    handle_errors,
+    ranged_option,
+    setup_logging,
+)
 from springcam.errors import InputError
 
 Port = Annotated[
@@ -179,7 +187,7 @@ def stream_cmd(
         bool, typer.Option("--send-response", help="Wait for each ok (slow, for poor links).")
     ] = False,
     start_line: Annotated[
-        int | None, typer.Option("--start-line", help="Start at this file line (resume).", min=1)
+        int | None, ranged_option("start_line", "--start-line", help="Start at this file line (resume).")
     ] = None,
     resume: Annotated[
         Path | None, typer.Option("--resume", help="Resume file written by a stopped run.")
@@ -225,9 +233,9 @@ def frame_cmd(
     port: Port = "",
     machine: MachineOpt = "grbl",
     power: Annotated[
-        float, typer.Option("--power", help="Laser power in % of S max (0 = laser off).")
+        float, ranged_option("frame_power_pct", "--power", help="Laser power in % of S max (0 = laser off).")
     ] = 0.0,
-    feed: Annotated[float, typer.Option("--feed", help="Tracing speed, mm/min.", min=1)] = 3000.0,
+    feed: Annotated[float, ranged_option("frame_feed_mm_min", "--feed", help="Tracing speed, mm/min.")] = 3000.0,
     verbose: Verbose = False,
 ) -> None:
     """Trace the bounding box of a job's cuts (laser off, or at a stated low power)."""
@@ -314,13 +322,13 @@ def cut_cmd(
         typer.Option("--out", "-o", help="Plan folder for a mesh input (default: <mesh>-plan)."),
     ] = None,
     height: Annotated[
-        float | None, typer.Option("--height", help="Mesh input: spring height along its axis, mm.")
+        float | None, ranged_option("height_mm", "--height", help="Mesh input: spring height along its axis, mm.")
     ] = None,
     cones: Annotated[
-        int | None, typer.Option("--cones", "-K", min=1, help="Mesh input: most generalized cones.")
+        int | None, ranged_option("cones", "--cones", "-K", help="Mesh input: most generalized cones.")
     ] = None,
     slices: Annotated[
-        int | None, typer.Option("--slices", "-L", min=3, help="Mesh input: slice planes.")
+        int | None, ranged_option("slices", "--slices", "-L", help="Mesh input: slice planes.")
     ] = None,
     spring_profile: Annotated[
         str | None, typer.Option("--spring-profile", help="Mesh input: material of the springs.")

@@ -27,6 +27,7 @@ from springcam.cli.common import (
     features_line,
     handle_errors,
     print_json,
+    ranged_option,
     setup_logging,
 )
 
@@ -55,10 +56,10 @@ def optimize_cmd(
     solidify: SolidifyOpt = None,
     face_budget: FacesOpt = 10_000,
     min_feature: MinFeatureOpt = None,
-    a_min: Annotated[float, typer.Option("--a-min", help="Smallest f·n_z (slope bound, paper eq. 8), in (0, 1).")] = 0.2,
-    w_prox: Annotated[float, typer.Option("--w-prox", help="Weight of proximity to the input.")] = 1.0,
-    w_smooth: Annotated[float, typer.Option("--w-smooth", help="Weight of the smoothness of the displacement.")] = 0.1,
-    w_sim: Annotated[float, typer.Option("--w-sim", help="Weight of slice similarity (conformal per slice).")] = 1.0,
+    a_min: Annotated[float, ranged_option("a_min", "--a-min", help="Smallest f·n_z (slope bound, paper eq. 8).")] = 0.2,
+    w_prox: Annotated[float, ranged_option("w_prox", "--w-prox", help="Weight of proximity to the input.")] = 1.0,
+    w_smooth: Annotated[float, ranged_option("w_smooth", "--w-smooth", help="Weight of the smoothness of the displacement.")] = 0.1,
+    w_sim: Annotated[float, ranged_option("w_sim", "--w-sim", help="Weight of slice similarity (conformal per slice).")] = 1.0,
     out: Annotated[Path, typer.Option("--out", "-o", help="Output folder.")] = Path("out"),
     json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
     progress: Annotated[bool, typer.Option("--progress/--no-progress", help="Show stage progress on stderr.")] = True,
