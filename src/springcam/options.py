@@ -93,7 +93,7 @@ RANGES: dict[str, Range] = {
     "directions": Range("directions", 1, 100_000, integer=True,
                         hint="axis directions the search scores"),
     "solidify": Range("--solidify", 16, 512, integer=True, unit="voxels",
-                      hint="128 suits most scans"),
+                      hint="grid resolution; 128 suits most scans"),
     "min_feature_mm": Range("--min-feature", 0, 10_000, unit="mm", hint="0 turns the filter off"),
     # shape optimisation (pipeline.optimize; optimize, plan)
     "a_min": Range("--a-min", 0, 1, lo_open=True, hi_open=True,
@@ -116,7 +116,7 @@ RANGES: dict[str, Range] = {
     "start_line": Range("--start-line", 1, 100_000_000, integer=True,
                         hint="the file line to resume at"),
     "frame_power_pct": Range("--power", 0, 10, unit="%",
-                             hint="frame tracing is for positioning, not cutting; 0 = laser off"),
+                             hint="tracing the frame needs only a low power, to see the head; 0 = laser off"),
     "frame_feed_mm_min": Range("--feed", 1, 1_000_000, unit="mm/min", hint="tracing speed"),
 }
 

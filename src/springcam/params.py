@@ -352,12 +352,10 @@ def spring_params(
     g defaults to the profile's kerf + min web; d defaults to the profile's min strip width
     when it is not fixed by h and a_min; with neither h nor a_min, a_min = ``DEFAULT_A_MIN``.
     """
+    from springcam.options import check_all
+
+    check_all(allow_none=True, d=d, g=g, h=h, a_min=a_min)
     prof = profile if isinstance(profile, Profile) else load_profile(profile or DEFAULT_SPRING_PROFILE)
-    for name, value in (("d", d), ("g", g), ("h", h)):
-        if value is not None and not (math.isfinite(value) and value > 0):
-            raise InputError(f"spring {name} = {value!r} mm must be a positive number")
-    if a_min is not None and not (math.isfinite(a_min) and 0.0 < a_min < 1.0):
-        raise InputError(f"a_min = {a_min!r} must lie strictly between 0 and 1 (try 0.05-0.2)")
     g_min = prof.min_gap_mm
     if g is None:
         g = g_min

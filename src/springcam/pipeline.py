@@ -95,20 +95,14 @@ def _tilt(axis, degrees: float = LAYERING_TILT_DEG):
     return canonical(np.cos(t) * a + np.sin(t) * side)
 
 
-def _check_analysis_options(cones, slices, height_mm, face_budget, directions) -> None:
-    from numbers import Real
+def _check_analysis_options(cones, slices, height_mm, face_budget, directions,
+                            solidify=None, min_feature_mm=None) -> None:
+    """The analysis options against their one range table (``options.RANGES``)."""
+    from springcam.options import check_all
 
-    from springcam.errors import InputError
-
-    for name, value, lo, hi in (("cones", cones, 1, 64), ("slices", slices, 1, 500),
-                                ("face_budget", face_budget, 100, 5_000_000),
-                                ("directions", directions, 1, 100_000)):
-        if isinstance(value, bool) or not isinstance(value, Real) or not lo <= value <= hi \
-                or value != int(value):
-            raise InputError(f"{name} must be a whole number in {lo}..{hi}, got {value!r}")
-    if isinstance(height_mm, bool) or not isinstance(height_mm, Real) or \
-            not 0 < float(height_mm) < float("inf"):
-        raise InputError(f"height must be a positive number of mm, got {height_mm!r}")
+    check_all(cones=cones, slices=slices, height_mm=height_mm, face_budget=face_budget,
+              directions=directions)
+    check_all(allow_none=True, solidify=solidify, min_feature_mm=min_feature_mm)
 
 
 def analyze(path, *, cones: int = 4, slices: int = 30, height_mm: float = 200.0, axis=None,
@@ -136,7 +130,8 @@ def analyze(path, *, cones: int = 4, slices: int = 30, height_mm: float = 200.0,
     from springcam.geometry.model import InputMesh
     from springcam.geometry.segmentation import segment
 
-    _check_analysis_options(cones, slices, height_mm, face_budget, directions)
+    _check_analysis_options(cones, slices, height_mm, face_budget, directions, solidify,
+                            min_feature_mm)
     stages = stages if stages is not None else Stages()
     given = parse_axis(axis) if axis is not None else None
     if isinstance(path, InputMesh):
@@ -276,9 +271,11 @@ def plan_geometry(path, *, d: float | None = None, h: float | None = None,
     """
     from springcam.errors import GeometryError, LayoutError
     from springcam.geometry.springs import verify_springs
+    from springcam.options import check
     from springcam.params import spring_params
 
     stages = stages if stages is not None else Stages()
+    check("start_angle_deg", start_angle_deg)
     params = spring_params(d=d, g=gap, h=h, a_min=a_min, profile=spring_profile)  # fail early
     analyze_fn = globals().get("analyze")
     optimize_fn = globals().get("optimize") or _optimize_layers
@@ -651,6 +648,10 @@ def _check_cam_options(cam_kw: dict) -> None:
 
     if "cut_style" in cam_kw:
         cam_kw["cut_style"] = CutStyle.parse(cam_kw["cut_style"])
+    if "clearance_mm" in cam_kw:
+        from springcam.options import check
+
+        check("clearance_mm", cam_kw["clearance_mm"])
     if cam_kw.get("holder_profile") is not None:
         cam_kw["holder_profile"] = _profile(cam_kw["holder_profile"], DEFAULT_HOLDER_PROFILE)
     cam_kw["machine"] = _machine(cam_kw.get("machine"))
@@ -822,14 +823,11 @@ def optimize(analysis, *, a_min: float = 0.2, w_prox: float = 1.0, w_smooth: flo
 
     Raises ``SolverError`` (one line, with what to try) when no verified feasible shape exists.
     """
-    from springcam.errors import InputError
     from springcam.geometry.shape_opt import optimize_shape
+    from springcam.options import check_all
 
-    for name, value in (("w_prox", w_prox), ("w_smooth", w_smooth), ("w_sim", w_sim)):
-        if not (isinstance(value, int | float) and 0 <= float(value) < float("inf")):
-            raise InputError(f"{name} must be a number ≥ 0, got {value!r}")
-    if isinstance(a_min, bool) or not isinstance(a_min, int | float):
-        raise InputError(f"a_min must be a number in (0, 1), got {a_min!r}")
+    check_all(w_prox=w_prox, w_smooth=w_smooth, w_sim=w_sim, a_min=a_min, max_iter=max_iter,
+              max_seconds=max_seconds)
     stages = stages if stages is not None else Stages()
     return optimize_shape(analysis.layered, analysis.segmentation, a_min=float(a_min),
                           w_prox=float(w_prox), w_smooth=float(w_smooth), w_sim=float(w_sim),

@@ -140,4 +140,4 @@ def test_min_feature_option_reports_what_it_removed(tmp_path, box_with_tail):
     plain = json.loads(runner.invoke(app, [*base, "--json"]).stdout)
     assert plain["features"] is None
     bad = runner.invoke(app, [*base, "--min-feature", "-1"])
-    assert bad.exit_code == 2 and "--min-feature must be ≥ 0" in bad.stderr
+    assert bad.exit_code == 2 and "--min-feature -1 is out of range" in bad.stderr

@@ -56,7 +56,7 @@ def test_impossible_settings_fail_cleanly_and_write_nothing(bulge, tmp_path):
     out = tmp_path / "out"
     result = runner.invoke(app, ["optimize", str(bulge), *ARGS, "--out", str(out), "--a-min", "1.0"])
     assert result.exit_code == 2
-    assert "a_min" in result.output and "Traceback" not in result.output
+    assert "--a-min" in result.output and "Traceback" not in result.output
     assert not out.exists() or not any(out.iterdir())
     assert not list(tmp_path.glob(".*partial"))
 

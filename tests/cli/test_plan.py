@@ -91,7 +91,7 @@ def test_bad_parameters_exit_2_and_write_nothing(tmp_path, fake_stages):
     out = tmp_path / "plan"
     result = runner.invoke(app, ["plan", "in.obj", "--out", str(out), "--a-min", "1.5"])
     assert result.exit_code == 2
-    assert "a_min" in result.output and "Traceback" not in result.output
+    assert "--a-min" in result.output and "Traceback" not in result.output
     assert not out.exists() and "analyze" not in fake_stages
     result = runner.invoke(app, ["plan", "in.obj", "--out", str(out), "--gap", "0.01"])
     assert result.exit_code == 2 and "kerf" in result.output

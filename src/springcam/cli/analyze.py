@@ -53,7 +53,7 @@ def analysis_summary(analysis, timings_s: dict) -> dict:
              "score": round(float(c.score), 6)}
             for c in choice.runner_ups
         ],
-        "scale": round(float(frame.scale), 9),
+        "scale": float(f"{float(frame.scale) / float(getattr(mesh, 'unit', 1.0)):.9g}"),
         "features": features_section(analysis.features),
         "height_mm": round(float(layered.vertices[:, 2].max() - layered.vertices[:, 2].min()), 4),
         "slices": int(len(layered.heights)),

@@ -70,7 +70,11 @@ def analysis_section(analysis) -> dict:
     frame = _get(analysis, "frame")
     if frame is not None:
         out["axis"] = [_num(a) for a in np.asarray(frame.axis)]
-        out["scale"] = _num(frame.scale)
+        # mm per unit of the file (intake may have rescaled the mesh: InputMesh.unit), to
+        # six significant digits (a model in 1e30 units is scaled by 1e-28, not by 0)
+        unit = float(_get(src, "unit", default=1.0)) if src is not None else 1.0
+        scale = float(frame.scale) / unit
+        out["scale"] = float(f"{scale:.6g}") if math.isfinite(scale) else None
     features = features_section(_get(analysis, "features"))
     if features is not None:
         out["features"] = features

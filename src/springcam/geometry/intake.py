@@ -29,6 +29,7 @@ import numpy as np
 
 from springcam.errors import GeometryError, InputError
 from springcam.geometry.model import InputMesh
+from springcam.options import RANGES
 
 log = logging.getLogger(__name__)
 
@@ -40,8 +41,8 @@ HOLE_FRACTION = 0.25
 FLAT_FRACTION = 1e-6
 #: bodies with fewer faces than this cannot enclose a volume and are dropped as strays
 MIN_BODY_FACES = 4
-#: accepted range of solidify resolutions
-SOLIDIFY_RANGE = (16, 512)
+#: accepted range of solidify resolutions (``options.RANGES["solidify"]``, the one definition)
+SOLIDIFY_RANGE = (int(RANGES["solidify"].lo), int(RANGES["solidify"].hi))
 
 
 def import_gpytoolbox():
@@ -100,6 +101,67 @@ def read_mesh(path) -> tuple[np.ndarray, np.ndarray]:
     if faces.min() < 0 or faces.max() >= len(vertices):
         raise InputError(f"{p.name} is corrupt: faces refer to vertices that do not exist")
     return vertices, faces
+
+
+# --------------------------------------------------------------------------- magnitudes
+
+#: extents (file units) the repairs' absolute tolerances work in (trimesh merges at 1e-8 and
+#: rounds coordinates to int64 at 1e8 per unit); outside them, or farther than
+#: ``SAFE_OFFSET`` from the origin, the mesh is moved and rescaled by a power of two first
+SAFE_EXTENT = (1e-2, 1e6)
+SAFE_OFFSET = 1e6
+#: extent of a rescaled mesh (its units do not matter: the spring is scaled to --height)
+NORMAL_EXTENT = 100.0
+#: fewer float64 steps than this across the mesh: the shape was lost in rounding
+MIN_STEPS = 1e4
+
+
+def normalize_magnitude(vertices, faces, name: str = "mesh") -> tuple[np.ndarray, float, str]:
+    """Vertices brought to magnitudes the repairs' tolerances work in, or a one-line refusal.
+
+    Returns (vertices, unit, note): ``file = stored * unit + centre``; unit 1 and note ""
+    when the mesh is already in a safe range. Refuses an extent of 0 (all vertices in one
+    point), an extent beyond float64 (inf), and coordinates so far from the origin (or so
+    deep in the subnormals) that fewer than ``MIN_STEPS`` float64 values span the mesh. Non-finite
+    coordinates are left for ``repair_mesh`` to refuse. Only vertices that faces use count.
+    """
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64)
+    if not len(v) or not len(f) or not np.isfinite(v).all():
+        return v, 1.0, ""
+    used = np.unique(f)
+    p = v[used]
+    lo, hi = p.min(axis=0), p.max(axis=0)
+    with np.errstate(over="ignore", invalid="ignore"):
+        extent = float(np.max(hi - lo))
+        centre = 0.5 * lo + 0.5 * hi  # no overflow near ±1.8e308
+    magnitude = float(np.abs(p).max())
+    size = f"coordinates up to {magnitude:.3g} spanning {extent:.3g}"
+    if not np.isfinite(extent):
+        raise InputError(
+            f"{name}: its coordinates (up to {magnitude:.3g}) span more than float64 holds "
+            "(1.8e308); scale the model down in the modelling tool"
+        )
+    if extent == 0.0:
+        raise GeometryError(
+            f"{name}: every vertex lies in one point (extent 0); "
+            "the file has no shape to make a spring of"
+        )
+    if extent < MIN_STEPS * np.spacing(magnitude):
+        raise InputError(
+            f"{name}: its coordinates (up to {magnitude:.3g}) span only {extent:.3g}, fewer "
+            f"than {MIN_STEPS:.0e} float64 steps: the shape is lost in rounding; "
+            + ("scale the model up" if magnitude < 1e-300 else "move the model to the origin")
+            + " in the modelling tool"
+        )
+    if SAFE_EXTENT[0] <= extent <= SAFE_EXTENT[1] and magnitude <= SAFE_OFFSET:
+        return v, 1.0, ""
+    unit = 2.0 ** np.round(np.log2(extent / NORMAL_EXTENT))  # exact: a power of two
+    out = np.zeros_like(v)  # unused vertices are dropped by the repair; park them at 0
+    out[used] = (p - centre) / unit
+    note = (f"moved to the origin and rescaled by 2^{int(-np.log2(unit))} ({size}: beyond "
+            "the repair tolerances; the spring is scaled to --height anyway)")
+    return out, float(unit), note
 
 
 # --------------------------------------------------------------------------- boundary loops
@@ -496,7 +558,8 @@ def load_mesh(
     """
     vertices, faces = read_mesh(path)
     name = Path(path).name
-    pre: list[str] = []
+    vertices, unit, note = normalize_magnitude(vertices, faces, name)
+    pre: list[str] = [note] if note else []
     if solidify is not None:
         try:
             res = int(solidify)
@@ -525,4 +588,5 @@ def load_mesh(
         )
     v, f, repairs = repair_mesh(vertices, faces, name=name, largest_body=largest_body, hole_fraction=hole_fraction)
     log.info("%s: %d vertices, %d faces; %s", name, len(v), len(f), "; ".join(pre + list(repairs)) or "no repairs")
-    return InputMesh(vertices=v, faces=f, source=str(path), repairs=tuple(pre) + repairs)
+    return InputMesh(vertices=v, faces=f, source=str(path), repairs=tuple(pre) + repairs,
+                     unit=unit)

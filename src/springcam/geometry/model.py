@@ -18,18 +18,21 @@ from springcam.typed import FloatArray, IntArray, frozen
 
 @dataclass(frozen=True)
 class InputMesh:
-    """A repaired, closed, single-body triangle mesh in the input's own units.
+    """A repaired, closed, single-body triangle mesh in the input's own units (see ``unit``).
 
     vertices : (n, 3) float
     faces : (m, 3) int, outward (counter-clockwise seen from outside)
     source : file name it came from
     repairs : human-readable list of what intake fixed (merged vertices, filled holes, …)
+    unit : file units per stored unit: intake moves and rescales (by a power of two) a mesh
+           whose magnitudes are beyond its tolerances (``intake.normalize_magnitude``)
     """
 
     vertices: FloatArray
     faces: IntArray
     source: str = ""
     repairs: tuple[str, ...] = ()
+    unit: float = 1.0
 
     def __post_init__(self):
         object.__setattr__(self, "vertices", frozen(self.vertices, np.float64))
