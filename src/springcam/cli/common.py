@@ -49,7 +49,7 @@ class OneLineGroup(TyperGroup):
             err_console.print(f"[bold red]error:[/] {escape(' '.join(exc.format_message().split()))}",
                               soft_wrap=True)
             sys.exit(exc.exit_code)
-        except _click_exc.Abort:
+        except typer.Abort:
             err_console.print("[bold red]aborted[/]")
             sys.exit(1)
         sys.exit(rv if isinstance(rv, int) else 0)

@@ -478,7 +478,8 @@ def repair_mesh(
         )
     mesh = trimesh.Trimesh(v, f, process=False, validate=False)
     before = mesh.faces.copy()
-    trimesh.repair.fix_normals(mesh, multibody=True)
+    with np.errstate(divide="ignore", invalid="ignore"):  # a body of zero volume (refused below)
+        trimesh.repair.fix_normals(mesh, multibody=True)
     flipped = int(np.count_nonzero((mesh.faces != before).any(axis=1)))
     if flipped:
         repairs.append(f"reoriented {flipped} faces (consistent, outward winding)")
