@@ -383,14 +383,18 @@ GCODE_CASES = [
 # ----------------------------------------------------------------------------- options
 
 
+FLAGS = {r.flag: name for name, r in RANGES.items()}
+
+
 def numeric_options():
-    """(command, flags, range name) of every numeric option of every command."""
+    """(command, flags, range name by flag, the option's click parameter) of every numeric
+    option of every command (walks typer's click commands)."""
     out = []
     group = typer.main.get_command(app)
     for name, cmd in sorted(group.commands.items()):
         for p in cmd.params:
             if p.opts[0].startswith("-") and p.type_descriptor.annotation in (int, float):
-                out.append((name, tuple(p.opts), getattr(p.callback, "option_range", None)))
+                out.append((name, tuple(p.opts), FLAGS.get(p.opts[0]), p))
     return out
 
 
@@ -429,8 +433,8 @@ def bound_values(name: str) -> tuple[list[str], list[str]]:
 
 def option_cases():
     cases = []
-    for command, flags, name in numeric_options():
-        if name is None:  # reported by test_every_numeric_option_has_a_range
+    for command, flags, name, _ in numeric_options():
+        if name is None:  # reported by test_every_numeric_option_validates_through_the_table
             continue
         past, at = bound_values(name)
         for value in past:
@@ -511,6 +515,17 @@ def test_repaired_where_a_repair_is_right(case, tmp_path, fast_layering):
     # the spring is scaled to --height whatever the file's units: a real, non-zero scale
     assert out["height_mm"] == pytest.approx(200.0, rel=0.02)
     assert out["scale"] > 0 and math.isfinite(out["scale"])
+
+
+def test_every_numeric_option_validates_through_the_table():
+    """Each numeric option of each command has a row in options.RANGES and is checked by
+    it (one definition: the same flag means the same range in every command)."""
+    found = numeric_options()
+    assert {c for c, *_ in found} >= {"analyze", "optimize", "plan", "cut", "stream", "frame"}
+    for command, flags, name, param in found:
+        assert name is not None, f"{command} {flags[0]} has no row in options.RANGES"
+        assert getattr(param.callback, "option_range", None) == name, (command, flags)
+        assert RANGES[name].describe() in (param.help or ""), (command, flags)
 
 
 def test_the_corpus_is_large_enough():
