@@ -217,3 +217,58 @@ def test_gltf_with_its_buffers(tmp_path, shape):
         (tmp_path / name).write_bytes(data)
     m = intake.load_mesh(tmp_path / "model.gltf")
     assert closed_one_body(m)
+
+
+def _write_obj(path, v, f):
+    lines = ["v " + " ".join(repr(float(c)) for c in p) for p in v]
+    lines += ["f " + " ".join(str(int(i) + 1) for i in t) for t in f]
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+@pytest.mark.parametrize("scale,offset", [(1e30, 0.0), (1e-30, 0.0), (1e300, 0.0),
+                                          (1e-310, 0.0), (1.0, 1e9), (1e8, 0.0)])
+def test_absurd_magnitudes_are_rescaled_to_the_same_shape(tmp_path, scale, offset):
+    """A sphere at 1e30 (or 1e-30, or far from the origin) is the same sphere: rescaled by a
+    power of two, it repairs like the unit sphere, and ``unit`` maps it back to the file."""
+    sphere = trimesh.creation.icosphere(subdivisions=2)
+    v = np.asarray(sphere.vertices) * scale + offset
+    path = _write_obj(tmp_path / "s.obj", v, sphere.faces)
+    mesh = intake.load_mesh(path)
+    assert len(mesh.faces) == len(sphere.faces) and len(mesh.vertices) == len(sphere.vertices)
+    assert any("rescaled by 2^" in r for r in mesh.repairs)
+    assert 50 <= np.ptp(mesh.vertices, axis=0).max() <= 200  # NORMAL_EXTENT within 2x
+    assert np.log2(mesh.unit) == int(np.log2(mesh.unit))  # a power of two: exact
+    back = np.sort(mesh.vertices * mesh.unit, axis=0)
+    want = np.sort(v - 0.5 * (v.min(axis=0) + v.max(axis=0)), axis=0)
+    assert np.allclose(back, want, rtol=1e-6, atol=1e-6 * np.ptp(v))
+    volume = abs(intake._signed_volume(mesh.vertices, mesh.faces))  # in stored units
+    assert volume == pytest.approx(sphere.volume * (scale / mesh.unit) ** 3, rel=1e-6)
+
+
+def test_ordinary_magnitudes_are_left_alone(shape):
+    v = np.asarray(shape("cone").vertices)
+    out, unit, note = intake.normalize_magnitude(v, shape("cone").faces)
+    assert unit == 1.0 and note == "" and out is not None and np.array_equal(out, v)
+
+
+@pytest.mark.parametrize("scale,offset,error,words", [
+    (0.0, 3.0, GeometryError, "one point (extent 0)"),
+    (1.5e308, 0.0, InputError, "more than float64 holds"),
+    (0.01, 1e13, InputError, "lost in rounding; move the model to the origin"),
+    (1e-321, 0.0, InputError, "lost in rounding; scale the model up"),
+])
+def test_hopeless_magnitudes_are_refused_with_the_reason(tmp_path, scale, offset, error, words):
+    sphere = trimesh.creation.icosphere(subdivisions=1)
+    path = _write_obj(tmp_path / "s.obj", np.asarray(sphere.vertices) * scale + offset,
+                      sphere.faces)
+    with pytest.raises(error, match=words.replace("(", r"\(").replace(")", r"\)")):
+        intake.load_mesh(path)
+
+
+def test_unused_far_vertices_do_not_count(tmp_path):
+    """A stray unreferenced vertex at 1e30 neither rescales nor refuses a normal mesh."""
+    box = trimesh.creation.box(extents=(10, 20, 30))
+    v = np.vstack([box.vertices, [[1e30, 1e30, 1e30]]])
+    mesh = intake.load_mesh(_write_obj(tmp_path / "b.obj", v, box.faces))
+    assert mesh.unit == 1.0 and np.ptp(mesh.vertices, axis=0).tolist() == [10, 20, 30]
