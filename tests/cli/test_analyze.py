@@ -140,7 +140,7 @@ def test_min_feature_option_reports_what_it_removed(tmp_path, box_with_tail):
     plain = json.loads(runner.invoke(app, [*base, "--json"]).stdout)
     assert plain["features"] is None
     bad = runner.invoke(app, [*base, "--min-feature", "-1"])
-    assert bad.exit_code == 2 and "--min-feature must be ≥ 0" in bad.stderr
+    assert bad.exit_code == 2 and "--min-feature -1 is out of range" in bad.stderr
 
 
 def test_json_and_plan_record_the_whole_spring_frame(shape, tmp_path):
@@ -180,3 +180,25 @@ def test_json_and_plan_record_the_whole_spring_frame(shape, tmp_path):
     # plan.json's analysis section carries the same frame, exactly
     section = json.loads(plan_json({"analysis": analysis_section(a)}))["analysis"]
     assert section["frame"] == frame
+
+
+def test_recorded_frame_maps_the_file_even_when_intake_rescaled_it(shape, tmp_path):
+    """A model far from the origin in huge units is moved and rescaled by intake; the
+    recorded frame still maps the file's own coordinates onto the spring frame."""
+    from springcam.geometry.intake import read_mesh
+
+    cone = shape("cone")
+    cone.vertices = 1e27 * cone.vertices + (5e30, -2e30, 1e30)
+    path = tmp_path / "huge.ply"
+    cone.export(str(path))
+    result = runner.invoke(app, ["analyze", str(path), "--json", "--axis", "0,0,1",
+                                 "--slices", "10", "--height", "120", "--faces", "2000"])
+    assert result.exit_code == 0, result.output
+    out = json.loads(result.stdout)
+    frame = out["frame"]
+    R, scale, offset = np.array(frame["rotation"]), frame["scale"], np.array(frame["offset"])
+    src, _ = read_mesh(path)
+    mapped = scale * src @ R.T + offset
+    assert mapped[:, 2].min() == pytest.approx(0.0, abs=1e-3)
+    assert np.ptp(mapped[:, 2]) == pytest.approx(120.0, rel=1e-6)
+    assert scale == pytest.approx(120.0 / np.ptp(src[:, 2]), rel=1e-6)

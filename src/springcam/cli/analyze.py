@@ -53,8 +53,8 @@ def analysis_summary(analysis, timings_s: dict) -> dict:
              "score": round(float(c.score), 6)}
             for c in choice.runner_ups
         ],
-        "scale": round(float(frame.scale), 9),
-        "frame": frame_section(frame),
+        "scale": float(f"{float(frame.scale) / float(getattr(mesh, 'unit', 1.0)):.9g}"),
+        "frame": frame_section(frame, mesh),
         "features": features_section(analysis.features),
         "height_mm": round(float(layered.vertices[:, 2].max() - layered.vertices[:, 2].min()), 4),
         "slices": int(len(layered.heights)),

@@ -52,17 +52,29 @@ def _get(obj, *names, default=None):
     return default
 
 
-def frame_section(frame) -> dict:
+def frame_section(frame, source=None) -> dict:
     """The whole spring frame (``geometry.model.SpringFrame``): ``p_spring = scale·R·p_input
     + offset`` (mm), so any tool can put the input beside the result.
 
+    ``p_input`` is in the file's own coordinates: where intake moved and rescaled the mesh
+    (``InputMesh.unit``/``origin``: file = stored·unit + origin) the map is composed with it.
     {rotation (3×3, rows), scale, offset (3,)}; full float precision, since the scale of an
     input in metres or microns multiplies every rounding error.
     """
+    R = np.asarray(frame.rotation, dtype=np.float64)
+    scale = float(frame.scale)
+    offset = np.asarray(frame.offset, dtype=np.float64)
+    unit = float(_get(source, "unit", default=1.0)) if source is not None else 1.0
+    origin = _get(source, "origin", default=None) if source is not None else None
+    origin = np.zeros(3) if origin is None else np.asarray(origin, dtype=np.float64)
+    if unit != 1.0 or origin.any():
+        # stored = (file − origin)/unit  ⇒  spring = (scale/unit)·R·file + offset − (scale/unit)·R·origin
+        scale = scale / unit
+        offset = offset - scale * (R @ origin)
     return {
-        "rotation": [[float(x) for x in row] for row in np.asarray(frame.rotation)],
-        "scale": float(frame.scale),
-        "offset": [float(x) for x in np.asarray(frame.offset)],
+        "rotation": [[float(x) for x in row] for row in R],
+        "scale": scale,
+        "offset": [float(x) for x in offset],
     }
 
 
@@ -84,8 +96,12 @@ def analysis_section(analysis) -> dict:
     frame = _get(analysis, "frame")
     if frame is not None:
         out["axis"] = [_num(a) for a in np.asarray(frame.axis)]
-        out["scale"] = _num(frame.scale)
-        out["frame"] = frame_section(frame)
+        # mm per unit of the file (intake may have rescaled the mesh: InputMesh.unit), to
+        # six significant digits (a model in 1e30 units is scaled by 1e-28, not by 0)
+        unit = float(_get(src, "unit", default=1.0)) if src is not None else 1.0
+        scale = float(frame.scale) / unit
+        out["scale"] = float(f"{scale:.6g}") if math.isfinite(scale) else None
+        out["frame"] = frame_section(frame, src)
     features = features_section(_get(analysis, "features"))
     if features is not None:
         out["features"] = features
