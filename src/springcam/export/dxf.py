@@ -7,7 +7,7 @@ read it: ``$INSUNITS = 4`` (LibreCAD/libdxfrw, AutoCAD) and ``$MEASUREMENT = 1``
 without it). R12 headers define neither, so ezdxf leaves them out of R12; we add both to
 the R12 header ourselves (readers keep header variables they meet, whatever the version).
 ``$EXTMIN``/``$EXTMAX`` are the paths' extents (ezdxf leaves them at ±1e20), and the kerf
-note (``sheets.kerf_note``) opens the file as 999 comments.
+note (``kerf_note.kerf_note``) opens the file as 999 comments.
 """
 
 from __future__ import annotations
@@ -51,7 +51,7 @@ def to_dxf(job, *, r12: bool = False, **_ignored) -> str:
     import ezdxf
     from ezdxf import units
 
-    from springcam.export.sheets import kerf_note_lines
+    from springcam.export.kerf_note import kerf_note_lines
 
     if r12:  # R12 has no $INSUNITS; ezdxf.new warns about that whatever we pass
         quiet = logging.getLogger("ezdxf")

@@ -19,7 +19,7 @@ from shapely.geometry import LineString
 
 from springcam import tol as tolerances
 from springcam.errors import LayoutError
-from springcam.export.sheets import kerf_note_lines
+from springcam.export.kerf_note import kerf_note_lines
 
 MAX_LINE = 79
 ALLOWED_WORDS = {"G": {0, 1, 2, 3, 4, 21, 90}, "M": {4, 5}}

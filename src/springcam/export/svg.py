@@ -5,7 +5,7 @@ LightBurn open it at true size and map the colours to their cut/engrave layers.
 Strokes are 0.1 mm: thin enough to read as hairlines, wide enough to show in Inkscape at
 normal zoom and in a 100 dpi export (0.01 mm looked like an empty sheet); LightBurn cuts
 the path's centre line whatever the width. ``<desc>`` carries the kerf note
-(``sheets.kerf_note``): the paths already include the kerf offset.
+(``kerf_note.kerf_note``): the paths already include the kerf offset.
 
 The sheet frame has its origin at the lower-left; SVG's y axis points down, so y is written
 as ``H − y`` (no transforms: every importer reads plain coordinates the same way).
@@ -39,7 +39,7 @@ def path_d(points, height: float, closed: bool) -> str:
 
 def to_svg(job, **_ignored) -> str:
     """The job as an SVG document (text)."""
-    from springcam.export.sheets import kerf_note
+    from springcam.export.kerf_note import kerf_note
 
     W, H = job.sheet.size_mm
     out = [

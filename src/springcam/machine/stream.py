@@ -48,6 +48,7 @@ from springcam.machine.grbl import (
     StatusReport,
     Unknown,
 )
+from springcam.options import RANGES
 from springcam.params import Machine
 from springcam.typed import BoolArray, FloatArray, IntArray, frozen
 
@@ -647,7 +648,7 @@ def frame_lines(
 
 
 #: ``frame --power`` at most this % of S max (it is for positioning, not cutting)
-MAX_FRAME_POWER_PCT = 10.0
+MAX_FRAME_POWER_PCT = float(RANGES["frame_power_pct"].hi)  # one range for CLI and API
 
 
 # ============================================================================ streaming
