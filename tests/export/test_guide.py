@@ -1,15 +1,103 @@
-import re
+"""The assembly guide: steps, notch numbers, pictures, and the PDF a person prints."""
 
+from __future__ import annotations
+
+import re
+import zlib
+
+import numpy as np
 import pytest
 
 from springcam import pipeline
 from springcam.cam.samples import spiral_spring_set
-from springcam.export.guide import assembly_pdf, steps
+from springcam.export import guide_render as gr
+from springcam.export.guide import (
+    assembly_pdf,
+    build_steps,
+    figures,
+    holder_groups,
+    notch_refs,
+    piece_edges,
+    steps,
+    tick_order,
+)
+
+# ----------------------------------------------------------------------------- inputs
+
+
+def two_cone_plan():
+    """Two cones side by side (``shapes.revolve``), one spring each: conical spirals on the
+    surfaces (``cam.samples``), the left one in two sub-springs (the vase's case: two strips
+    on the same plate edges), holders cut from the mesh, all through ``make_cam``."""
+    from springcam.cam.samples import spiral_sub_spring
+    from springcam.geometry.model import ConeShape, LayeredMesh, Segmentation, Spring, SpringSet
+    from springcam.geometry.shapes import _manifold, _trimesh, revolve
+
+    d, g, h = 3.0, 1.0, 8.0
+    slope = (d + g) / h  # the spirals' radius falls by d + g per turn of height h
+    z = np.linspace(-2.0, 56.0, 30)
+    cones = []
+    for x in (-50.0, 50.0):
+        c = revolve(40.0 - slope * z, z, sections=64)
+        c.apply_translation((x, 0.0, 0.0))
+        cones.append(_manifold(c))
+    mesh = _trimesh(cones[0] + cones[1])
+    v, f = np.asarray(mesh.vertices), np.asarray(mesh.faces)
+    lay = LayeredMesh(vertices=v, faces=f, heights=np.array([0.0]),
+                      face_layer=np.zeros(len(f), int), layer_slab=np.array([0]),
+                      vertex_plane=-np.ones(len(v), int), slices=(), layer_pairs=np.zeros((0, 2)))
+    seg = Segmentation(f=np.array([1]), cones=1, mismatch=-1.0, switches=0, branches=((0,),),
+                       parts_lower_bound=1)
+    shape = ConeShape(layered=lay, segmentation=seg, vertices=v, face_f=np.ones(len(f), int),
+                      a_min=0.2, min_fnz=0.2, displacement=np.zeros(len(v)),
+                      max_deviation_mm=0.0, mean_deviation_mm=0.0, iterations=0,
+                      solver_status="test")
+
+    def spiral(sid, x, r0, z0, turns):
+        return spiral_sub_spring(sid, r0=r0, turns=turns, d=d, g=g, h=h, z0=z0,
+                                 centre=(x, 0.0), step_mm=1.0)
+
+    left = (spiral("S1.1", -50.0, 40.0 - slope * 2.0, 2.0, 3.0),
+            spiral("S1.2", -50.0, 40.0 - slope * 26.0, 26.0, 2.5))
+    right = (spiral("S2.1", 50.0, 40.0 - slope * 2.0, 2.0, 4.0),)
+    springs = SpringSet(springs=(Spring("S1", left, axis_xy=np.array([-50.0, 0.0])),
+                                 Spring("S2", right, axis_xy=np.array([50.0, 0.0]))),
+                        d=d, g=g, h=h, a_min=float((d + g) / np.hypot(d + g, h)))
+    return pipeline.make_cam(springs, shape, spring_profile="plywood-3mm")
 
 
 @pytest.fixture(scope="module")
 def cam():
     return pipeline.make_cam(spiral_spring_set(3))
+
+
+@pytest.fixture(scope="module")
+def hills():
+    return two_cone_plan()
+
+
+def pdf_text(pdf: bytes) -> str:
+    """The text shown on the pages: every Flate content stream's Tj / TJ strings (what
+    matplotlib's PDF backend writes), one line per text object."""
+    out = []
+    for m in re.finditer(rb"stream\r?\n(.*?)endstream", pdf, re.S):
+        try:
+            data = zlib.decompress(m.group(1))
+        except zlib.error:
+            continue
+        for arr in re.finditer(rb"\[(.*?)\]\s*TJ|\(((?:\\.|[^\\)])*)\)\s*Tj", data, re.S):
+            chunk = arr.group(1) if arr.group(1) is not None else b"(" + arr.group(2) + b")"
+            pieces = re.findall(rb"\(((?:\\.|[^\\)])*)\)", chunk)
+            text = b"".join(re.sub(rb"\\(.)", rb"\1", p) for p in pieces)
+            out.append(text.decode("latin-1"))
+    return "\n".join(out)
+
+
+def page_count(pdf: bytes) -> int:
+    return len(re.findall(rb"/Type\s*/Page\b", pdf))
+
+
+# ----------------------------------------------------------------------------- steps
 
 
 def test_steps_cover_every_sheet_and_strip_in_order(cam):
@@ -22,7 +110,157 @@ def test_steps_cover_every_sheet_and_strip_in_order(cam):
     assert pos == sorted(pos)  # bottom to top
 
 
-def test_pdf_has_overview_sheet_and_step_pages(cam):
-    pdf = assembly_pdf(cam)
+def test_holder_steps_name_the_engraved_pieces(hills):
+    hold = hills.holders
+    text = "\n".join(steps(hills))
+    plates = {p.plate_id for p in hold.pieces}
+    pieces = {p.id for p in hold.pieces}
+    assert len({p.spring_id for p in hold.pieces}) == 2 and len(plates) >= 4
+    # every piece is named with the id engraved on it, never by its plate id alone
+    for pid in pieces:
+        label = hills.part(pid).label
+        assert f"engraved '{label}'" in text
+    bare = set(re.findall(r"\bH\d+\b(?![a-z])", text))
+    assert not bare, f"plates named without their piece letter: {bare}"
+    groups = holder_groups(hold)
+    assert sorted(p.id for g in groups for p in g) == sorted(pieces)
+    for g in groups:  # a group is slotted together at one axis point
+        origins = {tuple(np.round(p.placement.origin[:2], 3)) for p in g}
+        assert len(origins) == 1
+
+
+def test_notch_numbers_count_each_edge_from_the_bottom(hills):
+    hold, d = hills.holders, hills.springs.d
+    refs = notch_refs(hold, d)
+    total = sum(len(p.notches) for p in hold.pieces)
+    assert sum(len(v) for v in refs.values()) == total
+    claimed: dict[tuple, str] = {}
+    for sid, mine in refs.items():
+        for r in mine:
+            key = (r.piece_id, r.edge, r.number)
+            assert key not in claimed, f"{sid} and {claimed[key]} both claim {key}"
+            claimed[key] = sid
+    for piece in hold.pieces:
+        for edge, notches in piece_edges(piece, d):
+            zs = [n.z for n in notches]
+            assert zs == sorted(zs)
+            # an edge is one side of the plate: all notches cut the same way
+            assert len({n.inward for n in notches}) == 1
+            numbers = sorted(k for (pid, e, k) in claimed if pid == piece.id and e == edge)
+            assert numbers == list(range(1, len(notches) + 1))
+    # the two strips of one spring share the plates' edges: the lower strip below the upper
+    for (pid, edge) in {(r.piece_id, r.edge) for r in refs["S1.2"]}:
+        lo = [r.number for r in refs["S1.1"] if (r.piece_id, r.edge) == (pid, edge)]
+        hi = [r.number for r in refs["S1.2"] if (r.piece_id, r.edge) == (pid, edge)]
+        assert lo and hi and max(lo) < min(hi)
+        assert min(lo) == 1 and max(hi) == max(k for (p, e, k) in claimed
+                                                if (p, e) == (pid, edge))
+
+
+def test_strip_step_text_uses_real_ranges(hills):
+    text = "\n".join(steps(hills))
+    assert not re.search(r"notches (\d+)-\1\b", text)  # never "notches 1 to 1"
+    refs = notch_refs(hills.holders, hills.springs.d)
+    for r in refs["S1.2"][:3]:
+        assert r.piece_id in text
+    line = next(x for x in steps(hills) if "Strip S1.2 " in x)
+    for (pid, edge) in {(r.piece_id, r.edge) for r in refs["S1.2"]}:
+        nums = sorted(r.number for r in refs["S1.2"] if (r.piece_id, r.edge) == (pid, edge))
+        rng = f"{nums[0]}-{nums[-1]}" if nums[-1] > nums[0] else f"notch {nums[0]}"
+        assert f"{pid} {edge} " in line and rng in line
+
+
+def test_ticks_follow_the_strip_and_name_its_own_notches(hills):
+    hold, d = hills.holders, hills.springs.d
+    refs = notch_refs(hold, d)
+    for sub in hills.springs.sub_springs:
+        ticks = tick_order(hold, sub.id, refs[sub.id])
+        assert len(ticks) == sum(c.sub_spring_id == sub.id for c in hold.contacts)
+        assert len({id(t) for t in ticks}) == len(ticks)  # one tick per notch
+        zs = np.array([t.notch.z for t in ticks])
+        assert np.all(np.diff(zs) > -1e-6)  # the strip climbs: ticks go up the plates
+
+
+# ----------------------------------------------------------------------------- pictures
+
+
+def test_scene_holds_every_part_and_sees_every_plate(hills):
+    scene = gr.build_scene(hills.holders, hills.springs)
+    assert sorted(scene.ids) == sorted(p.id for p in hills.parts)
+    assert set(scene.anchors) == set(scene.ids)
+    assert len(scene.paths) == len(scene.part) == len(scene.kind) == len(scene.shade)
+    cam = gr.choose_camera(hills.holders)
+    _, _, towards = cam.axes()
+    view = np.arctan2(towards[1], towards[0])
+    plates = np.array([np.arctan2(p.placement.direction[1], p.placement.direction[0])
+                       for p in hills.holders.pieces])
+    seen = np.abs(np.sin(view - plates)).min()
+    # no plate is seen edge-on (it would be a line in every picture): the camera sees the
+    # most edge-on plate about as well as the best azimuth on a fine grid would
+    fine = np.radians(np.arange(0.0, 180.0, 0.25))
+    best = np.abs(np.sin(fine[:, None] - plates[None, :])).min(axis=1).max()
+    assert seen > 0.3 and seen >= best - 0.05
+
+
+def test_thin_numbers_keeps_ends_and_spacing():
+    from springcam.cam.holders import Notch
+
+    notches = [(Notch("H1a", "S1.1", 10.0, 2.0 * k, -1, 3.0, 1.2), k + 1) for k in range(30)]
+    kept = gr.thin_numbers(notches, 5.0)
+    nums = [k for _, k in kept]
+    assert nums[0] == 1 and nums[-1] == 30
+    zs = np.array([n.z for n, _ in kept])
+    assert np.all(np.diff(zs) >= 5.0 - 1e-9)
+    assert gr.thin_numbers(notches, 0.1) == notches
+
+
+def _texts(fig) -> list[str]:
+    return [t.get_text() for t in fig.findobj(lambda a: hasattr(a, "get_text"))]
+
+
+def test_pages_picture_each_step_with_its_parts_highlighted(hills):
+    figs = list(figures(hills))
+    all_steps = build_steps(hills)
+    sheets, groups = len(hills.sheets), len(holder_groups(hills.holders))
+    strips = sum(p.kind == "strip" for p in hills.parts)
+    # cover + sheets + holder groups + strips + finish (the "orient" note rides along)
+    assert len(figs) == 1 + sheets + groups + strips + 1 == len(all_steps)
+    drawn = []
+    for fig, step in zip(figs[1 + sheets:], [s for s in all_steps
+                                              if s.kind in ("holders", "strip", "finish")],
+                         strict=True):
+        texts = "\n".join(_texts(fig))
+        assert f"Step {step.number} of {len(all_steps)}" in texts
+        for pid in step.added:
+            assert pid in texts  # the added parts are labelled
+        coll = [c for ax in fig.axes for c in ax.collections if c.get_rasterized()]
+        assert len(coll) == 1
+        drawn.append(len(coll[0].get_paths()))
+        if step.kind == "holders":
+            for piece in hills.holders.pieces:
+                if piece.id in step.added:
+                    assert f"{piece.placement.angle_deg % 360:.0f}°" in texts
+            assert "0°" in texts
+    assert drawn == sorted(drawn)  # every step adds to the picture
+    scene = gr.build_scene(hills.holders, hills.springs)
+    assert drawn[-1] == len(scene.paths)  # the last page shows every part
+
+
+def test_pdf_pages_and_every_part_id_in_the_text(hills):
+    pdf = assembly_pdf(hills)
     assert pdf.startswith(b"%PDF")
-    assert len(re.findall(rb"/Type\s*/Page\b", pdf)) == 2 + len(cam.sheets)
+    # the cover, then one page per step (the text-only "orient" step rides on the next one)
+    assert page_count(pdf) == 1 + len(build_steps(hills)) - 1
+    text = pdf_text(pdf)
+    for part in hills.parts:
+        assert re.search(rf"(?<![\w.]){re.escape(part.id)}(?![\w.]|\.\d)", text), part.id
+    assert "0 deg = the x axis of the model" in text.replace("\n", " ") or "0 deg" in text
+
+
+def test_pdf_without_holders(cam):
+    pdf = assembly_pdf(cam)
+    n_strips = sum(p.kind == "strip" for p in cam.parts)
+    assert page_count(pdf) == 1 + len(cam.sheets) + n_strips + 1
+    text = pdf_text(pdf)
+    for part in cam.parts:
+        assert part.id in text

@@ -1,116 +1,320 @@
 """The assembly guide (``OUT/assembly.pdf``): what to cut and how to put it together.
 
-Page 1 lists the sheets and materials; then one page per sheet with every part drawn and
-labelled as it lies on the sheet; then the steps in order (cut, slot the holders together,
-seat the strips bottom to top, which strip on which notch levels), so a person can build the
-object with the printout alone. matplotlib's PDF backend (no pyplot state).
+Pages: a cover with a picture of the finished object and the parts of every sheet; one page
+per sheet (every part drawn and labelled where it lies); one page per assembly step with a
+picture of the partial assembly, the parts added in that step highlighted and labelled with
+the ids engraved on them (holder plates slotted together, with a top view that draws every
+plate's angle from the 0° direction; then every strip bottom to top, with the holder pieces
+drawn as cut and the strip's notches numbered); a last page with the finished object.
+
+Notches are numbered per edge of a holder piece, bottom to top, counting every notch on that
+edge (what a person counts on the plate); a sub-spring occupies its own notches on each edge,
+so two strips never claim the same notch. Pictures: ``export.guide_render`` (matplotlib only).
 """
 
 from __future__ import annotations
 
 import io
+import re
 import textwrap
+from dataclasses import dataclass
+
+import numpy as np
 
 A4 = (8.27, 11.69)
+A4_LANDSCAPE = (11.69, 8.27)
 LINES_PER_PAGE = 52
+#: notches of one side of a piece further apart along u than this (mm, or 4 d) lie on
+#: different edges
+EDGE_GAP_MM = 10.0
+#: ticks listed by name in a strip's step (the rest follow the same way round)
+TICKS_LISTED = 8
+#: plate drawings on a strip's page
+PIECES_DRAWN = 6
+#: resolution of the rasterised pictures in the PDF
+RASTER_DPI = 130
 
 
-def _notch_levels(cam) -> dict[str, tuple[int, int, list[str]]]:
-    """sub-spring id → (first, last notch counted from the bottom of a holder edge, holders).
+# ----------------------------------------------------------------------------- notches
 
-    Every holder edge (piece, side) has its notches numbered bottom to top; a sub-spring
-    takes a run of them on each edge. First/last are over all edges (they agree when the
-    edges carry the same windings).
+
+@dataclass(frozen=True)
+class NotchRef:
+    """One notch as a person finds it: piece, edge ("left edge", "2nd right edge"; as seen
+    with the engraved face towards you) and its number counted from the bottom of that edge."""
+
+    piece_id: str
+    edge: str
+    number: int
+    notch: object  # cam.holders.Notch
+
+    @property
+    def short(self) -> str:
+        return f"{self.piece_id} {self.edge.replace(' edge', '')} {self.number}"
+
+
+def _ordinal(k: int) -> str:
+    return {1: "1st", 2: "2nd", 3: "3rd"}.get(k, f"{k}th")
+
+
+def piece_edges(piece, d: float) -> list[tuple[str, list]]:
+    """The notched edges of one holder piece: [(name, notches bottom to top)].
+
+    A notch cut towards +u sits on a left edge (the material is to its right as you look at
+    the engraved face), towards −u on a right edge; notches of one side more than
+    max(EDGE_GAP_MM, 4 d) apart along u are on different edges (a plate through several
+    springs), named "1st/2nd … left edge" from the left.
     """
-    hold = cam.holders
-    if hold is None or not hold.pieces:
-        return {}
-    first: dict[str, int] = {}
-    last: dict[str, int] = {}
-    where: dict[str, set[str]] = {}
-    for piece in hold.pieces:
-        edges: dict[int, list] = {}
-        for n in piece.notches:
-            edges.setdefault(int(n.inward), []).append(n)
-        for notches in edges.values():
-            notches.sort(key=lambda n: n.z)
+    gap = max(EDGE_GAP_MM, 4.0 * d)
+    out = []
+    for inward, name in ((1, "left"), (-1, "right")):
+        side = sorted((n for n in piece.notches if int(n.inward) == inward), key=lambda n: n.u)
+        if not side:
+            continue
+        groups, cur = [], [side[0]]
+        for a, b in zip(side[:-1], side[1:], strict=True):
+            if b.u - a.u > gap:
+                groups.append(cur)
+                cur = []
+            cur.append(b)
+        groups.append(cur)
+        for k, g in enumerate(groups, 1):
+            label = f"{name} edge" if len(groups) == 1 else f"{_ordinal(k)} {name} edge"
+            out.append((label, sorted(g, key=lambda n: (n.z, n.u))))
+    return out
+
+
+def notch_refs(holders, d: float) -> dict[str, list[NotchRef]]:
+    """Sub-spring id → its notches (piece order, edge, number); numbers count every notch of
+    the edge from its bottom, so each number names one physical notch."""
+    out: dict[str, list[NotchRef]] = {}
+    if holders is None:
+        return out
+    for piece in holders.pieces:
+        for edge, notches in piece_edges(piece, d):
             for k, n in enumerate(notches, 1):
-                sid = n.sub_spring_id
-                where.setdefault(sid, set()).add(piece.id)
-                first[sid] = min(first.get(sid, k), k)
-                last[sid] = max(last.get(sid, k), k)
-    return {sid: (first[sid], last[sid], sorted(where[sid])) for sid in where}
+                out.setdefault(n.sub_spring_id, []).append(NotchRef(piece.id, edge, k, n))
+    return out
+
+
+def _runs(numbers) -> str:
+    """[1, 2, 3, 5, 7, 8] → "1-3, 5, 7-8"."""
+    nums = sorted(set(numbers))
+    runs, start = [], nums[0]
+    for a, b in zip(nums, nums[1:] + [None], strict=True):
+        if b is None or b != a + 1:
+            runs.append(f"{start}" if start == a else f"{start}-{a}")
+            start = b
+    return ", ".join(runs)
+
+
+def notch_summary(refs: list[NotchRef]) -> list[str]:
+    """["H1a right edge notches 1-6", …] per piece and edge, in piece order."""
+    by_edge: dict[tuple[str, str], list[int]] = {}
+    for r in refs:
+        by_edge.setdefault((r.piece_id, r.edge), []).append(r.number)
+    out = []
+    for (pid, edge), nums in by_edge.items():
+        word = "notch" if len(set(nums)) == 1 else "notches"
+        out.append(f"{pid} {edge} {word} {_runs(nums)}")
+    return out
+
+
+def tick_order(holders, sub_id: str, refs: list[NotchRef]) -> list[NotchRef]:
+    """The notches of a strip in the order of its engraved ticks, from the start of its
+    curve (the end engraved with its label) on: every contact is matched to its notch."""
+    if holders is None:
+        return []
+    contacts = sorted((c for c in holders.contacts if c.sub_spring_id == sub_id),
+                      key=lambda c: c.segment + c.t)
+    pieces = {p.id: p for p in holders.pieces}
+    out = []
+    for c in contacts:
+        mine = [r for r in refs if r.piece_id == c.holder_id]
+        piece = pieces.get(c.holder_id)
+        if not mine or piece is None:
+            continue
+        u, z, _ = piece.placement.to_plate([[c.xy[0], c.xy[1], c.z]])[0]
+        out.append(min(mine, key=lambda r: abs(r.notch.u - u) + abs(r.notch.z - z)))
+    return out
+
+
+def _labelled_notch(piece, sub_id: str, refs: list[NotchRef]):
+    """The notch of ``sub_id`` on ``piece`` beside which ``engrave.notch_labels`` engraves
+    the id (the lowest per side), or None if the label did not fit."""
+    from springcam.cam.engrave import notch_labels
+
+    mine = [r for r in refs if r.piece_id == piece.id]
+    if not mine:
+        return None
+    for inward in (1, -1):
+        side = [r for r in mine if int(r.notch.inward) == inward]
+        if side:
+            low = min(side, key=lambda r: r.notch.z)
+            if notch_labels(piece.polygon, [low.notch]):
+                return low
+    return None
+
+
+# ----------------------------------------------------------------------------- steps
+
+
+@dataclass(frozen=True)
+class Step:
+    """One assembly step: what to do, and which parts it adds (highlighted in its picture).
+
+    kind : "cut" (one per sheet) | "orient" | "holders" | "strip" | "finish"
+    """
+
+    number: int
+    kind: str
+    title: str
+    text: str
+    added: tuple[str, ...] = ()
+    sheet: str | None = None
+
+
+def _plate_number(plate_id: str) -> tuple:
+    m = re.search(r"\d+", plate_id)
+    return (int(m.group()) if m else 0, plate_id)
+
+
+def holder_groups(holders) -> list[list]:
+    """Pieces that are slotted together: plates through one axis point, plate order."""
+    if holders is None:
+        return []
+    groups: dict[tuple, list] = {}
+    for piece in holders.pieces:
+        key = tuple(np.round(piece.placement.to_world([[0.0, 0.0]])[0, :2], 1))
+        groups.setdefault(key, []).append(piece)
+    return sorted(groups.values(), key=lambda g: min(_plate_number(p.plate_id) for p in g))
+
+
+def _slot_text(holders, group, part_sheet, labels) -> str:
+    slots = {s.plate_id: s for s in getattr(holders, "slots", ())}
+    plates: dict[str, list] = {}
+    for p in group:
+        plates.setdefault(p.plate_id, []).append(p)
+
+    def names(plate_id):
+        return " + ".join(p.id for p in plates[plate_id])
+
+    desc = []
+    for p in group:
+        desc.append(f"{p.id} (sheet {part_sheet.get(p.id, '?')}, engraved '{labels.get(p.id, p.id)}')")
+    angles = []
+    for plate_id, ps in plates.items():
+        ang = getattr(ps[0].placement, "angle_deg", None)
+        if ang is not None:
+            angles.append(f"{names(plate_id)} at {ang % 360:.0f} deg")
+    slotted = [pid for pid in plates if pid in slots and slots[pid].width > 0]
+    text = "Holder pieces " + ", ".join(desc) + ". "
+    if angles:
+        text += ("Stand them upright on the table around the axis (+) as drawn in the top "
+                 "view, notches facing outwards, engraved faces as the arrowheads show: "
+                 + ", ".join(angles) + " (0 deg = the x axis of the model, angles counted "
+                 "counter-clockwise seen from above; only the angles between plates matter). ")
+    if len(slotted) >= 2:
+        order = sorted(slotted, key=lambda pid: (slots[pid].keep_lo, _plate_number(pid)))
+        first = order[0]
+        s0 = slots[first]
+        text += (f"Slot them together at the axis: stand {names(first)} (its slot opens at "
+                 f"the top, {s0.top_depth:.0f} mm deep), then lower ")
+        rest = []
+        for pid in order[1:]:
+            s = slots[pid]
+            rest.append(f"{names(pid)} (slot open at the bottom, {s.bottom_depth:.0f} mm)")
+        text += ", then ".join(rest) + (" onto it, slot into slot, until all bottoms stand "
+                                        "level on the table.")
+    return text
+
+
+def build_steps(cam, springs=None) -> list[Step]:
+    """Every step in order: cut each sheet, orient, slot each holder group together, seat
+    each strip (bottom to top), check."""
+    springs = springs if springs is not None else getattr(cam, "springs", None)
+    hold = cam.holders
+    d = float(springs.d) if springs is not None else float(getattr(hold, "notch_depth", 1.0))
+    part_sheet = {p.part_id: s.id for s in cam.sheets for p in s.placements}
+    labels = {p.id: (p.label or p.id) for p in cam.parts}
+    out: list[Step] = []
+
+    def add(kind, title, text, added=(), sheet=None):
+        out.append(Step(len(out) + 1, kind, title, text, tuple(added), sheet))
+
+    for sh in cam.sheets:
+        ids = [p.part_id for p in sh.placements]
+        add("cut", f"Cut sheet {sh.id}",
+            f"{sh.material}, profile {sh.profile}, {sh.size_mm[0]:g} x {sh.size_mm[1]:g} mm: run "
+            f"sheets/{sh.id}.gcode (or the SVG / DXF). Engraving runs first, then the cuts, "
+            f"holes before outlines. Parts: {', '.join(ids)}.", ids, sh.id)
+    add("orient", "Keep every part engraved side up",
+        "The labels read from the top; on strips the arrow after the label points towards the "
+        "top of the spring; on holder plates the text reads towards the plate's arrowhead in "
+        "the top view.")
+    for group in holder_groups(hold):
+        add("holders", "Holder plates " + ", ".join(p.id for p in group),
+            _slot_text(hold, group, part_sheet, labels), [p.id for p in group])
+    refs = notch_refs(hold, d)
+    subs = list(springs.sub_springs) if springs is not None else []
+    strip_ids = [p.id for p in cam.parts if p.kind == "strip"]
+    known = {s.id: s for s in subs}
+    order = sorted((s for s in subs if s.id in strip_ids),
+                   key=lambda s: (s.z_range[0], s.spring_id, s.id))
+    ids = [s.id for s in order] + [sid for sid in strip_ids if sid not in known]
+    for k, sid in enumerate(ids, 1):
+        where = f"(sheet {part_sheet.get(sid, '?')}, engraved '{labels.get(sid, sid)}')"
+        sub = known.get(sid)
+        zr = f", height {sub.z_range[0]:.0f} to {sub.z_range[1]:.0f} mm" if sub else ""
+        mine = refs.get(sid, [])
+        if mine:
+            text = (f"number {k} of {len(ids)} from the bottom{zr}: lift its spiral open and "
+                    "seat its windings, one per notch, in " + "; ".join(notch_summary(mine))
+                    + " (numbers count every notch of that edge from its bottom")
+            marked = [(pid, r) for pid in dict.fromkeys(r.piece_id for r in mine)
+                      if (r := _labelled_notch(hold.piece(pid), sid, mine)) is not None]
+            if marked:
+                text += "; engraved '" + sid + "' beside " + ", ".join(
+                    f"{r.short}" for _, r in marked)
+            text += "). "
+            ticks = tick_order(hold, sid, mine)
+            if ticks:
+                listed = ", ".join(t.short for t in ticks[:TICKS_LISTED])
+                more = f", ... ({len(ticks)} in all)" if len(ticks) > TICKS_LISTED else ""
+                text += (f"From the end engraved '{labels.get(sid, sid)}' on, its engraved "
+                         f"ticks sit on: {listed}{more}.")
+        else:
+            text = (f"number {k} of {len(ids)} from the bottom{zr}: lift it into its place "
+                    "above the previous strip.")
+        add("strip", f"Strip {sid} {where}", text, [sid])
+    add("finish", "Check",
+        "Check that every strip sits flush in its notches and every plate stands level, then "
+        "glue or pin the strip ends if wanted.")
+    return out
 
 
 def steps(cam, springs=None) -> list[str]:
     """The assembly steps as numbered plain-text lines."""
-    lines, n = [], 0
-
-    def step(text):
-        nonlocal n
-        n += 1
-        lines.append(f"{n}. {text}")
-
-    part_sheet = {p.part_id: s.id for s in cam.sheets for p in s.placements}
-    for sh in cam.sheets:
-        step(f"Cut sheet {sh.id} ({sh.material}, profile {sh.profile}, "
-             f"{sh.size_mm[0]:g} x {sh.size_mm[1]:g} mm): run sheets/{sh.id}.gcode (or the SVG / "
-             f"DXF). Engraving runs first, then the cuts, holes before outlines. Parts: "
-             f"{', '.join(p.part_id for p in sh.placements)}.")
-    step("Keep every part engraved side up: the labels read from the top; on strips the "
-         "arrow after the label points towards the top of the spring.")
-    hold = cam.holders
-    levels = _notch_levels(cam)
-    if hold is not None and hold.pieces:
-        by_spring: dict[str, list] = {}
-        for piece in hold.pieces:
-            by_spring.setdefault(piece.spring_id, []).append(piece)
-        for sid, pieces in by_spring.items():
-            plates = [p for p in hold.plates if p.spring_id == sid]
-            desc = ", ".join(f"{p.plate_id} at {p.angle_deg:.0f} deg" for p in plates)
-            ids = ", ".join(f"{p.id} (sheet {part_sheet.get(p.id, '?')})" for p in pieces)
-            step(f"Spring {sid}: holder pieces {ids}. Stand the plates {desc} upright around "
-                 "the spring axis and push them together at their centre slots (the slot cut "
-                 "from the top goes over the one cut from the bottom) until the bottoms are "
-                 "level; the notches face outwards.")
-    springs = springs if springs is not None else getattr(cam, "springs", None)
-    subs = list(springs.sub_springs) if springs is not None else []
-    subs.sort(key=lambda s: (s.spring_id, s.z_range[0]))
-    strip_ids = [p.id for p in cam.parts if p.kind == "strip"]
-    if not subs:
-        subs_ids = strip_ids
-    else:
-        subs_ids = [s.id for s in subs if s.id in strip_ids]
-    for k, sid in enumerate(subs_ids, 1):
-        where = f"(sheet {part_sheet.get(sid, '?')})"
-        if sid in levels:
-            lo, hi, hs = levels[sid]
-            step(f"Strip {sid} {where}, number {k} from the bottom: lift its spiral open and "
-                 f"seat its windings, one per notch, in notches {lo} to {hi} counted from the "
-                 f"bottom of each edge of holders {', '.join(hs)} (the lowest one is engraved "
-                 f"'{sid}'); each engraved tick on the strip sits on a holder.")
-        else:
-            sub = next((s for s in subs if s.id == sid), None)
-            zr = f" (height {sub.z_range[0]:.0f} to {sub.z_range[1]:.0f} mm)" if sub else ""
-            step(f"Strip {sid} {where}, number {k} from the bottom{zr}: lift it into its "
-                 "place above the previous strip.")
-    step("Check that every strip sits flush in its notches, then glue or pin the ends if "
-         "wanted.")
-    return lines
+    return [f"{s.number}. {s.title}: {s.text}" for s in build_steps(cam, springs)]
 
 
-def _sheet_page(fig, cam, sheet):
+# ----------------------------------------------------------------------------- pages
+
+
+def _sheet_page(fig, cam, sheet, title: str | None = None):
+    from matplotlib.collections import LineCollection
+
     from springcam.cam.layout import placed_geometry
 
     job = next(j for j in cam.jobs if j.sheet.id == sheet.id)
     W, H = sheet.size_mm
     ax = fig.add_axes((0.06, 0.08, 0.88, 0.8))
+    if title:
+        fig.text(0.06, 0.95, title, fontsize=13, weight="bold", va="top")
     ax.set_title(f"sheet {sheet.id}: {sheet.material}, {W:g} x {H:g} mm, "
                  f"{len(sheet.placements)} parts, utilisation {100 * sheet.utilisation:.0f}%",
                  fontsize=9)
     ax.plot([0, W, W, 0, 0], [0, 0, H, H, 0], color="0.3", lw=0.8)
-    from matplotlib.collections import LineCollection
-
     for op, colour, lw in (("cut", "#ff0000", 0.35), ("engrave", "#0000ff", 0.2)):
         lines = [p.points for p in job.paths if p.op == op]
         if lines:
@@ -146,37 +350,197 @@ def _text_pages(title: str, lines: list[str]):
         yield fig
 
 
+def _text_box(fig, rect, text: str, *, width: int = 150, fontsize: float = 8.0) -> None:
+    x, y, _, h = rect
+    lines = textwrap.wrap(text, width)
+    fig.text(x, y + h, "\n".join(lines), fontsize=fontsize, va="top", ha="left", wrap=False)
+
+
+def _parts_text(cam) -> list[str]:
+    stats = {s.sheet_id: s for s in cam.stats}
+    labels = {p.id: (p.label or p.id) for p in cam.parts}
+    sp, hp = cam.spring_profile, cam.holder_profile
+    lines = [
+        "Contents:",
+        f"{sum(p.kind == 'strip' for p in cam.parts)} strips, "
+        f"{sum(p.kind == 'holder' for p in cam.parts)} holder pieces; cut style "
+        f"{cam.cut_style}.",
+    ]
+    if sp is not None:
+        lines.append(f"Spring material: {sp.name} ({sp.material}, {sp.thickness_mm:g} mm).")
+    if hp is not None:
+        lines.append(f"Holder material: {hp.name} ({hp.material}, {hp.thickness_mm:g} mm).")
+    lines.append("")
+    lines.append("Parts per sheet (as engraved on them):")
+    for sh in cam.sheets:
+        st = stats.get(sh.id)
+        time = (f", cut {st.cut_length_mm / 1000:.2f} m, engrave "
+                f"{st.engrave_length_mm / 1000:.2f} m, about {st.estimated_s / 60:.1f} min"
+                if st is not None else "")
+        lines.append(f"Sheet {sh.id} ({sh.material}, {sh.size_mm[0]:g} x {sh.size_mm[1]:g} mm"
+                     f"{time}):")
+        for kind, word in (("strip", "strips"), ("holder", "holders")):
+            ids = [pl.part_id for pl in sh.placements
+                   if next((p.kind for p in cam.parts if p.id == pl.part_id), "") == kind]
+            if ids:
+                lines += textwrap.wrap(f"{word}: " + ", ".join(f"{i} '{labels[i]}'" for i in ids),
+                                       60, initial_indent="  ", subsequent_indent="    ")
+    return lines
+
+
+def _colours_upto(scene, done: set, added: list, full: bool = False) -> dict:
+    """Part id → colour: parts in place grey (full colours if ``full``), added highlighted."""
+    from springcam.export import guide_render as gr
+
+    out = {}
+    for pid, kind in zip(scene.ids, scene.kinds, strict=True):
+        if pid in done:
+            if full:
+                out[pid] = gr.STRIP_FULL if kind == "strip" else gr.HOLDER_FULL
+            else:
+                out[pid] = gr.STRIP_DONE if kind == "strip" else gr.HOLDER_DONE
+    for k, pid in enumerate(added):
+        out[pid] = gr.highlight(k)
+    return out
+
+
+def _cover(fig, cam, scene, springs, n_steps: int):
+    from springcam.export import guide_render as gr
+
+    fig.text(0.04, 0.96, "springcam assembly guide", fontsize=16, weight="bold", va="top")
+    fig.text(0.04, 0.915, f"The finished object ({len(scene.ids)} parts); {n_steps} steps "
+             "follow, one page each.", fontsize=9, va="top")
+    ax = fig.add_axes((0.02, 0.05, 0.56, 0.83))
+    colours = {pid: gr.STRIP_FULL if kind == "strip" else gr.HOLDER_FULL
+               for pid, kind in zip(scene.ids, scene.kinds, strict=True)}
+    gr.draw_scene(ax, scene, colours)
+    # one label per spring (its strips are engraved S<spring>.<n>) and per holder piece
+    labels = []
+    if springs is not None:
+        for spring in springs.springs:
+            mine = [s.id for s in spring.sub_springs if s.id in scene.anchors]
+            if mine:
+                mid = mine[len(mine) // 2]
+                labels.append((f"{spring.id} ({mine[0]}..{mine[-1]})" if len(mine) > 1
+                               else mine[0], scene.anchors[mid], (0.55, 0.3, 0.05)))
+    for pid, kind in zip(scene.ids, scene.kinds, strict=True):
+        if kind == "holder":
+            labels.append((pid, scene.anchors[pid], (0.15, 0.25, 0.45)))
+    gr.callouts(ax, labels, fontsize=7)
+    lines = [w for line in _parts_text(cam)
+             for w in (textwrap.wrap(line, 64, subsequent_indent="    ",
+                                     drop_whitespace=False) or [""])]
+    fig.text(0.6, 0.88, "\n".join(lines), fontsize=7.5, va="top", family="monospace")
+
+
+def _step_page(fig, step: Step, n_steps: int, cam, scene, springs, done: set, refs):
+    from springcam.export import guide_render as gr
+
+    fig.text(0.03, 0.965, f"Step {step.number} of {n_steps}: {step.title}", fontsize=12,
+             weight="bold", va="top")
+    ax = fig.add_axes((0.01, 0.2, 0.56, 0.72))
+    colours = _colours_upto(scene, done, list(step.added), full=step.kind == "finish")
+    gr.draw_scene(ax, scene, colours)
+    hold = cam.holders
+    labels = [(pid, scene.anchors[pid], colours[pid]) for pid in step.added
+              if pid in scene.anchors]
+    if step.kind == "strip" and step.added:
+        sid = step.added[0]
+        mine = refs.get(sid, [])
+        pieces = list(dict.fromkeys(r.piece_id for r in mine))
+        labels += [(pid, scene.anchors[pid], (0.2, 0.28, 0.42)) for pid in pieces
+                   if pid in scene.anchors]
+        _piece_panels(fig, cam, hold, pieces[:PIECES_DRAWN], sid, mine, colours[sid]
+                      if sid in colours else gr.highlight(0))
+    elif step.kind == "holders":
+        tv = fig.add_axes((0.6, 0.22, 0.38, 0.68))
+        tv.set_title("Top view (looking down). 0° = +x of the model; angles counter-\n"
+                     "clockwise; arrowhead = the way the plate's engraving reads", fontsize=7)
+        gr.draw_top_view(tv, hold, springs, {pid: colours[pid] for pid in step.added})
+    elif step.kind == "finish":
+        labels = [(pid, scene.anchors[pid], colours[pid]) for pid in scene.ids
+                  if pid in scene.anchors and len(scene.ids) <= 24]
+    gr.callouts(ax, labels, fontsize=7)
+    _text_box(fig, (0.04, 0.02, 0.92, 0.16), step.text, width=170, fontsize=8)
+
+
+def _piece_panels(fig, cam, hold, pieces, sid, refs, colour):
+    from springcam.export import guide_render as gr
+
+    if not pieces:
+        return
+    n = len(pieces)
+    cols = 1 if n == 1 else 2
+    rows = int(np.ceil(n / cols))
+    x0, y0, w, h = 0.58, 0.2, 0.41, 0.72
+    fig.text(x0 + 0.01, y0 + h + 0.005, f"Holder pieces as cut, engraved face towards you;\n"
+             f"{sid}'s notches filled, numbered from the bottom of each edge", fontsize=7,
+             va="bottom")
+    parts = {p.id: p for p in cam.parts}
+    for i, pid in enumerate(pieces):
+        r, c = divmod(i, cols)
+        ax = fig.add_axes((x0 + c * w / cols, y0 + h - (r + 1) * h / rows, w / cols,
+                           h / rows * 0.92))
+        mine = [(ref.notch, ref.number) for ref in refs if ref.piece_id == pid]
+        gr.draw_piece(ax, parts.get(pid), hold.piece(pid), mine, colour, title=pid)
+
+
+def figures(cam, springs=None):
+    """Every page of the guide as a matplotlib ``Figure``, in order (a generator)."""
+    from matplotlib.figure import Figure
+
+    from springcam.export import guide_render as gr
+
+    springs = springs if springs is not None else getattr(cam, "springs", None)
+    hold = cam.holders
+    t_strip = cam.spring_profile.thickness_mm if cam.spring_profile is not None else 1.0
+    scene = gr.build_scene(hold, springs, strip_thickness=float(t_strip))
+    all_steps = build_steps(cam, springs)
+    d = float(springs.d) if springs is not None else 1.0
+    refs = notch_refs(hold, d)
+    n = len(all_steps)
+    fig = Figure(figsize=A4_LANDSCAPE)
+    _cover(fig, cam, scene, springs, n)
+    yield fig
+    done: set[str] = set()
+    pending_text: list[Step] = []
+    for step in all_steps:
+        if step.kind == "cut":
+            fig = Figure(figsize=A4_LANDSCAPE)
+            _sheet_page(fig, cam, next(s for s in cam.sheets if s.id == step.sheet),
+                        f"Step {step.number} of {n}: {step.title}")
+            fig.text(0.06, 0.02, "\n".join(textwrap.wrap(step.text, 170)), fontsize=7.5)
+            yield fig
+            continue
+        if step.kind == "orient":  # text only: printed with the next step
+            pending_text.append(step)
+            continue
+        if pending_text:
+            step = Step(step.number, step.kind, step.title,
+                        " ".join(f"(Step {s.number}: {s.title}. {s.text})"
+                                 for s in pending_text) + " " + step.text,
+                        step.added, step.sheet)
+            pending_text = []
+        if step.kind == "finish":
+            done = set(scene.ids)
+        fig = Figure(figsize=A4_LANDSCAPE)
+        _step_page(fig, step, n, cam, scene, springs, done, refs)
+        yield fig
+        done |= set(step.added)
+
+
 def assembly_pdf(cam, springs=None) -> bytes:
     """The guide as PDF bytes (nothing written)."""
     from matplotlib.backends.backend_pdf import PdfPages
-    from matplotlib.figure import Figure
 
     buf = io.BytesIO()
-    with PdfPages(buf, metadata={"Title": "springcam assembly guide", "Creator": "springcam"}) as pdf:
-        overview = [
-            f"Parts: {sum(p.kind == 'strip' for p in cam.parts)} strips, "
-            f"{sum(p.kind == 'holder' for p in cam.parts)} holder pieces; cut style "
-            f"{cam.cut_style}.",
-            f"Spring material: {cam.spring_profile.name} ({cam.spring_profile.material}, "
-            f"{cam.spring_profile.thickness_mm:g} mm). Holder material: "
-            f"{cam.holder_profile.name} ({cam.holder_profile.thickness_mm:g} mm).",
-        ]
-        stats = {s.sheet_id: s for s in cam.stats}
-        for sh in cam.sheets:
-            st = stats[sh.id]
-            overview.append(f"Sheet {sh.id}: {len(sh.placements)} parts, cut "
-                            f"{st.cut_length_mm / 1000:.2f} m, engrave "
-                            f"{st.engrave_length_mm / 1000:.2f} m, about "
-                            f"{st.estimated_s / 60:.1f} min.")
-        for fig in _text_pages("springcam assembly guide", overview):
-            pdf.savefig(fig)
-        for sh in cam.sheets:
-            fig = Figure(figsize=(A4[1], A4[0]))
-            _sheet_page(fig, cam, sh)
-            pdf.savefig(fig)
-        for fig in _text_pages("Assembly steps", steps(cam, springs)):
-            pdf.savefig(fig)
+    ids = " ".join(p.id for p in cam.parts)
+    with PdfPages(buf, metadata={"Title": "springcam assembly guide", "Creator": "springcam",
+                                 "Subject": f"parts: {ids}"}) as pdf:
+        for fig in figures(cam, springs):
+            pdf.savefig(fig, dpi=RASTER_DPI)
     return buf.getvalue()
 
 
-__all__ = ["assembly_pdf", "steps"]
+__all__ = ["NotchRef", "Step", "assembly_pdf", "build_steps", "figures", "holder_groups", "notch_refs",
+           "notch_summary", "piece_edges", "steps", "tick_order"]
