@@ -26,43 +26,11 @@ from springcam.export.guide import (
 
 
 def two_cone_plan():
-    """Two cones side by side (``shapes.revolve``), one spring each: conical spirals on the
-    surfaces (``cam.samples``), the left one in two sub-springs (the vase's case: two strips
-    on the same plate edges), holders cut from the mesh, all through ``make_cam``."""
-    from springcam.cam.samples import spiral_sub_spring
-    from springcam.geometry.model import ConeShape, LayeredMesh, Segmentation, Spring, SpringSet
-    from springcam.geometry.shapes import _manifold, _trimesh, revolve
+    """Two cones side by side, one spring each, the left one in two sub-springs (the vase's
+    case: two strips on the same plate edges), holders cut from the mesh, via ``make_cam``."""
+    from springcam.cam.samples import cone_row
 
-    d, g, h = 3.0, 1.0, 8.0
-    slope = (d + g) / h  # the spirals' radius falls by d + g per turn of height h
-    z = np.linspace(-2.0, 56.0, 30)
-    cones = []
-    for x in (-50.0, 50.0):
-        c = revolve(40.0 - slope * z, z, sections=64)
-        c.apply_translation((x, 0.0, 0.0))
-        cones.append(_manifold(c))
-    mesh = _trimesh(cones[0] + cones[1])
-    v, f = np.asarray(mesh.vertices), np.asarray(mesh.faces)
-    lay = LayeredMesh(vertices=v, faces=f, heights=np.array([0.0]),
-                      face_layer=np.zeros(len(f), int), layer_slab=np.array([0]),
-                      vertex_plane=-np.ones(len(v), int), slices=(), layer_pairs=np.zeros((0, 2)))
-    seg = Segmentation(f=np.array([1]), cones=1, mismatch=-1.0, switches=0, branches=((0,),),
-                       parts_lower_bound=1)
-    shape = ConeShape(layered=lay, segmentation=seg, vertices=v, face_f=np.ones(len(f), int),
-                      a_min=0.2, min_fnz=0.2, displacement=np.zeros(len(v)),
-                      max_deviation_mm=0.0, mean_deviation_mm=0.0, iterations=0,
-                      solver_status="test")
-
-    def spiral(sid, x, r0, z0, turns):
-        return spiral_sub_spring(sid, r0=r0, turns=turns, d=d, g=g, h=h, z0=z0,
-                                 centre=(x, 0.0), step_mm=1.0)
-
-    left = (spiral("S1.1", -50.0, 40.0 - slope * 2.0, 2.0, 3.0),
-            spiral("S1.2", -50.0, 40.0 - slope * 26.0, 26.0, 2.5))
-    right = (spiral("S2.1", 50.0, 40.0 - slope * 2.0, 2.0, 4.0),)
-    springs = SpringSet(springs=(Spring("S1", left, axis_xy=np.array([-50.0, 0.0])),
-                                 Spring("S2", right, axis_xy=np.array([50.0, 0.0]))),
-                        d=d, g=g, h=h, a_min=float((d + g) / np.hypot(d + g, h)))
+    shape, springs = cone_row(2)
     return pipeline.make_cam(springs, shape, spring_profile="plywood-3mm")
 
 

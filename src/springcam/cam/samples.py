@@ -72,3 +72,48 @@ def spiral_spring_set(n: int = 4, *, d: float = 3.0, g: float = 1.0, h: float = 
     a_min = (d + g) / np.hypot(d + g, h)
     return SpringSet(springs=(Spring(id="S1", sub_springs=tuple(subs)),), d=d, g=g, h=h,
                      a_min=float(a_min))
+
+
+def cone_row(n: int = 2, *, d: float = 3.0, g: float = 1.0, h: float = 8.0,
+             radius: float = 40.0, spacing: float = 100.0, height: float = 56.0):
+    """``n`` cones side by side, one spring of conical spirals on each (the first split in
+    two sub-springs): a multi-spring (shape, SpringSet) for CAM, holders and guide tests
+    without the geometry pipeline. The surfaces fall by d + g per turn, so the spirals lie on
+    them and pack. Returns (ConeShape, SpringSet).
+    """
+    from springcam.geometry.model import ConeShape, LayeredMesh, Segmentation, Spring
+    from springcam.geometry.shapes import _manifold, _trimesh, revolve
+
+    slope = (d + g) / h
+    z = np.linspace(-2.0, height, 30)
+    xs = [spacing * (k - (n - 1) / 2) for k in range(n)]
+    solid = None
+    for x in xs:
+        c = revolve(radius - slope * z, z, sections=64)
+        c.apply_translation((x, 0.0, 0.0))
+        solid = _manifold(c) if solid is None else solid + _manifold(c)
+    mesh = _trimesh(solid)
+    v, f = np.asarray(mesh.vertices), np.asarray(mesh.faces)
+    lay = LayeredMesh(vertices=v, faces=f, heights=np.array([0.0]),
+                      face_layer=np.zeros(len(f), int), layer_slab=np.array([0]),
+                      vertex_plane=-np.ones(len(v), int), slices=(), layer_pairs=np.zeros((0, 2)))
+    seg = Segmentation(f=np.array([1]), cones=1, mismatch=-1.0, switches=0, branches=((0,),),
+                       parts_lower_bound=1)
+    shape = ConeShape(layered=lay, segmentation=seg, vertices=v, face_f=np.ones(len(f), int),
+                      a_min=0.2, min_fnz=0.2, displacement=np.zeros(len(v)),
+                      max_deviation_mm=0.0, mean_deviation_mm=0.0, iterations=0,
+                      solver_status="sample")
+
+    def spiral(sid, x, z0, turns):
+        return spiral_sub_spring(sid, r0=radius - slope * z0, turns=turns, d=d, g=g, h=h, z0=z0,
+                                 centre=(x, 0.0), step_mm=1.0)
+
+    springs = []
+    for k, x in enumerate(xs, 1):
+        if k == 1:
+            subs = (spiral("S1.1", x, 2.0, 3.0), spiral("S1.2", x, 26.0, 2.5))
+        else:
+            subs = (spiral(f"S{k}.1", x, 2.0, 4.0 - 0.5 * (k % 2)),)
+        springs.append(Spring(id=f"S{k}", sub_springs=subs, axis_xy=np.array([x, 0.0])))
+    a_min = (d + g) / np.hypot(d + g, h)
+    return shape, SpringSet(springs=tuple(springs), d=d, g=g, h=h, a_min=float(a_min))

@@ -312,9 +312,9 @@ def draw_scene(ax, scene: Scene, colours: dict, *, edge_dark: float = 0.45,
     rgba_face = np.column_stack([face, np.where(is_edge, 0.0, 1.0)])
     edge = np.where(is_edge[:, None], base * edge_dark, face)
     rgba_edge = np.column_stack([edge, np.ones(len(sel))])
-    widths = np.where(is_edge, 0.5, 0.45)
+    # one line width for all: per-item widths make matplotlib scale dashes per item
     coll = PathCollection([scene.paths[i] for i in sel], facecolors=rgba_face,
-                          edgecolors=rgba_edge, linewidths=widths, antialiaseds=True)
+                          edgecolors=rgba_edge, linewidths=0.5, antialiaseds=True)
     coll.set_rasterized(True)
     ax.add_collection(coll)
 
@@ -398,9 +398,12 @@ def draw_top_view(ax, holders, springs, colours: dict | None = None) -> None:
                     arrowprops={"arrowstyle": "-|>", "color": rgb, "lw": 1.0,
                                 "mutation_scale": 9}, zorder=4)
         ang = float(getattr(piece.placement, "angle_deg", np.degrees(np.arctan2(*(b - a)[::-1]))))
-        ax.text(b[0], b[1], f"  {piece.id}  {ang % 360:.0f}°", fontsize=7, color=rgb,
-                weight="bold", ha="left" if b[0] >= a[0] else "right", va="center", zorder=5,
-                rotation=((ang + 90) % 180) - 90, rotation_mode="anchor")
+        u = (b - a) / max(np.linalg.norm(b - a), 1e-9)
+        tip = b + 0.03 * span * u
+        ax.text(tip[0], tip[1], f"{piece.id} {ang % 360:.0f}°", fontsize=7, color=rgb,
+                weight="bold", ha="left" if u[0] > 0.3 else "right" if u[0] < -0.3 else "center",
+                va="bottom" if u[1] > 0.3 else "top" if u[1] < -0.3 else "center", zorder=5,
+                bbox={"boxstyle": "round,pad=0.1", "fc": "white", "ec": "none", "alpha": 0.8})
         key = tuple(np.round(piece.placement.to_world([[0.0, 0.0]])[0, :2], 1))
         origins.setdefault(key, []).append((ang, rgb, piece.id))
     for key, plates in origins.items():
@@ -418,9 +421,9 @@ def draw_top_view(ax, holders, springs, colours: dict | None = None) -> None:
             seen.add(round(a, 1))
             _arc(ax, o, r0 * (0.6 + 0.25 * k), 0.0, a, rgb, f"{a:.0f}°")
         ax.plot([o[0]], [o[1]], "k+", ms=6)
-    pad = 0.08 * span
+    pad = 0.15 * span  # room for the labels
     lo, hi = allxy.min(axis=0) - pad, allxy.max(axis=0) + pad
-    hi[0] += 0.25 * span  # room for the labels and the 0° arrow
+    hi[0] = max(hi[0], max(k[0] for k in origins) + 0.4 * span)  # and the 0° arrows
     ax.set_xlim(lo[0], hi[0])
     ax.set_ylim(lo[1], hi[1])
     ax.set_xlabel("x (mm)", fontsize=7)
