@@ -31,6 +31,8 @@ EDGE_GAP_MM = 10.0
 TICKS_LISTED = 8
 #: plate drawings on a strip's page
 PIECES_DRAWN = 6
+#: callout colours of strips and holders where nothing is highlighted
+LABEL_COLOURS = {"strip": (0.55, 0.30, 0.05), "holder": (0.15, 0.25, 0.45)}
 #: resolution of the rasterised pictures in the PDF
 RASTER_DPI = 130
 
@@ -224,8 +226,14 @@ def _slot_text(holders, group, part_sheet, labels) -> str:
         for pid in order[1:]:
             s = slots[pid]
             rest.append(f"{names(pid)} (slot open at the bottom, {s.bottom_depth:.0f} mm)")
-        text += ", then ".join(rest) + (" onto it, slot into slot, until all bottoms stand "
-                                        "level on the table.")
+        text += ", then ".join(rest) + " onto it, slot into slot, until all bottoms are level."
+    floor = min(p.polygon.bounds[1] for p in holders.pieces)
+    bottom = min(p.polygon.bounds[1] for p in group)
+    if bottom - floor > 1.0:
+        text += (f" Their bottoms are {bottom - floor:.0f} mm above the table: they rest on "
+                 "the parts below them; hold them there until their strips are in.")
+    else:
+        text += " They stand on the table."
     return text
 
 
@@ -270,7 +278,9 @@ def build_steps(cam, springs=None) -> list[Step]:
         if mine:
             text = (f"number {k} of {len(ids)} from the bottom{zr}: lift its spiral open and "
                     "seat its windings, one per notch, in " + "; ".join(notch_summary(mine))
-                    + " (numbers count every notch of that edge from its bottom")
+                    + " (numbers count every notch of that edge from its bottom"
+                    + ("; 1st, 2nd ... edges of one side are counted from the left"
+                       if any(r.edge[0].isdigit() for r in mine) else ""))
             marked = [(pid, r) for pid in dict.fromkeys(r.piece_id for r in mine)
                       if (r := _labelled_notch(hold.piece(pid), sid, mine)) is not None]
             if marked:
@@ -281,8 +291,8 @@ def build_steps(cam, springs=None) -> list[Step]:
             if ticks:
                 listed = ", ".join(t.short for t in ticks[:TICKS_LISTED])
                 more = f", ... ({len(ticks)} in all)" if len(ticks) > TICKS_LISTED else ""
-                text += (f"From the end engraved '{labels.get(sid, sid)}' on, its engraved "
-                         f"ticks sit on: {listed}{more}.")
+                text += (f"From the end engraved '{labels.get(sid, sid)}' (the bottom end) on, "
+                         f"its engraved ticks sit on: {listed}{more}.")
         else:
             text = (f"number {k} of {len(ids)} from the bottom{zr}: lift it into its place "
                     "above the previous strip.")
@@ -408,8 +418,9 @@ def _cover(fig, cam, scene, springs, n_steps: int):
     from springcam.export import guide_render as gr
 
     fig.text(0.04, 0.96, "springcam assembly guide", fontsize=16, weight="bold", va="top")
-    fig.text(0.04, 0.915, f"The finished object ({len(scene.ids)} parts); {n_steps} steps "
-             "follow, one page each.", fontsize=9, va="top")
+    fig.text(0.04, 0.915, f"The finished object ({len(scene.ids)} parts). {n_steps} steps "
+             "follow: cut the sheets, stand the holder plates, seat the strips bottom to top.",
+             fontsize=9, va="top")
     ax = fig.add_axes((0.02, 0.05, 0.56, 0.83))
     colours = {pid: gr.STRIP_FULL if kind == "strip" else gr.HOLDER_FULL
                for pid, kind in zip(scene.ids, scene.kinds, strict=True)}
@@ -422,10 +433,10 @@ def _cover(fig, cam, scene, springs, n_steps: int):
             if mine:
                 mid = mine[len(mine) // 2]
                 labels.append((f"{spring.id} ({mine[0]}..{mine[-1]})" if len(mine) > 1
-                               else mine[0], scene.anchors[mid], (0.55, 0.3, 0.05)))
+                               else mine[0], scene.anchors[mid], LABEL_COLOURS["strip"]))
     for pid, kind in zip(scene.ids, scene.kinds, strict=True):
         if kind == "holder":
-            labels.append((pid, scene.anchors[pid], (0.15, 0.25, 0.45)))
+            labels.append((pid, scene.anchors[pid], LABEL_COLOURS["holder"]))
     gr.callouts(ax, labels, fontsize=7)
     lines = [w for line in _parts_text(cam)
              for w in (textwrap.wrap(line, 64, subsequent_indent="    ",
@@ -458,8 +469,17 @@ def _step_page(fig, step: Step, n_steps: int, cam, scene, springs, done: set, re
                      "clockwise; arrowhead = the way the plate's engraving reads", fontsize=7)
         gr.draw_top_view(tv, hold, springs, {pid: colours[pid] for pid in step.added})
     elif step.kind == "finish":
-        labels = [(pid, scene.anchors[pid], colours[pid]) for pid in scene.ids
+        labels = [(pid, scene.anchors[pid], LABEL_COLOURS[kind])
+                  for pid, kind in zip(scene.ids, scene.kinds, strict=True)
                   if pid in scene.anchors and len(scene.ids) <= 24]
+        if hold is not None and hold.pieces:
+            tv = fig.add_axes((0.6, 0.22, 0.38, 0.68))
+            tv.set_title("Top view of every plate (looking down). 0° = +x of the model;\n"
+                         "angles counter-clockwise; arrowhead = the way the engraving reads",
+                         fontsize=7)
+            groups = holder_groups(hold)
+            gr.draw_top_view(tv, hold, springs, {p.id: gr.highlight(k)
+                                                 for k, g in enumerate(groups) for p in g})
     gr.callouts(ax, labels, fontsize=7)
     _text_box(fig, (0.04, 0.02, 0.92, 0.16), step.text, width=170, fontsize=8)
 

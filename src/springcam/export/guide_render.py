@@ -391,9 +391,13 @@ def draw_top_view(ax, holders, springs, colours: dict | None = None) -> None:
         c = shapely.get_coordinates(piece.polygon)
         u_lo, u_hi = float(c[:, 0].min()), float(c[:, 0].max())
         a, b = piece.placement.to_world([[u_lo, 0.0], [u_hi, 0.0]])[:, :2]
-        rgb = colours.get(piece.id, (0.45, 0.5, 0.6))
-        lw = 3.0 if piece.id in colours else 2.0
-        ax.plot([a[0], b[0]], [a[1], b[1]], color=rgb, lw=lw, solid_capstyle="butt", zorder=3)
+        # with highlighted pieces, the others are thin grey lines without labels
+        shown = not colours or piece.id in colours
+        rgb = colours.get(piece.id, (0.45, 0.5, 0.6) if not colours else (0.72, 0.74, 0.78))
+        ax.plot([a[0], b[0]], [a[1], b[1]], color=rgb, lw=3.0 if shown else 1.2,
+                solid_capstyle="butt", zorder=3 if shown else 2)
+        if not shown:
+            continue
         ax.annotate("", b, xytext=b - 0.06 * span * (b - a) / max(np.linalg.norm(b - a), 1e-9),
                     arrowprops={"arrowstyle": "-|>", "color": rgb, "lw": 1.0,
                                 "mutation_scale": 9}, zorder=4)
@@ -423,7 +427,8 @@ def draw_top_view(ax, holders, springs, colours: dict | None = None) -> None:
         ax.plot([o[0]], [o[1]], "k+", ms=6)
     pad = 0.15 * span  # room for the labels
     lo, hi = allxy.min(axis=0) - pad, allxy.max(axis=0) + pad
-    hi[0] = max(hi[0], max(k[0] for k in origins) + 0.4 * span)  # and the 0° arrows
+    if origins:  # and the 0° arrows
+        hi[0] = max(hi[0], max(k[0] for k in origins) + 0.4 * span)
     ax.set_xlim(lo[0], hi[0])
     ax.set_ylim(lo[1], hi[1])
     ax.set_xlabel("x (mm)", fontsize=7)
