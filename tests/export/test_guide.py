@@ -14,8 +14,10 @@ from springcam.export import guide_render as gr
 from springcam.export.guide import (
     assembly_pdf,
     build_steps,
+    crossings,
     figures,
     holder_groups,
+    holder_steps,
     notch_refs,
     piece_edges,
     steps,
@@ -90,11 +92,19 @@ def test_holder_steps_name_the_engraved_pieces(hills):
         assert f"engraved '{label}'" in text
     bare = set(re.findall(r"\bH\d+\b(?![a-z])", text))
     assert not bare, f"plates named without their piece letter: {bare}"
-    groups = holder_groups(hold)
-    assert sorted(p.id for g in groups for p in g) == sorted(pieces)
-    for g in groups:  # a group is slotted together at one axis point
-        origins = {tuple(np.round(p.placement.origin[:2], 3)) for p in g}
-        assert len(origins) == 1
+    order = holder_steps(hold)
+    assert sorted(p.id for _, g in order for p in g) == sorted(pieces)  # each piece once
+    placed: set[str] = set()
+    for crossing, group in order:
+        ids = {p.id for p in group}
+        if crossing is not None:  # a step slots its pieces together at one crossing line
+            assert ids & set(crossing.pieces)
+            assert set(crossing.pieces) <= ids | placed
+        placed |= ids
+    for crossing in crossings(hold):  # plates through one axis point (these holders)
+        origins = {tuple(np.round(hold.piece(i).placement.origin[:2], 3))
+                   for i in crossing.pieces}
+        assert len(origins) == 1 and np.allclose(next(iter(origins)), crossing.xy, atol=0.1)
 
 
 def test_notch_numbers_count_each_edge_from_the_bottom(hills):

@@ -174,6 +174,7 @@ class Step:
     text: str
     added: tuple[str, ...] = ()
     sheet: str | None = None
+    at: tuple[float, float] | None = None  # the crossing a holder step slots into
 
 
 def _plate_number(plate_id: str) -> tuple:
@@ -181,60 +182,151 @@ def _plate_number(plate_id: str) -> tuple:
     return (int(m.group()) if m else 0, plate_id)
 
 
-def holder_groups(holders) -> list[list]:
-    """Pieces that are slotted together: plates through one axis point, plate order."""
+@dataclass(frozen=True)
+class Crossing:
+    """A vertical line at ``xy`` (spring frame, mm) where holder ``pieces`` slot together."""
+
+    xy: tuple[float, float]
+    pieces: tuple[str, ...]
+
+
+def crossings(holders) -> list[Crossing]:
+    """Every line where pieces are slotted into each other: ``Holders.joints`` where the
+    holders record them, else the plates through one axis point (slotted at that point)."""
     if holders is None:
         return []
-    groups: dict[tuple, list] = {}
-    for piece in holders.pieces:
-        key = tuple(np.round(piece.placement.to_world([[0.0, 0.0]])[0, :2], 1))
-        groups.setdefault(key, []).append(piece)
-    return sorted(groups.values(), key=lambda g: min(_plate_number(p.plate_id) for p in g))
+    lines: dict[tuple, list[str]] = {}
+    joints = getattr(holders, "joints", ()) or ()
+    if joints:
+        for j in joints:
+            key = (round(float(j.xy[0]), 1), round(float(j.xy[1]), 1))
+            lines.setdefault(key, []).extend([j.a, j.b])
+    else:
+        slotted = {s.plate_id for s in getattr(holders, "slots", ()) if s.width > 0}
+        for piece in holders.pieces:
+            if piece.plate_id in slotted:
+                o = piece.placement.to_world([[0.0, 0.0]])[0, :2]
+                lines.setdefault((round(float(o[0]), 1), round(float(o[1]), 1)),
+                                 []).append(piece.id)
+    return [Crossing(xy, tuple(dict.fromkeys(ids))) for xy, ids in lines.items()
+            if len(set(ids)) >= 2]
 
 
-def _slot_text(holders, group, part_sheet, labels) -> str:
-    slots = {s.plate_id: s for s in getattr(holders, "slots", ())}
-    plates: dict[str, list] = {}
-    for p in group:
-        plates.setdefault(p.plate_id, []).append(p)
+def holder_steps(holders) -> list[tuple[Crossing | None, list]]:
+    """The holder pieces in the order they go together: [(crossing, pieces added)].
 
-    def names(plate_id):
-        return " + ".join(p.id for p in plates[plate_id])
+    Starts at the crossing nearest the structure's centre (``Holders.centre``) or at the
+    first plate's; then, while possible, a crossing where an already placed piece meets new
+    ones, so each step slots new pieces into the standing structure. Other pieces of a plate
+    come with it; pieces slotted nowhere come last, one step per plate.
+    """
+    if holders is None or not holders.pieces:
+        return []
+    by_id = {p.id: p for p in holders.pieces}
+    order = {p.id: (_plate_number(p.plate_id), p.id) for p in holders.pieces}
+    same_plate: dict[str, list[str]] = {}
+    for p in holders.pieces:
+        same_plate.setdefault(p.plate_id, []).append(p.id)
+    lines = crossings(holders)
+    centre = getattr(holders, "centre", None)
+    use_centre = bool(getattr(holders, "joints", ())) and centre is not None
+    placed: set[str] = set()
+    out: list[tuple[Crossing | None, list]] = []
+    todo = list(lines)
+    while todo:
+        touching = [c for c in todo if placed & set(c.pieces)]
+        pool = touching or todo
+        if use_centre and not touching:
+            pick = min(pool, key=lambda c: (np.hypot(c.xy[0] - centre[0], c.xy[1] - centre[1]),
+                                            min(order[i] for i in c.pieces)))
+        else:
+            pick = min(pool, key=lambda c: min(order[i] for i in c.pieces))
+        todo.remove(pick)
+        new = [i for i in pick.pieces if i not in placed]
+        new += [j for i in list(new) for j in same_plate[by_id[i].plate_id]
+                if j not in placed and j not in new and not any(j in c.pieces for c in todo)]
+        if new:
+            out.append((pick, sorted((by_id[i] for i in new), key=lambda p: order[p.id])))
+            placed |= set(new)
+    rest: dict[str, list] = {}
+    for p in holders.pieces:
+        if p.id not in placed:
+            rest.setdefault(p.plate_id, []).append(p)
+    out += [(None, ps) for _, ps in sorted(rest.items(), key=lambda kv: _plate_number(kv[0]))]
+    return out
 
-    desc = []
-    for p in group:
-        desc.append(f"{p.id} (sheet {part_sheet.get(p.id, '?')}, engraved '{labels.get(p.id, p.id)}')")
-    angles = []
-    for plate_id, ps in plates.items():
-        ang = getattr(ps[0].placement, "angle_deg", None)
-        if ang is not None:
-            angles.append(f"{names(plate_id)} at {ang % 360:.0f} deg")
-    slotted = [pid for pid in plates if pid in slots and slots[pid].width > 0]
+
+def holder_groups(holders) -> list[list]:
+    """The pieces added by each holder step (``holder_steps`` without the crossings)."""
+    return [ps for _, ps in holder_steps(holders)]
+
+
+def _slot_at(holders, piece, xy):
+    """The slot of ``piece``'s plate on the crossing line at ``xy`` (None if it has none)."""
+    mine = [s for s in getattr(holders, "slots", ()) if s.plate_id == piece.plate_id
+            and s.width > 0]
+    if not mine:
+        return None
+    return min(mine, key=lambda s: np.hypot(*(np.asarray(getattr(s, "xy", xy), float)
+                                               - np.asarray(xy, float))))
+
+
+def _slot_phrase(slot) -> str:
+    if slot is None:
+        return "no slot"
+    parts = []
+    if slot.top_depth > 1e-6:
+        parts.append(f"open at the top, {slot.top_depth:.0f} mm")
+    if slot.bottom_depth > 1e-6:
+        parts.append(f"open at the bottom, {slot.bottom_depth:.0f} mm")
+    return "slot " + " and ".join(parts) if parts else "no slot"
+
+
+def _holder_text(holders, crossing, new, placed: set, part_sheet, labels) -> str:
+    desc = [f"{p.id} (sheet {part_sheet.get(p.id, '?')}, engraved '{labels.get(p.id, p.id)}')"
+            for p in new]
     text = "Holder pieces " + ", ".join(desc) + ". "
+    angles = [f"{p.id} at {p.placement.angle_deg % 360:.0f} deg" for p in new
+              if getattr(p.placement, "angle_deg", None) is not None]
     if angles:
-        text += ("Stand them upright on the table around the axis (+) as drawn in the top "
-                 "view, notches facing outwards, engraved faces as the arrowheads show: "
-                 + ", ".join(angles) + " (0 deg = the x axis of the model, angles counted "
-                 "counter-clockwise seen from above; only the angles between plates matter). ")
-    if len(slotted) >= 2:
-        order = sorted(slotted, key=lambda pid: (slots[pid].keep_lo, _plate_number(pid)))
-        first = order[0]
-        s0 = slots[first]
-        text += (f"Slot them together at the axis: stand {names(first)} (its slot opens at "
-                 f"the top, {s0.top_depth:.0f} mm deep), then lower ")
-        rest = []
-        for pid in order[1:]:
-            s = slots[pid]
-            rest.append(f"{names(pid)} (slot open at the bottom, {s.bottom_depth:.0f} mm)")
-        text += ", then ".join(rest) + " onto it, slot into slot, until all bottoms are level."
+        text += ("Stand them upright as drawn in the top view, notches facing outwards, each "
+                 "plate's engraving reading towards its arrowhead: " + ", ".join(angles)
+                 + " (0 deg = the x axis of the model, angles counted counter-clockwise seen "
+                 "from above; only the angles between plates matter). ")
+    if crossing is not None:
+        pieces = {p.id: p for p in holders.pieces}
+        at = [pieces[i] for i in crossing.pieces]
+        slot = {p.id: _slot_at(holders, p, crossing.xy) for p in at}
+        band = {p.id: slot[p.id].keep_lo if slot[p.id] is not None else 0.0 for p in at}
+        at.sort(key=lambda p: (band[p.id], _plate_number(p.plate_id)))
+        old = [p for p in at if p.id in placed]
+        fresh = [p for p in at if p.id not in placed]
+        where = "where they cross (x in the top view)"
+        if not old:
+            first, rest = fresh[0], fresh[1:]
+            text += f"Slot them together {where}: stand {first.id} ({_slot_phrase(slot[first.id])})"
+            for p in rest:
+                text += f", then lower {p.id} ({_slot_phrase(slot[p.id])}) onto it"
+            text += ", slot into slot, until the bottoms are level."
+        else:
+            for p in fresh:
+                below = [q.id for q in old if band[q.id] < band[p.id]]
+                above = [q.id for q in old if band[q.id] > band[p.id]]
+                if below:
+                    text += (f"Lower {p.id} ({_slot_phrase(slot[p.id])}) onto "
+                             f"{' and '.join(below)} {where}, slot into slot. ")
+                else:
+                    text += (f"Lift {' and '.join(above)} a little and push {p.id} "
+                             f"({_slot_phrase(slot[p.id])}) up into it {where}. ")
+                old.append(p)
     floor = min(p.polygon.bounds[1] for p in holders.pieces)
-    bottom = min(p.polygon.bounds[1] for p in group)
+    bottom = min(p.polygon.bounds[1] for p in new)
     if bottom - floor > 1.0:
         text += (f" Their bottoms are {bottom - floor:.0f} mm above the table: they rest on "
                  "the parts below them; hold them there until their strips are in.")
     else:
         text += " They stand on the table."
-    return text
+    return text.replace("  ", " ").strip()
 
 
 def build_steps(cam, springs=None) -> list[Step]:
@@ -247,8 +339,8 @@ def build_steps(cam, springs=None) -> list[Step]:
     labels = {p.id: (p.label or p.id) for p in cam.parts}
     out: list[Step] = []
 
-    def add(kind, title, text, added=(), sheet=None):
-        out.append(Step(len(out) + 1, kind, title, text, tuple(added), sheet))
+    def add(kind, title, text, added=(), sheet=None, at=None):
+        out.append(Step(len(out) + 1, kind, title, text, tuple(added), sheet, at))
 
     for sh in cam.sheets:
         ids = [p.part_id for p in sh.placements]
@@ -260,9 +352,12 @@ def build_steps(cam, springs=None) -> list[Step]:
         "The labels read from the top; on strips the arrow after the label points towards the "
         "top of the spring; on holder plates the text reads towards the plate's arrowhead in "
         "the top view.")
-    for group in holder_groups(hold):
+    placed: set[str] = set()
+    for crossing, group in holder_steps(hold):
         add("holders", "Holder plates " + ", ".join(p.id for p in group),
-            _slot_text(hold, group, part_sheet, labels), [p.id for p in group])
+            _holder_text(hold, crossing, group, placed, part_sheet, labels),
+            [p.id for p in group], at=crossing.xy if crossing is not None else None)
+        placed |= {p.id for p in group}
     refs = notch_refs(hold, d)
     subs = list(springs.sub_springs) if springs is not None else []
     strip_ids = [p.id for p in cam.parts if p.kind == "strip"]
@@ -467,7 +562,8 @@ def _step_page(fig, step: Step, n_steps: int, cam, scene, springs, done: set, re
         tv = fig.add_axes((0.6, 0.22, 0.38, 0.68))
         tv.set_title("Top view (looking down). 0° = +x of the model; angles counter-\n"
                      "clockwise; arrowhead = the way the plate's engraving reads", fontsize=7)
-        gr.draw_top_view(tv, hold, springs, {pid: colours[pid] for pid in step.added})
+        gr.draw_top_view(tv, hold, springs, {pid: colours[pid] for pid in step.added},
+                         marks=[step.at] if step.at is not None else ())
     elif step.kind == "finish":
         labels = [(pid, scene.anchors[pid], LABEL_COLOURS[kind])
                   for pid, kind in zip(scene.ids, scene.kinds, strict=True)
@@ -479,7 +575,8 @@ def _step_page(fig, step: Step, n_steps: int, cam, scene, springs, done: set, re
                          fontsize=7)
             groups = holder_groups(hold)
             gr.draw_top_view(tv, hold, springs, {p.id: gr.highlight(k)
-                                                 for k, g in enumerate(groups) for p in g})
+                                                 for k, g in enumerate(groups) for p in g},
+                             marks=[c.xy for c in crossings(hold)])
     gr.callouts(ax, labels, fontsize=7)
     _text_box(fig, (0.04, 0.02, 0.92, 0.16), step.text, width=170, fontsize=8)
 
@@ -539,7 +636,7 @@ def figures(cam, springs=None):
             step = Step(step.number, step.kind, step.title,
                         " ".join(f"(Step {s.number}: {s.title}. {s.text})"
                                  for s in pending_text) + " " + step.text,
-                        step.added, step.sheet)
+                        step.added, step.sheet, step.at)
             pending_text = []
         if step.kind == "finish":
             done = set(scene.ids)
@@ -562,5 +659,6 @@ def assembly_pdf(cam, springs=None) -> bytes:
     return buf.getvalue()
 
 
-__all__ = ["NotchRef", "Step", "assembly_pdf", "build_steps", "figures", "holder_groups", "notch_refs",
-           "notch_summary", "piece_edges", "steps", "tick_order"]
+__all__ = ["Crossing", "NotchRef", "Step", "assembly_pdf", "build_steps", "crossings",
+           "figures", "holder_groups", "holder_steps", "notch_refs", "notch_summary",
+           "piece_edges", "steps", "tick_order"]

@@ -364,12 +364,13 @@ def _arc(ax, centre, r, a0, a1, colour, text=None):
                 fontsize=7, color=colour, ha="center", va="center")
 
 
-def draw_top_view(ax, holders, springs, colours: dict | None = None) -> None:
+def draw_top_view(ax, holders, springs, colours: dict | None = None, *, marks=()) -> None:
     """Looking down the spring axis: the windings, every plate as the line it stands on with
     its id and angle, the 0° direction (+x) and each plate's angle drawn as an arc.
 
     Each plate's arrowhead marks its +u end (the way its engraved text reads).
-    colours : piece id → RGB of pieces to highlight (others grey)
+    colours : piece id → RGB of pieces to highlight (others grey); marks : xy of crossings
+    to mark with an x (where plates are slotted together)
     """
     colours = colours or {}
     ax.set_aspect("equal")
@@ -425,6 +426,8 @@ def draw_top_view(ax, holders, springs, colours: dict | None = None) -> None:
             seen.add(round(a, 1))
             _arc(ax, o, r0 * (0.6 + 0.25 * k), 0.0, a, rgb, f"{a:.0f}°")
         ax.plot([o[0]], [o[1]], "k+", ms=6)
+    for xy in marks:
+        ax.plot([xy[0]], [xy[1]], "x", color="black", ms=7, mew=1.5, zorder=6)
     pad = 0.15 * span  # room for the labels
     lo, hi = allxy.min(axis=0) - pad, allxy.max(axis=0) + pad
     if origins:  # and the 0° arrows
