@@ -76,22 +76,27 @@ def spiral_spring_set(n: int = 4, *, d: float = 3.0, g: float = 1.0, h: float = 
 
 def cone_row(n: int = 2, *, d: float = 3.0, g: float = 1.0, h: float = 8.0,
              radius: float = 40.0, spacing: float = 100.0, height: float = 56.0):
-    """``n`` cones side by side, one spring of conical spirals on each (the first split in
-    two sub-springs): a multi-spring (shape, SpringSet) for CAM, holders and guide tests
+    """``n`` cones side by side on a slab, one spring of conical spirals on each (the first
+    split in two sub-springs): a multi-spring (shape, SpringSet) for CAM, holders and guide tests
     without the geometry pipeline. The surfaces fall by d + g per turn, so the spirals lie on
     them and pack. Returns (ConeShape, SpringSet).
     """
+    import trimesh
+
     from springcam.geometry.model import ConeShape, LayeredMesh, Segmentation, Spring
     from springcam.geometry.shapes import _manifold, _trimesh, revolve
 
     slope = (d + g) / h
-    z = np.linspace(-2.0, height, 30)
+    z = np.linspace(-3.0, height, 30)
     xs = [spacing * (k - (n - 1) / 2) for k in range(n)]
-    solid = None
+    # a slab under the cones joins them into one object (holders can tie the springs)
+    base = trimesh.creation.box(extents=(spacing * (n - 1) + 2.0 * radius, radius, 4.0))
+    base.apply_translation((0.0, 0.0, -4.0))
+    solid = _manifold(base)
     for x in xs:
         c = revolve(radius - slope * z, z, sections=64)
         c.apply_translation((x, 0.0, 0.0))
-        solid = _manifold(c) if solid is None else solid + _manifold(c)
+        solid = solid + _manifold(c)
     mesh = _trimesh(solid)
     v, f = np.asarray(mesh.vertices), np.asarray(mesh.faces)
     lay = LayeredMesh(vertices=v, faces=f, heights=np.array([0.0]),

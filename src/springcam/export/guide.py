@@ -204,7 +204,8 @@ def crossings(holders) -> list[Crossing]:
     else:
         slotted = {s.plate_id for s in getattr(holders, "slots", ()) if s.width > 0}
         for piece in holders.pieces:
-            if piece.plate_id in slotted:
+            u0, _, u1, _ = piece.polygon.bounds
+            if piece.plate_id in slotted and u0 <= 0.0 <= u1:  # the piece reaches the axis
                 o = piece.placement.to_world([[0.0, 0.0]])[0, :2]
                 lines.setdefault((round(float(o[0]), 1), round(float(o[1]), 1)),
                                  []).append(piece.id)
@@ -293,32 +294,41 @@ def _holder_text(holders, crossing, new, placed: set, part_sheet, labels) -> str
                  "plate's engraving reading towards its arrowhead: " + ", ".join(angles)
                  + " (0 deg = the x axis of the model, angles counted counter-clockwise seen "
                  "from above; only the angles between plates matter). ")
+    for p in new:
+        mates = [q.id for q in new if q.plate_id == p.plate_id and q.id != p.id]
+        if mates and p.id != mates[0] and p.id > mates[0]:
+            text += (f"{p.id} is another piece of the same plate as {mates[0]}: stand it in "
+                     "line with it, at the same angle. ")
     if crossing is not None:
+        # the unit that slots is a plate (all its pieces on this line, named together)
         pieces = {p.id: p for p in holders.pieces}
-        at = [pieces[i] for i in crossing.pieces]
-        slot = {p.id: _slot_at(holders, p, crossing.xy) for p in at}
-        band = {p.id: slot[p.id].keep_lo if slot[p.id] is not None else 0.0 for p in at}
-        at.sort(key=lambda p: (band[p.id], _plate_number(p.plate_id)))
-        old = [p for p in at if p.id in placed]
-        fresh = [p for p in at if p.id not in placed]
+        units: dict[str, list] = {}
+        for i in crossing.pieces:
+            units.setdefault(pieces[i].plate_id, []).append(pieces[i])
+        slot = {k: _slot_at(holders, ps[0], crossing.xy) for k, ps in units.items()}
+        band = {k: slot[k].keep_lo if slot[k] is not None else 0.0 for k in units}
+        name = {k: " + ".join(p.id for p in ps) for k, ps in units.items()}
+        keys = sorted(units, key=lambda k: (band[k], _plate_number(k)))
+        old = [k for k in keys if all(p.id in placed for p in units[k])]
+        fresh = [k for k in keys if k not in old]
         where = "where they cross (x in the top view)"
-        if not old:
+        if not old and fresh:
             first, rest = fresh[0], fresh[1:]
-            text += f"Slot them together {where}: stand {first.id} ({_slot_phrase(slot[first.id])})"
-            for p in rest:
-                text += f", then lower {p.id} ({_slot_phrase(slot[p.id])}) onto it"
+            text += f"Slot them together {where}: stand {name[first]} ({_slot_phrase(slot[first])})"
+            for k in rest:
+                text += f", then lower {name[k]} ({_slot_phrase(slot[k])}) onto it"
             text += ", slot into slot, until the bottoms are level."
         else:
-            for p in fresh:
-                below = [q.id for q in old if band[q.id] < band[p.id]]
-                above = [q.id for q in old if band[q.id] > band[p.id]]
+            for k in fresh:
+                below = [name[q] for q in old if band[q] < band[k]]
+                above = [name[q] for q in old if band[q] > band[k]]
                 if below:
-                    text += (f"Lower {p.id} ({_slot_phrase(slot[p.id])}) onto "
+                    text += (f"Lower {name[k]} ({_slot_phrase(slot[k])}) onto "
                              f"{' and '.join(below)} {where}, slot into slot. ")
                 else:
-                    text += (f"Lift {' and '.join(above)} a little and push {p.id} "
-                             f"({_slot_phrase(slot[p.id])}) up into it {where}. ")
-                old.append(p)
+                    text += (f"Lift {' and '.join(above)} a little and push {name[k]} "
+                             f"({_slot_phrase(slot[k])}) up into it {where}. ")
+                old.append(k)
     floor = min(p.polygon.bounds[1] for p in holders.pieces)
     bottom = min(p.polygon.bounds[1] for p in new)
     if bottom - floor > 1.0:
