@@ -46,6 +46,15 @@ def hills():
     return two_cone_plan()
 
 
+@pytest.fixture(scope="module")
+def three():
+    """Three springs: plates may run through several of them (edges counted from the left)."""
+    from springcam.cam.samples import cone_row
+
+    shape, springs = cone_row(3)
+    return pipeline.make_cam(springs, shape, spring_profile="plywood-3mm")
+
+
 def pdf_text(pdf: bytes) -> str:
     """The text shown on the pages: every Flate content stream's Tj / TJ strings (what
     matplotlib's PDF backend writes), one line per text object."""
@@ -80,12 +89,14 @@ def test_steps_cover_every_sheet_and_strip_in_order(cam):
     assert pos == sorted(pos)  # bottom to top
 
 
-def test_holder_steps_name_the_engraved_pieces(hills):
+@pytest.mark.parametrize("plan", ["hills", "three"])
+def test_holder_steps_name_the_engraved_pieces(plan, request):
+    hills = request.getfixturevalue(plan)
     hold = hills.holders
     text = "\n".join(steps(hills))
     plates = {p.plate_id for p in hold.pieces}
     pieces = {p.id for p in hold.pieces}
-    assert len({p.spring_id for p in hold.pieces}) == 2 and len(plates) >= 4
+    assert len({sub.spring_id for sub in hills.springs.sub_springs}) >= 2 and len(plates) >= 4
     # every piece is named with the id engraved on it, never by its plate id alone
     for pid in pieces:
         label = hills.part(pid).label
@@ -101,13 +112,16 @@ def test_holder_steps_name_the_engraved_pieces(hills):
             assert ids & set(crossing.pieces)
             assert set(crossing.pieces) <= ids | placed
         placed |= ids
-    for crossing in crossings(hold):  # plates through one axis point (these holders)
-        origins = {tuple(np.round(hold.piece(i).placement.origin[:2], 3))
-                   for i in crossing.pieces}
-        assert len(origins) == 1 and np.allclose(next(iter(origins)), crossing.xy, atol=0.1)
+    for crossing in crossings(hold):  # the pieces' planes all pass through the line
+        for i in crossing.pieces:
+            pl = hold.piece(i).placement
+            u, _, w = pl.to_plate([[crossing.xy[0], crossing.xy[1], 0.0]])[0]
+            assert abs(w) < 0.1
 
 
-def test_notch_numbers_count_each_edge_from_the_bottom(hills):
+@pytest.mark.parametrize("plan", ["hills", "three"])
+def test_notch_numbers_count_each_edge_from_the_bottom(plan, request):
+    hills = request.getfixturevalue(plan)
     hold, d = hills.holders, hills.springs.d
     refs = notch_refs(hold, d)
     total = sum(len(p.notches) for p in hold.pieces)
@@ -127,12 +141,15 @@ def test_notch_numbers_count_each_edge_from_the_bottom(hills):
             numbers = sorted(k for (pid, e, k) in claimed if pid == piece.id and e == edge)
             assert numbers == list(range(1, len(notches) + 1))
     # the two strips of one spring share the plates' edges: the lower strip below the upper
+    shared = 0
     for (pid, edge) in {(r.piece_id, r.edge) for r in refs["S1.2"]}:
         lo = [r.number for r in refs["S1.1"] if (r.piece_id, r.edge) == (pid, edge)]
         hi = [r.number for r in refs["S1.2"] if (r.piece_id, r.edge) == (pid, edge)]
-        assert lo and hi and max(lo) < min(hi)
-        assert min(lo) == 1 and max(hi) == max(k for (p, e, k) in claimed
-                                                if (p, e) == (pid, edge))
+        if lo:
+            shared += 1
+            assert max(lo) < min(hi)
+            assert max(hi) == max(k for (p, e, k) in claimed if (p, e) == (pid, edge))
+    assert shared >= 2
 
 
 def test_strip_step_text_uses_real_ranges(hills):

@@ -244,8 +244,9 @@ def holder_steps(holders) -> list[tuple[Crossing | None, list]]:
             pick = min(pool, key=lambda c: min(order[i] for i in c.pieces))
         todo.remove(pick)
         new = [i for i in pick.pieces if i not in placed]
-        new += [j for i in list(new) for j in same_plate[by_id[i].plate_id]
-                if j not in placed and j not in new and not any(j in c.pieces for c in todo)]
+        new = list(dict.fromkeys(new + [
+            j for i in new for j in same_plate[by_id[i].plate_id]
+            if j not in placed and not any(j in c.pieces for c in todo)]))
         if new:
             out.append((pick, sorted((by_id[i] for i in new), key=lambda p: order[p.id])))
             placed |= set(new)
@@ -309,7 +310,7 @@ def _holder_text(holders, crossing, new, placed: set, part_sheet, labels) -> str
         band = {k: slot[k].keep_lo if slot[k] is not None else 0.0 for k in units}
         name = {k: " + ".join(p.id for p in ps) for k, ps in units.items()}
         keys = sorted(units, key=lambda k: (band[k], _plate_number(k)))
-        old = [k for k in keys if all(p.id in placed for p in units[k])]
+        old = [k for k in keys if any(p.id in placed for p in units[k])]
         fresh = [k for k in keys if k not in old]
         where = "where they cross (x in the top view)"
         if not old and fresh:
