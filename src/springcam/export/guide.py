@@ -31,6 +31,8 @@ EDGE_GAP_MM = 10.0
 TICKS_LISTED = 8
 #: plate drawings on a strip's page
 PIECES_DRAWN = 6
+#: height (fraction of the page) kept for a step's text under its pictures
+TEXT_BAND = 0.16
 #: callout colours of strips and holders where nothing is highlighted
 LABEL_COLOURS = {"strip": (0.55, 0.30, 0.05), "holder": (0.15, 0.25, 0.45)}
 #: resolution of the rasterised pictures in the PDF
@@ -285,9 +287,12 @@ def _slot_phrase(slot) -> str:
 
 
 def _holder_text(holders, crossing, new, placed: set, part_sheet, labels) -> str:
-    desc = [f"{p.id} (sheet {part_sheet.get(p.id, '?')}, engraved '{labels.get(p.id, p.id)}')"
-            for p in new]
-    text = "Holder pieces " + ", ".join(desc) + ". "
+    by_sheet: dict[str, list[str]] = {}
+    for p in new:
+        by_sheet.setdefault(part_sheet.get(p.id, "?"), []).append(
+            f"{p.id} (engraved '{labels.get(p.id, p.id)}')")
+    text = "Holder pieces " + "; ".join(f"from sheet {sh}: {', '.join(ds)}"
+                                        for sh, ds in by_sheet.items()) + ". "
     angles = [f"{p.id} at {p.placement.angle_deg % 360:.0f} deg" for p in new
               if getattr(p.placement, "angle_deg", None) is not None]
     if angles:
@@ -295,11 +300,16 @@ def _holder_text(holders, crossing, new, placed: set, part_sheet, labels) -> str
                  "plate's engraving reading towards its arrowhead: " + ", ".join(angles)
                  + " (0 deg = the x axis of the model, angles counted counter-clockwise seen "
                  "from above; only the angles between plates matter). ")
-    for p in new:
-        mates = [q.id for q in new if q.plate_id == p.plate_id and q.id != p.id]
-        if mates and p.id != mates[0] and p.id > mates[0]:
-            text += (f"{p.id} is another piece of the same plate as {mates[0]}: stand it in "
-                     "line with it, at the same angle. ")
+    earlier = [q for q in holders.pieces if q.id in placed] + list(new)
+    extra = []
+    for k, p in enumerate(new):
+        mates = [q.id for q in earlier[:len(earlier) - len(new) + k]
+                 if q.plate_id == p.plate_id]
+        if mates:
+            extra.append(f"{p.id} (with {mates[0]})")
+    if extra:
+        text += ("Other pieces of a plate already named: " + ", ".join(extra)
+                 + "; stand each in line with it, at the same angle. ")
     if crossing is not None:
         # the unit that slots is a plate (all its pieces on this line, named together)
         pieces = {p.id: p for p in holders.pieces}
@@ -330,6 +340,19 @@ def _holder_text(holders, crossing, new, placed: set, part_sheet, labels) -> str
                     text += (f"Lift {' and '.join(above)} a little and push {name[k]} "
                              f"({_slot_phrase(slot[k])}) up into it {where}. ")
                 old.append(k)
+    if crossing is not None:  # the same pieces also meet standing ones elsewhere
+        ids = {p.id for p in new}
+        also = []
+        for c in crossings(holders):
+            if c.xy == crossing.xy or not (ids & set(c.pieces)):
+                continue
+            others = [i for i in c.pieces if i in placed]
+            if others:
+                mine = [i for i in c.pieces if i in ids]
+                also.append(f"{' + '.join(mine)} into {' + '.join(others)}")
+        if also:
+            text += (" Going down, the other slots engage at the same time: "
+                     + "; ".join(also) + " (each an x in the top view).")
     floor = min(p.polygon.bounds[1] for p in holders.pieces)
     bottom = min(p.polygon.bounds[1] for p in new)
     if bottom - floor > 1.0:
@@ -466,10 +489,15 @@ def _text_pages(title: str, lines: list[str]):
         yield fig
 
 
-def _text_box(fig, rect, text: str, *, width: int = 150, fontsize: float = 8.0) -> None:
-    x, y, _, h = rect
-    lines = textwrap.wrap(text, width)
-    fig.text(x, y + h, "\n".join(lines), fontsize=fontsize, va="top", ha="left", wrap=False)
+def _fit_text(text: str, *, width_pt: float = 770.0, page_pt: float = 595.0):
+    """(lines, font size, height as a fraction of the page) of a step's text: the largest
+    size that fits the usual band under the pictures, else 6 pt in a taller band."""
+    for size in (8.0, 7.0, 6.5, 6.0):
+        lines = textwrap.wrap(text, int(width_pt / (0.6 * size)))
+        height = len(lines) * 1.22 * size / page_pt
+        if height <= TEXT_BAND or size == 6.0:
+            return lines, size, min(height, 0.45)
+    raise AssertionError("unreachable")
 
 
 def _parts_text(cam) -> list[str]:
@@ -555,7 +583,11 @@ def _step_page(fig, step: Step, n_steps: int, cam, scene, springs, done: set, re
 
     fig.text(0.03, 0.965, f"Step {step.number} of {n_steps}: {step.title}", fontsize=12,
              weight="bold", va="top")
-    ax = fig.add_axes((0.01, 0.2, 0.56, 0.72))
+    lines, size, text_h = _fit_text(step.text)
+    fig.text(0.04, 0.02 + text_h, "\n".join(lines), fontsize=size, va="top", ha="left")
+    y0 = max(0.2, text_h + 0.05)  # pictures above the text
+    top = 0.92
+    ax = fig.add_axes((0.01, y0, 0.56, top - y0))
     colours = _colours_upto(scene, done, list(step.added), full=step.kind == "finish")
     gr.draw_scene(ax, scene, colours)
     hold = cam.holders
@@ -568,19 +600,19 @@ def _step_page(fig, step: Step, n_steps: int, cam, scene, springs, done: set, re
         labels += [(pid, scene.anchors[pid], (0.2, 0.28, 0.42)) for pid in pieces
                    if pid in scene.anchors]
         _piece_panels(fig, cam, hold, pieces[:PIECES_DRAWN], sid, mine, colours[sid]
-                      if sid in colours else gr.highlight(0))
+                      if sid in colours else gr.highlight(0), (0.58, y0, 0.41, top - y0))
     elif step.kind == "holders":
-        tv = fig.add_axes((0.6, 0.22, 0.38, 0.68))
+        tv = fig.add_axes((0.6, y0 + 0.02, 0.38, top - y0 - 0.04))
         tv.set_title("Top view (looking down). 0° = +x of the model; angles counter-\n"
                      "clockwise; arrowhead = the way the plate's engraving reads", fontsize=7)
         gr.draw_top_view(tv, hold, springs, {pid: colours[pid] for pid in step.added},
-                         marks=[step.at] if step.at is not None else ())
+                         marks=[c.xy for c in crossings(hold) if set(c.pieces) & set(step.added)])
     elif step.kind == "finish":
         labels = [(pid, scene.anchors[pid], LABEL_COLOURS[kind])
                   for pid, kind in zip(scene.ids, scene.kinds, strict=True)
                   if pid in scene.anchors and len(scene.ids) <= 24]
         if hold is not None and hold.pieces:
-            tv = fig.add_axes((0.6, 0.22, 0.38, 0.68))
+            tv = fig.add_axes((0.6, y0 + 0.02, 0.38, top - y0 - 0.04))
             tv.set_title("Top view of every plate (looking down). 0° = +x of the model;\n"
                          "angles counter-clockwise; arrowhead = the way the engraving reads",
                          fontsize=7)
@@ -589,10 +621,9 @@ def _step_page(fig, step: Step, n_steps: int, cam, scene, springs, done: set, re
                                                  for k, g in enumerate(groups) for p in g},
                              marks=[c.xy for c in crossings(hold)])
     gr.callouts(ax, labels, fontsize=7)
-    _text_box(fig, (0.04, 0.02, 0.92, 0.16), step.text, width=170, fontsize=8)
 
 
-def _piece_panels(fig, cam, hold, pieces, sid, refs, colour):
+def _piece_panels(fig, cam, hold, pieces, sid, refs, colour, rect):
     from springcam.export import guide_render as gr
 
     if not pieces:
@@ -600,7 +631,7 @@ def _piece_panels(fig, cam, hold, pieces, sid, refs, colour):
     n = len(pieces)
     cols = 1 if n == 1 else 2
     rows = int(np.ceil(n / cols))
-    x0, y0, w, h = 0.58, 0.2, 0.41, 0.72
+    x0, y0, w, h = rect
     fig.text(x0 + 0.01, y0 + h + 0.005, f"Holder pieces as cut, engraved face towards you;\n"
              f"{sid}'s notches filled, numbered from the bottom of each edge", fontsize=7,
              va="bottom")
