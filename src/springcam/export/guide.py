@@ -584,8 +584,8 @@ def _step_page(fig, step: Step, n_steps: int, cam, scene, springs, done: set, re
     fig.text(0.03, 0.965, f"Step {step.number} of {n_steps}: {step.title}", fontsize=12,
              weight="bold", va="top")
     lines, size, text_h = _fit_text(step.text)
-    fig.text(0.04, 0.02 + text_h, "\n".join(lines), fontsize=size, va="top", ha="left")
     y0 = max(0.2, text_h + 0.05)  # pictures above the text
+    fig.text(0.04, y0 - 0.03, "\n".join(lines), fontsize=size, va="top", ha="left")
     top = 0.92
     ax = fig.add_axes((0.01, y0, 0.56, top - y0))
     colours = _colours_upto(scene, done, list(step.added), full=step.kind == "finish")
