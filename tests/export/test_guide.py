@@ -152,6 +152,31 @@ def test_notch_numbers_count_each_edge_from_the_bottom(plan, request):
     assert shared >= 2
 
 
+def test_a_plate_through_two_springs_has_two_edges_per_side():
+    from types import SimpleNamespace
+
+    from springcam.cam.holders import Notch
+
+    def notch(u, z, inward, sid):
+        return Notch("H1a", sid, u, z, inward, 3.0, 1.2)
+
+    # spring S1 around u = -50, S2 around u = +50: four notched edges on one plate
+    notches = [notch(-50 - r, z, 1, "S1.1") for r, z in ((30, 2), (26, 10), (22, 18))]
+    notches += [notch(-50 + r, z, -1, "S1.1") for r, z in ((30, 2), (26, 10))]
+    notches += [notch(50 - r, z, 1, "S2.1") for r, z in ((28, 4), (24, 12))]
+    notches += [notch(50 + r, z, -1, "S2.1") for r, z in ((28, 4), (24, 12), (20, 20))]
+    piece = SimpleNamespace(id="H1a", notches=tuple(notches))
+    edges = dict(piece_edges(piece, 3.0))
+    assert sorted(edges) == ["1st left edge", "1st right edge", "2nd left edge",
+                             "2nd right edge"]
+    assert {n.sub_spring_id for n in edges["1st left edge"]} == {"S1.1"}  # from the left
+    assert {n.sub_spring_id for n in edges["2nd right edge"]} == {"S2.1"}
+    assert [n.z for n in edges["2nd right edge"]] == [4, 12, 20]  # bottom to top
+    holders = SimpleNamespace(pieces=(piece,))
+    refs = notch_refs(holders, 3.0)
+    assert [r.number for r in refs["S2.1"] if r.edge == "2nd right edge"] == [1, 2, 3]
+
+
 def test_strip_step_text_uses_real_ranges(hills):
     text = "\n".join(steps(hills))
     assert not re.search(r"notches (\d+)-\1\b", text)  # never "notches 1 to 1"

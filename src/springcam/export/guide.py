@@ -3,9 +3,11 @@
 Pages: a cover with a picture of the finished object and the parts of every sheet; one page
 per sheet (every part drawn and labelled where it lies); one page per assembly step with a
 picture of the partial assembly, the parts added in that step highlighted and labelled with
-the ids engraved on them (holder plates slotted together, with a top view that draws every
-plate's angle from the 0° direction; then every strip bottom to top, with the holder pieces
-drawn as cut and the strip's notches numbered); a last page with the finished object.
+the ids engraved on them (holder plates slotted together crossing by crossing — the
+holders' joints, or the plates through one axis point — with a top view that draws every
+plate's angle from the 0° direction, the model's +x; then every strip bottom to top, with
+the holder pieces drawn as cut and the strip's notches numbered); a last page with the
+finished object and every plate's angle.
 
 Notches are numbered per edge of a holder piece, bottom to top, counting every notch on that
 edge (what a person counts on the plate); a sub-spring occupies its own notches on each edge,
