@@ -129,7 +129,11 @@ def test_spot_is_one_closed_body_after_merging(meshes_dir):
     assert len(raw.split(only_watertight=False)) > 1  # UV seams split it
     m = intake.load_mesh(meshes_dir / "spot.obj")
     assert closed_one_body(m) and volume(m) > 0
-    assert any("merged" in r and "texture" in r for r in m.repairs)
+    # trimesh's reader splits the vertices at UV seams, intake's OBJ reader does not (it
+    # reads positions only); through trimesh the merge is what joins the bodies again
+    v, f, repairs = intake.repair_mesh(raw.vertices, raw.faces)
+    assert any("merged" in r and "texture" in r for r in repairs)
+    assert len(f) == len(m.faces) and len(v) == len(m.vertices)
 
 
 def test_bunny_is_closed_after_filling_its_holes(meshes_dir):

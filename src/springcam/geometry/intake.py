@@ -22,7 +22,9 @@ scans and models made of open, overlapping pieces.
 from __future__ import annotations
 
 import logging
+import re
 import warnings
+from contextlib import nullcontext
 from pathlib import Path
 
 import numpy as np
@@ -55,15 +57,149 @@ def import_gpytoolbox():
 
 # --------------------------------------------------------------------------- reading
 
+#: at most this many bytes of a PLY header are read before it must have ended
+_PLY_HEADER_MAX = 1 << 16
+_PLY_TYPES = {
+    "char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short": "i2", "int16": "i2",
+    "ushort": "u2", "uint16": "u2", "int": "i4", "int32": "i4", "uint": "u4", "uint32": "u4",
+    "float": "f4", "float32": "f4", "double": "f8", "float64": "f8",
+}
+
+
+def _read_binary_stl(p: Path) -> tuple[np.ndarray, np.ndarray] | None:
+    """Binary STL as (3m, 3) float32 corners and (m, 3) faces; None if it is not binary STL
+    (ASCII STL starts with "solid" and its size does not match the triangle count)."""
+    size = p.stat().st_size
+    if size < 84:
+        return None
+    with p.open("rb") as fh:
+        head = fh.read(84)
+        m = int(np.frombuffer(head, dtype="<u4", count=1, offset=80)[0])
+        if size != 84 + 50 * m or m == 0:
+            return None
+        rec = np.dtype([("normal", "<f4", 3), ("corners", "<f4", (3, 3)), ("attr", "<u2")])
+        data = np.fromfile(fh, dtype=rec, count=m)
+    corners = np.ascontiguousarray(data["corners"]).reshape(-1, 3)
+    del data
+    return corners, np.arange(3 * m, dtype=np.int64).reshape(m, 3)
+
+
+def _read_binary_ply(p: Path) -> tuple[np.ndarray, np.ndarray] | None:
+    """Binary PLY with a vertex element and an all-triangle face element; None for anything
+    else (ASCII, polygons, other list properties: trimesh reads those)."""
+    with p.open("rb") as fh:
+        raw = fh.read(_PLY_HEADER_MAX)
+        end = raw.find(b"end_header")
+        if not raw.startswith(b"ply") or end < 0:
+            return None
+        nl = raw.find(b"\n", end)
+        if nl < 0:
+            return None
+        header = raw[:end].decode("ascii", "replace").split("\n")
+        start = nl + 1
+    fmt = next((ln.split()[1] for ln in header if ln.startswith("format")), "")
+    order = {"binary_little_endian": "<", "binary_big_endian": ">"}.get(fmt)
+    if order is None:
+        return None
+    elements: list[list] = []  # [name, count, [(prop, dtype | ("list", count, item))]]
+    for ln in header:
+        t = ln.split()
+        if not t:
+            continue
+        if t[0] == "element" and len(t) == 3:
+            elements.append([t[1], int(t[2]), []])
+        elif t[0] == "property" and elements:
+            if t[1] == "list" and len(t) == 5:
+                if t[2] not in _PLY_TYPES or t[3] not in _PLY_TYPES:
+                    return None
+                elements[-1][2].append((t[4], ("list", _PLY_TYPES[t[2]], _PLY_TYPES[t[3]])))
+            elif len(t) == 3 and t[1] in _PLY_TYPES:
+                elements[-1][2].append((t[2], _PLY_TYPES[t[1]]))
+            else:
+                return None
+    vertices = faces = None
+    offset = start
+    for name, count, props in elements:
+        fields = []
+        for prop, kind in props:
+            if isinstance(kind, tuple):
+                if name != "face" or prop not in ("vertex_indices", "vertex_index"):
+                    return None  # other list properties: sizes vary, let trimesh read it
+                fields += [("_n", order + kind[1]), ("_idx", order + kind[2], 3)]
+            else:
+                fields.append((prop, order + kind))
+        dt = np.dtype(fields)
+        data = np.fromfile(p, dtype=dt, count=count, offset=offset)
+        if len(data) != count:
+            return None
+        offset += dt.itemsize * count
+        if name == "vertex":
+            if not {"x", "y", "z"} <= set(data.dtype.names):
+                return None
+            vertices = np.column_stack([data["x"], data["y"], data["z"]]).astype(np.float64)
+        elif name == "face":
+            if "_n" not in data.dtype.names or (data["_n"] != 3).any():
+                return None  # polygons (or a face element of another layout)
+            faces = data["_idx"].astype(np.int64)
+        elif faces is None or vertices is None:
+            return None  # an unknown element before the mesh: its size may vary
+        del data
+    if vertices is None or faces is None:
+        return None
+    return vertices, faces
+
+
+def _read_obj(p: Path) -> tuple[np.ndarray, np.ndarray] | None:
+    """OBJ ``v`` and all-triangle ``f`` lines as arrays; None for anything the fast path does
+    not handle (polygons, relative indices, ``v`` lines with colours; trimesh reads those)."""
+    data = p.read_bytes()
+    if b"\0" in data[:4096]:
+        return None
+    lines = data.splitlines()
+    del data
+    v_lines = [ln[2:] for ln in lines if ln[:2] == b"v "]
+    f_lines = [ln[2:] for ln in lines if ln[:2] == b"f "]
+    del lines
+    if not v_lines or not f_lines:
+        return None
+    try:
+        v = np.fromstring(b" ".join(v_lines), sep=" ", dtype=np.float64)
+        if len(v) != 3 * len(v_lines):
+            return None
+        joined = re.sub(rb"/\S*", b"", b" ".join(f_lines))
+        f = np.fromstring(joined, sep=" ", dtype=np.int64)
+    except ValueError:
+        return None
+    if len(f) != 3 * len(f_lines) or (f <= 0).any():
+        return None
+    return v.reshape(-1, 3), f.reshape(-1, 3) - 1
+
+
+def _read_fast(p: Path, suffix: str) -> tuple[np.ndarray, np.ndarray] | None:
+    """The direct readers (binary STL / PLY, OBJ) for big files; None: use trimesh."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # np.fromstring's "string ended early" means "not ours"
+        try:
+            if suffix == ".stl":
+                return _read_binary_stl(p)
+            if suffix == ".ply":
+                return _read_binary_ply(p)
+            if suffix == ".obj":
+                return _read_obj(p)
+        except (ValueError, TypeError, IndexError, OSError, DeprecationWarning):
+            return None
+    return None
+
 
 def read_mesh(path) -> tuple[np.ndarray, np.ndarray]:
     """Read a triangle mesh file as raw arrays, without any processing.
 
     Returns vertices (n, 3) float and faces (m, 3) int (scenes are concatenated with their
-    transforms applied). Raises InputError for a missing, unknown or unreadable file.
+    transforms applied). Binary STL and PLY and plain OBJ are parsed directly (numpy, no
+    per-face Python: a 1.6M-face STL in well under a second); other files and layouts go
+    through trimesh (``process=False``). STL corners come unshared (``repair_mesh`` merges
+    them). Raises InputError for a missing, unknown or unreadable file.
     """
-    import trimesh
-
     p = Path(path)
     if not p.exists():
         raise InputError(f"mesh file not found: {p}")
@@ -75,6 +211,12 @@ def read_mesh(path) -> tuple[np.ndarray, np.ndarray]:
             f"unknown mesh format {suffix or '(no suffix)'!r} for {p.name}; "
             f"expected one of {', '.join(FORMATS)}"
         )
+    fast = _read_fast(p, suffix)
+    if fast is not None:
+        vertices, faces = fast
+        return _checked(p, suffix, vertices, faces)
+    import trimesh
+
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
@@ -93,8 +235,15 @@ def read_mesh(path) -> tuple[np.ndarray, np.ndarray]:
         raise InputError(
             f"{p.name} contains no triangles (empty, or not a valid {suffix[1:].upper()} file)"
         )
-    vertices = np.asarray(vertices, dtype=np.float64).reshape(-1, 3)
-    faces = np.asarray(faces, dtype=np.int64)
+    return _checked(p, suffix, np.asarray(vertices, dtype=np.float64).reshape(-1, 3),
+                    np.asarray(faces, dtype=np.int64))
+
+
+def _checked(p: Path, suffix: str, vertices, faces) -> tuple[np.ndarray, np.ndarray]:
+    if not len(faces):
+        raise InputError(
+            f"{p.name} contains no triangles (empty, or not a valid {suffix[1:].upper()} file)"
+        )
     if faces.ndim != 2 or faces.shape[1] != 3:
         raise InputError(f"{p.name}: expected triangles, found faces of shape {faces.shape}")
     if faces.min() < 0 or faces.max() >= len(vertices):
@@ -109,11 +258,38 @@ def _directed_edges(faces):
     return faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
 
 
+def _edge_keys(faces, n: int | None = None) -> tuple[np.ndarray, np.ndarray, int]:
+    """(directed keys a·n + b, undirected keys min·n + max, n) of the 3m face edges, in face
+    order (edge k of face i at 3i + k): one int64 per edge, so sorting is cheap."""
+    f = np.asarray(faces, dtype=np.int64)
+    n = int(f.max()) + 1 if n is None else int(n)
+    a, b = f.ravel(), f[:, [1, 2, 0]].ravel()
+    return a * n + b, np.minimum(a, b) * n + np.maximum(a, b), n
+
+
 def edge_counts(faces) -> tuple[int, int]:
     """(boundary edges, non-manifold edges) of a triangle mesh, by undirected edge use."""
-    e = np.sort(_directed_edges(np.asarray(faces, dtype=np.int64)), axis=1)
-    _, counts = np.unique(e, axis=0, return_counts=True)
+    f = np.asarray(faces, dtype=np.int64)
+    if not len(f):
+        return 0, 0
+    _, und, _ = _edge_keys(f)
+    und.sort()
+    starts = np.flatnonzero(np.r_[True, und[1:] != und[:-1]])
+    counts = np.diff(np.r_[starts, len(und)])
     return int(np.count_nonzero(counts == 1)), int(np.count_nonzero(counts > 2))
+
+
+def _oriented_closed(faces) -> bool:
+    """True when every edge is used by exactly two faces, once in each direction (closed,
+    manifold, consistently wound): then winding repair and hole filling have nothing to do."""
+    f = np.asarray(faces, dtype=np.int64)
+    directed, und, _ = _edge_keys(f)
+    directed.sort()
+    if (directed[1:] == directed[:-1]).any():
+        return False
+    und.sort()
+    return bool(len(und) % 2 == 0 and (und[0::2] == und[1::2]).all()
+                and (len(und) < 4 or (und[2::2] != und[1:-1:2]).all()))
 
 
 def boundary_loops(faces) -> list[np.ndarray]:
@@ -129,7 +305,9 @@ def boundary_loops(faces) -> list[np.ndarray]:
     n = int(faces.max()) + 1
     key = e[:, 0] * n + e[:, 1]
     rev = e[:, 1] * n + e[:, 0]
-    bnd = e[~np.isin(rev, key)]
+    srt = np.sort(key)
+    pos = np.minimum(np.searchsorted(srt, rev), len(srt) - 1)
+    bnd = e[srt[pos] != rev]
     if not len(bnd):
         return []
     nxt: dict[int, list[int]] = {}
@@ -299,15 +477,69 @@ def grid_surface(field, origin, spacing, level: float = 0.5) -> tuple[np.ndarray
 
 
 def _components(faces) -> np.ndarray:
-    """(m,) body label of every face (faces sharing an edge are in one body)."""
-    import trimesh
+    """(m,) body label of every face (faces sharing a manifold edge, one used by exactly
+    two faces, are in one body; a face hanging on a non-manifold edge is on its own)."""
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
 
-    m = len(faces)
-    adj = trimesh.graph.face_adjacency(faces=faces)
-    graph = coo_matrix((np.ones(len(adj)), (adj[:, 0], adj[:, 1])), shape=(m, m))
+    f = np.asarray(faces, dtype=np.int64)
+    m = len(f)
+    _, und, _ = _edge_keys(f)
+    order = np.argsort(und, kind="stable")
+    k = und[order]
+    del und
+    same = k[1:] == k[:-1]
+    # a pair (i, i+1) of equal keys whose neighbours differ: the edge is used exactly twice
+    pair = same & np.r_[True, ~same[:-1]] & np.r_[~same[1:], True]
+    a, b = order[:-1][pair] // 3, order[1:][pair] // 3
+    graph = coo_matrix((np.ones(len(a), dtype=np.int8), (a, b)), shape=(m, m))
     return connected_components(graph, directed=False)[1]
+
+
+def merge_vertices(vertices, faces) -> tuple[np.ndarray, np.ndarray]:
+    """Vertices at the same position (to 2⁻²¹ of the bounding box, per axis) become one.
+
+    One int64 key per vertex (21 bits per coordinate) and one sort: a 1.6M-face STL's 4.8M
+    corners merge in about a second. Texture coordinates and normals are not looked at.
+    Returns (vertices (k, 3) float64, faces (m, 3) int64); unreferenced vertices stay until
+    ``compact``.
+    """
+    v = np.asarray(vertices)
+    f = np.asarray(faces, dtype=np.int64)
+    lo = v.min(axis=0).astype(np.float64)
+    span = float((v.max(axis=0).astype(np.float64) - lo).max())
+    step = span / float((1 << 21) - 2) if span > 0 else 1.0
+    key = np.zeros(len(v), dtype=np.int64)
+    for c in range(3):
+        q = np.rint((v[:, c].astype(np.float64) - lo[c]) / step).astype(np.int64)
+        key |= q << (21 * (2 - c))
+        del q
+    _, first, inv = np.unique(key, return_index=True, return_inverse=True)
+    del key
+    return np.asarray(v[first], dtype=np.float64), inv.reshape(-1)[f]
+
+
+def compact(vertices, faces) -> tuple[np.ndarray, np.ndarray]:
+    """Drop the vertices no face uses (vertex order kept)."""
+    f = np.asarray(faces, dtype=np.int64)
+    used = np.zeros(len(vertices), dtype=bool)
+    used[f.ravel()] = True
+    if used.all():
+        return np.asarray(vertices, dtype=np.float64), f
+    remap = np.cumsum(used) - 1
+    return np.asarray(vertices, dtype=np.float64)[used], remap[f]
+
+
+def _unique_face_mask(faces, n: int) -> np.ndarray:
+    """(m,) True for the first face of every set of faces on the same three vertices."""
+    s = np.sort(np.asarray(faces, dtype=np.int64), axis=1)
+    if n ** 3 < 2 ** 62:
+        _, first = np.unique((s[:, 0] * n + s[:, 1]) * n + s[:, 2], return_index=True)
+    else:
+        _, first = np.unique(s, axis=0, return_index=True)
+    keep = np.zeros(len(s), dtype=bool)
+    keep[first] = True
+    return keep
 
 
 def _signed_volume(v, f) -> float:
@@ -341,72 +573,19 @@ def _pct(x) -> str:
     return f"{100 * x:.1f}%"
 
 
-def repair_mesh(
-    vertices,
-    faces,
-    *,
-    name: str = "mesh",
-    largest_body: bool = False,
-    hole_fraction: float = HOLE_FRACTION,
-) -> tuple[np.ndarray, np.ndarray, tuple[str, ...]]:
-    """Repair a raw triangle mesh into one closed, outward, single-body mesh.
+def _face_volumes(v, f) -> np.ndarray:
+    """(m,) signed volume of the tetrahedron (origin, face) of every face (× 6)."""
+    c = v.mean(axis=0)  # about the centre: less cancellation far from the origin
+    a, b, d = v[f[:, 0]] - c, v[f[:, 1]] - c, v[f[:, 2]] - c
+    return np.einsum("ij,ij->i", a, np.cross(b, d))
 
-    vertices : (n, 3) float; faces : (m, 3) int
-    Returns (vertices, faces, repairs) or raises InputError/GeometryError (one line).
-    """
+
+def _repair_winding(v, f, diag: float, hole_fraction: float, repairs: list) -> tuple[np.ndarray, np.ndarray]:
+    """Consistent winding (trimesh), small holes filled, every body outward: the path of
+    meshes that are open or wound inconsistently."""
     import trimesh
 
-    repairs: list[str] = []
-    v = np.asarray(vertices, dtype=np.float64).reshape(-1, 3)
-    f = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
-    if not len(f) or not len(v):
-        raise InputError(f"{name} contains no triangles")
-    if not np.isfinite(v).all():
-        bad = int(np.count_nonzero(~np.isfinite(v).all(axis=1)))
-        raise InputError(
-            f"{name} has {bad} vertices with NaN or infinite coordinates; "
-            "re-export it from the modelling tool"
-        )
-
     mesh = trimesh.Trimesh(v, f, process=False, validate=False)
-    n0 = len(np.unique(f))
-    mesh.merge_vertices(merge_tex=True, merge_norm=True)
-    merged = n0 - len(np.unique(mesh.faces))
-    if merged > 0:
-        repairs.append(f"merged {merged} coincident vertices (ignoring texture coordinates and normals)")
-
-    keep = mesh.nondegenerate_faces()
-    if not keep.all():
-        mesh.update_faces(keep)
-        repairs.append(f"removed {int((~keep).sum())} degenerate faces")
-    uniq = mesh.unique_faces()
-    if not uniq.all():
-        mesh.update_faces(uniq)
-        repairs.append(f"removed {int((~uniq).sum())} duplicate faces")
-    mesh.remove_unreferenced_vertices()
-    if not len(mesh.faces):
-        raise InputError(f"{name} has only degenerate triangles (zero area)")
-
-    labels = _components(mesh.faces)
-    sizes = np.bincount(labels)
-    stray = sizes[labels] < MIN_BODY_FACES
-    if stray.any() and not stray.all():
-        mesh.update_faces(~stray)
-        mesh.remove_unreferenced_vertices()
-        repairs.append(f"dropped {int(stray.sum())} stray faces (fragments of < {MIN_BODY_FACES} faces)")
-
-    v = np.asarray(mesh.vertices)
-    extents = np.ptp(v, axis=0)
-    diag = float(np.linalg.norm(extents))
-    centred = v - v.mean(axis=0)
-    _, _, vt = np.linalg.svd(centred, full_matrices=False)
-    thickness = float(np.ptp(centred @ vt[-1]))
-    if not diag > 0 or thickness <= FLAT_FRACTION * diag or len(mesh.faces) < MIN_BODY_FACES:
-        raise GeometryError(
-            f"{name} is flat (zero thickness: {' × '.join(f'{e:.4g}' for e in extents)}): "
-            "a spring needs a closed solid; give it thickness in the modelling tool"
-        )
-
     trimesh.repair.fix_winding(mesh)
     v, f, filled = fill_small_holes(mesh.vertices, mesh.faces, max_extent=hole_fraction * diag)
     if filled:
@@ -420,9 +599,98 @@ def repair_mesh(
     flipped = int(np.count_nonzero((mesh.faces != before).any(axis=1)))
     if flipped:
         repairs.append(f"reoriented {flipped} faces (consistent, outward winding)")
+    return np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces, dtype=np.int64)
 
-    f = np.asarray(mesh.faces, dtype=np.int64)
-    v = np.asarray(mesh.vertices, dtype=np.float64)
+
+def repair_mesh(
+    vertices,
+    faces,
+    *,
+    name: str = "mesh",
+    largest_body: bool = False,
+    hole_fraction: float = HOLE_FRACTION,
+) -> tuple[np.ndarray, np.ndarray, tuple[str, ...]]:
+    """Repair a raw triangle mesh into one closed, outward, single-body mesh.
+
+    vertices : (n, 3) float; faces : (m, 3) int
+    Returns (vertices, faces, repairs) or raises InputError/GeometryError (one line).
+    """
+    repairs: list[str] = []
+    v = np.asarray(vertices)
+    v = v.reshape(-1, 3) if v.dtype in (np.float32, np.float64) else \
+        np.asarray(v, dtype=np.float64).reshape(-1, 3)
+    f = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    if not len(f) or not len(v):
+        raise InputError(f"{name} contains no triangles")
+    if not np.isfinite(v).all():
+        bad = int(np.count_nonzero(~np.isfinite(v).all(axis=1)))
+        raise InputError(
+            f"{name} has {bad} vertices with NaN or infinite coordinates; "
+            "re-export it from the modelling tool"
+        )
+
+    used0 = np.zeros(len(v), dtype=bool)
+    used0[f.ravel()] = True
+    n0 = int(used0.sum())
+    del used0
+    v, f = merge_vertices(v, f)
+    v, f = compact(v, f)
+    merged = n0 - len(v)
+    if merged > 0:
+        repairs.append(f"merged {merged} coincident vertices (ignoring texture coordinates and normals)")
+
+    diag0 = float(np.linalg.norm(np.ptp(v, axis=0)))
+    cross = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    keep = (f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 2] != f[:, 0]) & (
+        np.einsum("ij,ij->i", cross, cross) > (FLAT_FRACTION * diag0) ** 4)
+    del cross
+    if not keep.all():
+        f = f[keep]
+        repairs.append(f"removed {int((~keep).sum())} degenerate faces")
+    if len(f):
+        uniq = _unique_face_mask(f, len(v))
+        if not uniq.all():
+            f = f[uniq]
+            repairs.append(f"removed {int((~uniq).sum())} duplicate faces")
+    if not len(f):
+        raise InputError(f"{name} has only degenerate triangles (zero area)")
+    v, f = compact(v, f)
+
+    labels = _components(f)
+    sizes = np.bincount(labels)
+    stray = sizes[labels] < MIN_BODY_FACES
+    if stray.any() and not stray.all():
+        f = f[~stray]
+        v, f = compact(v, f)
+        repairs.append(f"dropped {int(stray.sum())} stray faces (fragments of < {MIN_BODY_FACES} faces)")
+        labels = None
+
+    extents = np.ptp(v, axis=0)
+    diag = float(np.linalg.norm(extents))
+    centred = v - v.mean(axis=0)
+    _, _, vt = np.linalg.svd(centred, full_matrices=False)
+    thickness = float(np.ptp(centred @ vt[-1]))
+    del centred
+    if not diag > 0 or thickness <= FLAT_FRACTION * diag or len(f) < MIN_BODY_FACES:
+        raise GeometryError(
+            f"{name} is flat (zero thickness: {' × '.join(f'{e:.4g}' for e in extents)}): "
+            "a spring needs a closed solid; give it thickness in the modelling tool"
+        )
+
+    if _oriented_closed(f):
+        # closed and consistently wound already (the usual case for a big scan or CAD
+        # export): only whole bodies can be inside out, which their volumes tell
+        labels = _components(f) if labels is None else labels
+        vol = _face_volumes(v, f)
+        inside_out = np.bincount(labels, weights=vol) < 0
+        flip = inside_out[labels]
+        if flip.any():
+            f = f.copy()
+            f[flip] = f[flip][:, ::-1]
+            repairs.append(f"reoriented {int(flip.sum())} faces (consistent, outward winding)")
+    else:
+        v, f = _repair_winding(v, f, diag, hole_fraction, repairs)
+        labels = None
     n_boundary, n_nonmanifold = edge_counts(f)
     if n_boundary:
         loops = boundary_loops(f)
@@ -439,7 +707,7 @@ def repair_mesh(
             "rebuild it with --solidify 128"
         )
 
-    labels = _components(f)
+    labels = _components(f) if labels is None else labels
     n_bodies = int(labels.max()) + 1
     if n_bodies > 1:
         bodies = []
@@ -461,6 +729,8 @@ def repair_mesh(
                     f"{name} has {n_bodies} separate bodies that do not overlap into one "
                     "solid; pass --largest-body to keep the biggest, or --solidify 128"
                 )
+            import trimesh
+
             v, f = united
             mesh = trimesh.Trimesh(v, f, process=False, validate=False)
             mesh.merge_vertices()

@@ -1,0 +1,127 @@
+"""Scaling benchmark: analyze and plan time and peak memory as the input mesh grows.
+
+    .venv/bin/python benchmarks/bench_scaling.py [--mesh ../shared/meshes/cheburashka.obj]
+        [--sizes 0.1,0.4,1.6] [--format stl|ply|obj] [--no-plan] [--keep DIR]
+
+The shared mesh is decimated once to ``sizes[0]·10⁶ / 4^k`` faces, then subdivided (trimesh
+``subdivide``: every face into 4, so the shape is identical) to ≈0.1M, 0.4M and 1.6M faces,
+written as binary STL (or PLY/OBJ) to a temporary folder, and ``springcam analyze --json``
+and ``springcam plan`` are run on each as subprocesses. Times are wall clock of the whole
+command (Python start-up included), peak memory is the child's max RSS
+(``resource.getrusage(RUSAGE_CHILDREN)`` after each run in a fresh sub-interpreter).
+The machine is shared: numbers are noisy, compare ratios within one run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+MESH = ROOT.parent / "shared" / "meshes" / "cheburashka.obj"
+
+
+def make_meshes(mesh_path: Path, sizes_m: list[float], folder: Path, fmt: str) -> list[Path]:
+    """Write the shared mesh at each size (millions of faces), same shape, into ``folder``."""
+    import fast_simplification
+    import numpy as np
+    import trimesh
+
+    from springcam.geometry.intake import load_mesh
+
+    m = load_mesh(mesh_path)
+    v, f = np.array(m.vertices), np.array(m.faces)
+    base = int(round(sizes_m[0] * 1e6))
+    steps = 0
+    while base >= len(f) * 1.2:
+        base //= 4
+        steps += 1
+    if len(f) > base:
+        v, f = fast_simplification.simplify(v, f, target_reduction=1.0 - base / len(f))
+    out = []
+    mesh = trimesh.Trimesh(v, f, process=False)
+    for size in sizes_m:
+        while len(mesh.faces) < 0.8 * size * 1e6:
+            mesh = mesh.subdivide()
+        p = folder / f"{mesh_path.stem}-{len(mesh.faces)}.{fmt}"
+        mesh.export(p, file_type=fmt)
+        out.append(p)
+    return out
+
+
+def run(cmd: list[str]) -> tuple[float, float, subprocess.CompletedProcess]:
+    """(seconds, peak RSS GB, result) of one command, in a fresh child so RUSAGE_CHILDREN
+    holds this command's peak only."""
+    probe = (
+        "import resource, subprocess, sys, time, json\n"
+        "t = time.perf_counter()\n"
+        "r = subprocess.run(sys.argv[1:], capture_output=True, text=True)\n"
+        "dt = time.perf_counter() - t\n"
+        "rss = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss\n"
+        "print(json.dumps([dt, rss, r.returncode, r.stdout, r.stderr]))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", probe, *cmd], capture_output=True, text=True,
+                         check=True)
+    dt, rss_kb, code, so, se = json.loads(out.stdout)
+    return dt, rss_kb / 1024**2, subprocess.CompletedProcess(cmd, code, so, se)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--mesh", type=Path, default=MESH)
+    ap.add_argument("--sizes", default="0.1,0.4,1.6", help="millions of faces, comma separated")
+    ap.add_argument("--format", default="stl", choices=("stl", "ply", "obj"))
+    ap.add_argument("--no-plan", action="store_true", help="analyze only")
+    ap.add_argument("--keep", type=Path, help="write the meshes here (and keep them)")
+    args = ap.parse_args(argv)
+    sizes = [float(s) for s in args.sizes.split(",")]
+    springcam = str(Path(sys.executable).with_name("springcam"))
+
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = args.keep or Path(tmp)
+        folder.mkdir(parents=True, exist_ok=True)
+        t0 = time.perf_counter()
+        paths = make_meshes(args.mesh, sizes, folder, args.format)
+        print(f"{args.mesh.name}: wrote {len(paths)} meshes in {time.perf_counter() - t0:.1f} s "
+              f"(shared machine: timings are noisy)")
+        head = (f"{'faces':>10} {'MB':>6} {'analyze s':>10} {'intake':>7} {'work':>6} {'axis':>6}"
+                f" {'layer':>6} {'peak GB':>8}  {'working copy':<28} {'axis':<24}{'parts':>6}"
+                f" {'plan s':>7} {'peak GB':>8}")
+        print(head)
+        print("-" * len(head))
+        first = None
+        for p in paths:
+            dt, rss, r = run([springcam, "analyze", str(p), "--json", "--no-progress"])
+            if r.returncode:
+                print(f"{p.name}: analyze failed: {r.stderr.strip().splitlines()[-1:]}")
+                continue
+            s = json.loads(r.stdout)
+            t = s["timings_s"]
+            first = first or dt
+            work = s.get("working_copy") or {}
+            wtext = f"{work.get('faces', s['input']['faces']):,} of {s['input']['faces']:,}"
+            ax = ",".join(f"{x:+.3f}" for x in s["axis"])
+            line = (f"{s['input']['faces']:>10,} {p.stat().st_size / 1e6:>6.0f} {dt:>10.1f}"
+                    f" {t.get('intake', 0):>7.1f} {t.get('working copy', 0):>6.1f}"
+                    f" {t.get('axis', 0):>6.1f} {t.get('layering', 0):>6.1f} {rss:>8.2f}"
+                    f"  {wtext:<28} {ax:<24}{s['parts_lower_bound']:>6}")
+            if not args.no_plan:
+                with tempfile.TemporaryDirectory() as out:
+                    pdt, prss, pr = run([springcam, "plan", str(p), "-o", str(Path(out) / "plan"),
+                                         "--no-progress"])
+                ok = "" if pr.returncode == 0 else " (failed: " + (
+                    pr.stderr.strip().splitlines() or ["?"])[-1][:60] + ")"
+                line += f" {pdt:>7.1f} {prss:>8.2f}{ok}"
+            print(line)
+            sys.stdout.flush()
+        print(f"analyze time ratio largest/smallest: {dt / first:.2f}" if first else "")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
