@@ -279,19 +279,6 @@ def edge_counts(faces) -> tuple[int, int]:
     return int(np.count_nonzero(counts == 1)), int(np.count_nonzero(counts > 2))
 
 
-def _oriented_closed(faces) -> bool:
-    """True when every edge is used by exactly two faces, once in each direction (closed,
-    manifold, consistently wound): then winding repair and hole filling have nothing to do."""
-    f = np.asarray(faces, dtype=np.int64)
-    directed, und, _ = _edge_keys(f)
-    directed.sort()
-    if (directed[1:] == directed[:-1]).any():
-        return False
-    und.sort()
-    return bool(len(und) % 2 == 0 and (und[0::2] == und[1::2]).all()
-                and (len(und) < 4 or (und[2::2] != und[1:-1:2]).all()))
-
-
 def boundary_loops(faces) -> list[np.ndarray]:
     """Closed loops of boundary edges, each (k,) int, in the direction of the face winding.
 
@@ -479,21 +466,39 @@ def grid_surface(field, origin, spacing, level: float = 0.5) -> tuple[np.ndarray
 def _components(faces) -> np.ndarray:
     """(m,) body label of every face (faces sharing a manifold edge, one used by exactly
     two faces, are in one body; a face hanging on a non-manifold edge is on its own)."""
+    return _topology(faces)[0]
+
+
+def _topology(faces) -> tuple[np.ndarray, bool]:
+    """(body label of every face, closed_and_oriented) from one sort of the edge keys.
+
+    closed_and_oriented: every edge is used by exactly two faces, once in each direction
+    (closed, manifold, consistently wound), so winding repair and hole filling have nothing
+    to do.
+    """
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
 
     f = np.asarray(faces, dtype=np.int64)
     m = len(f)
-    _, und, _ = _edge_keys(f)
-    order = np.argsort(und, kind="stable")
+    directed, und, _ = _edge_keys(f)
+    order = np.argsort(und)
     k = und[order]
     del und
     same = k[1:] == k[:-1]
+    closed = bool(len(k) % 2 == 0 and same[0::2].all() and not same[1::2].any())
     # a pair (i, i+1) of equal keys whose neighbours differ: the edge is used exactly twice
     pair = same & np.r_[True, ~same[:-1]] & np.r_[~same[1:], True]
+    del k, same
     a, b = order[:-1][pair] // 3, order[1:][pair] // 3
+    del order, pair
     graph = coo_matrix((np.ones(len(a), dtype=np.int8), (a, b)), shape=(m, m))
-    return connected_components(graph, directed=False)[1]
+    labels = connected_components(graph, directed=False)[1]
+    oriented = False
+    if closed:
+        directed.sort()
+        oriented = not (directed[1:] == directed[:-1]).any()
+    return labels, oriented
 
 
 def merge_vertices(vertices, faces) -> tuple[np.ndarray, np.ndarray]:
@@ -514,9 +519,14 @@ def merge_vertices(vertices, faces) -> tuple[np.ndarray, np.ndarray]:
         q = np.rint((v[:, c].astype(np.float64) - lo[c]) / step).astype(np.int64)
         key |= q << (21 * (2 - c))
         del q
-    _, first, inv = np.unique(key, return_index=True, return_inverse=True)
+    order = np.argsort(key)
+    sk = key[order]
     del key
-    return np.asarray(v[first], dtype=np.float64), inv.reshape(-1)[f]
+    new = np.r_[True, sk[1:] != sk[:-1]]
+    del sk
+    inv = np.empty(len(v), dtype=np.int64)
+    inv[order] = np.cumsum(new) - 1
+    return np.asarray(v[order[new]], dtype=np.float64), inv[f]
 
 
 def compact(vertices, faces) -> tuple[np.ndarray, np.ndarray]:
@@ -656,14 +666,14 @@ def repair_mesh(
         raise InputError(f"{name} has only degenerate triangles (zero area)")
     v, f = compact(v, f)
 
-    labels = _components(f)
+    labels, oriented = _topology(f)
     sizes = np.bincount(labels)
     stray = sizes[labels] < MIN_BODY_FACES
     if stray.any() and not stray.all():
         f = f[~stray]
         v, f = compact(v, f)
         repairs.append(f"dropped {int(stray.sum())} stray faces (fragments of < {MIN_BODY_FACES} faces)")
-        labels = None
+        labels, oriented = _topology(f)
 
     extents = np.ptp(v, axis=0)
     diag = float(np.linalg.norm(extents))
@@ -677,10 +687,9 @@ def repair_mesh(
             "a spring needs a closed solid; give it thickness in the modelling tool"
         )
 
-    if _oriented_closed(f):
+    if oriented:
         # closed and consistently wound already (the usual case for a big scan or CAD
         # export): only whole bodies can be inside out, which their volumes tell
-        labels = _components(f) if labels is None else labels
         vol = _face_volumes(v, f)
         inside_out = np.bincount(labels, weights=vol) < 0
         flip = inside_out[labels]
@@ -688,10 +697,11 @@ def repair_mesh(
             f = f.copy()
             f[flip] = f[flip][:, ::-1]
             repairs.append(f"reoriented {int(flip.sum())} faces (consistent, outward winding)")
+        del vol, flip
     else:
         v, f = _repair_winding(v, f, diag, hole_fraction, repairs)
         labels = None
-    n_boundary, n_nonmanifold = edge_counts(f)
+    n_boundary, n_nonmanifold = (0, 0) if oriented else edge_counts(f)
     if n_boundary:
         loops = boundary_loops(f)
         sizes_ = [float(np.ptp(v[lp], axis=0).max()) for lp in loops] or [0.0]
@@ -738,7 +748,7 @@ def repair_mesh(
             v, f = np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces, dtype=np.int64)
             repairs.append(f"united {n_bodies} overlapping bodies into one solid (manifold3d)")
 
-    volume = _signed_volume(v, f)
+    volume = float(_face_volumes(v, f).sum() / 6.0)
     if volume < 0:  # fix_normals should have handled it; be safe for one body
         f = f[:, ::-1].copy()
         volume = -volume
