@@ -53,7 +53,13 @@ class Stages:
 @dataclass(frozen=True)
 class Analysis:
     """What ``analyze`` found: the repaired input, its spring frame, the axis search (None
-    when the axis was given), the layered mesh (spring frame, mm) and its segmentation."""
+    when the axis was given), the layered mesh (spring frame, mm) and its segmentation.
+
+    ``input`` is the full repaired input (all its faces, input units); the axis search and
+    the layering ran on ``input.work`` (its decimated working copy for a big input, see
+    ``working_faces``). Fidelity is measured against the full input through
+    ``reference_points``.
+    """
 
     input: object  # geometry.model.InputMesh
     frame: object  # SpringFrame
@@ -66,15 +72,81 @@ class Analysis:
     def axis(self):
         return self.frame.axis
 
+    @property
+    def working_faces(self) -> int:
+        """Faces of the mesh the axis search and layering used (== input faces: no copy)."""
+        return int(len(self.input.work.faces))
+
+    @property
+    def reference_points(self):
+        """(k, 3) area-weighted points on the *full* input's surface in the spring frame (mm,
+        ``intake.SAMPLE_POINTS`` of them): what fidelity (two-sided input ↔ result distance)
+        measures against, so the working copy's decimation is accounted for. Their spacing
+        is about √(area / k); for the result → input direction, the full surface is
+        ``frame.to_spring(input.vertices)`` with ``input.faces``."""
+        from springcam.geometry.intake import surface_sample
+
+        pts = self.input.sample
+        if pts is None:
+            pts = surface_sample(self.input.vertices, self.input.faces)
+        return self.frame.to_spring(pts)
+
+
+def _count(n: int) -> str:
+    """1600000 → "1.6M", 40000 → "40k", 968 → "968"."""
+    for div, unit in ((1e6, "M"), (1e3, "k")):
+        if n >= div:
+            return f"{n / div:.3g}{unit}"
+    return str(int(n))
+
+
+def working_copy_summary(analysis) -> dict:
+    """What the axis search and the layering ran on, for ``analyze --json`` and plan.json:
+    {input_faces, faces, vertices, decimated, axis_scored_faces, text}."""
+    full, work = analysis.input, analysis.input.work
+    choice = analysis.axis_choice
+    scored = int(choice.scored_faces) if choice is not None and choice.scored_faces else None
+    n_in, n_work = int(len(full.faces)), int(len(work.faces))
+    parts = []
+    if scored is not None:
+        parts.append(f"axis searched on {_count(scored)} faces")
+    parts.append(f"layered from {_count(n_work)} faces")
+    text = ", ".join(parts) + f" of {_count(n_in)}"
+    if n_work < n_in:
+        text += " (working copy: quadric decimation)"
+    return {"input_faces": n_in, "faces": n_work, "vertices": int(len(work.vertices)),
+            "decimated": n_work < n_in, "axis_scored_faces": scored, "text": text}
+
+
+def working_budget(face_budget: int = 10_000) -> int:
+    """Faces of the working copy: ``intake.WORKING_FACES``, or more for a large layering
+    budget (the layering must not start coarser than it ends)."""
+    from springcam.geometry.intake import WORKING_FACES
+
+    return max(WORKING_FACES, 4 * int(face_budget))
+
 
 def load(path, *, largest_body: bool = False, solidify: int | None = None,
-         stages: Stages | None = None):
-    """Read and repair a mesh file (``geometry.intake.load_mesh``) → ``InputMesh``."""
+         face_budget: int = 10_000, stages: Stages | None = None):
+    """Read and repair a mesh file (``geometry.intake.load_mesh``) → ``InputMesh`` with its
+    working copy and surface sample (``intake.working_copy``, stage "working copy")."""
     from springcam.geometry.intake import load_mesh
 
     stages = stages if stages is not None else Stages()
     with stages.stage("intake"):
-        return load_mesh(path, largest_body=largest_body, solidify=solidify)
+        mesh = load_mesh(path, largest_body=largest_body, solidify=solidify,
+                         progress=stages.stage)
+    return _with_working_copy(mesh, face_budget, stages)
+
+
+def _with_working_copy(mesh, face_budget: int, stages: Stages):
+    from springcam.geometry.intake import working_copy
+
+    budget = working_budget(face_budget)
+    if mesh.sample is not None and (mesh.working is not None or len(mesh.faces) <= budget):
+        return mesh
+    with stages.stage("working copy"):
+        return working_copy(mesh, budget)
 
 
 #: tilt of a searched axis along which the layering failed, before its runner-ups are tried
@@ -140,13 +212,15 @@ def analyze(path, *, cones: int = 4, slices: int = 30, height_mm: float = 200.0,
     stages = stages if stages is not None else Stages()
     given = parse_axis(axis) if axis is not None else None
     if isinstance(path, InputMesh):
-        mesh = path
+        mesh = _with_working_copy(path, int(face_budget), stages)
     else:
-        mesh = load(path, largest_body=largest_body, solidify=solidify, stages=stages)
+        mesh = load(path, largest_body=largest_body, solidify=solidify,
+                    face_budget=int(face_budget), stages=stages)
+    work = mesh.work  # axis search, frame and layering: the working copy
     choice = None
     with stages.stage("axis"):
         if given is None:
-            choice = search_axis(mesh, cones=int(cones), slices=int(slices),
+            choice = search_axis(work, cones=int(cones), slices=int(slices),
                                  directions=int(directions))
             given = choice.best.axis
     # a searched axis along which the remesh fails (a sliver it cannot clean up, from a
@@ -155,13 +229,13 @@ def analyze(path, *, cones: int = 4, slices: int = 30, height_mm: float = 200.0,
     tilted = False
     while True:
         with stages.stage("frame"):
-            frame = spring_frame(mesh, given, height_mm=float(height_mm))
-            spring_vertices = frame.to_spring(mesh.vertices)
-        spring_faces, features = mesh.faces, None
+            frame = spring_frame(work, given, height_mm=float(height_mm))
+            spring_vertices = frame.to_spring(work.vertices)
+        spring_faces, features = work.faces, None
         if min_feature_mm is not None:
             with stages.stage("features"):
                 spring_vertices, spring_faces, features = filter_features(
-                    spring_vertices, mesh.faces, min_feature_mm,
+                    spring_vertices, work.faces, min_feature_mm,
                     layer_mm=float(height_mm) / int(slices))
         try:
             with stages.stage("layering"):

@@ -35,6 +35,8 @@ def analysis_summary(analysis, timings_s: dict) -> dict:
     """The ``--json`` object of ``analyze`` (JSON-ready)."""
     from springcam.export.report import features_section
 
+    from springcam.pipeline import working_copy_summary
+
     mesh, frame, layered, seg = analysis.input, analysis.frame, analysis.layered, analysis.segmentation
     choice = analysis.axis_choice
     return {
@@ -44,6 +46,7 @@ def analysis_summary(analysis, timings_s: dict) -> dict:
             "faces": int(len(mesh.faces)),
             "repairs": list(mesh.repairs),
         },
+        "working_copy": working_copy_summary(analysis),
         "axis": _vec(frame.axis),
         "axis_searched": choice is not None,
         "directions_tried": None if choice is None else int(choice.directions_tried),
@@ -148,6 +151,7 @@ def _print_report(s: dict) -> None:
     say(f"[bold]{Path(inp['source']).name}[/]: {inp['vertices']:,} vertices, {inp['faces']:,} faces")
     for r in inp["repairs"]:
         say(f"  repaired: {r}")
+    say(f"working   {s['working_copy']['text']}")
     how = f"best of {s['directions_tried']} directions" if s["axis_searched"] else "given"
     say(f"axis      {_fmt_axis(s['axis'])}  ({how})")
     say(f"scale     {s['scale']:.6g} mm per unit → height {s['height_mm']:g} mm")

@@ -67,6 +67,10 @@ def analysis_section(analysis) -> dict:
             "faces": int(len(src.faces)),
             "repairs": list(_get(src, "repairs", default=())),
         }
+        if hasattr(src, "work") and hasattr(analysis, "axis_choice"):
+            from springcam.pipeline import working_copy_summary
+
+            out["working_copy"] = working_copy_summary(analysis)
     frame = _get(analysis, "frame")
     if frame is not None:
         out["axis"] = [_num(a) for a in np.asarray(frame.axis)]

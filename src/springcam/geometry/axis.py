@@ -385,4 +385,5 @@ def search_axis(
         np.round(ranked[0].axis, 4).tolist(),
         ranked[0].mismatch,
     )
-    return AxisChoice(best=ranked[0], runner_ups=tuple(ranked[1:]), directions_tried=len(tried))
+    return AxisChoice(best=ranked[0], runner_ups=tuple(ranked[1:]), directions_tried=len(tried),
+                      scored_faces=int(len(sm.faces)), searched_faces=int(len(mesh.faces)))

@@ -44,6 +44,12 @@ FLAT_FRACTION = 1e-6
 MIN_BODY_FACES = 4
 #: accepted range of solidify resolutions
 SOLIDIFY_RANGE = (16, 512)
+#: faces of the working copy the axis search and the layering use (``working_copy``)
+WORKING_FACES = 40_000
+#: area-weighted points kept on the full input's surface (``surface_sample``)
+SAMPLE_POINTS = 200_000
+#: holes (fraction of the diagonal) the working copy's repair may fill after decimation
+WORKING_HOLES = 0.05
 
 
 def import_gpytoolbox():
@@ -761,20 +767,110 @@ def repair_mesh(
     return v, f, tuple(repairs)
 
 
+# --------------------------------------------------------------------------- working copy
+
+
+def surface_sample(vertices, faces, count: int = SAMPLE_POINTS, *, seed: int = 0) -> np.ndarray:
+    """(count, 3) points spread uniformly by area over the surface (fixed seed: the same
+    mesh gives the same points). Fidelity is measured against these instead of all faces
+    of a big input: their spacing is about √(area / count)."""
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64)
+    a, b, c = v[f[:, 0]], v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]
+    area = np.linalg.norm(np.cross(b, c), axis=1)
+    cdf = np.cumsum(area)
+    del area
+    rng = np.random.default_rng(seed)
+    pick = np.minimum(np.searchsorted(cdf, rng.random(int(count)) * cdf[-1]), len(f) - 1)
+    r1, r2 = rng.random(int(count)), rng.random(int(count))
+    flip = r1 + r2 > 1.0  # fold the unit square onto the triangle
+    r1, r2 = np.where(flip, 1.0 - r1, r1), np.where(flip, 1.0 - r2, r2)
+    return a[pick] + r1[:, None] * b[pick] + r2[:, None] * c[pick]
+
+
+def _drop_bad_edges(v, f, rings: int = 2) -> tuple[np.ndarray, np.ndarray]:
+    """Faces on edges that are not used exactly twice in opposite directions, and
+    ``rings`` rings of faces around them, removed (their holes are left for the filler)."""
+    directed, und, _ = _edge_keys(f, len(v))
+    _, inv_d, cnt_d = np.unique(directed, return_inverse=True, return_counts=True)
+    _, inv_u, cnt_u = np.unique(und, return_inverse=True, return_counts=True)
+    bad_edge = (cnt_u[inv_u] != 2) | (cnt_d[inv_d] != 1)
+    bad_vertex = np.zeros(len(v), dtype=bool)
+    bad_vertex[f.ravel()[bad_edge]] = True
+    bad_vertex[f[:, [1, 2, 0]].ravel()[bad_edge]] = True
+    for _ in range(rings):
+        ring = bad_vertex[f].any(axis=1)
+        bad_vertex[f[ring].ravel()] = True
+    return compact(v, f[~bad_vertex[f].any(axis=1)])
+
+
+def working_copy(mesh: InputMesh, max_faces: int = WORKING_FACES) -> InputMesh:
+    """``mesh`` with its working copy (``InputMesh.working``) and a surface sample.
+
+    Above ``max_faces`` the mesh is decimated by quadric error (fast-simplification: the
+    silhouette and creases stay) to ``max_faces`` and repaired like an input (closed, one
+    body, outward); if that fails the full mesh is its own working copy (slower, logged).
+    The sample (``surface_sample``) is always taken on the full mesh.
+    """
+    v = np.asarray(mesh.vertices)
+    f = np.asarray(mesh.faces)
+    sample = mesh.sample if mesh.sample is not None else surface_sample(v, f)
+    working = mesh.working
+    if working is None and len(f) > int(max_faces):
+        import fast_simplification
+
+        dv, df = fast_simplification.simplify(
+            np.array(v, dtype=np.float64), np.array(f, dtype=np.int64),
+            target_reduction=1.0 - int(max_faces) / len(f))
+        name = f"the working copy of {Path(mesh.source).name or 'the mesh'}"
+        dv, df = compact(np.asarray(dv, dtype=np.float64), np.asarray(df, dtype=np.int64))
+        try:
+            labels, oriented = _topology(df)
+            if oriented and labels.max() == 0 and _face_volumes(dv, df).sum() > 0:
+                wv, wf = dv, df  # closed, one body, outward: as good as the input
+            else:
+                wv, wf, _ = repair_mesh(dv, df, name=name, hole_fraction=WORKING_HOLES)
+        except (InputError, GeometryError):
+            wv = wf = None
+        try:
+            if wf is None:
+                # quadric decimation without a link test can fold a few faces over (an edge
+                # used twice the same way, a pinched vertex): cut those out, fill the holes
+                dv, df = _drop_bad_edges(np.asarray(dv, dtype=np.float64),
+                                         np.asarray(df, dtype=np.int64))
+                wv, wf, _ = repair_mesh(dv, df, name=name, hole_fraction=WORKING_HOLES)
+            working = InputMesh(vertices=wv, faces=wf, source=mesh.source,
+                                repairs=(f"decimated {len(f)} → {len(wf)} faces",))
+            log.info("working copy: %d of %d faces", len(wf), len(f))
+        except (InputError, GeometryError) as exc:
+            log.warning("the decimated working copy is broken (%s); the axis search and "
+                        "layering use all %d faces (slower)", exc, len(f))
+    return InputMesh(vertices=v, faces=f, source=mesh.source, repairs=mesh.repairs,
+                     working=working, sample=sample)
+
+
+# --------------------------------------------------------------------------- load
+
+
 def load_mesh(
     path,
     *,
     largest_body: bool = False,
     solidify: int | None = None,
     hole_fraction: float = HOLE_FRACTION,
+    progress=None,
 ) -> InputMesh:
     """Read and repair a mesh file into an ``InputMesh`` (closed, outward, one body).
 
     path : OBJ, STL, PLY, OFF, GLB/GLTF or 3MF file
     largest_body : keep only the biggest body instead of refusing several disjoint ones
     solidify : rebuild a closed surface at this many voxels along the longest side first
+    progress : ``name → context manager`` around each step ("intake: read",
+        "intake: repair"; e.g. ``pipeline.Stages.stage``), so a long read is visible
     """
-    vertices, faces = read_mesh(path)
+    step = progress if progress is not None else (lambda name: nullcontext())
+    with step("intake: read"):
+        vertices, faces = read_mesh(path)
     name = Path(path).name
     pre: list[str] = []
     if solidify is not None:
@@ -803,6 +899,9 @@ def load_mesh(
             f"solidified at {res} voxels along the longest side (winding number + marching "
             f"cubes): {n_in} → {len(faces)} faces"
         )
-    v, f, repairs = repair_mesh(vertices, faces, name=name, largest_body=largest_body, hole_fraction=hole_fraction)
+    with step("intake: repair"):
+        v, f, repairs = repair_mesh(vertices, faces, name=name, largest_body=largest_body,
+                                    hole_fraction=hole_fraction)
+    del vertices, faces
     log.info("%s: %d vertices, %d faces; %s", name, len(v), len(f), "; ".join(pre + list(repairs)) or "no repairs")
     return InputMesh(vertices=v, faces=f, source=str(path), repairs=tuple(pre) + repairs)

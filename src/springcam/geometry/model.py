@@ -24,16 +24,33 @@ class InputMesh:
     faces : (m, 3) int, outward (counter-clockwise seen from outside)
     source : file name it came from
     repairs : human-readable list of what intake fixed (merged vertices, filled holes, …)
+    working : the working copy (``intake.working_copy``: quadric decimation to a fixed
+        budget, closed and one body) that the axis search and the layering use, so their
+        cost does not grow with the input; None when this mesh is small enough to be its
+        own working copy (``work`` gives whichever applies)
+    sample : (k, 3) area-weighted points on *this* full surface, input units
+        (``intake.surface_sample``), for measuring fidelity against the full input without
+        its millions of faces; None: not taken (``pipeline.Analysis.reference_points``
+        takes one then)
     """
 
     vertices: FloatArray
     faces: IntArray
     source: str = ""
     repairs: tuple[str, ...] = ()
+    working: InputMesh | None = field(default=None, repr=False, compare=False)
+    sample: FloatArray | None = field(default=None, repr=False, compare=False)
 
     def __post_init__(self):
         object.__setattr__(self, "vertices", frozen(self.vertices, np.float64))
         object.__setattr__(self, "faces", frozen(self.faces, np.int64))
+        if self.sample is not None:
+            object.__setattr__(self, "sample", frozen(self.sample, np.float64))
+
+    @property
+    def work(self) -> InputMesh:
+        """The mesh the axis search and layering run on: ``working`` or this one."""
+        return self if self.working is None else self.working
 
 
 @dataclass(frozen=True)
@@ -86,6 +103,8 @@ class AxisChoice:
     best: AxisCandidate
     runner_ups: tuple[AxisCandidate, ...]
     directions_tried: int
+    scored_faces: int = 0  # faces of the (decimated) mesh the directions were scored on
+    searched_faces: int = 0  # faces of the mesh handed to the search (before that decimation)
 
 
 @dataclass(frozen=True)
