@@ -7,8 +7,9 @@ The shared mesh is decimated once to ``sizes[0]·10⁶ / 4^k`` faces, then subdi
 ``subdivide``: every face into 4, so the shape is identical) to ≈0.1M, 0.4M and 1.6M faces,
 written as binary STL (or PLY/OBJ) to a temporary folder, and ``springcam analyze --json``
 and ``springcam plan`` are run on each as subprocesses. Times are wall clock of the whole
-command (Python start-up included), peak memory is the child's max RSS
-(``resource.getrusage(RUSAGE_CHILDREN)`` after each run in a fresh sub-interpreter).
+command (Python start-up included) and its CPU time (user + system, less sensitive to
+other load on a shared machine); peak memory is the child's max RSS
+(``resource.getrusage(RUSAGE_CHILDREN)``, each command run from a fresh interpreter).
 The machine is shared: numbers are noisy, compare ratios within one run.
 """
 
@@ -54,21 +55,22 @@ def make_meshes(mesh_path: Path, sizes_m: list[float], folder: Path, fmt: str) -
     return out
 
 
-def run(cmd: list[str]) -> tuple[float, float, subprocess.CompletedProcess]:
-    """(seconds, peak RSS GB, result) of one command, in a fresh child so RUSAGE_CHILDREN
+def run(cmd: list[str]) -> tuple[float, float, float, subprocess.CompletedProcess]:
+    """(wall seconds, CPU seconds, peak RSS GB, result) of one command, in a fresh child so RUSAGE_CHILDREN
     holds this command's peak only."""
     probe = (
         "import resource, subprocess, sys, time, json\n"
         "t = time.perf_counter()\n"
         "r = subprocess.run(sys.argv[1:], capture_output=True, text=True)\n"
         "dt = time.perf_counter() - t\n"
-        "rss = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss\n"
-        "print(json.dumps([dt, rss, r.returncode, r.stdout, r.stderr]))\n"
+        "u = resource.getrusage(resource.RUSAGE_CHILDREN)\n"
+        "print(json.dumps([dt, u.ru_utime + u.ru_stime, u.ru_maxrss, r.returncode, r.stdout,"
+        " r.stderr]))\n"
     )
     out = subprocess.run([sys.executable, "-c", probe, *cmd], capture_output=True, text=True,
                          check=True)
-    dt, rss_kb, code, so, se = json.loads(out.stdout)
-    return dt, rss_kb / 1024**2, subprocess.CompletedProcess(cmd, code, so, se)
+    dt, cpu, rss_kb, code, so, se = json.loads(out.stdout)
+    return dt, cpu, rss_kb / 1024**2, subprocess.CompletedProcess(cmd, code, so, se)
 
 
 def main(argv=None) -> int:
@@ -89,37 +91,41 @@ def main(argv=None) -> int:
         paths = make_meshes(args.mesh, sizes, folder, args.format)
         print(f"{args.mesh.name}: wrote {len(paths)} meshes in {time.perf_counter() - t0:.1f} s "
               f"(shared machine: timings are noisy)")
-        head = (f"{'faces':>10} {'MB':>6} {'analyze s':>10} {'intake':>7} {'work':>6} {'axis':>6}"
-                f" {'layer':>6} {'peak GB':>8}  {'working copy':<28} {'axis':<24}{'parts':>6}"
-                f" {'plan s':>7} {'peak GB':>8}")
+        head = (f"{'faces':>10} {'MB':>4} {'analyze':>8} {'cpu':>6} {'intake':>7} {'work':>6}"
+                f" {'axis':>6} {'layer':>6} {'peak GB':>8}  {'axis':<22}{'parts':>6}"
+                f" {'plan':>7} {'cpu':>6} {'peak GB':>8}")
         print(head)
         print("-" * len(head))
-        first = None
+        first = last = None
+        notes = []
         for p in paths:
-            dt, rss, r = run([springcam, "analyze", str(p), "--json", "--no-progress"])
+            dt, cpu, rss, r = run([springcam, "analyze", str(p), "--json", "--no-progress"])
             if r.returncode:
                 print(f"{p.name}: analyze failed: {r.stderr.strip().splitlines()[-1:]}")
                 continue
             s = json.loads(r.stdout)
             t = s["timings_s"]
-            first = first or dt
-            work = s.get("working_copy") or {}
-            wtext = f"{work.get('faces', s['input']['faces']):,} of {s['input']['faces']:,}"
+            first, last = first or (dt, cpu), (dt, cpu)
+            notes.append(f"{s['input']['faces']:,}: {s.get('working_copy', {}).get('text', '?')}")
             ax = ",".join(f"{x:+.3f}" for x in s["axis"])
-            line = (f"{s['input']['faces']:>10,} {p.stat().st_size / 1e6:>6.0f} {dt:>10.1f}"
-                    f" {t.get('intake', 0):>7.1f} {t.get('working copy', 0):>6.1f}"
+            line = (f"{s['input']['faces']:>10,} {p.stat().st_size / 1e6:>4.0f} {dt:>8.1f}"
+                    f" {cpu:>6.1f} {t.get('intake', 0):>7.1f} {t.get('working copy', 0):>6.1f}"
                     f" {t.get('axis', 0):>6.1f} {t.get('layering', 0):>6.1f} {rss:>8.2f}"
-                    f"  {wtext:<28} {ax:<24}{s['parts_lower_bound']:>6}")
+                    f"  {ax:<22}{s['parts_lower_bound']:>6}")
             if not args.no_plan:
                 with tempfile.TemporaryDirectory() as out:
-                    pdt, prss, pr = run([springcam, "plan", str(p), "-o", str(Path(out) / "plan"),
-                                         "--no-progress"])
+                    pdt, pcpu, prss, pr = run([springcam, "plan", str(p), "-o",
+                                               str(Path(out) / "plan"), "--no-progress"])
                 ok = "" if pr.returncode == 0 else " (failed: " + (
                     pr.stderr.strip().splitlines() or ["?"])[-1][:60] + ")"
-                line += f" {pdt:>7.1f} {prss:>8.2f}{ok}"
+                line += f" {pdt:>7.1f} {pcpu:>6.1f} {prss:>8.2f}{ok}"
             print(line)
             sys.stdout.flush()
-        print(f"analyze time ratio largest/smallest: {dt / first:.2f}" if first else "")
+        for n in notes:
+            print("  " + n)
+        if first and last:
+            print(f"analyze largest/smallest: wall {last[0] / first[0]:.2f}×, "
+                  f"CPU {last[1] / first[1]:.2f}×")
     return 0
 
 

@@ -221,3 +221,100 @@ def test_gltf_with_its_buffers(tmp_path, shape):
         (tmp_path / name).write_bytes(data)
     m = intake.load_mesh(tmp_path / "model.gltf")
     assert closed_one_body(m)
+
+
+# ---------------------------------------------------------------- fast readers, working copy
+
+
+def _triangles(vertices, faces):
+    return np.asarray(vertices, dtype=np.float64)[np.asarray(faces)]
+
+
+@pytest.mark.parametrize("suffix", [".stl", ".ply", ".obj"])
+def test_fast_readers_agree_with_trimesh(tmp_path, meshes_dir, suffix):
+    m = intake.load_mesh(meshes_dir / "cow.obj")
+    p = tmp_path / f"cow{suffix}"
+    trimesh.Trimesh(m.vertices, m.faces, process=False).export(p)
+    fast = intake._read_fast(p, suffix)
+    assert fast is not None  # the direct reader took it, not the trimesh fallback
+    ref = trimesh.load(p, process=False, force="mesh")
+    v, f = intake.read_mesh(p)
+    assert len(f) == len(ref.faces) == len(m.faces)
+    # same triangles in the same order (STL stores float32 corners)
+    assert np.allclose(_triangles(v, f), _triangles(ref.vertices, ref.faces), atol=1e-5)
+    rv, rf, _ = intake.repair_mesh(v, f)
+    assert len(rf) == len(m.faces) and len(rv) == len(m.vertices)
+    assert np.isclose(volume(intake.InputMesh(rv, rf)), volume(m), rtol=1e-5)
+
+
+def test_other_layouts_go_through_trimesh(tmp_path):
+    box = trimesh.creation.box()
+    ascii_stl = tmp_path / "box.stl"
+    ascii_stl.write_text(trimesh.exchange.stl.export_stl_ascii(box))
+    quads = tmp_path / "quads.obj"
+    quads.write_text("v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nv 0 0 1\nf 1 2 3 4\nf 1 2 5\nf 2 3 5\n"
+                     "f 3 4 5\nf 4 1 5\n")
+    ascii_ply = tmp_path / "box.ply"
+    ascii_ply.write_bytes(trimesh.exchange.ply.export_ply(box, encoding="ascii"))
+    for p, faces in ((ascii_stl, 12), (quads, 6), (ascii_ply, 12)):
+        assert intake._read_fast(p, p.suffix) is None
+        v, f = intake.read_mesh(p)
+        assert len(f) == faces
+    assert closed_one_body(intake.load_mesh(quads))
+
+
+def test_big_mesh_gets_a_working_copy_at_the_budget(tmp_path):
+    from springcam import pipeline
+
+    sphere = trimesh.creation.icosphere(subdivisions=6)  # 81,920 faces
+    sphere.apply_scale((2.0, 1.0, 0.7))
+    sphere = sphere.subdivide()  # 327,680 faces, the same ellipsoid
+    p = tmp_path / "ellipsoid.stl"
+    sphere.export(p)
+    stages = pipeline.Stages()
+    mesh = pipeline.load(p, stages=stages)
+    assert len(mesh.faces) == len(sphere.faces)  # the full input is kept ...
+    work = mesh.work  # ... next to a working copy at the budget, closed, one body, outward
+    assert 0.9 * intake.WORKING_FACES <= len(work.faces) <= intake.WORKING_FACES
+    assert closed_one_body(work) and volume(work) > 0
+    assert abs(volume(work) - volume(mesh)) < 0.01 * volume(mesh)
+    assert np.allclose(np.ptp(work.vertices, axis=0), np.ptp(mesh.vertices, axis=0), rtol=0.01)
+    assert {"intake", "intake: read", "intake: repair", "working copy"} <= set(stages.timings_s)
+    # the sample lies on the full surface (the ellipsoid) and covers it by area
+    s = mesh.sample
+    assert s.shape == (intake.SAMPLE_POINTS, 3)
+    r = np.sqrt((s[:, 0] / 2.0) ** 2 + s[:, 1] ** 2 + (s[:, 2] / 0.7) ** 2)
+    assert np.abs(r - 1).max() < 2e-3
+    assert abs(np.mean(s[:, 0] > 0) - 0.5) < 0.01
+    summary = pipeline.working_copy_summary(pipeline.Analysis(mesh, None, None, None, None))
+    assert summary["decimated"] and summary["input_faces"] == len(sphere.faces)
+    assert summary["faces"] == len(work.faces)
+    assert f"{len(work.faces) / 1000:.3g}k faces of 328k" in summary["text"]
+    # a mesh under the budget is its own working copy
+    small = pipeline.load(_write(tmp_path, "small.stl"))
+    assert small.working is None and small.work is small and small.sample is not None
+
+
+def _write(tmp_path, name):
+    p = tmp_path / name
+    trimesh.creation.icosphere(subdivisions=3).export(p)
+    return p
+
+
+def test_working_copy_survives_folded_decimation(monkeypatch):
+    """A decimation that folds faces over is cut open around them and filled again."""
+    import fast_simplification
+
+    sphere = trimesh.creation.icosphere(subdivisions=4)
+    real = fast_simplification.simplify
+
+    def folding(v, f, **kw):
+        dv, df = real(v, f, **kw)
+        df = df.copy()
+        df[0] = df[0][::-1]  # one face wound against its neighbours
+        return dv, df
+
+    monkeypatch.setattr(fast_simplification, "simplify", folding)
+    mesh = intake.working_copy(intake.InputMesh(sphere.vertices, sphere.faces), 1000)
+    assert mesh.working is not None and closed_one_body(mesh.work)
+    assert len(mesh.work.faces) < 1100

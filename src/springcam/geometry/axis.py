@@ -360,7 +360,7 @@ def search_axis(
     if int(slices) < 1:
         raise InputError(f"slices must be ≥ 1, got {slices}")
     seg._budget(cones)
-    sm = scoring_mesh(mesh.vertices, mesh.faces)
+    sm = scoring_mesh(mesh.vertices, mesh.faces, max_faces=SCORING_FACES)
     v = np.asarray(mesh.vertices)
     _, _, principal = np.linalg.svd(v - v.mean(axis=0), full_matrices=False)
     seeds = np.vstack([fibonacci_hemisphere(int(directions)), np.eye(3), principal])
