@@ -143,8 +143,8 @@ def _with_working_copy(mesh, face_budget: int, stages: Stages):
     from springcam.geometry.intake import working_copy
 
     budget = working_budget(face_budget)
-    if mesh.sample is not None and (mesh.working is not None or len(mesh.faces) <= budget):
-        return mesh
+    if mesh.working is not None or len(mesh.faces) <= budget:
+        return mesh  # small: its own working copy (reference_points samples it on demand)
     with stages.stage("working copy"):
         return working_copy(mesh, budget)
 

@@ -292,7 +292,17 @@ def test_big_mesh_gets_a_working_copy_at_the_budget(tmp_path):
     assert f"{len(work.faces) / 1000:.3g}k faces of 328k" in summary["text"]
     # a mesh under the budget is its own working copy
     small = pipeline.load(_write(tmp_path, "small.stl"))
-    assert small.working is None and small.work is small and small.sample is not None
+    assert small.working is None and small.work is small
+    a = pipeline.Analysis(small, SimpleFrame(), None, None, None)
+    assert a.reference_points.shape == (intake.SAMPLE_POINTS, 3)
+    assert np.abs(np.linalg.norm(a.reference_points, axis=1) - 2.0).max() < 0.02
+
+
+class SimpleFrame:
+    """Spring frame stand-in: scale 2, no rotation."""
+
+    def to_spring(self, p):
+        return 2.0 * np.asarray(p)
 
 
 def _write(tmp_path, name):
