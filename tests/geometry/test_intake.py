@@ -256,6 +256,9 @@ def test_other_layouts_go_through_trimesh(tmp_path):
                      "f 3 4 5\nf 4 1 5\n")
     ascii_ply = tmp_path / "box.ply"
     ascii_ply.write_bytes(trimesh.exchange.ply.export_ply(box, encoding="ascii"))
+    tabs = tmp_path / "tabs.obj"  # one vertex line the plain "v " reader would miss
+    tabs.write_text("v 0 0 0\nv\t1 0 0\nv 0 1 0\nv 0 0 1\nf 1 3 2\nf 1 2 4\nf 2 3 4\nf 3 1 4\n")
+    assert intake._read_fast(tabs, ".obj") is None  # never indices off by the missed line
     for p, faces in ((ascii_stl, 12), (quads, 6), (ascii_ply, 12)):
         assert intake._read_fast(p, p.suffix) is None
         v, f = intake.read_mesh(p)

@@ -161,12 +161,16 @@ def _read_obj(p: Path) -> tuple[np.ndarray, np.ndarray] | None:
     data = p.read_bytes()
     if b"\0" in data[:4096]:
         return None
+    # every v / f line, however indented or separated: if the plain "v " / "f " lines are
+    # not all of them, the indices would be off, so trimesh reads the file instead
+    n_v = len(re.findall(rb"^[ \t]*v[ \t]", data, re.M))
+    n_f = len(re.findall(rb"^[ \t]*f[ \t]", data, re.M))
     lines = data.splitlines()
     del data
     v_lines = [ln[2:] for ln in lines if ln[:2] == b"v "]
     f_lines = [ln[2:] for ln in lines if ln[:2] == b"f "]
     del lines
-    if not v_lines or not f_lines:
+    if not v_lines or not f_lines or len(v_lines) != n_v or len(f_lines) != n_f:
         return None
     try:
         v = np.fromstring(b" ".join(v_lines), sep=" ", dtype=np.float64)
