@@ -3,7 +3,7 @@
     .venv/bin/python benchmarks/bench_scaling.py [--mesh ../shared/meshes/cheburashka.obj]
         [--sizes 0.1,0.4,1.6] [--format stl|ply|obj] [--no-plan] [--keep DIR]
 
-The shared mesh is decimated once to ``sizes[0]·10⁶ / 4^k`` faces, then subdivided (trimesh
+The shared mesh (or a generated shape: ``--mesh vase``) is decimated once to ``sizes[0]·10⁶ / 4^k`` faces, then subdivided (trimesh
 ``subdivide``: every face into 4, so the shape is identical) to ≈0.1M, 0.4M and 1.6M faces,
 written as binary STL (or PLY/OBJ) to a temporary folder, and ``springcam analyze --json``
 and ``springcam plan`` are run on each as subprocesses. Times are wall clock of the whole
@@ -33,10 +33,15 @@ def make_meshes(mesh_path: Path, sizes_m: list[float], folder: Path, fmt: str) -
     import numpy as np
     import trimesh
 
+    from springcam.geometry import shapes
     from springcam.geometry.intake import load_mesh
 
-    m = load_mesh(mesh_path)
-    v, f = np.array(m.vertices), np.array(m.faces)
+    if str(mesh_path) in shapes.CATALOGUE:  # a generated shape
+        g = shapes.CATALOGUE[str(mesh_path)]()
+        v, f = np.array(g.vertices, dtype=np.float64), np.array(g.faces, dtype=np.int64)
+    else:
+        m = load_mesh(mesh_path)
+        v, f = np.array(m.vertices), np.array(m.faces)
     base = int(round(sizes_m[0] * 1e6))
     steps = 0
     while base >= len(f) * 1.2:
@@ -75,7 +80,8 @@ def run(cmd: list[str]) -> tuple[float, float, float, subprocess.CompletedProces
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--mesh", type=Path, default=MESH)
+    ap.add_argument("--mesh", type=Path, default=MESH,
+                    help="a mesh file or a generated shape name (geometry.shapes: vase, …)")
     ap.add_argument("--sizes", default="0.1,0.4,1.6", help="millions of faces, comma separated")
     ap.add_argument("--format", default="stl", choices=("stl", "ply", "obj"))
     ap.add_argument("--no-plan", action="store_true", help="analyze only")

@@ -154,3 +154,54 @@ def test_a_layout_cam_would_refuse_is_rewound_before_cam(shape_file, monkeypatch
     monkeypatch.setattr(kerf, "check_strip_gap", refuses_first)
     geo = pipeline.plan_geometry(shape_file("cone"), axis="z", slices=12, face_budget=3000)
     assert geo.start_angle_deg == 90.0 and geo.report.ok
+
+
+# ----------------------------------------------------------------------------- working copy
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["fandisk", "cheburashka", "cow"])
+def test_working_copy_agrees_with_the_full_mesh(meshes_dir, name):
+    """Axis and segmentation from the decimated working copy match the full mesh's.
+
+    The shared mesh is subdivided (same shape) past 2× the working budget; "full" analyses
+    every face of that (the full mesh is its own working copy). Along one axis the layers
+    and the segmentation must be the same. The axis search itself is not stable to any
+    change of the 4,000-face scoring mesh on shapes with near-ties (cow: 72° between the
+    shared mesh and its own subdivision, no working copy involved), so there the working
+    copy's axis must score, on the full mesh, within two part prices of the full mesh's
+    best; on fandisk (a clear best) it must be the same axis.
+    """
+    import trimesh
+
+    from springcam.geometry import axis as axis_mod
+    from springcam.geometry import intake
+    from springcam.geometry.model import InputMesh
+
+    m = intake.load_mesh(meshes_dir / f"{name}.obj")
+    t = trimesh.Trimesh(np.array(m.vertices), np.array(m.faces), process=False)
+    while len(t.faces) < 2 * intake.WORKING_FACES:
+        t = t.subdivide()
+    full = InputMesh(t.vertices, t.faces, source=name)
+    full = InputMesh(full.vertices, full.faces, source=name, working=full)  # no decimation
+    big = intake.working_copy(InputMesh(t.vertices, t.faces, source=name))
+    assert len(big.work.faces) <= intake.WORKING_FACES < len(big.faces)
+
+    a_work = pipeline.analyze(big)
+    assert a_work.working_faces == len(big.work.faces)
+    choice_full = axis_mod.search_axis(full)
+    sm_full = axis_mod.scoring_mesh(full.vertices, full.faces)
+    on_full = axis_mod.score_direction(sm_full, a_work.axis)
+    assert on_full.score <= choice_full.best.score + 2 * axis_mod.PART_WEIGHT
+    if name == "fandisk":
+        cos = abs(float(np.dot(a_work.axis, choice_full.best.axis)))
+        assert np.degrees(np.arccos(min(cos, 1.0))) < 5.0
+        assert a_work.axis_choice.best.parts == choice_full.best.parts
+
+    a_full = pipeline.analyze(full, axis=tuple(float(c) for c in a_work.axis))
+    sw, sf = a_work.segmentation, a_full.segmentation
+    assert sw.parts_lower_bound == sf.parts_lower_bound
+    assert len(sw.branches) == len(sf.branches)
+    assert a_work.layered.n_layers == a_full.layered.n_layers
+    assert sw.switches == sf.switches
+    assert abs(sw.mismatch - sf.mismatch) < 0.01

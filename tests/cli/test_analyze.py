@@ -38,6 +38,9 @@ def test_json_has_the_keys(shape_file, fast_layering):
     assert out["height_mm"] == pytest.approx(150.0)
     assert {"intake", "axis", "layering", "segmentation"} <= set(out["timings_s"])
     assert out["axis_searched"] and out["directions_tried"] >= 100
+    work = out["working_copy"]  # a small mesh is its own working copy, and says so
+    assert not work["decimated"] and work["faces"] == work["input_faces"] == out["input"]["faces"]
+    assert work["axis_scored_faces"] <= work["faces"] and "faces of" in work["text"]
     assert fast_layering == [{"slices": 24, "face_budget": 10_000}]
 
 
