@@ -1,11 +1,14 @@
 """Mesh intake: read a file, repair what can be repaired, refuse the rest with one line.
 
-``load_mesh`` reads OBJ, STL, PLY, OFF, GLB/GLTF and 3MF (trimesh, ``process=False``, scenes
-concatenated), then ``repair_mesh``:
+``load_mesh`` reads OBJ, STL, PLY, OFF, GLB/GLTF and 3MF (binary STL, binary PLY and plain
+OBJ with numpy directly, so that scans of millions of faces load in about a second; the rest
+with trimesh, ``process=False``, scenes concatenated), then ``repair_mesh`` (vectorised: one
+int64 key per vertex or edge and a sort, no per-face Python):
 
 1. refuse NaN/inf coordinates and meshes without triangles;
 2. merge vertices by position (ignoring texture coordinates and normals: UV seams split
-   vertices in OBJ files, e.g. spot.obj is 13 bodies until they are merged);
+   vertices in OBJ files, e.g. spot.obj is 13 bodies until they are merged; STL corners
+   are never shared);
 3. drop degenerate and duplicate faces and stray fragments of fewer than 4 faces;
 4. refuse flat (zero-thickness) meshes;
 5. make the winding consistent, fill small holes (``fill_small_holes``: each boundary loop
@@ -13,6 +16,13 @@ concatenated), then ``repair_mesh``:
    in its best-fit plane by ear clipping), orient normals outward;
 6. refuse meshes still open, non-manifold meshes, and several bodies unless they are
    merged by a union (manifold3d) or ``largest_body`` keeps the biggest.
+
+A mesh that is closed and consistently wound after step 3 (the usual case) skips trimesh's
+winding repair and hole filling in step 5: only whole bodies inside out are flipped.
+
+``working_copy`` adds a quadric-decimated copy at ``WORKING_FACES`` (the axis search and the
+layering run on it, so their cost does not grow with the input) and an area-weighted
+``surface_sample`` of the full surface (fidelity is measured against it).
 
 ``solidify=RES`` first rebuilds a closed surface from the generalized winding number on a
 grid of RES cells along the longest side (marching cubes + Taubin smoothing), for messy
