@@ -802,7 +802,7 @@ def surface_sample(vertices, faces, count: int = SAMPLE_POINTS, *, seed: int = 0
     return a[pick] + r1[:, None] * b[pick] + r2[:, None] * c[pick]
 
 
-def _drop_bad_edges(v, f, rings: int = 2) -> tuple[np.ndarray, np.ndarray]:
+def _drop_bad_edges(v, f, rings: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """Faces on edges that are not used exactly twice in opposite directions, and
     ``rings`` rings of faces around them, removed (their holes are left for the filler)."""
     directed, und, _ = _edge_keys(f, len(v))
@@ -818,6 +818,27 @@ def _drop_bad_edges(v, f, rings: int = 2) -> tuple[np.ndarray, np.ndarray]:
     return compact(v, f[~bad_vertex[f].any(axis=1)])
 
 
+def _decimate_closed(v, f, target: int, name: str) -> tuple[np.ndarray, np.ndarray]:
+    """Quadric decimation to ``target`` faces that is closed, one body and outward, or
+    InputError/GeometryError. Decimation without a link test can leave a fold or a fin
+    (a non-manifold edge): repaired like an input, else those faces cut out and the holes
+    filled."""
+    import fast_simplification
+
+    dv, df = fast_simplification.simplify(
+        np.array(v, dtype=np.float64), np.array(f, dtype=np.int64),
+        target_reduction=1.0 - int(target) / len(f))
+    dv, df = compact(np.asarray(dv, dtype=np.float64), np.asarray(df, dtype=np.int64))
+    labels, oriented = _topology(df)
+    if oriented and labels.max() == 0 and _face_volumes(dv, df).sum() > 0:
+        return dv, df  # closed, one body, outward: as good as the input
+    try:
+        return repair_mesh(dv, df, name=name, hole_fraction=WORKING_HOLES)[:2]
+    except (InputError, GeometryError):
+        dv, df = _drop_bad_edges(dv, df, rings=0)
+        return repair_mesh(dv, df, name=name, hole_fraction=WORKING_HOLES)[:2]
+
+
 def working_copy(mesh: InputMesh, max_faces: int = WORKING_FACES) -> InputMesh:
     """``mesh`` with its working copy (``InputMesh.working``) and a surface sample.
 
@@ -831,34 +852,21 @@ def working_copy(mesh: InputMesh, max_faces: int = WORKING_FACES) -> InputMesh:
     sample = mesh.sample if mesh.sample is not None else surface_sample(v, f)
     working = mesh.working
     if working is None and len(f) > int(max_faces):
-        import fast_simplification
-
-        dv, df = fast_simplification.simplify(
-            np.array(v, dtype=np.float64), np.array(f, dtype=np.int64),
-            target_reduction=1.0 - int(max_faces) / len(f))
         name = f"the working copy of {Path(mesh.source).name or 'the mesh'}"
-        dv, df = compact(np.asarray(dv, dtype=np.float64), np.asarray(df, dtype=np.int64))
-        try:
-            labels, oriented = _topology(df)
-            if oriented and labels.max() == 0 and _face_volumes(dv, df).sum() > 0:
-                wv, wf = dv, df  # closed, one body, outward: as good as the input
-            else:
-                wv, wf, _ = repair_mesh(dv, df, name=name, hole_fraction=WORKING_HOLES)
-        except (InputError, GeometryError):
-            wv = wf = None
-        try:
-            if wf is None:
-                # quadric decimation without a link test can fold a few faces over (an edge
-                # used twice the same way, a pinched vertex): cut those out, fill the holes
-                dv, df = _drop_bad_edges(np.asarray(dv, dtype=np.float64),
-                                         np.asarray(df, dtype=np.int64))
-                wv, wf, _ = repair_mesh(dv, df, name=name, hole_fraction=WORKING_HOLES)
+        problem = None
+        for target in (int(max_faces), int(0.9 * max_faces)):  # another collapse order
+            try:
+                wv, wf = _decimate_closed(v, f, target, name)
+            except (InputError, GeometryError) as exc:
+                problem = problem or exc
+                continue
             working = InputMesh(vertices=wv, faces=wf, source=mesh.source,
                                 repairs=(f"decimated {len(f)} → {len(wf)} faces",))
             log.info("working copy: %d of %d faces", len(wf), len(f))
-        except (InputError, GeometryError) as exc:
+            break
+        else:
             log.warning("the decimated working copy is broken (%s); the axis search and "
-                        "layering use all %d faces (slower)", exc, len(f))
+                        "layering use all %d faces (slower)", problem, len(f))
     return InputMesh(vertices=v, faces=f, source=mesh.source, repairs=mesh.repairs,
                      working=working, sample=sample)
 
