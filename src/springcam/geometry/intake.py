@@ -818,16 +818,42 @@ def _drop_bad_edges(v, f, rings: int = 0) -> tuple[np.ndarray, np.ndarray]:
     return compact(v, f[~bad_vertex[f].any(axis=1)])
 
 
-def _decimate_closed(v, f, target: int, name: str) -> tuple[np.ndarray, np.ndarray]:
-    """Quadric decimation to ``target`` faces that is closed, one body and outward, or
-    InputError/GeometryError. Decimation without a link test can leave a fold or a fin
-    (a non-manifold edge): repaired like an input, else those faces cut out and the holes
-    filled."""
+#: inputs with more faces than this are decimated in a child process (see ``_simplify``)
+CHILD_DECIMATION_FACES = 300_000
+
+
+def _quadric(v, f, target: int) -> tuple[np.ndarray, np.ndarray]:
     import fast_simplification
 
     dv, df = fast_simplification.simplify(
         np.array(v, dtype=np.float64), np.array(f, dtype=np.int64),
         target_reduction=1.0 - int(target) / len(f))
+    return np.asarray(dv, dtype=np.float64), np.asarray(df, dtype=np.int64)
+
+
+def _simplify(v, f, target: int) -> tuple[np.ndarray, np.ndarray]:
+    """fast-simplification's quadric decimation; for big meshes in a child process, because
+    the library keeps its working vectors (≈170 bytes a face) as module globals that are
+    never freed: 270 MB held to the end of a plan after a 1.6M-face input."""
+    if len(f) <= CHILD_DECIMATION_FACES:
+        return _quadric(v, f, target)
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    try:
+        with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as pool:
+            return pool.submit(_quadric, np.asarray(v), np.asarray(f), int(target)).result()
+    except Exception as exc:  # no child processes here (sandbox, frozen app): same result
+        log.info("decimating in this process (%s)", exc)
+        return _quadric(v, f, target)
+
+
+def _decimate_closed(v, f, target: int, name: str) -> tuple[np.ndarray, np.ndarray]:
+    """Quadric decimation to ``target`` faces that is closed, one body and outward, or
+    InputError/GeometryError. Decimation without a link test can leave a fold or a fin
+    (a non-manifold edge): repaired like an input, else those faces cut out and the holes
+    filled."""
+    dv, df = _simplify(v, f, int(target))
     dv, df = compact(np.asarray(dv, dtype=np.float64), np.asarray(df, dtype=np.int64))
     labels, oriented = _topology(df)
     if oriented and labels.max() == 0 and _face_volumes(dv, df).sum() > 0:
