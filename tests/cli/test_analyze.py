@@ -38,6 +38,9 @@ def test_json_has_the_keys(shape_file, fast_layering):
     assert out["height_mm"] == pytest.approx(150.0)
     assert {"intake", "axis", "layering", "segmentation"} <= set(out["timings_s"])
     assert out["axis_searched"] and out["directions_tried"] >= 100
+    work = out["working_copy"]  # a small mesh is its own working copy, and says so
+    assert not work["decimated"] and work["faces"] == work["input_faces"] == out["input"]["faces"]
+    assert work["axis_scored_faces"] <= work["faces"] and "faces of" in work["text"]
     assert fast_layering == [{"slices": 24, "face_budget": 10_000}]
 
 
@@ -164,7 +167,8 @@ def test_json_and_plan_record_the_whole_spring_frame(shape, tmp_path):
     R, scale, offset = np.array(frame["rotation"]), frame["scale"], np.array(frame["offset"])
     assert np.allclose(R @ R.T, np.eye(3), atol=1e-12) and np.linalg.det(R) > 0
     assert scale == pytest.approx(150.0 / 0.12, rel=1e-5)  # the STL holds float32
-    src, faces = read_mesh(path)  # the input as the file holds it
+    src, faces = read_mesh(path)  # the input as the file holds it (STL: float32)
+    src = np.asarray(src, dtype=np.float64)
     mapped = scale * src @ R.T + offset
     a = pipeline.analyze(path, axis=axis, slices=12, height_mm=150.0, face_budget=3000)
     layered = np.asarray(a.layered.vertices)
@@ -198,6 +202,7 @@ def test_recorded_frame_maps_the_file_even_when_intake_rescaled_it(shape, tmp_pa
     frame = out["frame"]
     R, scale, offset = np.array(frame["rotation"]), frame["scale"], np.array(frame["offset"])
     src, _ = read_mesh(path)
+    src = np.asarray(src, dtype=np.float64)
     mapped = scale * src @ R.T + offset
     assert mapped[:, 2].min() == pytest.approx(0.0, abs=1e-3)
     assert np.ptp(mapped[:, 2]) == pytest.approx(120.0, rel=1e-6)
