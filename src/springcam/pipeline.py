@@ -67,32 +67,6 @@ class Analysis:
         return self.frame.to_spring(pts)
 
 
-def _count(n: int) -> str:
-    """1600000 → "1.6M", 40000 → "40k", 968 → "968"."""
-    for div, unit in ((1e6, "M"), (1e3, "k")):
-        if n >= div:
-            return f"{n / div:.3g}{unit}"
-    return str(int(n))
-
-
-def working_copy_summary(analysis) -> dict:
-    """What the axis search and the layering ran on, for ``analyze --json`` and plan.json:
-    {input_faces, faces, vertices, decimated, axis_scored_faces, text}."""
-    full, work = analysis.input, analysis.input.work
-    choice = analysis.axis_choice
-    scored = int(choice.scored_faces) if choice is not None and choice.scored_faces else None
-    n_in, n_work = int(len(full.faces)), int(len(work.faces))
-    parts = []
-    if scored is not None:
-        parts.append(f"axis searched on {_count(scored)} faces")
-    parts.append(f"layered from {_count(n_work)} faces")
-    text = ", ".join(parts) + f" of {_count(n_in)}"
-    if n_work < n_in:
-        text += " (working copy: quadric decimation)"
-    return {"input_faces": n_in, "faces": n_work, "vertices": int(len(work.vertices)),
-            "decimated": n_work < n_in, "axis_scored_faces": scored, "text": text}
-
-
 def working_budget(face_budget: int = 10_000) -> int:
     """Faces of the working copy: ``intake.WORKING_FACES``, or more for a large layering
     budget (the layering must not start coarser than it ends)."""

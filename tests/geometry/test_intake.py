@@ -3,6 +3,7 @@ import pytest
 import trimesh
 
 from springcam.errors import GeometryError, InputError
+from springcam.export.report import working_copy_summary
 from springcam.geometry import intake
 
 
@@ -344,7 +345,7 @@ def test_big_mesh_gets_a_working_copy_at_the_budget(tmp_path):
     r = np.sqrt((s[:, 0] / 2.0) ** 2 + s[:, 1] ** 2 + (s[:, 2] / 0.7) ** 2)
     assert np.abs(r - 1).max() < 2e-3
     assert abs(np.mean(s[:, 0] > 0) - 0.5) < 0.01
-    summary = pipeline.working_copy_summary(pipeline.Analysis(mesh, None, None, None, None))
+    summary = working_copy_summary(pipeline.Analysis(mesh, None, None, None, None))
     assert summary["decimated"] and summary["input_faces"] == len(sphere.faces)
     assert summary["faces"] == len(work.faces)
     assert f"{len(work.faces) / 1000:.3g}k faces of 328k" in summary["text"]

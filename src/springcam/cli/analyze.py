@@ -33,8 +33,7 @@ def _vec(a) -> list[float]:
 
 def analysis_summary(analysis, timings_s: dict) -> dict:
     """The ``--json`` object of ``analyze`` (JSON-ready)."""
-    from springcam.export.report import features_section, frame_section
-    from springcam.pipeline import working_copy_summary
+    from springcam.export.report import features_section, frame_section, working_copy_summary
 
     mesh, frame, layered, seg = analysis.input, analysis.frame, analysis.layered, analysis.segmentation
     choice = analysis.axis_choice

@@ -52,6 +52,32 @@ def _get(obj, *names, default=None):
     return default
 
 
+def _count(n: int) -> str:
+    """1600000 → "1.6M", 40000 → "40k", 968 → "968"."""
+    for div, unit in ((1e6, "M"), (1e3, "k")):
+        if n >= div:
+            return f"{n / div:.3g}{unit}"
+    return str(int(n))
+
+
+def working_copy_summary(analysis) -> dict:
+    """What the axis search and the layering ran on, for ``analyze --json`` and plan.json:
+    {input_faces, faces, vertices, decimated, axis_scored_faces, text}."""
+    full, work = analysis.input, analysis.input.work
+    choice = analysis.axis_choice
+    scored = int(choice.scored_faces) if choice is not None and choice.scored_faces else None
+    n_in, n_work = int(len(full.faces)), int(len(work.faces))
+    parts = []
+    if scored is not None:
+        parts.append(f"axis searched on {_count(scored)} faces")
+    parts.append(f"layered from {_count(n_work)} faces")
+    text = ", ".join(parts) + f" of {_count(n_in)}"
+    if n_work < n_in:
+        text += " (working copy: quadric decimation)"
+    return {"input_faces": n_in, "faces": n_work, "vertices": int(len(work.vertices)),
+            "decimated": n_work < n_in, "axis_scored_faces": scored, "text": text}
+
+
 def frame_section(frame, source=None) -> dict:
     """The whole spring frame (``geometry.model.SpringFrame``): ``p_spring = scale·R·p_input
     + offset`` (mm), so any tool can put the input beside the result.
@@ -94,8 +120,6 @@ def analysis_section(analysis) -> dict:
             "repairs": list(_get(src, "repairs", default=())),
         }
         if hasattr(src, "work") and hasattr(analysis, "axis_choice"):
-            from springcam.pipeline import working_copy_summary
-
             out["working_copy"] = working_copy_summary(analysis)
     frame = _get(analysis, "frame")
     if frame is not None:
