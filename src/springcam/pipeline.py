@@ -600,8 +600,10 @@ def _write_holder_solids(cam, geo, folder, stages) -> tuple[list[str], dict | No
         solids.write_holder_files(cam.holders, folder / "holders.step", folder / "holders.stl")
         solids.write_assembly_glb(cam.holders, geo.springs, folder / "assembly.glb",
                                   strip_thickness=t)
-    with stages.stage("cam: assembly check"):
-        check = solids.assembly_check(cam.holders, geo.springs, strip_thickness=t).to_dict()
+    check = cam.assembly_check  # run by make_cam (refuses a plan that fails)
+    if check is None:
+        with stages.stage("cam: assembly check"):
+            check = solids.assembly_check(cam.holders, geo.springs, strip_thickness=t).to_dict()
     return ["holders.step", "holders.stl", "assembly.glb"], check
 
 
@@ -636,6 +638,7 @@ class CamResult:
     holders: object = None
     timings_s: dict = field(hash=False, default_factory=dict)
     springs: object = None  # the SpringSet the strips came from
+    assembly_check: dict | None = field(hash=False, default=None)  # _assembly_checks
 
     def part(self, part_id: str):
         for p in self.parts:
@@ -680,6 +683,88 @@ def _estimate_s(job, machine) -> float:
     return 60.0 * (t + job.travel_mm / rapid)
 
 
+def _assembly_checks(parts, hold, springs, sp, hp) -> dict:
+    """The checks every plan must pass before anything is written (issue 13); refuses
+    (``LayoutError`` naming the part and the place) what it cannot repair.
+
+    webs : every cut part keeps ≥ min web + kerf everywhere (holders were repaired by
+           ``make_holders``: the thin webs were cut away and are listed here)
+    overlap : strips and holders interpenetrate ≤ ``solids.ASSEMBLY_TOLERANCE_MM``
+    connected : the contact graph (strip–notch, plate–plate slot) is one component
+    stands : the centre of mass lies over the support polygon of what touches the table
+    """
+    from springcam.cam.structure import check_structure
+    from springcam.cam.webs import thin_webs, web_radius
+    from springcam.errors import LayoutError
+    from springcam.export import solids
+
+    narrowest, where = None, None
+    for p in parts:
+        prof = sp if p.role == "spring" else hp
+        webs = thin_webs(p.shape, min_web=prof.min_web_mm, kerf=prof.kerf_mm)
+        if webs:
+            w = webs[0]
+            raise LayoutError(
+                f"part {p.id}: a web {w.describe()} (part frame, mm) is narrower than min web + "
+                f"kerf = {prof.min_web_mm:g} + {prof.kerf_mm:g} mm ({prof.name}); it would "
+                "burn through or break off: raise the gap g, or give other plate angles with "
+                "--holders"
+            )
+    if hold is None:
+        return {"ok": True, "webs": {"ok": True, "parts": len(parts)}}
+    for r in hold.repairs:
+        if narrowest is None or r.width < narrowest:
+            narrowest, where = r.width, r.piece_id
+    t = sp.thickness_mm
+    overlap = solids.assembly_check(hold, springs, strip_thickness=t)
+    if not overlap.ok:
+        w = overlap.worst
+        raise LayoutError(
+            f"parts {w.a} and {w.b} overlap {w.depth_mm:.2f} mm deep at "
+            f"({w.at[0]:.1f}, {w.at[1]:.1f}, {w.at[2]:.1f}) (spring frame, mm), more than "
+            f"{overlap.tolerance_mm:g} mm: they cannot be assembled; give other plate angles "
+            "with --holders or more slices"
+        )
+    struct = check_structure(hold, springs, strip_thickness=t)
+    if not struct.connected:
+        loose = ", ".join(p for c in struct.components[1:] for p in c)
+        raise LayoutError(
+            f"the holders do not join every part into one structure: {loose} touch nothing "
+            f"of {struct.components[0][0]}'s group; give plate angles that cross every spring "
+            "with --holders"
+        )
+    if not struct.stands:
+        x, y, _ = struct.centre_of_mass
+        raise LayoutError(
+            f"the assembly would tip over: its centre of mass ({x:.1f}, {y:.1f}) mm lies "
+            f"{-struct.margin_mm:.1f} mm outside what touches the table "
+            f"({', '.join(struct.support) or 'nothing'}); choose another axis with --axis"
+        )
+    min_web = max(sp.min_web_mm + sp.kerf_mm, hp.min_web_mm + hp.kerf_mm)
+    return {
+        "ok": True,
+        "webs": {"ok": True, "parts": len(parts), "min_web_mm": round(min_web, 4),
+                 "radius_mm": round(web_radius(hp.min_web_mm, hp.kerf_mm), 4),
+                 "repaired": [{"piece": r.piece_id, "width_mm": round(r.width, 4),
+                               "length_mm": round(r.length, 3),
+                               "at_mm": [round(r.at[0], 2), round(r.at[1], 2)]}
+                              for r in hold.repairs],
+                 "narrowest_repaired_mm": None if narrowest is None else round(narrowest, 4),
+                 "narrowest_repaired_part": where},
+        "overlap": overlap.to_dict(),
+        "connected": {"ok": struct.connected, **{k: v for k, v in struct.to_dict().items()
+                                                 if k in ("parts", "contacts", "components")}},
+        "stands": {"ok": struct.stands, **{k: v for k, v in struct.to_dict().items()
+                                           if k in ("centre_of_mass_mm", "support_parts",
+                                                    "support_area_mm2", "margin_mm")}},
+        # the overlap figures where plan.json had them before
+        "tolerance_mm": overlap.tolerance_mm,
+        "worst": overlap.to_dict()["worst"],
+        "pairs_checked": overlap.pairs_checked,
+        "failures": [],
+    }
+
+
 def make_cam(springs, shape=None, *, spring_profile=None, holder_profile=None, machine=None,
              cut_style="strip", holders: bool = True, plates=None, clearance_mm: float = 0.2,
              model_height_mm: float | None = None, stages: Stages | None = None) -> CamResult:
@@ -689,8 +774,10 @@ def make_cam(springs, shape=None, *, spring_profile=None, holder_profile=None, m
     only); spring_profile / holder_profile : ``Profile`` or name (they may differ, then the
     parts go on separate sheets; holder_profile defaults to spring_profile); machine :
     ``Machine`` or name; cut_style : ``CutStyle``
-    or "strip" / "single". Raises ``LayoutError`` for a gap narrower than kerf + min web
-    or a part too big for its sheet.
+    or "strip" / "single". Raises ``LayoutError`` for a gap narrower than kerf + min web,
+    a part too big for its sheet, or an assembly that fails a check of ``_assembly_checks``
+    (thin web, overlap, loose part, tips over); the checks' figures are
+    ``CamResult.assembly_check`` (plan.json ``assembly_check``).
     """
     import numpy as np
 
@@ -752,11 +839,14 @@ def make_cam(springs, shape=None, *, spring_profile=None, holder_profile=None, m
                    round(j.travel_mm, 3), round(_estimate_s(j, mach), 2))
         for j in jobs
     )
+    with stages.stage("cam: assembly check"):
+        check = _assembly_checks(parts, hold, springs, sp, hp)
     timings = {k: v for k, v in stages.timings_s.items() if k.startswith("cam") and
                v != t0.get(k)}
     return CamResult(parts=parts, sheets=sheets, jobs=jobs, stats=stats, cut_style=style.value,
                      cut_length_by_style=by_style, spring_profile=sp, holder_profile=hp,
-                     machine=mach, holders=hold, timings_s=timings, springs=springs)
+                     machine=mach, holders=hold, timings_s=timings, springs=springs,
+                     assembly_check=check)
 
 
 def export_cam(cam: CamResult, folder, *, origin=(0.0, 0.0), dxf_r12: bool = False,

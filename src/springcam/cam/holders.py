@@ -41,7 +41,7 @@ import logging
 import math
 import string
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import shapely
@@ -59,6 +59,9 @@ MAX_SUPPORT_GAP_DEG = 180.0
 #: plate counts tried, in order, and rotations tried per count
 PLATE_COUNTS = (2, 3, 4, 6)
 ROTATION_STEPS = 12
+#: a plate whose section ends above the table gets a flat foot this many plate thicknesses
+#: high (as wide as the section there), down to the table
+FOOT_MM = 2.0
 
 
 # ----------------------------------------------------------------------------- values
@@ -78,6 +81,7 @@ class PlatePlacement:
     direction: FloatArray  # (3,) (cos θ, sin θ, 0)
     angle_deg: float
     thickness: float
+    spring_ids: tuple[str, ...] = ()  # every spring with a notch in this plate
 
     def __post_init__(self):
         object.__setattr__(self, "origin", frozen(self.origin, np.float64))
@@ -134,11 +138,12 @@ class Notch:
 
 @dataclass(frozen=True)
 class Slot:
-    """The interlocking slot of a plate at the axis (u = 0).
+    """One interlocking slot of a plate where other plates cross it (a vertical line).
 
-    The plate keeps material at |u| ≤ width/2 only for z in [keep_lo, keep_hi]; the plate
-    height at the axis is [axis_lo, axis_hi]. Top slot depth = axis_hi − keep_hi, bottom slot
-    depth = keep_lo − axis_lo.
+    The plate keeps material at |u − u| ≤ width/2 only for z in [keep_lo, keep_hi]; the
+    solid's height on that line is [axis_lo, axis_hi]. Top slot depth = axis_hi − keep_hi,
+    bottom slot depth = keep_lo − axis_lo. u : where along the plate (0 = the plate's origin);
+    xy : the crossing line in the spring frame; partners : the plates crossing there.
     """
 
     plate_id: str
@@ -147,6 +152,9 @@ class Slot:
     axis_hi: float
     keep_lo: float
     keep_hi: float
+    u: float = 0.0
+    xy: tuple[float, float] = (0.0, 0.0)
+    partners: tuple[str, ...] = ()
 
     @property
     def top_depth(self) -> float:
@@ -200,8 +208,36 @@ class Support:
 
 
 @dataclass(frozen=True)
+class Joint:
+    """Two holder pieces slotted into each other on the vertical line at ``xy``.
+
+    z_lo, z_hi : the solid's height there; the lower piece keeps [z_lo, z_mid], the upper
+    [z_mid, z_hi] (with more plates in one line, bands stacked in plate order)
+    """
+
+    a: str  # piece id
+    b: str
+    xy: tuple[float, float]
+    z_lo: float
+    z_hi: float
+
+
+@dataclass(frozen=True)
+class WebRepair:
+    """A web narrower than min web + kerf cut away from a holder piece (plate frame, mm)."""
+
+    piece_id: str
+    width: float
+    length: float
+    at: tuple[float, float]
+
+
+@dataclass(frozen=True)
 class HolderPiece:
-    """One connected piece of a plate: its outline in plate coordinates and its 3D plane."""
+    """One connected piece of a plate: its outline in plate coordinates and its 3D plane.
+
+    spring_id : the spring with most notches on the piece; spring_ids : all of them
+    """
 
     id: str  # "H1a"
     plate_id: str  # "H1"
@@ -209,6 +245,7 @@ class HolderPiece:
     polygon: object  # shapely Polygon, (u, z) mm
     placement: PlatePlacement
     notches: tuple[Notch, ...]
+    spring_ids: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -219,10 +256,13 @@ class Holders:
             piece's own frame: u along the plate from the spring axis, z up)
     pieces : geometry + 3D placement of every piece (same order as ``parts``)
     plates : every plate (several pieces may share one)
-    slots : the interlocking slot of every plate (one per plate; width 0 if it has none)
+    slots : every interlocking slot (one per plate and crossing line)
     contacts : every point where a holder touches a strip
     supports : per sub-spring support summary
-    axes : (spring id, (2,) axis point) used for each spring's plates
+    axes : (spring id, (2,) axis point) of each spring (its windings' centre)
+    joints : every pair of pieces slotted into each other
+    centre : (2,) the structure's centre, where the main plates cross
+    repairs : thin webs cut away from pieces (reported by the plan)
     """
 
     parts: tuple[Part, ...]
@@ -236,6 +276,9 @@ class Holders:
     notch_depth: float
     notch_height: float
     clearance: float
+    joints: tuple[Joint, ...] = ()
+    centre: FloatArray = field(default_factory=lambda: frozen(np.zeros(2)))
+    repairs: tuple[WebRepair, ...] = ()
 
     @property
     def supported(self) -> bool:
@@ -259,6 +302,7 @@ class Holders:
                 {
                     "id": p.plate_id,
                     "spring": p.spring_id,
+                    "springs": list(p.spring_ids),
                     "angle_deg": round(p.angle_deg, 4),
                     "origin_mm": [round(float(x), 4) for x in p.origin[:2]],
                     "pieces": [q.id for q in self.pieces if q.plate_id == p.plate_id],
@@ -270,6 +314,13 @@ class Holders:
             "max_support_gap_deg": round(max((s.max_gap_deg for s in self.supports),
                                              default=0.0), 3),
             "contacts": len(self.contacts),
+            "centre_mm": [round(float(x), 4) for x in self.centre],
+            "joints": [{"a": j.a, "b": j.b, "xy_mm": [round(float(x), 3) for x in j.xy],
+                        "z_mm": [round(j.z_lo, 3), round(j.z_hi, 3)]} for j in self.joints],
+            "web_repairs": [{"piece": r.piece_id, "width_mm": round(r.width, 4),
+                             "length_mm": round(r.length, 3),
+                             "at_mm": [round(r.at[0], 3), round(r.at[1], 3)]}
+                            for r in self.repairs],
         }
 
     def axis_of(self, spring_id: str) -> np.ndarray:
@@ -316,43 +367,6 @@ def inward_side(flat) -> float:
         cross = dv[0] * (m[1] - c[0, 1]) - dv[1] * (m[0] - c[0, 0])
         return 1.0 if cross >= 0 else -1.0
     return 1.0 if total > 0 else -1.0
-
-
-def _footprint(sub, side, axis, e2, seg, u_p, z_cross, inward, d, thick):
-    """Strip extent across the plate slab near one crossing: (reach along u, z min, z max).
-
-    reach : how far (≥ 0) the strip's inside edge gets from the curve point along the notch
-    direction within |w| ≤ thick/2; z min/max : the curve's heights within the slab.
-    """
-    flat = np.asarray(sub.flat)[:, :2]
-    z = np.asarray(sub.points)[:, 2]
-    n2 = np.array([-e2[1], e2[0]])
-    w = (flat - axis) @ n2
-    lim = 0.5 * thick + 2.0 * d
-    lo, hi, n = seg, seg + 1, len(flat)
-    while lo > 0 and abs(w[lo - 1]) <= lim:
-        lo -= 1
-    while hi < n - 1 and abs(w[hi + 1]) <= lim:
-        hi += 1
-    lo, hi = max(lo - 1, 0), min(hi + 1, n - 1)
-    run = flat[lo:hi + 1]
-    inside = np.abs(w[lo:hi + 1]) <= 0.5 * thick
-    zs = z[lo:hi + 1][inside]
-    zmin = min(float(zs.min()), z_cross) if len(zs) else z_cross
-    zmax = max(float(zs.max()), z_cross) if len(zs) else z_cross
-    if len(run) < 2:
-        return d, zmin, zmax
-    strip = LineString(run).buffer(side * d, single_sided=True, quad_segs=2)
-    half = 0.5 * thick
-    corners = np.array([[-4 * d, -half], [4 * d, -half], [4 * d, half], [-4 * d, half]])
-    corners[:, 0] += u_p
-    slab = Polygon(axis + corners[:, :1] * e2 + corners[:, 1:] * n2)
-    hit = strip.intersection(slab)
-    if hit.is_empty:
-        return d, zmin, zmax
-    coords = shapely.get_coordinates(hit)
-    reach = float((inward * ((coords - axis) @ e2 - u_p)).max())
-    return max(reach, 0.0), zmin, zmax
 
 
 def winding_angle(flat, axis_xy) -> np.ndarray:
@@ -585,6 +599,392 @@ def choose_plate_angles(spring, axis_xy, *, minimum: int = 2, others=(),
     return best
 
 
+# ----------------------------------------------------------------------------- strip footprint
+
+
+def ribbon_inner(flat, d: float, side: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The strip of a flat curve as the 3D model sweeps it: (keep mask (n,), inner edge (k, 2)).
+
+    Repeated points are dropped (``keep``); the inner edge is every kept point moved by d
+    along its vertex normal (mean of the neighbouring segments' normals) to the inside of
+    the winding. ``export.solids.strip_mesh`` builds the strip from the same edge, so the
+    notches below cover exactly the strip the assembly check intersects.
+    """
+    pts = np.asarray(flat, dtype=np.float64)[:, :2]
+    keep = np.r_[True, np.linalg.norm(np.diff(pts, axis=0), axis=1) > 1e-9]
+    p = pts[keep]
+    if len(p) < 2:
+        return keep, p.copy()
+    seg = np.diff(p, axis=0)
+    seg /= np.linalg.norm(seg, axis=1, keepdims=True)
+    tan = np.vstack([seg[:1], seg[:-1] + seg[1:], seg[-1:]])
+    tan /= np.maximum(np.linalg.norm(tan, axis=1, keepdims=True), 1e-12)
+    sgn = inward_side(p) if side is None else side
+    nrm = sgn * np.column_stack([-tan[:, 1], tan[:, 0]])
+    return keep, p + d * nrm
+
+
+@dataclass(frozen=True)
+class _Footprint:
+    """Where a strip passes through one plate's slab, per curve segment (kept points).
+
+    seg : (k,) segment index into the ORIGINAL flat curve; u0, u1 : its extent along the
+    plate; z0, z1 : the strip's height there (± t/2 included); run : (k,) run number
+    (consecutive segments)
+    """
+
+    seg: np.ndarray
+    u0: np.ndarray
+    u1: np.ndarray
+    z0: np.ndarray
+    z1: np.ndarray
+    run: np.ndarray
+
+
+def _footprint(sub, d: float, t_strip: float, origin, e2, half: float) -> _Footprint:
+    """The strip's extent inside the slab |w| ≤ half of the plate line (origin, e2)."""
+    flat = np.asarray(sub.flat, dtype=np.float64)[:, :2]
+    z = np.asarray(sub.points, dtype=np.float64)[:, 2]
+    keep, inner = ribbon_inner(flat, d)
+    idx = np.nonzero(keep)[0]
+    outer = flat[keep]
+    zk = z[keep]
+    empty = _Footprint(*(np.zeros(0),) * 5, np.zeros(0, dtype=np.int64))
+    if len(outer) < 2:
+        return empty
+    n2 = np.array([-e2[1], e2[0]])
+    o = np.asarray(origin, dtype=np.float64)
+    uo, wo = (outer - o) @ e2, (outer - o) @ n2
+    ui, wi = (inner - o) @ e2, (inner - o) @ n2
+    # quad corners per segment: P_i, P_i+1, Q_i+1, Q_i (Q = inner edge), with their z
+    U = np.stack([uo[:-1], uo[1:], ui[1:], ui[:-1]], axis=1)
+    W = np.stack([wo[:-1], wo[1:], wi[1:], wi[:-1]], axis=1)
+    Z = np.stack([zk[:-1], zk[1:], zk[1:], zk[:-1]], axis=1)
+    hit = (W.min(axis=1) <= half) & (W.max(axis=1) >= -half)
+    if not hit.any():
+        return empty
+    U, W, Z = U[hit], W[hit], Z[hit]
+    big = np.inf
+    inside = np.abs(W) <= half
+    umin = np.where(inside, U, big).min(axis=1)
+    umax = np.where(inside, U, -big).max(axis=1)
+    zmin = np.where(inside, Z, big).min(axis=1)
+    zmax = np.where(inside, Z, -big).max(axis=1)
+    Ua, Wa, Za = U, W, Z
+    Ub, Wb, Zb = np.roll(U, -1, axis=1), np.roll(W, -1, axis=1), np.roll(Z, -1, axis=1)
+    for level in (-half, half):
+        da, db = Wa - level, Wb - level
+        cross = (da * db) < 0
+        with np.errstate(divide="ignore", invalid="ignore"):
+            s = np.where(cross, da / (da - db), 0.0)
+        uc = Ua + s * (Ub - Ua)
+        zc = Za + s * (Zb - Za)
+        umin = np.minimum(umin, np.where(cross, uc, big).min(axis=1))
+        umax = np.maximum(umax, np.where(cross, uc, -big).max(axis=1))
+        zmin = np.minimum(zmin, np.where(cross, zc, big).min(axis=1))
+        zmax = np.maximum(zmax, np.where(cross, zc, -big).max(axis=1))
+    ok = np.isfinite(umin) & np.isfinite(umax)
+    seg_kept = np.nonzero(hit)[0][ok]
+    seg = idx[seg_kept]
+    run = np.r_[0, np.cumsum(np.diff(seg_kept) > 1)].astype(np.int64) if len(seg) else \
+        np.zeros(0, dtype=np.int64)
+    return _Footprint(seg, umin[ok], umax[ok], zmin[ok] - t_strip / 2, zmax[ok] + t_strip / 2,
+                      run)
+
+
+# ----------------------------------------------------------------------------- plate choice
+
+
+@dataclass(frozen=True)
+class _PlateSpec:
+    origin: tuple[float, float]
+    angle: float  # deg in [0, 180)
+    owner: str  # the spring it was added for ("" for the structure's main plates)
+
+
+@dataclass(frozen=True)
+class _Layout:
+    """The parsed ``plates`` option."""
+
+    main_angles: tuple[float, ...] | None  # through the centre (None: choose)
+    main_minimum: int
+    centre: tuple[float, float] | None
+    own: dict  # spring id → angles (tuple) or count (int) through its own axis
+    auto: bool  # add plates for springs the given ones do not support
+
+
+def _parse_layout(plates, springs) -> _Layout:
+    """``plates`` → _Layout. None, a count, angles, or a mapping (see ``make_holders``)."""
+    ids = {s.id for s in springs.springs}
+    if plates is None:
+        return _Layout(None, 2, None, {}, True)
+    if isinstance(plates, Mapping):
+        known = {"angles", "centre", "center", "springs", "auto", "count"}
+        legacy = {k: v for k, v in plates.items() if k in ids}
+        bad = set(plates) - known - ids
+        if bad:
+            raise InputError(f"plates: unknown key(s) {', '.join(sorted(map(str, bad)))}; use "
+                             "angles, centre, springs, auto, count or spring ids")
+        main = plates.get("angles")
+        main = None if main is None else _one_plate_option(main)
+        if isinstance(main, int):
+            raise InputError("plates.angles: give a list of angles (deg); use count = N for a "
+                             "number of plates")
+        count = plates.get("count", 2)
+        count = _one_plate_option(count) if count is not None else 2
+        if not isinstance(count, int):
+            raise InputError("plates.count: give a whole number ≥ 2")
+        centre = plates.get("centre", plates.get("center"))
+        if centre is not None:
+            try:
+                cx, cy = (float(c) for c in centre)
+            except (TypeError, ValueError):
+                raise InputError(f"plates.centre = {centre!r}: give [x, y] in mm") from None
+            centre = (cx, cy)
+        own_in = dict(plates.get("springs") or {})
+        own_in.update(legacy)
+        own = {}
+        for k, v in own_in.items():
+            if k not in ids:
+                raise InputError(f"plates.springs: no spring {k!r} (springs: "
+                                 f"{', '.join(sorted(ids))})")
+            own[k] = _one_plate_option(v)
+        auto = plates.get("auto", True)
+        if not isinstance(auto, bool):
+            raise InputError(f"plates.auto = {auto!r}: give true or false")
+        if legacy and main is None and "count" not in plates:
+            # the old per-spring form: those springs get exactly their own plates
+            return _Layout((), 2, centre, own, auto and len(own) < len(ids))
+        return _Layout(main, count, centre, own, auto)
+    one = _one_plate_option(plates)
+    if isinstance(one, int):
+        return _Layout(None, one, None, {}, True)
+    return _Layout(one, 2, None, {}, True)
+
+
+def load_holder_layout(path) -> dict:
+    """A small TOML file of holder plane angles → the ``plates`` mapping of ``make_holders``.
+
+    ::
+
+        angles = [0, 90]          # main plates through the centre (deg from +x)
+        centre = [0.0, -5.0]      # optional, mm in the spring frame
+        auto = true               # add plates for springs these do not support
+        [springs]
+        S2 = [30, 120]            # plates through spring S2's own axis
+    """
+    import tomllib
+    from pathlib import Path
+
+    p = Path(path)
+    try:
+        data = tomllib.loads(p.read_text())
+    except FileNotFoundError:
+        raise InputError(f"{p}: holder layout file not found") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise InputError(f"{p}: not a valid TOML file ({exc})") from None
+    return data
+
+
+def parse_holder_option(text):
+    """The CLI's ``--holders`` value: "auto", "0,90" (angles) or a .toml file → ``plates``."""
+    if text is None:
+        return None
+    t = str(text).strip()
+    if t.lower() in ("", "auto"):
+        return None
+    if t.lower().endswith(".toml"):
+        return load_holder_layout(t)
+    try:
+        angles = [float(a) for a in t.replace(";", ",").split(",") if a.strip()]
+    except ValueError:
+        raise InputError(f"--holders {text!r}: give angles in degrees like 0,90, 'auto', or a "
+                         ".toml file") from None
+    if len(angles) == 1:
+        raise InputError(f"--holders {text!r}: give at least 2 plate angles, e.g. 0,90")
+    return {"angles": angles}
+
+
+def _structure_centre(shape, springs, mesh) -> np.ndarray:
+    """The centre of the whole structure: area centroid of all slices (or of the solid)."""
+    v = np.asarray(shape.vertices)
+    area_sum, centroid = 0.0, np.zeros(2)
+    for sl in getattr(shape.layered, "slices", ()):
+        ring = v[sl.loop, :2]
+        if len(ring) < 3:
+            continue
+        poly = Polygon(ring)
+        a = abs(poly.area)
+        if a > 0:
+            c = poly.centroid
+            centroid += a * np.array([c.x, c.y])
+            area_sum += a
+    if area_sum > 0:
+        return centroid / area_sum
+    try:
+        if mesh.is_volume:
+            return np.asarray(mesh.center_mass, dtype=np.float64)[:2]
+    except Exception:  # noqa: BLE001 - an odd mesh: fall back to the windings
+        pass
+    pts = [np.asarray(s.flat)[:, :2] for s in springs.sub_springs]
+    return np.vstack(pts).mean(axis=0) if pts else v[:, :2].mean(axis=0)
+
+
+def _unit(angle_deg: float) -> np.ndarray:
+    a = math.radians(angle_deg)
+    return np.array([math.cos(a), math.sin(a)])
+
+
+class _SupportModel:
+    """Supports of every sub-spring by a set of plate lines (for choosing the plates)."""
+
+    def __init__(self, springs, axes):
+        self.curves = []
+        for spring in springs.springs:
+            for sub in spring.sub_springs:
+                flat = np.asarray(sub.flat)[:, :2]
+                self.curves.append((sub.id, spring.id, flat,
+                                    winding_angle(flat, axes[spring.id])))
+        self._cache: dict = {}
+
+    def hits(self, spec: _PlateSpec):
+        """Per curve: (params, phis) of its crossings with the plate line."""
+        key = (round(spec.origin[0], 6), round(spec.origin[1], 6), round(spec.angle, 6))
+        if key not in self._cache:
+            e = _unit(spec.angle)
+            out = []
+            for _, _, flat, phi in self.curves:
+                seg, t = line_crossings(flat, spec.origin, e)
+                out.append((seg + t, phi[seg] + t * (phi[seg + 1] - phi[seg])))
+            self._cache[key] = out
+        return self._cache[key]
+
+    def stats(self, specs):
+        """[(sub id, spring id, count, per_turn, gap_deg)] for plates ``specs``."""
+        per = [[] for _ in self.curves]
+        for spec in specs:
+            for i, h in enumerate(self.hits(spec)):
+                per[i].append(h)
+        out = []
+        for i, (sid, spring_id, _, phi) in enumerate(self.curves):
+            if per[i]:
+                params = np.concatenate([p for p, _ in per[i]])
+                phis = np.concatenate([q for _, q in per[i]])
+            else:
+                params = phis = np.zeros(0)
+            n, pt, gap = _support_stats(params, phis, phi)
+            out.append((sid, spring_id, n, pt, gap))
+        return out
+
+    @staticmethod
+    def score(stats):
+        ok = [n >= 2 and gap <= MAX_SUPPORT_GAP_DEG + 1e-6 for _, _, n, _, gap in stats]
+        excess = sum(max(gap - MAX_SUPPORT_GAP_DEG, 0.0) for *_, gap in stats)
+        short = sum(max(2 - n, 0) for _, _, n, _, _ in stats)
+        worst = min((pt for _, _, _, pt, _ in stats), default=0)
+        return sum(ok), -short, -round(excess, 3), worst
+
+
+def _too_parallel(spec: _PlateSpec, others, bounds, min_deg: float = 20.0) -> bool:
+    """True if ``spec`` crosses a plate of ``others`` inside ``bounds`` at < min_deg."""
+    e = _unit(spec.angle)
+    lo, hi = bounds
+    for o in others:
+        delta = abs((spec.angle - o.angle + 90.0) % 180.0 - 90.0)
+        if delta >= min_deg:
+            continue
+        f = _unit(o.angle)
+        den = e[0] * f[1] - e[1] * f[0]
+        if abs(den) < 1e-9:
+            # parallel: close lines would still share windings' notches
+            gap = abs(np.cross(f, np.subtract(spec.origin, o.origin)))
+            if gap < 1e-6:
+                return True
+            continue
+        r = np.subtract(o.origin, spec.origin)
+        s = (r[0] * f[1] - r[1] * f[0]) / den
+        p = np.asarray(spec.origin) + s * e
+        if np.all(p >= lo) and np.all(p <= hi):
+            return True
+    return False
+
+
+def choose_plates(springs, axes, centre, layout: _Layout, bounds) -> list[_PlateSpec]:
+    """Plate lines for the whole object.
+
+    1. main plates through the structure's centre (the paper's orthogonal planes): n = 2, 3
+       or 4 evenly spread (≥ the requested count), rotation searched over 12 steps for the
+       most sub-springs supported ≥ 2× per turn; or the given angles;
+    2. plates a spring asks for by name (through its own axis);
+    3. while a sub-spring is not supported: the plate through an unsupported spring's axis
+       (at 15° steps, or towards the centre) that supports most, not crossing another
+       plate inside the object at < 20° (a slot there would be very wide).
+    Every plate is the solid's whole cross-section, so a plate added for one spring passes
+    through the others it meets and is slotted with the plates it crosses.
+    """
+    model = _SupportModel(springs, axes)
+    c = (float(centre[0]), float(centre[1]))
+    if layout.main_angles is not None:
+        specs = [_PlateSpec(c, float(a) % 180.0, "") for a in layout.main_angles]
+    else:
+        best, best_key = None, None
+        for n in [k for k in PLATE_COUNTS if k >= layout.main_minimum] or \
+                [layout.main_minimum]:
+            for k in range(ROTATION_STEPS):
+                theta0 = k * (180.0 / n) / ROTATION_STEPS
+                cand = [_PlateSpec(c, theta0 + i * 180.0 / n, "") for i in range(n)]
+                ok, short, excess, worst = model.score(model.stats(cand))
+                key = (ok, -n, short, excess, worst)
+                if best_key is None or key > best_key:
+                    best, best_key = cand, key
+            if best_key[0] == len(model.curves):
+                break
+        specs = list(best)
+    for sid, value in layout.own.items():
+        axis = tuple(float(x) for x in axes[sid])
+        if isinstance(value, tuple):
+            specs += [_PlateSpec(axis, a, sid) for a in value]
+        else:  # a count: evenly spread through the spring's axis, best rotation
+            best, best_key = None, None
+            for k in range(ROTATION_STEPS):
+                theta0 = k * (180.0 / value) / ROTATION_STEPS
+                cand = [_PlateSpec(axis, theta0 + i * 180.0 / value, sid) for i in range(value)]
+                key = model.score(model.stats(specs + cand))
+                if best_key is None or key > best_key:
+                    best, best_key = cand, key
+            specs += best
+    if not layout.auto:
+        return specs
+    score = model.score(model.stats(specs))
+    for _ in range(4 * max(len(springs.springs), 1)):
+        stats = model.stats(specs)
+        if score[0] == len(model.curves):
+            break
+        bad = {sp for _, sp, n, _, gap in stats
+               if n < 2 or gap > MAX_SUPPORT_GAP_DEG + 1e-6}
+        cands = []
+        for sid in sorted(bad):
+            axis = np.asarray(axes[sid], dtype=np.float64)
+            towards = np.subtract(c, axis)
+            angles = [k * 15.0 for k in range(12)]
+            if np.linalg.norm(towards) > 1e-6:
+                angles.insert(0, math.degrees(math.atan2(towards[1], towards[0])) % 180.0)
+            cands += [_PlateSpec((float(axis[0]), float(axis[1])), a % 180.0, sid)
+                      for a in angles]
+        best, best_key = None, None
+        for cand in cands:
+            if _too_parallel(cand, specs, bounds):
+                continue
+            key = model.score(model.stats(specs + [cand]))
+            if best_key is None or key > best_key:
+                best, best_key = cand, key
+        if best is None or best_key <= score:
+            break
+        specs.append(best)
+        score = best_key
+    return specs
+
+
 # ----------------------------------------------------------------------------- main
 
 
@@ -597,22 +997,27 @@ def make_holders(
     clearance_mm: float = 0.2,
     plates=None,
 ) -> Holders:
-    """Holder plates for every spring of ``springs`` on the optimised ``shape``.
+    """One holder structure for all springs of ``springs`` on the optimised ``shape``.
 
     shape : ``ConeShape`` (its ``vertices`` and ``layered.faces`` are the solid)
     springs : ``SpringSet`` (d = strip width = notch depth)
     spring_profile : ``Profile`` of the strips (its ``thickness_mm`` + clearance = notch height)
-    holder_profile : ``Profile`` of the plates (``thickness_mm`` = plate thickness)
+    holder_profile : ``Profile`` of the plates (``thickness_mm`` = plate thickness; its kerf
+                     and ``min_web_mm`` bound the webs left between cuts)
     clearance_mm : play added to the notch height and the slot width
-    plates : None (choose automatically), an int (at least that many plates per spring),
-             a list of angles in degrees (the same for every spring) or a mapping spring id →
-             count or angles
+    plates : None (choose), an int (at least that many main plates), a list of angles (deg,
+             the main plates through the centre), or a mapping with keys ``angles``,
+             ``count``, ``centre`` ([x, y] mm), ``springs`` ({spring id: angles or count}
+             through that spring's own axis) and ``auto`` (add plates for unsupported
+             springs, default true); spring ids as keys (the old form) mean ``springs``.
 
     Returns ``Holders``; ``holders.supported`` tells whether every sub-spring has ≥ 2
-    supports per turn (a warning is logged if not). Raises ``GeometryError`` if a spring's
-    plates cut no material.
+    supports per turn (a warning is logged if not). Raises ``GeometryError`` if no plate
+    touches the windings.
     """
     import trimesh
+
+    from springcam.cam.webs import remove_thin_webs
 
     if clearance_mm < 0:
         raise InputError(f"clearance_mm = {clearance_mm} must be ≥ 0")
@@ -622,143 +1027,255 @@ def make_holders(
     notch_h = t_strip + clearance_mm
     if d <= 0:
         raise InputError(f"strip width d = {d} must be > 0")
-    mesh = trimesh.Trimesh(np.asarray(shape.vertices), np.asarray(shape.layered.faces), process=False)
-    z_min, z_max = float(mesh.bounds[0, 2]), float(mesh.bounds[1, 2])
-    options = _normalise_plates(plates, springs)
+    mesh = trimesh.Trimesh(np.asarray(shape.vertices), np.asarray(shape.layered.faces),
+                           process=False)
+    layout = _parse_layout(plates, springs)
     all_subs = [(spring, sub) for spring in springs.springs for sub in spring.sub_springs]
     axes = {spring.id: _axis_point(shape, spring) for spring in springs.springs
             if spring.sub_springs}
-    sub_phi = {
-        sub.id: winding_angle(sub.flat, axes[spring.id]) for spring, sub in all_subs
-    }
+    centre = np.asarray(layout.centre if layout.centre is not None else
+                        _structure_centre(shape, springs, mesh), dtype=np.float64)
+    sub_phi = {sub.id: winding_angle(sub.flat, axes[spring.id]) for spring, sub in all_subs}
     sub_by_id = {sub.id: sub for _, sub in all_subs}
-    sides = {sub.id: inward_side(sub.flat) for _, sub in all_subs}
+    spring_of = {sub.id: spring.id for spring, sub in all_subs}
     play = 0.5 * clearance_mm
+    bounds = (mesh.bounds[0, :2], mesh.bounds[1, :2])
+    specs = choose_plates(springs, axes, centre, layout, bounds)
+    kerf = float(getattr(holder_profile, "kerf_mm", 0.0))
+    min_web = float(getattr(holder_profile, "min_web_mm", 0.0))
 
+    # 1. every plate's section (the whole solid's cross-section in its plane), with a flat
+    #    foot down to the table (the lowest strip's underside, if that hangs lower)
+    z_table = min([float(mesh.bounds[0, 2])] +
+                  [float(np.asarray(sub.points)[:, 2].min()) - t_strip / 2 for _, sub in all_subs])
+    sections = []
+    for spec in specs:
+        e2 = _unit(spec.angle)
+        sections.append(_with_foot(_polygonal(cross_section(mesh, spec.origin, e2)), z_table,
+                                   FOOT_MM * thick))
+
+    # 2. interlocking slots where plates cross (grouped by crossing line)
+    cuts: list[list] = [[] for _ in specs]
+    slot_rec: list[list[Slot]] = [[] for _ in specs]
+    crossings_xy: list = []  # (xy, [plate idx], z_lo, z_hi)
+    groups: dict = {}
+    for i in range(len(specs)):
+        for j in range(i + 1, len(specs)):
+            p = _line_meet(specs[i], specs[j])
+            if p is None:
+                continue
+            key = (round(float(p[0]), 3), round(float(p[1]), 3))
+            groups.setdefault(key, (p, set()))[1].update((i, j))
+    for p, members in groups.values():
+        members = sorted(members)
+        width = _slot_width([specs[i].angle for i in members], thick, clearance_mm)
+        ivs = None
+        for i in members:
+            u = float((p - np.asarray(specs[i].origin)) @ _unit(specs[i].angle))
+            got = _vertical_intervals(sections[i], u, width)
+            ivs = got if ivs is None else _intersect_intervals(ivs, got)
+        if not ivs:
+            continue
+        ids = [f"#{i}" for i in members]
+        for lo, hi in ivs:
+            # every stretch the plates share is banded; one too short for bands stays
+            # whole in the first plate and is cut out of the others
+            banded = hi - lo >= 2.0 * thick * len(members) / 2
+            step = (hi - lo) / len(members)
+            for k, i in enumerate(members):
+                e2 = _unit(specs[i].angle)
+                u = float((p - np.asarray(specs[i].origin)) @ e2)
+                if banded:
+                    keep_lo, keep_hi = lo + k * step, lo + (k + 1) * step
+                elif k == 0:
+                    keep_lo, keep_hi = lo, hi
+                else:
+                    keep_lo = keep_hi = hi
+                col = box(u - width / 2, lo - 1e3, u + width / 2, hi + 1e3)
+                sec = sections[i]
+                mid = 0.5 * (keep_lo + keep_hi)
+                if keep_hi < hi:
+                    top = _column_end(sec, col, u, mid if keep_hi > keep_lo else hi, up=True)
+                    cuts[i].append(box(u - width / 2, keep_hi, u + width / 2, top + 1.0))
+                if keep_lo > lo:
+                    bot = _column_end(sec, col, u, mid if keep_hi > keep_lo else lo, up=False)
+                    cuts[i].append(box(u - width / 2, bot - 1.0, u + width / 2, keep_lo))
+                if not banded and k > 0:
+                    cuts[i].append(box(u - width / 2, lo - 0.01, u + width / 2, hi + 0.01))
+                slot_rec[i].append(Slot("", float(width), float(lo), float(hi),
+                                        float(keep_lo), float(keep_hi),
+                                        u, (float(p[0]), float(p[1])),
+                                        tuple(x for x in ids if x != f"#{i}")))
+            if banded:
+                crossings_xy.append((p, members, lo, hi, width))
+
+    # 3. notches: every winding crossing of every plate
+    plate_out = []  # per spec: (placement args, pieces info)
+    for i, spec in enumerate(specs):
+        section = sections[i]
+        e2 = _unit(spec.angle)
+        axis = np.asarray(spec.origin, dtype=np.float64)
+        if section.is_empty:
+            plate_out.append(None)
+            continue
+        comps = _pieces(section, min_area=1e-6)
+        crossings = _plate_crossings(all_subs, axes, sub_phi, axis, e2,
+                                     end_band=thick / 2 + clearance_mm, end_gap=thick + d)
+        feet = {sid: _footprint(sub_by_id[sid], d, t_strip, axis, e2, 0.5 * thick + 0.02)
+                for sid in {cr.sub_id for cr in crossings} | set(sub_by_id)}
+        notch_geoms, notch_info, used_runs = [], [], set()
+        for cr in crossings:
+            pt = Point(cr.u, cr.z)
+            dist = [c.distance(pt) for c in comps]
+            j = int(np.argmin(dist))
+            if dist[j] > max(0.5 * d, notch_h):
+                continue
+            s = _inward_dir(sub_by_id[cr.sub_id], cr.segment, e2, d)
+            if s == 0:
+                s = _inward(comps[j], cr.u, cr.z, d)
+            fp = feet[cr.sub_id]
+            ext = 2.0 * d + notch_h
+            u0, u1 = sorted((cr.u - s * ext, cr.u + s * d))
+            z_lo, z_hi = cr.z - notch_h / 2, cr.z + notch_h / 2
+            geom = box(u0, z_lo, u1, z_hi)
+            depth = d
+            near = np.nonzero(np.abs(fp.seg - cr.segment) <= 1)[0]
+            if len(near):
+                run = int(fp.run[near[0]])
+                sel = fp.run == run
+                reach = float(np.max(np.maximum(s * (fp.u0[sel] - cr.u),
+                                                s * (fp.u1[sel] - cr.u))))
+                back = float(np.min(np.minimum(s * (fp.u0[sel] - cr.u),
+                                               s * (fp.u1[sel] - cr.u))))
+                zmin, zmax = float(fp.z0[sel].min()), float(fp.z1[sel].max())
+                # within the clearance of the nominal notch: the strip seats (as designed)
+                inside = (reach <= d + clearance_mm and back >= -ext
+                          and zmin >= z_lo - clearance_mm and zmax <= z_hi + clearance_mm)
+                if not inside:
+                    used_runs.add((cr.sub_id, run))
+                    boxes = [box(a - play, b - play, c + play, e + play) for a, b, c, e in
+                             zip(fp.u0[sel], fp.z0[sel], fp.u1[sel], fp.z1[sel], strict=True)]
+                    foot = shapely.union_all(boxes)
+                    # open towards the outside: every box swept outward along u
+                    sweep = [box(min(a - play, a - play - s * ext), b - play,
+                                 max(c + play, c + play - s * ext), e + play) if s < 0 else
+                             box(a - play - ext, b - play, c + play, e + play)
+                             for a, b, c, e in zip(fp.u0[sel], fp.z0[sel], fp.u1[sel],
+                                                   fp.z1[sel], strict=True)]
+                    geom = shapely.union_all([geom, foot, *sweep])
+                    depth = max(d, reach + play)
+                    z_lo, z_hi = min(z_lo, zmin - play), max(z_hi, zmax + play)
+            notch_geoms.append(geom)
+            notch_info.append((cr, s, depth, z_lo, z_hi))
+        # strips passing through the slab without crossing the plate's plane
+        for sid, fp in feet.items():
+            for run in np.unique(fp.run):
+                if (sid, int(run)) in used_runs:
+                    continue
+                sel = fp.run == run
+                segs = fp.seg[sel]
+                if any(np.any(np.abs(segs - cr.segment) <= 1) for cr in crossings
+                       if cr.sub_id == sid):
+                    continue
+                s = _inward_dir(sub_by_id[sid], int(segs[len(segs) // 2]), e2, d) or 1
+                ext = 2.0 * d + notch_h
+                geoms = [box(a - play - (ext if s > 0 else 0.0), b - play,
+                             c + play + (ext if s < 0 else 0.0), e + play)
+                         for a, b, c, e in zip(fp.u0[sel], fp.z0[sel], fp.u1[sel], fp.z1[sel],
+                                               strict=True)]
+                g = shapely.union_all(geoms)
+                if g.intersects(section):
+                    notch_geoms.append(g)
+                    notch_info.append(None)
+        plate_poly = section
+        if notch_geoms:
+            plate_poly = plate_poly.difference(shapely.union_all(notch_geoms))
+        if cuts[i]:
+            plate_poly = plate_poly.difference(shapely.union_all(cuts[i]))
+        plate_out.append((comps, notch_geoms, notch_info, _polygonal(plate_poly)))
+
+    # 4. pieces: thin webs cut away, notches assigned, pieces without notches dropped
     pieces: list[HolderPiece] = []
     plates_out: list[PlatePlacement] = []
     slots_out: list[Slot] = []
     contacts: list[Contact] = []
+    repairs: list[WebRepair] = []
     crossings_by_sub: dict[str, list[_Crossing]] = {sub.id: [] for _, sub in all_subs}
+    plate_id_of: dict[int, str] = {}
     plate_no = 0
-
-    for spring in springs.springs:
-        if not spring.sub_springs:
+    min_area = max(1.0, 0.5 * thick * thick)
+    for i, spec in enumerate(specs):
+        if plate_out[i] is None:
             continue
-        axis = axes[spring.id]
-        opt = options[spring.id]
-        # the spring's height band (whole shape for the lowest / highest spring) and reach
-        zs = [z for sub in spring.sub_springs for z in sub.z_range]
-        band_lo, band_hi = min(zs) - notch_h, max(zs) + notch_h
-        if band_lo - springs.h <= z_min:
-            band_lo = z_min - 1.0
-        if band_hi + springs.h >= z_max:
-            band_hi = z_max + 1.0
-        reach = max(float(np.linalg.norm(np.asarray(sub.flat)[:, :2] - axis, axis=1).max())
-                    for sub in spring.sub_springs) + 2.0 * d + thick
-        if isinstance(opt, tuple):
-            angles = tuple(sorted(opt))
-        else:
-            others = [(np.asarray(sub.flat)[:, :2], np.asarray(sub.points)[:, 2])
-                      for other, sub in all_subs if other.id != spring.id]
-            angles = choose_plate_angles(spring, axis, minimum=opt or 2, others=others,
-                                         reach=reach, band=(band_lo, band_hi))
-        width = _slot_width(angles, thick, clearance_mm)
-        spring_pieces = 0
-        for k, ang in enumerate(angles):
-            plate_no += 1
-            plate_id = f"H{plate_no}"
-            e2 = np.array([math.cos(math.radians(ang)), math.sin(math.radians(ang))])
-            placement = PlatePlacement(
-                plate_id=plate_id,
-                spring_id=spring.id,
-                origin=np.array([axis[0], axis[1], 0.0]),
-                direction=np.array([e2[0], e2[1], 0.0]),
-                angle_deg=float(ang),
-                thickness=thick,
-            )
-            section = cross_section(mesh, axis, e2)
-            section = _polygonal(section.intersection(box(-reach, band_lo, reach, band_hi)))
-            if section.is_empty:
-                log.warning("plate %s of spring %s cuts no material", plate_id, spring.id)
+        _, notch_geoms, notch_info, plate_poly = plate_out[i]
+        e2 = _unit(spec.angle)
+        webs = []
+        if min_web > 0 or kerf > 0:
+            plate_poly, webs = remove_thin_webs(plate_poly, min_web=min_web, kerf=kerf)
+        parts_here = _pieces(plate_poly, min_area=min_area)
+        owner = []
+        for geom, info in zip(notch_geoms, notch_info, strict=True):
+            if info is None:
+                owner.append(-1)
                 continue
-            comps = _pieces(section, min_area=1e-6)
-            if not comps:
-                continue
-            crossings = _plate_crossings(all_subs, axes, sub_phi, axis, e2,
-                                         end_band=thick / 2 + clearance_mm,
-                                         end_gap=thick + d)
-            notch_geoms, notch_info = [], []
-            for cr in crossings:
-                pt = Point(cr.u, cr.z)
-                dist = [c.distance(pt) for c in comps]
-                j = int(np.argmin(dist))
-                if dist[j] > max(0.5 * d, notch_h):
+            near = geom.buffer(0.25 * d, join_style="mitre")
+            touch = [p.intersection(near).area for p in parts_here] or [0.0]
+            j = int(np.argmax(touch))
+            owner.append(j if touch[j] > 0.0 else -1)
+        keep = [k for k in range(len(parts_here)) if k in owner]
+        if not keep:
+            continue
+        plate_no += 1
+        plate_id = f"H{plate_no}"
+        plate_id_of[i] = plate_id
+        plate_springs = sorted({spring_of[info[0].sub_id] for o, info in
+                                zip(owner, notch_info, strict=True) if o >= 0})
+        placement = PlatePlacement(
+            plate_id=plate_id, spring_id=spec.owner or _most(
+                [spring_of[info[0].sub_id] for o, info in zip(owner, notch_info, strict=True)
+                 if o >= 0]),
+            origin=np.array([spec.origin[0], spec.origin[1], 0.0]),
+            direction=np.array([e2[0], e2[1], 0.0]), angle_deg=float(spec.angle),
+            thickness=thick, spring_ids=tuple(plate_springs))
+        plates_out.append(placement)
+        for sl in slot_rec[i]:
+            slots_out.append(Slot(plate_id, sl.width, sl.axis_lo, sl.axis_hi, sl.keep_lo,
+                                  sl.keep_hi, sl.u, sl.xy, sl.partners))
+        for letter_idx, k in enumerate(keep):
+            piece_id = f"{plate_id}{_letter(letter_idx)}"
+            notches = []
+            for o, info in zip(owner, notch_info, strict=True):
+                if o != k or info is None:
                     continue
-                comp = comps[j]
-                s = _inward(comp, cr.u, cr.z, d)
-                foot, zmin, zmax = _footprint(sub_by_id[cr.sub_id], sides[cr.sub_id], axis,
-                                              e2, cr.segment, cr.u, cr.z, s, d, thick)
-                depth = d if foot - d <= clearance_mm else foot + play
-                z_lo, z_hi = cr.z - notch_h / 2, cr.z + notch_h / 2
-                if z_lo - (zmin - t_strip / 2) > clearance_mm:
-                    z_lo = zmin - t_strip / 2 - play
-                if (zmax + t_strip / 2) - z_hi > clearance_mm:
-                    z_hi = zmax + t_strip / 2 + play
-                ext = 2.0 * d + notch_h
-                u0, u1 = sorted((cr.u - s * ext, cr.u + s * depth))
-                notch_geoms.append(box(u0, z_lo, u1, z_hi))
-                notch_info.append((cr, s, depth, z_lo, z_hi))
-            plate_poly = section
-            if notch_geoms:
-                plate_poly = plate_poly.difference(shapely.union_all(notch_geoms))
-            slot = _slot(plate_id, section, k, len(angles), width)
-            if slot.width > 0:
-                cut = [
-                    box(-slot.width / 2, band_lo - 1.0, slot.width / 2, slot.keep_lo),
-                    box(-slot.width / 2, slot.keep_hi, slot.width / 2, band_hi + 1.0),
-                ]
-                plate_poly = plate_poly.difference(shapely.union_all(cut))
-            min_area = max(1.0, 0.5 * thick * thick)
-            parts_here = _pieces(plate_poly, min_area=min_area)
-            # assign every notch to the piece it is cut into (most material around the notch)
-            owner: list[int] = []
-            for notch_box in notch_geoms:
-                near = notch_box.buffer(0.25 * d, join_style="mitre")
-                touch = [p.intersection(near).area for p in parts_here] or [0.0]
-                j = int(np.argmax(touch))
-                owner.append(j if touch[j] > 0.0 else -1)
-            keep = [
-                i for i in range(len(parts_here))
-                if any(o == i and info[0].spring_id == spring.id
-                       for o, info in zip(owner, notch_info, strict=True))
-            ]
-            if keep:
-                plates_out.append(placement)
-                slots_out.append(slot)
-            for letter_idx, i in enumerate(keep):
-                piece_id = f"{plate_id}{_letter(letter_idx)}"
-                notches = []
-                for o, (cr, s, depth, z_lo, z_hi) in zip(owner, notch_info, strict=True):
-                    if o != i:
-                        continue
-                    notches.append(Notch(piece_id, cr.sub_id, cr.u, cr.z, int(s), depth,
-                                         z_hi - z_lo, z_lo, z_hi))
-                    contacts.append(
-                        Contact(cr.sub_id, piece_id, cr.xy, cr.z, cr.segment, cr.t, e2)
-                    )
-                    crossings_by_sub[cr.sub_id].append(cr)
-                # drop collinear / repeated vertices (short edges upset OCC and G-code)
-                poly = shapely.orient_polygons(parts_here[i].simplify(1e-4))
-                pieces.append(HolderPiece(piece_id, plate_id, spring.id, poly, placement,
-                                          tuple(notches)))
-                spring_pieces += 1
-        if spring_pieces == 0:
-            raise GeometryError(
-                f"spring {spring.id}: no holder plate through its axis "
-                f"({axis[0]:.1f}, {axis[1]:.1f}) touches its windings; check that the spring "
-                "lies on the shape or give plate angles with plates=..."
-            )
+                cr, s, depth, z_lo, z_hi = info
+                notches.append(Notch(piece_id, cr.sub_id, cr.u, cr.z, int(s), depth,
+                                     z_hi - z_lo, z_lo, z_hi))
+                contacts.append(Contact(cr.sub_id, piece_id, cr.xy, cr.z, cr.segment, cr.t, e2))
+                crossings_by_sub[cr.sub_id].append(cr)
+            poly = shapely.orient_polygons(parts_here[k].simplify(1e-4))
+            for w in webs:
+                if poly.buffer(0.5).contains(Point(w.at)):
+                    repairs.append(WebRepair(piece_id, w.width, w.length, w.at))
+            sp_ids = sorted({spring_of[n.sub_spring_id] for n in notches})
+            pieces.append(HolderPiece(piece_id, plate_id, _most(
+                [spring_of[n.sub_spring_id] for n in notches]), poly, placement,
+                tuple(notches), tuple(sp_ids)))
+    if not pieces:
+        raise GeometryError(
+            f"no holder plate through the structure's centre ({centre[0]:.1f}, "
+            f"{centre[1]:.1f}) touches the windings; check that the springs lie on the shape "
+            "or give plate angles with --holders"
+        )
+    # partner names: plate ids instead of internal indices
+    idx_name = {f"#{i}": pid for i, pid in plate_id_of.items()}
+    slots_out = [Slot(s.plate_id, s.width, s.axis_lo, s.axis_hi, s.keep_lo, s.keep_hi, s.u,
+                      s.xy, tuple(idx_name[x] for x in s.partners if x in idx_name))
+                 for s in slots_out]
+    for r in repairs:
+        log.info("holder %s: cut away a web %.3f mm wide over %.1f mm at (%.1f, %.1f)",
+                 r.piece_id, r.width, r.length, *r.at)
+
+    joints = _joints(pieces, crossings_xy, plate_id_of)
 
     supports = []
     for _spring, sub in all_subs:
@@ -788,7 +1305,132 @@ def make_holders(
         notch_depth=d,
         notch_height=notch_h,
         clearance=float(clearance_mm),
+        joints=tuple(joints),
+        centre=frozen(centre, np.float64),
+        repairs=tuple(repairs),
     )
+
+
+def _most(items) -> str:
+    if not items:
+        return ""
+    vals, counts = np.unique(np.asarray(items, dtype=object).astype(str), return_counts=True)
+    return str(vals[int(np.argmax(counts))])
+
+
+def _with_foot(section, z_table: float, height: float):
+    """``section`` with its lowest part extended straight down to ``z_table`` (a flat foot
+    as wide as the section is ``height`` above its bottom)."""
+    if section.is_empty:
+        return section
+    zb = section.bounds[1]
+    if zb <= z_table + 1e-6:
+        return section
+    band = section.intersection(box(section.bounds[0] - 1, zb - 1, section.bounds[2] + 1,
+                                    zb + height))
+    feet = [box(g.bounds[0], z_table, g.bounds[2], g.bounds[3])
+            for g in shapely.get_parts(band) if g.geom_type == "Polygon" and g.area > 0]
+    if not feet:
+        return section
+    return _polygonal(shapely.union_all([section, *feet]))
+
+
+def _line_meet(a: _PlateSpec, b: _PlateSpec):
+    """(2,) where the plate lines meet in xy, or None if (nearly) parallel."""
+    e, f = _unit(a.angle), _unit(b.angle)
+    den = e[0] * f[1] - e[1] * f[0]
+    if abs(den) < math.sin(math.radians(5.0)):
+        return None
+    r = np.subtract(b.origin, a.origin)
+    s = (r[0] * f[1] - r[1] * f[0]) / den
+    return np.asarray(a.origin, dtype=np.float64) + s * e
+
+
+def _vertical_intervals(section, u: float, width: float) -> list[tuple[float, float]]:
+    """Heights where a plate section has material within width/2 of the vertical line at
+    u (where a plate crossing there would meet it), merged, bottom up."""
+    if section.is_empty:
+        return []
+    minz, maxz = section.bounds[1], section.bounds[3]
+    hit = section.intersection(box(u - width / 2, minz - 1.0, u + width / 2, maxz + 1.0))
+    spans = sorted((float(g.bounds[1]), float(g.bounds[3])) for g in shapely.get_parts(hit)
+                   if g.geom_type == "Polygon" and g.area > 1e-9)
+    out: list[list[float]] = []
+    for lo, hi in spans:
+        if out and lo <= out[-1][1] + 1e-6:
+            out[-1][1] = max(out[-1][1], hi)
+        else:
+            out.append([lo, hi])
+    return [(a, b) for a, b in out]
+
+
+def _intersect_intervals(a, b) -> list[tuple[float, float]]:
+    out = []
+    for lo1, hi1 in a:
+        for lo2, hi2 in b:
+            lo, hi = max(lo1, lo2), min(hi1, hi2)
+            if hi - lo > 1e-6:
+                out.append((lo, hi))
+    return sorted(out)
+
+
+def _column_end(section, col, u: float, z: float, *, up: bool) -> float:
+    """Top (or bottom) of the material of ``section`` in column ``col`` connected to (u, z)."""
+    part = section.intersection(col)
+    best = z
+    for g in shapely.get_parts(part):
+        if g.geom_type != "Polygon":
+            continue
+        if g.distance(Point(u, z)) > 1e-6:
+            continue
+        best = max(best, g.bounds[3]) if up else min(best, g.bounds[1])
+    return float(best)
+
+
+def _inward_dir(sub, segment: int, e2, d: float) -> int:
+    """+1 / −1: which way along the plate the strip lies from its outer edge (0: grazing)."""
+    flat = np.asarray(sub.flat)[:, :2]
+    j = min(max(segment, 0), len(flat) - 2)
+    tan = flat[j + 1] - flat[j]
+    nt = np.linalg.norm(tan)
+    if nt < 1e-12:
+        return 0
+    tan = tan / nt
+    nrm = inward_side(flat) * np.array([-tan[1], tan[0]])
+    c = float(nrm @ e2)
+    if abs(c) < 0.2:
+        return 0
+    return 1 if c > 0 else -1
+
+
+def _joints(pieces, crossings_xy, plate_id_of) -> list[Joint]:
+    """Piece pairs slotted together: both have material on the shared vertical line."""
+    out = []
+    by_plate: dict[str, list[HolderPiece]] = {}
+    for p in pieces:
+        by_plate.setdefault(p.plate_id, []).append(p)
+    for p, members, lo, hi, width in crossings_xy:
+        present = []
+        for i in members:
+            pid = plate_id_of.get(i)
+            if pid is None:
+                continue
+            for piece in by_plate.get(pid, []):
+                pl = piece.placement
+                u = float((p - pl.origin[:2]) @ pl.direction[:2])
+                col = box(u - width / 2 - 0.5, lo, u + width / 2 + 0.5, hi)
+                inter = piece.polygon.intersection(col)
+                if inter.area > 1e-6:
+                    present.append((piece.id, inter.bounds[1], inter.bounds[3], pid))
+        for a in range(len(present)):
+            for b in range(a + 1, len(present)):
+                ia, ib = present[a], present[b]
+                if ia[3] == ib[3]:
+                    continue  # two pieces of one plate
+                if min(ia[2], ib[2]) - max(ia[1], ib[1]) >= -1e-6:
+                    out.append(Joint(ia[0], ib[0], (float(p[0]), float(p[1])), float(lo),
+                                     float(hi)))
+    return out
 
 
 def _letter(i: int) -> str:

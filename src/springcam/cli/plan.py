@@ -104,18 +104,8 @@ def plan_cmd(
             f"max {shape['max_deviation_mm']:.1f} mm / mean {shape['mean_deviation_mm']:.1f} mm, "
             f"{shape['iterations']} IPOPT iterations ({shape['solver_status']})"
         )
-    check = summary.get("assembly_check")
-    if check:
-        worst = check.get("worst") or {}
-        pair = f"{worst.get('a', '?')}/{worst.get('b', '?')} {worst.get('depth_mm', 0):.2f} mm"
-        if check.get("ok"):
-            console.print(f"  assembly check: ok (worst overlap {pair})")
-        else:
-            console.print(
-                f"  [bold yellow]assembly check: strips and holders overlap beyond the notches"
-                f" (worst {pair} > {check.get('tolerance_mm', 0):g} mm)[/]; see plan.json"
-                " assembly_check, or try more slices"
-            )
+    for line in _check_lines(summary.get("assembly_check")):
+        console.print(line)
     if "cam" in summary:
         c = summary["cam"]["strip_cut_length_mm"]
         console.print(f"  strip cut length: strip style {c['strip'] / 1000:.2f} m, "
@@ -131,3 +121,34 @@ def _origin(text: str) -> tuple[float, float]:
     except ValueError:
         raise InputError(f"--origin {text!r}: expected X,Y in mm, e.g. --origin 10,20") from None
     return (x, y)
+
+
+def _check_lines(check: dict | None) -> list[str]:
+    """One line per assembly check of plan.json (webs, overlap, connected, stands)."""
+    if not check:
+        return []
+    out = []
+    webs = check.get("webs")
+    if webs:
+        fixed = webs.get("repaired") or []
+        note = (f"; cut away {len(fixed)} thinner web(s), narrowest "
+                f"{webs.get('narrowest_repaired_mm')} mm in {webs.get('narrowest_repaired_part')}"
+                if fixed else "")
+        out.append(f"  check webs: ok, every part ≥ {webs.get('min_web_mm', 0):g} mm "
+                   f"(min web + kerf){note}")
+    worst = check.get("worst") or {}
+    pair = f"{worst.get('a', '-')}/{worst.get('b', '-')} {worst.get('depth_mm', 0):.2f} mm"
+    ok = "ok" if check.get("ok", True) else "[bold yellow]FAILED[/]"
+    out.append(f"  check overlap: {ok}, worst {pair} (tolerance "
+               f"{check.get('tolerance_mm', 0):g} mm)")
+    conn = check.get("connected")
+    if conn:
+        out.append(f"  check connected: {'ok' if conn['ok'] else 'FAILED'}, {conn['parts']} "
+                   f"parts, {conn['contacts']} contacts, {len(conn['components'])} group(s)")
+    stands = check.get("stands")
+    if stands:
+        x, y, z = stands["centre_of_mass_mm"]
+        out.append(f"  check stands: {'ok' if stands['ok'] else 'FAILED'}, centre of mass "
+                   f"({x:.1f}, {y:.1f}, {z:.1f}) mm, {stands['margin_mm']:.1f} mm inside the "
+                   f"support of {', '.join(stands['support_parts'])}")
+    return out

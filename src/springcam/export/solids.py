@@ -36,7 +36,7 @@ from pathlib import Path
 import numpy as np
 import shapely
 
-from springcam.cam.holders import inward_side
+from springcam.cam.holders import ribbon_inner
 from springcam.errors import GeometryError
 from springcam.export.files import atomic_write_bytes
 
@@ -142,19 +142,13 @@ def strip_mesh(sub, *, d: float, thickness: float):
     import trimesh
 
     pts = np.asarray(sub.points, dtype=np.float64)
-    keep = np.r_[True, np.linalg.norm(np.diff(pts[:, :2], axis=0), axis=1) > 1e-9]
+    keep, inner = ribbon_inner(pts[:, :2], d)
     pts = pts[keep]
     if len(pts) < 2:
         raise GeometryError(f"sub-spring {sub.id}: needs ≥ 2 distinct points for a strip")
-    flat = pts[:, :2]
-    seg = np.diff(flat, axis=0)
-    seg /= np.linalg.norm(seg, axis=1, keepdims=True)
-    tan = np.vstack([seg[:1], seg[:-1] + seg[1:], seg[-1:]])
-    tan /= np.maximum(np.linalg.norm(tan, axis=1, keepdims=True), 1e-12)
-    nrm = inward_side(flat) * np.column_stack([-tan[:, 1], tan[:, 0]])
+    off = np.column_stack([inner - pts[:, :2], np.zeros(len(pts))])
     n = len(pts)
     half = np.array([0.0, 0.0, thickness / 2])
-    off = np.column_stack([d * nrm, np.zeros(n)])
     ring = np.stack([pts - half, pts + off - half, pts + off + half, pts + half], axis=1)
     vertices = ring.reshape(-1, 3)
     i = np.arange(n - 1)[:, None]
@@ -270,6 +264,7 @@ class Overlap:
     kind: str  # "strip-holder" | "holder-holder"
     volume_mm3: float
     depth_mm: float
+    at: tuple[float, float, float] = (0.0, 0.0, 0.0)  # centre of the deepest piece (mm)
 
 
 @dataclass(frozen=True)
@@ -302,10 +297,11 @@ class AssemblyReport:
             "worst": None if w is None else {
                 "a": w.a, "b": w.b, "kind": w.kind,
                 "volume_mm3": round(w.volume_mm3, 4), "depth_mm": round(w.depth_mm, 4),
+                "at_mm": [round(x, 2) for x in w.at],
             },
             "failures": [
                 {"a": o.a, "b": o.b, "kind": o.kind, "volume_mm3": round(o.volume_mm3, 4),
-                 "depth_mm": round(o.depth_mm, 4)}
+                 "depth_mm": round(o.depth_mm, 4), "at_mm": [round(x, 2) for x in o.at]}
                 for o in self.failures()
             ],
         }
@@ -322,12 +318,14 @@ def _overlap(man_a, man_b, min_volume: float):
     vol = float(inter.volume())
     if vol <= min_volume:
         return None
-    depth = 0.0
+    depth, at = 0.0, (0.0, 0.0, 0.0)
     for comp in inter.decompose():
         area = float(comp.surface_area())
-        if area > 0:
-            depth = max(depth, 2.0 * float(comp.volume()) / area)
-    return vol, depth
+        if area > 0 and 2.0 * float(comp.volume()) / area > depth:
+            depth = 2.0 * float(comp.volume()) / area
+            lo, hi = np.asarray(comp.bounding_box()).reshape(2, 3)
+            at = tuple(float(x) for x in 0.5 * (lo + hi))
+    return vol, depth, at
 
 
 def assembly_check(holders, springs, *, strip_thickness: float | None = None,

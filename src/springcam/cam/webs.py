@@ -1,0 +1,103 @@
+"""Thin webs: material of a cut part too narrow to survive the laser.
+
+A web narrower than the profile's ``min_web_mm`` chars through or breaks off. The test is a
+morphological opening: erode the part by r = (min_web + kerf)/2 and grow it back by r
+(mitred, so rectangular notches and slots come back exactly); material the opening loses
+is narrower than 2r. The kerf is added because both beams that bound a web heat it from
+either side and a positioning error of half a kerf is usual on a hobby laser.
+
+Lost components smaller than ``MIN_AREA_MM2`` or shorter than 2r (the tip of a wedge, a
+corner the mitre cannot restore) are not webs: nothing falls off there.
+
+    from springcam.cam.webs import thin_webs, remove_thin_webs
+    webs = thin_webs(part.shape, min_web=0.5, kerf=0.2)   # [] when the part is sound
+    fixed, removed = remove_thin_webs(part.shape, min_web=0.5, kerf=0.2)
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import shapely
+
+#: lost material below this area (mm²) is a rounding of a corner, not a web
+MIN_AREA_MM2 = 0.01
+
+
+@dataclass(frozen=True)
+class ThinWeb:
+    """One web of a part narrower than the limit (part frame, mm).
+
+    width : mean width (area / length); length : its long side; at : a point inside it
+    """
+
+    width: float
+    length: float
+    area: float
+    at: tuple[float, float]
+
+    def describe(self) -> str:
+        return (f"{self.width:.3f} mm wide over {self.length:.1f} mm at "
+                f"({self.at[0]:.1f}, {self.at[1]:.1f})")
+
+
+def web_radius(min_web: float, kerf: float) -> float:
+    """Half of the narrowest web the check accepts."""
+    return 0.5 * (float(min_web) + max(float(kerf), 0.0))
+
+
+def _opening(shape, r: float):
+    inner = shape.buffer(-r, join_style="mitre", mitre_limit=10.0)
+    return inner.buffer(r, join_style="mitre", mitre_limit=10.0).intersection(shape)
+
+
+def _lost(shape, r: float) -> list:
+    if shape.is_empty or r <= 0:
+        return []
+    lost = shape.difference(_opening(shape, r))
+    out = []
+    for g in shapely.get_parts(lost):
+        if g.geom_type != "Polygon" or g.area < MIN_AREA_MM2:
+            continue
+        rect = shapely.minimum_rotated_rectangle(g)
+        xy = shapely.get_coordinates(rect)[:4]
+        sides = sorted(
+            float(((xy[(k + 1) % 4] - xy[k]) ** 2).sum() ** 0.5) for k in range(2)
+        )
+        length = sides[-1]
+        if length < 2.0 * r:
+            continue
+        out.append((g, length))
+    return out
+
+
+def thin_webs(shape, *, min_web: float, kerf: float) -> list[ThinWeb]:
+    """Every web of ``shape`` narrower than min_web + kerf, widest last."""
+    r = web_radius(min_web, kerf)
+    webs = []
+    for g, length in _lost(shape, r):
+        p = g.representative_point()
+        webs.append(ThinWeb(float(g.area / length), float(length), float(g.area),
+                            (float(p.x), float(p.y))))
+    return sorted(webs, key=lambda w: w.width)
+
+
+def remove_thin_webs(shape, *, min_web: float, kerf: float):
+    """``shape`` without its thin webs (the cut around them merges), and what was removed.
+
+    Only the thin webs go; every other edge stays exactly where it was.
+    """
+    r = web_radius(min_web, kerf)
+    found = _lost(shape, r)
+    if not found:
+        return shape, []
+    cut = shapely.union_all([g for g, _ in found]).buffer(1e-6, join_style="mitre")
+    webs = []
+    for g, length in found:
+        p = g.representative_point()
+        webs.append(ThinWeb(float(g.area / length), float(length), float(g.area),
+                            (float(p.x), float(p.y))))
+    return shape.difference(cut), webs
+
+
+__all__ = ["MIN_AREA_MM2", "ThinWeb", "remove_thin_webs", "thin_webs", "web_radius"]
