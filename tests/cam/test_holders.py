@@ -350,23 +350,121 @@ def two_hills_case():
                                               a_min=0.2)
 
 
-def test_branches_get_their_own_plates():
+def three_hills_case(solid_union):
+    """Three hills on one slab, 120° apart around the centre: three springs that branch
+    from one base (the three-spring branching shape)."""
+    from springcam.geometry.shapes import revolve
+
+    def hill(z):
+        return 22.0 * np.cos(0.5 * np.pi * (np.asarray(z) - 10.0) / 62.0) ** 0.8 + 1.0
+
+    base = trimesh.creation.cylinder(radius=75.0, height=20.0, sections=96)
+    base.apply_translation((0, 0, 10.0))
+    z = np.linspace(0.0, 60.0, 30)
+    meshes, springs = [base], []
+    for i in range(3):
+        ang = np.radians(90.0 + 120.0 * i)
+        c = (45.0 * np.cos(ang), 45.0 * np.sin(ang))
+        m = revolve(22.0 * np.cos(0.5 * np.pi * z / 62.0) ** 0.8 + 1.0, z, sections=64)
+        m.apply_translation((c[0], c[1], 10.0))
+        meshes.append(m)
+        sub = helix(hill, 22.0, 62.0, 8.0, center=c, sid=f"S{i + 1}.1", spring_id=f"S{i + 1}")
+        springs.append(Spring(id=f"S{i + 1}", sub_springs=(sub,), axis_xy=np.array(c)))
+    shape = mesh_shape(solid_union(*meshes))
+    return shape, SpringSet(springs=tuple(springs), d=3.0, g=0.5, h=8.0, a_min=0.2)
+
+
+def vase_case():
+    """The catalogue's vase (four cones) with its spring split where the belly turns."""
+    from springcam.geometry.shapes import vase
+
+    def r(z):
+        t = np.asarray(z) / 160.0
+        return 28 + 30 * np.sin(np.pi * t) ** 1.5 - 14 * np.exp(-(((t - 0.82) / 0.08) ** 2)) \
+            + 8 * t**6
+
+    cuts = (6.0, 80.0, 131.0, 154.0)
+    subs = tuple(helix(r, a, b, 8.0, phase=2 * np.pi * (a - 6.0) / 8.0, sid=f"S1.{i + 1}",
+                       f=1 if i % 2 else -1)
+                 for i, (a, b) in enumerate(zip(cuts[:-1], cuts[1:], strict=True)))
+    springs = SpringSet(springs=(Spring(id="S1", sub_springs=subs),), d=3.0, g=0.5, h=8.0,
+                        a_min=0.2)
+    return mesh_shape(vase()), springs
+
+
+def assert_one_sound_structure(holders, springs, profile=PROFILE):
+    """The invariants of issue 13 on one holder structure."""
+    from springcam.cam.structure import check_structure
+    from springcam.cam.webs import thin_webs
     from springcam.export.solids import assembly_check
 
+    assert holders.supported
+    # the main plates cross in the structure's centre, orthogonal for two
+    main = [p for p in holders.plates if np.allclose(p.origin[:2], holders.centre)]
+    assert len(main) >= 2
+    if len(main) == 2:
+        assert np.isclose(abs(main[0].angle_deg - main[1].angle_deg), 90.0)
+    # one rigid structure that stands
+    st = check_structure(holders, springs, strip_thickness=profile.thickness_mm)
+    assert st.connected, st.components
+    assert st.stands, st.to_dict()
+    # nothing thinner than min web + kerf, no overlap beyond the tolerance
+    for piece in holders.pieces:
+        assert thin_webs(piece.polygon, min_web=profile.min_web_mm, kerf=profile.kerf_mm) == []
+    report = assembly_check(holders, springs, strip_thickness=profile.thickness_mm)
+    assert report.ok, report.to_dict()
+    # every spring is held by a piece that is joined to the others
+    held = {c.sub_spring_id.split(".")[0] for c in holders.contacts}
+    assert held == {s.id for s in springs.springs}
+    return st
+
+
+def test_two_springs_one_structure():
     shape, springs = two_hills_case()
     holders = build(shape, springs)
-    assert holders.supported
-    for spring in springs.springs:
-        mine = [p for p in holders.pieces if p.spring_id == spring.id]
-        assert len({p.plate_id for p in mine}) >= 2
-        axis = holders.axis_of(spring.id)
-        for piece in mine:
-            # a spring's plates reach only its own windings, not the other hill's
-            assert {n.sub_spring_id.split(".")[0] for n in piece.notches} == {spring.id}
-            far = piece.placement.to_world(shapely.get_coordinates(piece.polygon))
-            assert np.linalg.norm(far[:, :2] - axis, axis=1).max() < 45.0
-    report = assembly_check(holders, springs)
-    assert report.ok and not [o for o in report.overlaps if o.kind == "holder-holder"]
+    st = assert_one_sound_structure(holders, springs)
+    # the hills are joined through plates that pass through both or slot into each other
+    assert holders.joints
+    multi = [p for p in holders.pieces if len(p.spring_ids) >= 2]
+    assert multi or len({(j.a, j.b) for j in holders.joints}) >= 2
+    assert len(st.components) == 1
+
+
+def test_three_spring_branching_one_structure(solid_union):
+    shape, springs = three_hills_case(solid_union)
+    holders = build(shape, springs)
+    assert_one_sound_structure(holders, springs)
+    assert {sid for p in holders.pieces for sid in p.spring_ids} == {"S1", "S2", "S3"}
+
+
+def test_vase_one_structure():
+    shape, springs = vase_case()
+    holders = build(shape, springs)
+    assert_one_sound_structure(holders, springs)
+
+
+def test_holder_angles_override_and_layout_file(tmp_path):
+    from springcam.cam.holders import parse_holder_option
+
+    shape, springs = vase_case()
+    holders = build(shape, springs, plates=parse_holder_option("30,120"))
+    main = [p for p in holders.plates if np.allclose(p.origin[:2], holders.centre)]
+    assert sorted(round(p.angle_deg, 6) for p in main) == [30.0, 120.0]
+    shape, springs = two_hills_case()
+    toml = tmp_path / "h.toml"
+    toml.write_text("angles = [0, 90]\nauto = false\n[springs]\nS2 = [45, 135]\n")
+    holders = build(shape, springs, plates=parse_holder_option(str(toml)))
+    got = sorted((tuple(np.round(p.origin[:2], 3)), round(p.angle_deg, 3))
+                 for p in holders.plates)
+    c = tuple(np.round(holders.centre, 3))
+    # the plate at 90° through the centre meets no winding (between the hills): dropped
+    assert got == sorted([(c, 0.0), ((40.0, 0.0), 45.0), ((40.0, 0.0), 135.0)])
+    assert not holders.supported  # auto = false: S1 keeps only the plate through both hills
+    for bad in ("0", "a,b", str(tmp_path / "missing.toml")):
+        with pytest.raises(InputError):
+            parse_holder_option(bad)
+    with pytest.raises(InputError):
+        build(shape, springs, plates={"springs": {"S9": [0, 90]}})
 
 
 def test_strip_ending_inside_a_plate_gets_a_notch():

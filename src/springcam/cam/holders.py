@@ -201,10 +201,12 @@ class Support:
     turns: float
     min_per_turn: int
     max_gap_deg: float
+    plates: int = 2  # plates (of different angles) that hold it
 
     @property
     def ok(self) -> bool:
-        return self.count >= 2 and self.max_gap_deg <= MAX_SUPPORT_GAP_DEG + 1e-6
+        return (self.count >= 2 and self.plates >= 2
+                and self.max_gap_deg <= MAX_SUPPORT_GAP_DEG + 1e-6)
 
 
 @dataclass(frozen=True)
@@ -860,11 +862,15 @@ class _SupportModel:
         return self._cache[key]
 
     def stats(self, specs):
-        """[(sub id, spring id, count, per_turn, gap_deg)] for plates ``specs``."""
+        """[(sub id, spring id, count, per_turn, gap_deg)] for plates ``specs``; a curve that
+        fewer than 2 plates (of different angles) cross counts as 1 support at most."""
         per = [[] for _ in self.curves]
+        angles = [set() for _ in self.curves]
         for spec in specs:
             for i, h in enumerate(self.hits(spec)):
                 per[i].append(h)
+                if len(h[0]):
+                    angles[i].add(round(spec.angle, 3))
         out = []
         for i, (sid, spring_id, _, phi) in enumerate(self.curves):
             if per[i]:
@@ -873,6 +879,8 @@ class _SupportModel:
             else:
                 params = phis = np.zeros(0)
             n, pt, gap = _support_stats(params, phis, phi)
+            if len(angles[i]) < 2:
+                n = min(n, 1)
             out.append((sid, spring_id, n, pt, gap))
         return out
 
@@ -897,7 +905,8 @@ def _too_parallel(spec: _PlateSpec, others, bounds, min_deg: float = 20.0) -> bo
         den = e[0] * f[1] - e[1] * f[0]
         if abs(den) < 1e-9:
             # parallel: close lines would still share windings' notches
-            gap = abs(np.cross(f, np.subtract(spec.origin, o.origin)))
+            r = np.subtract(spec.origin, o.origin)
+            gap = abs(f[0] * r[1] - f[1] * r[0])
             if gap < 1e-6:
                 return True
             continue
@@ -1053,6 +1062,20 @@ def make_holders(
         e2 = _unit(spec.angle)
         sections.append(_with_foot(_polygonal(cross_section(mesh, spec.origin, e2)), z_table,
                                    FOOT_MM * thick))
+
+    # plates that meet no winding inside the solid go (before anything is slotted for them)
+    useful = []
+    for i, spec in enumerate(specs):
+        sec = sections[i]
+        if sec.is_empty:
+            continue
+        crs = _plate_crossings(all_subs, axes, sub_phi, np.asarray(spec.origin), _unit(spec.angle),
+                               end_band=thick / 2 + clearance_mm, end_gap=thick + d)
+        lim = max(0.5 * d, notch_h)
+        if any(sec.distance(Point(cr.u, cr.z)) <= lim for cr in crs):
+            useful.append(i)
+    specs = [specs[i] for i in useful]
+    sections = [sections[i] for i in useful]
 
     # 2. interlocking slots where plates cross (grouped by crossing line)
     cuts: list[list] = [[] for _ in specs]
@@ -1210,6 +1233,9 @@ def make_holders(
         _, notch_geoms, notch_info, plate_poly = plate_out[i]
         e2 = _unit(spec.angle)
         webs = []
+        # drop collinear / repeated vertices (short edges upset OCC and G-code), then cut
+        # away every web too thin for the laser
+        plate_poly = _polygonal(plate_poly.simplify(1e-4))
         if min_web > 0 or kerf > 0:
             plate_poly, webs = remove_thin_webs(plate_poly, min_web=min_web, kerf=kerf)
         parts_here = _pieces(plate_poly, min_area=min_area)
@@ -1252,7 +1278,7 @@ def make_holders(
                                      z_hi - z_lo, z_lo, z_hi))
                 contacts.append(Contact(cr.sub_id, piece_id, cr.xy, cr.z, cr.segment, cr.t, e2))
                 crossings_by_sub[cr.sub_id].append(cr)
-            poly = shapely.orient_polygons(parts_here[k].simplify(1e-4))
+            poly = shapely.orient_polygons(parts_here[k])
             for w in webs:
                 if poly.buffer(0.5).contains(Point(w.at)):
                     repairs.append(WebRepair(piece_id, w.width, w.length, w.at))
@@ -1283,7 +1309,9 @@ def make_holders(
         params = np.array([c.segment + c.t for c in crs])
         phis = np.array([c.phi for c in crs])
         n, per_turn, gap = _support_stats(params, phis, sub_phi[sub.id])
-        supports.append(Support(sub.id, n, float(sub.turns), per_turn, gap))
+        n_plates = len({pc.plate_id for pc in pieces for nt in pc.notches
+                        if nt.sub_spring_id == sub.id})
+        supports.append(Support(sub.id, n, float(sub.turns), per_turn, gap, n_plates))
     bad = [s.sub_spring_id for s in supports if not s.ok]
     if bad:
         log.warning("sub-springs with < 2 holder supports per turn: %s", ", ".join(bad))

@@ -88,16 +88,18 @@ def remove_thin_webs(shape, *, min_web: float, kerf: float):
     Only the thin webs go; every other edge stays exactly where it was.
     """
     r = web_radius(min_web, kerf)
-    found = _lost(shape, r)
-    if not found:
-        return shape, []
-    cut = shapely.union_all([g for g, _ in found]).buffer(1e-6, join_style="mitre")
     webs = []
-    for g, length in found:
-        p = g.representative_point()
-        webs.append(ThinWeb(float(g.area / length), float(length), float(g.area),
-                            (float(p.x), float(p.y))))
-    return shape.difference(cut), webs
+    for _ in range(4):  # cutting one web can leave a sliver beside it: until none is left
+        found = _lost(shape, r)
+        if not found:
+            break
+        cut = shapely.union_all([g for g, _ in found]).buffer(1e-6, join_style="mitre")
+        for g, length in found:
+            p = g.representative_point()
+            webs.append(ThinWeb(float(g.area / length), float(length), float(g.area),
+                                (float(p.x), float(p.y))))
+        shape = shape.difference(cut)
+    return shape, webs
 
 
 __all__ = ["MIN_AREA_MM2", "ThinWeb", "remove_thin_webs", "thin_webs", "web_radius"]

@@ -47,7 +47,8 @@ def plan_cmd(
     cut_style: Annotated[str, typer.Option("--cut-style", help="strip (both edges cut) or single (one line between windings, about half the cutting).")] = "strip",
     dxf_r12: Annotated[bool, typer.Option("--dxf-r12", help="Write R12 DXF (POLYLINE) for old laser software.")] = False,
     origin: Annotated[str, typer.Option("--origin", help="Where the sheet's lower-left corner sits on the bed, X,Y mm.")] = "0,0",
-    holders: Annotated[bool, typer.Option("--holders/--no-holders", help="Design holder plates (and their solids).")] = True,
+    holders: Annotated[str, typer.Option("--holders", help="Holder plate planes: auto, angles of the main plates through the centre in degrees from +x (e.g. 0,90), or a .toml layout (angles, centre, [springs]).")] = "auto",
+    no_holders: Annotated[bool, typer.Option("--no-holders", help="No holder plates (strips only).")] = False,
     json: Annotated[bool, typer.Option("--json", help="Print plan.json's summary as JSON.")] = False,
     progress: Annotated[bool, typer.Option("--progress/--no-progress", help="Show stage progress.")] = True,
     verbose: Verbose = False,
@@ -63,8 +64,14 @@ def plan_cmd(
         "min_feature_mm": min_feature, "w_prox": w_prox, "w_smooth": w_smooth, "w_sim": w_sim, "max_iter": max_iter,
     }
     options = {k: v for k, v in options.items() if v is not None}
-    if not holders:
+    if no_holders:
         options["holders"] = False
+    else:
+        from springcam.cam.holders import parse_holder_option
+
+        plates = parse_holder_option(holders)  # bad angles / file fail before the geometry
+        if plates is not None:
+            options["plates"] = plates
     options.update(
         holder_profile=holder_profile or spring_profile, machine=machine, cut_style=cut_style,
         dxf_r12=dxf_r12, origin=_origin(origin),
