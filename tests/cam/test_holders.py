@@ -487,3 +487,34 @@ def test_summary_for_the_plan(cone_holders):
     assert [p["id"] for p in summary["plates"]] == ["H1", "H2"]
     assert summary["supported"] is True and summary["min_supports_per_turn"] >= 2
     assert summary["contacts"] == len(holders.contacts)
+
+
+def test_a_notch_beside_a_slot_is_merged_into_it():
+    """A winding crossing plate H1 so that its notch would leave 0.084 mm beside H1's slot
+    (as on the bunny's H2a): make_holders cuts the web away and reports it."""
+    from springcam.cam.webs import thin_webs
+
+    shape = revolution_shape(40.0, height=120.0, slices=30)
+    d, slot_half = 3.0, (PROFILE.thickness_mm + 0.2) / 2
+    radius = 15.0
+    cx = slot_half + 0.084 + d - radius  # far crossing at u = cx + R: notch ends 0.084 short
+    sub = helix(radius, 70.0, 110.0, 9.0, center=(cx, 0.0))
+    springs = SpringSet(springs=(Spring(id="S1", sub_springs=(sub,),
+                                        axis_xy=np.array([cx, 0.0])),),
+                        d=d, g=0.5, h=9.0, a_min=0.2)
+    holders = build(shape, springs, plates={"angles": [0.0, 90.0], "centre": [0.0, 0.0],
+                                            "auto": False})
+    h1 = [p for p in holders.pieces if p.plate_id == "H1"]
+    assert h1 and holders.slots[0].plate_id == "H1" and holders.slots[0].keep_hi < 70.0
+    fixed = [r for r in holders.repairs if r.piece_id.startswith("H1")]
+    # one web per winding (the polygonal helix reaches 0.080 … 0.084 mm short of the slot)
+    assert len(fixed) >= 4 and max(r.width for r in fixed) == pytest.approx(0.084, abs=1e-3)
+    assert all(0.07 < r.width < 0.09 for r in fixed)
+    for r in fixed:
+        assert slot_half <= r.at[0] <= slot_half + 0.084 and 70.0 <= r.at[1] <= 110.0
+    for piece in holders.pieces:
+        assert thin_webs(piece.polygon, min_web=PROFILE.min_web_mm, kerf=PROFILE.kerf_mm) == []
+        # the material between slot and notch is gone: slot and notch are one cut
+        for n in piece.notches:
+            if piece.plate_id == "H1" and n.u > 0 and 70 < n.z < 110:
+                assert not piece.polygon.covers(Point(slot_half + 0.04, n.z))

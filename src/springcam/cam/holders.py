@@ -1,27 +1,30 @@
-"""Holder plates: vertical plates through each spring's axis that keep the spring in shape.
+"""Holder plates: one structure of vertical plates that keeps every spring in shape.
 
-The paper (section 5, *Fabrication*) picks two or more orthogonal planes by hand; here they
-are chosen automatically. For every spring:
+The paper (section 5, *Fabrication*) picks "two or more orthogonal planes with their
+intersection axis approximately in the center of the structure, such that all spring parts
+are supported" by hand; here they are chosen automatically (``choose_plates``):
 
-1. an axis point c (``Spring.axis_xy``, or the area centroid of the branch's slices if it is
-   zero),
-2. n ≥ 2 plates through c at angles θ0 + k·180°/n, with n and θ0 searched so that every
-   sub-spring's flat curve crosses the plate lines at ≥ 2 points per turn (largest angular
-   gap between consecutive supports ≤ 180°),
-3. each plate's outline = the optimised solid's cross-section in the plate's vertical plane,
-   in plate coordinates (u along the plate from c, z), clipped to the spring's height band
-   and reach (|u| ≤ largest winding radius + 2d + T), so plates of neighbouring springs
-   (branches) do not run through each other; rotations whose plates would cross other
-   springs' windings are avoided,
-4. a rectangular notch at every winding crossing: from the curve point (the strip's outer
-   edge, on the surface) inward by d, ``t + clearance`` tall and centred on the curve's z,
-   so the strip (``z ± t/2``, from the curve inward by d) seats flush with the surface,
-5. interlocking slots at the axis (u = 0): the plate height at the axis [z_lo, z_hi] is cut
-   into n equal bands, plate k keeps band k and is slotted from the top down to it and from
-   the bottom up to it; with two plates one is slotted from the top, the other from the
-   bottom, each half deep. Slot width = T (1 + |cos Δ|) / sin Δ + clearance for plates Δ
-   apart (T + clearance for perpendicular plates),
-6. every connected piece of what is left becomes a ``Part(kind="holder")``.
+1. main plates through the structure's centre (area centroid of all slices): n = 2 (3, 4)
+   evenly spread, rotation searched so that most sub-springs are supported ≥ 2× per turn
+   (largest angular gap about the spring's own axis ≤ 180°, ≥ 2 plates of different
+   angles); ``plates=`` / ``--holders`` override the angles,
+2. while a spring (a branch: an ear, an arm) is not supported, a plate through its own
+   axis is added (the one that supports most, never crossing another plate inside the
+   object at < 20°),
+3. each plate's outline = the solid's whole cross-section in its vertical plane (plate
+   coordinates: u along the plate from its origin, z up), so a plate passes through every
+   spring it meets, with a flat foot down to the table where its section ends higher,
+4. a notch at every winding crossing: from the curve point (the strip's outer edge) inward
+   by d, ``t + clearance`` tall; where the strip's exact footprint inside the plate slab
+   (the same ribbon ``export.solids.strip_mesh`` sweeps) reaches beyond that by more than
+   the clearance, the notch is that footprint + clearance/2, opened outward,
+5. interlocking slots on every vertical line where plates cross: the solid's height there
+   is cut into one band per plate (stacked in plate order); each plate keeps its band and
+   is slotted from above and below it. Slot width = T (1 + |cos Δ|) / sin Δ + clearance,
+6. webs narrower than the holder profile's min web + kerf are cut away (``cam.webs``,
+   reported in ``Holders.repairs``), and every connected piece that carries a notch becomes
+   a ``Part(kind="holder")`` "H<plate><letter>"; ``Holders.joints`` lists the pieces slotted
+   together (the contact graph of ``cam.structure``).
 
 Call (what ``pipeline.make_cam`` does)::
 
@@ -45,7 +48,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import shapely
-from shapely.geometry import LineString, Point, Polygon, box
+from shapely.geometry import Point, Polygon, box
 
 from springcam.cam.model import Part
 from springcam.errors import GeometryError, InputError
@@ -499,20 +502,6 @@ def _pieces(geom, min_area: float) -> list[Polygon]:
 # ----------------------------------------------------------------------------- plate angles
 
 
-def _normalise_plates(plates, springs) -> dict[str, tuple[float, ...] | int | None]:
-    """``plates`` option → spring id → fixed angles (deg), a minimum count, or None."""
-    out: dict[str, tuple[float, ...] | int | None] = {}
-    for spring in springs.springs:
-        if plates is None:
-            out[spring.id] = None
-        elif isinstance(plates, Mapping):
-            value = plates.get(spring.id)
-            out[spring.id] = _one_plate_option(value)
-        else:
-            out[spring.id] = _one_plate_option(plates)
-    return out
-
-
 def _one_plate_option(value):
     if value is None:
         return None
@@ -533,72 +522,6 @@ def _one_plate_option(value):
             raise InputError(f"plates = {list(value)}: two plates have the same angle (mod 180°)")
         return angles
     raise InputError(f"plates = {value!r}: give a plate count ≥ 2 or a list of angles (deg)")
-
-
-def _score(sub_curves, axis, angles_deg):
-    """Support statistics of a spring's sub-springs for plates at ``angles_deg`` (line only)."""
-    stats = []
-    for flat, phi in sub_curves:
-        params, phis = [], []
-        for ang in angles_deg:
-            e = np.array([math.cos(math.radians(ang)), math.sin(math.radians(ang))])
-            seg, t = line_crossings(flat, axis, e)
-            params.append(seg + t)
-            phis.append(phi[seg] + t * (phi[seg + 1] - phi[seg]))
-        params = np.concatenate(params)
-        phis = np.concatenate(phis)
-        stats.append(_support_stats(params, phis, phi))
-    return stats
-
-
-def _foreign_hits(others, axis_xy, angles_deg, reach: float, band) -> int:
-    """Crossings of other springs' curves with the plates (within ``reach`` and ``band``)."""
-    hits = 0
-    for flat, z in others:
-        for ang in angles_deg:
-            e = np.array([math.cos(math.radians(ang)), math.sin(math.radians(ang))])
-            seg, t = line_crossings(flat, axis_xy, e)
-            if len(seg) == 0:
-                continue
-            xy = flat[seg] + t[:, None] * (flat[seg + 1] - flat[seg])
-            zz = z[seg] + t * (z[seg + 1] - z[seg])
-            u = (xy - axis_xy) @ e
-            hits += int(np.count_nonzero((np.abs(u) <= reach) & (zz >= band[0])
-                                         & (zz <= band[1])))
-    return hits
-
-
-def choose_plate_angles(spring, axis_xy, *, minimum: int = 2, others=(),
-                        reach: float = np.inf, band=(-np.inf, np.inf)) -> tuple[float, ...]:
-    """Plate angles (deg, in [0, 180)) that support every sub-spring ≥ 2× per turn.
-
-    Tries n = 2, 3, 4, 6 plates evenly spread (≥ ``minimum``), each rotated by 12 offsets in
-    [0, 180°/n); keeps the fewest plates that satisfy the support rule, then the rotation
-    whose plates cross the fewest windings of *other* springs (``others``: ((k, 2) flat,
-    (k,) z) curves; counted within ``reach`` of the axis and the height ``band``), then the
-    most supports in the worst turn and the smallest worst gap. If nothing satisfies the
-    rule, returns the best found (the caller reports it).
-    """
-    axis_xy = np.asarray(axis_xy, dtype=np.float64)
-    sub_curves = [
-        (np.asarray(s.flat)[:, :2], winding_angle(s.flat, axis_xy)) for s in spring.sub_springs
-    ]
-    best, best_key = None, None
-    for n in [c for c in PLATE_COUNTS if c >= minimum] or [minimum]:
-        for k in range(ROTATION_STEPS):
-            theta0 = k * (180.0 / n) / ROTATION_STEPS
-            angles = tuple(theta0 + i * 180.0 / n for i in range(n))
-            stats = _score(sub_curves, axis_xy, angles)
-            ok = all(cnt >= 2 and gap <= MAX_SUPPORT_GAP_DEG for cnt, _, gap in stats)
-            worst_turn = min(pt for _, pt, _ in stats)
-            worst_gap = max(gap for _, _, gap in stats)
-            foreign = _foreign_hits(others, axis_xy, angles, reach, band) if others else 0
-            key = (ok, -n if ok else 0, -foreign, worst_turn, -round(worst_gap, 6))
-            if best_key is None or key > best_key:
-                best, best_key = angles, key
-        if best_key[0]:
-            return best
-    return best
 
 
 # ----------------------------------------------------------------------------- strip footprint
@@ -1279,8 +1202,9 @@ def make_holders(
                 contacts.append(Contact(cr.sub_id, piece_id, cr.xy, cr.z, cr.segment, cr.t, e2))
                 crossings_by_sub[cr.sub_id].append(cr)
             poly = shapely.orient_polygons(parts_here[k])
-            for w in webs:
-                if poly.buffer(0.5).contains(Point(w.at)):
+            for w in webs:  # a web cut away belongs to the piece it was part of (nearest)
+                near = int(np.argmin([parts_here[q].distance(Point(w.at)) for q in keep]))
+                if keep[near] == k:
                     repairs.append(WebRepair(piece_id, w.width, w.length, w.at))
             sp_ids = sorted({spring_of[n.sub_spring_id] for n in notches})
             pieces.append(HolderPiece(piece_id, plate_id, _most(
@@ -1531,28 +1455,20 @@ def _slot_width(angles, thick: float, clearance: float) -> float:
     return widest + clearance
 
 
-def _slot(plate_id: str, section, k: int, n: int, width: float) -> Slot:
-    """The band plate k of n keeps at the axis (u = 0)."""
-    minz, maxz = section.bounds[1], section.bounds[3]
-    axis_line = LineString([(0.0, minz - 1.0), (0.0, maxz + 1.0)])
-    hit = section.intersection(axis_line)
-    if hit.is_empty or width <= 0 or n < 2:
-        return Slot(plate_id, 0.0, 0.0, 0.0, 0.0, 0.0)
-    lo, hi = hit.bounds[1], hit.bounds[3]
-    step = (hi - lo) / n
-    return Slot(plate_id, float(width), float(lo), float(hi), float(lo + k * step),
-                float(lo + (k + 1) * step))
-
-
 __all__ = [
     "Contact",
     "HolderPiece",
+    "Joint",
+    "WebRepair",
     "Holders",
     "Notch",
     "PlatePlacement",
     "Slot",
     "Support",
-    "choose_plate_angles",
+    "choose_plates",
+    "load_holder_layout",
+    "parse_holder_option",
+    "ribbon_inner",
     "cross_section",
     "inward_side",
     "line_crossings",
