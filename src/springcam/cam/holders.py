@@ -816,32 +816,38 @@ class _SupportModel:
         return sum(ok), -short, -round(excess, 3), worst
 
 
-def _too_parallel(spec: _PlateSpec, others, bounds, min_deg: float = 20.0) -> bool:
-    """True if ``spec`` crosses a plate of ``others`` inside ``bounds`` at < min_deg."""
+def _too_parallel(spec: _PlateSpec, others, bounds, min_deg: float = 20.0,
+                  min_gap: float = 0.0) -> bool:
+    """True if ``spec`` crosses a plate of ``others`` inside ``bounds`` at < min_deg, or runs
+    (nearly) parallel to one closer than ``min_gap`` anywhere inside them."""
     e = _unit(spec.angle)
-    lo, hi = bounds
+    lo, hi = np.asarray(bounds[0]), np.asarray(bounds[1])
     for o in others:
         delta = abs((spec.angle - o.angle + 90.0) % 180.0 - 90.0)
         if delta >= min_deg:
             continue
         f = _unit(o.angle)
+        # distance of the line of ``o`` from ``spec``'s line at the corners of the bounds
+        corners = np.array([[lo[0], lo[1]], [hi[0], lo[1]], [lo[0], hi[1]], [hi[0], hi[1]]])
+        along = (corners - np.asarray(spec.origin)) @ e
+        pts = np.asarray(spec.origin) + np.array([along.min(), along.max()])[:, None] * e
+        r = pts - np.asarray(o.origin)
+        gaps = np.abs(f[0] * r[:, 1] - f[1] * r[:, 0])
+        if gaps.min() < min_gap:
+            return True
         den = e[0] * f[1] - e[1] * f[0]
         if abs(den) < 1e-9:
-            # parallel: close lines would still share windings' notches
-            r = np.subtract(spec.origin, o.origin)
-            gap = abs(f[0] * r[1] - f[1] * r[0])
-            if gap < 1e-6:
-                return True
             continue
-        r = np.subtract(o.origin, spec.origin)
-        s = (r[0] * f[1] - r[1] * f[0]) / den
+        r0 = np.subtract(o.origin, spec.origin)
+        s = (r0[0] * f[1] - r0[1] * f[0]) / den
         p = np.asarray(spec.origin) + s * e
         if np.all(p >= lo) and np.all(p <= hi):
             return True
     return False
 
 
-def choose_plates(springs, axes, centre, layout: _Layout, bounds) -> list[_PlateSpec]:
+def choose_plates(springs, axes, centre, layout: _Layout, bounds, *,
+                  min_gap: float = 0.0) -> list[_PlateSpec]:
     """Plate lines for the whole object.
 
     1. main plates through the structure's centre (the paper's orthogonal planes): n = 2, 3
@@ -905,7 +911,7 @@ def choose_plates(springs, axes, centre, layout: _Layout, bounds) -> list[_Plate
                       for a in angles]
         best, best_key = None, None
         for cand in cands:
-            if _too_parallel(cand, specs, bounds):
+            if _too_parallel(cand, specs, bounds, min_gap=min_gap):
                 continue
             key = model.score(model.stats(specs + [cand]))
             if best_key is None or key > best_key:
@@ -972,7 +978,8 @@ def make_holders(
     spring_of = {sub.id: spring.id for spring, sub in all_subs}
     play = 0.5 * clearance_mm
     bounds = (mesh.bounds[0, :2], mesh.bounds[1, :2])
-    specs = choose_plates(springs, axes, centre, layout, bounds)
+    specs = choose_plates(springs, axes, centre, layout, bounds,
+                          min_gap=2.0 * float(holder_profile.thickness_mm) + 2.0 * d)
     kerf = float(getattr(holder_profile, "kerf_mm", 0.0))
     min_web = float(getattr(holder_profile, "min_web_mm", 0.0))
 

@@ -6,8 +6,9 @@ morphological opening: erode the part by r = (min_web + kerf)/2 and grow it back
 is narrower than 2r. The kerf is added because both beams that bound a web heat it from
 either side and a positioning error of half a kerf is usual on a hobby laser.
 
-Lost components smaller than ``MIN_AREA_MM2`` or shorter than 2r (the tip of a wedge, a
-corner the mitre cannot restore) are not webs: nothing falls off there.
+Lost components smaller than ``MIN_AREA_MM2`` or shorter than ``MIN_LENGTH_R`` · r (the
+tip of a wedge, a cusp of a tightly curled polyline, a corner the mitre cannot restore)
+are not webs: they char a little at the tip, nothing breaks off.
 
     from springcam.cam.webs import thin_webs, remove_thin_webs
     webs = thin_webs(part.shape, min_web=0.5, kerf=0.2)   # [] when the part is sound
@@ -22,6 +23,9 @@ import shapely
 
 #: lost material below this area (mm²) is a rounding of a corner, not a web
 MIN_AREA_MM2 = 0.01
+#: lost material shorter than this many r is a tip or a cusp, not a web (4r = 1.4 mm for
+#: 0.5 mm min web + 0.2 mm kerf)
+MIN_LENGTH_R = 4.0
 
 
 @dataclass(frozen=True)
@@ -54,7 +58,10 @@ def _opening(shape, r: float):
 def _lost(shape, r: float) -> list:
     if shape.is_empty or r <= 0:
         return []
-    lost = shape.difference(_opening(shape, r))
+    # each piece on its own: the grown-back core of a neighbour touching it at a point
+    # must not refill a web of this one
+    lost = shapely.union_all([g.difference(_opening(g, r)) for g in shapely.get_parts(shape)
+                              if g.geom_type == "Polygon"])
     out = []
     for g in shapely.get_parts(lost):
         if g.geom_type != "Polygon" or g.area < MIN_AREA_MM2:
@@ -65,7 +72,7 @@ def _lost(shape, r: float) -> list:
             float(((xy[(k + 1) % 4] - xy[k]) ** 2).sum() ** 0.5) for k in range(2)
         )
         length = sides[-1]
-        if length < 2.0 * r:
+        if length < MIN_LENGTH_R * r:
             continue
         out.append((g, length))
     return out
@@ -102,4 +109,4 @@ def remove_thin_webs(shape, *, min_web: float, kerf: float):
     return shape, webs
 
 
-__all__ = ["MIN_AREA_MM2", "ThinWeb", "remove_thin_webs", "thin_webs", "web_radius"]
+__all__ = ["MIN_AREA_MM2", "MIN_LENGTH_R", "ThinWeb", "remove_thin_webs", "thin_webs", "web_radius"]
