@@ -55,16 +55,22 @@ def _opening(shape, r: float):
     return inner.buffer(r, join_style="mitre", mitre_limit=10.0).intersection(shape)
 
 
-def _lost(shape, r: float) -> list:
+def _lost(shape, r: float, *, slack: float = 1.0) -> list:
+    """(lost polygon, length) of every web narrower than 2r; ``slack`` < 1 lowers the size
+    thresholds (the repair cuts a little more than the check refuses, so that numerical
+    noise of the opening never lets a web the repair kept fail the check)."""
     if shape.is_empty or r <= 0:
         return []
     # each piece on its own: the grown-back core of a neighbour touching it at a point
     # must not refill a web of this one
-    lost = shapely.union_all([g.difference(_opening(g, r)) for g in shapely.get_parts(shape)
-                              if g.geom_type == "Polygon"])
+    # (in a canonical vertex order: the buffer's rounding depends on it, and a piece must
+    # test the same as the plate it was cut from)
+    parts = [shapely.orient_polygons(shapely.normalize(g)) for g in shapely.get_parts(shape)
+             if g.geom_type == "Polygon"]
+    lost = shapely.union_all([g.difference(_opening(g, r)) for g in parts])
     out = []
     for g in shapely.get_parts(lost):
-        if g.geom_type != "Polygon" or g.area < MIN_AREA_MM2:
+        if g.geom_type != "Polygon" or g.area < slack * MIN_AREA_MM2:
             continue
         rect = shapely.minimum_rotated_rectangle(g)
         xy = shapely.get_coordinates(rect)[:4]
@@ -72,7 +78,7 @@ def _lost(shape, r: float) -> list:
             float(((xy[(k + 1) % 4] - xy[k]) ** 2).sum() ** 0.5) for k in range(2)
         )
         length = sides[-1]
-        if length < MIN_LENGTH_R * r:
+        if length < slack * MIN_LENGTH_R * r:
             continue
         out.append((g, length))
     return out
@@ -97,7 +103,7 @@ def remove_thin_webs(shape, *, min_web: float, kerf: float):
     r = web_radius(min_web, kerf)
     webs = []
     for _ in range(4):  # cutting one web can leave a sliver beside it: until none is left
-        found = _lost(shape, r)
+        found = _lost(shape, r, slack=0.5)
         if not found:
             break
         cut = shapely.union_all([g for g, _ in found]).buffer(1e-6, join_style="mitre")
@@ -109,4 +115,21 @@ def remove_thin_webs(shape, *, min_web: float, kerf: float):
     return shape, webs
 
 
-__all__ = ["MIN_AREA_MM2", "MIN_LENGTH_R", "ThinWeb", "remove_thin_webs", "thin_webs", "web_radius"]
+
+def narrowest_web(shape, *, upto: float = 3.0, steps: int = 7) -> float:
+    """The narrowest web of ``shape`` by bisection of the opening test (mm, ±upto/2^steps);
+    ``upto`` if every web is at least that wide. For reports and benchmarks (slow)."""
+    lo, hi = 0.0, float(upto)
+    if not _lost(shape, 0.5 * hi):
+        return hi
+    for _ in range(steps):
+        mid = 0.5 * (lo + hi)
+        if _lost(shape, 0.5 * mid):
+            hi = mid
+        else:
+            lo = mid
+    return lo
+
+
+__all__ = ["MIN_AREA_MM2", "MIN_LENGTH_R", "ThinWeb", "narrowest_web", "remove_thin_webs",
+           "thin_webs", "web_radius"]
