@@ -894,11 +894,16 @@ def cam_summary(cam: CamResult, exported: dict | None = None) -> dict:
     """plan.json sections of the CAM stage: ``parts``, ``sheets``, ``cam`` (``export.report``)."""
     from springcam.export import report
 
-    return {
+    out = {
         "parts": report.parts_section(cam),
         "sheets": report.sheets_section(cam, exported),
         "cam": report.cam_section(cam),
     }
+    if cam.holders is not None:  # the holder structure: plates, centre, joints, repairs
+        out["holders"] = cam.holders.to_dict()
+    if cam.assembly_check is not None:
+        out["assembly_check"] = cam.assembly_check
+    return out
 
 
 # ----------------------------------------------------------------------------- shape optimisation

@@ -116,3 +116,35 @@ def test_plan_real_mesh(tmp_path):
     assert result.exit_code == 0, result.output
     plan = json.loads((tmp_path / "spot" / "plan.json").read_text())
     assert plan["parts"]["spring"] >= 1 and plan["packability"]["ok"]
+
+
+def test_bad_holders_option_exits_2_before_the_geometry(tmp_path, fake_stages):
+    out = tmp_path / "plan"
+    for bad in ("0", "a,b", str(tmp_path / "missing.toml")):
+        result = runner.invoke(app, ["plan", "in.obj", "--out", str(out), "--holders", bad])
+        assert result.exit_code == 2, result.output
+        assert "--holders" in result.output or "holder layout" in result.output
+        assert "Traceback" not in result.output
+    assert not out.exists() and "analyze" not in fake_stages
+
+
+@pytest.mark.slow
+def test_plan_holders_angles_and_one_line_per_check(tmp_path, fake_stages):
+    out = tmp_path / "plan"
+    result = runner.invoke(app, ["plan", "in.obj", "--out", str(out), "--a-min", "0.3",
+                                 "--no-progress", "--holders", "30,120"])
+    assert result.exit_code == 0, result.output
+    lines = [ln.strip() for ln in result.stdout.splitlines() if ln.strip().startswith("check ")]
+    assert [ln.split(":")[0] for ln in lines] == ["check webs", "check overlap",
+                                                   "check connected", "check stands"]
+    assert all(": ok" in ln for ln in lines)
+    plan = json.loads((out / "plan.json").read_text())
+    check = plan["assembly_check"]
+    assert check["ok"] and check["connected"]["ok"] and check["stands"]["ok"]
+    assert check["overlap"]["ok"] and check["webs"]["ok"]
+    assert check["connected"]["parts"] == plan["parts"]["spring"] + plan["parts"]["holder"]
+    assert check["stands"]["margin_mm"] > 0
+    assert check["overlap"]["worst"]["depth_mm"] <= check["overlap"]["tolerance_mm"]
+    centre = plan["holders"]["centre_mm"]
+    main = sorted(p["angle_deg"] for p in plan["holders"]["plates"] if p["origin_mm"] == centre)
+    assert main == [30.0, 120.0]
