@@ -70,9 +70,9 @@ def test_an_object_whose_weight_hangs_outside_its_foot_tips_over():
     st = check_structure(hung, none, strip_thickness=PROFILE.thickness_mm)
     assert st.support == (a.id,) and not st.stands and st.margin_mm < -100.0
     assert st.centre_of_mass[0] > 100.0
-    upright = dataclasses.replace(holders, pieces=(a,), contacts=(), joints=())
-    st = check_structure(upright, none, strip_thickness=PROFILE.thickness_mm)
-    assert st.support == (a.id,) and st.stands  # a plate stands on its T-wide edge
+    both = dataclasses.replace(holders, pieces=(a, b), contacts=(), joints=())
+    st = check_structure(both, none, strip_thickness=PROFILE.thickness_mm)
+    assert set(st.support) == {a.id, b.id} and st.stands
     tipped = dataclasses.replace(hung, joints=(dataclasses.replace(holders.joints[0], a=a.id,
                                                                    b=b.id),))
     with pytest.raises(LayoutError, match="tip over"):

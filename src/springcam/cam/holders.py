@@ -1278,15 +1278,13 @@ def _most(items) -> str:
 
 
 def _with_foot(section, z_table: float, height: float):
-    """``section`` standing on a flat foot at ``z_table``: its part less than ``height``
-    above its lowest point, widened to a box down to the table (a rounded or pointed
-    bottom rocks; a bottom above the lowest strip's underside would not touch the table).
-    A section that ends more than 3 × ``height`` above the table is left as it is: a leg
-    that long would run through other parts."""
+    """``section`` with its lowest part extended straight down to ``z_table`` (a flat foot
+    as wide as the section is ``height`` above its bottom) when it ends above the table
+    (the lowest strip's underside hangs lower than the solid)."""
     if section.is_empty:
         return section
     zb = section.bounds[1]
-    if zb - z_table > 3.0 * height:
+    if zb <= z_table + 1e-6:
         return section
     band = section.intersection(box(section.bounds[0] - 1, zb - 1, section.bounds[2] + 1,
                                     zb + height))
