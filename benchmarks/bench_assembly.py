@@ -18,6 +18,7 @@ Planning a real mesh takes 30–100 s (more on a loaded machine); ``--cache DIR`
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import pickle
 import sys
 import tempfile
@@ -26,8 +27,9 @@ from pathlib import Path
 
 from springcam import pipeline
 from springcam.cam.webs import narrowest_web
-from springcam.errors import SpringcamError
+from springcam.errors import LayoutError, SpringcamError
 from springcam.geometry.shapes import CATALOGUE
+from springcam.params import DEFAULT_SPRING_PROFILE, load_profile
 
 MESHES = Path(__file__).resolve().parents[1].parent / "shared" / "meshes"
 GENERATED = ("two_hills", "branch", "vase")
@@ -55,9 +57,21 @@ def row(name: str, cache: Path | None) -> dict:
     except SpringcamError as exc:
         return {"name": name, "error": f"does not plan: {exc}"}
     t0 = time.perf_counter()
+    prof = load_profile(geo.params.profile or DEFAULT_SPRING_PROFILE)
+    note = ""
     try:
-        cam = pipeline.make_cam(geo.springs, geo.shape,
-                                spring_profile=geo.params.profile or None)
+        cam = pipeline.make_cam(geo.springs, geo.shape, spring_profile=prof)
+    except LayoutError as exc:
+        if "does not fit" not in str(exc):
+            return {"name": name, "error": f"refused by make_cam: {exc}"}
+        # the assembly is what is measured here: a part bigger than the sheet goes on a
+        # sheet big enough (``*`` in the table)
+        prof = dataclasses.replace(prof, sheet_mm=(1200.0, 1200.0))
+        note = "*"
+        try:
+            cam = pipeline.make_cam(geo.springs, geo.shape, spring_profile=prof)
+        except SpringcamError as exc2:
+            return {"name": name, "error": f"refused by make_cam: {exc2}"}
     except SpringcamError as exc:
         return {"name": name, "error": f"refused by make_cam: {exc}"}
     t_cam = time.perf_counter() - t0
@@ -66,7 +80,7 @@ def row(name: str, cache: Path | None) -> dict:
     need = max(sp.min_web_mm + sp.kerf_mm, hp.min_web_mm + hp.kerf_mm)
     web = min(narrowest_web(p.shape) for p in cam.parts)
     return {
-        "name": name, "springs": len(geo.springs.springs),
+        "name": name + note, "springs": len(geo.springs.springs),
         "strips": len(geo.springs.sub_springs), "holders": len(cam.holders.pieces),
         "plates": len(cam.holders.plates),
         "connected": chk["connected"]["ok"], "groups": len(chk["connected"]["components"]),
@@ -101,13 +115,14 @@ def main(argv=None) -> int:
         bad += not ok
         web = f"≥{r['web']:.2f}" if r["web"] >= 3.0 else f"{r['web']:.2f}"
         conn = "yes" if r["connected"] else f"NO ({r['groups']})"
-        print(f"{name:<16} {r['springs']:>3} {r['strips']:>6} {r['plates']:>6} "
+        print(f"{r['name']:<16} {r['springs']:>3} {r['strips']:>6} {r['plates']:>6} "
               f"{r['holders']:>6} {conn:>9} "
               f"{('yes' if r['stands'] else 'NO'):>5} ({r['margin']:7.2f} mm) "
               f"{web:>6} / {r['need']:.2f} mm {r['overlap']:6.3f} / {r['tol']:.2f} mm "
               f"{r['repairs']:>8} {r['t_geo']:6.1f} {r['t_cam']:6.1f}")
     print(f"{len(names) - bad} of {len(names)} inputs: connected, stand, webs ≥ min web + kerf,"
-          " overlap ≤ tolerance")
+          " overlap ≤ tolerance (* parts laid out on a 1200 × 1200 mm sheet: the default "
+          "sheet is too small at this height)")
     return 0 if bad == 0 else 1
 
 

@@ -743,6 +743,10 @@ def _assembly_checks(parts, hold, springs, sp, hp) -> dict:
     min_web = max(sp.min_web_mm + sp.kerf_mm, hp.min_web_mm + hp.kerf_mm)
     return {
         "ok": True,
+        "repairs": (["every plate got a flat foot so that the object stands"]
+                    if hold.feet == "all" else []) +
+                   [f"{r.piece_id}: cut away a web {r.width:.3f} mm wide over {r.length:.1f} mm"
+                    for r in hold.repairs],
         "webs": {"ok": True, "parts": len(parts), "min_web_mm": round(min_web, 4),
                  "radius_mm": round(web_radius(hp.min_web_mm, hp.kerf_mm), 4),
                  "repaired": [{"piece": r.piece_id, "width_mm": round(r.width, 4),
@@ -754,9 +758,10 @@ def _assembly_checks(parts, hold, springs, sp, hp) -> dict:
         "overlap": overlap.to_dict(),
         "connected": {"ok": struct.connected, **{k: v for k, v in struct.to_dict().items()
                                                  if k in ("parts", "contacts", "components")}},
-        "stands": {"ok": struct.stands, **{k: v for k, v in struct.to_dict().items()
-                                           if k in ("centre_of_mass_mm", "support_parts",
-                                                    "support_area_mm2", "margin_mm")}},
+        "stands": {"ok": struct.stands, "feet": hold.feet,
+                   **{k: v for k, v in struct.to_dict().items()
+                      if k in ("centre_of_mass_mm", "support_parts", "support_area_mm2",
+                               "margin_mm")}},
         # the overlap figures where plan.json had them before
         "tolerance_mm": overlap.tolerance_mm,
         "worst": overlap.to_dict()["worst"],
@@ -806,6 +811,17 @@ def make_cam(springs, shape=None, *, spring_profile=None, holder_profile=None, m
         if holders_mod is not None and shape is not None:
             hold = holders_mod.make_holders(shape, springs, spring_profile=sp, holder_profile=hp,
                                 clearance_mm=clearance_mm, plates=plates)
+            from springcam.cam.structure import check_structure
+
+            if not check_structure(hold, springs, strip_thickness=sp.thickness_mm).stands:
+                # repair: every plate stands on a flat foot (a wider stance), if that helps
+                wide = holders_mod.make_holders(shape, springs, spring_profile=sp,
+                                                holder_profile=hp, clearance_mm=clearance_mm,
+                                                plates=plates, feet="all")
+                if check_structure(wide, springs, strip_thickness=sp.thickness_mm).stands:
+                    log.warning("the assembly would tip over on its plates' bottoms; every "
+                                "plate gets a flat foot")
+                    hold = wide
         contacts = hold.contact_points() if hold is not None else {}
         strip_parts = strips.make_strips(springs, style=style, contacts=contacts)
         by_style = strips.cut_lengths_by_style(springs)

@@ -77,3 +77,22 @@ def test_an_object_whose_weight_hangs_outside_its_foot_tips_over():
                                                                    b=b.id),))
     with pytest.raises(LayoutError, match="tip over"):
         pipeline._assembly_checks(tipped.parts[:2], tipped, none, PROFILE, PROFILE)
+
+
+def test_flat_feet_widen_the_stance():
+    """feet="all" (make_cam's repair for an object that would tip over): every plate ends
+    in a flat foot on the table, so the support polygon grows."""
+    shape, springs = cone_case()
+    low = build(shape, springs)
+    wide = build(shape, springs, feet="all")
+    a = check_structure(low, springs, strip_thickness=PROFILE.thickness_mm)
+    b = check_structure(wide, springs, strip_thickness=PROFILE.thickness_mm)
+    assert wide.feet == "all" and b.stands
+    assert b.support_area_mm2 > 10 * max(a.support_area_mm2, 1.0)
+    for piece in wide.pieces:
+        zmin = piece.polygon.bounds[1]
+        bottom = piece.polygon.intersection(
+            __import__("shapely").geometry.box(-1e3, zmin, 1e3, zmin + 1e-6))
+        assert bottom.length > 10.0 or bottom.area > 0  # a flat edge, not a point
+    with pytest.raises(Exception, match="feet"):
+        build(shape, springs, feet="some")

@@ -284,6 +284,7 @@ class Holders:
     joints: tuple[Joint, ...] = ()
     centre: FloatArray = field(default_factory=lambda: frozen(np.zeros(2)))
     repairs: tuple[WebRepair, ...] = ()
+    feet: str = "low"  # "all": every plate got a flat foot (so that the object stands)
 
     @property
     def supported(self) -> bool:
@@ -320,6 +321,7 @@ class Holders:
                                              default=0.0), 3),
             "contacts": len(self.contacts),
             "centre_mm": [round(float(x), 4) for x in self.centre],
+            "feet": self.feet,
             "joints": [{"a": j.a, "b": j.b, "xy_mm": [round(float(x), 3) for x in j.xy],
                         "z_mm": [round(j.z_lo, 3), round(j.z_hi, 3)]} for j in self.joints],
             "web_repairs": [{"piece": r.piece_id, "width_mm": round(r.width, 4),
@@ -934,6 +936,7 @@ def make_holders(
     holder_profile,
     clearance_mm: float = 0.2,
     plates=None,
+    feet: str = "low",
 ) -> Holders:
     """One holder structure for all springs of ``springs`` on the optimised ``shape``.
 
@@ -948,6 +951,9 @@ def make_holders(
              ``count``, ``centre`` ([x, y] mm), ``springs`` ({spring id: angles or count}
              through that spring's own axis) and ``auto`` (add plates for unsupported
              springs, default true); spring ids as keys (the old form) mean ``springs``.
+    feet : "low" (a flat foot where a plate ends above the table) or "all" (every plate's
+           bottom widened to a flat foot: ``pipeline.make_cam`` retries with it when the
+           object would tip over)
 
     Returns ``Holders``; ``holders.supported`` tells whether every sub-spring has ≥ 2
     supports per turn (a warning is logged if not). Raises ``GeometryError`` if no plate
@@ -959,6 +965,8 @@ def make_holders(
 
     if clearance_mm < 0:
         raise InputError(f"clearance_mm = {clearance_mm} must be ≥ 0")
+    if feet not in ("low", "all"):
+        raise InputError(f"feet = {feet!r}: use 'low' or 'all'")
     d = float(springs.d)
     t_strip = float(spring_profile.thickness_mm)
     thick = float(holder_profile.thickness_mm)
@@ -991,7 +999,7 @@ def make_holders(
     for spec in specs:
         e2 = _unit(spec.angle)
         sections.append(_with_foot(_polygonal(cross_section(mesh, spec.origin, e2)), z_table,
-                                   FOOT_MM * thick))
+                                   FOOT_MM * thick, always=feet == "all"))
 
     # plates that meet no winding inside the solid go (before anything is slotted for them)
     useful = []
@@ -1074,7 +1082,7 @@ def make_holders(
         comps = _pieces(section, min_area=1e-6)
         crossings = _plate_crossings(all_subs, axes, sub_phi, axis, e2,
                                      end_band=thick / 2 + clearance_mm, end_gap=thick + d)
-        feet = {sid: _footprint(sub_by_id[sid], d, t_strip, axis, e2, 0.5 * thick + 0.02)
+        prints = {sid: _footprint(sub_by_id[sid], d, t_strip, axis, e2, 0.5 * thick + 0.02)
                 for sid in {cr.sub_id for cr in crossings} | set(sub_by_id)}
         notch_geoms, notch_info, used_runs = [], [], set()
         for cr in crossings:
@@ -1086,7 +1094,7 @@ def make_holders(
             s = _inward_dir(sub_by_id[cr.sub_id], cr.segment, e2, d)
             if s == 0:
                 s = _inward(comps[j], cr.u, cr.z, d)
-            fp = feet[cr.sub_id]
+            fp = prints[cr.sub_id]
             ext = 2.0 * d + notch_h
             u0, u1 = sorted((cr.u - s * ext, cr.u + s * d))
             z_lo, z_hi = cr.z - notch_h / 2, cr.z + notch_h / 2
@@ -1121,7 +1129,7 @@ def make_holders(
             notch_geoms.append(geom)
             notch_info.append((cr, s, depth, z_lo, z_hi))
         # strips passing through the slab without crossing the plate's plane
-        for sid, fp in feet.items():
+        for sid, fp in prints.items():
             for run in np.unique(fp.run):
                 if (sid, int(run)) in used_runs:
                     continue
@@ -1267,6 +1275,7 @@ def make_holders(
         joints=tuple(joints),
         centre=frozen(centre, np.float64),
         repairs=tuple(repairs),
+        feet=feet,
     )
 
 
@@ -1277,14 +1286,15 @@ def _most(items) -> str:
     return str(vals[int(np.argmax(counts))])
 
 
-def _with_foot(section, z_table: float, height: float):
+def _with_foot(section, z_table: float, height: float, *, always: bool = False):
     """``section`` with its lowest part extended straight down to ``z_table`` (a flat foot
     as wide as the section is ``height`` above its bottom) when it ends above the table
-    (the lowest strip's underside hangs lower than the solid)."""
+    (the lowest strip's underside hangs lower than the solid), or ``always`` (a wider
+    stance for an object that would tip over on its rounded bottom)."""
     if section.is_empty:
         return section
     zb = section.bounds[1]
-    if zb <= z_table + 1e-6:
+    if zb <= z_table + 1e-6 and not always:
         return section
     band = section.intersection(box(section.bounds[0] - 1, zb - 1, section.bounds[2] + 1,
                                     zb + height))
