@@ -743,8 +743,8 @@ def _assembly_checks(parts, hold, springs, sp, hp) -> dict:
     min_web = max(sp.min_web_mm + sp.kerf_mm, hp.min_web_mm + hp.kerf_mm)
     return {
         "ok": True,
-        "repairs": (["every plate got a flat foot so that the object stands"]
-                    if hold.feet == "all" else []) +
+        "repairs": ([f"every plate got a flat foot {hold.foot_mm:.0f} mm high so that the "
+                     "object stands"] if hold.feet == "all" else []) +
                    [f"{r.piece_id}: cut away a web {r.width:.3f} mm wide over {r.length:.1f} mm"
                     for r in hold.repairs],
         "webs": {"ok": True, "parts": len(parts), "min_web_mm": round(min_web, 4),
@@ -758,7 +758,7 @@ def _assembly_checks(parts, hold, springs, sp, hp) -> dict:
         "overlap": overlap.to_dict(),
         "connected": {"ok": struct.connected, **{k: v for k, v in struct.to_dict().items()
                                                  if k in ("parts", "contacts", "components")}},
-        "stands": {"ok": struct.stands, "feet": hold.feet,
+        "stands": {"ok": struct.stands, "feet": hold.feet, "foot_mm": round(hold.foot_mm, 3),
                    **{k: v for k, v in struct.to_dict().items()
                       if k in ("centre_of_mass_mm", "support_parts", "support_area_mm2",
                                "margin_mm")}},
@@ -814,14 +814,17 @@ def make_cam(springs, shape=None, *, spring_profile=None, holder_profile=None, m
             from springcam.cam.structure import check_structure
 
             if not check_structure(hold, springs, strip_thickness=sp.thickness_mm).stands:
-                # repair: every plate stands on a flat foot (a wider stance), if that helps
-                wide = holders_mod.make_holders(shape, springs, spring_profile=sp,
-                                                holder_profile=hp, clearance_mm=clearance_mm,
-                                                plates=plates, feet="all")
-                if check_structure(wide, springs, strip_thickness=sp.thickness_mm).stands:
-                    log.warning("the assembly would tip over on its plates' bottoms; every "
-                                "plate gets a flat foot")
-                    hold = wide
+                # repair: every plate stands on a flat foot (a wider stance), as low as helps
+                for k in (2.0, 5.0, 10.0, 20.0):
+                    wide = holders_mod.make_holders(
+                        shape, springs, spring_profile=sp, holder_profile=hp,
+                        clearance_mm=clearance_mm, plates=plates, feet="all",
+                        foot_mm=k * hp.thickness_mm)
+                    if check_structure(wide, springs, strip_thickness=sp.thickness_mm).stands:
+                        log.warning("the assembly would tip over on its plates' bottoms; every "
+                                    "plate gets a flat foot %.0f mm high", k * hp.thickness_mm)
+                        hold = wide
+                        break
         contacts = hold.contact_points() if hold is not None else {}
         strip_parts = strips.make_strips(springs, style=style, contacts=contacts)
         by_style = strips.cut_lengths_by_style(springs)

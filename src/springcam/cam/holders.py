@@ -285,6 +285,7 @@ class Holders:
     centre: FloatArray = field(default_factory=lambda: frozen(np.zeros(2)))
     repairs: tuple[WebRepair, ...] = ()
     feet: str = "low"  # "all": every plate got a flat foot (so that the object stands)
+    foot_mm: float = 0.0  # how high above a section's bottom its foot starts
 
     @property
     def supported(self) -> bool:
@@ -322,6 +323,7 @@ class Holders:
             "contacts": len(self.contacts),
             "centre_mm": [round(float(x), 4) for x in self.centre],
             "feet": self.feet,
+            "foot_mm": round(self.foot_mm, 3),
             "joints": [{"a": j.a, "b": j.b, "xy_mm": [round(float(x), 3) for x in j.xy],
                         "z_mm": [round(j.z_lo, 3), round(j.z_hi, 3)]} for j in self.joints],
             "web_repairs": [{"piece": r.piece_id, "width_mm": round(r.width, 4),
@@ -937,6 +939,7 @@ def make_holders(
     clearance_mm: float = 0.2,
     plates=None,
     feet: str = "low",
+    foot_mm: float | None = None,
 ) -> Holders:
     """One holder structure for all springs of ``springs`` on the optimised ``shape``.
 
@@ -954,6 +957,8 @@ def make_holders(
     feet : "low" (a flat foot where a plate ends above the table) or "all" (every plate's
            bottom widened to a flat foot: ``pipeline.make_cam`` retries with it when the
            object would tip over)
+    foot_mm : how far above a section's bottom its foot starts (default ``FOOT_MM`` × T):
+              a higher foot is a wider one
 
     Returns ``Holders``; ``holders.supported`` tells whether every sub-spring has ≥ 2
     supports per turn (a warning is logged if not). Raises ``GeometryError`` if no plate
@@ -999,7 +1004,8 @@ def make_holders(
     for spec in specs:
         e2 = _unit(spec.angle)
         sections.append(_with_foot(_polygonal(cross_section(mesh, spec.origin, e2)), z_table,
-                                   FOOT_MM * thick, always=feet == "all"))
+                                   float(foot_mm) if foot_mm else FOOT_MM * thick,
+                                   always=feet == "all"))
 
     # plates that meet no winding inside the solid go (before anything is slotted for them)
     useful = []
@@ -1276,6 +1282,7 @@ def make_holders(
         centre=frozen(centre, np.float64),
         repairs=tuple(repairs),
         feet=feet,
+        foot_mm=float(foot_mm) if foot_mm else FOOT_MM * thick,
     )
 
 

@@ -155,7 +155,8 @@ def _check_lines(check: dict | None) -> list[str]:
     stands = check.get("stands")
     if stands:
         x, y, z = stands["centre_of_mass_mm"]
-        feet = "; repaired: every plate got a flat foot" if stands.get("feet") == "all" else ""
+        feet = (f"; repaired: every plate got a flat foot {stands.get('foot_mm', 0):.0f} mm high"
+                if stands.get("feet") == "all" else "")
         out.append(f"  check stands: {'ok' if stands['ok'] else 'FAILED'}, centre of mass "
                    f"({x:.1f}, {y:.1f}, {z:.1f}) mm, {stands['margin_mm']:.1f} mm inside the "
                    f"support of {', '.join(stands['support_parts'])}{feet}")
