@@ -734,11 +734,15 @@ def _assembly_checks(parts, hold, springs, sp, hp) -> dict:
             "with --holders"
         )
     if not struct.stands:
+        from springcam.cam.structure import MIN_MARGIN_MM
+
         x, y, _ = struct.centre_of_mass
+        where = (f"{-struct.margin_mm:.1f} mm outside" if struct.margin_mm < 0 else
+                 f"only {struct.margin_mm:.1f} mm (< {MIN_MARGIN_MM:g} mm) inside the edge of")
         raise LayoutError(
             f"the assembly would tip over: its centre of mass ({x:.1f}, {y:.1f}) mm lies "
-            f"{-struct.margin_mm:.1f} mm outside what touches the table "
-            f"({', '.join(struct.support) or 'nothing'}); choose another axis with --axis"
+            f"{where} what touches the table ({', '.join(struct.support) or 'nothing'}); "
+            "choose another axis with --axis"
         )
     min_web = max(sp.min_web_mm + sp.kerf_mm, hp.min_web_mm + hp.kerf_mm)
     return {

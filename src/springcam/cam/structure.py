@@ -6,8 +6,9 @@ pieces slotted into each other (``Holders.joints``). The object is one rigid str
 that graph is connected.
 
 It stands if its centre of mass — strips (area × strip thickness) and plates (area × plate
-thickness), same density — lies over the support polygon: the convex hull of everything
-within ``TABLE_TOL_MM`` of the lowest point (plate edges are T thick, strips d wide).
+thickness), same density — lies over the support polygon, at least ``MIN_MARGIN_MM``
+inside: the convex hull of everything within ``TABLE_TOL_MM`` of the lowest point (plate
+edges are T thick, strips d wide).
 
     from springcam.cam.structure import check_structure
     rep = check_structure(holders, springs, strip_thickness=3.0)
@@ -26,6 +27,9 @@ from springcam.cam.holders import ribbon_inner
 
 #: parts within this height of the lowest point touch the table (mm)
 TABLE_TOL_MM = 0.5
+#: the centre of mass must lie this far inside the support polygon (mm): less, and a nudge
+#: (or a plate cut a kerf short) tips the object over
+MIN_MARGIN_MM = 1.0
 
 
 @dataclass(frozen=True)
@@ -51,7 +55,7 @@ class StructureReport:
 
     @property
     def stands(self) -> bool:
-        return self.margin_mm > 0.0
+        return self.margin_mm >= MIN_MARGIN_MM
 
     def to_dict(self) -> dict:
         return {
@@ -149,4 +153,4 @@ def check_structure(holders, springs, *, strip_thickness: float) -> StructureRep
                            tuple(float(x) for x in com), tuple(sorted(who)), area, float(margin))
 
 
-__all__ = ["TABLE_TOL_MM", "StructureReport", "check_structure"]
+__all__ = ["MIN_MARGIN_MM", "TABLE_TOL_MM", "StructureReport", "check_structure"]
