@@ -1036,20 +1036,25 @@ def make_holders(
     for p, members in groups.values():
         members = sorted(members)
         width = _slot_width([specs[i].angle for i in members], thick, clearance_mm)
-        ivs = None
+        spans = {}
         for i in members:
             u = float((p - np.asarray(specs[i].origin)) @ _unit(specs[i].angle))
-            got = _vertical_intervals(sections[i], u, width)
-            ivs = got if ivs is None else _intersect_intervals(ivs, got)
+            spans[i] = _vertical_intervals(sections[i], u, width)
+        ivs = _union_intervals([iv for i in members for iv in spans[i]])
         if not ivs:
             continue
         ids = [f"#{i}" for i in members]
         for lo, hi in ivs:
-            # every stretch the plates share is banded; one too short for bands stays
-            # whole in the first plate and is cut out of the others
-            banded = hi - lo >= 2.0 * thick * len(members) / 2
-            step = (hi - lo) / len(members)
-            for k, i in enumerate(members):
+            # every stretch where two or more of the plates have material is banded among
+            # them; one too short for bands stays whole in the first and is cut out of the
+            # others
+            here = [i for i in members
+                    if any(a < hi - 1e-6 and b > lo + 1e-6 for a, b in spans[i])]
+            if len(here) < 2:
+                continue
+            banded = hi - lo >= 2.0 * thick * len(here) / 2
+            step = (hi - lo) / len(here)
+            for k, i in enumerate(here):
                 e2 = _unit(specs[i].angle)
                 u = float((p - np.asarray(specs[i].origin)) @ e2)
                 if banded:
@@ -1058,15 +1063,12 @@ def make_holders(
                     keep_lo, keep_hi = lo, hi
                 else:
                     keep_lo = keep_hi = hi
-                col = box(u - width / 2, lo - 1e3, u + width / 2, hi + 1e3)
-                sec = sections[i]
-                mid = 0.5 * (keep_lo + keep_hi)
+                # [lo, hi] is all the material of the column in this stretch (several
+                # pieces of a non-convex section included): the slot clears it to its end
                 if keep_hi < hi:
-                    top = _column_end(sec, col, u, mid if keep_hi > keep_lo else hi, up=True)
-                    cuts[i].append(box(u - width / 2, keep_hi, u + width / 2, top + 1.0))
+                    cuts[i].append(box(u - width / 2, keep_hi, u + width / 2, hi + 0.01))
                 if keep_lo > lo:
-                    bot = _column_end(sec, col, u, mid if keep_hi > keep_lo else lo, up=False)
-                    cuts[i].append(box(u - width / 2, bot - 1.0, u + width / 2, keep_lo))
+                    cuts[i].append(box(u - width / 2, lo - 0.01, u + width / 2, keep_lo))
                 if not banded and k > 0:
                     cuts[i].append(box(u - width / 2, lo - 0.01, u + width / 2, hi + 0.01))
                 slot_rec[i].append(Slot("", float(width), float(lo), float(hi),
@@ -1074,7 +1076,7 @@ def make_holders(
                                         u, (float(p[0]), float(p[1])),
                                         tuple(x for x in ids if x != f"#{i}")))
             if banded:
-                crossings_xy.append((p, members, lo, hi, width))
+                crossings_xy.append((p, here, lo, hi, width))
 
     # 3. notches: every winding crossing of every plate
     plate_out = []  # per spec: (placement args, pieces info)
@@ -1341,6 +1343,16 @@ def _vertical_intervals(section, u: float, width: float) -> list[tuple[float, fl
     return [(a, b) for a, b in out]
 
 
+def _union_intervals(spans) -> list[tuple[float, float]]:
+    out: list[list[float]] = []
+    for lo, hi in sorted(spans):
+        if out and lo <= out[-1][1] + 1e-6:
+            out[-1][1] = max(out[-1][1], hi)
+        else:
+            out.append([lo, hi])
+    return [(a, b) for a, b in out]
+
+
 def _intersect_intervals(a, b) -> list[tuple[float, float]]:
     out = []
     for lo1, hi1 in a:
@@ -1349,19 +1361,6 @@ def _intersect_intervals(a, b) -> list[tuple[float, float]]:
             if hi - lo > 1e-6:
                 out.append((lo, hi))
     return sorted(out)
-
-
-def _column_end(section, col, u: float, z: float, *, up: bool) -> float:
-    """Top (or bottom) of the material of ``section`` in column ``col`` connected to (u, z)."""
-    part = section.intersection(col)
-    best = z
-    for g in shapely.get_parts(part):
-        if g.geom_type != "Polygon":
-            continue
-        if g.distance(Point(u, z)) > 1e-6:
-            continue
-        best = max(best, g.bounds[3]) if up else min(best, g.bounds[1])
-    return float(best)
 
 
 def _inward_dir(sub, segment: int, e2, d: float) -> int:
