@@ -1,0 +1,105 @@
+"""How much a shape still looks like its input, whatever the shape is made of.
+
+Two-sided distance between two triangle surfaces: points sampled evenly (by area) on each are
+measured to the other one — exactly, to the closest of the triangles whose own samples lie
+nearest (cKDTree on dense samples, then point–triangle distance). The same numbers for every
+optimiser: a moved copy of the input (IPOPT) and a derived mesh (projection) alike.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+#: points sampled on each surface for the statistics
+SAMPLES = 20_000
+#: candidate triangles per query point (from the nearest dense samples)
+CANDIDATES = 8
+
+
+@dataclass(frozen=True)
+class Fidelity:
+    """Two-sided surface distance input ↔ result, mm and as a fraction of the height."""
+
+    mean_mm: float
+    p95_mm: float
+    max_mm: float
+    height_mm: float
+    input_to_result_mean_mm: float
+    result_to_input_mean_mm: float
+
+    def rel(self, mm: float) -> float:
+        return mm / self.height_mm if self.height_mm > 0 else float("nan")
+
+    def to_dict(self) -> dict:
+        r = lambda x: round(float(x), 4)  # noqa: E731
+        return {"mean_mm": r(self.mean_mm), "p95_mm": r(self.p95_mm), "max_mm": r(self.max_mm),
+                "mean_rel_height": r(self.rel(self.mean_mm)),
+                "p95_rel_height": r(self.rel(self.p95_mm)),
+                "max_rel_height": r(self.rel(self.max_mm)),
+                "input_to_result_mean_mm": r(self.input_to_result_mean_mm),
+                "result_to_input_mean_mm": r(self.result_to_input_mean_mm),
+                "height_mm": r(self.height_mm)}
+
+    def summary(self) -> str:
+        pct = lambda x: 100 * self.rel(x)  # noqa: E731
+        return (f"fidelity: mean {self.mean_mm:.2f} / p95 {self.p95_mm:.2f} / max "
+                f"{self.max_mm:.2f} mm ({pct(self.mean_mm):.1f} / {pct(self.p95_mm):.1f} / "
+                f"{pct(self.max_mm):.1f} % of H)")
+
+
+def sample_surface(vertices, faces, n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """(n, 3) points spread by area over the surface and the face of each (seeded)."""
+    v = np.asarray(vertices, float)
+    f = np.asarray(faces, np.int64)
+    tri = v[f]
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    rng = np.random.default_rng(seed)
+    total = float(area.sum())
+    if total <= 0:
+        return tri[:, 0][:0], np.zeros(0, np.int64)
+    fid = rng.choice(len(f), size=n, p=area / total)
+    r1, r2 = rng.random(n), rng.random(n)
+    s = np.sqrt(r1)
+    w = np.column_stack([1 - s, s * (1 - r2), s * r2])
+    return np.einsum("ij,ijk->ik", w, tri[fid]), fid
+
+
+def surface_to_surface(points, vertices, faces, *, dense: int | None = None) -> np.ndarray:
+    """(k,) distance of every point to the surface (vertices, faces), mm."""
+    import trimesh
+    from scipy.spatial import cKDTree
+
+    p = np.asarray(points, float)
+    v = np.asarray(vertices, float)
+    f = np.asarray(faces, np.int64)
+    if len(p) == 0:
+        return np.zeros(0)
+    n_dense = dense or max(4 * len(f), 50_000)
+    samples, fid = sample_surface(v, f, n_dense, seed=1)
+    # every face is a candidate of its own centroid too (small faces may get no sample)
+    samples = np.vstack([samples, v[f].mean(axis=1)])
+    fid = np.concatenate([fid, np.arange(len(f))])
+    _, idx = cKDTree(samples).query(p, k=CANDIDATES)
+    cand = fid[idx]  # (k, C)
+    tri = v[f[cand.ravel()]]
+    q = np.repeat(p, CANDIDATES, axis=0)
+    closest = trimesh.triangles.closest_point(tri, q)
+    d = np.linalg.norm(closest - q, axis=1).reshape(-1, CANDIDATES)
+    return d.min(axis=1)
+
+
+def fidelity(input_vertices, input_faces, result_vertices, result_faces, *,
+             samples: int = SAMPLES) -> Fidelity:
+    """Two-sided distance statistics between the input and the result surface."""
+    a, _ = sample_surface(input_vertices, input_faces, samples, seed=2)
+    b, _ = sample_surface(result_vertices, result_faces, samples, seed=3)
+    d_ab = surface_to_surface(a, result_vertices, result_faces)
+    d_ba = surface_to_surface(b, input_vertices, input_faces)
+    both = np.concatenate([d_ab, d_ba])
+    z = np.asarray(input_vertices, float)[:, 2]
+    return Fidelity(mean_mm=float(both.mean()), p95_mm=float(np.percentile(both, 95)),
+                    max_mm=float(both.max()), height_mm=float(np.ptp(z)) if len(z) else 0.0,
+                    input_to_result_mean_mm=float(d_ab.mean()),
+                    result_to_input_mean_mm=float(d_ba.mean()))

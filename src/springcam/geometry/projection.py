@@ -1,0 +1,749 @@
+"""Shape stage that is feasible by construction: signed-distance projection over the layer DAG.
+
+Every slice loop s gets a 2D signed distance field φ_s on one xy grid (negative in the
+material; a hole loop's field is negated, so its material is outside it), computed exactly
+near the loop (distance to dense samples of it) and from a coarse sample far away. A layer
+without a slice on one side gets a virtual apex node there (distance to its apex point, or
+the signed distance of its flat end face). Each layer gives difference constraints
+φ'_inner ≥ φ'_outer + c·Δz, c = a/√(1−a²), between its inner side (upper when it contracts,
+lower when it expands) and the outer loop it overlaps most (and that loop's holes). These
+constraints form one DAG for every grid column, so the L∞-nearest feasible fields are
+closed-form: ``carve`` (max pass in topological order) and ``fill`` (min pass in reverse),
+blended as φ' = w·fill + (1 − w)·carve. Max, min and averages of 1-Lipschitz fields shifted by
+constants stay 1-Lipschitz, so every layer's inner side lies inside its outer side inset by
+c·Δz, up to the grid. Loops of one plane cannot grow into each other: before it is blended,
+the fill is raised to a Voronoi barrier between them (and carved again to stay feasible).
+
+Between two planes a layer is the zero set of its two sides' fields interpolated in z (monotone
+in z, so nested); the union of all layers is meshed by marching cubes with grid levels exactly
+on the planes, so every derived face lies in one slab and the slices are the mesh's own
+horizontal edges. That mesh is layered again (slices can vanish, split or merge) and returned
+as a ``ConeShape``, so springs, holders and exports read it like an optimised mesh.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from springcam.errors import GeometryError, SolverError
+from springcam.geometry.model import ConeShape, LayeredMesh, Segmentation
+
+log = logging.getLogger(__name__)
+
+#: default grid spacing of the distance fields, mm
+GRID_MM = 0.5
+#: default blend weight w of fill against carve (½ is the L∞ fit; more keeps thin parts)
+BLEND = 0.6
+#: the fields are projected with a slope bound this much steeper than asked, so the faces of
+#: the marching-cubes mesh (which interpolates the fields linearly) keep f·n_z ≥ a_min
+SLOPE_PAD = 0.02
+#: marching cubes runs on every MESH_STRIDE-th field node in x and y (face count ∝ 1/stride²)
+MESH_STRIDE = 2
+
+
+@dataclass(frozen=True)
+class _Node:
+    plane: int  # plane index, -1 for an apex node
+    z: float
+    hole: bool  # material outside the loop
+    polygon: object  # shapely geometry of the loop's inside (apex: flat face or a small disc)
+    slice_index: int = -1  # index into LayeredMesh.slices (-1: apex)
+
+
+@dataclass(frozen=True)
+class _LayerSides:
+    layer: int
+    f: int
+    lower: tuple[int, ...]  # node ids
+    upper: tuple[int, ...]
+    z_lo: float
+    z_hi: float
+    apex_lo: bool
+    apex_hi: bool
+    slab: int
+
+
+@dataclass(frozen=True)
+class Grid:
+    """The xy lattice every field lives on: x = x0 + j·h, y = y0 + i·h, shape (ny, nx)."""
+
+    x0: float
+    y0: float
+    h: float
+    nx: int
+    ny: int
+
+    def points(self) -> tuple[np.ndarray, np.ndarray]:
+        return np.meshgrid(self.x0 + self.h * np.arange(self.nx),
+                           self.y0 + self.h * np.arange(self.ny))
+
+    def window(self, bounds, margin: float) -> tuple[slice, slice]:
+        x0, y0, x1, y1 = bounds
+        j0 = max(int(math.floor((x0 - margin - self.x0) / self.h)), 0)
+        j1 = min(int(math.ceil((x1 + margin - self.x0) / self.h)) + 1, self.nx)
+        i0 = max(int(math.floor((y0 - margin - self.y0) / self.h)), 0)
+        i1 = min(int(math.ceil((y1 + margin - self.y0) / self.h)) + 1, self.ny)
+        return slice(i0, i1), slice(j0, j1)
+
+
+# ----------------------------------------------------------------------------- fields
+
+
+def _boundary_samples(geom, spacing: float) -> np.ndarray:
+    """(k, 2) points along every ring of ``geom`` no farther than ``spacing`` apart."""
+    import shapely
+
+    rings = []
+    for poly in getattr(geom, "geoms", [geom]):
+        if poly.is_empty or poly.geom_type != "Polygon":
+            continue
+        rings.append(np.asarray(poly.exterior.coords))
+        rings += [np.asarray(r.coords) for r in poly.interiors]
+    if not rings:
+        c = shapely.centroid(geom)
+        return np.array([[c.x, c.y]])
+    out = []
+    for r in rings:
+        seg = np.diff(r, axis=0)
+        lens = np.hypot(seg[:, 0], seg[:, 1])
+        n = np.maximum(np.ceil(lens / spacing).astype(int), 1)
+        t = np.concatenate([np.arange(k) / k for k in n])
+        idx = np.repeat(np.arange(len(seg)), n)
+        out.append(r[idx] + t[:, None] * seg[idx])
+    return np.concatenate(out)
+
+
+def signed_distance(geom, grid: Grid) -> np.ndarray:
+    """(ny, nx) signed distance to the region ``geom`` (negative inside), float32.
+
+    Euclidean distance transform of the rasterised region (grid nodes inside ``geom``),
+    moved by h/2 so the zero set lies between inside and outside nodes: 1-Lipschitz on the
+    grid, within h/2 of the true distance.
+    """
+    import shapely
+    from scipy.ndimage import distance_transform_edt
+
+    wi, wj = grid.window(geom.bounds, 2 * grid.h)
+    X, Y = grid.points()
+    inside = np.zeros((grid.ny, grid.nx), bool)
+    inside[wi, wj] = shapely.contains_xy(geom, X[wi, wj], Y[wi, wj])
+    if not inside.any():  # smaller than a grid cell: distance to its centre
+        c = shapely.centroid(geom)
+        return point_distance([[c.x, c.y]], grid)
+    h = grid.h
+    out = distance_transform_edt(~inside, sampling=h) - 0.5 * h
+    d_in = distance_transform_edt(inside, sampling=h) - 0.5 * h
+    out[inside] = -d_in[inside]
+    return out.astype(np.float32)
+
+
+def point_distance(points, grid: Grid) -> np.ndarray:
+    """(ny, nx) distance to the nearest of ``points`` (k, 2)."""
+    from scipy.spatial import cKDTree
+
+    X, Y = grid.points()
+    d, _ = cKDTree(np.asarray(points, float)).query(np.column_stack([X.ravel(), Y.ravel()]))
+    return d.reshape(X.shape).astype(np.float32)
+
+
+# ----------------------------------------------------------------------------- graph
+
+
+def _loop_polygon(vertices, loop):
+    import shapely
+
+    xy = np.asarray(vertices)[np.asarray(loop), :2]
+    poly = shapely.Polygon(xy)
+    area = 0.5 * float(np.sum(xy[:, 0] * np.roll(xy[:, 1], -1) - np.roll(xy[:, 0], -1) * xy[:, 1]))
+    if not poly.is_valid:
+        poly = shapely.make_valid(poly)
+        poly = shapely.union_all([g for g in getattr(poly, "geoms", [poly])
+                                  if g.geom_type in ("Polygon", "MultiPolygon")])
+    return poly, area < 0
+
+
+def _apex(layered: LayeredMesh, layer: int, top: bool, h: float):
+    """(z, polygon or None, points) of a layer's virtual apex node on its missing side."""
+    import shapely
+
+    v, f = layered.vertices, layered.faces[layered.face_layer == layer]
+    zf = v[f, 2]
+    z = float(zf.max() if top else zf.min())
+    eps = 1e-6 * max(1.0, abs(z))
+    at = np.abs(zf - z) <= eps
+    flat = f[at.all(axis=1)]
+    if len(flat):
+        tris = [shapely.Polygon(v[t, :2]) for t in flat]
+        poly = shapely.union_all([t for t in tris if t.area > 0])
+        if not poly.is_empty and poly.area > h * h:
+            return z, poly, None
+    pts = v[np.unique(f[at]), :2]
+    return z, shapely.Point(pts.mean(axis=0)).buffer(h), pts
+
+
+def _build_graph(layered: LayeredMesh, seg: Segmentation, h: float):
+    """Nodes (loops + apexes), per-layer sides, and per-side hole → outer-loop assignment."""
+    nodes: list[_Node] = []
+    apex_pts: dict[int, np.ndarray] = {}
+    lower: dict[int, list[int]] = {}
+    upper: dict[int, list[int]] = {}
+    for si, s in enumerate(layered.slices):
+        poly, hole = _loop_polygon(layered.vertices, s.loop)
+        nid = len(nodes)
+        nodes.append(_Node(int(s.plane), float(layered.heights[s.plane]), hole, poly, si))
+        if s.above >= 0:
+            lower.setdefault(int(s.above), []).append(nid)
+        if s.below >= 0:
+            upper.setdefault(int(s.below), []).append(nid)
+    sides = []
+    for lid in range(layered.n_layers):
+        if not np.any(layered.face_layer == lid):
+            continue
+        lo, hi = list(lower.get(lid, [])), list(upper.get(lid, []))
+        apex_lo, apex_hi = not lo, not hi
+        if apex_lo:
+            z, poly, pts = _apex(layered, lid, False, h)
+            lo = [len(nodes)]
+            nodes.append(_Node(-1, z, False, poly))
+            if pts is not None:
+                apex_pts[lo[0]] = pts
+        if apex_hi:
+            z, poly, pts = _apex(layered, lid, True, h)
+            hi = [len(nodes)]
+            nodes.append(_Node(-1, z, False, poly))
+            if pts is not None:
+                apex_pts[hi[0]] = pts
+        z_lo, z_hi = nodes[lo[0]].z, nodes[hi[0]].z
+        if not z_hi > z_lo:
+            continue
+        sides.append(_LayerSides(lid, int(seg.f[lid]), tuple(lo), tuple(hi), z_lo, z_hi,
+                                 apex_lo, apex_hi, int(layered.layer_slab[lid])))
+    return nodes, sides, apex_pts
+
+
+def _components(nodes, side) -> dict[int, list[int]]:
+    """{outer-loop node: its hole nodes} of one layer side (a hole goes to the outer loop it
+    overlaps most; a side of holes only has the key -1)."""
+    outers = [n for n in side if not nodes[n].hole]
+    comp: dict[int, list[int]] = {n: [] for n in outers}
+    for n in side:
+        if not nodes[n].hole:
+            continue
+        if not outers:
+            comp.setdefault(-1, []).append(n)
+            continue
+        ov = [nodes[n].polygon.intersection(nodes[o].polygon).area for o in outers]
+        comp[outers[int(np.argmax(ov))]].append(n)
+    return comp
+
+
+def _edges(nodes, sides, c: float):
+    """Difference constraints (outer node, inner node, d): φ'_inner ≥ φ'_outer + d."""
+    edges = []
+    for ly in sides:
+        inner, outer = (ly.upper, ly.lower) if ly.f > 0 else (ly.lower, ly.upper)
+        d = c * (ly.z_hi - ly.z_lo)
+        comp = _components(nodes, outer)
+        outers = [o for o in comp if o >= 0]
+        for b in inner:
+            if nodes[b].hole:
+                continue
+            pb = nodes[b].polygon
+            if outers:
+                score = [(pb.intersection(nodes[o].polygon).area, -pb.distance(nodes[o].polygon))
+                         for o in outers]
+                best = outers[max(range(len(outers)), key=lambda k: score[k])]
+                parents = [best] + comp[best]
+            else:
+                parents = comp.get(-1, [])
+            edges += [(a, b, d) for a in parents]
+    return edges
+
+
+def _topological(n: int, edges) -> list[int]:
+    from collections import deque
+
+    indeg = np.zeros(n, int)
+    out: dict[int, list[int]] = {}
+    for a, b, _ in edges:
+        indeg[b] += 1
+        out.setdefault(a, []).append(b)
+    queue = deque(int(i) for i in np.flatnonzero(indeg == 0))
+    order = []
+    while queue:
+        a = queue.popleft()
+        order.append(a)
+        for b in out.get(a, []):
+            indeg[b] -= 1
+            if indeg[b] == 0:
+                queue.append(b)
+    if len(order) != n:
+        raise GeometryError("the layer constraints form a cycle; this layered mesh is invalid")
+    return order
+
+
+def carve(phi: list[np.ndarray], edges, order) -> list[np.ndarray]:
+    """Smallest feasible fields ≥ ``phi`` (material only removed): max pass along the DAG."""
+    out = [p.copy() for p in phi]
+    parents: dict[int, list] = {}
+    for a, b, d in edges:
+        parents.setdefault(b, []).append((a, d))
+    for b in order:
+        for a, d in parents.get(b, ()):
+            np.maximum(out[b], out[a] + np.float32(d), out=out[b])
+    return out
+
+
+def fill(phi: list[np.ndarray], edges, order) -> list[np.ndarray]:
+    """Largest feasible fields ≤ ``phi`` (material only added): min pass against the DAG."""
+    out = [p.copy() for p in phi]
+    children: dict[int, list] = {}
+    for a, b, d in edges:
+        children.setdefault(a, []).append((b, d))
+    for a in reversed(order):
+        for b, d in children.get(a, ()):
+            np.minimum(out[a], out[b] - np.float32(d), out=out[a])
+    return out
+
+
+def constraint_violation(phi: list[np.ndarray], edges) -> float:
+    """Largest φ_outer + d − φ_inner over all constraints and columns (≤ 0: feasible)."""
+    worst = -np.inf
+    for a, b, d in edges:
+        worst = max(worst, float(np.max(phi[a] + np.float32(d) - phi[b])))
+    return worst
+
+
+# ----------------------------------------------------------------------------- projection
+
+
+@dataclass(frozen=True)
+class Projection:
+    """The projected fields and the graph they satisfy (before meshing)."""
+
+    grid: Grid
+    nodes: tuple
+    sides: tuple
+    edges: tuple
+    fields: tuple  # φ' per node
+    c: float
+
+
+def project_fields(layered: LayeredMesh, seg: Segmentation, *, a_min: float,
+                   grid_mm: float = GRID_MM, blend: float = BLEND) -> Projection:
+    """Fields, graph and the blended projection (module docstring)."""
+    if not 0.0 < a_min < 1.0:
+        raise SolverError(f"a_min must lie in (0, 1), got {a_min:g}; try 0.05-0.3")
+    if not 0.0 <= blend <= 1.0:
+        raise SolverError(f"blend weight must lie in [0, 1], got {blend:g}")
+    c = a_min / math.sqrt(1.0 - a_min * a_min)
+    v = layered.vertices
+    height = float(np.ptp(v[:, 2]))
+    h = float(grid_mm)
+    nodes, sides, apex_pts = _build_graph(layered, seg, h)
+    edges = _edges(nodes, sides, c)
+    # fill can grow a cone's base by c·(its height) around its top: keep that on the grid
+    margin = c * height * max(blend, 0.5) + 4 * h
+    lo, hi = v[:, :2].min(axis=0) - margin, v[:, :2].max(axis=0) + margin
+    nx, ny = (np.ceil((hi - lo) / h).astype(int) + 1)
+    grid = Grid(float(lo[0]), float(lo[1]), h, int(nx), int(ny))
+    phi = []
+    for nid, nd in enumerate(nodes):
+        if nid in apex_pts:
+            field = point_distance(apex_pts[nid], grid)
+        else:
+            field = signed_distance(nd.polygon, grid)
+        phi.append(-field if nd.hole else field)
+    order = _topological(len(nodes), edges)
+    carved = carve(phi, edges, order)
+    filled = fill(phi, edges, order)
+    # Voronoi barrier between the outer loops of one plane: (φ_s − min_other φ)/2 is
+    # 1-Lipschitz and < 0 only nearer to s, so the fill cannot grow into a neighbour
+    by_plane: dict[int, list[int]] = {}
+    for nid, nd in enumerate(nodes):
+        if nd.plane >= 0 and not nd.hole:
+            by_plane.setdefault(nd.plane, []).append(nid)
+    raised = list(filled)
+    for ids in by_plane.values():
+        if len(ids) < 2:
+            continue
+        stack = np.stack([phi[i] for i in ids])
+        for k, nid in enumerate(ids):
+            others = np.min(np.delete(stack, k, axis=0), axis=0)
+            raised[nid] = np.maximum(filled[nid], 0.5 * (phi[nid] - others))
+    filled = carve(raised, edges, order)
+    w = np.float32(blend)
+    fields = [w * f + (np.float32(1) - w) * k for f, k in zip(filled, carved, strict=True)]
+    return Projection(grid, tuple(nodes), tuple(sides), tuple(edges), tuple(fields), c)
+
+
+def _side_field(proj: Projection, side) -> np.ndarray:
+    comp = _components(proj.nodes, side)
+    parts = []
+    for outer, holes in comp.items():
+        ids = ([outer] if outer >= 0 else []) + holes
+        parts.append(np.max(np.stack([proj.fields[i] for i in ids]), axis=0))
+    return np.min(np.stack(parts), axis=0)
+
+
+# ----------------------------------------------------------------------------- meshing
+
+
+def _levels(proj: Projection, heights) -> tuple[np.ndarray, list]:
+    h = proj.grid.h
+    pad = 0.25 * h
+    zs = set(float(z) for z in heights)
+    for ly in proj.sides:
+        zs |= {ly.z_lo, ly.z_hi}
+        if ly.apex_lo:
+            zs.add(ly.z_lo - pad)
+        if ly.apex_hi:
+            zs.add(ly.z_hi + pad)
+    levels = np.array(sorted(zs))
+    keep = np.concatenate([[True], np.diff(levels) > 1e-9])
+    return levels[keep], pad
+
+
+def derived_mesh(proj: Projection, heights, *, stride: int = 1
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Marching cubes of the union of the layers' interpolated fields (on every
+    ``stride``-th grid node in x and y; the levels are the planes and apexes).
+
+    Returns vertices (n, 3), outward faces (m, 3), the levels (z of every grid level) and
+    the origin layer of every face (the layer whose field is lowest at its centroid).
+    """
+    from skimage.measure import marching_cubes
+
+    levels, _ = _levels(proj, heights)
+    g = proj.grid
+    side_lo = [_side_field(proj, ly.lower) for ly in proj.sides]
+    side_hi = [_side_field(proj, ly.upper) for ly in proj.sides]
+    s = max(int(stride), 1)
+    hm = g.h * s
+    big = np.float32(4 * hm)
+    sub = (slice(None, None, s), slice(None, None, s))
+    ny, nx = side_lo[0][sub].shape
+    vol = np.full((len(levels) + 2, ny, nx), big, np.float32)
+    for k, z in enumerate(levels):
+        for i, ly in enumerate(proj.sides):
+            if ly.z_lo - 1e-12 <= z <= ly.z_hi + 1e-12:
+                t = np.float32((z - ly.z_lo) / (ly.z_hi - ly.z_lo))
+                np.minimum(vol[k + 1], (1 - t) * side_lo[i][sub] + t * side_hi[i][sub],
+                           out=vol[k + 1])
+    np.minimum(vol, big, out=vol)
+    # no crossing on or next to a grid node (that would leave slivers with no direction)
+    snap = np.float32(0.05 * hm)
+    near = np.abs(vol) < snap
+    vol[near] = np.where(vol[near] < 0, -snap, snap)
+    vol[:, :, [0, -1]] = big
+    vol[:, [0, -1], :] = big
+    verts, faces, _, _ = marching_cubes(vol, level=0.0, allow_degenerate=False)
+    zl = np.concatenate([[levels[0] - 1.0], levels, [levels[-1] + 1.0]])
+    z = np.interp(verts[:, 0], np.arange(len(zl)), zl)
+    # a vertex on a level sits exactly on it (marching cubes returns float32-rounded indices)
+    kz = np.rint(verts[:, 0])
+    on = np.abs(verts[:, 0] - kz) < 1e-4
+    z[on] = zl[kz[on].astype(int)]
+    xyz = np.column_stack([g.x0 + hm * verts[:, 2], g.y0 + hm * verts[:, 1], z])
+    faces = np.asarray(faces, np.int64)
+    a, b, cc = xyz[faces[:, 0]], xyz[faces[:, 1]], xyz[faces[:, 2]]
+    if np.einsum("ij,ij->i", a, np.cross(b, cc)).sum() < 0:
+        faces = faces[:, ::-1].copy()
+    origin = _face_origin(proj, xyz, faces, side_lo, side_hi, heights)
+    return xyz, faces, levels, origin
+
+
+def _face_origin(proj, xyz, faces, side_lo, side_hi, heights) -> np.ndarray:
+    """Layer (index into proj.sides) of the face's slab whose interpolated field is nearest
+    zero at each face centroid (the layer whose surface the face is a piece of)."""
+    g = proj.grid
+    cen = xyz[faces].mean(axis=1)
+    slab = np.searchsorted(np.asarray(heights, float), cen[:, 2])
+    j = np.clip(np.rint((cen[:, 0] - g.x0) / g.h).astype(int), 0, g.nx - 1)
+    i = np.clip(np.rint((cen[:, 1] - g.y0) / g.h).astype(int), 0, g.ny - 1)
+    best = np.full(len(faces), np.inf)
+    origin = np.full(len(faces), -1, np.int64)
+    for k, ly in enumerate(proj.sides):
+        inside = slab == ly.slab
+        if not inside.any():
+            continue
+        t = np.clip((cen[inside, 2] - ly.z_lo) / (ly.z_hi - ly.z_lo), 0.0, 1.0)
+        val = np.abs((1 - t) * side_lo[k][i[inside], j[inside]] + t * side_hi[k][i[inside], j[inside]])
+        idx = np.flatnonzero(inside)
+        better = val < best[idx]
+        best[idx[better]] = val[better]
+        origin[idx[better]] = k
+    return origin
+
+
+# ----------------------------------------------------------------------------- re-layering
+
+
+def relayer(vertices, faces, heights) -> LayeredMesh:
+    """The ``LayeredMesh`` of a mesh whose faces each lie between two consecutive planes
+    and whose plane crossings are its own edges (``derived_mesh``): layers are the
+    edge-connected face sets of each slab, slices the loops of edges on each plane."""
+    import trimesh
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    v = np.asarray(vertices, float)
+    f = np.asarray(faces, np.int64)
+    heights = np.asarray(heights, float)
+    zc = v[f, 2].mean(axis=1)
+    slab = np.searchsorted(heights, zc)
+    vp = np.full(len(v), -1, np.int64)
+    k = np.searchsorted(heights, v[:, 2])
+    kk = np.clip(k, 0, len(heights) - 1)
+    vp[heights[kk] == v[:, 2]] = kk[heights[kk] == v[:, 2]]
+    adj = trimesh.graph.face_adjacency(faces=f)
+    same = slab[adj[:, 0]] == slab[adj[:, 1]]
+    m = len(f)
+    graph = coo_matrix((np.ones(int(same.sum())), (adj[same, 0], adj[same, 1])), shape=(m, m))
+    _, face_layer = connected_components(graph, directed=False)
+    nl = int(face_layer.max()) + 1 if m else 0
+    layer_slab = np.zeros(nl, np.int64)
+    layer_slab[face_layer] = slab
+    # directed edges of every face; an edge on plane p between a face below and one above
+    e = np.stack([f, np.roll(f, -1, axis=1)], axis=2).reshape(-1, 2)
+    ef = np.repeat(np.arange(m), 3)
+    on = (vp[e[:, 0]] >= 0) & (vp[e[:, 0]] == vp[e[:, 1]])
+    below = on & (slab[ef] == vp[e[:, 0]])
+    # the face below the plane runs along the loop with the material on its left (seen
+    # from +z the loop then turns counter-clockwise around an outer boundary)
+    nxt = dict(zip(e[below, 0].tolist(), e[below, 1].tolist(), strict=True))
+    face_of = dict(zip(e[below, 0].tolist(), ef[below].tolist(), strict=True))
+    twin = {}
+    above = on & (slab[ef] == vp[e[:, 0]] + 1)
+    for (a, b), fi in zip(e[above].tolist(), ef[above].tolist(), strict=True):
+        twin[(b, a)] = fi
+    from springcam.geometry.model import Slice
+
+    slices, pairs, seen = [], [], set()
+    for start in list(nxt):
+        if start in seen:
+            continue
+        loop, cur = [], start
+        while cur not in seen:
+            seen.add(cur)
+            loop.append(cur)
+            cur = nxt.get(cur)
+            if cur is None:
+                raise GeometryError("derived mesh has an open slice loop; try a finer --grid")
+        lb = int(face_layer[face_of[start]])
+        fa = twin.get((start, nxt[start]))
+        la = int(face_layer[fa]) if fa is not None else -1
+        xy = v[loop, :2]
+        area = np.sum(xy[:, 0] * np.roll(xy[:, 1], -1) - np.roll(xy[:, 0], -1) * xy[:, 1])
+        if area == 0:
+            continue
+        # chained along the face below, an outer loop runs clockwise: turn it round
+        slices.append(Slice(int(vp[start]), np.array(loop[::-1]), lb, la))
+        if la >= 0:
+            pairs.append((lb, la))
+    lp = np.unique(np.array(pairs, np.int64).reshape(-1, 2), axis=0)
+    return LayeredMesh(vertices=v, faces=f, heights=heights, face_layer=face_layer,
+                       layer_slab=layer_slab, vertex_plane=vp, slices=tuple(slices),
+                       layer_pairs=lp)
+
+
+# ----------------------------------------------------------------------------- verification
+
+
+@dataclass(frozen=True)
+class ProjectionCheck:
+    """What ``check_projection`` measured on the derived shape."""
+
+    min_fnz: float  # over non-degenerate, non-end-cap faces
+    slope_faces: int  # faces below a_min − tol (marching-cubes faces across sharp edges of
+    # the fields: their chords tilt by up to √2 more than the surface; reported, the nesting
+    # with inset c·Δz that the slope stands for is what is checked)
+    nesting_layers: tuple[int, ...]  # layers whose inner side leaves the outer side inset
+    nesting_excess_mm: float  # how far (worst), mm
+    mixed_layers: int  # derived layers made of two input layers with different f
+    constraint_mm: float  # worst field constraint violation (≤ 0 feasible)
+
+
+def _side_region(vertices, loops, box):
+    import shapely
+
+    outer, holes = [], []
+    for lp in loops:
+        poly, hole = _loop_polygon(vertices, lp)
+        (holes if hole else outer).append(poly)
+    region = shapely.union_all(outer) if outer else box
+    if holes:
+        region = region.difference(shapely.union_all(holes))
+    return region
+
+
+def nesting_excess(layered: LayeredMesh, f, c: float) -> tuple[list[int], float, dict]:
+    """Per layer with slices on both sides: how far (mm) its inner side leaves its outer side
+    inset by c·Δz (hole loops count with their orientation). Returns (layers, worst, all)."""
+    import shapely
+
+    v = layered.vertices
+    lo = v[:, :2].min(axis=0) - 1e3
+    hi = v[:, :2].max(axis=0) + 1e3
+    box = shapely.box(lo[0], lo[1], hi[0], hi[1])
+    lower: dict[int, list] = {}
+    upper: dict[int, list] = {}
+    for s in layered.slices:
+        if s.above >= 0:
+            lower.setdefault(int(s.above), []).append(s)
+        if s.below >= 0:
+            upper.setdefault(int(s.below), []).append(s)
+    excess = {}
+    for lid in sorted(set(lower) & set(upper)):
+        r_lo = _side_region(v, [s.loop for s in lower[lid]], box)
+        r_hi = _side_region(v, [s.loop for s in upper[lid]], box)
+        dz = float(layered.heights[upper[lid][0].plane] - layered.heights[lower[lid][0].plane])
+        inner, outer = (r_hi, r_lo) if f[lid] > 0 else (r_lo, r_hi)
+        if inner.is_empty:
+            continue
+        outside = inner.difference(outer)
+        if outside.area > 1e-9:
+            pts = _boundary_samples(outside, 0.05)
+            gap = float(np.max(shapely.distance(shapely.points(pts), outer.boundary))) + c * dz
+        else:
+            inset = outer.buffer(-c * dz)
+            left = inner.difference(inset)
+            if left.area <= 1e-9:
+                excess[lid] = 0.0
+                continue
+            pts = _boundary_samples(left, 0.05)
+            d = shapely.distance(shapely.points(pts), outer.boundary)
+            gap = float(max(c * dz - np.min(d), 0.0))
+        excess[lid] = gap
+    return [k for k, x in excess.items() if x > 0], max(excess.values(), default=0.0), excess
+
+
+def check_projection(shape: ConeShape, c: float, constraint_mm: float,
+                     mixed_layers: int) -> ProjectionCheck:
+    """Measure the derived shape without trusting the construction."""
+    from springcam import tol
+    from springcam.geometry.shape_opt import face_fnz
+
+    layered = shape.layered
+    fnz = face_fnz(shape.vertices, layered.faces, shape.face_f)
+    ok = np.isfinite(fnz)
+    if len(shape.segmentation.end_caps):
+        ok[shape.segmentation.end_caps] = False
+    min_fnz = float(np.min(fnz[ok])) if ok.any() else float("nan")
+    slope_faces = int(np.sum(fnz[ok] < shape.a_min - tol.FEASIBILITY))
+    bad, worst, excess = nesting_excess(layered, shape.segmentation.f, c)
+    over = tuple(k for k in bad if excess[k] > tol.NESTING_MM)
+    return ProjectionCheck(min_fnz, slope_faces, over, worst, mixed_layers, constraint_mm)
+
+
+# ----------------------------------------------------------------------------- public API
+
+
+def _stage(stages, name: str):
+    """``stages.stage(name)`` of the caller's stage timer, or nothing when none was given."""
+    from contextlib import nullcontext
+
+    return stages.stage(name) if stages is not None else nullcontext()
+
+
+def _new_segmentation(layered: LayeredMesh, seg: Segmentation, proj: Projection, origin,
+                      levels) -> tuple[Segmentation, int]:
+    """f of every derived layer (from the input layer its faces come from), its branches,
+    and the number of derived layers whose faces come from input layers of both f."""
+    from springcam.geometry.segmentation import branches
+
+    sides = proj.sides
+    side_f = np.array([ly.f for ly in sides] + [1], np.int64)
+    ff = side_f[origin]  # origin -1 → last entry (+1), counted as mixed below if it matters
+    nl = layered.n_layers
+    pos = np.bincount(layered.face_layer, weights=(ff > 0), minlength=nl)
+    tot = np.bincount(layered.face_layer, minlength=nl)
+    f = np.where(pos * 2 >= tot, 1, -1).astype(np.int64)
+    mixed = int(np.sum((pos > 0) & (pos < tot)))
+    # end caps: the flat lid / floor of an apex node (between the apex and its pad level)
+    v, fc = layered.vertices, layered.faces
+    zmin, zmax = v[fc, 2].min(axis=1), v[fc, 2].max(axis=1)
+    z_hi = np.array([ly.z_hi if ly.apex_hi else np.inf for ly in sides] + [np.inf])[origin]
+    z_lo = np.array([ly.z_lo if ly.apex_lo else -np.inf for ly in sides] + [-np.inf])[origin]
+    caps = np.flatnonzero((zmin >= z_hi - 1e-9) | (zmax <= z_lo + 1e-9))
+    pairs = layered.layer_pairs
+    switches = int(np.count_nonzero(f[pairs[:, 0]] != f[pairs[:, 1]])) if len(pairs) else 0
+    br = branches(nl, pairs)
+    parts = sum(1 + int(np.count_nonzero(np.diff(f[list(b)]))) for b in br)
+    out = Segmentation(f=f, cones=seg.cones, mismatch=seg.mismatch, switches=switches,
+                       branches=br, parts_lower_bound=parts, end_caps=caps,
+                       cones_asked=seg.cones_asked)
+    return out, mixed
+
+
+def project_shape(layered: LayeredMesh, segmentation: Segmentation, *, a_min: float = 0.2,
+                  grid_mm: float = GRID_MM, blend: float = BLEND, stride: int = MESH_STRIDE,
+                  stages=None, input_mesh=None) -> ConeShape:
+    """The nearest stack of nested slice regions (module docstring) as a verified ``ConeShape``.
+
+    layered, segmentation : the analysis (spring frame, mm)
+    a_min : slope bound the result must satisfy (f·n_z on its faces, inset c·Δz per layer)
+    grid_mm : field grid spacing; blend : w of fill against carve
+    input_mesh : (vertices, faces) of the surface deviations are measured to (default: the
+        layered input)
+
+    Raises ``SolverError`` when the derived shape fails its own check (not expected; it says
+    what was measured).
+    """
+    from springcam import tol
+    from springcam.geometry.fidelity import surface_to_surface
+    from springcam.geometry.shape_opt import face_fnz
+    if len(segmentation.f) != layered.n_layers:
+        raise SolverError(
+            f"segmentation has {len(segmentation.f)} layers but the mesh has {layered.n_layers}; "
+            "segment this layered mesh again"
+        )
+    if not 0.0 < a_min < 1.0 - SLOPE_PAD:
+        raise SolverError(f"a_min must lie in (0, {1 - SLOPE_PAD:g}), got {a_min:g}; try 0.05-0.3")
+    with _stage(stages, "shape: fields"):
+        proj = project_fields(layered, segmentation, a_min=a_min + SLOPE_PAD, grid_mm=grid_mm,
+                              blend=blend)
+    with _stage(stages, "shape: mesh"):
+        xyz, faces, levels, origin = derived_mesh(proj, layered.heights, stride=stride)
+        if len(faces) == 0:
+            raise SolverError("the projected shape is empty; try more cones or a smaller --a-min")
+        out = relayer(xyz, faces, layered.heights)
+        seg, mixed = _new_segmentation(out, segmentation, proj, origin, levels)
+    with _stage(stages, "shape: verify"):
+        face_f = seg.face_f(out)
+        fnz = face_fnz(out.vertices, out.faces, face_f)
+        ok = np.isfinite(fnz)
+        ok[seg.end_caps] = False
+        src = input_mesh if input_mesh is not None else (layered.vertices, layered.faces)
+        dist = surface_to_surface(out.vertices, src[0], src[1])
+        shape = ConeShape(
+            layered=out, segmentation=seg, vertices=out.vertices, face_f=face_f,
+            a_min=float(a_min), min_fnz=float(np.min(fnz[ok])) if ok.any() else float("nan"),
+            displacement=dist, max_deviation_mm=float(dist.max(initial=0.0)),
+            mean_deviation_mm=float(dist.mean()) if len(dist) else 0.0, iterations=0,
+            solver_status="projection", surface_max_mm=float(dist.max(initial=0.0)),
+            surface_mean_mm=float(dist.mean()) if len(dist) else 0.0,
+        )
+        c = a_min / math.sqrt(1.0 - a_min * a_min)
+        check = check_projection(shape, c, constraint_violation(list(proj.fields), proj.edges),
+                                 mixed)
+    log.info("projection: %d nodes, %d constraints, %d derived faces, %d layers, min f·n_z "
+             "%.4f (%d faces below), nesting excess %.3f mm, %d mixed layers", len(proj.nodes),
+             len(proj.edges), len(out.faces), out.n_layers, check.min_fnz, check.slope_faces,
+             check.nesting_excess_mm, check.mixed_layers)
+    problems = []
+    if check.constraint_mm > 1e-3:
+        problems.append(f"the fields break a layer constraint by {check.constraint_mm:.4f} mm")
+    if check.nesting_layers:
+        problems.append(f"{len(check.nesting_layers)} layers not nested within "
+                        f"{tol.NESTING_MM} mm (worst {check.nesting_excess_mm:.3f} mm)")
+    if check.mixed_layers:
+        problems.append(f"{check.mixed_layers} layers join cones of both directions")
+    if problems:
+        raise SolverError("projected shape failed its check: " + "; ".join(problems)
+                          + f"; try a finer --grid than {grid_mm:g} mm")
+    return shape
