@@ -254,16 +254,6 @@ def _route_options(options: dict, *funcs) -> list[dict]:
     return out
 
 
-def _shape_of(result):
-    """The ``ConeShape`` inside whatever ``optimize`` returned."""
-    if hasattr(result, "face_f") and hasattr(result, "layered"):
-        return result
-    for name in ("shape", "cone_shape"):
-        if hasattr(result, name):
-            return getattr(result, name)
-    raise TypeError(f"optimize returned {type(result).__name__} without a ConeShape")
-
-
 def plan_geometry(path, *, d: float | None = None, h: float | None = None,
                   gap: float | None = None, a_min: float | None = None,
                   spring_profile: str | None = None, clockwise: bool = False,
@@ -280,24 +270,19 @@ def plan_geometry(path, *, d: float | None = None, h: float | None = None,
 
     stages = stages if stages is not None else Stages()
     params = spring_params(d=d, g=gap, h=h, a_min=a_min, profile=spring_profile)  # fail early
-    analyze_fn = globals().get("analyze")
-    optimize_fn = globals().get("optimize") or _optimize_layers
-    if analyze_fn is None:
-        from springcam.errors import SpringcamError
-
-        raise SpringcamError("this build has no analyze stage; cannot plan")
-    an_kw, op_kw = _route_options(options, analyze_fn, optimize_fn)
+    an_kw, op_kw = _route_options(options, analyze, optimize)
     for k in ("stages", "a_min"):
         an_kw.pop(k, None)
         op_kw.pop(k, None)
 
-    analysis = analyze_fn(path, stages=stages, **an_kw)
+    analysis = analyze(path, stages=stages, **an_kw)
+    fired: list[str] = []  # fallbacks outside the shape stage (seam turns, features, axes)
     # the shape gets a slightly steeper bound than the springs need, so that the windings'
     # flat gaps keep a margin over g after the polyline is discretised (tol.SLOPE_MARGIN)
     a_shape = min(params.a_min + tol.SLOPE_MARGIN, 0.95)
 
     def attempt(an):
-        shape = _shape_of(optimize_fn(an, a_min=a_shape, stages=stages, **op_kw))
+        shape = optimize(an, a_min=a_shape, stages=stages, **op_kw)
         # where the windings are split into half turns depends on the seam; a layout whose
         # proof fails at one seam often passes at another, which costs a second, not an axis
         first = None
@@ -315,24 +300,27 @@ def plan_geometry(path, *, d: float | None = None, h: float | None = None,
             if step:
                 log.warning("%s; with the seam turned to %g° every sub-spring packs", first,
                             angle)
+                fired.append(f"seam turned to {angle:g}°")
             return shape, spring_set, report, angle
         raise first
 
     analysis, (shape, spring_set, report, seam) = with_axis_fallback(
-        analysis, attempt, analyze_kw=an_kw, stages=stages, analyze_fn=analyze_fn,
+        analysis, attempt, analyze_kw=an_kw, stages=stages,
         feature_mm=params.pitch,  # what these springs cannot wind around
+        fired=fired,
     )
+    if fired:
+        import dataclasses
 
+        shape = dataclasses.replace(shape, fallbacks=tuple(fired) + tuple(shape.fallbacks))
     return PlanGeometry(str(path), analysis, shape, params, spring_set, report, seam)
 
 
 def _check_cuttable(spring_set, spring_profile=None) -> None:
     """CAM's own test of every strip (kerf + web between windings), run while the geometry
     can still change: a layout the proof accepts but CAM would refuse is tried again."""
-    cam_kerf = _optional_module("springcam.cam.kerf")
-    cam_strips = _optional_module("springcam.cam.strips")
-    if cam_kerf is None or cam_strips is None:
-        return
+    from springcam.cam import kerf as cam_kerf
+    from springcam.cam import strips as cam_strips
     from springcam.params import DEFAULT_SPRING_PROFILE
 
     sp = _profile(spring_profile, DEFAULT_SPRING_PROFILE)
@@ -342,7 +330,7 @@ def _check_cuttable(spring_set, spring_profile=None) -> None:
 
 def with_axis_fallback(analysis, attempt, *, analyze_kw: dict, stages: Stages,
                        attempts: int | None = None, analyze_fn=None,
-                       feature_mm: float | None = None):
+                       feature_mm: float | None = None, fired: list | None = None):
     """``attempt(analysis)``, retried without thin features, then along the runner-up axes,
     when it cannot be verified.
 
@@ -352,7 +340,8 @@ def with_axis_fallback(analysis, attempt, *, analyze_kw: dict, stages: Stages,
     ``analyze_kw`` sets ``min_feature_mm`` itself (0 = never). When the axis was searched,
     the next runner-ups follow (``AXIS_ATTEMPTS`` directions in all); a given axis is never
     changed. Returns ``(analysis, result)``; raises the first error, noting what else was
-    tried, when nothing works.
+    tried, when nothing works. Each fallback that fired is appended to ``fired`` (if given)
+    and logged as a warning.
     """
     import dataclasses
 
@@ -386,6 +375,8 @@ def with_axis_fallback(analysis, attempt, *, analyze_kw: dict, stages: Stages,
                     if dataclasses.is_dataclass(again):
                         again = dataclasses.replace(again, axis_choice=choice)
                     analysis, filtered = again, True
+                    if fired is not None:
+                        fired.append(f"without parts thinner than {feature_mm:g} mm")
                     continue
                 log.warning("the shape has no such parts")
             if not fallbacks:
@@ -403,17 +394,9 @@ def with_axis_fallback(analysis, attempt, *, analyze_kw: dict, stages: Stages,
                         [round(float(c), 4) for c in analysis.frame.axis], exc,
                         [round(float(c), 4) for c in nxt.axis])
             kw = dict(analyze_kw, axis=tuple(float(c) for c in nxt.axis))
+            if fired is not None:
+                fired.append(f"runner-up axis {[round(float(c), 4) for c in nxt.axis]}")
             analysis = analyze_fn(analysis.input, stages=stages, **kw)
-
-
-def _optimize_layers(analysis, *, a_min: float, w_prox: float = 1.0, w_smooth: float = 0.1,
-                     w_sim: float = 1.0, max_iter: int = 300, max_seconds: float = 600.0,
-             stages: Stages | None = None):
-    """Shape optimisation of an ``Analysis`` (used while ``optimize`` is not in this module)."""
-    from springcam.geometry.shape_opt import optimize_shape
-
-    return optimize_shape(analysis.layered, analysis.segmentation, a_min=a_min, w_prox=w_prox,
-                          w_smooth=w_smooth, w_sim=w_sim, max_iter=max_iter, stages=stages)
 
 
 def springs_summary(spring_set, report=None) -> list[dict]:
@@ -442,7 +425,7 @@ def springs_summary(spring_set, report=None) -> list[dict]:
 
 def _report_sections(geo: PlanGeometry) -> dict:
     """analysis + shape sections from ``export.report`` (minimal ones if it is not there)."""
-    rep = _optional_module("springcam.export.report")
+    from springcam.export import report as rep
     out: dict = {}
     for key, names, obj in (("analysis", ("analysis_section",), geo.analysis),
                             ("shape", ("shape_section",), geo.shape)):
@@ -522,18 +505,6 @@ def plan(path, *, out_dir, stages: Stages | None = None, **options) -> PlanResul
         files.append("plan.json")
     summary["timings_s"] = dict(stages.timings_s)
     return PlanResult(str(out_dir), tuple(files), summary, geo, dict(stages.timings_s))
-
-
-def _optional_module(name: str):
-    """A module written by another stage, or None while it does not exist yet."""
-    import importlib
-
-    try:
-        return importlib.import_module(name)
-    except ModuleNotFoundError as exc:
-        if exc.name != name:
-            raise
-        return None
 
 
 def _finite(x):
@@ -715,8 +686,9 @@ def make_cam(springs, shape=None, *, spring_profile=None, holder_profile=None, m
     with stages.stage("cam: strips"):
         _check_cuttable(springs, sp)
         hold = None
-        holders_mod = _optional_module("springcam.cam.holders") if holders else None
-        if holders_mod is not None and shape is not None:
+        if holders and shape is not None:
+            from springcam.cam import holders as holders_mod
+
             hold = holders_mod.make_holders(shape, springs, spring_profile=sp, holder_profile=hp,
                                 clearance_mm=clearance_mm, plates=plates)
         contacts = hold.contact_points() if hold is not None else {}
@@ -776,7 +748,7 @@ def export_cam(cam: CamResult, folder, *, origin=(0.0, 0.0), dxf_r12: bool = Fal
         rendered = render_sheets(cam.jobs, opts, formats)
         files_by_sheet = write_sheet_files(rendered, folder)
     info = {}
-    planner = _optional_module("springcam.machine.planner")
+    from springcam.machine import planner
     for sid, texts in rendered.items():
         g = texts.get("gcode")
         info[sid] = {
@@ -784,7 +756,7 @@ def export_cam(cam: CamResult, folder, *, origin=(0.0, 0.0), dxf_r12: bool = Fal
             "gcode_lines": None if g is None else g.count("\n"),
             "gcode_bytes": None if g is None else len(g.encode()),
         }
-        if g is not None and planner is not None:  # GRBL planner time of the written file
+        if g is not None:  # GRBL planner time of the written file
             with stages.stage("cam: time estimate"):
                 sim = planner.simulate(g.splitlines(), cam.machine)
             info[sid].update(estimated_s=round(float(sim.expected_s), 2),
@@ -815,23 +787,78 @@ def cam_summary(cam: CamResult, exported: dict | None = None) -> dict:
 # (owned by the shape stage)
 
 
-def optimize(analysis, *, a_min: float = 0.2, w_prox: float = 1.0, w_smooth: float = 0.1,
-             w_sim: float = 1.0, max_iter: int = 300, max_seconds: float = 600.0,
-             stages: Stages | None = None):
+#: the shape optimisers ``optimize`` can run (the first is the default)
+OPTIMIZERS = ("projection", "ipopt")
+
+
+def optimize(analysis, *, optimizer: str = "projection", a_min: float = 0.2,
+             w_prox: float = 1.0, w_smooth: float = 0.1, w_sim: float = 1.0,
+             max_iter: int = 300, max_seconds: float = 600.0, grid_mm: float | None = None,
+             blend: float | None = None, stages: Stages | None = None):
     """Shape optimisation of an ``Analysis`` onto stacked generalized cones → ``ConeShape``.
 
-    Raises ``SolverError`` (one line, with what to try) when no verified feasible shape exists.
+    optimizer : "projection" (default; ``geometry.projection``, feasible by construction,
+        ``grid_mm`` / ``blend`` its field spacing and fill weight) or "ipopt" (the paper's
+        formulation, ``geometry.shape_opt``; ``w_*``, ``max_iter``, ``max_seconds``).
+    A projection that fails its own check is run again with twice the slope pad
+    (``projection.SLOPE_PAD``), then given to IPOPT; every such fallback is named in ``shape.fallbacks`` and logged as a warning.
+    The result carries ``fidelity`` (two-sided surface distance to the input, the same for
+    both optimisers). Raises ``SolverError`` (one line, with what to try) when no verified
+    shape exists.
     """
-    from springcam.errors import InputError
+    import dataclasses
+
+    from springcam.errors import InputError, SolverError
+    from springcam.geometry import projection
+    from springcam.geometry.fidelity import fidelity
     from springcam.geometry.shape_opt import optimize_shape
 
+    if optimizer not in OPTIMIZERS:
+        raise InputError(f"unknown optimizer {optimizer!r}; choose one of {', '.join(OPTIMIZERS)}")
     for name, value in (("w_prox", w_prox), ("w_smooth", w_smooth), ("w_sim", w_sim)):
         if not (isinstance(value, int | float) and 0 <= float(value) < float("inf")):
             raise InputError(f"{name} must be a number ≥ 0, got {value!r}")
     if isinstance(a_min, bool) or not isinstance(a_min, int | float):
         raise InputError(f"a_min must be a number in (0, 1), got {a_min!r}")
+    grid_mm = projection.GRID_MM if grid_mm is None else grid_mm
+    blend = projection.BLEND if blend is None else blend
+    for name, value, lo, hi in (("grid_mm", grid_mm, 0.05, 10.0), ("blend", blend, 0.0, 1.0)):
+        if isinstance(value, bool) or not isinstance(value, int | float) or \
+                not lo <= float(value) <= hi:
+            raise InputError(f"{name} must be a number in {lo:g}..{hi:g}, got {value!r}")
     stages = stages if stages is not None else Stages()
-    return optimize_shape(analysis.layered, analysis.segmentation, a_min=float(a_min),
-                          w_prox=float(w_prox), w_smooth=float(w_smooth), w_sim=float(w_sim),
-                          max_iter=int(max_iter), max_seconds=float(max_seconds),
-                          stages=stages)
+    layered, seg = analysis.layered, analysis.segmentation
+    surface = (analysis.frame.to_spring(analysis.input.vertices), analysis.input.faces)
+
+    def run_ipopt():
+        return optimize_shape(layered, seg, a_min=float(a_min), w_prox=float(w_prox),
+                              w_smooth=float(w_smooth), w_sim=float(w_sim),
+                              max_iter=int(max_iter), max_seconds=float(max_seconds),
+                              stages=stages)
+
+    fallbacks: list[str] = []
+    if optimizer == "ipopt":
+        shape = run_ipopt()
+    else:
+        shape, first = None, None
+        for pad in (projection.SLOPE_PAD, 2 * projection.SLOPE_PAD):
+            try:
+                shape = projection.project_shape(layered, seg, a_min=float(a_min),
+                                                 grid_mm=float(grid_mm), blend=float(blend),
+                                                 slope_pad=pad, stages=stages,
+                                                 input_mesh=surface)
+                break
+            except SolverError as exc:
+                first = first or exc
+                fallbacks.append(f"projection with slope pad {pad:g} failed ({exc})")
+                log.warning("fallback: %s", fallbacks[-1])
+        if shape is None:
+            log.warning("fallback: IPOPT after the projection failed")
+            try:
+                shape = run_ipopt()
+            except SolverError:
+                raise first from None
+            fallbacks.append("ipopt")
+    with stages.stage("shape: fidelity"):
+        fid = fidelity(surface[0], surface[1], shape.vertices, shape.layered.faces)
+    return dataclasses.replace(shape, fallbacks=tuple(fallbacks), fidelity=fid)

@@ -42,14 +42,40 @@ def test_optimize_writes_ply_plan_and_preview(bulge, tmp_path):
     shape = plan["shape"]
     assert shape["min_fnz"] >= shape["a_min"] - 1e-6 == 0.2 - 1e-6
     assert 0 < shape["mean_deviation_mm"] <= shape["max_deviation_mm"] < 30
-    assert shape["solver_status"] in ("optimal", "acceptable", "converged")
+    assert shape["optimizer"] == "projection" == shape["solver_status"]
+    assert shape["fallbacks"] == []
+    fid = shape["fidelity"]
+    assert 0 < fid["mean_mm"] <= fid["p95_mm"] <= fid["max_mm"] < 30
+    assert fid["mean_rel_height"] == pytest.approx(fid["mean_mm"] / 200.0, abs=1e-3)
     assert plan["analysis"]["cones"] == 2 and len(plan["analysis"]["f"]) == plan["analysis"]["layers"]
-    assert "shape: ipopt" in plan["timings_s"]
+    assert "shape: fields" in plan["timings_s"] and "shape: ipopt" not in plan["timings_s"]
     ply = trimesh.load(out / "optimized.ply", process=False)
     assert len(ply.faces) == shape["faces"] and len(ply.vertices) == shape["vertices"]
     assert ply.bounds[1][2] == pytest.approx(200.0, abs=1e-3)  # spring frame, mm
     png = (out / "preview" / "shape.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.mark.slow
+def test_optimizer_ipopt_runs_the_paper_formulation(bulge, tmp_path):
+    out = tmp_path / "out"
+    result = runner.invoke(app, ["optimize", str(bulge), *ARGS, "--out", str(out), "--json",
+                                 "--optimizer", "ipopt"])
+    assert result.exit_code == 0, result.output
+    shape = json.loads((out / "plan.json").read_text())["shape"]
+    assert shape["optimizer"] == "ipopt" and shape["solver_status"] in ("optimal", "acceptable",
+                                                                         "converged")
+    assert shape["min_fnz"] >= shape["a_min"] - 1e-6
+    assert shape["fidelity"]["mean_mm"] > 0  # measured the same way as for the projection
+
+
+def test_unknown_optimizer_fails_cleanly(bulge, tmp_path):
+    out = tmp_path / "out"
+    result = runner.invoke(app, ["optimize", str(bulge), *ARGS, "--out", str(out),
+                                 "--optimizer", "newton"])
+    assert result.exit_code == 2
+    assert "optimizer" in result.output and "Traceback" not in result.output
+    assert not out.exists() or not any(out.iterdir())
 
 
 def test_impossible_settings_fail_cleanly_and_write_nothing(bulge, tmp_path):

@@ -105,6 +105,35 @@ MinFeatureOpt = Annotated[
     ),
 ]
 FacesOpt = Annotated[int, typer.Option("--faces", help="Face budget of the layered remesh.")]
+OptimizerOpt = Annotated[
+    str,
+    typer.Option(
+        "--optimizer",
+        help="Shape stage: projection (distance-field projection, feasible by construction) "
+        "or ipopt (the paper's non-convex solve).",
+    ),
+]
+GridOpt = Annotated[
+    float | None,
+    typer.Option("--grid", help="Field grid spacing of --optimizer projection, mm (default 0.5).",
+                 metavar="MM"),
+]
+
+
+def shape_lines(sh: dict) -> list[str]:
+    """What the CLI says about a plan.json ``shape`` section: optimiser, slope, fidelity and
+    any fallback that fired."""
+    lines = [f"shape     {sh.get('optimizer', 'ipopt')}: min f·n_z {sh['min_fnz']:.4f} "
+             f"(bound {sh['a_min']:g}), {sh['solver_status']}"]
+    fid = sh.get("fidelity")
+    if fid:
+        lines.append(f"fidelity  mean {fid['mean_mm']:.2f} / p95 {fid['p95_mm']:.2f} / max "
+                     f"{fid['max_mm']:.2f} mm ({100 * fid['mean_rel_height']:.1f} / "
+                     f"{100 * fid['p95_rel_height']:.1f} / {100 * fid['max_rel_height']:.1f} % "
+                     "of H, two-sided input ↔ shape)")
+    for fb in sh.get("fallbacks") or ():
+        lines.append(f"[bold yellow]fallback[/]  {fb}")
+    return lines
 
 
 def features_line(feat: dict) -> str:

@@ -15,10 +15,12 @@ from springcam.cli.common import (
     AxisOpt,
     ConesOpt,
     FacesOpt,
+    GridOpt,
     HeightOpt,
     LargestBodyOpt,
     MeshArg,
     MinFeatureOpt,
+    OptimizerOpt,
     SlicesOpt,
     SolidifyOpt,
     Verbose,
@@ -28,6 +30,7 @@ from springcam.cli.common import (
     handle_errors,
     print_json,
     setup_logging,
+    shape_lines,
 )
 
 
@@ -55,6 +58,8 @@ def optimize_cmd(
     solidify: SolidifyOpt = None,
     face_budget: FacesOpt = 10_000,
     min_feature: MinFeatureOpt = None,
+    optimizer: OptimizerOpt = "projection",
+    grid: GridOpt = None,
     a_min: Annotated[float, typer.Option("--a-min", help="Smallest f·n_z (slope bound, paper eq. 8), in (0, 1).")] = 0.2,
     w_prox: Annotated[float, typer.Option("--w-prox", help="Weight of proximity to the input.")] = 1.0,
     w_smooth: Annotated[float, typer.Option("--w-smooth", help="Weight of the smoothness of the displacement.")] = 0.1,
@@ -78,14 +83,25 @@ def optimize_cmd(
         an_kw = dict(cones=cones, slices=slices, height_mm=height, axis=axis,
                      largest_body=largest_body, solidify=solidify, face_budget=face_budget,
                      min_feature_mm=min_feature)
+        if optimizer not in pipeline.OPTIMIZERS:
+            from springcam.errors import InputError
+
+            raise InputError(f"--optimizer {optimizer!r}: choose one of "
+                             f"{', '.join(pipeline.OPTIMIZERS)}")
         analysis = pipeline.analyze(mesh, stages=stages, **an_kw)
+        fired: list[str] = []
         # a searched axis whose shape cannot be verified falls back to the runner-ups
         analysis, shape = pipeline.with_axis_fallback(
             analysis,
-            lambda an: pipeline.optimize(an, a_min=a_min, w_prox=w_prox, w_smooth=w_smooth,
-                                         w_sim=w_sim, stages=stages),
-            analyze_kw=an_kw, stages=stages,
+            lambda an: pipeline.optimize(an, optimizer=optimizer, a_min=a_min, w_prox=w_prox,
+                                         w_smooth=w_smooth, w_sim=w_sim, grid_mm=grid,
+                                         stages=stages),
+            analyze_kw=an_kw, stages=stages, fired=fired,
         )
+        if fired:
+            import dataclasses
+
+            shape = dataclasses.replace(shape, fallbacks=tuple(fired) + tuple(shape.fallbacks))
         with stages.stage("preview"):
             png = shape_png(shape, title=f"{mesh.name}: input | displacement | f "
                                          f"(K = {analysis.segmentation.cones}, a_min = {a_min:g})")
@@ -113,8 +129,8 @@ def _print_report(mesh: Path, s: dict) -> None:
     feat = a.get("features")
     if feat and feat["size_mm"]:
         say(f"features  {features_line(feat)}")
-    say(f"shape     min f·n_z {sh['min_fnz']:.4f} ≥ a_min {sh['a_min']:g}  "
-        f"({sh['solver_status']}, {sh['iterations']} iterations)")
+    for line in shape_lines(sh):
+        say(line)
     say(f"deviation max {sh['max_deviation_mm']:.2f} mm, mean {sh['mean_deviation_mm']:.2f} mm "
         f"(to the input surface: max {sh['surface_max_mm'] or 0:.2f}, "
         f"mean {sh['surface_mean_mm'] or 0:.2f} mm)")

@@ -8,6 +8,7 @@ from typing import Annotated
 import typer
 
 from springcam.cli.common import (
+    GridOpt,
     MinFeatureOpt,
     Verbose,
     app,
@@ -15,6 +16,7 @@ from springcam.cli.common import (
     handle_errors,
     print_json,
     setup_logging,
+    shape_lines,
 )
 
 
@@ -31,6 +33,8 @@ def plan_cmd(
     solidify: Annotated[int | None, typer.Option("--solidify", metavar="RES", help="Rebuild a closed surface at RES voxels (messy scans).")] = None,
     face_budget: Annotated[int | None, typer.Option("--faces", help="Face budget of the layered remesh.")] = None,
     min_feature: MinFeatureOpt = None,
+    optimizer: Annotated[str | None, typer.Option("--optimizer", help="Shape stage: projection (default; distance-field projection, feasible by construction) or ipopt (the paper's non-convex solve).")] = None,
+    grid: GridOpt = None,
     w_prox: Annotated[float | None, typer.Option("--w-prox", help="Proximity weight.")] = None,
     w_smooth: Annotated[float | None, typer.Option("--w-smooth", help="Smoothness weight.")] = None,
     w_sim: Annotated[float | None, typer.Option("--w-sim", help="Similarity weight.")] = None,
@@ -60,7 +64,7 @@ def plan_cmd(
     options = {
         "slices": slices, "cones": cones, "height_mm": height, "axis": axis,
         "largest_body": largest_body or None, "solidify": solidify, "face_budget": face_budget,
-        "min_feature_mm": min_feature, "w_prox": w_prox, "w_smooth": w_smooth, "w_sim": w_sim, "max_iter": max_iter,
+        "min_feature_mm": min_feature, "optimizer": optimizer, "grid_mm": grid, "w_prox": w_prox, "w_smooth": w_smooth, "w_sim": w_sim, "max_iter": max_iter,
     }
     options = {k: v for k, v in options.items() if v is not None}
     if not holders:
@@ -99,11 +103,8 @@ def plan_cmd(
         )
     shape = summary.get("shape")
     if shape:
-        console.print(
-            f"  shape: min f·n_z {shape['min_fnz']:.3f} (bound {shape['a_min']:.3f}), deviation "
-            f"max {shape['max_deviation_mm']:.1f} mm / mean {shape['mean_deviation_mm']:.1f} mm, "
-            f"{shape['iterations']} IPOPT iterations ({shape['solver_status']})"
-        )
+        for line in shape_lines(shape):
+            console.print("  " + line, soft_wrap=True)
     check = summary.get("assembly_check")
     if check:
         worst = check.get("worst") or {}

@@ -26,8 +26,9 @@ def shape_section(shape) -> dict:
     """The ``shape`` section of a ``ConeShape``.
 
     {min_fnz, a_min, max_deviation_mm, mean_deviation_mm, surface_max_mm, surface_mean_mm,
-     iterations, solver_status}; deviations are per-vertex xy displacement, ``surface_*`` the
-    distance of the optimised vertices to the input surface.
+     iterations, solver_status, optimizer, fallbacks, fidelity}; deviations are per-vertex
+    displacement, ``surface_*`` the distance of the optimised vertices to the input surface,
+    ``fidelity`` the two-sided surface distance input ↔ shape (``geometry.fidelity``).
     """
     h = float(np.ptp(shape.layered.vertices[:, 2])) if len(shape.layered.vertices) else 0.0
     return {
@@ -40,6 +41,9 @@ def shape_section(shape) -> dict:
         "max_deviation_rel_height": _num(shape.max_deviation_mm / h) if h > 0 else None,
         "iterations": int(shape.iterations),
         "solver_status": str(shape.solver_status),
+        "optimizer": str(getattr(shape, "optimizer", "ipopt")),
+        "fallbacks": list(getattr(shape, "fallbacks", ())),
+        "fidelity": shape.fidelity.to_dict() if getattr(shape, "fidelity", None) else None,
         "vertices": int(len(shape.vertices)),
         "faces": int(len(shape.layered.faces)),
     }

@@ -212,6 +212,10 @@ class ConeShape:
     max_deviation_mm, mean_deviation_mm : max / mean of ``displacement``
     surface_max_mm, surface_mean_mm : max / mean distance of the optimised vertices to the
         input surface (NaN if not measured)
+    optimizer : "projection" (``geometry.projection``: a derived mesh, re-layered) or "ipopt"
+        (``geometry.shape_opt``: the layered input with moved x, y)
+    fallbacks : what had to be tried again before this shape verified (empty: nothing)
+    fidelity : ``geometry.fidelity.Fidelity`` input ↔ this shape (None: not measured)
     """
 
     layered: LayeredMesh
@@ -227,6 +231,9 @@ class ConeShape:
     solver_status: str
     surface_max_mm: float = float("nan")
     surface_mean_mm: float = float("nan")
+    optimizer: str = "ipopt"
+    fallbacks: tuple[str, ...] = ()
+    fidelity: object = None
 
     def __post_init__(self):
         object.__setattr__(self, "vertices", frozen(self.vertices, np.float64))

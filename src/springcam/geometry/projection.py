@@ -39,8 +39,9 @@ GRID_MM = 0.5
 #: default blend weight w of fill against carve (½ is the L∞ fit; more keeps thin parts)
 BLEND = 0.6
 #: the fields are projected with a slope bound this much steeper than asked, so the faces of
-#: the marching-cubes mesh (which interpolates the fields linearly) keep f·n_z ≥ a_min
-SLOPE_PAD = 0.02
+#: the marching-cubes mesh (chords of the surface, tilted most across creases of the fields)
+#: keep f·n_z ≥ a_min (vase: 0.02 left 0.35 % of the area below, 0.05 none)
+SLOPE_PAD = 0.05
 #: marching cubes runs on every MESH_STRIDE-th field node in x and y (face count ∝ 1/stride²)
 MESH_STRIDE = 2
 
@@ -424,23 +425,23 @@ def derived_mesh(proj: Projection, heights, *, stride: int = 1
     side_hi = [_side_field(proj, ly.upper) for ly in proj.sides]
     s = max(int(stride), 1)
     hm = g.h * s
-    big = np.float32(4 * hm)
+    # no layer at a level: far outside, so a flat lid or floor next to it stays flat
+    empty = np.float32(1e4 * hm)
     sub = (slice(None, None, s), slice(None, None, s))
     ny, nx = side_lo[0][sub].shape
-    vol = np.full((len(levels) + 2, ny, nx), big, np.float32)
+    vol = np.full((len(levels) + 2, ny, nx), empty, np.float32)
     for k, z in enumerate(levels):
         for i, ly in enumerate(proj.sides):
             if ly.z_lo - 1e-12 <= z <= ly.z_hi + 1e-12:
                 t = np.float32((z - ly.z_lo) / (ly.z_hi - ly.z_lo))
                 np.minimum(vol[k + 1], (1 - t) * side_lo[i][sub] + t * side_hi[i][sub],
                            out=vol[k + 1])
-    np.minimum(vol, big, out=vol)
     # no crossing on or next to a grid node (that would leave slivers with no direction)
     snap = np.float32(0.05 * hm)
     near = np.abs(vol) < snap
     vol[near] = np.where(vol[near] < 0, -snap, snap)
-    vol[:, :, [0, -1]] = big
-    vol[:, [0, -1], :] = big
+    vol[:, :, [0, -1]] = empty
+    vol[:, [0, -1], :] = empty
     verts, faces, _, _ = marching_cubes(vol, level=0.0, allow_degenerate=False)
     zl = np.concatenate([[levels[0] - 1.0], levels, [levels[-1] + 1.0]])
     z = np.interp(verts[:, 0], np.arange(len(zl)), zl)
@@ -559,9 +560,8 @@ class ProjectionCheck:
     """What ``check_projection`` measured on the derived shape."""
 
     min_fnz: float  # over non-degenerate, non-end-cap faces
-    slope_faces: int  # faces below a_min − tol (marching-cubes faces across sharp edges of
-    # the fields: their chords tilt by up to √2 more than the surface; reported, the nesting
-    # with inset c·Δz that the slope stands for is what is checked)
+    slope_faces: int  # faces below a_min − tol (a marching-cubes face across a crease of the
+    # fields tilts by up to √2 more than the surface: hence SLOPE_PAD)
     nesting_layers: tuple[int, ...]  # layers whose inner side leaves the outer side inset
     nesting_excess_mm: float  # how far (worst), mm
     mixed_layers: int  # derived layers made of two input layers with different f
@@ -682,12 +682,13 @@ def _new_segmentation(layered: LayeredMesh, seg: Segmentation, proj: Projection,
 
 def project_shape(layered: LayeredMesh, segmentation: Segmentation, *, a_min: float = 0.2,
                   grid_mm: float = GRID_MM, blend: float = BLEND, stride: int = MESH_STRIDE,
-                  stages=None, input_mesh=None) -> ConeShape:
+                  slope_pad: float = SLOPE_PAD, stages=None, input_mesh=None) -> ConeShape:
     """The nearest stack of nested slice regions (module docstring) as a verified ``ConeShape``.
 
     layered, segmentation : the analysis (spring frame, mm)
     a_min : slope bound the result must satisfy (f·n_z on its faces, inset c·Δz per layer)
-    grid_mm : field grid spacing; blend : w of fill against carve
+    grid_mm : field grid spacing; blend : w of fill against carve; stride : marching cubes
+        on every stride-th field node; slope_pad : the fields are projected for a_min + this
     input_mesh : (vertices, faces) of the surface deviations are measured to (default: the
         layered input)
 
@@ -702,10 +703,10 @@ def project_shape(layered: LayeredMesh, segmentation: Segmentation, *, a_min: fl
             f"segmentation has {len(segmentation.f)} layers but the mesh has {layered.n_layers}; "
             "segment this layered mesh again"
         )
-    if not 0.0 < a_min < 1.0 - SLOPE_PAD:
-        raise SolverError(f"a_min must lie in (0, {1 - SLOPE_PAD:g}), got {a_min:g}; try 0.05-0.3")
+    if not 0.0 < a_min < 1.0 - slope_pad:
+        raise SolverError(f"a_min must lie in (0, {1 - slope_pad:g}), got {a_min:g}; try 0.05-0.3")
     with _stage(stages, "shape: fields"):
-        proj = project_fields(layered, segmentation, a_min=a_min + SLOPE_PAD, grid_mm=grid_mm,
+        proj = project_fields(layered, segmentation, a_min=a_min + slope_pad, grid_mm=grid_mm,
                               blend=blend)
     with _stage(stages, "shape: mesh"):
         xyz, faces, levels, origin = derived_mesh(proj, layered.heights, stride=stride)
@@ -725,7 +726,7 @@ def project_shape(layered: LayeredMesh, segmentation: Segmentation, *, a_min: fl
             a_min=float(a_min), min_fnz=float(np.min(fnz[ok])) if ok.any() else float("nan"),
             displacement=dist, max_deviation_mm=float(dist.max(initial=0.0)),
             mean_deviation_mm=float(dist.mean()) if len(dist) else 0.0, iterations=0,
-            solver_status="projection", surface_max_mm=float(dist.max(initial=0.0)),
+            solver_status="projection", optimizer="projection", surface_max_mm=float(dist.max(initial=0.0)),
             surface_mean_mm=float(dist.mean()) if len(dist) else 0.0,
         )
         c = a_min / math.sqrt(1.0 - a_min * a_min)
@@ -736,6 +737,9 @@ def project_shape(layered: LayeredMesh, segmentation: Segmentation, *, a_min: fl
              len(proj.edges), len(out.faces), out.n_layers, check.min_fnz, check.slope_faces,
              check.nesting_excess_mm, check.mixed_layers)
     problems = []
+    if check.slope_faces:
+        problems.append(f"{check.slope_faces} faces below f·n_z = {a_min:g} "
+                        f"(min {check.min_fnz:.4f})")
     if check.constraint_mm > 1e-3:
         problems.append(f"the fields break a layer constraint by {check.constraint_mm:.4f} mm")
     if check.nesting_layers:
@@ -745,5 +749,5 @@ def project_shape(layered: LayeredMesh, segmentation: Segmentation, *, a_min: fl
         problems.append(f"{check.mixed_layers} layers join cones of both directions")
     if problems:
         raise SolverError("projected shape failed its check: " + "; ".join(problems)
-                          + f"; try a finer --grid than {grid_mm:g} mm")
+                          + f"; try another --grid than {grid_mm:g} mm")
     return shape
