@@ -42,8 +42,10 @@ BLEND = 0.6
 #: the marching-cubes mesh (chords of the surface, tilted most across creases of the fields)
 #: keep f·n_z ≥ a_min (vase: 0.02 left 0.35 % of the area below, 0.05 none)
 SLOPE_PAD = 0.05
-#: marching cubes runs on every MESH_STRIDE-th field node in x and y (face count ∝ 1/stride²)
-MESH_STRIDE = 2
+#: marching cubes runs on the field nodes about MESH_MM apart in x and y (faces ∝ 1/MESH_MM²;
+#: vase on a 0.5 mm grid: 1 mm → 109k faces, mean deviation 0.41 mm; 1.5 mm → 55k, 0.40 mm;
+#: 2 mm → 34k, 0.42 mm)
+MESH_MM = 1.5
 
 
 @dataclass(frozen=True)
@@ -186,6 +188,27 @@ def _apex(layered: LayeredMesh, layer: int, top: bool, h: float):
     return z, shapely.Point(pts.mean(axis=0)).buffer(h), pts
 
 
+#: apex heights are rounded to this fraction of the slab height (from the layer's plane),
+#: so no two grid levels are closer: marching cubes in a very thin level gap makes
+#: near-vertical slivers whose normals are noise (spot: f·n_z = 0 between 194.35 and 194.38)
+APEX_STEP = 0.25
+
+
+def _snap_apex(z: float, layered: LayeredMesh, layer: int, top: bool) -> float:
+    """``z`` on the lattice plane ± j·APEX_STEP·Δz of the layer's slab (j ≥ 1)."""
+    hs = layered.heights
+    dz = float(hs[1] - hs[0]) if len(hs) > 1 else float(np.ptp(layered.vertices[:, 2]))
+    q = APEX_STEP * dz
+    k = int(layered.layer_slab[layer])  # slab k lies between heights[k-1] and heights[k]
+    if top:
+        base = float(hs[k - 1]) if k >= 1 else float(hs[0]) - dz * math.ceil(
+            (hs[0] - z) / dz + 1e-9)
+        return base + q * max(1, round((z - base) / q))
+    base = float(hs[k]) if k < len(hs) else float(hs[-1]) + dz * math.ceil(
+        (z - hs[-1]) / dz + 1e-9)
+    return base - q * max(1, round((base - z) / q))
+
+
 def _build_graph(layered: LayeredMesh, seg: Segmentation, h: float):
     """Nodes (loops + apexes), per-layer sides, and per-side hole → outer-loop assignment."""
     nodes: list[_Node] = []
@@ -208,12 +231,14 @@ def _build_graph(layered: LayeredMesh, seg: Segmentation, h: float):
         apex_lo, apex_hi = not lo, not hi
         if apex_lo:
             z, poly, pts = _apex(layered, lid, False, h)
+            z = _snap_apex(z, layered, lid, False)
             lo = [len(nodes)]
             nodes.append(_Node(-1, z, False, poly))
             if pts is not None:
                 apex_pts[lo[0]] = pts
         if apex_hi:
             z, poly, pts = _apex(layered, lid, True, h)
+            z = _snap_apex(z, layered, lid, True)
             hi = [len(nodes)]
             nodes.append(_Node(-1, z, False, poly))
             if pts is not None:
@@ -335,8 +360,10 @@ class Projection:
 
 
 def project_fields(layered: LayeredMesh, seg: Segmentation, *, a_min: float,
-                   grid_mm: float = GRID_MM, blend: float = BLEND) -> Projection:
-    """Fields, graph and the blended projection (module docstring)."""
+                   grid_mm: float = GRID_MM, blend: float = BLEND,
+                   barrier: bool = True) -> Projection:
+    """Fields, graph and the blended projection (module docstring); ``barrier=False`` lets
+    the fill grow loops of one plane into each other (for tests that show why it is there)."""
     if not 0.0 < a_min < 1.0:
         raise SolverError(f"a_min must lie in (0, 1), got {a_min:g}; try 0.05-0.3")
     if not 0.0 <= blend <= 1.0:
@@ -369,7 +396,7 @@ def project_fields(layered: LayeredMesh, seg: Segmentation, *, a_min: float,
         if nd.plane >= 0 and not nd.hole:
             by_plane.setdefault(nd.plane, []).append(nid)
     raised = list(filled)
-    for ids in by_plane.values():
+    for ids in by_plane.values() if barrier else ():
         if len(ids) < 2:
             continue
         stack = np.stack([phi[i] for i in ids])
@@ -394,9 +421,11 @@ def _side_field(proj: Projection, side) -> np.ndarray:
 # ----------------------------------------------------------------------------- meshing
 
 
-def _levels(proj: Projection, heights) -> tuple[np.ndarray, list]:
-    h = proj.grid.h
-    pad = 0.25 * h
+def _levels(proj: Projection, heights) -> tuple[np.ndarray, float]:
+    """Grid levels: the planes, the apexes and one lattice step beyond each apex (where the
+    field is empty, so a flat lid or floor closes flat)."""
+    hs = np.asarray(heights, float)
+    pad = APEX_STEP * (float(hs[1] - hs[0]) if len(hs) > 1 else 1.0)
     zs = set(float(z) for z in heights)
     for ly in proj.sides:
         zs |= {ly.z_lo, ly.z_hi}
@@ -405,7 +434,7 @@ def _levels(proj: Projection, heights) -> tuple[np.ndarray, list]:
         if ly.apex_hi:
             zs.add(ly.z_hi + pad)
     levels = np.array(sorted(zs))
-    keep = np.concatenate([[True], np.diff(levels) > 1e-9])
+    keep = np.concatenate([[True], np.diff(levels) > 1e-6 * pad])
     return levels[keep], pad
 
 
@@ -442,6 +471,9 @@ def derived_mesh(proj: Projection, heights, *, stride: int = 1
     vol[near] = np.where(vol[near] < 0, -snap, snap)
     vol[:, :, [0, -1]] = empty
     vol[:, [0, -1], :] = empty
+    if not vol.min() < 0:
+        raise SolverError("the projected shape is empty (every slice vanished); try a larger "
+                          "blend, more cones or a smaller --a-min")
     verts, faces, _, _ = marching_cubes(vol, level=0.0, allow_degenerate=False)
     zl = np.concatenate([[levels[0] - 1.0], levels, [levels[-1] + 1.0]])
     z = np.interp(verts[:, 0], np.arange(len(zl)), zl)
@@ -681,14 +713,14 @@ def _new_segmentation(layered: LayeredMesh, seg: Segmentation, proj: Projection,
 
 
 def project_shape(layered: LayeredMesh, segmentation: Segmentation, *, a_min: float = 0.2,
-                  grid_mm: float = GRID_MM, blend: float = BLEND, stride: int = MESH_STRIDE,
+                  grid_mm: float = GRID_MM, blend: float = BLEND, stride: int | None = None,
                   slope_pad: float = SLOPE_PAD, stages=None, input_mesh=None) -> ConeShape:
     """The nearest stack of nested slice regions (module docstring) as a verified ``ConeShape``.
 
     layered, segmentation : the analysis (spring frame, mm)
     a_min : slope bound the result must satisfy (f·n_z on its faces, inset c·Δz per layer)
     grid_mm : field grid spacing; blend : w of fill against carve; stride : marching cubes
-        on every stride-th field node; slope_pad : the fields are projected for a_min + this
+        on every stride-th field node (default: nodes about MESH_MM apart); slope_pad : the fields are projected for a_min + this
     input_mesh : (vertices, faces) of the surface deviations are measured to (default: the
         layered input)
 
@@ -709,9 +741,9 @@ def project_shape(layered: LayeredMesh, segmentation: Segmentation, *, a_min: fl
         proj = project_fields(layered, segmentation, a_min=a_min + slope_pad, grid_mm=grid_mm,
                               blend=blend)
     with _stage(stages, "shape: mesh"):
+        if stride is None:
+            stride = max(1, round(MESH_MM / grid_mm))
         xyz, faces, levels, origin = derived_mesh(proj, layered.heights, stride=stride)
-        if len(faces) == 0:
-            raise SolverError("the projected shape is empty; try more cones or a smaller --a-min")
         out = relayer(xyz, faces, layered.heights)
         seg, mixed = _new_segmentation(out, segmentation, proj, origin, levels)
     with _stage(stages, "shape: verify"):

@@ -1,0 +1,197 @@
+"""geometry.projection: the derived shape is nested with the slope margin and sloped by
+construction — checked here on the derived mesh, not on the fields' promise."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import shapely
+import trimesh
+
+from springcam import tol
+from springcam.geometry import projection as P
+from springcam.geometry.model import Segmentation
+from springcam.geometry.segmentation import branches, segment
+from springcam.geometry.shape_opt import face_fnz
+from springcam.geometry.shapes import layered_revolution
+
+A = 0.21
+C = A / math.sqrt(1 - A * A)
+
+
+def _loops_by_plane(layered):
+    out: dict[int, list] = {}
+    for s in layered.slices:
+        xy = layered.vertices[s.loop, :2]
+        area = 0.5 * np.sum(xy[:, 0] * np.roll(xy[:, 1], -1) - np.roll(xy[:, 0], -1) * xy[:, 1])
+        out.setdefault(s.plane, []).append((shapely.Polygon(xy), area < 0))
+    return out
+
+
+def check_invariants(shape, a=A):
+    """Every invariant the springs rely on, measured on the derived mesh."""
+    lay = shape.layered
+    mesh = trimesh.Trimesh(lay.vertices, lay.faces, process=False)
+    assert mesh.is_watertight and mesh.volume > 0
+    # every face between two consecutive planes of its layer's slab
+    z = lay.vertices[lay.faces, 2]
+    slab = lay.layer_slab[lay.face_layer]
+    lo = np.concatenate([[-np.inf], lay.heights])[slab]
+    hi = np.concatenate([lay.heights, [np.inf]])[slab]
+    assert np.all(z.min(axis=1) >= lo - 1e-9) and np.all(z.max(axis=1) <= hi + 1e-9)
+    # slope: f·n_z ≥ a_min on every face (flat lids / floors of apexes are end caps)
+    fnz = face_fnz(lay.vertices, lay.faces, shape.face_f)
+    ok = np.ones(len(fnz), bool)
+    ok[shape.segmentation.end_caps] = False
+    assert np.isfinite(fnz[ok]).all()
+    assert fnz[ok].min() >= a - 1e-6
+    caps = shape.segmentation.end_caps
+    if len(caps):  # end caps are flat and face away from the shape
+        assert np.all(np.abs(fnz[caps]) > 0.99)
+    # nesting with the slope margin c·Δz, layer by layer (holes count with orientation)
+    _, worst, _ = P.nesting_excess(lay, shape.segmentation.f, a / math.sqrt(1 - a * a))
+    assert worst <= tol.NESTING_MM
+    # loops of one plane do not overlap
+    for loops in _loops_by_plane(lay).values():
+        outer = [p for p, hole in loops if not hole]
+        for i in range(len(outer)):
+            for j in range(i + 1, len(outer)):
+                assert outer[i].intersection(outer[j]).area < 1e-6
+    assert shape.min_fnz >= a - 1e-6
+
+
+def _random_profile(seed):
+    rng = np.random.default_rng(seed)
+    k = rng.integers(1, 4, size=3)
+    amp = rng.uniform(3, 12, size=3)
+    ph = rng.uniform(0, 2 * np.pi, size=3)
+    return lambda z: 32 + sum(a * np.sin(kk * np.pi * z / 120 + p)
+                              for a, kk, p in zip(amp, k, ph, strict=True))
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_random_revolutions_are_nested_and_sloped(seed):
+    lay = layered_revolution(_random_profile(seed), height=120, slices=12, sections=48)
+    seg = segment(lay, cones=3)
+    shape = P.project_shape(lay, seg, a_min=A)
+    check_invariants(shape)
+    assert shape.optimizer == "projection"
+    assert shape.surface_mean_mm < 6  # it still looks like the input
+
+
+def test_the_checker_rejects_a_shape_that_is_not_nested():
+    """nesting_excess can fail: an hourglass taken as one contracting cone is not nested."""
+    lay = layered_revolution(lambda z: 20 + 30 * np.abs(2 * z / 120 - 1), height=120, slices=12,
+                             sections=48)
+    f = np.ones(lay.n_layers, np.int64)
+    bad, worst, _ = P.nesting_excess(lay, f, C)
+    assert bad and worst > 5
+
+
+def _one_cone(lay):
+    """Every layer contracting, but the bottom cap expanding (it closes on its apex)."""
+    f = np.ones(lay.n_layers, np.int64)
+    f[lay.layer_slab == 0] = -1
+    br = branches(lay.n_layers, lay.layer_pairs)
+    return Segmentation(f=f, cones=1, mismatch=0.0, switches=0, branches=br, parts_lower_bound=1)
+
+
+def test_a_slice_that_cannot_nest_vanishes():
+    """An hourglass with a thin waist forced to contract: carving (w = 0) removes the upper
+    bulb layer by layer until its slices vanish; the rest is still a valid stack."""
+    lay = layered_revolution(lambda z: 6 + 40 * np.abs(2 * z / 120 - 1), height=120, slices=12,
+                             sections=48)
+    shape = P.project_shape(lay, _one_cone(lay), a_min=A, blend=0.0)
+    check_invariants(shape)
+    planes = {s.plane for s in shape.layered.slices}
+    assert len(planes) < len(lay.heights)  # the top planes have no slice any more
+    assert max(planes) < len(lay.heights) - 1
+    assert shape.vertices[:, 2].max() < 100
+
+
+def test_fill_keeps_what_carving_loses():
+    """The same hourglass with w = 1 (fill): nothing vanishes, the waist is filled out."""
+    lay = layered_revolution(lambda z: 6 + 40 * np.abs(2 * z / 120 - 1), height=120, slices=12,
+                             sections=48)
+    # the filled waist is a sharp crease of the fields: marching-cubes chords across it tilt
+    # more, so this needs the doubled slope pad (pipeline.optimize's first fallback)
+    shape = P.project_shape(lay, _one_cone(lay), a_min=A, blend=1.0, slope_pad=2 * P.SLOPE_PAD)
+    check_invariants(shape)
+    assert {s.plane for s in shape.layered.slices} == set(range(len(lay.heights)))
+    assert shape.vertices[:, 2].max() > 119
+
+
+def test_fields_are_feasible_and_one_lipschitz():
+    lay = layered_revolution(_random_profile(3), height=120, slices=12, sections=48)
+    proj = P.project_fields(lay, segment(lay, cones=2), a_min=A)
+    assert P.constraint_violation(list(proj.fields), proj.edges) <= 1e-4
+    for f in proj.fields:  # neighbouring grid nodes differ by at most one spacing
+        assert np.abs(np.diff(f, axis=0)).max() <= proj.grid.h * (1 + 1e-4)
+        assert np.abs(np.diff(f, axis=1)).max() <= proj.grid.h * (1 + 1e-4)
+
+
+def _layered(mesh, slices, faces=4000):
+    from springcam.geometry.layering import layer_mesh
+
+    v = np.asarray(mesh.vertices, float)
+    v = v - [0, 0, v[:, 2].min()]
+    return layer_mesh(v, np.asarray(mesh.faces), slices=slices, face_budget=faces)
+
+
+@pytest.mark.slow
+def test_box_with_a_vertical_hole():
+    """A tube along the axis: hole loops on every plane, nested as holes (they grow where
+    the tube contracts)."""
+    from springcam.geometry.shapes import _manifold, _trimesh
+
+    box = trimesh.creation.box(extents=(80, 60, 100))
+    box.apply_translation((0, 0, 50))
+    hole = trimesh.creation.cylinder(radius=15, height=140, sections=48)
+    hole.apply_translation((0, 0, 50))
+    tube = _trimesh(_manifold(box) - _manifold(hole))
+    lay = _layered(tube, 10)
+    shape = P.project_shape(lay, segment(lay, cones=2), a_min=A, grid_mm=0.75)
+    check_invariants(shape)
+    holes = [hole for loops in _loops_by_plane(shape.layered).values() for _, hole in loops]
+    assert sum(holes) >= len(shape.layered.heights) - 1
+
+
+@pytest.mark.slow
+def test_branch_splits_and_merges():
+    from springcam.geometry.shapes import branch
+
+    lay = _layered(branch(), 16)
+    shape = P.project_shape(lay, segment(lay, cones=4), a_min=A, grid_mm=0.75)
+    check_invariants(shape)
+    pairs = shape.layered.layer_pairs
+    assert np.bincount(pairs[:, 0]).max() >= 2  # the derived graph still forks
+
+
+@pytest.mark.slow
+def test_two_loops_on_one_plane_do_not_grow_into_each_other():
+    """Two hills 14 mm apart, filled (w = 1): their bases would grow by c·Δz per layer into
+    each other; the Voronoi barrier keeps them apart (without it the fields overlap)."""
+    from springcam.geometry.shapes import two_hills
+
+    lay = _layered(two_hills(), 14)
+    seg = _one_cone(lay)
+    loose = P.project_fields(lay, seg, a_min=A + P.SLOPE_PAD, grid_mm=0.75, blend=1.0,
+                             barrier=False)
+    held = P.project_fields(lay, seg, a_min=A + P.SLOPE_PAD, grid_mm=0.75, blend=1.0)
+
+    def overlap(proj):
+        worst = 0
+        for plane in range(len(lay.heights)):
+            ids = [i for i, n in enumerate(proj.nodes) if n.plane == plane and not n.hole]
+            if len(ids) > 1:
+                inside = np.sum([proj.fields[i] < 0 for i in ids], axis=0)
+                worst = max(worst, int(np.sum(inside > 1)))
+        return worst
+
+    assert overlap(loose) > 0
+    assert overlap(held) == 0
+    shape = P.project_shape(lay, seg, a_min=A, grid_mm=0.75, blend=1.0)
+    check_invariants(shape)
+    assert max(len(v) for v in _loops_by_plane(shape.layered).values()) == 2
