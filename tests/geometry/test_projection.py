@@ -103,7 +103,9 @@ def test_a_slice_that_cannot_nest_vanishes():
     bulb layer by layer until its slices vanish; the rest is still a valid stack."""
     lay = layered_revolution(lambda z: 6 + 40 * np.abs(2 * z / 120 - 1), height=120, slices=12,
                              sections=48)
-    shape = P.project_shape(lay, _one_cone(lay), a_min=A, blend=0.0)
+    # the carved bulb ends in a sharp crease of the fields: like the filled waist below it
+    # needs the doubled slope pad (pipeline.optimize's first fallback)
+    shape = P.project_shape(lay, _one_cone(lay), a_min=A, blend=0.0, slope_pad=2 * P.SLOPE_PAD)
     check_invariants(shape)
     planes = {s.plane for s in shape.layered.slices}
     assert len(planes) < len(lay.heights)  # the top planes have no slice any more
