@@ -195,15 +195,17 @@ APEX_STEP = 0.25
 
 
 def _snap_apex(z: float, layered: LayeredMesh, layer: int, top: bool) -> float:
-    """``z`` on the lattice plane ± j·APEX_STEP·Δz of the layer's slab (j ≥ 1)."""
+    """``z`` on the lattice plane ± j·APEX_STEP·Δz of the layer's slab (1 ≤ j < 1/APEX_STEP:
+    an apex off the far plane, so it does not touch the slices of that plane)."""
     hs = layered.heights
     dz = float(hs[1] - hs[0]) if len(hs) > 1 else float(np.ptp(layered.vertices[:, 2]))
     q = APEX_STEP * dz
+    jmax = round(1 / APEX_STEP) - 1
     k = int(layered.layer_slab[layer])  # slab k lies between heights[k-1] and heights[k]
     if top:
         base = float(hs[k - 1]) if k >= 1 else float(hs[0]) - dz * math.ceil(
             (hs[0] - z) / dz + 1e-9)
-        return base + q * max(1, round((z - base) / q))
+        return base + q * min(max(1, round((z - base) / q)), jmax if k < len(hs) else 10**6)
     base = float(hs[k]) if k < len(hs) else float(hs[-1]) + dz * math.ceil(
         (z - hs[-1]) / dz + 1e-9)
     return base - q * max(1, round((base - z) / q))
