@@ -154,7 +154,10 @@ def test_box_with_a_vertical_hole():
     hole.apply_translation((0, 0, 50))
     tube = _trimesh(_manifold(box) - _manifold(hole))
     lay = _layered(tube, 10)
-    shape = P.project_shape(lay, segment(lay, cones=2), a_min=A, grid_mm=0.75)
+    # the hole's wall is a layer of its own (made of hole loops only); the box's corners are
+    # right-angled creases of the fields, hence the doubled slope pad (the first fallback)
+    shape = P.project_shape(lay, segment(lay, cones=2), a_min=A, grid_mm=0.75,
+                            slope_pad=2 * P.SLOPE_PAD)
     check_invariants(shape)
     holes = [hole for loops in _loops_by_plane(shape.layered).values() for _, hole in loops]
     assert sum(holes) >= len(shape.layered.heights) - 1
@@ -173,11 +176,19 @@ def test_branch_splits_and_merges():
 
 @pytest.mark.slow
 def test_two_loops_on_one_plane_do_not_grow_into_each_other():
-    """Two hills 14 mm apart, filled (w = 1): their bases would grow by c·Δz per layer into
-    each other; the Voronoi barrier keeps them apart (without it the fields overlap)."""
-    from springcam.geometry.shapes import two_hills
+    """Two upright columns 6 mm apart on a base, filled (w = 1) as contracting cones: their
+    lower slices would grow by c·Δz per layer into each other; the Voronoi barrier keeps them
+    apart (without it the fields overlap)."""
+    from springcam.geometry.shapes import _manifold, _trimesh
 
-    lay = _layered(two_hills(), 14)
+    base = trimesh.creation.box(extents=(90, 40, 10))
+    base.apply_translation((0, 0, 5))
+    parts = _manifold(base)
+    for x in (-18.0, 18.0):
+        col = trimesh.creation.cylinder(radius=15, height=80, sections=48)
+        col.apply_translation((x, 0, 48))
+        parts = parts + _manifold(col)
+    lay = _layered(_trimesh(parts), 14)
     seg = _one_cone(lay)
     loose = P.project_fields(lay, seg, a_min=A + P.SLOPE_PAD, grid_mm=0.75, blend=1.0,
                              barrier=False)

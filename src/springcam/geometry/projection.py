@@ -277,6 +277,10 @@ def _edges(nodes, sides, c: float):
         d = c * (ly.z_hi - ly.z_lo)
         comp = _components(nodes, outer)
         outers = [o for o in comp if o >= 0]
+        holes_only = all(nodes[n].hole for n in ly.lower + ly.upper)
+        if holes_only:  # a hole's wall on its own: each inner hole against every outer one
+            edges += [(a, b, d) for b in inner for a in outer]
+            continue
         for b in inner:
             if nodes[b].hole:
                 continue
@@ -423,6 +427,37 @@ def _side_field(proj: Projection, side) -> np.ndarray:
 # ----------------------------------------------------------------------------- meshing
 
 
+def _hole_owner(proj: Projection) -> dict[int, int]:
+    """{side index of a layer made of hole loops only: side index of the layer of its slab
+    whose loops it overlaps most}. The wall of a hole along the axis is a layer of its own
+    (it meets the outer wall only in a cap), and its material is outside it, so it cuts
+    into that layer's material (max) instead of adding to the union (min)."""
+    import shapely
+
+    def region(ly):
+        return shapely.union_all([proj.nodes[n].polygon for n in ly.lower + ly.upper])
+
+    owner = {}
+    sides = proj.sides
+    for i, ly in enumerate(sides):
+        if not all(proj.nodes[n].hole for n in ly.lower + ly.upper):
+            continue
+        hole = region(ly)
+        best, score = -1, 0.0
+        for j, other in enumerate(sides):
+            if j == i or other.slab != ly.slab or \
+                    all(proj.nodes[n].hole for n in other.lower + other.upper):
+                continue
+            ov = hole.intersection(region(other)).area
+            if ov > score:
+                best, score = j, ov
+        if best >= 0:
+            owner[i] = best
+        else:
+            log.warning("hole wall layer %d lies in no layer of its slab; left out", ly.layer)
+    return owner
+
+
 def _levels(proj: Projection, heights) -> tuple[np.ndarray, float]:
     """Grid levels: the planes, the apexes and one lattice step beyond each apex (where the
     field is empty, so a flat lid or floor closes flat)."""
@@ -461,12 +496,19 @@ def derived_mesh(proj: Projection, heights, *, stride: int = 1
     sub = (slice(None, None, s), slice(None, None, s))
     ny, nx = side_lo[0][sub].shape
     vol = np.full((len(levels) + 2, ny, nx), empty, np.float32)
+    owner = _hole_owner(proj)
     for k, z in enumerate(levels):
+        val = {}
         for i, ly in enumerate(proj.sides):
             if ly.z_lo - 1e-12 <= z <= ly.z_hi + 1e-12:
                 t = np.float32((z - ly.z_lo) / (ly.z_hi - ly.z_lo))
-                np.minimum(vol[k + 1], (1 - t) * side_lo[i][sub] + t * side_hi[i][sub],
-                           out=vol[k + 1])
+                val[i] = (1 - t) * side_lo[i][sub] + t * side_hi[i][sub]
+        for i, j in owner.items():
+            if i in val and j in val:
+                np.maximum(val[j], val[i], out=val[j])
+        for i, v in val.items():
+            if i not in owner:
+                np.minimum(vol[k + 1], v, out=vol[k + 1])
     # no crossing on or next to a grid node (that would leave slivers with no direction)
     snap = np.float32(0.05 * hm)
     near = np.abs(vol) < snap
