@@ -687,7 +687,8 @@ def nesting_excess(layered: LayeredMesh, f, c: float) -> tuple[list[int], float,
             gap = float(np.max(shapely.distance(shapely.points(pts), outer.boundary))) + c * dz
         else:
             inset = outer.buffer(-c * dz)
-            left = inner.difference(inset)
+            # a side of holes only is the box minus them: the box's own edge is no wall
+            left = inner.difference(inset).intersection(box.buffer(-2 * c * dz - 1.0))
             if left.area <= 1e-9:
                 excess[lid] = 0.0
                 continue
