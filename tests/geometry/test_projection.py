@@ -159,8 +159,10 @@ def test_box_with_a_vertical_hole():
     shape = P.project_shape(lay, segment(lay, cones=2), a_min=A, grid_mm=0.75,
                             slope_pad=2 * P.SLOPE_PAD)
     check_invariants(shape)
-    holes = [hole for loops in _loops_by_plane(shape.layered).values() for _, hole in loops]
-    assert sum(holes) >= len(shape.layered.heights) - 1
+    # the hole's wall is vertical, so its f is a toss-up; where it expands upward the hole
+    # narrows by c·Δz per layer and closes: a hole loop on the planes below that
+    holes = {p for p, loops in _loops_by_plane(shape.layered).items() if any(h for _, h in loops)}
+    assert len(holes) >= 3 and min(holes) == 0
 
 
 @pytest.mark.slow
