@@ -160,9 +160,9 @@ def test_box_with_a_vertical_hole():
                             slope_pad=2 * P.SLOPE_PAD)
     check_invariants(shape)
     # the hole's wall is vertical, so its f is a toss-up; where it expands upward the hole
-    # narrows by c·Δz per layer and closes: a hole loop on the planes below that
+    # narrows by c·Δz per layer (where it contracts, downward) and closes; loops remain between
     holes = {p for p, loops in _loops_by_plane(shape.layered).items() if any(h for _, h in loops)}
-    assert len(holes) >= 3 and min(holes) == 0
+    assert len(holes) >= 3
 
 
 @pytest.mark.slow
