@@ -103,9 +103,7 @@ def test_a_slice_that_cannot_nest_vanishes():
     bulb layer by layer until its slices vanish; the rest is still a valid stack."""
     lay = layered_revolution(lambda z: 6 + 40 * np.abs(2 * z / 120 - 1), height=120, slices=12,
                              sections=48)
-    # the carved bulb ends in a sharp crease of the fields: like the filled waist below it
-    # needs the doubled slope pad (pipeline.optimize's first fallback)
-    shape = P.project_shape(lay, _one_cone(lay), a_min=A, blend=0.0, slope_pad=2 * P.SLOPE_PAD)
+    shape = P.project_shape(lay, _one_cone(lay), a_min=A, blend=0.0)
     check_invariants(shape)
     planes = {s.plane for s in shape.layered.slices}
     assert len(planes) < len(lay.heights)  # the top planes have no slice any more
@@ -117,9 +115,7 @@ def test_fill_keeps_what_carving_loses():
     """The same hourglass with w = 1 (fill): nothing vanishes, the waist is filled out."""
     lay = layered_revolution(lambda z: 6 + 40 * np.abs(2 * z / 120 - 1), height=120, slices=12,
                              sections=48)
-    # the filled waist is a sharp crease of the fields: marching-cubes chords across it tilt
-    # more, so this needs the doubled slope pad (pipeline.optimize's first fallback)
-    shape = P.project_shape(lay, _one_cone(lay), a_min=A, blend=1.0, slope_pad=2 * P.SLOPE_PAD)
+    shape = P.project_shape(lay, _one_cone(lay), a_min=A, blend=1.0)
     check_invariants(shape)
     assert {s.plane for s in shape.layered.slices} == set(range(len(lay.heights)))
     assert shape.vertices[:, 2].max() > 119
@@ -154,10 +150,8 @@ def test_box_with_a_vertical_hole():
     hole.apply_translation((0, 0, 50))
     tube = _trimesh(_manifold(box) - _manifold(hole))
     lay = _layered(tube, 10)
-    # the hole's wall is a layer of its own (made of hole loops only); the box's corners are
-    # right-angled creases of the fields, hence the doubled slope pad (the first fallback)
-    shape = P.project_shape(lay, segment(lay, cones=2), a_min=A, grid_mm=0.75,
-                            slope_pad=2 * P.SLOPE_PAD)
+    # the hole's wall is a layer of its own (made of hole loops only)
+    shape = P.project_shape(lay, segment(lay, cones=2), a_min=A, grid_mm=0.75)
     check_invariants(shape)
     # the hole's wall is vertical, so its f is a toss-up; where it expands upward the hole
     # narrows by c·Δz per layer (where it contracts, downward) and closes; loops remain between

@@ -367,9 +367,11 @@ class Projection:
 
 def project_fields(layered: LayeredMesh, seg: Segmentation, *, a_min: float,
                    grid_mm: float = GRID_MM, blend: float = BLEND,
-                   barrier: bool = True) -> Projection:
+                   barrier: bool = True, smooth: float | None = None) -> Projection:
     """Fields, graph and the blended projection (module docstring); ``barrier=False`` lets
-    the fill grow loops of one plane into each other (for tests that show why it is there)."""
+    the fill grow loops of one plane into each other (for tests that show why it is there);
+    ``smooth`` is the σ (mm) of the Gaussian on the result (default: one grid spacing;
+    hourglass carved at w = 0: min f·n_z 0.198 without, 0.227 with σ = 0.5 mm)."""
     if not 0.0 < a_min < 1.0:
         raise SolverError(f"a_min must lie in (0, 1), got {a_min:g}; try 0.05-0.3")
     if not 0.0 <= blend <= 1.0:
@@ -412,6 +414,14 @@ def project_fields(layered: LayeredMesh, seg: Segmentation, *, a_min: float,
     filled = carve(raised, edges, order)
     w = np.float32(blend)
     fields = [w * f + (np.float32(1) - w) * k for f, k in zip(filled, carved, strict=True)]
+    smooth = h if smooth is None else float(smooth)
+    if smooth > 0:
+        # one Gaussian for every field: a probability kernel keeps each difference
+        # constraint (linear, shift-invariant) and 1-Lipschitz, and rounds the creases of
+        # max / min whose marching-cubes chords would tilt below the slope bound
+        from scipy.ndimage import gaussian_filter
+
+        fields = [gaussian_filter(f, smooth / h, mode="nearest") for f in fields]
     return Projection(grid, tuple(nodes), tuple(sides), tuple(edges), tuple(fields), c)
 
 
