@@ -502,7 +502,7 @@ def derived_mesh(proj: Projection, heights, *, stride: int = 1
     s = max(int(stride), 1)
     hm = g.h * s
     # no layer at a level: far outside, so a flat lid or floor next to it stays flat
-    empty = np.float32(1e4 * hm)
+    empty = np.float32(1e6 * hm)
     sub = (slice(None, None, s), slice(None, None, s))
     ny, nx = side_lo[0][sub].shape
     vol = np.full((len(levels) + 2, ny, nx), empty, np.float32)
