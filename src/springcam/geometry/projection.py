@@ -1,8 +1,8 @@
 """Shape stage that is feasible by construction: signed-distance projection over the layer DAG.
 
 Every slice loop s gets a 2D signed distance field φ_s on one xy grid (negative in the
-material; a hole loop's field is negated, so its material is outside it), computed exactly
-near the loop (distance to dense samples of it) and from a coarse sample far away. A layer
+material; a hole loop's field is negated, so its material is outside it): the Euclidean
+distance transform of the rasterised loop (rasterised in a window around it). A layer
 without a slice on one side gets a virtual apex node there (distance to its apex point, or
 the signed distance of its flat end face). Each layer gives difference constraints
 φ'_inner ≥ φ'_outer + c·Δz, c = a/√(1−a²), between its inner side (upper when it contracts,
@@ -13,6 +13,9 @@ blended as φ' = w·fill + (1 − w)·carve. Max, min and averages of 1-Lipschit
 constants stay 1-Lipschitz, so every layer's inner side lies inside its outer side inset by
 c·Δz, up to the grid. Loops of one plane cannot grow into each other: before it is blended,
 the fill is raised to a Voronoi barrier between them (and carved again to stay feasible).
+One Gaussian on all fields then rounds their creases (it keeps every difference constraint
+and the Lipschitz bound). The wall of a hole along the axis is a layer of hole loops only:
+it is constrained hole against hole and cuts into the layer it lies in.
 
 Between two planes a layer is the zero set of its two sides' fields interpolated in z (monotone
 in z, so nested); the union of all layers is meshed by marching cubes with grid levels exactly
