@@ -26,6 +26,7 @@ as a ``ConeShape``, so springs, holders and exports read it like an optimised me
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 from dataclasses import dataclass
@@ -49,6 +50,9 @@ SLOPE_PAD = 0.05
 #: vase on a 0.5 mm grid: 1 mm → 109k faces, mean deviation 0.41 mm; 1.5 mm → 55k, 0.40 mm;
 #: 2 mm → 34k, 0.42 mm)
 MESH_MM = 1.5
+#: the derived mesh is made coarser until it has at most this many faces (the springs' time
+#: grows with it; fandisk at 1.5 mm: 214k faces, mostly its flat top and bottom)
+MAX_FACES = 60_000
 
 
 @dataclass(frozen=True)
@@ -799,9 +803,22 @@ def project_shape(layered: LayeredMesh, segmentation: Segmentation, *, a_min: fl
         proj = project_fields(layered, segmentation, a_min=a_min + slope_pad, grid_mm=grid_mm,
                               blend=blend)
     with _stage(stages, "shape: mesh"):
-        if stride is None:
-            stride = max(1, round(MESH_MM / grid_mm))
+        auto = stride is None
+        stride = max(1, round(MESH_MM / grid_mm)) if auto else int(stride)
         xyz, faces, levels, origin = derived_mesh(proj, layered.heights, stride=stride)
+        while auto and len(faces) > MAX_FACES:  # big flat lids and floors: a coarser mesh
+            old = stride
+            stride = int(math.ceil(stride * math.sqrt(len(faces) / MAX_FACES)))
+            # coarser chords need rounder creases: σ grows with the spacing (a Gaussian on
+            # a Gaussian is one, so the fields stay feasible and 1-Lipschitz)
+            extra = math.sqrt(max(stride**2 - old**2, 0)) * grid_mm / 2
+            if extra > 0:
+                from scipy.ndimage import gaussian_filter
+
+                proj = dataclasses.replace(proj, fields=tuple(
+                    gaussian_filter(f, extra / grid_mm, mode="nearest") for f in proj.fields))
+            xyz, faces, levels, origin = derived_mesh(proj, layered.heights, stride=stride)
+        log.info("derived mesh: %d faces at %.2f mm", len(faces), stride * grid_mm)
         out = relayer(xyz, faces, layered.heights)
         seg, mixed = _new_segmentation(out, segmentation, proj, origin, levels)
     with _stage(stages, "shape: verify"):
