@@ -137,6 +137,8 @@ def signed_distance(geom, grid: Grid) -> np.ndarray:
     import shapely
     from scipy.ndimage import distance_transform_edt
 
+    if geom.is_empty or not geom.area > 0:  # a loop with no inside: no material anywhere
+        return np.full((grid.ny, grid.nx), 1e3, np.float32)
     wi, wj = grid.window(geom.bounds, 2 * grid.h)
     X, Y = grid.points()
     inside = np.zeros((grid.ny, grid.nx), bool)
