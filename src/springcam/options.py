@@ -82,6 +82,11 @@ def _show(value) -> str:
 
 
 #: name → Range, for every numeric option of the CLI and the pipeline functions
+#: the shape optimisers ``pipeline.optimize`` can run; the first is the default (the projection
+#: does not yet match IPOPT's fidelity, and its derived meshes make the springs slow: it is
+#: IPOPT's fallback, and IPOPT its)
+OPTIMIZERS = ("ipopt", "projection")
+
 RANGES: dict[str, Range] = {
     # analysis (pipeline.analyze; analyze, optimize, plan, cut)
     "cones": Range("--cones", 1, 64, integer=True, hint="most generalized cones K; 2-6 is usual"),
@@ -104,6 +109,9 @@ RANGES: dict[str, Range] = {
     "max_iter": Range("--max-iter", 1, 100_000, integer=True, hint="IPOPT iterations"),
     "max_seconds": Range("max_seconds", 0, 1e6, lo_open=True, unit="s",
                          hint="time limit of the shape optimisation"),
+    "grid_mm": Range("--grid", 0.05, 10, unit="mm",
+                     hint="distance-field grid of --optimizer projection"),
+    "blend": Range("blend", 0, 1, hint="fill weight of the projection (1 = fill, 0 = carve)"),
     # springs (params.spring_params; plan)
     "d": Range("--d", 0, 1000, lo_open=True, unit="mm", hint="strip width"),
     "g": Range("--gap", 0, 1000, lo_open=True, unit="mm",

@@ -15,7 +15,7 @@ from rich.markup import escape
 from typer.core import TyperGroup
 
 from springcam.errors import SpringcamError
-from springcam.options import RANGES
+from springcam.options import OPTIMIZERS, RANGES
 
 try:  # typer ≥ 0.2x vendors click
     from typer._click import exceptions as _click_exc
@@ -191,6 +191,44 @@ FacesOpt = Annotated[
 def ranged_option(name: str, *decls: str, help: str, **kw):
     """``typer.Option(*decls)`` validated by ``ranged(name)``, its range in the help."""
     return typer.Option(*decls, callback=ranged(name), help=range_help(name, help), **kw)
+
+
+def _optimizer_choice(ctx: typer.Context, param: typer.CallbackParam, value):
+    """Refuse an unknown --optimizer before any geometry runs (one line, exit 2)."""
+    if value is None or ctx.resilient_parsing or value in OPTIMIZERS:
+        return value
+    raise OptionError(f"--optimizer {value!r} is not one of {', '.join(OPTIMIZERS)}", ctx)
+
+
+OptimizerOpt = Annotated[
+    str,
+    typer.Option(
+        "--optimizer", callback=_optimizer_choice,
+        help="Shape stage: ipopt (default: the paper's solve) or projection (distance fields "
+        "projected onto nested slices); each is the other's fallback when its result fails.",
+    ),
+]
+GridOpt = Annotated[
+    float | None,
+    typer.Option("--grid", callback=ranged("grid_mm"), metavar="MM",
+                 help=range_help("grid_mm", "Field grid spacing of the projection, mm (default 0.5).")),
+]
+
+
+def shape_lines(sh: dict) -> list[str]:
+    """What the CLI says about a plan.json ``shape`` section: optimiser, slope, fidelity and
+    any fallback that fired."""
+    lines = [f"shape     {sh.get('optimizer', 'ipopt')}: min f·n_z {sh['min_fnz']:.4f} "
+             f"(bound {sh['a_min']:g}), {sh['solver_status']}"]
+    fid = sh.get("fidelity")
+    if fid:
+        lines.append(f"fidelity  mean {fid['mean_mm']:.2f} / p95 {fid['p95_mm']:.2f} / max "
+                     f"{fid['max_mm']:.2f} mm ({100 * fid['mean_rel_height']:.1f} / "
+                     f"{100 * fid['p95_rel_height']:.1f} / {100 * fid['max_rel_height']:.1f} % "
+                     "of H, two-sided input ↔ shape)")
+    for fb in sh.get("fallbacks") or ():
+        lines.append(f"[bold yellow]fallback[/]  {fb}")
+    return lines
 
 
 def features_line(feat: dict) -> str:

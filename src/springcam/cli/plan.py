@@ -8,7 +8,9 @@ from typing import Annotated
 import typer
 
 from springcam.cli.common import (
+    GridOpt,
     MinFeatureOpt,
+    OptimizerOpt,
     Verbose,
     app,
     console,
@@ -16,6 +18,7 @@ from springcam.cli.common import (
     print_json,
     ranged_option,
     setup_logging,
+    shape_lines,
 )
 
 
@@ -32,6 +35,8 @@ def plan_cmd(
     solidify: Annotated[int | None, ranged_option("solidify", "--solidify", metavar="RES", help="Rebuild a closed surface at RES voxels (messy scans).")] = None,
     face_budget: Annotated[int | None, ranged_option("face_budget", "--faces", help="Face budget of the layered remesh.")] = None,
     min_feature: MinFeatureOpt = None,
+    optimizer: OptimizerOpt = None,
+    grid: GridOpt = None,
     w_prox: Annotated[float | None, ranged_option("w_prox", "--w-prox", help="Proximity weight.")] = None,
     w_smooth: Annotated[float | None, ranged_option("w_smooth", "--w-smooth", help="Smoothness weight.")] = None,
     w_sim: Annotated[float | None, ranged_option("w_sim", "--w-sim", help="Similarity weight.")] = None,
@@ -62,7 +67,7 @@ def plan_cmd(
     options = {
         "slices": slices, "cones": cones, "height_mm": height, "axis": axis,
         "largest_body": largest_body or None, "solidify": solidify, "face_budget": face_budget,
-        "min_feature_mm": min_feature, "w_prox": w_prox, "w_smooth": w_smooth, "w_sim": w_sim, "max_iter": max_iter,
+        "min_feature_mm": min_feature, "optimizer": optimizer, "grid_mm": grid, "w_prox": w_prox, "w_smooth": w_smooth, "w_sim": w_sim, "max_iter": max_iter,
     }
     options = {k: v for k, v in options.items() if v is not None}
     if no_holders:
@@ -107,11 +112,8 @@ def plan_cmd(
         )
     shape = summary.get("shape")
     if shape:
-        console.print(
-            f"  shape: min f·n_z {shape['min_fnz']:.3f} (bound {shape['a_min']:.3f}), deviation "
-            f"max {shape['max_deviation_mm']:.1f} mm / mean {shape['mean_deviation_mm']:.1f} mm, "
-            f"{shape['iterations']} IPOPT iterations ({shape['solver_status']})"
-        )
+        for line in shape_lines(shape):
+            console.print("  " + line, soft_wrap=True)
     for line in _check_lines(summary.get("assembly_check")):
         console.print(line)
     if "cam" in summary:
