@@ -34,7 +34,8 @@ ARGS = ["--axis", "z", "--cones", "2", "--slices", "12", "--faces", "2000", "--n
 
 def test_optimize_writes_ply_plan_and_preview(bulge, tmp_path):
     out = tmp_path / "out"
-    result = runner.invoke(app, ["optimize", str(bulge), *ARGS, "--out", str(out), "--json"])
+    result = runner.invoke(app, ["optimize", str(bulge), *ARGS, "--out", str(out), "--json",
+                                 "--optimizer", "projection"])
     assert result.exit_code == 0, result.output
     summary = json.loads(result.stdout)
     plan = json.loads((out / "plan.json").read_text())
@@ -57,10 +58,9 @@ def test_optimize_writes_ply_plan_and_preview(bulge, tmp_path):
 
 
 @pytest.mark.slow
-def test_optimizer_ipopt_runs_the_paper_formulation(bulge, tmp_path):
+def test_the_default_optimizer_is_ipopt_the_paper_formulation(bulge, tmp_path):
     out = tmp_path / "out"
-    result = runner.invoke(app, ["optimize", str(bulge), *ARGS, "--out", str(out), "--json",
-                                 "--optimizer", "ipopt"])
+    result = runner.invoke(app, ["optimize", str(bulge), *ARGS, "--out", str(out), "--json"])
     assert result.exit_code == 0, result.output
     shape = json.loads((out / "plan.json").read_text())["shape"]
     assert shape["optimizer"] == "ipopt" and shape["solver_status"] in ("optimal", "acceptable",
@@ -111,3 +111,30 @@ def test_shape_section_is_json_ready():
     assert set(section) >= {"min_fnz", "a_min", "max_deviation_mm", "mean_deviation_mm",
                             "iterations", "solver_status"}
     json.loads(plan_json({"shape": section}))
+
+
+def test_a_failed_optimiser_hands_over_to_the_other_and_says_so(bulge, monkeypatch):
+    """IPOPT (the default) failing is not the end: the projection runs, is verified, and the
+    fallback is recorded; when both fail, the first optimiser's error is what the user sees."""
+    from springcam import pipeline
+    from springcam.errors import SolverError
+    from springcam.geometry import shape_opt
+
+    def fails(*args, **kwargs):
+        raise SolverError("IPOPT stalled (test)")
+
+    monkeypatch.setattr(shape_opt, "optimize_shape", fails)
+    an = pipeline.analyze(bulge, axis="z", cones=2, slices=12, face_budget=2000)
+    shape = pipeline.optimize(an)
+    assert shape.optimizer == "projection"
+    assert len(shape.fallbacks) == 1 and "ipopt failed (IPOPT stalled (test))" in shape.fallbacks[0]
+    assert shape.min_fnz >= 0.2 - 1e-6 and shape.fidelity is not None
+
+    from springcam.geometry import projection
+
+    def also_fails(*args, **kwargs):
+        raise SolverError("projection failed (test)")
+
+    monkeypatch.setattr(projection, "project_shape", also_fails)
+    with pytest.raises(SolverError, match="IPOPT stalled"):
+        pipeline.optimize(an)
