@@ -300,7 +300,8 @@ def normalize_magnitude(vertices, faces, name: str = "mesh"
     f = np.asarray(faces, dtype=np.int64)
     if not len(v) or not len(f) or not np.isfinite(v).all():
         return v, 1.0, np.zeros(3), ""
-    used = np.unique(f)
+    used = np.zeros(len(v), dtype=bool)  # a mask, not np.unique: 4.8M STL corners in ms
+    used[f.ravel()] = True
     p = v[used]
     lo, hi = p.min(axis=0), p.max(axis=0)
     with np.errstate(over="ignore", invalid="ignore"):
