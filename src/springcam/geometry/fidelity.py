@@ -14,6 +14,8 @@ import numpy as np
 
 #: points sampled on each surface for the statistics
 SAMPLES = 20_000
+#: most area-weighted samples a surface gets for the candidate search (plus one centroid a face)
+MAX_DENSE = 1_000_000
 #: candidate triangles per query point (from the nearest dense samples)
 CANDIDATES = 8
 
@@ -76,7 +78,9 @@ def surface_to_surface(points, vertices, faces, *, dense: int | None = None) -> 
     f = np.asarray(faces, np.int64)
     if len(p) == 0:
         return np.zeros(0)
-    n_dense = dense or max(4 * len(f), 50_000)
+    # area-weighted samples find the big faces, centroids every face; the samples are capped
+    # so a scan of millions of faces costs no more than memory for its centroids
+    n_dense = dense or min(max(4 * len(f), 50_000), MAX_DENSE)
     samples, fid = sample_surface(v, f, n_dense, seed=1)
     # every face is a candidate of its own centroid too (small faces may get no sample)
     samples = np.vstack([samples, v[f].mean(axis=1)])
