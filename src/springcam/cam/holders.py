@@ -419,9 +419,19 @@ def _axis_point(shape, spring) -> np.ndarray:
     if np.any(axis != 0.0):
         return axis
     layers = {lay for sub in spring.sub_springs for lay in sub.layers}
+    centre = _slices_centroid(shape, layers)
+    if centre is not None:
+        return centre
+    pts = np.vstack([np.asarray(s.flat)[:, :2] for s in spring.sub_springs])
+    return pts.mean(axis=0)
+
+
+def _slices_centroid(shape, layers=None) -> np.ndarray | None:
+    """Area-weighted centroid (x, y) of the slice loops (those bounding ``layers`` when
+    given); None when they enclose no area."""
     v = np.asarray(shape.vertices)
     area_sum, centroid = 0.0, np.zeros(2)
-    for sl in shape.layered.slices:
+    for sl in getattr(shape.layered, "slices", ()):
         if layers and sl.below not in layers and sl.above not in layers:
             continue
         ring = v[sl.loop, :2]
@@ -433,10 +443,7 @@ def _axis_point(shape, spring) -> np.ndarray:
             c = poly.centroid
             centroid += a * np.array([c.x, c.y])
             area_sum += a
-    if area_sum > 0:
-        return centroid / area_sum
-    pts = np.vstack([np.asarray(s.flat)[:, :2] for s in spring.sub_springs])
-    return pts.mean(axis=0)
+    return centroid / area_sum if area_sum > 0 else None
 
 
 # ----------------------------------------------------------------------------- sections
@@ -722,19 +729,9 @@ def parse_holder_option(text):
 def _structure_centre(shape, springs, mesh) -> np.ndarray:
     """The centre of the whole structure: area centroid of all slices (or of the solid)."""
     v = np.asarray(shape.vertices)
-    area_sum, centroid = 0.0, np.zeros(2)
-    for sl in getattr(shape.layered, "slices", ()):
-        ring = v[sl.loop, :2]
-        if len(ring) < 3:
-            continue
-        poly = Polygon(ring)
-        a = abs(poly.area)
-        if a > 0:
-            c = poly.centroid
-            centroid += a * np.array([c.x, c.y])
-            area_sum += a
-    if area_sum > 0:
-        return centroid / area_sum
+    centre = _slices_centroid(shape)
+    if centre is not None:
+        return centre
     try:
         if mesh.is_volume:
             return np.asarray(mesh.center_mass, dtype=np.float64)[:2]
