@@ -84,11 +84,6 @@ def optimize_cmd(
         an_kw = dict(cones=cones, slices=slices, height_mm=height, axis=axis,
                      largest_body=largest_body, solidify=solidify, face_budget=face_budget,
                      min_feature_mm=min_feature)
-        if optimizer not in pipeline.OPTIMIZERS:
-            from springcam.errors import InputError
-
-            raise InputError(f"--optimizer {optimizer!r}: choose one of "
-                             f"{', '.join(pipeline.OPTIMIZERS)}")
         analysis = pipeline.analyze(mesh, stages=stages, **an_kw)
         fired: list[str] = []
         # a searched axis whose shape cannot be verified falls back to the runner-ups
