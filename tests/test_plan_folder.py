@@ -6,7 +6,6 @@ import os
 import stat
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 from springcam import pipeline
@@ -14,20 +13,9 @@ from springcam import pipeline
 
 def _cone_shape():
     """A cone as an already 'optimised' shape (the slow geometry stages are stood in for)."""
-    from springcam.geometry.model import ConeShape, Segmentation
-    from springcam.geometry.shapes import layered_revolution
+    from springcam.cam.samples import cone_shape
 
-    layered = layered_revolution(lambda z: 60.0 - 40.0 * np.asarray(z) / 120.0, height=120.0,
-                                 slices=24, sections=48)
-    v, f = layered.vertices, layered.faces
-    nz = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])[:, 2]
-    seg = Segmentation(f=np.where(layered.layer_normal_z() >= 0, 1, -1), cones=1,
-                       mismatch=-1.0, switches=0,
-                       branches=(tuple(range(layered.n_layers)),), parts_lower_bound=1)
-    return ConeShape(layered=layered, segmentation=seg, vertices=v,
-                     face_f=np.where(nz >= 0, 1, -1), a_min=0.25, min_fnz=0.25,
-                     displacement=np.zeros(len(v)), max_deviation_mm=0.0,
-                     mean_deviation_mm=0.0, iterations=0, solver_status="test")
+    return cone_shape()
 
 
 @pytest.fixture(scope="module")

@@ -74,6 +74,25 @@ def spiral_spring_set(n: int = 4, *, d: float = 3.0, g: float = 1.0, h: float = 
                      a_min=float(a_min))
 
 
+def cone_shape(*, a_min: float = 0.25):
+    """A layered 120 mm cone (r 60 → 20 mm) standing in for an optimised shape: a ConeShape
+    for CAM, holder and plan-folder tests without the shape stage."""
+    from springcam.geometry.model import ConeShape, Segmentation
+    from springcam.geometry.shapes import layered_revolution
+
+    layered = layered_revolution(lambda z: 60.0 - 40.0 * np.asarray(z) / 120.0, height=120.0,
+                                 slices=24, sections=48)
+    v, f = layered.vertices, layered.faces
+    nz = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])[:, 2]
+    seg = Segmentation(f=np.where(layered.layer_normal_z() >= 0, 1, -1), cones=1,
+                       mismatch=-1.0, switches=0,
+                       branches=(tuple(range(layered.n_layers)),), parts_lower_bound=1)
+    return ConeShape(layered=layered, segmentation=seg, vertices=v,
+                     face_f=np.where(nz >= 0, 1, -1), a_min=a_min, min_fnz=a_min,
+                     displacement=np.zeros(len(v)), max_deviation_mm=0.0,
+                     mean_deviation_mm=0.0, iterations=0, solver_status="test")
+
+
 def cone_row(n: int = 2, *, d: float = 3.0, g: float = 1.0, h: float = 8.0,
              radius: float = 40.0, spacing: float = 100.0, height: float = 56.0):
     """``n`` cones side by side on a slab, one spring of conical spirals on each (the first
