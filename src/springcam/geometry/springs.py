@@ -66,6 +66,9 @@ GAP_TOL_MM = 0.05
 TRIM_STEP_MM = 2.0
 #: … by at most this many turns
 TRIM_MAX_TURNS = 0.5
+#: … judged on that stretch and this many turns before it (the winding it crowds is one
+#: turn before, the proof's neighbours are up to two half-turns farther)
+TRIM_WINDOW_TURNS = 1.5
 #: most turns a single spring may have (guards against a near-flat shape and a tiny h)
 MAX_TURNS = 5000
 
@@ -605,26 +608,44 @@ def trim_crowded_ends(points: np.ndarray, phi: np.ndarray, d: float, need: float
     pair is far enough apart. Such an end is shortened in ``step_mm`` steps, by at most
     ``max_turns``, first at the end, then at the start; if that does not clear the gap the
     curve is returned as it was (the proof then reports it).
+
+    Each step is judged on the end's last ``max_turns`` + ``TRIM_WINDOW_TURNS`` (cut into
+    the same half-turn pieces as the whole curve), and only a step that clears there is
+    checked on the whole curve: on a 13 m strip a step costs 1/15 of a whole check.
     """
     flat = points[:, :2]
-    if need <= 0 or min_gap(strip_polygon(flat, phi, d, clockwise=clockwise), limit=need) is None:
+
+    def clear(lo: int, hi: int, origin: float) -> bool:
+        return min_gap(_strip(flat[lo:hi], phi[lo:hi], d, clockwise, origin), limit=need) is None
+
+    n = len(flat)
+    if need <= 0 or clear(0, n, phi[0]):
         return points, phi
     arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(flat, axis=0), axis=1))])
+    span = max_turns + TRIM_WINDOW_TURNS
     for from_end in (True, False):
+        if from_end:  # rows [0, stop) kept; the window starts span turns before the end
+            window = int(np.searchsorted(phi, phi[-1] - span, side="left"))
+        else:  # rows [start, n) kept; the window ends span turns after the start
+            window = int(np.searchsorted(phi, phi[0] + span, side="right"))
         k = 1
         while True:
             if from_end:
-                keep = (arc <= arc[-1] - k * step_mm)
-                lost = phi[-1] - phi[keep][-1] if keep.any() else np.inf
+                lo, hi = 0, int(np.searchsorted(arc, arc[-1] - k * step_mm, side="right"))
+                lost = phi[-1] - phi[hi - 1] if hi >= 2 else math.inf
             else:
-                keep = (arc >= k * step_mm)
-                lost = phi[keep][0] - phi[0] if keep.any() else np.inf
-            if keep.sum() < 2 or lost > max_turns:
+                lo, hi = int(np.searchsorted(arc, k * step_mm, side="left")), n
+                lost = phi[lo] - phi[0] if n - lo >= 2 else math.inf
+            if lost > max_turns:
                 break
-            sub_phi = phi[keep]
-            poly = strip_polygon(flat[keep], sub_phi, d, clockwise=clockwise)
-            if min_gap(poly, limit=need) is None:
-                return points[keep], sub_phi
+            local = clear(max(lo, window), hi, phi[lo]) if from_end else \
+                clear(lo, min(hi, window), phi[lo])
+            if local:
+                whole = window <= lo if from_end else window >= hi
+                if whole or clear(lo, hi, phi[lo]):
+                    return points[lo:hi], phi[lo:hi]
+                if from_end:  # crowded away from the end: shortening it cannot help
+                    break
             k += 1
     return points, phi
 
@@ -650,17 +671,18 @@ def _strip_side(clockwise: bool) -> float:
     return -1.0 if clockwise else 1.0
 
 
-def _pieces(flat: np.ndarray, phi: np.ndarray) -> list[np.ndarray]:
-    """Half-turn pieces of a flat curve (index arrays), φ relative to the start.
+def _pieces(flat: np.ndarray, phi: np.ndarray, origin: float | None = None) -> list[np.ndarray]:
+    """Half-turn pieces of a flat curve (index arrays), φ relative to ``origin`` (default:
+    the start; a stretch of a longer curve is cut as that curve is).
 
     Consecutive pieces share two segments, so that their strips overlap (not just touch
     at a point) and their union is the strip of the whole curve.
     """
-    rel = phi - phi[0]
+    rel = phi - (phi[0] if origin is None else origin)
     half = np.floor(rel * 2.0 + 1e-9).astype(np.int64)
     half[-1] = half[-2] if len(half) > 1 else half[-1]
     out = []
-    for j in range(int(half.max()) + 1):
+    for j in range(int(half.min()), int(half.max()) + 1):
         rows = np.flatnonzero(half == j)
         if len(rows) == 0:
             continue
@@ -676,16 +698,20 @@ def strip_polygon(flat: np.ndarray, phi: np.ndarray, d: float, *, clockwise: boo
     Built as the union of half-turn pieces buffered single-sided (one buffer of a long
     spiral is fragile in GEOS); a packable strip is one Polygon without holes.
     """
+    return _strip(flat, phi, d, clockwise)
+
+
+def _strip(flat, phi, d, clockwise, origin=None):
     import shapely
 
-    _, strips, _ = _piece_strips(flat, phi, d, clockwise)
+    _, strips, _ = _piece_strips(flat, phi, d, clockwise, origin)
     return shapely.union_all(strips)
 
 
-def _piece_strips(flat, phi, d, clockwise):
+def _piece_strips(flat, phi, d, clockwise, origin=None):
     import shapely
 
-    pieces = _pieces(flat, phi)
+    pieces = _pieces(flat, phi, origin)
     if not pieces:
         pieces = [np.arange(len(flat))]
     lines = np.array([shapely.LineString(flat[p]) for p in pieces], dtype=object)
