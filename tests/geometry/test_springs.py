@@ -9,12 +9,12 @@ import pytest
 import shapely
 
 from springcam.errors import GeometryError
+from springcam.geometry.contours import layer_intervals
 from springcam.geometry.model import LayeredMesh, Slice
 from springcam.geometry.shapes import layered_revolution
 from springcam.geometry.springs import (
     RELAX_MARGIN,
     as_cone_shape,
-    layer_intervals,
     make_springs,
     points_at_fraction,
     verify_springs,
@@ -299,3 +299,57 @@ def test_a_crowded_end_is_trimmed_until_the_cut_fits():
     clean, cphi = pts[~curl], phi[~curl]
     p3, phi3 = trim_crowded_ends(clean, cphi, 2.0, 0.65, False)
     assert p3 is clean and phi3 is cphi
+
+
+def _mesh_distance(points, vertices, faces):
+    """Exact distance (mm) of every point to the triangle mesh (all faces near it)."""
+    import trimesh
+    from scipy.spatial import cKDTree
+
+    tri = vertices[faces]
+    cen = tri.mean(axis=1)
+    reach = np.linalg.norm(tri - cen[:, None], axis=2).max() + 0.5
+    cand = cKDTree(cen).query_ball_point(points, reach)
+    pi = np.repeat(np.arange(len(points)), [len(c) for c in cand])
+    fi = np.concatenate([np.asarray(c, np.int64) for c in cand])
+    d = np.linalg.norm(trimesh.triangles.closest_point(tri[fi], points[pi]) - points[pi], axis=1)
+    best = np.full(len(points), np.inf)
+    np.minimum.at(best, pi, d)
+    return best
+
+
+def test_springs_on_a_projected_shape_pack_and_lie_on_its_surface():
+    """The projection's marching-cubes mesh has a distinct height at nearly every vertex; its
+    layers are wound on keyframe bands: the springs still pack (the proof, unchanged), lie on
+    the derived surface, and match the springs of exact slicing."""
+    from springcam.geometry import contours
+    from springcam.geometry.projection import project_shape
+    from springcam.geometry.segmentation import segment
+
+    lay = layered_revolution(lambda z: 20 + 5 * np.sin(np.pi * z / 60) + 2 * np.sin(3 * np.pi * z / 60),
+                             height=60, slices=8, sections=48)
+    shape = project_shape(lay, segment(lay, cones=2), a_min=0.21)
+    out = shape.layered
+    banded = 0
+    for lid in range(out.n_layers):
+        fl = out.faces[out.face_layer == lid]
+        _, ivs = contours.layer_contours(out.vertices, fl)
+        banded += len(ivs) < len(np.unique(out.vertices[fl, 2])) - 1
+    assert banded >= 3  # the keyframe bands are what is under test
+    params = spring_params(a_min=0.2)
+    springs = make_springs(shape, params)
+    report = verify_springs(springs)
+    assert report.ok and report.min_gap_mm >= params.g - 0.05
+    pts = np.concatenate([s.points for s in springs.sub_springs])
+    # within the derived mesh's own creases: a 0.25 mm keyframe gap cuts a 45° crease by ≤ 0.06 mm
+    assert _mesh_distance(pts, out.vertices, out.faces).max() < 0.1
+    exact = contours.EXACT_PER_GAP
+    try:
+        contours.EXACT_PER_GAP = 10**9  # every layer sliced at every vertex height
+        ref = make_springs(shape, params)
+    finally:
+        contours.EXACT_PER_GAP = exact
+    assert [s.id for s in ref.sub_springs] == [s.id for s in springs.sub_springs]
+    for a, b in zip(springs.sub_springs, ref.sub_springs, strict=True):
+        assert abs(a.turns - b.turns) < 0.01
+        assert abs(a.length_mm - b.length_mm) < 0.002 * b.length_mm

@@ -33,6 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from springcam.errors import GeometryError
+from springcam.geometry.contours import Interval, layer_contours, loop_xy
 from springcam.geometry.gaps import min_gap
 from springcam.geometry.model import ConeShape, Spring, SpringSet, SubSpring
 
@@ -74,117 +75,6 @@ MAX_TURNS = 5000
 
 
 # ----------------------------------------------------------------------------- contours
-
-
-@dataclass(frozen=True)
-class _Interval:
-    """Heights (za, zb) of one layer within which the contour's edge cycle is fixed.
-
-    loops : list of (E, 2) int vertex pairs (below, above) in contour order (CCW seen from +z)
-    """
-
-    za: float
-    zb: float
-    loops: tuple[np.ndarray, ...]
-
-
-def _edge_table(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Undirected edges of ``faces``: (e, 2) vertex pairs and (m, 3) edge id of face edge k→k+1."""
-    directed = np.stack([faces, np.roll(faces, -1, axis=1)], axis=-1).reshape(-1, 2)
-    edges, inverse = np.unique(np.sort(directed, axis=1), axis=0, return_inverse=True)
-    return edges, inverse.reshape(-1, 3)
-
-
-def layer_intervals(vertices: np.ndarray, faces: np.ndarray) -> list[_Interval]:
-    """Critical intervals of one layer's faces, each with its ordered contour loops.
-
-    vertices : (n, 3) float; faces : (m, 3) int, outward. The contour at height z runs
-    counter-clockwise seen from +z around the material for an outward-oriented surface:
-    inside a face it goes from the edge crossed downward to the edge crossed upward.
-
-    All intervals are solved at once: every (interval, crossed edge) is a node, each crossed
-    face links its down-crossing node to its up-crossing node, and the cycles of that
-    permutation are ordered by pointer doubling (no Python loop over edges).
-    """
-    faces = np.asarray(faces, dtype=np.int64)
-    if len(faces) == 0:
-        return []
-    z = vertices[:, 2]
-    fz = z[faces]
-    levels = np.unique(fz)
-    n_int = len(levels) - 1
-    if n_int < 1:
-        return []
-    edges, face_edge = _edge_table(faces)
-    ne = len(edges)
-    za_, zb_ = fz, np.roll(fz, -1, axis=1)
-    face_id = np.repeat(np.arange(len(faces)), 3).reshape(-1, 3)
-
-    def crossings(mask, lo, hi):
-        """(face, interval, edge) of every face edge in ``mask`` crossing intervals [lo, hi)."""
-        i0 = np.searchsorted(levels, lo[mask])
-        i1 = np.searchsorted(levels, hi[mask])
-        cnt = i1 - i0
-        rep = np.repeat(np.arange(len(cnt)), cnt)
-        offs = np.arange(int(cnt.sum())) - np.repeat(np.cumsum(cnt) - cnt, cnt)
-        iv = i0[rep] + offs
-        return face_id[mask][rep], iv, face_edge[mask][rep]
-
-    fu, iu, eu = crossings(za_ < zb_, za_, zb_)
-    fd, idn, ed = crossings(za_ > zb_, zb_, za_)
-    ku, kd = fu * n_int + iu, fd * n_int + idn
-    ou, od = np.argsort(ku, kind="stable"), np.argsort(kd, kind="stable")
-    if len(ku) != len(kd) or not np.array_equal(ku[ou], kd[od]):
-        raise GeometryError("a layer's faces are not a closed strip (a crossed face has one "
-                            "crossed edge); check the layering")
-    node_up = iu[ou] * ne + eu[ou]
-    node_down = idn[od] * ne + ed[od]
-    nodes = np.unique(np.concatenate([node_up, node_down]))
-    n = len(nodes)
-    up_c = np.searchsorted(nodes, node_up)
-    down_c = np.searchsorted(nodes, node_down)
-    succ = np.arange(n)
-    succ[down_c] = up_c
-    terminal = succ == np.arange(n)  # open chain ends (a boundary): dropped below
-    steps = max(1, int(math.ceil(math.log2(max(n, 2)))) + 1)
-    label, nxt = np.arange(n), succ.copy()
-    for _ in range(steps):
-        label = np.minimum(label, label[nxt])
-        nxt = nxt[nxt]
-    closed = ~terminal[nxt]
-    # break every cycle just before its smallest node, then rank by distance to the break
-    brk = succ.copy()
-    at_min = closed & (succ == label) & (label[succ] == succ)
-    brk[at_min] = np.flatnonzero(at_min)
-    brk[~closed] = np.flatnonzero(~closed)
-    dist = (brk != np.arange(n)).astype(np.int64)
-    nxt = brk.copy()
-    for _ in range(steps):
-        dist = dist + dist[nxt]
-        nxt = nxt[nxt]
-    keep = np.flatnonzero(closed)
-    order = keep[np.lexsort((-dist[keep], label[keep]))]
-    lab = label[order]
-    cuts = np.flatnonzero(np.diff(lab)) + 1
-    node = nodes[order]
-    iv_of = node // ne
-    pair = edges[node % ne]
-    lower_first = z[pair[:, 0]] < z[pair[:, 1]]
-    lu = np.where(lower_first[:, None], pair, pair[:, ::-1])
-    loops_by_iv: dict[int, list[np.ndarray]] = {}
-    for seg in np.split(np.arange(len(order)), cuts):
-        if len(seg) >= 3:
-            loops_by_iv.setdefault(int(iv_of[seg[0]]), []).append(lu[seg])
-    return [_Interval(float(levels[i]), float(levels[i + 1]), tuple(loops_by_iv[i]))
-            for i in sorted(loops_by_iv)]
-
-
-def _loop_xy(vertices: np.ndarray, loop: np.ndarray, zs: np.ndarray) -> np.ndarray:
-    """(k, E, 2) contour points of ``loop`` at heights ``zs`` (k,)."""
-    p, q = vertices[loop[:, 0]], vertices[loop[:, 1]]
-    t = (zs[:, None] - p[None, :, 2]) / (q[:, 2] - p[:, 2])[None, :]
-    np.clip(t, 0.0, 1.0, out=t)
-    return p[None, :, :2] + t[..., None] * (q - p)[None, :, :2]
 
 
 def _shape_stats(xy: np.ndarray):
@@ -303,7 +193,8 @@ class _Layer:
     z1: float
     a: float  # smallest f·n_z of the layer's faces
     h: float  # local winding spacing
-    intervals: tuple[_Interval, ...]
+    intervals: tuple[Interval, ...]
+    vertices: np.ndarray  # (n, 3) points the intervals' loops index
 
 
 def _face_fnz(vertices, faces, face_f) -> np.ndarray:
@@ -377,8 +268,9 @@ def make_springs(shape: ConeShape, params, *, clockwise: bool = False, start_ang
             h = params.h
             if relax and math.isfinite(a) and a > params.a_min:
                 h = min(params.h, max(RELAX_MARGIN * params.local_h(a), 1e-3 * params.h))
+            pts, ivs = layer_contours(vertices, fl)
             cache[lid] = _Layer(lid, int(layer_f[lid]), float(zs.min()), float(zs.max()), a, h,
-                                tuple(layer_intervals(vertices, fl)))
+                                tuple(ivs), pts)
         return cache[lid]
 
     springs = []
@@ -395,7 +287,7 @@ def make_springs(shape: ConeShape, params, *, clockwise: bool = False, start_ang
             layers = layers[:-1]
         if not layers:
             continue
-        spring = _wind(spring_id, layers, vertices, params, pitch, seam_dir, clockwise, chord_mm,
+        spring = _wind(spring_id, layers, params, pitch, seam_dir, clockwise, chord_mm,
                        split_below=bool(has_below[layers[0].lid]), split_above=bool(has_above[layers[-1].lid]))
         if spring is not None:
             springs.append(spring)
@@ -417,7 +309,8 @@ class _LayerPlan:
     exit_centroid: np.ndarray
 
 
-def _layer_plan(ly: _Layer, vertices: np.ndarray, ref, lmin: float) -> _LayerPlan:
+def _layer_plan(ly: _Layer, ref, lmin: float) -> _LayerPlan:
+    vertices = ly.vertices
     picks, n_big = [], []
     for iv in ly.intervals:
         if len(iv.loops) == 1:
@@ -425,7 +318,7 @@ def _layer_plan(ly: _Layer, vertices: np.ndarray, ref, lmin: float) -> _LayerPla
             n_big.append(1)
             continue
         zm = np.array([0.5 * (iv.za + iv.zb)])
-        stats = [_shape_stats(_loop_xy(vertices, lp, zm)) for lp in iv.loops]
+        stats = [_shape_stats(loop_xy(vertices, lp, zm)) for lp in iv.loops]
         lens = np.array([st[2][0] for st in stats])
         n_big.append(int(np.count_nonzero(lens >= lmin)))
         if ref is None:
@@ -455,7 +348,7 @@ def _layer_plan(ly: _Layer, vertices: np.ndarray, ref, lmin: float) -> _LayerPla
                       lmax=float(per.max()), exit_centroid=cen[3 * n_int - 1])
 
 
-def _wind(spring_id, layers, vertices, params, pitch, seam_dir, clockwise, chord_mm,
+def _wind(spring_id, layers, params, pitch, seam_dir, clockwise, chord_mm,
           *, split_below, split_above) -> Spring | None:
     # φ(z) piecewise linear over the layers' z ranges
     zb = np.array([layers[0].z0] + [ly.z1 for ly in layers])
@@ -475,8 +368,8 @@ def _wind(spring_id, layers, vertices, params, pitch, seam_dir, clockwise, chord
     # leads to the next layer (or continues from the previous one)
     plans, prev_c = [], None
     for li, ly in enumerate(layers):
-        target = _entry_centroid(layers[li + 1], vertices) if li + 1 < len(layers) else None
-        plan = _layer_plan(ly, vertices, target if target is not None else prev_c, lmin)
+        target = _entry_centroid(layers[li + 1]) if li + 1 < len(layers) else None
+        plan = _layer_plan(ly, target if target is not None else prev_c, lmin)
         plans.append(plan)
         prev_c = plan.exit_centroid
     # samples per turn from each layer's longest contour (chords of about chord_mm)
@@ -609,25 +502,36 @@ def trim_crowded_ends(points: np.ndarray, phi: np.ndarray, d: float, need: float
     ``max_turns``, first at the end, then at the start; if that does not clear the gap the
     curve is returned as it was (the proof then reports it).
 
-    Each step is judged on the end's last ``max_turns`` + ``TRIM_WINDOW_TURNS`` (cut into
-    the same half-turn pieces as the whole curve), and only a step that clears there is
-    checked on the whole curve: on a 13 m strip a step costs 1/15 of a whole check.
+    An end is shortened only when the narrowest gap lies within reach of it. Each step is
+    judged on the end's last ``max_turns`` + ``TRIM_WINDOW_TURNS`` (cut into the same
+    half-turn pieces as the whole curve), and only a step that clears there is checked on
+    the whole curve: on a 13 m strip a step costs 1/15 of a whole check.
     """
     flat = points[:, :2]
 
+    def crowded(lo: int, hi: int, origin: float):
+        return min_gap(_strip(flat[lo:hi], phi[lo:hi], d, clockwise, origin), limit=need)
+
     def clear(lo: int, hi: int, origin: float) -> bool:
-        return min_gap(_strip(flat[lo:hi], phi[lo:hi], d, clockwise, origin), limit=need) is None
+        return crowded(lo, hi, origin) is None
 
     n = len(flat)
-    if need <= 0 or clear(0, n, phi[0]):
+    found = crowded(0, n, phi[0]) if need > 0 else None
+    if found is None:
         return points, phi
     arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(flat, axis=0), axis=1))])
     span = max_turns + TRIM_WINDOW_TURNS
     for from_end in (True, False):
         if from_end:  # rows [0, stop) kept; the window starts span turns before the end
             window = int(np.searchsorted(phi, phi[-1] - span, side="left"))
+            loose = phi >= phi[-1] - max_turns
         else:  # rows [start, n) kept; the window ends span turns after the start
             window = int(np.searchsorted(phi, phi[0] + span, side="right"))
+            loose = phi <= phi[0] + max_turns
+        # the narrowest gap lies between two strip edges (each within d of its curve) less
+        # than need apart: shortening cannot clear it farther than d + need from this end
+        if np.min(np.linalg.norm(flat[loose] - np.asarray(found[1]), axis=1)) > d + need:
+            continue
         k = 1
         while True:
             if from_end:
@@ -650,13 +554,14 @@ def trim_crowded_ends(points: np.ndarray, phi: np.ndarray, d: float, need: float
     return points, phi
 
 
-def _entry_centroid(ly: _Layer, vertices: np.ndarray) -> np.ndarray:
+def _entry_centroid(ly: _Layer) -> np.ndarray:
     """Centroid of a layer's largest contour loop at its bottom."""
+    vertices = ly.vertices
     iv = ly.intervals[0]
     zs = np.array([iv.za])
     best, best_len = None, -1.0
     for lp in iv.loops:
-        xy = _loop_xy(vertices, lp, zs)
+        xy = loop_xy(vertices, lp, zs)
         length = float(_perimeter(xy)[0])
         if length > best_len:
             best, best_len = _centroid(xy)[0], length

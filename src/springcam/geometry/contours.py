@@ -1,0 +1,350 @@
+"""Contours Ω(z) of one layer's faces at every height, as intervals of linear motion.
+
+The springs need the contour of a layer at thousands of heights. Between two consecutive
+distinct vertex heights (a *critical interval*) the crossed edges and their cyclic order do
+not change and every contour point moves linearly with z, so a layer is solved once per
+interval (all intervals at once, ordered by pointer doubling) and every sample height is
+evaluated in one numpy broadcast.
+
+That is exact and cheap when the vertices lie on few heights (a layered remesh: a few
+dozen per layer). A marching-cubes mesh (the projection optimiser's derived shape) has a
+distinct height at nearly every vertex: hundreds to thousands of intervals per layer, each
+a full contour. Such a layer is sliced exactly at *keyframes* at most ``KEY_MM`` apart, and
+between two keyframes the contour is the ruled band between their two contours: rungs that
+join the keyframes' points in arc-length order (a zipper), along which every contour point
+again moves linearly with z. That holds only where the contour keeps its topology: a gap
+between keyframes that holds a critical vertex of the height function (a loop is born,
+dies, splits or merges there) keeps the mesh's exact intervals.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from springcam.errors import GeometryError
+
+#: keyframes of a layer with many critical heights are at most this far apart, mm (between
+#: two, the band is ruled: on the projected vase the windings stay within 0.01 mm of the
+#: marching-cubes surface)
+KEY_MM = 0.25
+#: keyframe contours drop the points this close to the line through their neighbours, mm (a
+#: marching-cubes contour is ~60 % nearly collinear points; each costs every sample)
+KEY_SIMPLIFY_MM = 0.01
+#: a layer is sliced exactly at every critical height while it has at most this many
+#: intervals per keyframe gap (a layered remesh: ≤ 3; marching cubes: 10-200)
+EXACT_PER_GAP = 4
+
+
+@dataclass(frozen=True)
+class Interval:
+    """Heights (za, zb) of one layer within which the contour's edge cycle is fixed.
+
+    loops : list of (E, 2) int vertex pairs (below, above) in contour order (CCW seen from +z)
+    """
+
+    za: float
+    zb: float
+    loops: tuple[np.ndarray, ...]
+
+
+def edge_table(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Undirected edges of ``faces``: (e, 2) vertex pairs and (m, 3) edge id of face edge k→k+1."""
+    directed = np.stack([faces, np.roll(faces, -1, axis=1)], axis=-1).reshape(-1, 2)
+    edges, inverse = np.unique(np.sort(directed, axis=1), axis=0, return_inverse=True)
+    return edges, inverse.reshape(-1, 3)
+
+
+def layer_intervals(vertices: np.ndarray, faces: np.ndarray) -> list[Interval]:
+    """Critical intervals of one layer's faces, each with its ordered contour loops.
+
+    vertices : (n, 3) float; faces : (m, 3) int, outward. The contour at height z runs
+    counter-clockwise seen from +z around the material for an outward-oriented surface:
+    inside a face it goes from the edge crossed downward to the edge crossed upward.
+    """
+    faces = np.asarray(faces, dtype=np.int64)
+    if len(faces) == 0:
+        return []
+    levels = np.unique(vertices[faces, 2])
+    if len(levels) < 2:
+        return []
+    loops = _solve(vertices, faces, levels, np.arange(len(levels) - 1))
+    return [Interval(float(levels[i]), float(levels[i + 1]), loops[i]) for i in sorted(loops)]
+
+
+def _solve(vertices, faces, levels, only) -> dict[int, tuple[np.ndarray, ...]]:
+    """{interval index: its contour loops} for the intervals ``only`` (sorted, unique) of
+    ``levels``; intervals without a closed loop are left out.
+
+    All intervals are solved at once: every (interval, crossed edge) is a node, each crossed
+    face links its down-crossing node to its up-crossing node, and the cycles of that
+    permutation are ordered by pointer doubling (no Python loop over edges).
+    """
+    z = vertices[:, 2]
+    fz = z[faces]
+    n_int = len(levels) - 1
+    only = np.asarray(only, np.int64)
+    n_act = len(only)
+    if n_act == 0:
+        return {}
+    # cum[i] = active intervals below interval i: an edge crossing [i0, i1) crosses the
+    # active ones cum[i0] … cum[i1] - 1 (compact indices)
+    cum = np.searchsorted(only, np.arange(n_int + 1))
+    edges, face_edge = edge_table(faces)
+    ne = len(edges)
+    za_, zb_ = fz, np.roll(fz, -1, axis=1)
+    face_id = np.repeat(np.arange(len(faces)), 3).reshape(-1, 3)
+
+    def crossings(mask, lo, hi):
+        """(face, active interval, edge) of every face edge in ``mask`` crossing [lo, hi)."""
+        c0 = cum[np.searchsorted(levels, lo[mask])]
+        c1 = cum[np.searchsorted(levels, hi[mask])]
+        cnt = c1 - c0
+        rep = np.repeat(np.arange(len(cnt)), cnt)
+        offs = np.arange(int(cnt.sum())) - np.repeat(np.cumsum(cnt) - cnt, cnt)
+        return face_id[mask][rep], c0[rep] + offs, face_edge[mask][rep]
+
+    fu, iu, eu = crossings(za_ < zb_, za_, zb_)
+    fd, idn, ed = crossings(za_ > zb_, zb_, za_)
+    ku, kd = fu * n_act + iu, fd * n_act + idn
+    ou, od = np.argsort(ku, kind="stable"), np.argsort(kd, kind="stable")
+    if len(ku) != len(kd) or not np.array_equal(ku[ou], kd[od]):
+        raise GeometryError("a layer's faces are not a closed strip (a crossed face has one "
+                            "crossed edge); check the layering")
+    if len(ku) == 0:
+        return {}
+    node_up = iu[ou] * ne + eu[ou]
+    node_down = idn[od] * ne + ed[od]
+    nodes = np.unique(np.concatenate([node_up, node_down]))
+    n = len(nodes)
+    up_c = np.searchsorted(nodes, node_up)
+    down_c = np.searchsorted(nodes, node_down)
+    succ = np.arange(n)
+    succ[down_c] = up_c
+    terminal = succ == np.arange(n)  # open chain ends (a boundary): dropped below
+    # a cycle lies in one interval: as many doubling steps as its most crossed interval needs
+    longest = int(np.bincount(nodes // ne).max())
+    steps = max(1, int(math.ceil(math.log2(max(longest, 2)))) + 1)
+    label, nxt = np.arange(n), succ.copy()
+    for _ in range(steps):
+        label = np.minimum(label, label[nxt])
+        nxt = nxt[nxt]
+    closed = ~terminal[nxt]
+    # break every cycle just before its smallest node, then rank by distance to the break
+    brk = succ.copy()
+    at_min = closed & (succ == label) & (label[succ] == succ)
+    brk[at_min] = np.flatnonzero(at_min)
+    brk[~closed] = np.flatnonzero(~closed)
+    dist = (brk != np.arange(n)).astype(np.int64)
+    nxt = brk.copy()
+    for _ in range(steps):
+        dist = dist + dist[nxt]
+        nxt = nxt[nxt]
+    keep = np.flatnonzero(closed)
+    order = keep[np.lexsort((-dist[keep], label[keep]))]
+    lab = label[order]
+    cuts = np.flatnonzero(np.diff(lab)) + 1
+    node = nodes[order]
+    iv_of = only[node // ne]
+    pair = edges[node % ne]
+    lower_first = z[pair[:, 0]] < z[pair[:, 1]]
+    lu = np.where(lower_first[:, None], pair, pair[:, ::-1])
+    loops_by_iv: dict[int, list[np.ndarray]] = {}
+    for seg in np.split(np.arange(len(order)), cuts):
+        if len(seg) >= 3:
+            loops_by_iv.setdefault(int(iv_of[seg[0]]), []).append(lu[seg])
+    return {i: tuple(lps) for i, lps in loops_by_iv.items()}
+
+
+def loop_xy(vertices: np.ndarray, loop: np.ndarray, zs: np.ndarray) -> np.ndarray:
+    """(k, E, 2) contour points of ``loop`` at heights ``zs`` (k,)."""
+    p, q = vertices[loop[:, 0]], vertices[loop[:, 1]]
+    t = (zs[:, None] - p[None, :, 2]) / (q[:, 2] - p[:, 2])[None, :]
+    np.clip(t, 0.0, 1.0, out=t)
+    return p[None, :, :2] + t[..., None] * (q - p)[None, :, :2]
+
+
+# ----------------------------------------------------------------------------- keyframes
+
+
+def critical_heights(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Sorted heights strictly inside the layer where its contour can change topology.
+
+    A vertex is regular when the heights around its link change sign exactly twice (one
+    lower and one upper arc: the contour passes it as one strand); an extremum (no change),
+    a saddle (four or more) or a vertex with an open link is critical.
+    """
+    f = np.asarray(faces, np.int64)
+    z = vertices[:, 2]
+    if len(f) == 0:
+        return np.zeros(0)
+    zf = z[f]
+    z0, z1 = float(zf.min()), float(zf.max())
+    corner = f.ravel()  # corner (v, p, q): v = f[k], p = f[k+1], q = f[k+2]
+    p = np.roll(f, -1, axis=1).ravel()
+    q = np.roll(f, -2, axis=1).ravel()
+    # equal heights are ordered by vertex index (a consistent perturbation of z: marching
+    # cubes on a symmetric field puts neighbours at one height)
+    sp = np.where(z[p] != z[corner], np.sign(z[p] - z[corner]), np.sign(p - corner))
+    sq = np.where(z[q] != z[corner], np.sign(z[q] - z[corner]), np.sign(q - corner))
+    n = len(vertices)
+    changes = np.bincount(corner, weights=(sp != sq), minlength=n)
+    # a closed link has every neighbour as often as p as q
+    links = np.zeros(n)
+    np.add.at(links, corner, p.astype(float) - q.astype(float))
+    used = np.bincount(corner, minlength=n) > 0
+    inner = used & (z > z0) & (z < z1)
+    crit = inner & ((changes != 2) | (links != 0))
+    return np.unique(z[crit])
+
+
+def layer_contours(vertices: np.ndarray, faces: np.ndarray, *, key_mm: float | None = None
+                   ) -> tuple[np.ndarray, list[Interval]]:
+    """(vertices, intervals) of one layer: its exact critical intervals when it has few,
+    else keyframe bands where its contour keeps its topology (module docstring).
+
+    The intervals cover the layer's height range in order; their loops index the returned
+    vertex array (the mesh's own when exact, else the points they need).
+    """
+    key_mm = KEY_MM if key_mm is None else float(key_mm)
+    faces = np.asarray(faces, dtype=np.int64)
+    vertices = np.asarray(vertices, dtype=np.float64)
+    if len(faces) == 0:
+        return vertices, []
+    levels = np.unique(vertices[faces, 2])
+    n_int = len(levels) - 1
+    if n_int < 1:
+        return vertices, []
+    z0, z1 = float(levels[0]), float(levels[-1])
+    n_gap = max(1, int(math.ceil((z1 - z0) / key_mm - 1e-9)))
+    if n_int <= EXACT_PER_GAP * n_gap:
+        return vertices, layer_intervals(vertices, faces)
+    keys = np.linspace(z0, z1, n_gap + 1)
+    crit = critical_heights(vertices, faces)
+    exact = np.searchsorted(crit, keys[1:], side="right") > np.searchsorted(crit, keys[:-1])
+
+    def at(zq):  # interval holding height zq (the top one for the top)
+        return np.clip(np.searchsorted(levels, zq, side="right") - 1, 0, n_int - 1)
+
+    # exact gap [a, b]: the intervals i with levels[i] < b and levels[i + 1] > a
+    first = at(keys[:-1])
+    last = np.searchsorted(levels, keys[1:], side="left") - 1
+    need = [at(keys)]
+    need += [np.arange(first[k], last[k] + 1) for k in np.flatnonzero(exact)]
+    only = np.unique(np.concatenate(need))
+    solved = _solve(vertices, faces, levels, only)
+    key_loops = [_key_loops(vertices, solved.get(int(i), ()), float(zk))
+                 for i, zk in zip(at(keys), keys, strict=True)]
+
+    points, out = [], []
+    base = [0]
+
+    def add(xyz: np.ndarray) -> int:
+        points.append(xyz)
+        base[0] += len(xyz)
+        return base[0] - len(xyz)
+
+    used: list[np.ndarray] = []  # mesh vertices of the exact intervals (renumbered below)
+    key_at: dict[tuple[int, int], int] = {}
+    exact_ivs = []
+    for k in range(n_gap):
+        bands = None if exact[k] else _match(key_loops[k], key_loops[k + 1])
+        if bands is None:
+            for i in range(int(first[k]), int(last[k]) + 1):
+                if i in solved:
+                    za, zb = max(float(levels[i]), keys[k]), min(float(levels[i + 1]), keys[k + 1])
+                    if zb > za:
+                        exact_ivs.append((len(out), solved[i]))
+                        used += list(solved[i])
+                        out.append(Interval(za, zb, ()))
+            continue
+        loops = []
+        for a, b, shift in bands:
+            for kk, li in ((k, a), (k + 1, b)):
+                if (kk, li) not in key_at:
+                    xy = key_loops[kk][li]
+                    key_at[(kk, li)] = add(np.column_stack([xy, np.full(len(xy), keys[kk])]))
+            loops.append(_zipper(key_loops[k][a], key_loops[k + 1][b], shift,
+                                 key_at[(k, a)], key_at[(k + 1, b)]))
+        out.append(Interval(float(keys[k]), float(keys[k + 1]), tuple(loops)))
+    if used:  # the mesh vertices the exact intervals use, after the keyframe points
+        ids = np.unique(np.concatenate([u.ravel() for u in used]))
+        off = add(vertices[ids])
+        for j, lps in exact_ivs:
+            out[j] = Interval(out[j].za, out[j].zb,
+                              tuple(off + np.searchsorted(ids, lp) for lp in lps))
+    pts = np.concatenate(points) if points else np.zeros((0, 3))
+    return pts, [iv for iv in out if iv.loops]
+
+
+def _key_loops(vertices, loops, zk: float) -> list[np.ndarray]:
+    """(E, 2) points of each loop at height zk, without repeated points (several edges
+    from one vertex meet there when zk is a vertex height) and without the points that lie
+    within ``KEY_SIMPLIFY_MM`` of the line through their neighbours (Douglas-Peucker)."""
+    import shapely
+
+    out = []
+    for lp in loops:
+        xy = loop_xy(vertices, lp, np.array([zk]))[0]
+        step = np.linalg.norm(xy - np.roll(xy, 1, axis=0), axis=1)
+        xy = xy[step > 1e-9]
+        if len(xy) < 3:
+            continue
+        if KEY_SIMPLIFY_MM > 0:
+            ring = shapely.simplify(shapely.LinearRing(xy), KEY_SIMPLIFY_MM, preserve_topology=True)
+            simple = np.asarray(ring.coords)[:-1]
+            xy = simple if len(simple) >= 3 else xy
+        out.append(xy)
+    return out
+
+
+def _ring_stats(xy: np.ndarray):
+    nxt = np.roll(xy, -1, axis=0)
+    cross = xy[:, 0] * nxt[:, 1] - nxt[:, 0] * xy[:, 1]
+    area = 0.5 * float(cross.sum())
+    return area, xy.mean(axis=0)
+
+
+def _match(lower: list[np.ndarray], upper: list[np.ndarray]):
+    """[(lower loop, upper loop, index on the upper loop nearest the lower loop's point 0)]
+    pairing every loop with the nearest of the same orientation, or None when that is not
+    one-to-one (the gap then keeps its exact intervals)."""
+    if not lower or len(lower) != len(upper):
+        return None
+    st_lo = [_ring_stats(x) for x in lower]
+    st_hi = [_ring_stats(x) for x in upper]
+    pairs, taken = [], set()
+    for a, (area_a, ca) in enumerate(st_lo):
+        cand = [(float(np.sum((ch - ca) ** 2)), b) for b, (area_b, ch) in enumerate(st_hi)
+                if (area_b > 0) == (area_a > 0)]
+        if not cand:
+            return None
+        b = min(cand)[1]
+        if b in taken:
+            return None
+        taken.add(b)
+        shift = int(np.argmin(np.sum((upper[b] - lower[a][0]) ** 2, axis=1)))
+        pairs.append((a, b, shift))
+    return pairs
+
+
+def _zipper(lo: np.ndarray, hi: np.ndarray, shift: int, off_lo: int, off_hi: int) -> np.ndarray:
+    """(n_lo + n_hi, 2) rungs (lower point, upper point) of the band between two loops, in
+    contour order: both loops are walked by arc-length fraction (the upper from its point
+    ``shift``) and each step advances the one whose next point comes first."""
+    hi = np.roll(hi, -shift, axis=0)
+
+    def frac(xy):
+        seg = np.linalg.norm(np.roll(xy, -1, axis=0) - xy, axis=1)
+        return np.cumsum(seg) / seg.sum()  # fraction at the *end* of each segment (last = 1)
+
+    n_lo, n_hi = len(lo), len(hi)
+    f_lo, f_hi = frac(lo), frac(hi)
+    step_lo = np.concatenate([np.ones(n_lo, bool), np.zeros(n_hi, bool)])
+    order = np.argsort(np.concatenate([f_lo, f_hi]), kind="stable")
+    adv_lo = step_lo[order][:-1]  # the last step closes the loop back to rung 0
+    i = np.concatenate([[0], np.cumsum(adv_lo)]) % n_lo
+    j = np.concatenate([[0], np.cumsum(~adv_lo)]) % n_hi
+    return np.column_stack([off_lo + i, off_hi + (j + shift) % n_hi])
