@@ -53,8 +53,11 @@ class Interval:
 def edge_table(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Undirected edges of ``faces``: (e, 2) vertex pairs and (m, 3) edge id of face edge k→k+1."""
     directed = np.stack([faces, np.roll(faces, -1, axis=1)], axis=-1).reshape(-1, 2)
-    edges, inverse = np.unique(np.sort(directed, axis=1), axis=0, return_inverse=True)
-    return edges, inverse.reshape(-1, 3)
+    lo, hi = directed.min(axis=1), directed.max(axis=1)
+    n = int(hi.max()) + 1 if len(hi) else 1
+    # one integer per pair: sorted like the pairs, and far cheaper to unique than rows
+    keys, inverse = np.unique(lo * n + hi, return_inverse=True)
+    return np.column_stack([keys // n, keys % n]), inverse.reshape(-1, 3)
 
 
 def layer_intervals(vertices: np.ndarray, faces: np.ndarray) -> list[Interval]:
@@ -264,7 +267,7 @@ def layer_contours(vertices: np.ndarray, faces: np.ndarray, *, key_mm: float | N
         for a, b, shift in bands:
             for kk, li in ((k, a), (k + 1, b)):
                 if (kk, li) not in key_at:
-                    xy = key_loops[kk][li]
+                    xy = key_loops[kk][li].xy
                     key_at[(kk, li)] = add(np.column_stack([xy, np.full(len(xy), keys[kk])]))
             loops.append(_zipper(key_loops[k][a], key_loops[k + 1][b], shift,
                                  key_at[(k, a)], key_at[(k + 1, b)]))
@@ -279,69 +282,68 @@ def layer_contours(vertices: np.ndarray, faces: np.ndarray, *, key_mm: float | N
     return pts, [iv for iv in out if iv.loops]
 
 
-def _key_loops(vertices, loops, zk: float) -> list[np.ndarray]:
-    """(E, 2) points of each loop at height zk, without repeated points (several edges
-    from one vertex meet there when zk is a vertex height) and without the points that lie
-    within ``KEY_SIMPLIFY_MM`` of the line through their neighbours (Douglas-Peucker)."""
+@dataclass(frozen=True)
+class _KeyLoop:
+    xy: np.ndarray  # (E, 2) points in contour order
+    seg: np.ndarray  # (E,) length of the segment from point i to point i + 1
+    area: float  # signed (> 0: counter-clockwise)
+    centre: np.ndarray  # (2,) mean point
+
+
+def _key_loops(vertices, loops, zk: float) -> list[_KeyLoop]:
+    """Each loop at height zk, without repeated points (several edges from one vertex meet
+    there when zk is a vertex height) and without the points that lie within
+    ``KEY_SIMPLIFY_MM`` of the line through their neighbours (Douglas-Peucker)."""
     import shapely
 
     out = []
     for lp in loops:
         xy = loop_xy(vertices, lp, np.array([zk]))[0]
-        step = np.linalg.norm(xy - np.roll(xy, 1, axis=0), axis=1)
-        xy = xy[step > 1e-9]
+        d = xy - np.roll(xy, 1, axis=0)
+        xy = xy[np.einsum("ij,ij->i", d, d) > 1e-18]
         if len(xy) < 3:
             continue
         if KEY_SIMPLIFY_MM > 0:
-            ring = shapely.simplify(shapely.LinearRing(xy), KEY_SIMPLIFY_MM, preserve_topology=True)
-            simple = np.asarray(ring.coords)[:-1]
+            ring = shapely.simplify(shapely.LinearRing(xy), KEY_SIMPLIFY_MM, preserve_topology=False)
+            simple = shapely.get_coordinates(ring)[:-1]
             xy = simple if len(simple) >= 3 else xy
-        out.append(xy)
+        nxt = np.roll(xy, -1, axis=0)
+        d = nxt - xy
+        area = 0.5 * float(np.sum(xy[:, 0] * nxt[:, 1] - nxt[:, 0] * xy[:, 1]))
+        out.append(_KeyLoop(xy, np.sqrt(np.einsum("ij,ij->i", d, d)), area, xy.mean(axis=0)))
     return out
 
 
-def _ring_stats(xy: np.ndarray):
-    nxt = np.roll(xy, -1, axis=0)
-    cross = xy[:, 0] * nxt[:, 1] - nxt[:, 0] * xy[:, 1]
-    area = 0.5 * float(cross.sum())
-    return area, xy.mean(axis=0)
-
-
-def _match(lower: list[np.ndarray], upper: list[np.ndarray]):
+def _match(lower: list[_KeyLoop], upper: list[_KeyLoop]):
     """[(lower loop, upper loop, index on the upper loop nearest the lower loop's point 0)]
     pairing every loop with the nearest of the same orientation, or None when that is not
     one-to-one (the gap then keeps its exact intervals)."""
     if not lower or len(lower) != len(upper):
         return None
-    st_lo = [_ring_stats(x) for x in lower]
-    st_hi = [_ring_stats(x) for x in upper]
     pairs, taken = [], set()
-    for a, (area_a, ca) in enumerate(st_lo):
-        cand = [(float(np.sum((ch - ca) ** 2)), b) for b, (area_b, ch) in enumerate(st_hi)
-                if (area_b > 0) == (area_a > 0)]
+    for a, lo in enumerate(lower):
+        cand = [(float(np.sum((hi.centre - lo.centre) ** 2)), b) for b, hi in enumerate(upper)
+                if (hi.area > 0) == (lo.area > 0)]
         if not cand:
             return None
-        b = min(cand)[1]
+        b = min(cand)[1] if len(cand) > 1 else cand[0][1]
         if b in taken:
             return None
         taken.add(b)
-        shift = int(np.argmin(np.sum((upper[b] - lower[a][0]) ** 2, axis=1)))
-        pairs.append((a, b, shift))
+        d = upper[b].xy - lo.xy[0]
+        pairs.append((a, b, int(np.argmin(np.einsum("ij,ij->i", d, d)))))
     return pairs
 
 
-def _zipper(lo: np.ndarray, hi: np.ndarray, shift: int, off_lo: int, off_hi: int) -> np.ndarray:
+def _zipper(lo: _KeyLoop, hi: _KeyLoop, shift: int, off_lo: int, off_hi: int) -> np.ndarray:
     """(n_lo + n_hi, 2) rungs (lower point, upper point) of the band between two loops, in
     contour order: both loops are walked by arc-length fraction (the upper from its point
     ``shift``) and each step advances the one whose next point comes first."""
-    hi = np.roll(hi, -shift, axis=0)
-
-    def frac(xy):
-        seg = np.linalg.norm(np.roll(xy, -1, axis=0) - xy, axis=1)
-        return np.cumsum(seg) / seg.sum()  # fraction at the *end* of each segment (last = 1)
-
-    n_lo, n_hi = len(lo), len(hi)
-    f_lo, f_hi = frac(lo), frac(hi)
+    n_lo, n_hi = len(lo.xy), len(hi.xy)
+    # fraction at the *end* of each segment (the last is 1)
+    f_lo = np.cumsum(lo.seg) / lo.seg.sum()
+    seg_hi = np.roll(hi.seg, -shift)
+    f_hi = np.cumsum(seg_hi) / seg_hi.sum()
     step_lo = np.concatenate([np.ones(n_lo, bool), np.zeros(n_hi, bool)])
     order = np.argsort(np.concatenate([f_lo, f_hi]), kind="stable")
     adv_lo = step_lo[order][:-1]  # the last step closes the loop back to rung 0
