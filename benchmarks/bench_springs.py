@@ -6,6 +6,9 @@
    min gap between windings, and the stage times.
 
     .venv/bin/python benchmarks/bench_springs.py [--meshes] [--only NAME ...] [--json OUT]
+        [--optimizer ipopt|projection]
+
+``springs_s`` adds up every seam the plan tried (``seams``: 1 when the first one packed).
 """
 
 from __future__ import annotations
@@ -79,6 +82,7 @@ def real_meshes(only: list[str] | None, cones: int = 4, **extra) -> list[dict]:
             "min_gap_mm": round(min((s.min_gap_mm for s in subs), default=math.inf), 3),
             "h_mm": round(ss.h, 2), "g_mm": ss.g,
             "springs_s": stages.timings_s.get("springs"),
+            "seams": 1 + sum("seam turned" in f for f in geo.shape.fallbacks),
             "verify_s": stages.timings_s.get("springs: verify"),
             "total_s": round(time.perf_counter() - t0, 1),
         })
@@ -91,11 +95,13 @@ def main() -> None:
     ap.add_argument("--meshes", action="store_true", help="also run the shared meshes")
     ap.add_argument("--only", nargs="*", help="mesh names (stems) to run")
     ap.add_argument("--json", type=Path, help="write the results here")
+    ap.add_argument("--optimizer", choices=pipeline.OPTIMIZERS, default=pipeline.OPTIMIZERS[0],
+                    help="shape stage of the real meshes")
     args = ap.parse_args()
     res = {"synthetic": synthetic()}
     print(res["synthetic"])
     if args.meshes or args.only:
-        res["meshes"] = real_meshes(args.only)
+        res["meshes"] = real_meshes(args.only, optimizer=args.optimizer)
     if args.json:
         args.json.write_text(json.dumps(res, indent=2))
 

@@ -335,17 +335,54 @@ def _match(lower: list[_KeyLoop], upper: list[_KeyLoop]):
     return pairs
 
 
+def _along(lo: _KeyLoop, pts: np.ndarray) -> np.ndarray:
+    """(k,) arc position on the loop ``lo`` of the point of it nearest each of ``pts``."""
+    from scipy.spatial import cKDTree
+
+    n = len(lo.xy)
+    start = np.concatenate([[0.0], np.cumsum(lo.seg)[:-1]])
+    k = min(2, n)
+    _, near = cKDTree(lo.xy).query(pts, k=k)
+    near = near.reshape(len(pts), k)
+    # the segments before and after the two nearest vertices (one of them ends the nearest
+    # segment also where simplified segments are long)
+    cand = np.concatenate([near, (near - 1) % n], axis=1)
+    a = lo.xy[cand]
+    d = lo.xy[(cand + 1) % n] - a
+    ln2 = np.maximum(np.einsum("ijk,ijk->ij", d, d), 1e-30)
+    t = np.clip(np.einsum("ijk,ijk->ij", pts[:, None] - a, d) / ln2, 0.0, 1.0)
+    foot = a + t[..., None] * d
+    dist = np.einsum("ijk,ijk->ij", foot - pts[:, None], foot - pts[:, None])
+    best = np.argmin(dist, axis=1)
+    rows = np.arange(len(pts))
+    return start[cand[rows, best]] + t[rows, best] * lo.seg[cand[rows, best]]
+
+
 def _zipper(lo: _KeyLoop, hi: _KeyLoop, shift: int, off_lo: int, off_hi: int) -> np.ndarray:
     """(n_lo + n_hi, 2) rungs (lower point, upper point) of the band between two loops, in
-    contour order: both loops are walked by arc-length fraction (the upper from its point
-    ``shift``) and each step advances the one whose next point comes first."""
+    contour order, from the rung (lower point 0, upper point ``shift``).
+
+    Both loops are walked along the lower one, each step advancing the one whose next point
+    comes first: a lower point at its arc position, an upper point at the position of its
+    foot on the lower loop (rungs then run across the band, not along it, where one part of
+    the contour grows faster than the rest). Where the feet do not run once round in order
+    (loops far apart) the upper loop is walked by its own arc-length fraction instead.
+    """
     n_lo, n_hi = len(lo.xy), len(hi.xy)
-    # fraction at the *end* of each segment (the last is 1)
-    f_lo = np.cumsum(lo.seg) / lo.seg.sum()
-    seg_hi = np.roll(hi.seg, -shift)
-    f_hi = np.cumsum(seg_hi) / seg_hi.sum()
+    per = float(lo.seg.sum())
+    key_lo = np.cumsum(lo.seg)  # position of lower point i + 1 (the last: once round)
+    hi_xy = np.roll(hi.xy, -shift, axis=0)
+    u = _along(lo, hi_xy)
+    du = np.diff(u)
+    du = du - per * np.round(du / per)  # steps along the loop, unwrapped
+    pos = np.concatenate([[0.0], np.cumsum(du)])
+    if pos[-1] < 0.9 * per or np.any(du < -0.05 * per):
+        seg_hi = np.roll(hi.seg, -shift)
+        key_hi = np.cumsum(seg_hi) / seg_hi.sum() * per
+    else:
+        key_hi = np.concatenate([np.clip(np.maximum.accumulate(pos[1:]), 0.0, per), [per]])
     step_lo = np.concatenate([np.ones(n_lo, bool), np.zeros(n_hi, bool)])
-    order = np.argsort(np.concatenate([f_lo, f_hi]), kind="stable")
+    order = np.argsort(np.concatenate([key_lo, key_hi]), kind="stable")
     adv_lo = step_lo[order][:-1]  # the last step closes the loop back to rung 0
     i = np.concatenate([[0], np.cumsum(adv_lo)]) % n_lo
     j = np.concatenate([[0], np.cumsum(~adv_lo)]) % n_hi

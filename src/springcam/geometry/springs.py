@@ -7,10 +7,11 @@ smallest slope a_l = min f·n_z is flatter than needed, h(z) shrinks to
 h_l = (d+g)·√(1−a_l²)/a_l (denser windings, better coverage), so the horizontal offset
 between neighbouring windings, ∫ a/√(1−a²) dz over one turn, stays ≥ d + g everywhere.
 
-Slicing is done once per *critical interval* of a layer (between two consecutive distinct
-vertex heights the crossed edges and their cyclic order do not change; all intervals of a
-layer are ordered at once by pointer doubling), and inside an interval every contour point
-moves linearly with z, so all sample heights are evaluated in one numpy broadcast.
+A layer's contours come as intervals inside which every contour point moves linearly with
+z (``geometry.contours``: one per *critical interval* between two consecutive distinct
+vertex heights, or, on a mesh with a distinct height at nearly every vertex such as the
+projection's marching cubes, keyframe bands ≤ 0.25 mm apart), so all sample heights are
+evaluated in one numpy broadcast.
 
 Ends and cuts: one spring per branch (maximal chain of the layer graph); a floor or lid
 (an end layer facing the other way than its neighbour) is not wound; caps are wound until
