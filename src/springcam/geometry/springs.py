@@ -149,10 +149,13 @@ def points_at_fraction(xy: np.ndarray, frac: np.ndarray, seam_dir: np.ndarray, *
     return pts, per, center, np.abs(area)
 
 
-def _corner_points(lin, sharp, ivs, j, spos, cum, per, z, phi, clockwise):
+def _corner_points(lin, sharp, ivs, j, spos, cum, per, z, phi, clockwise, xy_at):
     """Contour vertices passed between consecutive samples of one batch (chords would cut
     the contour's corners, and with them the gap between windings).
 
+    xy_at : (k, 2) the samples' points. A vertex is inserted only where it lies between
+    its two samples along their chord, in order (where the contour slides along itself
+    between two samples, its vertex at the height in between can lie behind the first).
     Returns (phi', z', xy', src) of the inserted points; src = index of the sample before.
     """
     k, e = cum.shape
@@ -180,7 +183,11 @@ def _corner_points(lin, sharp, ivs, j, spos, cum, per, z, phi, clockwise):
     ph = phi[rep] + ratio * (phi[rep + 1] - phi[rep])
     lv = lin[rep, v]
     xy = lv[:, :2] + zi[:, None] * lv[:, 2:]
-    return ph, zi, xy, rep
+    a, chord = xy_at[rep], xy_at[rep + 1] - xy_at[rep]
+    t = np.einsum("ij,ij->i", xy - a, chord) / np.maximum(np.einsum("ij,ij->i", chord, chord), 1e-30)
+    prev = np.concatenate([[-np.inf], np.where(rep[1:] == rep[:-1], t[:-1], -np.inf)])
+    fits = (t > 0.0) & (t < 1.0) & (t > prev)
+    return ph[fits], zi[fits], xy[fits], rep[fits]
 
 
 # ----------------------------------------------------------------------------- springs
@@ -406,7 +413,7 @@ def _wind(spring_id, layers, params, pitch, seam_dir, clockwise, chord_mm,
             width[rows] = area / np.maximum(per, 1e-300)
             cent[rows] = c
             ins_ph, ins_z, ins_xy, src = _corner_points(lin, plan.sharp[ivs], ivs, jseg, spos,
-                                                        cum, per, z[rows], phi[rows], clockwise)
+                                                        cum, per, z[rows], phi[rows], clockwise, xy)
             extra.append((ins_ph, ins_z, ins_xy, rows[src]))
     if extra:  # merge the contour corners into the samples, ordered by φ
         ins_ph = np.concatenate([e[0] for e in extra])
