@@ -27,8 +27,8 @@ import numpy as np
 from springcam.errors import GeometryError
 
 #: keyframes of a layer with many critical heights are at most this far apart, mm (between
-#: two, the band is ruled: on the projected vase the windings stay within 0.01 mm of the
-#: marching-cubes surface)
+#: two, the band is ruled; windings to the marching-cubes surface, 99th percentile / max:
+#: projected vase 0.008 / 0.06 mm, fandisk 0.017 / 0.14 mm, at its creases)
 KEY_MM = 0.25
 #: keyframe contours drop the points this close to the line through their neighbours, mm (a
 #: marching-cubes contour is ~60 % nearly collinear points; each costs every sample)
