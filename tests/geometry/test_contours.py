@@ -110,8 +110,30 @@ def test_a_merge_inside_the_layer_keeps_its_exact_intervals():
 
 @pytest.mark.parametrize("key_mm", [0.25, 1.0])
 def test_regular_vertices_are_not_critical(key_mm):
-    """A band whose every inner vertex is regular has no critical height: all bands."""
+    """A band whose every inner vertex is regular has no critical height: all bands, on
+    keyframes key_mm apart or halved where a band strays from the mesh (never the mesh's
+    own heights)."""
     v, f = _jittered_band(seed=2)
     assert len(C.critical_heights(v, f)) == 0
     _, ivs = layer_contours(v, f, key_mm=key_mm)
-    assert len(ivs) == int(np.ceil(5.0 / key_mm))
+    ends = np.array([iv.za for iv in ivs] + [ivs[-1].zb]) / (5.0 / np.ceil(5.0 / key_mm))
+    step = 2**C.KEY_ROUNDS
+    assert np.allclose(ends * step, np.round(ends * step))
+    assert len(ivs) <= step * np.ceil(5.0 / key_mm)
+
+
+def test_a_band_that_strays_is_halved():
+    """With a tolerance of 0 no band passes its mid-height check: every gap is halved
+    KEY_ROUNDS times and then keeps the exact intervals, so the contour is exact."""
+    v, f = _jittered_band(seed=3)
+    tol = C.KEY_TOL_MM
+    try:
+        C.KEY_TOL_MM = -1.0
+        pts, ivs = layer_contours(v, f)
+    finally:
+        C.KEY_TOL_MM = tol
+    exact = layer_intervals(v, f)
+    for z in np.random.default_rng(4).uniform(0.0, 5.0, 20):
+        (want,) = _contour_at(v, exact, z)
+        (got,) = _contour_at(pts, ivs, z)
+        assert want.exterior.hausdorff_distance(got.exterior) < 1e-9

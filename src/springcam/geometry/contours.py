@@ -14,7 +14,10 @@ between two keyframes the contour is the ruled band between their two contours: 
 join the keyframes' points in arc-length order (a zipper), along which every contour point
 again moves linearly with z. That holds only where the contour keeps its topology: a gap
 between keyframes that holds a critical vertex of the height function (a loop is born,
-dies, splits or merges there) keeps the mesh's exact intervals.
+dies, splits or merges there) keeps the mesh's exact intervals. And it is checked, not
+assumed: every band is compared with the mesh's exact contour at its mid-height; a band
+off by more than ``KEY_TOL_MM`` (a flat stretch, where the contour moves fast and unevenly)
+is halved, and after ``KEY_ROUNDS`` halvings keeps the exact intervals.
 """
 
 from __future__ import annotations
@@ -30,6 +33,11 @@ from springcam.errors import GeometryError
 #: two, the band is ruled; windings to the marching-cubes surface, 99th percentile / max:
 #: projected vase 0.008 / 0.06 mm, fandisk 0.017 / 0.14 mm, at its creases)
 KEY_MM = 0.25
+#: a band must match the mesh's exact contour at its mid-height within this, mm; a gap
+#: that does not (a flat stretch: the contour moves fast and unevenly there, 0.8 mm off on
+#: the branch's arms) is halved, up to KEY_ROUNDS times, then keeps its exact intervals
+KEY_TOL_MM = 0.1
+KEY_ROUNDS = 3
 #: keyframe contours drop the points this close to the line through their neighbours, mm (a
 #: marching-cubes contour is ~60 % nearly collinear points; each costs every sample)
 KEY_SIMPLIFY_MM = 0.01
@@ -226,20 +234,54 @@ def layer_contours(vertices: np.ndarray, faces: np.ndarray, *, key_mm: float | N
         return vertices, layer_intervals(vertices, faces)
     keys = np.linspace(z0, z1, n_gap + 1)
     crit = critical_heights(vertices, faces)
-    exact = np.searchsorted(crit, keys[1:], side="right") > np.searchsorted(crit, keys[:-1])
 
     def at(zq):  # interval holding height zq (the top one for the top)
         return np.clip(np.searchsorted(levels, zq, side="right") - 1, 0, n_int - 1)
 
+    # every band is checked at its mid-height against the exact contour there; a gap that
+    # fails is halved (its mid becomes a keyframe) and checked again, KEY_ROUNDS times
+    loops_at: dict[float, list] = {}
+
+    def slice_at(zs) -> None:
+        new = np.array(sorted({float(z) for z in zs} - set(loops_at)))
+        if len(new):
+            ivs = at(new)
+            solved = _solve(vertices, faces, levels, np.unique(ivs))
+            for z, i in zip(new, ivs, strict=True):
+                loops_at[float(z)] = _key_loops(vertices, solved.get(int(i), ()), float(z))
+
+    band_of: dict[tuple[float, float], list | None] = {}
+    good: set[tuple[float, float]] = set()
+    slice_at(keys)
+    for rnd in range(KEY_ROUNDS + 1):
+        gaps = list(zip(keys[:-1].tolist(), keys[1:].tolist(), strict=True))
+        for g in gaps:
+            if g not in band_of:
+                band_of[g] = _band(loops_at[g[0]], loops_at[g[1]], crit, g)
+        todo = [g for g in gaps if band_of[g] is not None and g not in good]
+        mids = [0.5 * (za + zb) for za, zb in todo]
+        slice_at(mids)
+        bad = []
+        for g, zm in zip(todo, mids, strict=True):
+            if _band_error(loops_at[g[0]], loops_at[g[1]], band_of[g], loops_at[zm]) <= KEY_TOL_MM:
+                good.add(g)
+            else:
+                bad.append(zm)
+        if not bad or rnd == KEY_ROUNDS:
+            break
+        keys = np.unique(np.concatenate([keys, bad]))
+    key_loops = [loops_at[float(z)] for z in keys]
+    bands = {k: band_of[g] for k, g in enumerate(zip(keys[:-1].tolist(), keys[1:].tolist(),
+                                                     strict=True)) if g in good}
+    n_gap = len(keys) - 1
     # exact gap [a, b]: the intervals i with levels[i] < b and levels[i + 1] > a
     first = at(keys[:-1])
     last = np.searchsorted(levels, keys[1:], side="left") - 1
-    need = [at(keys)]
-    need += [np.arange(first[k], last[k] + 1) for k in np.flatnonzero(exact)]
-    only = np.unique(np.concatenate(need))
-    solved = _solve(vertices, faces, levels, only)
-    key_loops = [_key_loops(vertices, solved.get(int(i), ()), float(zk))
-                 for i, zk in zip(at(keys), keys, strict=True)]
+    slow = [k for k in range(n_gap) if k not in bands]
+    solved: dict[int, tuple[np.ndarray, ...]] = {}
+    if slow:
+        solved = _solve(vertices, faces, levels,
+                        np.unique(np.concatenate([np.arange(first[k], last[k] + 1) for k in slow])))
 
     points, out = [], []
     base = [0]
@@ -253,8 +295,7 @@ def layer_contours(vertices: np.ndarray, faces: np.ndarray, *, key_mm: float | N
     key_at: dict[tuple[int, int], int] = {}
     exact_ivs = []
     for k in range(n_gap):
-        bands = None if exact[k] else _match(key_loops[k], key_loops[k + 1])
-        if bands is None:
+        if k not in bands:
             for i in range(int(first[k]), int(last[k]) + 1):
                 if i in solved:
                     za, zb = max(float(levels[i]), keys[k]), min(float(levels[i + 1]), keys[k + 1])
@@ -264,13 +305,12 @@ def layer_contours(vertices: np.ndarray, faces: np.ndarray, *, key_mm: float | N
                         out.append(Interval(za, zb, ()))
             continue
         loops = []
-        for a, b, shift in bands:
+        for a, b, r in bands[k]:
             for kk, li in ((k, a), (k + 1, b)):
                 if (kk, li) not in key_at:
                     xy = key_loops[kk][li].xy
                     key_at[(kk, li)] = add(np.column_stack([xy, np.full(len(xy), keys[kk])]))
-            loops.append(_zipper(key_loops[k][a], key_loops[k + 1][b], shift,
-                                 key_at[(k, a)], key_at[(k + 1, b)]))
+            loops.append(r + np.array([key_at[(k, a)], key_at[(k + 1, b)]]))
         out.append(Interval(float(keys[k]), float(keys[k + 1]), tuple(loops)))
     if used:  # the mesh vertices the exact intervals use, after the keyframe points
         ids = np.unique(np.concatenate([u.ravel() for u in used]))
@@ -280,6 +320,41 @@ def layer_contours(vertices: np.ndarray, faces: np.ndarray, *, key_mm: float | N
                               tuple(off + np.searchsorted(ids, lp) for lp in lps))
     pts = np.concatenate(points) if points else np.zeros((0, 3))
     return pts, [iv for iv in out if iv.loops]
+
+
+def _band(lower, upper, crit, gap):
+    """[(lower loop, upper loop, (E, 2) rungs as local point indices)] of the band over
+    ``gap`` (za, zb), or None where a critical vertex lies in it or the loops do not pair
+    up."""
+    za, zb = gap
+    if np.searchsorted(crit, zb, side="right") > np.searchsorted(crit, za):
+        return None
+    pairs = _match(lower, upper)
+    if pairs is None:
+        return None
+    return [(a, b, _zipper(lower[a], upper[b], shift)[0]) for a, b, shift in pairs]
+
+
+def _band_error(lower, upper, band, want) -> float:
+    """Largest distance (mm) between the band's contour at mid-height and ``want``, the
+    exact contour there, both ways (inf when their loops do not pair up)."""
+    if len(want) != len(band):
+        return math.inf
+    worst = 0.0
+    mids = []
+    for a, b, r in band:
+        xy = 0.5 * (lower[a].xy[r[:, 0]] + upper[b].xy[r[:, 1]])
+        nxt = np.roll(xy, -1, axis=0)
+        d = nxt - xy
+        area = 0.5 * float(np.sum(xy[:, 0] * nxt[:, 1] - nxt[:, 0] * xy[:, 1]))
+        mids.append(_KeyLoop(xy, np.sqrt(np.einsum("ij,ij->i", d, d)), area, xy.mean(axis=0)))
+    pairs = _match(mids, want)
+    if pairs is None:
+        return math.inf
+    for a, b, _ in pairs:
+        worst = max(worst, float(_along(mids[a], want[b].xy)[1].max()),
+                    float(_along(want[b], mids[a].xy)[1].max()))
+    return worst
 
 
 @dataclass(frozen=True)
@@ -335,8 +410,9 @@ def _match(lower: list[_KeyLoop], upper: list[_KeyLoop]):
     return pairs
 
 
-def _along(lo: _KeyLoop, pts: np.ndarray) -> np.ndarray:
-    """(k,) arc position on the loop ``lo`` of the point of it nearest each of ``pts``."""
+def _along(lo: _KeyLoop, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(k,) arc position on the loop ``lo`` of the point of it nearest each of ``pts``, and
+    (k,) the distance to it."""
     from scipy.spatial import cKDTree
 
     n = len(lo.xy)
@@ -355,12 +431,14 @@ def _along(lo: _KeyLoop, pts: np.ndarray) -> np.ndarray:
     dist = np.einsum("ijk,ijk->ij", foot - pts[:, None], foot - pts[:, None])
     best = np.argmin(dist, axis=1)
     rows = np.arange(len(pts))
-    return start[cand[rows, best]] + t[rows, best] * lo.seg[cand[rows, best]]
+    return (start[cand[rows, best]] + t[rows, best] * lo.seg[cand[rows, best]],
+            np.sqrt(dist[rows, best]))
 
 
-def _zipper(lo: _KeyLoop, hi: _KeyLoop, shift: int, off_lo: int, off_hi: int) -> np.ndarray:
-    """(n_lo + n_hi, 2) rungs (lower point, upper point) of the band between two loops, in
-    contour order, from the rung (lower point 0, upper point ``shift``).
+def _zipper(lo: _KeyLoop, hi: _KeyLoop, shift: int) -> tuple[np.ndarray, float]:
+    """(n_lo + n_hi, 2) rungs (lower point, upper point: indices into the two loops) of the
+    band between two loops, in contour order, from the rung (lower point 0, upper point
+    ``shift``), and how far the upper loop lies from the lower one at most (mm).
 
     Both loops are walked along the lower one, each step advancing the one whose next point
     comes first: a lower point at its arc position, an upper point at the position of its
@@ -372,7 +450,7 @@ def _zipper(lo: _KeyLoop, hi: _KeyLoop, shift: int, off_lo: int, off_hi: int) ->
     per = float(lo.seg.sum())
     key_lo = np.cumsum(lo.seg)  # position of lower point i + 1 (the last: once round)
     hi_xy = np.roll(hi.xy, -shift, axis=0)
-    u = _along(lo, hi_xy)
+    u, move = _along(lo, hi_xy)
     du = np.diff(u)
     du = du - per * np.round(du / per)  # steps along the loop, unwrapped
     pos = np.concatenate([[0.0], np.cumsum(du)])
@@ -386,4 +464,4 @@ def _zipper(lo: _KeyLoop, hi: _KeyLoop, shift: int, off_lo: int, off_hi: int) ->
     adv_lo = step_lo[order][:-1]  # the last step closes the loop back to rung 0
     i = np.concatenate([[0], np.cumsum(adv_lo)]) % n_lo
     j = np.concatenate([[0], np.cumsum(~adv_lo)]) % n_hi
-    return np.column_stack([off_lo + i, off_hi + (j + shift) % n_hi])
+    return np.column_stack([i, (j + shift) % n_hi]), float(move.max())
