@@ -31,7 +31,7 @@ from springcam.errors import GeometryError
 
 #: keyframes of a layer with many critical heights are at most this far apart, mm (between
 #: two, the band is ruled; windings to the marching-cubes surface, 99th percentile / max:
-#: projected vase 0.008 / 0.06 mm, fandisk 0.017 / 0.14 mm, at its creases)
+#: projected vase 0.008 / 0.03 mm, fandisk 0.008 / 0.06 mm, branch 0.007 / 0.02 mm)
 KEY_MM = 0.25
 #: a band must match the mesh's exact contour at its mid-height within this, mm; a gap
 #: that does not (a flat stretch: the contour moves fast and unevenly there, 0.8 mm off on
