@@ -48,8 +48,9 @@ def check_invariants(shape, a=A):
     assert np.isfinite(fnz[ok]).all()
     assert fnz[ok].min() >= a - 1e-6
     caps = shape.segmentation.end_caps
-    if len(caps):  # end caps are flat and face away from the shape
-        assert np.all(np.abs(fnz[caps]) > 0.99)
+    if len(caps):  # end caps (flat lids and floors, or domed by less than half a level) face
+        # along the axis
+        assert np.all(np.abs(fnz[caps]) >= a)
     # nesting with the slope margin c·Δz, layer by layer (holes count with orientation)
     _, worst, _ = P.nesting_excess(lay, shape.segmentation.f, a / math.sqrt(1 - a * a))
     assert worst <= tol.NESTING_MM
@@ -204,3 +205,51 @@ def test_two_loops_on_one_plane_do_not_grow_into_each_other():
     shape = P.project_shape(lay, seg, a_min=A, grid_mm=0.75, blend=1.0)
     check_invariants(shape)
     assert max(len(v) for v in _loops_by_plane(shape.layered).values()) == 2
+
+
+def _clamp(gap: float, top: float = 30.0):
+    """A C-clamp: a post with a flat top at ``top`` just under the upper jaw's flat underside
+    (``gap`` mm higher): a contracting and an expanding cone meeting in one slab."""
+    from springcam.geometry.shapes import _manifold, _trimesh
+
+    parts = None
+    for ext, c in [((80, 40, 10), (0, 0, 5)), ((10, 40, 70), (-35, 0, 35)),
+                   ((80, 40, 70 - top - gap), (0, 0, (70 + top + gap) / 2))]:
+        b = trimesh.creation.box(extents=ext)
+        b.apply_translation(c)
+        parts = _manifold(b) if parts is None else parts + _manifold(b)
+    post = trimesh.creation.cylinder(radius=12, height=top - 5, sections=48)
+    post.apply_translation((10, 0, (top + 5) / 2))
+    return _trimesh(parts + _manifold(post))
+
+
+def _mixed(lay, seg, **kw):
+    proj = P.project_fields(lay, seg, a_min=A + P.SLOPE_PAD, **kw)
+    xyz, faces, levels, origin = P.derived_mesh(proj, lay.heights, stride=3)
+    out = P.relayer(xyz, faces, lay.heights)
+    return P._new_segmentation(out, seg, proj, origin, levels)[1]
+
+
+@pytest.mark.parametrize("gap", [0.5, 1.5])
+def test_opposite_cones_in_one_slab_stay_apart(gap):
+    """The post's flat top (contracting) and the jaw's underside (expanding) lie in one
+    slab: filled, they would meet in it (one derived layer of both directions). Kept apart
+    at every grid level and the next, the derived mesh is a valid stack of cones."""
+    lay = _layered(_clamp(gap), 14)
+    seg = segment(lay, cones=4)
+    z_top, z_jaw = 30.0, 30.0 + gap
+    slab = np.searchsorted(lay.heights, [z_top, z_jaw])
+    assert slab[0] == slab[1]  # the two ends lie in one slab
+    assert _mixed(lay, seg, barrier=False) > 0  # without the separation they join
+    assert _mixed(lay, seg) == 0
+    shape = P.project_shape(lay, seg, a_min=A)
+    check_invariants(shape)
+    # the post and the spine with the jaw are still two parts in that slab, and the post
+    # still reaches up into it
+    k = int(slab[0])
+    lay2 = shape.layered
+    assert np.count_nonzero(lay2.layer_slab == k) == 2
+    post = [ly for ly in np.flatnonzero(lay2.layer_slab == k)
+            if lay2.vertices[lay2.faces[lay2.face_layer == ly], 0].min() > -20]
+    assert len(post) == 1
+    assert lay2.vertices[lay2.faces[lay2.face_layer == post[0]], 2].max() > z_top - 2

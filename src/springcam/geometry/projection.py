@@ -26,7 +26,6 @@ as a ``ConeShape``, so springs, holders and exports read it like an optimised me
 
 from __future__ import annotations
 
-import dataclasses
 import logging
 import math
 from dataclasses import dataclass
@@ -53,6 +52,10 @@ MESH_MM = 1.5
 #: the derived mesh is made coarser until it has at most this many faces (the springs' time
 #: grows with it; fandisk at 1.5 mm: 214k faces, mostly its flat top and bottom)
 MAX_FACES = 60_000
+#: the loops of one plane, and the layers of one slab at each grid level and the next, are
+#: kept this many marching-cubes cells apart (more than √2: then no cell holds the material
+#: of two of them, so marching cubes cannot join them, however it resolves ambiguous cells)
+SEPARATION_CELLS = 1.5
 
 
 @dataclass(frozen=True)
@@ -217,7 +220,7 @@ def _snap_apex(z: float, layered: LayeredMesh, layer: int, top: bool) -> float:
         return base + q * min(max(1, round((z - base) / q)), jmax if k < len(hs) else 10**6)
     base = float(hs[k]) if k < len(hs) else float(hs[-1]) + dz * math.ceil(
         (z - hs[-1]) / dz + 1e-9)
-    return base - q * max(1, round((base - z) / q))
+    return base - q * min(max(1, round((base - z) / q)), jmax if k >= 1 else 10**6)
 
 
 def _build_graph(layered: LayeredMesh, seg: Segmentation, h: float):
@@ -359,6 +362,122 @@ def constraint_violation(phi: list[np.ndarray], edges) -> float:
     return worst
 
 
+
+# ----------------------------------------------------------------------------- separation
+#
+# Different layers of one slab must stay apart in the derived mesh (a contracting and an
+# expanding cone joined in one slab are no stack of cones), and so must the loops of one
+# plane. Marching cubes sees the fields only at the grid levels, so "apart" has to hold
+# between the material of two layers at one level and at the next: no cell may hold both,
+# which a gap of SEPARATION_CELLS cells guarantees for 1-Lipschitz fields. At the planes
+# and apexes the fields are the nodes' own, so the nodes get a Voronoi barrier against
+# each other before they are blended; at the levels between, a layer's field is raised
+# (material taken away) only as far as its inner side allows without moving (``_separate``),
+# and the node barrier leaves room for that by the slope offset c·(distance to the inner side).
+
+
+def _is_hole_wall(nodes, ly) -> bool:
+    return all(nodes[n].hole for n in ly.lower + ly.upper)
+
+
+def _slab_levels(sides, levels, heights) -> dict[int, np.ndarray]:
+    """{slab: indices into ``levels`` of the levels in it (its planes included)}."""
+    hs = np.asarray(heights, float)
+    eps = 1e-9 * max(1.0, float(np.abs(levels).max(initial=1.0)))
+    out = {}
+    for ly in sides:
+        k = ly.slab
+        if k in out:
+            continue
+        lo = hs[k - 1] if k >= 1 else -np.inf
+        hi = hs[k] if k < len(hs) else np.inf
+        out[k] = np.flatnonzero((levels >= lo - eps) & (levels <= hi + eps))
+    return out
+
+
+def _in_range(ly, z: float) -> bool:
+    eps = 1e-9 * max(1.0, abs(z))
+    return ly.z_lo - eps <= z <= ly.z_hi + eps
+
+
+def _anchor(nodes, ly, z: float, c: float) -> tuple[list[int], float]:
+    """(outer nodes, offset) that bound a layer's field at level ``z`` from above once its
+    nodes are fixed: at its two sides the side's own loops; between them its inner side less
+    c·(distance to it), the most the field there can be raised without moving that side."""
+    eps = 1e-9 * max(1.0, abs(z))
+    if abs(z - ly.z_lo) <= eps:
+        side, off = ly.lower, 0.0
+    elif abs(z - ly.z_hi) <= eps:
+        side, off = ly.upper, 0.0
+    else:
+        side = ly.upper if ly.f > 0 else ly.lower
+        off = c * abs((ly.z_hi if ly.f > 0 else ly.z_lo) - z)
+    return [n for n in side if not nodes[n].hole], off
+
+
+def separation_gaps(nodes, sides, heights, c: float, gap: float) -> dict[tuple[int, int], float]:
+    """{(node a, node b): G}: φ'_a + φ'_b ≥ G keeps the loops of one plane ``gap`` apart and
+    leaves ``_separate`` room to keep every two layers of a slab ``gap`` apart at each grid
+    level and the next."""
+    out: dict[tuple[int, int], float] = {}
+
+    def put(a: int, b: int, g: float) -> None:
+        key = (min(a, b), max(a, b))
+        out[key] = max(out.get(key, -np.inf), g)
+
+    by_plane: dict[int, list[int]] = {}
+    for nid, nd in enumerate(nodes):
+        if nd.plane >= 0 and not nd.hole:
+            by_plane.setdefault(nd.plane, []).append(nid)
+    for ids in by_plane.values():
+        for i, a in enumerate(ids):
+            for b in ids[i + 1:]:
+                put(a, b, gap)
+    levels, _ = _levels(sides, heights)
+    slab_levels = _slab_levels(sides, levels, heights)
+    by_slab: dict[int, list] = {}
+    for ly in sides:
+        if not _is_hole_wall(nodes, ly):
+            by_slab.setdefault(ly.slab, []).append(ly)
+    for k, lys in by_slab.items():
+        lv = levels[slab_levels[k]]
+        for p, la in enumerate(lys):
+            for lb in lys[p + 1:]:
+                ia = [i for i, z in enumerate(lv) if _in_range(la, z)]
+                ib = [j for j, z in enumerate(lv) if _in_range(lb, z)]
+                for i in ia:
+                    na, oa = _anchor(nodes, la, float(lv[i]), c)
+                    for j in ib:
+                        if abs(i - j) > 1:
+                            continue
+                        nb, ob = _anchor(nodes, lb, float(lv[j]), c)
+                        for a in na:
+                            for b in nb:
+                                if a != b:
+                                    put(a, b, gap + oa + ob)
+    return out
+
+
+def node_barriers(phi, gaps: dict, projections) -> list:
+    """Per node the Voronoi barrier max_b ½(φ_a − φ_b) + G_ab/2 of the input fields ``phi``
+    (None: no pair of it needs one): 1-Lipschitz, and the barriers of two partners sum to
+    ≥ G_ab, so fields raised above them keep the pair apart. A pair that every one of
+    ``projections`` (lists of fields) already keeps apart needs none (raising other nodes
+    and carving again only raise fields, so it stays apart)."""
+    out = [None] * len(phi)
+    for (a, b), g in gaps.items():
+        if all(float(np.min(f[a] + f[b])) >= g for f in projections):
+            continue
+        for n, m in ((a, b), (b, a)):
+            val = np.float32(0.5) * (phi[n] - phi[m]) + np.float32(0.5 * g)
+            out[n] = val if out[n] is None else np.maximum(out[n], val)
+    return out
+
+
+def _raise(fields, barriers):
+    return [f if b is None else np.maximum(f, b) for f, b in zip(fields, barriers, strict=True)]
+
+
 # ----------------------------------------------------------------------------- projection
 
 
@@ -372,13 +491,16 @@ class Projection:
     edges: tuple
     fields: tuple  # φ' per node
     c: float
+    gap: float = 0.0  # mm kept between the loops of one plane and the layers of one slab
 
 
 def project_fields(layered: LayeredMesh, seg: Segmentation, *, a_min: float,
-                   grid_mm: float = GRID_MM, blend: float = BLEND,
+                   grid_mm: float = GRID_MM, blend: float = BLEND, gap: float | None = None,
                    barrier: bool = True, smooth: float | None = None) -> Projection:
-    """Fields, graph and the blended projection (module docstring); ``barrier=False`` lets
-    the fill grow loops of one plane into each other (for tests that show why it is there);
+    """Fields, graph and the blended projection (module docstring); ``gap`` (mm, default
+    SEPARATION_CELLS marching-cubes cells of MESH_MM) keeps the loops of one plane and the
+    layers of one slab apart; ``barrier=False`` lets the fill grow them into each other (for
+    tests that show why it is there);
     ``smooth`` is the σ (mm) of the Gaussian on the result (default: one grid spacing;
     hourglass carved at w = 0: min f·n_z 0.198 without, 0.227 with σ = 0.5 mm)."""
     if not 0.0 < a_min < 1.0:
@@ -389,6 +511,8 @@ def project_fields(layered: LayeredMesh, seg: Segmentation, *, a_min: float,
     v = layered.vertices
     height = float(np.ptp(v[:, 2]))
     h = float(grid_mm)
+    if gap is None:
+        gap = SEPARATION_CELLS * max(1, round(MESH_MM / h)) * h
     nodes, sides, apex_pts = _build_graph(layered, seg, h)
     edges = _edges(nodes, sides, c)
     # fill can grow a cone's base by c·(its height) around its top: keep that on the grid
@@ -406,21 +530,14 @@ def project_fields(layered: LayeredMesh, seg: Segmentation, *, a_min: float,
     order = _topological(len(nodes), edges)
     carved = carve(phi, edges, order)
     filled = fill(phi, edges, order)
-    # Voronoi barrier between the outer loops of one plane: (φ_s − min_other φ)/2 is
-    # 1-Lipschitz and < 0 only nearer to s, so the fill cannot grow into a neighbour
-    by_plane: dict[int, list[int]] = {}
-    for nid, nd in enumerate(nodes):
-        if nd.plane >= 0 and not nd.hole:
-            by_plane.setdefault(nd.plane, []).append(nid)
-    raised = list(filled)
-    for ids in by_plane.values() if barrier else ():
-        if len(ids) < 2:
-            continue
-        stack = np.stack([phi[i] for i in ids])
-        for k, nid in enumerate(ids):
-            others = np.min(np.delete(stack, k, axis=0), axis=0)
-            raised[nid] = np.maximum(filled[nid], 0.5 * (phi[nid] - others))
-    filled = carve(raised, edges, order)
+    if barrier:
+        # loops of one plane and layers of one slab kept ``gap`` apart (see separation_gaps):
+        # both projections are raised to the barriers and carved again to stay feasible, so
+        # their blend and its Gaussian (pair sums are linear) keep every pair apart
+        gaps = separation_gaps(nodes, sides, layered.heights, c, gap)
+        bars = node_barriers(phi, gaps, (carved, filled))
+        carved = carve(_raise(carved, bars), edges, order)
+        filled = carve(_raise(filled, bars), edges, order)
     w = np.float32(blend)
     fields = [w * f + (np.float32(1) - w) * k for f, k in zip(filled, carved, strict=True)]
     smooth = h if smooth is None else float(smooth)
@@ -431,7 +548,8 @@ def project_fields(layered: LayeredMesh, seg: Segmentation, *, a_min: float,
         from scipy.ndimage import gaussian_filter
 
         fields = [gaussian_filter(f, smooth / h, mode="nearest") for f in fields]
-    return Projection(grid, tuple(nodes), tuple(sides), tuple(edges), tuple(fields), c)
+    return Projection(grid, tuple(nodes), tuple(sides), tuple(edges), tuple(fields), c,
+                      float(gap) if barrier else 0.0)
 
 
 def _side_field(proj: Projection, side) -> np.ndarray:
@@ -477,13 +595,13 @@ def _hole_owner(proj: Projection) -> dict[int, int]:
     return owner
 
 
-def _levels(proj: Projection, heights) -> tuple[np.ndarray, float]:
+def _levels(sides, heights) -> tuple[np.ndarray, float]:
     """Grid levels: the planes, the apexes and one lattice step beyond each apex (where the
     field is empty, so a flat lid or floor closes flat)."""
     hs = np.asarray(heights, float)
     pad = APEX_STEP * (float(hs[1] - hs[0]) if len(hs) > 1 else 1.0)
     zs = set(float(z) for z in heights)
-    for ly in proj.sides:
+    for ly in sides:
         zs |= {ly.z_lo, ly.z_hi}
         if ly.apex_lo:
             zs.add(ly.z_lo - pad)
@@ -494,37 +612,112 @@ def _levels(proj: Projection, heights) -> tuple[np.ndarray, float]:
     return levels[keep], pad
 
 
+def _level_fields(proj: Projection, levels, heights, sub) -> dict[tuple[int, int], np.ndarray]:
+    """{(side index, level index): the layer's field at that level} (on the ``sub`` nodes):
+    its two sides' fields interpolated in z, then the layers of each slab kept apart at the
+    levels between its planes (``_separate``)."""
+    side_lo = [_side_field(proj, ly.lower)[sub] for ly in proj.sides]
+    side_hi = [_side_field(proj, ly.upper)[sub] for ly in proj.sides]
+    vals: dict[tuple[int, int], np.ndarray] = {}
+    for i, ly in enumerate(proj.sides):
+        for k in np.flatnonzero((levels >= ly.z_lo - 1e-12) & (levels <= ly.z_hi + 1e-12)):
+            t = np.float32((levels[k] - ly.z_lo) / (ly.z_hi - ly.z_lo))
+            vals[i, int(k)] = (1 - t) * side_lo[i] + t * side_hi[i]
+    if proj.gap > 0:
+        by_slab: dict[int, list[int]] = {}
+        for i, ly in enumerate(proj.sides):
+            if not _is_hole_wall(proj.nodes, ly):
+                by_slab.setdefault(ly.slab, []).append(i)
+        slab_levels = _slab_levels(proj.sides, levels, heights)
+        for k, idx in by_slab.items():
+            if len(idx) > 1:
+                _separate(proj, idx, levels, slab_levels[k], vals, side_lo, side_hi)
+    return vals
+
+
+def _separate(proj: Projection, idx, levels, lv, vals, side_lo, side_hi) -> None:
+    """Keep the layers ``idx`` of one slab proj.gap apart at each of its levels ``lv`` and
+    the next, in place: a layer's field between its sides is raised (never above what its
+    inner side allows: U = inner − c·distance), A first by half the overlap and all that B
+    cannot take, then B by what is left; each layer is then carved along its levels again.
+    ``separation_gaps`` gave the nodes room, so U_A + U_B ≥ gap and nothing is left over."""
+    c, g = np.float32(proj.c), np.float32(proj.gap)
+    cap: dict[tuple[int, int], np.ndarray] = {}
+    free: dict[int, list[int]] = {}  # interior levels (index into levels) of each layer
+    for i in idx:
+        ly = proj.sides[i]
+        inner, z_in = (side_hi[i], ly.z_hi) if ly.f > 0 else (side_lo[i], ly.z_lo)
+        for k in lv:
+            if (i, int(k)) not in vals:
+                continue
+            z = float(levels[k])
+            node = abs(z - ly.z_lo) <= 1e-9 * max(1, abs(z)) or \
+                abs(z - ly.z_hi) <= 1e-9 * max(1, abs(z))
+            cap[i, int(k)] = vals[i, int(k)] if node else inner - c * np.float32(abs(z_in - z))
+            if not node:
+                free.setdefault(i, []).append(int(k))
+
+    def chain(i: int) -> None:  # φ(inner-ward level) ≥ φ(outer-ward level) + c·Δz
+        ks = [int(k) for k in lv if (i, int(k)) in vals]
+        if proj.sides[i].f < 0:
+            ks = ks[::-1]
+        for prev, k in zip(ks, ks[1:], strict=False):
+            if k in free.get(i, ()):
+                dz = np.float32(abs(levels[k] - levels[prev]))
+                np.maximum(vals[i, k], vals[i, prev] + c * dz, out=vals[i, k])
+
+    def near(i: int, k: int, j: int) -> list[int]:
+        return [m for m in (k - 1, k, k + 1) if (j, m) in vals and m in lv]
+
+    for p, a in enumerate(idx):
+        for b in idx[p + 1:]:
+            for k in free.get(a, ()):
+                adj = near(a, k, b)
+                if not adj:
+                    continue
+                low_b = np.min(np.stack([vals[b, m] for m in adj]), axis=0)
+                low_cap = np.min(np.stack([cap[b, m] for m in adj]), axis=0)
+                need = np.maximum(np.float32(0.5) * (vals[a, k] - low_b) + g / 2, g - low_cap)
+                np.maximum(vals[a, k], np.minimum(need, cap[a, k]), out=vals[a, k])
+            chain(a)
+            for k in free.get(b, ()):
+                adj = near(b, k, a)
+                if not adj:
+                    continue
+                need = g - np.min(np.stack([vals[a, m] for m in adj]), axis=0)
+                np.maximum(vals[b, k], np.minimum(need, cap[b, k]), out=vals[b, k])
+            chain(b)
+
+
 def derived_mesh(proj: Projection, heights, *, stride: int = 1
                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Marching cubes of the union of the layers' interpolated fields (on every
     ``stride``-th grid node in x and y; the levels are the planes and apexes).
 
     Returns vertices (n, 3), outward faces (m, 3), the levels (z of every grid level) and
-    the origin layer of every face (the layer whose field is lowest at its centroid).
+    the origin layer of every face (the layer whose field is nearest zero at its centroid).
     """
     from skimage.measure import marching_cubes
 
-    levels, _ = _levels(proj, heights)
+    levels, _ = _levels(proj.sides, heights)
     g = proj.grid
-    side_lo = [_side_field(proj, ly.lower) for ly in proj.sides]
-    side_hi = [_side_field(proj, ly.upper) for ly in proj.sides]
     s = max(int(stride), 1)
     hm = g.h * s
+    if proj.gap > 0 and proj.gap < math.sqrt(2) * hm * (1 + 1e-6):
+        raise SolverError(f"layers kept {proj.gap:.3g} mm apart cannot be meshed {hm:.3g} mm "
+                          "apart (they could join); project with a larger gap")
+    sub = (slice(None, None, s), slice(None, None, s))
+    vals = _level_fields(proj, levels, heights, sub)
     # no layer at a level: far outside, so a flat lid or floor next to it stays flat
     empty = np.float32(1e6 * hm)
-    sub = (slice(None, None, s), slice(None, None, s))
-    ny, nx = side_lo[0][sub].shape
+    ny, nx = proj.fields[0][sub].shape
     vol = np.full((len(levels) + 2, ny, nx), empty, np.float32)
     owner = _hole_owner(proj)
-    for k, z in enumerate(levels):
-        val = {}
-        for i, ly in enumerate(proj.sides):
-            if ly.z_lo - 1e-12 <= z <= ly.z_hi + 1e-12:
-                t = np.float32((z - ly.z_lo) / (ly.z_hi - ly.z_lo))
-                val[i] = (1 - t) * side_lo[i][sub] + t * side_hi[i][sub]
+    for k in range(len(levels)):
+        val = {i: vals[i, k] for i in range(len(proj.sides)) if (i, k) in vals}
         for i, j in owner.items():
             if i in val and j in val:
-                np.maximum(val[j], val[i], out=val[j])
+                val[j] = np.maximum(val[j], val[i])
         for i, v in val.items():
             if i not in owner:
                 np.minimum(vol[k + 1], v, out=vol[k + 1])
@@ -549,30 +742,62 @@ def derived_mesh(proj: Projection, heights, *, stride: int = 1
     a, b, cc = xyz[faces[:, 0]], xyz[faces[:, 1]], xyz[faces[:, 2]]
     if np.einsum("ij,ij->i", a, np.cross(b, cc)).sum() < 0:
         faces = faces[:, ::-1].copy()
-    origin = _face_origin(proj, xyz, faces, side_lo, side_hi, heights)
+    origin = _face_origin(proj, xyz, faces, levels, vals, hm, heights, owner, empty)
     return xyz, faces, levels, origin
 
 
-def _face_origin(proj, xyz, faces, side_lo, side_hi, heights) -> np.ndarray:
-    """Layer (index into proj.sides) of the face's slab whose interpolated field is nearest
-    zero at each face centroid (the layer whose surface the face is a piece of)."""
+def _face_origin(proj, xyz, faces, levels, vals, hm, heights, owner, empty) -> np.ndarray:
+    """Layer (index into proj.sides) of the face's slab that is lowest at the grid node under
+    its centroid on the two levels around it: the layer whose material the face bounds
+    (the layers of a slab are apart, so no other one comes near zero in that cell; between an
+    apex and the next level the face is the apex layer's, whatever lies above it). A hole
+    wall's face is the hole's where the hole cuts."""
     g = proj.grid
     cen = xyz[faces].mean(axis=1)
     slab = np.searchsorted(np.asarray(heights, float), cen[:, 2])
-    j = np.clip(np.rint((cen[:, 0] - g.x0) / g.h).astype(int), 0, g.nx - 1)
-    i = np.clip(np.rint((cen[:, 1] - g.y0) / g.h).astype(int), 0, g.ny - 1)
-    best = np.full(len(faces), np.inf)
+    fz = np.interp(cen[:, 2], levels, np.arange(len(levels)))
+    k0 = np.clip(np.floor(fz).astype(int), 0, len(levels) - 1)
+    k1 = np.clip(k0 + 1, 0, len(levels) - 1)
+    any_f = next(iter(vals.values()))
+    j = np.clip(np.rint((cen[:, 0] - g.x0) / hm).astype(int), 0, any_f.shape[1] - 1)
+    i = np.clip(np.rint((cen[:, 1] - g.y0) / hm).astype(int), 0, any_f.shape[0] - 1)
+
+    def value(s: int) -> np.ndarray:
+        out = np.full(len(faces), np.inf, np.float32)
+        sel = np.flatnonzero(slab == proj.sides[s].slab)
+        a = np.full(len(sel), empty, np.float32)
+        b = np.full(len(sel), empty, np.float32)
+        for kk in np.unique(np.concatenate([k0[sel], k1[sel]])):
+            if (s, int(kk)) not in vals:
+                continue
+            f = vals[s, int(kk)]
+            m0, m1 = k0[sel] == kk, k1[sel] == kk
+            a[m0] = f[i[sel][m0], j[sel][m0]]
+            b[m1] = f[i[sel][m1], j[sel][m1]]
+        out[sel] = np.minimum(a, b)
+        return out
+
+    n = len(proj.sides)
+    raw = {s: value(s) for s in range(n)}
+    holes_of: dict[int, list[int]] = {}
+    for h, o in owner.items():
+        holes_of.setdefault(o, []).append(h)
+    best = np.full(len(faces), np.inf, np.float32)
     origin = np.full(len(faces), -1, np.int64)
-    for k, ly in enumerate(proj.sides):
-        inside = slab == ly.slab
-        if not inside.any():
+    for s in range(n):
+        if s in owner:
             continue
-        t = np.clip((cen[inside, 2] - ly.z_lo) / (ly.z_hi - ly.z_lo), 0.0, 1.0)
-        val = np.abs((1 - t) * side_lo[k][i[inside], j[inside]] + t * side_hi[k][i[inside], j[inside]])
-        idx = np.flatnonzero(inside)
-        better = val < best[idx]
-        best[idx[better]] = val[better]
-        origin[idx[better]] = k
+        eff = raw[s]
+        for h in holes_of.get(s, ()):
+            eff = np.maximum(eff, raw[h])
+        better = eff < best
+        best[better] = eff[better]
+        origin[better] = s
+    for s, hs in holes_of.items():  # where a hole cuts its layer, the face is the hole's
+        mine = origin == s
+        for h in hs:
+            cut = mine & (raw[h] > raw[s])
+            origin[cut] = h
     return origin
 
 
@@ -801,25 +1026,28 @@ def project_shape(layered: LayeredMesh, segmentation: Segmentation, *, a_min: fl
         )
     if not 0.0 < a_min < 1.0 - slope_pad:
         raise SolverError(f"a_min must lie in (0, {1 - slope_pad:g}), got {a_min:g}; try 0.05-0.3")
-    with _stage(stages, "shape: fields"):
-        proj = project_fields(layered, segmentation, a_min=a_min + slope_pad, grid_mm=grid_mm,
-                              blend=blend)
-    with _stage(stages, "shape: mesh"):
-        auto = stride is None
-        stride = max(1, round(MESH_MM / grid_mm)) if auto else int(stride)
-        xyz, faces, levels, origin = derived_mesh(proj, layered.heights, stride=stride)
-        while auto and len(faces) > MAX_FACES:  # big flat lids and floors: a coarser mesh
-            old = stride
-            stride = int(math.ceil(stride * math.sqrt(len(faces) / MAX_FACES)))
-            # coarser chords need rounder creases: σ grows with the spacing (a Gaussian on
-            # a Gaussian is one, so the fields stay feasible and 1-Lipschitz)
-            extra = math.sqrt(max(stride**2 - old**2, 0)) * grid_mm / 2
-            if extra > 0:
-                from scipy.ndimage import gaussian_filter
+    auto = stride is None
+    stride = max(1, round(MESH_MM / grid_mm)) if auto else int(stride)
+    stride0 = stride
 
-                proj = dataclasses.replace(proj, fields=tuple(
-                    gaussian_filter(f, extra / grid_mm, mode="nearest") for f in proj.fields))
+    def fields(stride: int) -> Projection:
+        # layers kept apart by SEPARATION_CELLS cells of the mesh; coarser chords need rounder
+        # creases, so σ grows with the spacing (a Gaussian keeps the fields feasible)
+        sigma = grid_mm * math.sqrt(1 + max(stride**2 - stride0**2, 0) / 4)
+        with _stage(stages, "shape: fields"):
+            return project_fields(layered, segmentation, a_min=a_min + slope_pad,
+                                  grid_mm=grid_mm, blend=blend, smooth=sigma,
+                                  gap=SEPARATION_CELLS * stride * grid_mm)
+
+    proj = fields(stride)
+    with _stage(stages, "shape: mesh"):
+        xyz, faces, levels, origin = derived_mesh(proj, layered.heights, stride=stride)
+    while auto and len(faces) > MAX_FACES:  # big flat lids and floors: a coarser mesh
+        stride = int(math.ceil(stride * math.sqrt(len(faces) / MAX_FACES)))
+        proj = fields(stride)
+        with _stage(stages, "shape: mesh"):
             xyz, faces, levels, origin = derived_mesh(proj, layered.heights, stride=stride)
+    with _stage(stages, "shape: mesh"):
         log.info("derived mesh: %d faces at %.2f mm", len(faces), stride * grid_mm)
         out = relayer(xyz, faces, layered.heights)
         seg, mixed = _new_segmentation(out, segmentation, proj, origin, levels)
