@@ -26,6 +26,7 @@ as a ``ConeShape``, so springs, holders and exports read it like an optimised me
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 from dataclasses import dataclass
@@ -243,18 +244,22 @@ def _build_graph(layered: LayeredMesh, seg: Segmentation, h: float):
             continue
         lo, hi = list(lower.get(lid, [])), list(upper.get(lid, []))
         apex_lo, apex_hi = not lo, not hi
+        # the apex of a cap whose other side is hole loops only (the floor or ceiling of a
+        # blind hole along the axis) is a hole too: the material lies outside it
         if apex_lo:
             z, poly, pts = _apex(layered, lid, False, h)
             z = _snap_apex(z, layered, lid, False)
+            hole = bool(hi) and all(nodes[n].hole for n in hi)
             lo = [len(nodes)]
-            nodes.append(_Node(-1, z, False, poly))
+            nodes.append(_Node(-1, z, hole, poly))
             if pts is not None:
                 apex_pts[lo[0]] = pts
         if apex_hi:
             z, poly, pts = _apex(layered, lid, True, h)
             z = _snap_apex(z, layered, lid, True)
+            hole = bool(lo) and all(nodes[n].hole for n in lo)
             hi = [len(nodes)]
-            nodes.append(_Node(-1, z, False, poly))
+            nodes.append(_Node(-1, z, hole, poly))
             if pts is not None:
                 apex_pts[hi[0]] = pts
         z_lo, z_hi = nodes[lo[0]].z, nodes[hi[0]].z
@@ -494,28 +499,16 @@ class Projection:
     gap: float = 0.0  # mm kept between the loops of one plane and the layers of one slab
 
 
-def project_fields(layered: LayeredMesh, seg: Segmentation, *, a_min: float,
-                   grid_mm: float = GRID_MM, blend: float = BLEND, gap: float | None = None,
-                   barrier: bool = True, smooth: float | None = None) -> Projection:
-    """Fields, graph and the blended projection (module docstring); ``gap`` (mm, default
-    SEPARATION_CELLS marching-cubes cells of MESH_MM) keeps the loops of one plane and the
-    layers of one slab apart; ``barrier=False`` lets the fill grow them into each other (for
-    tests that show why it is there);
-    ``smooth`` is the σ (mm) of the Gaussian on the result (default: one grid spacing;
-    hourglass carved at w = 0: min f·n_z 0.198 without, 0.227 with σ = 0.5 mm)."""
-    if not 0.0 < a_min < 1.0:
-        raise SolverError(f"a_min must lie in (0, 1), got {a_min:g}; try 0.05-0.3")
-    if not 0.0 <= blend <= 1.0:
-        raise SolverError(f"blend weight must lie in [0, 1], got {blend:g}")
-    c = a_min / math.sqrt(1.0 - a_min * a_min)
+def input_fields(layered: LayeredMesh, seg: Segmentation, *, c: float, blend: float,
+                 grid_mm: float) -> tuple:
+    """(nodes, sides, grid, φ per node): the graph and the input's signed distance fields,
+    on a grid wide enough for the fill to grow a cone's base by c·(its height) around its
+    top. They do not depend on the separation gap or the smoothing, so a projection done
+    again (a coarser mesh) reuses them."""
     v = layered.vertices
     height = float(np.ptp(v[:, 2]))
     h = float(grid_mm)
-    if gap is None:
-        gap = SEPARATION_CELLS * max(1, round(MESH_MM / h)) * h
     nodes, sides, apex_pts = _build_graph(layered, seg, h)
-    edges = _edges(nodes, sides, c)
-    # fill can grow a cone's base by c·(its height) around its top: keep that on the grid
     margin = c * height * max(blend, 0.5) + 4 * h
     lo, hi = v[:, :2].min(axis=0) - margin, v[:, :2].max(axis=0) + margin
     nx, ny = (np.ceil((hi - lo) / h).astype(int) + 1)
@@ -527,6 +520,31 @@ def project_fields(layered: LayeredMesh, seg: Segmentation, *, a_min: float,
         else:
             field = signed_distance(nd.polygon, grid)
         phi.append(-field if nd.hole else field)
+    return nodes, sides, grid, phi
+
+
+def project_fields(layered: LayeredMesh, seg: Segmentation, *, a_min: float,
+                   grid_mm: float = GRID_MM, blend: float = BLEND, gap: float | None = None,
+                   barrier: bool = True, smooth: float | None = None,
+                   raw: tuple | None = None) -> Projection:
+    """Fields, graph and the blended projection (module docstring); ``gap`` (mm, default
+    SEPARATION_CELLS marching-cubes cells of MESH_MM) keeps the loops of one plane and the
+    layers of one slab apart; ``barrier=False`` lets the fill grow them into each other (for
+    tests that show why it is there);
+    ``smooth`` is the σ (mm) of the Gaussian on the result (default: one grid spacing;
+    hourglass carved at w = 0: min f·n_z 0.198 without, 0.227 with σ = 0.5 mm); ``raw``:
+    ``input_fields`` of the same analysis, slope and grid (computed when not given)."""
+    if not 0.0 < a_min < 1.0:
+        raise SolverError(f"a_min must lie in (0, 1), got {a_min:g}; try 0.05-0.3")
+    if not 0.0 <= blend <= 1.0:
+        raise SolverError(f"blend weight must lie in [0, 1], got {blend:g}")
+    c = a_min / math.sqrt(1.0 - a_min * a_min)
+    h = float(grid_mm)
+    if gap is None:
+        gap = SEPARATION_CELLS * max(1, round(MESH_MM / h)) * h
+    nodes, sides, grid, phi = raw if raw is not None else input_fields(layered, seg, c=c,
+                                                                     blend=blend, grid_mm=h)
+    edges = _edges(nodes, sides, c)
     order = _topological(len(nodes), edges)
     carved = carve(phi, edges, order)
     filled = fill(phi, edges, order)
@@ -872,6 +890,67 @@ def relayer(vertices, faces, heights) -> LayeredMesh:
                        layer_pairs=lp)
 
 
+# ----------------------------------------------------------------------------- slope touch-up
+
+#: the few derived faces that a crease of the fields tilts below the bound (a marching-cubes
+#: chord across it) are straightened by moving their corners in x and y at most this far
+#: (mm; well under tol.NESTING_MM, so the slices stay nested)
+TOUCH_MM = 0.08
+
+
+def touch_up_slope(vertices, faces, face_f, free, a: float, *, max_mm: float = TOUCH_MM,
+                   sweeps: int = 60) -> tuple[np.ndarray, int]:
+    """Vertices with the faces ``free`` (not end caps) below f·n_z = ``a`` lifted to it by
+    small moves in x and y (z stays: every vertex keeps its plane or level), each corner
+    at most ``max_mm`` from where it was. Gauss-Newton steps on g = f·n_z − a of the faces
+    still below (a projection onto each one's constraint, averaged over shared corners);
+    the result is checked by the caller like any other shape. Returns (vertices, faces
+    still below)."""
+    v0 = np.asarray(vertices, float)
+    v = v0.copy()
+    f = np.asarray(faces, np.int64)
+    sign = np.asarray(face_f, float)
+    target = a + 1e-4
+    free = np.asarray(free, bool)
+
+    def below():
+        p0, p1, p2 = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+        n = np.cross(p1 - p0, p2 - p0)
+        norm = np.linalg.norm(n, axis=1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            g = sign * n[:, 2] / norm
+        return np.flatnonzero(free & (norm > 0) & (g < target)), n, norm, g
+
+    bad, n, norm, g = below()
+    for _ in range(sweeps):
+        if not len(bad):
+            break
+        tri = v[f[bad]]
+        N, L, sg = n[bad], norm[bad][:, None], sign[bad][:, None]
+        grad = np.zeros((len(bad), 3, 2))
+        for i in range(3):
+            E = tri[:, (i + 1) % 3] - tri[:, (i + 2) % 3]  # dN = δ × E
+            for k, dN in enumerate((np.stack([np.zeros(len(E)), -E[:, 2], E[:, 1]], 1),
+                                    np.stack([E[:, 2], np.zeros(len(E)), -E[:, 0]], 1))):
+                dn = dN[:, 2:3] / L - N[:, 2:3] * np.sum(N * dN, axis=1, keepdims=True) / L**3
+                grad[:, i, k] = (sg * dn)[:, 0]
+        gg = np.sum(grad**2, axis=(1, 2))
+        ok = gg > 0
+        step = np.where(ok, (target - g[bad]) / np.where(ok, gg, 1.0), 0.0)
+        move = np.zeros((len(v), 2))
+        count = np.zeros(len(v))
+        np.add.at(move, f[bad].ravel(), (grad * step[:, None, None]).reshape(-1, 2))
+        np.add.at(count, f[bad].ravel(), 1.0)
+        has = count > 0
+        v[has, :2] += move[has] / count[has, None]
+        off = v[:, :2] - v0[:, :2]
+        dist = np.hypot(off[:, 0], off[:, 1])
+        far = dist > max_mm
+        v[far, :2] = v0[far, :2] + off[far] * (max_mm / dist[far])[:, None]
+        bad, n, norm, g = below()
+    return v, int(np.count_nonzero(g[bad] < a))
+
+
 # ----------------------------------------------------------------------------- verification
 
 
@@ -1037,8 +1116,11 @@ def project_shape(layered: LayeredMesh, segmentation: Segmentation, *, a_min: fl
         with _stage(stages, "shape: fields"):
             return project_fields(layered, segmentation, a_min=a_min + slope_pad,
                                   grid_mm=grid_mm, blend=blend, smooth=sigma,
-                                  gap=SEPARATION_CELLS * stride * grid_mm)
+                                  gap=SEPARATION_CELLS * stride * grid_mm, raw=raw)
 
+    with _stage(stages, "shape: fields"):
+        raw = input_fields(layered, segmentation, blend=blend, grid_mm=grid_mm,
+                           c=(a_min + slope_pad) / math.sqrt(1 - (a_min + slope_pad) ** 2))
     proj = fields(stride)
     with _stage(stages, "shape: mesh"):
         xyz, faces, levels, origin = derived_mesh(proj, layered.heights, stride=stride)
@@ -1056,6 +1138,14 @@ def project_shape(layered: LayeredMesh, segmentation: Segmentation, *, a_min: fl
         fnz = face_fnz(out.vertices, out.faces, face_f)
         ok = np.isfinite(fnz)
         ok[seg.end_caps] = False
+        if np.any(fnz[ok] < a_min):
+            v, left = touch_up_slope(out.vertices, out.faces, face_f, ok, a_min)
+            log.info("slope touch-up: %d faces below %.3g, %d left after moves ≤ %.2g mm",
+                     int(np.sum(fnz[ok] < a_min)), a_min, left, TOUCH_MM)
+            out = dataclasses.replace(out, vertices=v)
+            fnz = face_fnz(out.vertices, out.faces, face_f)
+            ok = np.isfinite(fnz)
+            ok[seg.end_caps] = False
         src = input_mesh if input_mesh is not None else (layered.vertices, layered.faces)
         dist = surface_to_surface(out.vertices, src[0], src[1])
         shape = ConeShape(
