@@ -253,3 +253,27 @@ def test_opposite_cones_in_one_slab_stay_apart(gap):
             if lay2.vertices[lay2.faces[lay2.face_layer == ly], 0].min() > -20]
     assert len(post) == 1
     assert lay2.vertices[lay2.faces[lay2.face_layer == post[0]], 2].max() > z_top - 2
+
+
+def test_a_blind_hole_closes_inside_the_shape():
+    """A cup (a box with a blind hole from the top): the hole's floor is a cap whose other
+    side is hole loops only, so its apex is a hole too; taken for material, the cap's
+    region was everything outside the hole and the derived mesh ran to the grid's edge."""
+    from springcam.geometry.shapes import _manifold, _trimesh
+
+    box = trimesh.creation.box(extents=(60, 60, 60))
+    box.apply_translation((0, 0, 30))
+    hole = trimesh.creation.cylinder(radius=14, height=40, sections=48)
+    hole.apply_translation((0, 0, 45))  # from z = 25 up through the top
+    lay = _layered(_trimesh(_manifold(box) - _manifold(hole)), 10)
+    nodes, sides, _ = P._build_graph(lay, segment(lay, cones=2), 0.5)
+    floor = [ly for ly in sides if ly.apex_lo and all(nodes[n].hole for n in ly.upper)]
+    assert floor and all(nodes[ly.lower[0]].hole for ly in floor)
+    # (the whole check on this cup still fails at its flat-topped expanding top slab: left
+    # for later; here: the derived mesh stays around the input)
+    proj = P.project_fields(lay, segment(lay, cones=2), a_min=A + P.SLOPE_PAD)
+    xyz, _, _, _ = P.derived_mesh(proj, lay.heights, stride=3)
+    lo, hi = lay.vertices.min(axis=0), lay.vertices.max(axis=0)
+    reach = C * 60 + 5  # what the fill may add around the input
+    assert np.all(xyz[:, :2] >= lo[:2] - reach)
+    assert np.all(xyz[:, :2] <= hi[:2] + reach)
