@@ -1125,7 +1125,11 @@ def project_shape(layered: LayeredMesh, segmentation: Segmentation, *, a_min: fl
     with _stage(stages, "shape: mesh"):
         xyz, faces, levels, origin = derived_mesh(proj, layered.heights, stride=stride)
     while auto and len(faces) > MAX_FACES:  # big flat lids and floors: a coarser mesh
-        stride = int(math.ceil(stride * math.sqrt(len(faces) / MAX_FACES)))
+        # faces go as 1/spacing² on lids and floors but as 1/spacing on walls between two
+        # levels: the power between makes one projection again enough (cow upright: 4 with ½)
+        stride = int(math.ceil(stride * (len(faces) / MAX_FACES) ** 0.75))
+        log.info("derived mesh: %d faces, more than %d: projected again for %.2f mm",
+                 len(faces), MAX_FACES, stride * grid_mm)
         proj = fields(stride)
         with _stage(stages, "shape: mesh"):
             xyz, faces, levels, origin = derived_mesh(proj, layered.heights, stride=stride)
