@@ -9,7 +9,8 @@ One row per (case, K), run the way ``springcam plan MESH --cones K`` runs its ge
 not included): verified (the shape's own check and the springs' proof passed), the
 optimiser that produced the shape, the fallbacks that fired (retries inside the shape stage,
 seam turns, the thin-part filter, runner-up axes), seconds, the two-sided surface distance
-input ↔ shape as mean / p95 / max in % of the height, and the number of spring parts
+input ↔ shape as mean / p95 / max in % of the height (and the shape stage's own seconds,
+every attempt of it, springs not included), and the number of spring parts
 (sub-springs). Cases: every closed mesh in ../shared/meshes (teapot through --solidify;
 the flat woody and alligator are refused by intake and left out) and the generated vase,
 two hills and branch of ``geometry.shapes``.
@@ -32,7 +33,7 @@ SHARED = {"cheburashka": {}, "cow": {}, "fandisk": {}, "spot": {}, "stanford-bun
           "suzanne": {"largest_body": True}, "teapot": {"solidify": 96}}
 GENERATED = ("vase", "two_hills", "branch")
 HEADER = (f"{'case':<16}{'K':>3}{'verified':>9}{'optimiser':>11}{'fallbacks':>10}{'time s':>8}"
-          f"{'mean%H':>8}{'p95%H':>7}{'max%H':>7}{'parts':>6}  notes")
+          f"{'shape s':>8}{'mean%H':>8}{'p95%H':>7}{'max%H':>7}{'parts':>6}  notes")
 
 
 def cases(names, generated_only: bool):
@@ -50,18 +51,23 @@ def cases(names, generated_only: bool):
 
 def row(name, path, kw, K, optimizer):
     t0 = time.perf_counter()
+    stages = Stages()
+
+    def shape_s():  # the shape stage's own seconds (every attempt), springs excluded
+        return sum(v for k, v in stages.timings_s.items() if k.startswith("shape"))
+
     try:
-        geo = plan_geometry(path, cones=K, optimizer=optimizer, stages=Stages(), **kw)
+        geo = plan_geometry(path, cones=K, optimizer=optimizer, stages=stages, **kw)
     except SpringcamError as exc:
         print(f"{name:<16}{K:>3}{'no':>9}{optimizer:>11}{'':>10}{time.perf_counter() - t0:>8.1f}"
-              f"{'':>28}  {type(exc).__name__}: {str(exc)[:160]}", flush=True)
+              f"{shape_s():>8.1f}{'':>28}  {type(exc).__name__}: {str(exc)[:160]}", flush=True)
         return
     s = geo.shape
     fid = s.fidelity
     pct = [100 * fid.rel(x) for x in (fid.mean_mm, fid.p95_mm, fid.max_mm)]
     fb = "; ".join(f[:70] for f in s.fallbacks)
     print(f"{name:<16}{K:>3}{'yes':>9}{s.optimizer:>11}{len(s.fallbacks):>10}"
-          f"{time.perf_counter() - t0:>8.1f}{pct[0]:>8.2f}{pct[1]:>7.2f}{pct[2]:>7.2f}"
+          f"{time.perf_counter() - t0:>8.1f}{shape_s():>8.1f}{pct[0]:>8.2f}{pct[1]:>7.2f}{pct[2]:>7.2f}"
           f"{len(geo.springs.sub_springs):>6}  {fb}", flush=True)
 
 
