@@ -204,7 +204,14 @@ def test_two_loops_on_one_plane_do_not_grow_into_each_other():
     assert overlap(held) == 0
     shape = P.project_shape(lay, seg, a_min=A, grid_mm=0.75, blend=1.0)
     check_invariants(shape)
-    assert max(len(v) for v in _loops_by_plane(shape.layered).values()) == 2
+    by_plane = _loops_by_plane(shape.layered)
+    assert max(len(v) for v in by_plane.values()) == 2
+    # and they stay the separation gap apart (SEPARATION_CELLS cells of the 1.5 mm mesh),
+    # so marching cubes cannot join them (up to how it places the contour on cell edges)
+    gap = P.SEPARATION_CELLS * 2 * 0.75
+    for loops in by_plane.values():
+        if len(loops) == 2:
+            assert loops[0][0].distance(loops[1][0]) >= 0.8 * gap
 
 
 def _clamp(gap: float, top: float = 30.0):
@@ -277,3 +284,24 @@ def test_a_blind_hole_closes_inside_the_shape():
     reach = C * 60 + 5  # what the fill may add around the input
     assert np.all(xyz[:, :2] >= lo[:2] - reach)
     assert np.all(xyz[:, :2] <= hi[:2] + reach)
+
+
+def test_slope_touch_up_lifts_the_faces_below_and_moves_little():
+    """A cone with one vertex pushed out: the faces around it tilt below the bound; the
+    touch-up brings every face to it by moves in x and y of at most TOUCH_MM (z stays)."""
+    lay = layered_revolution(lambda z: 40 - 0.5 * z, height=40, slices=8, sections=48)
+    f = np.ones(len(lay.faces))
+    fnz = face_fnz(lay.vertices, lay.faces, f)
+    free = np.isfinite(fnz) & (np.abs(fnz) < 0.9)  # the cone's side, not its end fans
+    a = float(np.min(fnz[free])) - 1e-3  # the side is at a + 0.001
+    v = lay.vertices.copy()
+    mid = np.flatnonzero(np.isclose(v[:, 2], lay.heights[3]))[0]
+    v[mid, :2] *= 1 + 0.05 / np.hypot(*v[mid, :2])  # 0.05 mm out
+    fnz = face_fnz(v, lay.faces, f)
+    assert 2 <= np.sum(fnz[free] < a) <= 6
+    moved, left = P.touch_up_slope(v, lay.faces, f, free, a)
+    assert left == 0
+    after = face_fnz(moved, lay.faces, f)
+    assert np.all(after[free] >= a)
+    assert np.array_equal(moved[:, 2], v[:, 2])
+    assert np.hypot(*(moved - v)[:, :2].T).max() <= P.TOUCH_MM + 1e-12
