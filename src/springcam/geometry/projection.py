@@ -11,17 +11,23 @@ constraints form one DAG for every grid column, so the L∞-nearest feasible fie
 closed-form: ``carve`` (max pass in topological order) and ``fill`` (min pass in reverse),
 blended as φ' = w·fill + (1 − w)·carve. Max, min and averages of 1-Lipschitz fields shifted by
 constants stay 1-Lipschitz, so every layer's inner side lies inside its outer side inset by
-c·Δz, up to the grid. Loops of one plane cannot grow into each other: before it is blended,
-the fill is raised to a Voronoi barrier between them (and carved again to stay feasible).
-One Gaussian on all fields then rounds their creases (it keeps every difference constraint
-and the Lipschitz bound). The wall of a hole along the axis is a layer of hole loops only:
-it is constrained hole against hole and cuts into the layer it lies in.
+c·Δz, up to the grid. The loops of one plane, and the layers of one slab (a contracting and
+an expanding cone side by side, a post under an overhang), are kept a gap apart by
+construction (see "separation" below): Voronoi barriers on the nodes before blending (carved
+again to stay feasible) and, at the grid levels between two planes, a raise of each layer's
+field bounded by what its inner side allows. One Gaussian on all fields then rounds their
+creases (it keeps every difference constraint, every pair sum and the Lipschitz bound). The
+wall of a hole along the axis is a layer of hole loops only (its floor or ceiling apex is a
+hole too): it is constrained hole against hole and cuts into the layer it lies in.
 
 Between two planes a layer is the zero set of its two sides' fields interpolated in z (monotone
 in z, so nested); the union of all layers is meshed by marching cubes with grid levels exactly
 on the planes, so every derived face lies in one slab and the slices are the mesh's own
-horizontal edges. That mesh is layered again (slices can vanish, split or merge) and returned
-as a ``ConeShape``, so springs, holders and exports read it like an optimised mesh.
+horizontal edges. The few faces whose chords cross a crease of the fields and tilt below the
+bound are touched up by moves in x and y well under the nesting tolerance. That mesh is
+layered again (slices can vanish, split or merge), checked (slope, nesting, no layer of both
+directions, the fields' constraints) and returned as a ``ConeShape``, so springs, holders
+and exports read it like an optimised mesh.
 """
 
 from __future__ import annotations
