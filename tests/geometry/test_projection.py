@@ -48,8 +48,9 @@ def check_invariants(shape, a=A):
     assert np.isfinite(fnz[ok]).all()
     assert fnz[ok].min() >= a - 1e-6
     caps = shape.segmentation.end_caps
-    if len(caps):  # end caps are flat and face away from the shape
-        assert np.all(np.abs(fnz[caps]) > 0.99)
+    if len(caps):  # end caps (flat lids and floors, or domed by less than half a level) face
+        # along the axis
+        assert np.all(np.abs(fnz[caps]) >= a)
     # nesting with the slope margin c·Δz, layer by layer (holes count with orientation)
     _, worst, _ = P.nesting_excess(lay, shape.segmentation.f, a / math.sqrt(1 - a * a))
     assert worst <= tol.NESTING_MM
@@ -203,4 +204,104 @@ def test_two_loops_on_one_plane_do_not_grow_into_each_other():
     assert overlap(held) == 0
     shape = P.project_shape(lay, seg, a_min=A, grid_mm=0.75, blend=1.0)
     check_invariants(shape)
-    assert max(len(v) for v in _loops_by_plane(shape.layered).values()) == 2
+    by_plane = _loops_by_plane(shape.layered)
+    assert max(len(v) for v in by_plane.values()) == 2
+    # and they stay the separation gap apart (SEPARATION_CELLS cells of the 1.5 mm mesh),
+    # so marching cubes cannot join them (up to how it places the contour on cell edges)
+    gap = P.SEPARATION_CELLS * 2 * 0.75
+    for loops in by_plane.values():
+        if len(loops) == 2:
+            assert loops[0][0].distance(loops[1][0]) >= 0.8 * gap
+
+
+def _clamp(gap: float, top: float = 30.0):
+    """A C-clamp: a post with a flat top at ``top`` just under the upper jaw's flat underside
+    (``gap`` mm higher): a contracting and an expanding cone meeting in one slab."""
+    from springcam.geometry.shapes import _manifold, _trimesh
+
+    parts = None
+    for ext, c in [((80, 40, 10), (0, 0, 5)), ((10, 40, 70), (-35, 0, 35)),
+                   ((80, 40, 70 - top - gap), (0, 0, (70 + top + gap) / 2))]:
+        b = trimesh.creation.box(extents=ext)
+        b.apply_translation(c)
+        parts = _manifold(b) if parts is None else parts + _manifold(b)
+    post = trimesh.creation.cylinder(radius=12, height=top - 5, sections=48)
+    post.apply_translation((10, 0, (top + 5) / 2))
+    return _trimesh(parts + _manifold(post))
+
+
+def _mixed(lay, seg, **kw):
+    proj = P.project_fields(lay, seg, a_min=A + P.SLOPE_PAD, **kw)
+    xyz, faces, levels, origin = P.derived_mesh(proj, lay.heights, stride=3)
+    out = P.relayer(xyz, faces, lay.heights)
+    return P._new_segmentation(out, seg, proj, origin, levels)[1]
+
+
+@pytest.mark.parametrize("gap", [0.5, 1.5])
+def test_opposite_cones_in_one_slab_stay_apart(gap):
+    """The post's flat top (contracting) and the jaw's underside (expanding) lie in one
+    slab: filled, they would meet in it (one derived layer of both directions). Kept apart
+    at every grid level and the next, the derived mesh is a valid stack of cones."""
+    lay = _layered(_clamp(gap), 14)
+    seg = segment(lay, cones=4)
+    z_top, z_jaw = 30.0, 30.0 + gap
+    slab = np.searchsorted(lay.heights, [z_top, z_jaw])
+    assert slab[0] == slab[1]  # the two ends lie in one slab
+    assert _mixed(lay, seg, barrier=False) > 0  # without the separation they join
+    assert _mixed(lay, seg) == 0
+    shape = P.project_shape(lay, seg, a_min=A)
+    check_invariants(shape)
+    # the post and the spine with the jaw are still two parts in that slab, and the post
+    # still reaches up into it
+    k = int(slab[0])
+    lay2 = shape.layered
+    assert np.count_nonzero(lay2.layer_slab == k) == 2
+    post = [ly for ly in np.flatnonzero(lay2.layer_slab == k)
+            if lay2.vertices[lay2.faces[lay2.face_layer == ly], 0].min() > -20]
+    assert len(post) == 1
+    assert lay2.vertices[lay2.faces[lay2.face_layer == post[0]], 2].max() > z_top - 2
+
+
+def test_a_blind_hole_closes_inside_the_shape():
+    """A cup (a box with a blind hole from the top): the hole's floor is a cap whose other
+    side is hole loops only, so its apex is a hole too; taken for material, the cap's
+    region was everything outside the hole and the derived mesh ran to the grid's edge."""
+    from springcam.geometry.shapes import _manifold, _trimesh
+
+    box = trimesh.creation.box(extents=(60, 60, 60))
+    box.apply_translation((0, 0, 30))
+    hole = trimesh.creation.cylinder(radius=14, height=40, sections=48)
+    hole.apply_translation((0, 0, 45))  # from z = 25 up through the top
+    lay = _layered(_trimesh(_manifold(box) - _manifold(hole)), 10)
+    nodes, sides, _ = P._build_graph(lay, segment(lay, cones=2), 0.5)
+    floor = [ly for ly in sides if ly.apex_lo and all(nodes[n].hole for n in ly.upper)]
+    assert floor and all(nodes[ly.lower[0]].hole for ly in floor)
+    # (the whole check on this cup still fails at its flat-topped expanding top slab: left
+    # for later; here: the derived mesh stays around the input)
+    proj = P.project_fields(lay, segment(lay, cones=2), a_min=A + P.SLOPE_PAD)
+    xyz, _, _, _ = P.derived_mesh(proj, lay.heights, stride=3)
+    lo, hi = lay.vertices.min(axis=0), lay.vertices.max(axis=0)
+    reach = C * 60 + 5  # what the fill may add around the input
+    assert np.all(xyz[:, :2] >= lo[:2] - reach)
+    assert np.all(xyz[:, :2] <= hi[:2] + reach)
+
+
+def test_slope_touch_up_lifts_the_faces_below_and_moves_little():
+    """A cone with one vertex pushed out: the faces around it tilt below the bound; the
+    touch-up brings every face to it by moves in x and y of at most TOUCH_MM (z stays)."""
+    lay = layered_revolution(lambda z: 40 - 0.5 * z, height=40, slices=8, sections=48)
+    f = np.ones(len(lay.faces))
+    fnz = face_fnz(lay.vertices, lay.faces, f)
+    free = np.isfinite(fnz) & (np.abs(fnz) < 0.9)  # the cone's side, not its end fans
+    a = float(np.min(fnz[free])) - 1e-3  # the side is at a + 0.001
+    v = lay.vertices.copy()
+    mid = np.flatnonzero(np.isclose(v[:, 2], lay.heights[3]))[0]
+    v[mid, :2] *= 1 + 0.05 / np.hypot(*v[mid, :2])  # 0.05 mm out
+    fnz = face_fnz(v, lay.faces, f)
+    assert 2 <= np.sum(fnz[free] < a) <= 6
+    moved, left = P.touch_up_slope(v, lay.faces, f, free, a)
+    assert left == 0
+    after = face_fnz(moved, lay.faces, f)
+    assert np.all(after[free] >= a)
+    assert np.array_equal(moved[:, 2], v[:, 2])
+    assert np.hypot(*(moved - v)[:, :2].T).max() <= P.TOUCH_MM + 1e-12

@@ -11,17 +11,23 @@ constraints form one DAG for every grid column, so the L∞-nearest feasible fie
 closed-form: ``carve`` (max pass in topological order) and ``fill`` (min pass in reverse),
 blended as φ' = w·fill + (1 − w)·carve. Max, min and averages of 1-Lipschitz fields shifted by
 constants stay 1-Lipschitz, so every layer's inner side lies inside its outer side inset by
-c·Δz, up to the grid. Loops of one plane cannot grow into each other: before it is blended,
-the fill is raised to a Voronoi barrier between them (and carved again to stay feasible).
-One Gaussian on all fields then rounds their creases (it keeps every difference constraint
-and the Lipschitz bound). The wall of a hole along the axis is a layer of hole loops only:
-it is constrained hole against hole and cuts into the layer it lies in.
+c·Δz, up to the grid. The loops of one plane, and the layers of one slab (a contracting and
+an expanding cone side by side, a post under an overhang), are kept a gap apart by
+construction (see "separation" below): Voronoi barriers on the nodes before blending (carved
+again to stay feasible) and, at the grid levels between two planes, a raise of each layer's
+field bounded by what its inner side allows. One Gaussian on all fields then rounds their
+creases (it keeps every difference constraint, every pair sum and the Lipschitz bound). The
+wall of a hole along the axis is a layer of hole loops only (its floor or ceiling apex is a
+hole too): it is constrained hole against hole and cuts into the layer it lies in.
 
 Between two planes a layer is the zero set of its two sides' fields interpolated in z (monotone
 in z, so nested); the union of all layers is meshed by marching cubes with grid levels exactly
 on the planes, so every derived face lies in one slab and the slices are the mesh's own
-horizontal edges. That mesh is layered again (slices can vanish, split or merge) and returned
-as a ``ConeShape``, so springs, holders and exports read it like an optimised mesh.
+horizontal edges. The few faces whose chords cross a crease of the fields and tilt below the
+bound are touched up by moves in x and y well under the nesting tolerance. That mesh is
+layered again (slices can vanish, split or merge), checked (slope, nesting, no layer of both
+directions, the fields' constraints) and returned as a ``ConeShape``, so springs, holders
+and exports read it like an optimised mesh.
 """
 
 from __future__ import annotations
@@ -53,6 +59,10 @@ MESH_MM = 1.5
 #: the derived mesh is made coarser until it has at most this many faces (the springs' time
 #: grows with it; fandisk at 1.5 mm: 214k faces, mostly its flat top and bottom)
 MAX_FACES = 60_000
+#: the loops of one plane, and the layers of one slab at each grid level and the next, are
+#: kept this many marching-cubes cells apart (more than √2: then no cell holds the material
+#: of two of them, so marching cubes cannot join them, however it resolves ambiguous cells)
+SEPARATION_CELLS = 1.5
 
 
 @dataclass(frozen=True)
@@ -217,7 +227,7 @@ def _snap_apex(z: float, layered: LayeredMesh, layer: int, top: bool) -> float:
         return base + q * min(max(1, round((z - base) / q)), jmax if k < len(hs) else 10**6)
     base = float(hs[k]) if k < len(hs) else float(hs[-1]) + dz * math.ceil(
         (z - hs[-1]) / dz + 1e-9)
-    return base - q * max(1, round((base - z) / q))
+    return base - q * min(max(1, round((base - z) / q)), jmax if k >= 1 else 10**6)
 
 
 def _build_graph(layered: LayeredMesh, seg: Segmentation, h: float):
@@ -240,18 +250,22 @@ def _build_graph(layered: LayeredMesh, seg: Segmentation, h: float):
             continue
         lo, hi = list(lower.get(lid, [])), list(upper.get(lid, []))
         apex_lo, apex_hi = not lo, not hi
+        # the apex of a cap whose other side is hole loops only (the floor or ceiling of a
+        # blind hole along the axis) is a hole too: the material lies outside it
         if apex_lo:
             z, poly, pts = _apex(layered, lid, False, h)
             z = _snap_apex(z, layered, lid, False)
+            hole = bool(hi) and all(nodes[n].hole for n in hi)
             lo = [len(nodes)]
-            nodes.append(_Node(-1, z, False, poly))
+            nodes.append(_Node(-1, z, hole, poly))
             if pts is not None:
                 apex_pts[lo[0]] = pts
         if apex_hi:
             z, poly, pts = _apex(layered, lid, True, h)
             z = _snap_apex(z, layered, lid, True)
+            hole = bool(lo) and all(nodes[n].hole for n in lo)
             hi = [len(nodes)]
-            nodes.append(_Node(-1, z, False, poly))
+            nodes.append(_Node(-1, z, hole, poly))
             if pts is not None:
                 apex_pts[hi[0]] = pts
         z_lo, z_hi = nodes[lo[0]].z, nodes[hi[0]].z
@@ -359,6 +373,122 @@ def constraint_violation(phi: list[np.ndarray], edges) -> float:
     return worst
 
 
+
+# ----------------------------------------------------------------------------- separation
+#
+# Different layers of one slab must stay apart in the derived mesh (a contracting and an
+# expanding cone joined in one slab are no stack of cones), and so must the loops of one
+# plane. Marching cubes sees the fields only at the grid levels, so "apart" has to hold
+# between the material of two layers at one level and at the next: no cell may hold both,
+# which a gap of SEPARATION_CELLS cells guarantees for 1-Lipschitz fields. At the planes
+# and apexes the fields are the nodes' own, so the nodes get a Voronoi barrier against
+# each other before they are blended; at the levels between, a layer's field is raised
+# (material taken away) only as far as its inner side allows without moving (``_separate``),
+# and the node barrier leaves room for that by the slope offset c·(distance to the inner side).
+
+
+def _is_hole_wall(nodes, ly) -> bool:
+    return all(nodes[n].hole for n in ly.lower + ly.upper)
+
+
+def _slab_levels(sides, levels, heights) -> dict[int, np.ndarray]:
+    """{slab: indices into ``levels`` of the levels in it (its planes included)}."""
+    hs = np.asarray(heights, float)
+    eps = 1e-9 * max(1.0, float(np.abs(levels).max(initial=1.0)))
+    out = {}
+    for ly in sides:
+        k = ly.slab
+        if k in out:
+            continue
+        lo = hs[k - 1] if k >= 1 else -np.inf
+        hi = hs[k] if k < len(hs) else np.inf
+        out[k] = np.flatnonzero((levels >= lo - eps) & (levels <= hi + eps))
+    return out
+
+
+def _in_range(ly, z: float) -> bool:
+    eps = 1e-9 * max(1.0, abs(z))
+    return ly.z_lo - eps <= z <= ly.z_hi + eps
+
+
+def _anchor(nodes, ly, z: float, c: float) -> tuple[list[int], float]:
+    """(outer nodes, offset) that bound a layer's field at level ``z`` from above once its
+    nodes are fixed: at its two sides the side's own loops; between them its inner side less
+    c·(distance to it), the most the field there can be raised without moving that side."""
+    eps = 1e-9 * max(1.0, abs(z))
+    if abs(z - ly.z_lo) <= eps:
+        side, off = ly.lower, 0.0
+    elif abs(z - ly.z_hi) <= eps:
+        side, off = ly.upper, 0.0
+    else:
+        side = ly.upper if ly.f > 0 else ly.lower
+        off = c * abs((ly.z_hi if ly.f > 0 else ly.z_lo) - z)
+    return [n for n in side if not nodes[n].hole], off
+
+
+def separation_gaps(nodes, sides, heights, c: float, gap: float) -> dict[tuple[int, int], float]:
+    """{(node a, node b): G}: φ'_a + φ'_b ≥ G keeps the loops of one plane ``gap`` apart and
+    leaves ``_separate`` room to keep every two layers of a slab ``gap`` apart at each grid
+    level and the next."""
+    out: dict[tuple[int, int], float] = {}
+
+    def put(a: int, b: int, g: float) -> None:
+        key = (min(a, b), max(a, b))
+        out[key] = max(out.get(key, -np.inf), g)
+
+    by_plane: dict[int, list[int]] = {}
+    for nid, nd in enumerate(nodes):
+        if nd.plane >= 0 and not nd.hole:
+            by_plane.setdefault(nd.plane, []).append(nid)
+    for ids in by_plane.values():
+        for i, a in enumerate(ids):
+            for b in ids[i + 1:]:
+                put(a, b, gap)
+    levels, _ = _levels(sides, heights)
+    slab_levels = _slab_levels(sides, levels, heights)
+    by_slab: dict[int, list] = {}
+    for ly in sides:
+        if not _is_hole_wall(nodes, ly):
+            by_slab.setdefault(ly.slab, []).append(ly)
+    for k, lys in by_slab.items():
+        lv = levels[slab_levels[k]]
+        for p, la in enumerate(lys):
+            for lb in lys[p + 1:]:
+                ia = [i for i, z in enumerate(lv) if _in_range(la, z)]
+                ib = [j for j, z in enumerate(lv) if _in_range(lb, z)]
+                for i in ia:
+                    na, oa = _anchor(nodes, la, float(lv[i]), c)
+                    for j in ib:
+                        if abs(i - j) > 1:
+                            continue
+                        nb, ob = _anchor(nodes, lb, float(lv[j]), c)
+                        for a in na:
+                            for b in nb:
+                                if a != b:
+                                    put(a, b, gap + oa + ob)
+    return out
+
+
+def node_barriers(phi, gaps: dict, projections) -> list:
+    """Per node the Voronoi barrier max_b ½(φ_a − φ_b) + G_ab/2 of the input fields ``phi``
+    (None: no pair of it needs one): 1-Lipschitz, and the barriers of two partners sum to
+    ≥ G_ab, so fields raised above them keep the pair apart. A pair that every one of
+    ``projections`` (lists of fields) already keeps apart needs none (raising other nodes
+    and carving again only raise fields, so it stays apart)."""
+    out = [None] * len(phi)
+    for (a, b), g in gaps.items():
+        if all(float(np.min(f[a] + f[b])) >= g for f in projections):
+            continue
+        for n, m in ((a, b), (b, a)):
+            val = np.float32(0.5) * (phi[n] - phi[m]) + np.float32(0.5 * g)
+            out[n] = val if out[n] is None else np.maximum(out[n], val)
+    return out
+
+
+def _raise(fields, barriers):
+    return [f if b is None else np.maximum(f, b) for f, b in zip(fields, barriers, strict=True)]
+
+
 # ----------------------------------------------------------------------------- projection
 
 
@@ -372,26 +502,19 @@ class Projection:
     edges: tuple
     fields: tuple  # φ' per node
     c: float
+    gap: float = 0.0  # mm kept between the loops of one plane and the layers of one slab
 
 
-def project_fields(layered: LayeredMesh, seg: Segmentation, *, a_min: float,
-                   grid_mm: float = GRID_MM, blend: float = BLEND,
-                   barrier: bool = True, smooth: float | None = None) -> Projection:
-    """Fields, graph and the blended projection (module docstring); ``barrier=False`` lets
-    the fill grow loops of one plane into each other (for tests that show why it is there);
-    ``smooth`` is the σ (mm) of the Gaussian on the result (default: one grid spacing;
-    hourglass carved at w = 0: min f·n_z 0.198 without, 0.227 with σ = 0.5 mm)."""
-    if not 0.0 < a_min < 1.0:
-        raise SolverError(f"a_min must lie in (0, 1), got {a_min:g}; try 0.05-0.3")
-    if not 0.0 <= blend <= 1.0:
-        raise SolverError(f"blend weight must lie in [0, 1], got {blend:g}")
-    c = a_min / math.sqrt(1.0 - a_min * a_min)
+def input_fields(layered: LayeredMesh, seg: Segmentation, *, c: float, blend: float,
+                 grid_mm: float) -> tuple:
+    """(nodes, sides, grid, φ per node): the graph and the input's signed distance fields,
+    on a grid wide enough for the fill to grow a cone's base by c·(its height) around its
+    top. They do not depend on the separation gap or the smoothing, so a projection done
+    again (a coarser mesh) reuses them."""
     v = layered.vertices
     height = float(np.ptp(v[:, 2]))
     h = float(grid_mm)
     nodes, sides, apex_pts = _build_graph(layered, seg, h)
-    edges = _edges(nodes, sides, c)
-    # fill can grow a cone's base by c·(its height) around its top: keep that on the grid
     margin = c * height * max(blend, 0.5) + 4 * h
     lo, hi = v[:, :2].min(axis=0) - margin, v[:, :2].max(axis=0) + margin
     nx, ny = (np.ceil((hi - lo) / h).astype(int) + 1)
@@ -403,24 +526,42 @@ def project_fields(layered: LayeredMesh, seg: Segmentation, *, a_min: float,
         else:
             field = signed_distance(nd.polygon, grid)
         phi.append(-field if nd.hole else field)
+    return nodes, sides, grid, phi
+
+
+def project_fields(layered: LayeredMesh, seg: Segmentation, *, a_min: float,
+                   grid_mm: float = GRID_MM, blend: float = BLEND, gap: float | None = None,
+                   barrier: bool = True, smooth: float | None = None,
+                   raw: tuple | None = None) -> Projection:
+    """Fields, graph and the blended projection (module docstring); ``gap`` (mm, default
+    SEPARATION_CELLS marching-cubes cells of MESH_MM) keeps the loops of one plane and the
+    layers of one slab apart; ``barrier=False`` lets the fill grow them into each other (for
+    tests that show why it is there);
+    ``smooth`` is the σ (mm) of the Gaussian on the result (default: one grid spacing;
+    hourglass carved at w = 0: min f·n_z 0.198 without, 0.227 with σ = 0.5 mm); ``raw``:
+    ``input_fields`` of the same analysis, slope and grid (computed when not given)."""
+    if not 0.0 < a_min < 1.0:
+        raise SolverError(f"a_min must lie in (0, 1), got {a_min:g}; try 0.05-0.3")
+    if not 0.0 <= blend <= 1.0:
+        raise SolverError(f"blend weight must lie in [0, 1], got {blend:g}")
+    c = a_min / math.sqrt(1.0 - a_min * a_min)
+    h = float(grid_mm)
+    if gap is None:
+        gap = SEPARATION_CELLS * max(1, round(MESH_MM / h)) * h
+    nodes, sides, grid, phi = raw if raw is not None else input_fields(layered, seg, c=c,
+                                                                     blend=blend, grid_mm=h)
+    edges = _edges(nodes, sides, c)
     order = _topological(len(nodes), edges)
     carved = carve(phi, edges, order)
     filled = fill(phi, edges, order)
-    # Voronoi barrier between the outer loops of one plane: (φ_s − min_other φ)/2 is
-    # 1-Lipschitz and < 0 only nearer to s, so the fill cannot grow into a neighbour
-    by_plane: dict[int, list[int]] = {}
-    for nid, nd in enumerate(nodes):
-        if nd.plane >= 0 and not nd.hole:
-            by_plane.setdefault(nd.plane, []).append(nid)
-    raised = list(filled)
-    for ids in by_plane.values() if barrier else ():
-        if len(ids) < 2:
-            continue
-        stack = np.stack([phi[i] for i in ids])
-        for k, nid in enumerate(ids):
-            others = np.min(np.delete(stack, k, axis=0), axis=0)
-            raised[nid] = np.maximum(filled[nid], 0.5 * (phi[nid] - others))
-    filled = carve(raised, edges, order)
+    if barrier:
+        # loops of one plane and layers of one slab kept ``gap`` apart (see separation_gaps):
+        # both projections are raised to the barriers and carved again to stay feasible, so
+        # their blend and its Gaussian (pair sums are linear) keep every pair apart
+        gaps = separation_gaps(nodes, sides, layered.heights, c, gap)
+        bars = node_barriers(phi, gaps, (carved, filled))
+        carved = carve(_raise(carved, bars), edges, order)
+        filled = carve(_raise(filled, bars), edges, order)
     w = np.float32(blend)
     fields = [w * f + (np.float32(1) - w) * k for f, k in zip(filled, carved, strict=True)]
     smooth = h if smooth is None else float(smooth)
@@ -431,7 +572,8 @@ def project_fields(layered: LayeredMesh, seg: Segmentation, *, a_min: float,
         from scipy.ndimage import gaussian_filter
 
         fields = [gaussian_filter(f, smooth / h, mode="nearest") for f in fields]
-    return Projection(grid, tuple(nodes), tuple(sides), tuple(edges), tuple(fields), c)
+    return Projection(grid, tuple(nodes), tuple(sides), tuple(edges), tuple(fields), c,
+                      float(gap) if barrier else 0.0)
 
 
 def _side_field(proj: Projection, side) -> np.ndarray:
@@ -477,13 +619,13 @@ def _hole_owner(proj: Projection) -> dict[int, int]:
     return owner
 
 
-def _levels(proj: Projection, heights) -> tuple[np.ndarray, float]:
+def _levels(sides, heights) -> tuple[np.ndarray, float]:
     """Grid levels: the planes, the apexes and one lattice step beyond each apex (where the
     field is empty, so a flat lid or floor closes flat)."""
     hs = np.asarray(heights, float)
     pad = APEX_STEP * (float(hs[1] - hs[0]) if len(hs) > 1 else 1.0)
     zs = set(float(z) for z in heights)
-    for ly in proj.sides:
+    for ly in sides:
         zs |= {ly.z_lo, ly.z_hi}
         if ly.apex_lo:
             zs.add(ly.z_lo - pad)
@@ -494,37 +636,112 @@ def _levels(proj: Projection, heights) -> tuple[np.ndarray, float]:
     return levels[keep], pad
 
 
+def _level_fields(proj: Projection, levels, heights, sub) -> dict[tuple[int, int], np.ndarray]:
+    """{(side index, level index): the layer's field at that level} (on the ``sub`` nodes):
+    its two sides' fields interpolated in z, then the layers of each slab kept apart at the
+    levels between its planes (``_separate``)."""
+    side_lo = [_side_field(proj, ly.lower)[sub] for ly in proj.sides]
+    side_hi = [_side_field(proj, ly.upper)[sub] for ly in proj.sides]
+    vals: dict[tuple[int, int], np.ndarray] = {}
+    for i, ly in enumerate(proj.sides):
+        for k in np.flatnonzero((levels >= ly.z_lo - 1e-12) & (levels <= ly.z_hi + 1e-12)):
+            t = np.float32((levels[k] - ly.z_lo) / (ly.z_hi - ly.z_lo))
+            vals[i, int(k)] = (1 - t) * side_lo[i] + t * side_hi[i]
+    if proj.gap > 0:
+        by_slab: dict[int, list[int]] = {}
+        for i, ly in enumerate(proj.sides):
+            if not _is_hole_wall(proj.nodes, ly):
+                by_slab.setdefault(ly.slab, []).append(i)
+        slab_levels = _slab_levels(proj.sides, levels, heights)
+        for k, idx in by_slab.items():
+            if len(idx) > 1:
+                _separate(proj, idx, levels, slab_levels[k], vals, side_lo, side_hi)
+    return vals
+
+
+def _separate(proj: Projection, idx, levels, lv, vals, side_lo, side_hi) -> None:
+    """Keep the layers ``idx`` of one slab proj.gap apart at each of its levels ``lv`` and
+    the next, in place: a layer's field between its sides is raised (never above what its
+    inner side allows: U = inner − c·distance), A first by half the overlap and all that B
+    cannot take, then B by what is left; each layer is then carved along its levels again.
+    ``separation_gaps`` gave the nodes room, so U_A + U_B ≥ gap and nothing is left over."""
+    c, g = np.float32(proj.c), np.float32(proj.gap)
+    cap: dict[tuple[int, int], np.ndarray] = {}
+    free: dict[int, list[int]] = {}  # interior levels (index into levels) of each layer
+    for i in idx:
+        ly = proj.sides[i]
+        inner, z_in = (side_hi[i], ly.z_hi) if ly.f > 0 else (side_lo[i], ly.z_lo)
+        for k in lv:
+            if (i, int(k)) not in vals:
+                continue
+            z = float(levels[k])
+            node = abs(z - ly.z_lo) <= 1e-9 * max(1, abs(z)) or \
+                abs(z - ly.z_hi) <= 1e-9 * max(1, abs(z))
+            cap[i, int(k)] = vals[i, int(k)] if node else inner - c * np.float32(abs(z_in - z))
+            if not node:
+                free.setdefault(i, []).append(int(k))
+
+    def chain(i: int) -> None:  # φ(inner-ward level) ≥ φ(outer-ward level) + c·Δz
+        ks = [int(k) for k in lv if (i, int(k)) in vals]
+        if proj.sides[i].f < 0:
+            ks = ks[::-1]
+        for prev, k in zip(ks, ks[1:], strict=False):
+            if k in free.get(i, ()):
+                dz = np.float32(abs(levels[k] - levels[prev]))
+                np.maximum(vals[i, k], vals[i, prev] + c * dz, out=vals[i, k])
+
+    def near(i: int, k: int, j: int) -> list[int]:
+        return [m for m in (k - 1, k, k + 1) if (j, m) in vals and m in lv]
+
+    for p, a in enumerate(idx):
+        for b in idx[p + 1:]:
+            for k in free.get(a, ()):
+                adj = near(a, k, b)
+                if not adj:
+                    continue
+                low_b = np.min(np.stack([vals[b, m] for m in adj]), axis=0)
+                low_cap = np.min(np.stack([cap[b, m] for m in adj]), axis=0)
+                need = np.maximum(np.float32(0.5) * (vals[a, k] - low_b) + g / 2, g - low_cap)
+                np.maximum(vals[a, k], np.minimum(need, cap[a, k]), out=vals[a, k])
+            chain(a)
+            for k in free.get(b, ()):
+                adj = near(b, k, a)
+                if not adj:
+                    continue
+                need = g - np.min(np.stack([vals[a, m] for m in adj]), axis=0)
+                np.maximum(vals[b, k], np.minimum(need, cap[b, k]), out=vals[b, k])
+            chain(b)
+
+
 def derived_mesh(proj: Projection, heights, *, stride: int = 1
                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Marching cubes of the union of the layers' interpolated fields (on every
     ``stride``-th grid node in x and y; the levels are the planes and apexes).
 
     Returns vertices (n, 3), outward faces (m, 3), the levels (z of every grid level) and
-    the origin layer of every face (the layer whose field is lowest at its centroid).
+    the origin layer of every face (the layer whose field is nearest zero at its centroid).
     """
     from skimage.measure import marching_cubes
 
-    levels, _ = _levels(proj, heights)
+    levels, _ = _levels(proj.sides, heights)
     g = proj.grid
-    side_lo = [_side_field(proj, ly.lower) for ly in proj.sides]
-    side_hi = [_side_field(proj, ly.upper) for ly in proj.sides]
     s = max(int(stride), 1)
     hm = g.h * s
+    if proj.gap > 0 and proj.gap < math.sqrt(2) * hm * (1 + 1e-6):
+        raise SolverError(f"layers kept {proj.gap:.3g} mm apart cannot be meshed {hm:.3g} mm "
+                          "apart (they could join); project with a larger gap")
+    sub = (slice(None, None, s), slice(None, None, s))
+    vals = _level_fields(proj, levels, heights, sub)
     # no layer at a level: far outside, so a flat lid or floor next to it stays flat
     empty = np.float32(1e6 * hm)
-    sub = (slice(None, None, s), slice(None, None, s))
-    ny, nx = side_lo[0][sub].shape
+    ny, nx = proj.fields[0][sub].shape
     vol = np.full((len(levels) + 2, ny, nx), empty, np.float32)
     owner = _hole_owner(proj)
-    for k, z in enumerate(levels):
-        val = {}
-        for i, ly in enumerate(proj.sides):
-            if ly.z_lo - 1e-12 <= z <= ly.z_hi + 1e-12:
-                t = np.float32((z - ly.z_lo) / (ly.z_hi - ly.z_lo))
-                val[i] = (1 - t) * side_lo[i][sub] + t * side_hi[i][sub]
+    for k in range(len(levels)):
+        val = {i: vals[i, k] for i in range(len(proj.sides)) if (i, k) in vals}
         for i, j in owner.items():
             if i in val and j in val:
-                np.maximum(val[j], val[i], out=val[j])
+                val[j] = np.maximum(val[j], val[i])
         for i, v in val.items():
             if i not in owner:
                 np.minimum(vol[k + 1], v, out=vol[k + 1])
@@ -549,30 +766,62 @@ def derived_mesh(proj: Projection, heights, *, stride: int = 1
     a, b, cc = xyz[faces[:, 0]], xyz[faces[:, 1]], xyz[faces[:, 2]]
     if np.einsum("ij,ij->i", a, np.cross(b, cc)).sum() < 0:
         faces = faces[:, ::-1].copy()
-    origin = _face_origin(proj, xyz, faces, side_lo, side_hi, heights)
+    origin = _face_origin(proj, xyz, faces, levels, vals, hm, heights, owner, empty)
     return xyz, faces, levels, origin
 
 
-def _face_origin(proj, xyz, faces, side_lo, side_hi, heights) -> np.ndarray:
-    """Layer (index into proj.sides) of the face's slab whose interpolated field is nearest
-    zero at each face centroid (the layer whose surface the face is a piece of)."""
+def _face_origin(proj, xyz, faces, levels, vals, hm, heights, owner, empty) -> np.ndarray:
+    """Layer (index into proj.sides) of the face's slab that is lowest at the grid node under
+    its centroid on the two levels around it: the layer whose material the face bounds
+    (the layers of a slab are apart, so no other one comes near zero in that cell; between an
+    apex and the next level the face is the apex layer's, whatever lies above it). A hole
+    wall's face is the hole's where the hole cuts."""
     g = proj.grid
     cen = xyz[faces].mean(axis=1)
     slab = np.searchsorted(np.asarray(heights, float), cen[:, 2])
-    j = np.clip(np.rint((cen[:, 0] - g.x0) / g.h).astype(int), 0, g.nx - 1)
-    i = np.clip(np.rint((cen[:, 1] - g.y0) / g.h).astype(int), 0, g.ny - 1)
-    best = np.full(len(faces), np.inf)
+    fz = np.interp(cen[:, 2], levels, np.arange(len(levels)))
+    k0 = np.clip(np.floor(fz).astype(int), 0, len(levels) - 1)
+    k1 = np.clip(k0 + 1, 0, len(levels) - 1)
+    any_f = next(iter(vals.values()))
+    j = np.clip(np.rint((cen[:, 0] - g.x0) / hm).astype(int), 0, any_f.shape[1] - 1)
+    i = np.clip(np.rint((cen[:, 1] - g.y0) / hm).astype(int), 0, any_f.shape[0] - 1)
+
+    def value(s: int) -> np.ndarray:
+        out = np.full(len(faces), np.inf, np.float32)
+        sel = np.flatnonzero(slab == proj.sides[s].slab)
+        a = np.full(len(sel), empty, np.float32)
+        b = np.full(len(sel), empty, np.float32)
+        for kk in np.unique(np.concatenate([k0[sel], k1[sel]])):
+            if (s, int(kk)) not in vals:
+                continue
+            f = vals[s, int(kk)]
+            m0, m1 = k0[sel] == kk, k1[sel] == kk
+            a[m0] = f[i[sel][m0], j[sel][m0]]
+            b[m1] = f[i[sel][m1], j[sel][m1]]
+        out[sel] = np.minimum(a, b)
+        return out
+
+    n = len(proj.sides)
+    raw = {s: value(s) for s in range(n)}
+    holes_of: dict[int, list[int]] = {}
+    for h, o in owner.items():
+        holes_of.setdefault(o, []).append(h)
+    best = np.full(len(faces), np.inf, np.float32)
     origin = np.full(len(faces), -1, np.int64)
-    for k, ly in enumerate(proj.sides):
-        inside = slab == ly.slab
-        if not inside.any():
+    for s in range(n):
+        if s in owner:
             continue
-        t = np.clip((cen[inside, 2] - ly.z_lo) / (ly.z_hi - ly.z_lo), 0.0, 1.0)
-        val = np.abs((1 - t) * side_lo[k][i[inside], j[inside]] + t * side_hi[k][i[inside], j[inside]])
-        idx = np.flatnonzero(inside)
-        better = val < best[idx]
-        best[idx[better]] = val[better]
-        origin[idx[better]] = k
+        eff = raw[s]
+        for h in holes_of.get(s, ()):
+            eff = np.maximum(eff, raw[h])
+        better = eff < best
+        best[better] = eff[better]
+        origin[better] = s
+    for s, hs in holes_of.items():  # where a hole cuts its layer, the face is the hole's
+        mine = origin == s
+        for h in hs:
+            cut = mine & (raw[h] > raw[s])
+            origin[cut] = h
     return origin
 
 
@@ -645,6 +894,67 @@ def relayer(vertices, faces, heights) -> LayeredMesh:
     return LayeredMesh(vertices=v, faces=f, heights=heights, face_layer=face_layer,
                        layer_slab=layer_slab, vertex_plane=vp, slices=tuple(slices),
                        layer_pairs=lp)
+
+
+# ----------------------------------------------------------------------------- slope touch-up
+
+#: the few derived faces that a crease of the fields tilts below the bound (a marching-cubes
+#: chord across it) are straightened by moving their corners in x and y at most this far
+#: (mm; well under tol.NESTING_MM, so the slices stay nested)
+TOUCH_MM = 0.08
+
+
+def touch_up_slope(vertices, faces, face_f, free, a: float, *, max_mm: float = TOUCH_MM,
+                   sweeps: int = 60) -> tuple[np.ndarray, int]:
+    """Vertices with the faces ``free`` (not end caps) below f·n_z = ``a`` lifted to it by
+    small moves in x and y (z stays: every vertex keeps its plane or level), each corner
+    at most ``max_mm`` from where it was. Gauss-Newton steps on g = f·n_z − a of the faces
+    still below (a projection onto each one's constraint, averaged over shared corners);
+    the result is checked by the caller like any other shape. Returns (vertices, faces
+    still below)."""
+    v0 = np.asarray(vertices, float)
+    v = v0.copy()
+    f = np.asarray(faces, np.int64)
+    sign = np.asarray(face_f, float)
+    target = a + 1e-4
+    free = np.asarray(free, bool)
+
+    def below():
+        p0, p1, p2 = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+        n = np.cross(p1 - p0, p2 - p0)
+        norm = np.linalg.norm(n, axis=1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            g = sign * n[:, 2] / norm
+        return np.flatnonzero(free & (norm > 0) & (g < target)), n, norm, g
+
+    bad, n, norm, g = below()
+    for _ in range(sweeps):
+        if not len(bad):
+            break
+        tri = v[f[bad]]
+        N, L, sg = n[bad], norm[bad][:, None], sign[bad][:, None]
+        grad = np.zeros((len(bad), 3, 2))
+        for i in range(3):
+            E = tri[:, (i + 1) % 3] - tri[:, (i + 2) % 3]  # dN = δ × E
+            for k, dN in enumerate((np.stack([np.zeros(len(E)), -E[:, 2], E[:, 1]], 1),
+                                    np.stack([E[:, 2], np.zeros(len(E)), -E[:, 0]], 1))):
+                dn = dN[:, 2:3] / L - N[:, 2:3] * np.sum(N * dN, axis=1, keepdims=True) / L**3
+                grad[:, i, k] = (sg * dn)[:, 0]
+        gg = np.sum(grad**2, axis=(1, 2))
+        ok = gg > 0
+        step = np.where(ok, (target - g[bad]) / np.where(ok, gg, 1.0), 0.0)
+        move = np.zeros((len(v), 2))
+        count = np.zeros(len(v))
+        np.add.at(move, f[bad].ravel(), (grad * step[:, None, None]).reshape(-1, 2))
+        np.add.at(count, f[bad].ravel(), 1.0)
+        has = count > 0
+        v[has, :2] += move[has] / count[has, None]
+        off = v[:, :2] - v0[:, :2]
+        dist = np.hypot(off[:, 0], off[:, 1])
+        far = dist > max_mm
+        v[far, :2] = v0[far, :2] + off[far] * (max_mm / dist[far])[:, None]
+        bad, n, norm, g = below()
+    return v, int(np.count_nonzero(g[bad] < a))
 
 
 # ----------------------------------------------------------------------------- verification
@@ -801,25 +1111,35 @@ def project_shape(layered: LayeredMesh, segmentation: Segmentation, *, a_min: fl
         )
     if not 0.0 < a_min < 1.0 - slope_pad:
         raise SolverError(f"a_min must lie in (0, {1 - slope_pad:g}), got {a_min:g}; try 0.05-0.3")
-    with _stage(stages, "shape: fields"):
-        proj = project_fields(layered, segmentation, a_min=a_min + slope_pad, grid_mm=grid_mm,
-                              blend=blend)
-    with _stage(stages, "shape: mesh"):
-        auto = stride is None
-        stride = max(1, round(MESH_MM / grid_mm)) if auto else int(stride)
-        xyz, faces, levels, origin = derived_mesh(proj, layered.heights, stride=stride)
-        while auto and len(faces) > MAX_FACES:  # big flat lids and floors: a coarser mesh
-            old = stride
-            stride = int(math.ceil(stride * math.sqrt(len(faces) / MAX_FACES)))
-            # coarser chords need rounder creases: σ grows with the spacing (a Gaussian on
-            # a Gaussian is one, so the fields stay feasible and 1-Lipschitz)
-            extra = math.sqrt(max(stride**2 - old**2, 0)) * grid_mm / 2
-            if extra > 0:
-                from scipy.ndimage import gaussian_filter
+    auto = stride is None
+    stride = max(1, round(MESH_MM / grid_mm)) if auto else int(stride)
+    stride0 = stride
 
-                proj = dataclasses.replace(proj, fields=tuple(
-                    gaussian_filter(f, extra / grid_mm, mode="nearest") for f in proj.fields))
+    def fields(stride: int) -> Projection:
+        # layers kept apart by SEPARATION_CELLS cells of the mesh; coarser chords need rounder
+        # creases, so σ grows with the spacing (a Gaussian keeps the fields feasible)
+        sigma = grid_mm * math.sqrt(1 + max(stride**2 - stride0**2, 0) / 4)
+        with _stage(stages, "shape: fields"):
+            return project_fields(layered, segmentation, a_min=a_min + slope_pad,
+                                  grid_mm=grid_mm, blend=blend, smooth=sigma,
+                                  gap=SEPARATION_CELLS * stride * grid_mm, raw=raw)
+
+    with _stage(stages, "shape: fields"):
+        raw = input_fields(layered, segmentation, blend=blend, grid_mm=grid_mm,
+                           c=(a_min + slope_pad) / math.sqrt(1 - (a_min + slope_pad) ** 2))
+    proj = fields(stride)
+    with _stage(stages, "shape: mesh"):
+        xyz, faces, levels, origin = derived_mesh(proj, layered.heights, stride=stride)
+    while auto and len(faces) > MAX_FACES:  # big flat lids and floors: a coarser mesh
+        # faces go as 1/spacing² on lids and floors but as 1/spacing on walls between two
+        # levels: the power between makes one projection again enough (cow upright: 4 with ½)
+        stride = int(math.ceil(stride * (len(faces) / MAX_FACES) ** 0.75))
+        log.info("derived mesh: %d faces, more than %d: projected again for %.2f mm",
+                 len(faces), MAX_FACES, stride * grid_mm)
+        proj = fields(stride)
+        with _stage(stages, "shape: mesh"):
             xyz, faces, levels, origin = derived_mesh(proj, layered.heights, stride=stride)
+    with _stage(stages, "shape: mesh"):
         log.info("derived mesh: %d faces at %.2f mm", len(faces), stride * grid_mm)
         out = relayer(xyz, faces, layered.heights)
         seg, mixed = _new_segmentation(out, segmentation, proj, origin, levels)
@@ -828,6 +1148,14 @@ def project_shape(layered: LayeredMesh, segmentation: Segmentation, *, a_min: fl
         fnz = face_fnz(out.vertices, out.faces, face_f)
         ok = np.isfinite(fnz)
         ok[seg.end_caps] = False
+        if np.any(fnz[ok] < a_min):
+            v, left = touch_up_slope(out.vertices, out.faces, face_f, ok, a_min)
+            log.info("slope touch-up: %d faces below %.3g, %d left after moves ≤ %.2g mm",
+                     int(np.sum(fnz[ok] < a_min)), a_min, left, TOUCH_MM)
+            out = dataclasses.replace(out, vertices=v)
+            fnz = face_fnz(out.vertices, out.faces, face_f)
+            ok = np.isfinite(fnz)
+            ok[seg.end_caps] = False
         src = input_mesh if input_mesh is not None else (layered.vertices, layered.faces)
         dist = surface_to_surface(out.vertices, src[0], src[1])
         shape = ConeShape(
