@@ -82,10 +82,12 @@ def _show(value) -> str:
 
 
 #: name → Range, for every numeric option of the CLI and the pipeline functions
-#: the shape optimisers ``pipeline.optimize`` can run; the first is the default (the projection
-#: does not yet match IPOPT's fidelity, and its derived meshes make the springs slow: it is
-#: IPOPT's fallback, and IPOPT its)
-OPTIMIZERS = ("ipopt", "projection")
+#: the shape optimisers ``pipeline.optimize`` can run; the first is the default. The projection
+#: is feasible by construction and needed no shape-stage fallback on any benchmark row at
+#: K = 2, 4, 6, in 2-20 s; IPOPT (the paper's solve) fails outright on cow, suzanne and the
+#: teapot after up to minutes, and is a little closer on smooth shapes of revolution (vase
+#: 0.15 vs 0.23 % of H mean). Each is the other's recorded fallback.
+OPTIMIZERS = ("projection", "ipopt")
 
 RANGES: dict[str, Range] = {
     # analysis (pipeline.analyze; analyze, optimize, plan, cut)

@@ -958,10 +958,10 @@ def optimize(analysis, *, optimizer: str = OPTIMIZERS[0], a_min: float = 0.2,
              blend: float | None = None, stages: Stages | None = None):
     """Shape optimisation of an ``Analysis`` onto stacked generalized cones → ``ConeShape``.
 
-    optimizer : "ipopt" (default; the paper's formulation, ``geometry.shape_opt``; ``w_*``,
-        ``max_iter``, ``max_seconds``) or "projection" (``geometry.projection``: distance
-        fields projected onto nested slices, ``grid_mm`` / ``blend`` its field spacing and fill
-        weight). Whichever runs first, a result that fails its check is handed to the other
+    optimizer : "projection" (default; ``geometry.projection``: distance fields projected
+        onto nested slices, ``grid_mm`` / ``blend`` its field spacing and fill weight) or
+        "ipopt" (the paper's formulation, ``geometry.shape_opt``; ``w_*``, ``max_iter``,
+        ``max_seconds``). Whichever runs first, a result that fails its check is handed to the other
         (the projection first with twice its slope pad): every such fallback is named in
         ``shape.fallbacks`` and logged as a warning. Both results are verified, not trusted.
     The result carries ``fidelity`` (two-sided surface distance to the input, the same for

@@ -34,9 +34,8 @@ ARGS = ["--axis", "z", "--cones", "2", "--slices", "12", "--faces", "2000", "--n
 
 def test_optimize_writes_ply_plan_and_preview(bulge, tmp_path):
     out = tmp_path / "out"
-    result = runner.invoke(app, ["optimize", str(bulge), *ARGS, "--out", str(out), "--json",
-                                 "--optimizer", "projection"])
-    assert result.exit_code == 0, result.output
+    result = runner.invoke(app, ["optimize", str(bulge), *ARGS, "--out", str(out), "--json"])
+    assert result.exit_code == 0, result.output  # the projection is the default
     summary = json.loads(result.stdout)
     plan = json.loads((out / "plan.json").read_text())
     assert plan["shape"] == summary["shape"]
@@ -58,9 +57,10 @@ def test_optimize_writes_ply_plan_and_preview(bulge, tmp_path):
 
 
 @pytest.mark.slow
-def test_the_default_optimizer_is_ipopt_the_paper_formulation(bulge, tmp_path):
+def test_ipopt_the_paper_formulation_on_request(bulge, tmp_path):
     out = tmp_path / "out"
-    result = runner.invoke(app, ["optimize", str(bulge), *ARGS, "--out", str(out), "--json"])
+    result = runner.invoke(app, ["optimize", str(bulge), *ARGS, "--out", str(out), "--json",
+                                 "--optimizer", "ipopt"])
     assert result.exit_code == 0, result.output
     shape = json.loads((out / "plan.json").read_text())["shape"]
     assert shape["optimizer"] == "ipopt" and shape["solver_status"] in ("optimal", "acceptable",
@@ -114,8 +114,8 @@ def test_shape_section_is_json_ready():
 
 
 def test_a_failed_optimiser_hands_over_to_the_other_and_says_so(bulge, monkeypatch):
-    """IPOPT (the default) failing is not the end: the projection runs, is verified, and the
-    fallback is recorded; when both fail, the first optimiser's error is what the user sees."""
+    """IPOPT failing is not the end: the projection runs, is verified, and the fallback is
+    recorded; when both fail, the first optimiser's error is what the user sees."""
     from springcam import pipeline
     from springcam.errors import SolverError
     from springcam.geometry import shape_opt
@@ -125,7 +125,7 @@ def test_a_failed_optimiser_hands_over_to_the_other_and_says_so(bulge, monkeypat
 
     monkeypatch.setattr(shape_opt, "optimize_shape", fails)
     an = pipeline.analyze(bulge, axis="z", cones=2, slices=12, face_budget=2000)
-    shape = pipeline.optimize(an)
+    shape = pipeline.optimize(an, optimizer="ipopt")
     assert shape.optimizer == "projection"
     assert len(shape.fallbacks) == 1 and "ipopt failed (IPOPT stalled (test))" in shape.fallbacks[0]
     assert shape.min_fnz >= 0.2 - 1e-6 and shape.fidelity is not None
@@ -137,4 +137,4 @@ def test_a_failed_optimiser_hands_over_to_the_other_and_says_so(bulge, monkeypat
 
     monkeypatch.setattr(projection, "project_shape", also_fails)
     with pytest.raises(SolverError, match="IPOPT stalled"):
-        pipeline.optimize(an)
+        pipeline.optimize(an, optimizer="ipopt")

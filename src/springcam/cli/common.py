@@ -204,8 +204,9 @@ OptimizerOpt = Annotated[
     str,
     typer.Option(
         "--optimizer", callback=_optimizer_choice,
-        help="Shape stage: ipopt (default: the paper's solve) or projection (distance fields "
-        "projected onto nested slices); each is the other's fallback when its result fails.",
+        help="Shape stage: projection (default: distance fields projected onto nested slices, "
+        "feasible by construction) or ipopt (the paper's solve); each is the other's fallback "
+        "when its result fails.",
     ),
 ]
 GridOpt = Annotated[

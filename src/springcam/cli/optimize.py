@@ -33,6 +33,7 @@ from springcam.cli.common import (
     setup_logging,
     shape_lines,
 )
+from springcam.options import OPTIMIZERS
 
 
 def optimize_summary(analysis, shape, timings_s: dict, out_dir: Path | None = None) -> dict:
@@ -59,7 +60,7 @@ def optimize_cmd(
     solidify: SolidifyOpt = None,
     face_budget: FacesOpt = 10_000,
     min_feature: MinFeatureOpt = None,
-    optimizer: OptimizerOpt = "ipopt",
+    optimizer: OptimizerOpt = OPTIMIZERS[0],
     grid: GridOpt = None,
     a_min: Annotated[float, ranged_option("a_min", "--a-min", help="Smallest f·n_z (slope bound, paper eq. 8).")] = 0.2,
     w_prox: Annotated[float, ranged_option("w_prox", "--w-prox", help="Weight of proximity to the input.")] = 1.0,
