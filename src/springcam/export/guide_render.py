@@ -206,6 +206,17 @@ def build_scene(holders, springs, *, strip_thickness: float = 1.0,
     ids, kinds = [], []
     polys, part, kind, shade, depth = [], [], [], [], []
     anchors = {}
+
+    def add_edges(segs, k):
+        """Outline segments of part k, drawn just in front of its faces; their projection."""
+        scr, dep = camera.project(segs)
+        polys.extend(scr)
+        depth.append(dep.mean(axis=1) + 1e-3)
+        part.extend([k] * len(segs))
+        kind.extend([EDGE] * len(segs))
+        shade.append(np.ones(len(segs)))
+        return scr, dep
+
     subs = list(springs.sub_springs) if springs is not None else []
     if subs:
         d = float(springs.d)
@@ -226,12 +237,7 @@ def build_scene(holders, springs, *, strip_thickness: float = 1.0,
             part += [k] * len(quads)
             kind += [FACE] * len(quads)
             shade.append(np.full(len(quads), 0.78 + 0.22 * abs(light[2])))
-            escr, edep = camera.project(edges)
-            polys += list(escr)
-            depth.append(edep.mean(axis=1) + 1e-3)
-            part += [k] * len(edges)
-            kind += [EDGE] * len(edges)
-            shade.append(np.ones(len(edges)))
+            escr, edep = add_edges(edges, k)
             # label anchor: the outer edge point nearest the camera, halfway up the strip
             pts = edges[:, 0]
             mid = np.abs(np.arange(len(pts)) - len(pts) / 2) / len(pts)
@@ -251,12 +257,7 @@ def build_scene(holders, springs, *, strip_thickness: float = 1.0,
         part += [k] * len(faces)
         kind += [FACE] * len(faces)
         shade.append(np.full(len(faces), 0.62 + 0.38 * abs(float(n @ light))))
-        scr, dep = camera.project(segs)
-        polys += list(scr)
-        depth.append(dep.mean(axis=1) + 1e-3)
-        part += [k] * len(segs)
-        kind += [EDGE] * len(segs)
-        shade.append(np.ones(len(segs)))
+        add_edges(segs, k)
         # label anchor: the top of the piece (nearest the camera among the highest points)
         c = shapely.get_coordinates(piece.polygon)
         top = c[c[:, 1] >= c[:, 1].max() - 1e-6]
