@@ -147,7 +147,10 @@ def test_bunny_axis_search(meshes_dir):
     mesh = load_mesh(meshes_dir / "stanford-bunny.obj")
     choice = A.search_axis(mesh, directions=100)
     assert choice.directions_tried >= 100
-    assert -1.0 <= choice.best.mismatch < -0.3
+    # the score ranks (slope deficit + part price); the mismatch of its best is still
+    # strongly negative: most of the surface faces along its cone
+    assert -1.0 <= choice.best.mismatch < -0.25
+    assert all(choice.best.score <= c.score for c in choice.runner_ups)
 
 
 @pytest.mark.parametrize("name", ["vase", "cone", "hourglass"])
@@ -172,3 +175,41 @@ def test_upright_shapes_of_revolution_stand_upright(name):
     assert choice.best.score == pytest.approx(
         deficit + axis_mod.PART_WEIGHT * (choice.best.parts - 1)
     )
+
+
+def test_principal_axes_do_not_depend_on_the_triangulation():
+    """Area-weighted: refining one side of a box (many vertices there) moves no axis."""
+    import trimesh
+
+    box = trimesh.creation.box(extents=(1.0, 2.0, 3.0))
+    fine = box
+    for _ in range(4):
+        side = np.flatnonzero(fine.triangles_center[:, 0] > 0.49)
+        fine = fine.subdivide(face_index=side)
+    for mesh in (box, fine):
+        axes = A.principal_axes(mesh.vertices, mesh.faces)
+        assert np.allclose(np.abs(axes), np.eye(3)[[2, 1, 0]], atol=1e-6)
+
+
+@pytest.mark.parametrize("name", ["branch", "two_hills"])
+def test_scores_do_not_depend_on_the_triangulation(name):
+    """A direction's layers, and so its part count, come from the shape: a mesh and its
+    subdivision (the same surface) score alike, so the search picks the same axis."""
+    import trimesh
+
+    from springcam.geometry.shapes import CATALOGUE
+
+    m = CATALOGUE[name]()
+    sub = trimesh.Trimesh(m.vertices, m.faces, process=False).subdivide()
+    a = A.scoring_mesh(m.vertices, m.faces)
+    b = A.scoring_mesh(sub.vertices, sub.faces)
+    dirs = A.fibonacci_hemisphere(24)
+    ca = [A.score_direction(a, d) for d in dirs]
+    cb = [A.score_direction(b, d) for d in dirs]
+    # each face's weight is split among its slabs by exact area, so the layers' weights
+    # (and parts) are the surface's, not the triangulation's
+    assert [x.parts for x in ca] == [y.parts for y in cb]
+    assert np.allclose([x.score for x in ca], [y.score for y in cb], atol=1e-9)
+    best_a = A.search_axis(as_input(m), directions=48).best
+    best_b = A.search_axis(InputMesh(sub.vertices, sub.faces), directions=48).best
+    assert angle_deg(best_a.axis, best_b.axis) < 3.0 and best_a.parts == best_b.parts

@@ -1,12 +1,19 @@
 """Spring axis search (paper 4.1, "spring orientation optimization") and the spring frame.
 
-Each candidate direction is scored without a remesh: the mesh is decimated once to a few
-thousand faces; for a direction d, the pieces of faces between consecutive slice planes
-(L+1 slabs along d) are linked through shared edges (``coarse_layers``), a layer is a
-connected set of pieces of one slab, layers touching across a plane are adjacent, and
-w_l = Σ A_t (n_t · d) / A_total over the faces whose centroid lies in l. The score is the optimal
-segmentation mismatch (``segmentation.solve``: exact, DP for trees, HiGHS otherwise).
+Each candidate direction is scored without a remesh: for a direction d, the pieces of faces
+between consecutive slice planes (L+1 slabs along d) are linked through shared edges
+(``coarse_layers``), a layer is a connected set of pieces of one slab, layers touching
+across a plane are adjacent, and w_l = Σ A_t (n_t · d) / A_total over the faces whose
+centroid lies in l. The score is the slope deficit of the optimal segmentation
+(``segmentation.solve``: exact, DP for trees, HiGHS otherwise) plus a price per part.
 z and −z give the same segmentation, so only the upper hemisphere is searched.
+
+Directions are scored on the mesh handed in (the working copy), not on a further
+decimation: the part count is exact for the mesh it is counted on, and a decimation to a
+few thousand faces changes it by a median of 2-4 parts per direction (cow, cheburashka),
+so the winner among near-ties depended on the triangulation (up to 72° apart between a
+mesh and its own subdivision). Undecimated, a mesh, its subdivision and its quadric
+working copy choose the same axis.
 """
 
 from __future__ import annotations
@@ -23,8 +30,11 @@ from springcam.typed import frozen
 
 log = logging.getLogger(__name__)
 
-#: faces the scoring mesh is decimated to
-SCORING_FACES = 4000
+#: faces directions are scored on at most (the working copy has 40,000: all of them; a
+#: bigger mesh, from a large --face-budget, is decimated to this)
+SCORING_FACES = 60_000
+#: distinct best seeds refined by rings of directions around them
+REFINED = 3
 #: candidates closer than this (degrees, up to sign) count as the same axis in the report
 DISTINCT_DEG = 15.0
 #: how many runner-ups AxisChoice keeps
@@ -151,19 +161,20 @@ class ScoringMesh:
 
 
 def scoring_mesh(vertices, faces, *, max_faces: int = SCORING_FACES) -> ScoringMesh:
-    """Decimate (if bigger than ``max_faces``) and precompute what scoring a direction needs."""
+    """Decimate (if bigger than ``max_faces``: quadric, as the working copy) and precompute
+    what scoring a direction needs. Scoring needs no repair: only faces and their edges."""
     import trimesh
 
     v = np.asarray(vertices, dtype=np.float64)
     f = np.asarray(faces, dtype=np.int64)
     n_in = len(f)
     if n_in > max_faces:
-        from springcam.geometry.intake import import_gpytoolbox
+        from springcam.geometry.intake import _simplify, compact
 
         try:
-            dv, df, _, _ = import_gpytoolbox().decimate(v, f.astype(np.int32), num_faces=int(max_faces))
+            dv, df = compact(*_simplify(v, f, int(max_faces)))
             if len(df) >= 4:
-                v, f = np.asarray(dv, dtype=np.float64), np.asarray(df, dtype=np.int64)
+                v, f = dv, df
         except Exception as exc:  # decimation only saves time
             log.warning("decimation failed (%s); scoring %d faces (slower)", exc, n_in)
     cross = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
@@ -187,7 +198,9 @@ class CoarseLayers:
 
     face_layer : (m,) layer holding each face's centroid; layer_slab : (nl,);
     pairs : (p, 2) adjacent layers, lower first; weights : (nl,) segmentation weights (end
-    caps left out); cap_credit : the end caps' Σ A|n_z| / A_total
+    caps left out); cap_credit : the end caps' Σ A|n_z| / A_total. A face's weight is
+    shared among the slabs it spans by its exact area in each (``_area_below``), so that
+    the weights are the surface's, whatever its triangulation.
     """
 
     face_layer: np.ndarray
@@ -196,6 +209,32 @@ class CoarseLayers:
     weights: np.ndarray
     cap_credit: float
     cap: np.ndarray | None = None  # (m,) bool, faces on the bottom/top plane (not wound)
+    # the pieces of faces in slabs: (k,) face, layer and the share of the face's area
+    node_face: np.ndarray | None = None
+    node_layer: np.ndarray | None = None
+    node_share: np.ndarray | None = None
+
+
+def _slab_of(h, lo: float, hi: float, slices: int) -> np.ndarray:
+    """Slab index of heights ``h``: how many of ``slab_heights(lo, hi, slices)`` lie below
+    (``np.searchsorted`` of those planes, in closed form: the planes are evenly spaced)."""
+    step = (hi - lo) / slices if hi > lo else 1.0
+    k = np.ceil((h - lo) / step - 0.5)
+    return np.clip(k, 0, slices).astype(np.int64)
+
+
+def _area_below(x, lo, mid, hi):
+    """Share of a flat triangle's area below height ``x``, its vertices at heights lo ≤ mid
+    ≤ hi: its cross-section grows linearly from lo to mid and shrinks to hi, so the share is
+    the triangular distribution's CDF (a horizontal triangle: all of it above lo)."""
+    span = hi - lo
+    flat = span <= 0
+    span = np.where(flat, 1.0, span)
+    x = np.clip(x, lo, hi)
+    up = (x - lo) ** 2 / (span * np.where(mid > lo, mid - lo, 1.0))
+    down = 1.0 - (hi - x) ** 2 / (span * np.where(hi > mid, hi - mid, 1.0))
+    out = np.where(x <= mid, np.where(mid > lo, up, 0.0), np.where(hi > mid, down, 1.0))
+    return np.where(flat, (x >= hi).astype(float), np.clip(out, 0.0, 1.0))
 
 
 def _spans(lo, hi):
@@ -215,31 +254,31 @@ def coarse_layers(sm: ScoringMesh, direction, *, slices: int) -> CoarseLayers:
     across plane s (an adjacency of their layers). Each face's weight A_t (n_t · d) goes
     to the piece holding its centroid.
     """
-    from scipy.sparse import coo_matrix
+    from scipy.sparse import csr_matrix
     from scipy.sparse.csgraph import connected_components
 
     d = np.asarray(direction, dtype=np.float64)
     hv = sm.vertices @ d
     lo, hi = float(hv.min()), float(hv.max())
-    heights = slab_heights(lo, hi, slices)
-    vslab = np.searchsorted(heights, hv)
-    fs = vslab[sm.faces]
-    f_lo, f_hi = fs.min(axis=1), fs.max(axis=1)
+    vslab = _slab_of(hv, lo, hi, slices)
+    a, b, c = vslab[sm.faces[:, 0]], vslab[sm.faces[:, 1]], vslab[sm.faces[:, 2]]
+    f_lo = np.minimum(np.minimum(a, b), c)
+    f_hi = np.maximum(np.maximum(a, b), c)
     count = f_hi - f_lo + 1
     base = np.cumsum(count) - count  # node id of (face, f_lo[face])
     n_nodes = int(count.sum())
     node_slab = np.repeat(f_lo, count) + np.arange(n_nodes) - np.repeat(base, count)
 
     # same-slab links between pieces of adjacent faces, through their shared edge
-    es = vslab[sm.adjacency_edges]
-    e_owner, e_slab = _spans(es.min(axis=1), es.max(axis=1))
+    ea, eb = vslab[sm.adjacency_edges[:, 0]], vslab[sm.adjacency_edges[:, 1]]
+    e_owner, e_slab = _spans(np.minimum(ea, eb), np.maximum(ea, eb))
     fa, fb = sm.adjacency[e_owner, 0], sm.adjacency[e_owner, 1]
     na, nb = base[fa] + e_slab - f_lo[fa], base[fb] + e_slab - f_lo[fb]
     # links between the pieces of one face in consecutive slabs
     multi = np.nonzero(count > 1)[0]
     c_owner, c_slab = _spans(f_lo[multi], f_hi[multi] - 1)
     ca = base[multi[c_owner]] + c_slab - f_lo[multi[c_owner]]
-    graph = coo_matrix((np.ones(len(na)), (na, nb)), shape=(n_nodes, n_nodes))
+    graph = csr_matrix((np.ones(len(na), dtype=np.int8), (na, nb)), shape=(n_nodes, n_nodes))
     n_layers, label = connected_components(graph, directed=False)
     layer_slab = np.zeros(n_layers, dtype=np.int64)
     layer_slab[label] = node_slab
@@ -248,14 +287,28 @@ def coarse_layers(sm: ScoringMesh, direction, *, slices: int) -> CoarseLayers:
     key = np.unique(lo_l[keep] * n_layers + hi_l[keep])
     pairs = np.column_stack([key // n_layers, key % n_layers])
 
-    cslab = np.clip(np.searchsorted(heights, sm.centroids @ d), f_lo, f_hi)
+    cslab = np.clip(_slab_of(sm.centroids @ d, lo, hi, slices), f_lo, f_hi)
     face_layer = label[base + cslab - f_lo]
     az = 0.5 * (sm.cross @ d)
     tol = seg.CAP_REL * max(hi - lo, 1e-300)
-    fh = hv[sm.faces]
-    cap = (fh <= lo + tol).all(axis=1) | (fh >= hi - tol).all(axis=1)
+    h0, h1, h2 = hv[sm.faces[:, 0]], hv[sm.faces[:, 1]], hv[sm.faces[:, 2]]
+    fh_lo = np.minimum(np.minimum(h0, h1), h2)
+    fh_hi = np.maximum(np.maximum(h0, h1), h2)
+    fh_mid = h0 + h1 + h2 - fh_lo - fh_hi
+    cap = (fh_hi <= lo + tol) | (fh_lo >= hi - tol)
+    # each face's piece in each slab it spans gets its share of the face's area
+    node_face = np.repeat(np.arange(len(count)), count)
+    if len(multi):
+        planes = slab_heights(lo, hi, slices)
+        below = np.concatenate([[-np.inf], planes])[node_slab]  # slab s: planes s-1 .. s
+        above = np.concatenate([planes, [np.inf]])[node_slab]
+        args = (fh_lo[node_face], fh_mid[node_face], fh_hi[node_face])
+        share = _area_below(above, *args) - _area_below(below, *args)
+    else:
+        share = np.ones(n_nodes)
     total = sm.total_area or 1.0
-    weights = np.bincount(face_layer, weights=np.where(cap, 0.0, az), minlength=n_layers) / total
+    node_w = np.where(cap, 0.0, az)[node_face] * share
+    weights = np.bincount(label, weights=node_w, minlength=n_layers) / total
     return CoarseLayers(
         face_layer=face_layer.astype(np.int64),
         layer_slab=layer_slab,
@@ -263,6 +316,9 @@ def coarse_layers(sm: ScoringMesh, direction, *, slices: int) -> CoarseLayers:
         weights=weights,
         cap_credit=float(np.abs(az[cap]).sum() / total),
         cap=cap,
+        node_face=node_face,
+        node_layer=label.astype(np.int64),
+        node_share=share,
     )
 
 
@@ -306,7 +362,14 @@ def slope_deficit(sm: ScoringMesh, direction, layers: CoarseLayers, f, *, a_min:
     """
     area2 = np.linalg.norm(sm.cross, axis=1)
     nz = (sm.cross @ np.asarray(direction, float)) / np.where(area2 > 0, area2, 1.0)
-    short = np.maximum(0.0, float(a_min) - np.asarray(f)[layers.face_layer] * nz)
+    f = np.asarray(f)
+    if layers.node_face is not None:  # each piece of a face with its own layer's f
+        t = layers.node_face
+        short = np.maximum(0.0, float(a_min) - f[layers.node_layer] * nz[t])
+        if layers.cap is not None:
+            short[layers.cap[t]] = 0.0
+        return float((0.5 * area2[t] * layers.node_share * short).sum() / (sm.total_area or 1.0))
+    short = np.maximum(0.0, float(a_min) - f[layers.face_layer] * nz)
     if layers.cap is not None:
         short[layers.cap] = 0.0
     return float((0.5 * area2 * short).sum() / (sm.total_area or 1.0))
@@ -339,6 +402,23 @@ def _distinct(cands, count: int, min_deg: float) -> list[AxisCandidate]:
     return out
 
 
+def principal_axes(vertices, faces) -> np.ndarray:
+    """(3, 3) rows: the surface's principal directions (area-weighted, so that they do not
+    depend on how the surface is triangulated), largest spread first."""
+    v, f = np.asarray(vertices, float), np.asarray(faces, np.int64)
+    tri = v[f]
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    w = area / max(float(area.sum()), 1e-300)
+    c = tri.mean(axis=1)
+    mean = w @ c
+    # second moment of each triangle about the mean (vertices + centroid rule, exact)
+    d = tri - mean
+    cov = np.einsum("m,mki,mkj->ij", w, d, d) / 12.0 + 0.75 * np.einsum(
+        "m,mi,mj->ij", w, c - mean, c - mean)
+    vals, vecs = np.linalg.eigh(cov)
+    return vecs[:, np.argsort(vals)[::-1]].T
+
+
 def search_axis(
     mesh: InputMesh,
     *,
@@ -348,12 +428,12 @@ def search_axis(
     refine: bool = True,
     part_weight: float = PART_WEIGHT,
 ) -> AxisChoice:
-    """Find the spring axis with the smallest segmentation mismatch.
+    """Find the spring axis with the smallest score (``score_direction``).
 
     Tries ``directions`` Fibonacci directions over the upper hemisphere plus the input's
     coordinate axes and principal axes, then (``refine``) searches small rings of
-    directions around the best few. Returns the best and up to ``RUNNER_UPS`` distinct
-    runner-ups (best first).
+    directions around the ``REFINED`` best. Returns the best and up to ``RUNNER_UPS``
+    distinct runner-ups (best first).
     """
     if int(directions) < 1:
         raise InputError(f"directions must be ≥ 1, got {directions}")
@@ -361,18 +441,19 @@ def search_axis(
         raise InputError(f"slices must be ≥ 1, got {slices}")
     seg._budget(cones)
     sm = scoring_mesh(mesh.vertices, mesh.faces, max_faces=SCORING_FACES)
-    v = np.asarray(mesh.vertices)
-    _, _, principal = np.linalg.svd(v - v.mean(axis=0), full_matrices=False)
-    seeds = np.vstack([fibonacci_hemisphere(int(directions)), np.eye(3), principal])
-    tried: list[AxisCandidate] = []
-    for d in seeds:
-        tried.append(score_direction(sm, d, slices=slices, cones=cones, part_weight=part_weight))
+
+    def score(d):
+        return score_direction(sm, d, slices=slices, cones=cones, part_weight=part_weight)
+
+    seeds = np.vstack([fibonacci_hemisphere(int(directions)), np.eye(3),
+                       principal_axes(sm.vertices, sm.faces)])
+    tried = [score(d) for d in seeds]
     if refine:
         spacing = float(np.sqrt(2 * np.pi / max(int(directions), 1)))
-        for start in _distinct(tried, 3, np.degrees(spacing)):
+        for start in _distinct(tried, REFINED, np.degrees(spacing)):
             best = start
             for radius in (0.5 * spacing, 0.25 * spacing, 0.125 * spacing):
-                ring = [score_direction(sm, d, slices=slices, cones=cones, part_weight=part_weight) for d in _ring(best.axis, radius, 8)]
+                ring = [score(d) for d in _ring(best.axis, radius, 8)]
                 tried.extend(ring)
                 top = min(ring, key=_key)
                 if _key(top) < _key(best):

@@ -374,9 +374,7 @@ def forced_orientation(n_layers: int, pairs, face_layer=None, cap_faces=None) ->
     out[has_above & ~has_below] = -1
     out[has_below & ~has_above] = 1
     if face_layer is not None and cap_faces is not None:
-        exempt = np.bincount(face_layer, weights=np.asarray(cap_faces, float),
-                             minlength=n_layers) > 0
-        out[exempt] = 0
+        out[np.asarray(face_layer)[np.asarray(cap_faces, dtype=bool)]] = 0
     return out
 
 
