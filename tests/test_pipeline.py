@@ -156,6 +156,22 @@ def test_a_layout_cam_would_refuse_is_rewound_before_cam(shape_file, monkeypatch
     assert geo.start_angle_deg == 90.0 and geo.report.ok
 
 
+def test_a_strip_pinched_thinner_than_a_web_is_refused_before_cam():
+    """A strip the gap test passes can still pinch its own material (a bend sharper than d):
+    the geometry attempts run the web test CAM's assembly check runs, so the seam can turn
+    (cheburashka at 400k faces failed in CAM with a 0.447 mm web in S7.1)."""
+    from shapely.geometry import box
+
+    from springcam.errors import LayoutError
+    from springcam.params import DEFAULT_SPRING_PROFILE
+
+    prof = pipeline._profile(None, DEFAULT_SPRING_PROFILE)
+    neck = box(0, 0, 10, 2).union(box(10, 0.8, 12, 1.2)).union(box(12, 0, 22, 2))  # 0.4 mm
+    with pytest.raises(LayoutError, match=r"part S1\.1: a web 0\.4"):
+        pipeline._refuse_thin_web("S1.1", neck, prof)
+    pipeline._refuse_thin_web("S1.1", box(0, 0, 22, 2), prof)  # 2 mm everywhere: fine
+
+
 # ----------------------------------------------------------------------------- working copy
 
 

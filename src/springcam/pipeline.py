@@ -346,7 +346,24 @@ def _check_cuttable(spring_set, spring_profile=None) -> None:
 
     sp = _profile(spring_profile, DEFAULT_SPRING_PROFILE)
     for s in spring_set.sub_springs:
-        cam_kerf.check_strip_gap(s.id, cam_strips.strip_polygon(s.flat, spring_set.d), sp)
+        strip = cam_strips.strip_polygon(s.flat, spring_set.d)
+        cam_kerf.check_strip_gap(s.id, strip, sp)
+        _refuse_thin_web(s.id, strip, sp)  # a bend sharper than d pinches the strip itself
+
+
+def _refuse_thin_web(part_id: str, shape, prof) -> None:
+    """``LayoutError`` if ``shape`` has a web narrower than min web + kerf (``cam.webs``)."""
+    from springcam.cam.webs import thin_webs
+    from springcam.errors import LayoutError
+
+    webs = thin_webs(shape, min_web=prof.min_web_mm, kerf=prof.kerf_mm)
+    if webs:
+        raise LayoutError(
+            f"part {part_id}: a web {webs[0].describe()} (part frame, mm) is narrower than min "
+            f"web + kerf = {prof.min_web_mm:g} + {prof.kerf_mm:g} mm ({prof.name}); it would "
+            "burn through or break off: raise the gap g, or give other plate angles with "
+            "--holders"
+        )
 
 
 def with_axis_fallback(analysis, attempt, *, analyze_kw: dict, stages: Stages,
@@ -699,22 +716,13 @@ def _assembly_checks(parts, hold, springs, sp, hp) -> dict:
     stands : the centre of mass lies over the support polygon of what touches the table
     """
     from springcam.cam.structure import check_structure
-    from springcam.cam.webs import thin_webs, web_radius
+    from springcam.cam.webs import web_radius
     from springcam.errors import LayoutError
     from springcam.export import solids
 
     narrowest, where = None, None
     for p in parts:
-        prof = sp if p.role == "spring" else hp
-        webs = thin_webs(p.shape, min_web=prof.min_web_mm, kerf=prof.kerf_mm)
-        if webs:
-            w = webs[0]
-            raise LayoutError(
-                f"part {p.id}: a web {w.describe()} (part frame, mm) is narrower than min web + "
-                f"kerf = {prof.min_web_mm:g} + {prof.kerf_mm:g} mm ({prof.name}); it would "
-                "burn through or break off: raise the gap g, or give other plate angles with "
-                "--holders"
-            )
+        _refuse_thin_web(p.id, p.shape, sp if p.role == "spring" else hp)
     if hold is None:
         return {"ok": True, "webs": {"ok": True, "parts": len(parts)}}
     for r in hold.repairs:
