@@ -207,7 +207,9 @@ def test_cheburashka_becomes_a_verified_stack_of_cones(meshes_dir):
     """A real mesh whose nose tip (a dent thinner than a layer) used to stall IPOPT."""
     from springcam.pipeline import analyze
 
-    an = analyze(meshes_dir / "cheburashka.obj", cones=4, slices=30)
+    # the axis the search chose when this was written (it now chooses one 4° away)
+    an = analyze(meshes_dir / "cheburashka.obj", cones=4, slices=30,
+                 axis="-0.9981,0.0553,0.0277")
     shape = so.optimize_shape(an.layered, an.segmentation, a_min=0.2)
     so.verify_shape(shape)
     fnz = so.face_fnz(shape.vertices, an.layered.faces, shape.face_f)
@@ -218,7 +220,7 @@ def test_cheburashka_becomes_a_verified_stack_of_cones(meshes_dir):
 @pytest.mark.slow
 @pytest.mark.parametrize("name, K, axis", [
     ("cow", 4, "-0.9913,-0.1300,0.0196"),  # along the body: legs, tail, horns and ears stick out
-    ("suzanne", 6, None),  # the slot between each ear and the head
+    ("suzanne", 6, "-0.0000,-0.9939,0.1106"),  # the slot between each ear and the head
 ])
 def test_meshes_with_thin_parts_verify_without_them(meshes_dir, name, K, axis):
     """Without the minimum-feature filter these stall IPOPT (min f·n_z ≈ −0.9) or fail the
