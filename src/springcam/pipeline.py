@@ -994,18 +994,20 @@ def optimize(analysis, *, optimizer: str = OPTIMIZERS[0], a_min: float = 0.2,
                               stages=stages)
 
     def run_projection():
+        # the projection tries its own slope pads in turn (projection.SLOPE_PADS); when none
+        # verifies, twice the largest is the fallback
         first = None
-        for pad in (projection.SLOPE_PAD, 2 * projection.SLOPE_PAD):
+        for pads in (projection.SLOPE_PADS, 2 * projection.SLOPE_PAD):
             try:
                 return projection.project_shape(layered, seg, a_min=float(a_min),
                                                 grid_mm=float(grid_mm), blend=float(blend),
-                                                slope_pad=pad, stages=stages,
+                                                slope_pad=pads, stages=stages,
                                                 input_mesh=surface)
             except SolverError as exc:
                 first = first or exc
-                if pad == projection.SLOPE_PAD:
-                    fallbacks.append(f"projection with slope pad {pad:g} failed ({exc}); "
-                                     f"twice the pad")
+                if pads == projection.SLOPE_PADS:
+                    fallbacks.append(f"projection with slope pads up to {projection.SLOPE_PAD:g} "
+                                     f"failed ({exc}); pad {2 * projection.SLOPE_PAD:g}")
                     log.warning("fallback: %s", fallbacks[-1])
         raise first
 

@@ -50,8 +50,16 @@ GRID_MM = 0.5
 BLEND = 0.6
 #: the fields are projected with a slope bound this much steeper than asked, so the faces of
 #: the marching-cubes mesh (chords of the surface, tilted most across creases of the fields)
-#: keep f·n_z ≥ a_min (vase: 0.02 left 0.35 % of the area below, 0.05 none)
+#: keep f·n_z ≥ a_min (vase: 0.02 left 0.35 % of the area below, 0.05 none). The largest pad
+#: of SLOPE_PADS; the pipeline's own fallback is twice it.
 SLOPE_PAD = 0.05
+#: pads tried in turn (the input fields are computed once for all): the smallest whose derived
+#: mesh verifies wins. Every pad moves each violating column by pad·Δz more per layer, so the
+#: pad, not the grid or the mesh, was most of the deviation (vase at K = 4, mean % of H: pad
+#: 0.05 → 0.23, 0.02 → 0.17, 0.01 → 0.155, 0 → 0.139; the unprojected fields meshed: 0.038);
+#: with pad 0 the few faces a marching-cubes chord tilts below the bound are lifted by the
+#: slope touch-up (moves ≤ TOUCH_MM)
+SLOPE_PADS = (0.0, 0.01, 0.02, SLOPE_PAD)
 #: marching cubes runs on the field nodes about MESH_MM apart in x and y (faces ∝ 1/MESH_MM²;
 #: vase on a 0.5 mm grid: 1 mm → 109k faces, mean deviation 0.41 mm; 1.5 mm → 55k, 0.40 mm;
 #: 2 mm → 34k, 0.42 mm)
@@ -905,13 +913,18 @@ TOUCH_MM = 0.08
 
 
 def touch_up_slope(vertices, faces, face_f, free, a: float, *, max_mm: float = TOUCH_MM,
-                   sweeps: int = 60) -> tuple[np.ndarray, int]:
+                   sweeps: int = 400, omega: float = 1.9, band: float = 0.02
+                   ) -> tuple[np.ndarray, int]:
     """Vertices with the faces ``free`` (not end caps) below f·n_z = ``a`` lifted to it by
     small moves in x and y (z stays: every vertex keeps its plane or level), each corner
     at most ``max_mm`` from where it was. Gauss-Newton steps on g = f·n_z − a of the faces
-    still below (a projection onto each one's constraint, averaged over shared corners);
-    the result is checked by the caller like any other shape. Returns (vertices, faces
-    still below)."""
+    still below (a projection onto each one's constraint, averaged over shared corners and
+    over-relaxed by ``omega``: a wall projected tight to the bound has thousands of faces
+    around it, and plain averaging pushes neighbours below as often as it lifts; 1.9 needs
+    ~140 sweeps where 1 needed ~460 on spot) until none is below ``a``. Only the faces
+    within ``band`` of the bound and their neighbours are evaluated per sweep (the rest
+    cannot move); the result is checked by the caller like any other shape. Returns
+    (vertices, faces still below)."""
     v0 = np.asarray(vertices, float)
     v = v0.copy()
     f = np.asarray(faces, np.int64)
@@ -919,20 +932,30 @@ def touch_up_slope(vertices, faces, face_f, free, a: float, *, max_mm: float = T
     target = a + 1e-4
     free = np.asarray(free, bool)
 
-    def below():
-        p0, p1, p2 = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+    def slope(ids):
+        p0, p1, p2 = v[f[ids, 0]], v[f[ids, 1]], v[f[ids, 2]]
         n = np.cross(p1 - p0, p2 - p0)
         norm = np.linalg.norm(n, axis=1)
         with np.errstate(invalid="ignore", divide="ignore"):
-            g = sign * n[:, 2] / norm
-        return np.flatnonzero(free & (norm > 0) & (g < target)), n, norm, g
+            g = sign[ids] * n[:, 2] / norm
+        return n, norm, g
 
-    bad, n, norm, g = below()
+    every = np.arange(len(f))
+    _, norm, g = slope(every)
+    near = free & (norm > 0) & (g < a + band)
+    if not np.any(near & (g < a)):
+        return v, 0
+    touched = np.zeros(len(v), bool)
+    touched[f[near].ravel()] = True
+    region = np.flatnonzero(free & touched[f].any(axis=1))
+    n, norm, g = slope(region)
     for _ in range(sweeps):
-        if not len(bad):
+        sel = (norm > 0) & (g < target)
+        if not np.any(sel & (g < a)):
             break
+        bad = region[sel]
         tri = v[f[bad]]
-        N, L, sg = n[bad], norm[bad][:, None], sign[bad][:, None]
+        N, L, sg = n[sel], norm[sel][:, None], sign[bad][:, None]
         grad = np.zeros((len(bad), 3, 2))
         for i in range(3):
             E = tri[:, (i + 1) % 3] - tri[:, (i + 2) % 3]  # dN = δ × E
@@ -942,19 +965,20 @@ def touch_up_slope(vertices, faces, face_f, free, a: float, *, max_mm: float = T
                 grad[:, i, k] = (sg * dn)[:, 0]
         gg = np.sum(grad**2, axis=(1, 2))
         ok = gg > 0
-        step = np.where(ok, (target - g[bad]) / np.where(ok, gg, 1.0), 0.0)
+        step = np.where(ok, (target - g[sel]) / np.where(ok, gg, 1.0), 0.0)
         move = np.zeros((len(v), 2))
         count = np.zeros(len(v))
         np.add.at(move, f[bad].ravel(), (grad * step[:, None, None]).reshape(-1, 2))
         np.add.at(count, f[bad].ravel(), 1.0)
-        has = count > 0
-        v[has, :2] += move[has] / count[has, None]
-        off = v[:, :2] - v0[:, :2]
+        has = np.flatnonzero(count > 0)
+        v[has, :2] += omega * move[has] / count[has, None]
+        off = v[has, :2] - v0[has, :2]
         dist = np.hypot(off[:, 0], off[:, 1])
         far = dist > max_mm
-        v[far, :2] = v0[far, :2] + off[far] * (max_mm / dist[far])[:, None]
-        bad, n, norm, g = below()
-    return v, int(np.count_nonzero(g[bad] < a))
+        v[has[far], :2] = v0[has[far], :2] + off[far] * (max_mm / dist[far])[:, None]
+        n, norm, g = slope(region)
+    _, norm, g = slope(every)  # a face outside the region may have lost a corner's support
+    return v, int(np.count_nonzero(free & (norm > 0) & (g < a)))
 
 
 # ----------------------------------------------------------------------------- verification
@@ -1088,32 +1112,67 @@ def _new_segmentation(layered: LayeredMesh, seg: Segmentation, proj: Projection,
 
 def project_shape(layered: LayeredMesh, segmentation: Segmentation, *, a_min: float = 0.2,
                   grid_mm: float = GRID_MM, blend: float = BLEND, stride: int | None = None,
-                  slope_pad: float = SLOPE_PAD, stages=None, input_mesh=None) -> ConeShape:
+                  slope_pad=SLOPE_PADS, stages=None, input_mesh=None) -> ConeShape:
     """The nearest stack of nested slice regions (module docstring) as a verified ``ConeShape``.
 
     layered, segmentation : the analysis (spring frame, mm)
     a_min : slope bound the result must satisfy (f·n_z on its faces, inset c·Δz per layer)
     grid_mm : field grid spacing; blend : w of fill against carve; stride : marching cubes
-        on every stride-th field node (default: nodes about MESH_MM apart); slope_pad : the fields are projected for a_min + this
+        on every stride-th field node (default: nodes about MESH_MM apart); slope_pad : the
+        fields are projected for a_min + this (a number, or pads tried in turn: the first
+        whose shape verifies is returned; default SLOPE_PADS)
     input_mesh : (vertices, faces) of the surface deviations are measured to (default: the
         layered input)
 
-    Raises ``SolverError`` when the derived shape fails its own check (not expected; it says
-    what was measured).
+    Raises ``SolverError`` when the derived shape fails its own check at every pad (not
+    expected; it says what was measured at the last).
     """
-    from springcam import tol
-    from springcam.geometry.fidelity import surface_to_surface
-    from springcam.geometry.shape_opt import face_fnz
     if len(segmentation.f) != layered.n_layers:
         raise SolverError(
             f"segmentation has {len(segmentation.f)} layers but the mesh has {layered.n_layers}; "
             "segment this layered mesh again"
         )
-    if not 0.0 < a_min < 1.0 - slope_pad:
-        raise SolverError(f"a_min must lie in (0, {1 - slope_pad:g}), got {a_min:g}; try 0.05-0.3")
-    auto = stride is None
-    stride = max(1, round(MESH_MM / grid_mm)) if auto else int(stride)
-    stride0 = stride
+    pads = tuple(float(p) for p in np.atleast_1d(np.asarray(slope_pad, float)))
+    if not pads or not all(0.0 <= p for p in pads) or not 0.0 < a_min < 1.0 - max(pads):
+        raise SolverError(f"a_min must lie in (0, {1 - max(pads, default=0):g}) and slope pads "
+                          f"be ≥ 0, got {a_min:g} and {pads}; try 0.05-0.3")
+    # the input fields depend on the pad only through the grid's margin: the widest serves all
+    c_max = (a_min + max(pads)) / math.sqrt(1 - (a_min + max(pads)) ** 2)
+    with _stage(stages, "shape: fields"):
+        raw = input_fields(layered, segmentation, blend=blend, grid_mm=grid_mm, c=c_max)
+    first = None
+    memo = {"stride": stride}  # the mesh stride the first pad settled on serves the next ones
+    for k, pad in enumerate(pads):
+        try:
+            shape = _project_once(layered, segmentation, raw, a_min=a_min, grid_mm=grid_mm,
+                                  blend=blend, memo=memo, slope_pad=pad, stages=stages,
+                                  input_mesh=input_mesh)
+        except SolverError as exc:
+            first = first or exc
+            if k + 1 < len(pads):
+                log.info("projection with slope pad %g did not verify (%s); pad %g", pad, exc,
+                         pads[k + 1])
+                continue
+            raise exc from None
+        if k:
+            log.info("projection verified with slope pad %g", pad)
+        return shape
+    raise first  # pragma: no cover (the loop returns or raises)
+
+
+def _project_once(layered: LayeredMesh, segmentation: Segmentation, raw, *, a_min: float,
+                  grid_mm: float, blend: float, memo: dict, slope_pad: float, stages,
+                  input_mesh) -> ConeShape:
+    """One projection of the input fields ``raw`` at one slope pad → the verified shape.
+    ``memo["stride"]``: the mesh stride (None: chosen here, then kept in memo for the next
+    pad; the face count hardly depends on the pad)."""
+    from springcam import tol
+    from springcam.geometry.fidelity import surface_to_surface
+    from springcam.geometry.shape_opt import face_fnz
+
+    stride0 = max(1, round(MESH_MM / grid_mm))
+    auto = memo.get("stride") is None
+    stride = stride0 if auto else int(memo["stride"])
 
     def fields(stride: int) -> Projection:
         # layers kept apart by SEPARATION_CELLS cells of the mesh; coarser chords need rounder
@@ -1124,9 +1183,6 @@ def project_shape(layered: LayeredMesh, segmentation: Segmentation, *, a_min: fl
                                   grid_mm=grid_mm, blend=blend, smooth=sigma,
                                   gap=SEPARATION_CELLS * stride * grid_mm, raw=raw)
 
-    with _stage(stages, "shape: fields"):
-        raw = input_fields(layered, segmentation, blend=blend, grid_mm=grid_mm,
-                           c=(a_min + slope_pad) / math.sqrt(1 - (a_min + slope_pad) ** 2))
     proj = fields(stride)
     with _stage(stages, "shape: mesh"):
         xyz, faces, levels, origin = derived_mesh(proj, layered.heights, stride=stride)
@@ -1139,6 +1195,7 @@ def project_shape(layered: LayeredMesh, segmentation: Segmentation, *, a_min: fl
         proj = fields(stride)
         with _stage(stages, "shape: mesh"):
             xyz, faces, levels, origin = derived_mesh(proj, layered.heights, stride=stride)
+    memo["stride"] = stride
     with _stage(stages, "shape: mesh"):
         log.info("derived mesh: %d faces at %.2f mm", len(faces), stride * grid_mm)
         out = relayer(xyz, faces, layered.heights)
@@ -1156,8 +1213,7 @@ def project_shape(layered: LayeredMesh, segmentation: Segmentation, *, a_min: fl
             fnz = face_fnz(out.vertices, out.faces, face_f)
             ok = np.isfinite(fnz)
             ok[seg.end_caps] = False
-        src = input_mesh if input_mesh is not None else (layered.vertices, layered.faces)
-        dist = surface_to_surface(out.vertices, src[0], src[1])
+        dist = np.zeros(len(out.vertices))  # measured below, once the shape has verified
         shape = ConeShape(
             layered=out, segmentation=seg, vertices=out.vertices, face_f=face_f,
             a_min=float(a_min), min_fnz=float(np.min(fnz[ok])) if ok.any() else float("nan"),
@@ -1187,4 +1243,10 @@ def project_shape(layered: LayeredMesh, segmentation: Segmentation, *, a_min: fl
     if problems:
         raise SolverError("projected shape failed its check: " + "; ".join(problems)
                           + f"; try another --grid than {grid_mm:g} mm")
-    return shape
+    with _stage(stages, "shape: verify"):
+        src = input_mesh if input_mesh is not None else (layered.vertices, layered.faces)
+        dist = surface_to_surface(out.vertices, src[0], src[1])
+    return dataclasses.replace(shape, displacement=dist, max_deviation_mm=float(dist.max(initial=0.0)),
+                               mean_deviation_mm=float(dist.mean()) if len(dist) else 0.0,
+                               surface_max_mm=float(dist.max(initial=0.0)),
+                               surface_mean_mm=float(dist.mean()) if len(dist) else 0.0)
