@@ -305,3 +305,72 @@ def test_slope_touch_up_lifts_the_faces_below_and_moves_little():
     assert np.all(after[free] >= a)
     assert np.array_equal(moved[:, 2], v[:, 2])
     assert np.hypot(*(moved - v)[:, :2].T).max() <= P.TOUCH_MM + 1e-12
+
+
+@pytest.mark.parametrize("fnz", [0.22, 0.24])
+def test_a_cone_that_already_satisfies_the_bound_stays_where_it_is(fnz):
+    """Near identity: a cone whose walls are already sloped f·n_z = 0.22 / 0.24 ≥ a_min =
+    0.21 needs no move, so the result is the input up to the representation (fields on a
+    0.5 mm grid, marching cubes ≈1.5 mm apart, a touch-up ≤ TOUCH_MM). A slope pad that
+    always projects for a steeper bound than asked moved it by 0.6 / 1.1 mm on average
+    (each layer inset by pad·Δz more, accumulated up the cone)."""
+    from springcam.geometry.fidelity import fidelity, surface_to_surface
+
+    k = fnz / math.sqrt(1 - fnz**2)
+    lay = layered_revolution(lambda z: 40 - k * z, height=120, slices=12, sections=96)
+    shape = P.project_shape(lay, _one_cone(lay), a_min=A)
+    check_invariants(shape)
+    fid = fidelity(lay.vertices, lay.faces, shape.vertices, shape.layered.faces)
+    assert fid.mean_mm < 0.1 and fid.p95_mm < 0.25
+    v = shape.vertices  # the walls between the first and the last plane lie on the input
+    wall = (v[:, 2] > lay.heights[0] + 1e-6) & (v[:, 2] < lay.heights[-1] - 1e-6)
+    d = surface_to_surface(v[wall], lay.vertices, lay.faces)
+    assert np.mean(d) < 0.1 and np.percentile(d, 95) < 0.2
+
+
+def test_the_smallest_slope_pad_that_verifies_is_used(caplog):
+    """Pads are tried in turn; a cone that verifies unpadded is projected for a_min itself:
+    its walls keep their slope (a pad of 0.05 would have made them f·n_z ≥ 0.26)."""
+    import logging
+
+    k = 0.24 / math.sqrt(1 - 0.24**2)
+    lay = layered_revolution(lambda z: 40 - k * z, height=120, slices=12, sections=96)
+    with caplog.at_level(logging.INFO, logger="springcam.geometry.projection"):
+        shape = P.project_shape(lay, _one_cone(lay), a_min=A)
+    assert "did not verify" not in caplog.text
+    fnz = face_fnz(shape.vertices, shape.layered.faces, shape.face_f)
+    ok = np.isfinite(fnz)
+    ok[shape.segmentation.end_caps] = False
+    assert np.median(fnz[ok]) < 0.25
+    with pytest.raises(P.SolverError):
+        P.project_shape(lay, _one_cone(lay), a_min=A, slope_pad=[])
+
+
+def _random_region(seed):
+    rng = np.random.default_rng(seed)
+    t = np.sort(rng.uniform(0, 2 * np.pi, 40))
+    r = 20 + rng.uniform(-6, 6, 40)
+    outer = shapely.Polygon(np.column_stack([r * np.cos(t), r * np.sin(t)]) + rng.uniform(-3, 3, 2))
+    outer = shapely.make_valid(outer)
+    hole = shapely.Point(rng.uniform(-2, 2, 2)).buffer(5, quad_segs=7)
+    other = shapely.Point(40.3, -7.1).buffer(6.2)  # a second piece (a MultiPolygon)
+    return shapely.union_all([outer.difference(hole), other])
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_windowed_fields_match_the_full_plane_reference(seed):
+    """The scanline raster equals shapely's point-in-polygon test on the window, and the
+    windowed inside transform gives the same field as transforms over the whole grid."""
+    from scipy.ndimage import distance_transform_edt
+
+    geom = _random_region(seed)
+    grid = P.Grid(-60.13, -45.71, 0.5, 260, 190)
+    wi, wj = grid.window(geom.bounds, 2 * grid.h)
+    X, Y = grid.points()
+    ref = shapely.contains_xy(geom, X[wi, wj], Y[wi, wj])
+    assert np.array_equal(P.rasterize(geom, grid, wi, wj), ref)
+    inside = np.zeros((grid.ny, grid.nx), bool)
+    inside[wi, wj] = ref
+    full = distance_transform_edt(~inside, sampling=grid.h) - 0.25
+    full[inside] = -(distance_transform_edt(inside, sampling=grid.h) - 0.25)[inside]
+    np.testing.assert_allclose(P.signed_distance(geom, grid), full, atol=1e-5)

@@ -145,12 +145,54 @@ def _boundary_samples(geom, spacing: float) -> np.ndarray:
     return np.concatenate(out)
 
 
+def _rings(geom) -> list[np.ndarray]:
+    """Coordinates (k, 2) of every exterior and interior ring of a (multi)polygon."""
+    out = []
+    for poly in getattr(geom, "geoms", [geom]):
+        if poly.is_empty or poly.geom_type != "Polygon":
+            continue
+        out.append(np.asarray(poly.exterior.coords)[:, :2])
+        out += [np.asarray(r.coords)[:, :2] for r in poly.interiors]
+    return out
+
+
+def rasterize(geom, grid: Grid, wi: slice, wj: slice) -> np.ndarray:
+    """(rows, cols) bool: the grid nodes of the window (wi, wj) inside ``geom`` (even-odd over
+    all its rings, as ``shapely.contains_xy`` up to nodes on the boundary). A scanline fill:
+    every ring edge toggles the node right of where it crosses each row, and a running sum
+    along the rows gives the parity; linear in the window and the number of crossings, where
+    point-in-polygon tests cost the window times the ring size (branch: 4 s of 15 s)."""
+    ni, nj = wi.stop - wi.start, wj.stop - wj.start
+    toggle = np.zeros(ni * (nj + 1), np.int32)
+    y0 = grid.y0 + grid.h * wi.start
+    x0 = grid.x0 + grid.h * wj.start
+    for r in _rings(geom):
+        p, q = r[:-1], r[1:]
+        lo = np.floor((np.minimum(p[:, 1], q[:, 1]) - y0) / grid.h).astype(np.int64)
+        hi = np.ceil((np.maximum(p[:, 1], q[:, 1]) - y0) / grid.h).astype(np.int64)
+        lo, hi = np.clip(lo, 0, ni - 1), np.clip(hi, 0, ni - 1)
+        n = np.maximum(hi - lo + 1, 0)
+        e = np.repeat(np.arange(len(p)), n)
+        i = lo[e] + (np.arange(len(e)) - np.repeat(np.cumsum(n) - n, n))
+        y = y0 + grid.h * i
+        cross = (p[e, 1] > y) != (q[e, 1] > y)
+        e, i, y = e[cross], i[cross], y[cross]
+        xc = p[e, 0] + (y - p[e, 1]) * (q[e, 0] - p[e, 0]) / (q[e, 1] - p[e, 1])
+        j = np.clip(np.ceil((xc - x0) / grid.h), 0, nj).astype(np.int64)
+        toggle += np.bincount(i * (nj + 1) + j, minlength=len(toggle)).astype(np.int32)
+    parity = np.cumsum(toggle.reshape(ni, nj + 1), axis=1)[:, :nj] & 1
+    return parity.astype(bool)
+
+
 def signed_distance(geom, grid: Grid) -> np.ndarray:
     """(ny, nx) signed distance to the region ``geom`` (negative inside), float32.
 
     Euclidean distance transform of the rasterised region (grid nodes inside ``geom``),
     moved by h/2 so the zero set lies between inside and outside nodes: 1-Lipschitz on the
-    grid, within h/2 of the true distance.
+    grid, within h/2 of the true distance. Windowed where that is exact: the region is
+    rasterised in a window around it, and the distance inside it (to the nearest outside
+    node, never farther than the window's frame) is transformed in that window only; the
+    distance outside it (to the nearest inside node) needs the whole grid.
     """
     import shapely
     from scipy.ndimage import distance_transform_edt
@@ -158,17 +200,20 @@ def signed_distance(geom, grid: Grid) -> np.ndarray:
     if geom.is_empty or not geom.area > 0:  # a loop with no inside: no material anywhere
         return np.full((grid.ny, grid.nx), 1e3, np.float32)
     wi, wj = grid.window(geom.bounds, 2 * grid.h)
-    X, Y = grid.points()
     inside = np.zeros((grid.ny, grid.nx), bool)
-    inside[wi, wj] = shapely.contains_xy(geom, X[wi, wj], Y[wi, wj])
+    inside[wi, wj] = rasterize(geom, grid, wi, wj)
     if not inside.any():  # smaller than a grid cell: distance to its centre
         c = shapely.centroid(geom)
         return point_distance([[c.x, c.y]], grid)
     h = grid.h
-    out = distance_transform_edt(~inside, sampling=h) - 0.5 * h
-    d_in = distance_transform_edt(inside, sampling=h) - 0.5 * h
-    out[inside] = -d_in[inside]
-    return out.astype(np.float32)
+    out = distance_transform_edt(~inside, sampling=h).astype(np.float32)
+    out -= np.float32(0.5 * h)
+    # the window's frame lies outside (2 cells beyond the bounds), so within it every inside
+    # node's nearest outside node is found
+    sub = inside[wi, wj]
+    d_in = distance_transform_edt(sub, sampling=h).astype(np.float32) - np.float32(0.5 * h)
+    out[wi, wj][sub] = -d_in[sub]
+    return out
 
 
 def point_distance(points, grid: Grid) -> np.ndarray:
