@@ -302,8 +302,7 @@ def plan_geometry(path, *, d: float | None = None, h: float | None = None,
     # flat gaps keep a margin over g after the polyline is discretised (tol.SLOPE_MARGIN)
     a_shape = min(params.a_min + tol.SLOPE_MARGIN, 0.95)
 
-    def attempt(an):
-        shape = optimize(an, a_min=a_shape, stages=stages, **op_kw)
+    def at_seams(shape):
         # where the windings are split into half turns depends on the seam; a layout whose
         # proof fails at one seam often passes at another, which costs a second, not an axis
         first = None
@@ -324,6 +323,28 @@ def plan_geometry(path, *, d: float | None = None, h: float | None = None,
                 fired.append(f"seam turned to {angle:g}°")
             return shape, spring_set, report, angle
         raise first
+
+    def attempt(an):
+        from springcam.geometry import projection
+
+        shape = optimize(an, a_min=a_shape, stages=stages, **op_kw)
+        try:
+            return at_seams(shape)
+        except GeometryError as exc:
+            # a projection tight to the bound (a small slope pad) leaves the windings no
+            # slack where the springs need some (fandisk's foot): the same axis with the
+            # largest pad costs one projection, a runner-up axis a whole plan
+            if shape.optimizer != "projection" or not shape.slope_pad < projection.SLOPE_PAD \
+                    or "slope_pads" in op_kw:
+                raise
+            log.warning("%s; shape again with slope pad %g", exc, projection.SLOPE_PAD)
+            tight = shape.slope_pad
+            shape = optimize(an, a_min=a_shape, stages=stages,
+                             slope_pads=(projection.SLOPE_PAD,), **op_kw)
+            out = at_seams(shape)
+            fired.append(f"slope pad {projection.SLOPE_PAD:g} for the springs "
+                         f"(pad {tight:g} did not pack)")
+            return out
 
     analysis, (shape, spring_set, report, seam) = with_axis_fallback(
         analysis, attempt, analyze_kw=an_kw, stages=stages,
@@ -955,11 +976,13 @@ def cam_summary(cam: CamResult, exported: dict | None = None) -> dict:
 def optimize(analysis, *, optimizer: str = OPTIMIZERS[0], a_min: float = 0.2,
              w_prox: float = 1.0, w_smooth: float = 0.1, w_sim: float = 1.0,
              max_iter: int = 300, max_seconds: float = 600.0, grid_mm: float | None = None,
-             blend: float | None = None, stages: Stages | None = None):
+             blend: float | None = None, slope_pads: tuple | None = None,
+             stages: Stages | None = None):
     """Shape optimisation of an ``Analysis`` onto stacked generalized cones → ``ConeShape``.
 
     optimizer : "projection" (default; ``geometry.projection``: distance fields projected
-        onto nested slices, ``grid_mm`` / ``blend`` its field spacing and fill weight) or
+        onto nested slices, ``grid_mm`` / ``blend`` its field spacing and fill weight,
+        ``slope_pads`` the pads it tries in turn, default ``projection.SLOPE_PADS``) or
         "ipopt" (the paper's formulation, ``geometry.shape_opt``; ``w_*``, ``max_iter``,
         ``max_seconds``). Whichever runs first, a result that fails its check is handed to the other
         (the projection first with twice its slope pad): every such fallback is named in
@@ -997,7 +1020,8 @@ def optimize(analysis, *, optimizer: str = OPTIMIZERS[0], a_min: float = 0.2,
         # the projection tries its own slope pads in turn (projection.SLOPE_PADS); when none
         # verifies, twice the largest is the fallback
         first = None
-        for pads in (projection.SLOPE_PADS, 2 * projection.SLOPE_PAD):
+        own = tuple(slope_pads) if slope_pads is not None else projection.SLOPE_PADS
+        for pads in (own, 2 * projection.SLOPE_PAD):
             try:
                 return projection.project_shape(layered, seg, a_min=float(a_min),
                                                 grid_mm=float(grid_mm), blend=float(blend),
@@ -1005,8 +1029,8 @@ def optimize(analysis, *, optimizer: str = OPTIMIZERS[0], a_min: float = 0.2,
                                                 input_mesh=surface)
             except SolverError as exc:
                 first = first or exc
-                if pads == projection.SLOPE_PADS:
-                    fallbacks.append(f"projection with slope pads up to {projection.SLOPE_PAD:g} "
+                if pads == own:
+                    fallbacks.append(f"projection with slope pads up to {max(own):g} "
                                      f"failed ({exc}); pad {2 * projection.SLOPE_PAD:g}")
                     log.warning("fallback: %s", fallbacks[-1])
         raise first

@@ -241,6 +241,8 @@ class ConeShape:
         (``geometry.shape_opt``: the layered input with moved x, y)
     fallbacks : what had to be tried again before this shape verified (empty: nothing)
     fidelity : ``geometry.fidelity.Fidelity`` input ↔ this shape (None: not measured)
+    slope_pad : projection only: how much steeper than a_min its fields were projected
+        (``projection.SLOPE_PADS``; NaN: not a projection)
     """
 
     layered: LayeredMesh
@@ -259,6 +261,7 @@ class ConeShape:
     optimizer: str = "ipopt"
     fallbacks: tuple[str, ...] = ()
     fidelity: object = None
+    slope_pad: float = float("nan")
 
     def __post_init__(self):
         object.__setattr__(self, "vertices", frozen(self.vertices, np.float64))

@@ -585,14 +585,17 @@ def input_fields(layered: LayeredMesh, seg: Segmentation, *, c: float, blend: fl
 def project_fields(layered: LayeredMesh, seg: Segmentation, *, a_min: float,
                    grid_mm: float = GRID_MM, blend: float = BLEND, gap: float | None = None,
                    barrier: bool = True, smooth: float | None = None,
-                   raw: tuple | None = None) -> Projection:
+                   raw: tuple | None = None, sample: int = 1) -> Projection:
     """Fields, graph and the blended projection (module docstring); ``gap`` (mm, default
     SEPARATION_CELLS marching-cubes cells of MESH_MM) keeps the loops of one plane and the
     layers of one slab apart; ``barrier=False`` lets the fill grow them into each other (for
     tests that show why it is there);
     ``smooth`` is the σ (mm) of the Gaussian on the result (default: one grid spacing;
     hourglass carved at w = 0: min f·n_z 0.198 without, 0.227 with σ = 0.5 mm); ``raw``:
-    ``input_fields`` of the same analysis, slope and grid (computed when not given)."""
+    ``input_fields`` of the same analysis, slope and grid (computed when not given);
+    ``sample``: the fields are returned on every sample-th node in x and y only (their grid
+    then has sample·h spacing; the nodes marching cubes reads with that stride, smoothed at
+    the full resolution all the same: the second Gaussian pass runs on the kept rows only)."""
     if not 0.0 < a_min < 1.0:
         raise SolverError(f"a_min must lie in (0, 1), got {a_min:g}; try 0.05-0.3")
     if not 0.0 <= blend <= 1.0:
@@ -622,9 +625,18 @@ def project_fields(layered: LayeredMesh, seg: Segmentation, *, a_min: float,
         # one Gaussian for every field: a probability kernel keeps each difference
         # constraint (linear, shift-invariant) and 1-Lipschitz, and rounds the creases of
         # max / min whose marching-cubes chords would tilt below the slope bound
-        from scipy.ndimage import gaussian_filter
+        # (separable: rows filtered, every sample-th kept, then columns: the full-resolution
+        # Gaussian at the kept nodes exactly, for about half its cost when sample > 1)
+        from scipy.ndimage import gaussian_filter1d
 
-        fields = [gaussian_filter(f, smooth / h, mode="nearest") for f in fields]
+        sig, k = smooth / h, max(int(sample), 1)
+        fields = [gaussian_filter1d(gaussian_filter1d(f, sig, axis=0, mode="nearest")[::k],
+                                    sig, axis=1, mode="nearest")[:, ::k] for f in fields]
+    k = max(int(sample), 1)
+    if k > 1:
+        fields = [f if smooth > 0 else f[::k, ::k] for f in fields]
+        ny, nx = fields[0].shape
+        grid = Grid(grid.x0, grid.y0, grid.h * k, nx, ny)
     return Projection(grid, tuple(nodes), tuple(sides), tuple(edges), tuple(fields), c,
                       float(gap) if barrier else 0.0)
 
@@ -955,6 +967,9 @@ def relayer(vertices, faces, heights) -> LayeredMesh:
 #: chord across it) are straightened by moving their corners in x and y at most this far
 #: (mm; well under tol.NESTING_MM, so the slices stay nested)
 TOUCH_MM = 0.08
+#: the touch-up gives up after this many sweeps without fewer faces below the bound (the
+#: next slope pad is cheaper than sweeping on: fandisk at pad 0 sat at ~700 faces)
+STALL_SWEEPS = 80
 
 
 def touch_up_slope(vertices, faces, face_f, free, a: float, *, max_mm: float = TOUCH_MM,
@@ -966,7 +981,8 @@ def touch_up_slope(vertices, faces, face_f, free, a: float, *, max_mm: float = T
     still below (a projection onto each one's constraint, averaged over shared corners and
     over-relaxed by ``omega``: a wall projected tight to the bound has thousands of faces
     around it, and plain averaging pushes neighbours below as often as it lifts; 1.9 needs
-    ~140 sweeps where 1 needed ~460 on spot) until none is below ``a``. Only the faces
+    ~140 sweeps where 1 needed ~460 on spot) until none is below ``a`` (or STALL_SWEEPS in
+    a row bring no fewer faces below). Only the faces
     within ``band`` of the bound and their neighbours are evaluated per sweep (the rest
     cannot move); the result is checked by the caller like any other shape. Returns
     (vertices, faces still below)."""
@@ -994,9 +1010,14 @@ def touch_up_slope(vertices, faces, face_f, free, a: float, *, max_mm: float = T
     touched[f[near].ravel()] = True
     region = np.flatnonzero(free & touched[f].any(axis=1))
     n, norm, g = slope(region)
+    best, since = np.inf, 0
     for _ in range(sweeps):
         sel = (norm > 0) & (g < target)
-        if not np.any(sel & (g < a)):
+        below = int(np.count_nonzero(sel & (g < a)))
+        if not below:
+            break
+        best, since = (below, 0) if below < best else (best, since + 1)
+        if since > STALL_SWEEPS:  # no fewer faces below for a while: moves ≤ max_mm won't do
             break
         bad = region[sel]
         tri = v[f[bad]]
@@ -1162,8 +1183,10 @@ def project_shape(layered: LayeredMesh, segmentation: Segmentation, *, a_min: fl
 
     layered, segmentation : the analysis (spring frame, mm)
     a_min : slope bound the result must satisfy (f·n_z on its faces, inset c·Δz per layer)
-    grid_mm : field grid spacing; blend : w of fill against carve; stride : marching cubes
-        on every stride-th field node (default: nodes about MESH_MM apart); slope_pad : the
+    grid_mm : field grid spacing (with the default stride: coarser where the face budget
+        makes the mesh coarser than MESH_MM, one third of its cells); blend : w of fill
+        against carve; stride : marching cubes on every stride-th field node (default:
+        nodes about MESH_MM apart, fewer for MAX_FACES); slope_pad : the
         fields are projected for a_min + this (a number, or pads tried in turn: the first
         whose shape verifies is returned; default SLOPE_PADS)
     input_mesh : (vertices, faces) of the surface deviations are measured to (default: the
@@ -1181,6 +1204,17 @@ def project_shape(layered: LayeredMesh, segmentation: Segmentation, *, a_min: fl
     if not pads or not all(0.0 <= p for p in pads) or not 0.0 < a_min < 1.0 - max(pads):
         raise SolverError(f"a_min must lie in (0, {1 - max(pads, default=0):g}) and slope pads "
                           f"be ≥ 0, got {a_min:g} and {pads}; try 0.05-0.3")
+    if stride is None:
+        # a mesh that must be coarser than MESH_MM (the face budget) reads the fields every
+        # stride-th node only: fields finer than a third of its cells cost time for nothing
+        # (branch lying down, 4.5 mm cells: input fields 15 s at 0.5 mm, 0.5 s at 1.5 mm;
+        # mean deviation 0.81 → 0.83 mm)
+        stride0 = max(1, round(MESH_MM / grid_mm))
+        coarse = _first_stride(layered, grid_mm, stride0)
+        if coarse > stride0:
+            log.info("derived mesh needs %.2f mm cells: fields on a %.2f mm grid",
+                     coarse * grid_mm, coarse * grid_mm / stride0)
+            grid_mm = coarse * grid_mm / stride0
     # the input fields depend on the pad only through the grid's margin: the widest serves all
     c_max = (a_min + max(pads)) / math.sqrt(1 - (a_min + max(pads)) ** 2)
     with _stage(stages, "shape: fields"):
@@ -1205,6 +1239,29 @@ def project_shape(layered: LayeredMesh, segmentation: Segmentation, *, a_min: fl
     raise first  # pragma: no cover (the loop returns or raises)
 
 
+#: marching-cubes faces per cell the input surface crosses (cells hm × hm × Δz; measured
+#: 2.12-2.29 on vase, spot, cheburashka, two hills and branch at hm = 1.5 mm)
+FACES_PER_CELL = 2.2
+
+
+def _first_stride(layered: LayeredMesh, grid_mm: float, stride0: int) -> int:
+    """The finest stride ≥ ``stride0`` whose derived mesh is expected to stay within
+    MAX_FACES, from the input's area seen along z (lids, floors: ∝ 1/hm²) and across it
+    (walls: ∝ 1/(hm·Δz)), so that a big flat input is not projected once only to count its
+    faces (branch lying down: 332k faces at 1.5 mm, 20 s of its shape stage)."""
+    v, f = layered.vertices, layered.faces
+    n = 0.5 * np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    hs = np.asarray(layered.heights, float)
+    dz = float(np.median(np.diff(hs))) if len(hs) > 1 else float(np.ptp(v[:, 2])) or 1.0
+    flat = float(np.sum(np.abs(n[:, 2])))
+    wall = float(np.sum(np.hypot(n[:, 0], n[:, 1]))) / dz
+    stride = stride0
+    while FACES_PER_CELL * (flat / (stride * grid_mm) ** 2 + wall / (stride * grid_mm)) \
+            > MAX_FACES and stride < 64 * stride0:
+        stride += 1
+    return stride
+
+
 def _project_once(layered: LayeredMesh, segmentation: Segmentation, raw, *, a_min: float,
                   grid_mm: float, blend: float, memo: dict, slope_pad: float, stages,
                   input_mesh) -> ConeShape:
@@ -1217,7 +1274,7 @@ def _project_once(layered: LayeredMesh, segmentation: Segmentation, raw, *, a_mi
 
     stride0 = max(1, round(MESH_MM / grid_mm))
     auto = memo.get("stride") is None
-    stride = stride0 if auto else int(memo["stride"])
+    stride = _first_stride(layered, grid_mm, stride0) if auto else int(memo["stride"])
 
     def fields(stride: int) -> Projection:
         # layers kept apart by SEPARATION_CELLS cells of the mesh; coarser chords need rounder
@@ -1226,11 +1283,12 @@ def _project_once(layered: LayeredMesh, segmentation: Segmentation, raw, *, a_mi
         with _stage(stages, "shape: fields"):
             return project_fields(layered, segmentation, a_min=a_min + slope_pad,
                                   grid_mm=grid_mm, blend=blend, smooth=sigma,
-                                  gap=SEPARATION_CELLS * stride * grid_mm, raw=raw)
+                                  gap=SEPARATION_CELLS * stride * grid_mm, raw=raw,
+                                  sample=stride)
 
     proj = fields(stride)
     with _stage(stages, "shape: mesh"):
-        xyz, faces, levels, origin = derived_mesh(proj, layered.heights, stride=stride)
+        xyz, faces, levels, origin = derived_mesh(proj, layered.heights)
     while auto and len(faces) > MAX_FACES:  # big flat lids and floors: a coarser mesh
         # faces go as 1/spacing² on lids and floors but as 1/spacing on walls between two
         # levels: the power between makes one projection again enough (cow upright: 4 with ½)
@@ -1239,7 +1297,7 @@ def _project_once(layered: LayeredMesh, segmentation: Segmentation, raw, *, a_mi
                  len(faces), MAX_FACES, stride * grid_mm)
         proj = fields(stride)
         with _stage(stages, "shape: mesh"):
-            xyz, faces, levels, origin = derived_mesh(proj, layered.heights, stride=stride)
+            xyz, faces, levels, origin = derived_mesh(proj, layered.heights)
     memo["stride"] = stride
     with _stage(stages, "shape: mesh"):
         log.info("derived mesh: %d faces at %.2f mm", len(faces), stride * grid_mm)
@@ -1264,8 +1322,9 @@ def _project_once(layered: LayeredMesh, segmentation: Segmentation, raw, *, a_mi
             a_min=float(a_min), min_fnz=float(np.min(fnz[ok])) if ok.any() else float("nan"),
             displacement=dist, max_deviation_mm=float(dist.max(initial=0.0)),
             mean_deviation_mm=float(dist.mean()) if len(dist) else 0.0, iterations=0,
-            solver_status="projection", optimizer="projection", surface_max_mm=float(dist.max(initial=0.0)),
-            surface_mean_mm=float(dist.mean()) if len(dist) else 0.0,
+            solver_status="projection", optimizer="projection",
+            surface_max_mm=float(dist.max(initial=0.0)),
+            surface_mean_mm=float(dist.mean()) if len(dist) else 0.0, slope_pad=float(slope_pad),
         )
         c = a_min / math.sqrt(1.0 - a_min * a_min)
         check = check_projection(shape, c, constraint_violation(list(proj.fields), proj.edges),
