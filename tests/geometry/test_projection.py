@@ -374,3 +374,30 @@ def test_windowed_fields_match_the_full_plane_reference(seed):
     full = distance_transform_edt(~inside, sampling=grid.h) - 0.25
     full[inside] = -(distance_transform_edt(inside, sampling=grid.h) - 0.25)[inside]
     np.testing.assert_allclose(P.signed_distance(geom, grid), full, atol=1e-5)
+
+
+def test_sampled_fields_are_the_full_fields_at_the_kept_nodes():
+    """project_fields(sample=k) smooths at the full resolution and keeps every k-th node:
+    the same numbers as the full fields sampled there, on a grid k times coarser."""
+    lay = layered_revolution(_random_profile(4), height=120, slices=12, sections=48)
+    seg = segment(lay, cones=2)
+    full = P.project_fields(lay, seg, a_min=A, gap=4.5)
+    kept = P.project_fields(lay, seg, a_min=A, gap=4.5, sample=3)
+    assert kept.grid.h == pytest.approx(3 * full.grid.h)
+    assert (kept.grid.x0, kept.grid.y0) == (full.grid.x0, full.grid.y0)
+    for a, b in zip(full.fields, kept.fields, strict=True):
+        np.testing.assert_allclose(a[::3, ::3], b, atol=1e-5)
+    assert P.constraint_violation(list(kept.fields), kept.edges) <= 1e-4
+
+
+def test_a_mesh_that_must_be_coarse_starts_coarse():
+    """The first stride comes from the input's area (lids ∝ 1/h², walls ∝ 1/h): a wide flat
+    slab needs a coarser mesh than a tall thin column, and the estimate keeps the first
+    derived mesh within the face budget (no projection only to count faces)."""
+    column = layered_revolution(10.0, height=120, slices=12, sections=48)
+    slab = layered_revolution(lambda z: 200 - 0.5 * z, height=24, slices=6, sections=96)
+    assert P._first_stride(column, 0.5, 3) == 3
+    s = P._first_stride(slab, 0.5, 3)
+    assert s > 3
+    est = P.FACES_PER_CELL * (2 * np.pi * 200**2 / (s * 0.5) ** 2)
+    assert est <= 1.2 * P.MAX_FACES
