@@ -21,6 +21,10 @@ log = logging.getLogger(__name__)
 AXIS_ATTEMPTS = 3
 #: seam turns tried (added to --start-angle) before a spring layout is given up
 SEAM_STEPS_DEG = (0.0, 90.0, 180.0, 270.0)
+#: springs that do not pack on a projection at a small slope pad are tried on projections at
+#: the larger pads of ``projection.SLOPE_PADS`` from this one on (spot: 0.01 did not pack,
+#: 0.02 did)
+RETRY_PAD = 0.02
 
 # ----------------------------------------------------------------------------- intake and analysis
 # (owned by the analysis stage: intake → axis → frame → layers → segmentation)
@@ -331,20 +335,24 @@ def plan_geometry(path, *, d: float | None = None, h: float | None = None,
         try:
             return at_seams(shape)
         except GeometryError as exc:
-            # a projection tight to the bound (a small slope pad) leaves the windings no
-            # slack where the springs need some (fandisk's foot): the same axis with the
-            # largest pad costs one projection, a runner-up axis a whole plan
-            if shape.optimizer != "projection" or not shape.slope_pad < projection.SLOPE_PAD \
-                    or "slope_pads" in op_kw:
+            # a projection tight to the bound (a small slope pad) keeps thin tips and creases
+            # that the windings cannot pack around (spot's feet, the bunny's ears): the same
+            # axis with larger pads costs a projection each, a runner-up axis a whole plan
+            retry = [p for p in projection.SLOPE_PADS if p >= RETRY_PAD and p > shape.slope_pad]
+            if shape.optimizer != "projection" or "slope_pads" in op_kw or not retry:
                 raise
-            log.warning("%s; shape again with slope pad %g", exc, projection.SLOPE_PAD)
-            tight = shape.slope_pad
-            shape = optimize(an, a_min=a_shape, stages=stages,
-                             slope_pads=(projection.SLOPE_PAD,), **op_kw)
-            out = at_seams(shape)
-            fired.append(f"slope pad {projection.SLOPE_PAD:g} for the springs "
-                         f"(pad {tight:g} did not pack)")
-            return out
+            tight, err = shape.slope_pad, exc
+            for pad in retry:
+                log.warning("%s; shape again with slope pad %g", err, pad)
+                shape = optimize(an, a_min=a_shape, stages=stages, slope_pads=(pad,), **op_kw)
+                try:
+                    out = at_seams(shape)
+                except GeometryError as again:
+                    err = again
+                    continue
+                fired.append(f"slope pad {pad:g} for the springs (pad {tight:g} did not pack)")
+                return out
+            raise exc from None
 
     analysis, (shape, spring_set, report, seam) = with_axis_fallback(
         analysis, attempt, analyze_kw=an_kw, stages=stages,
