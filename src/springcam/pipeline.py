@@ -21,10 +21,10 @@ log = logging.getLogger(__name__)
 AXIS_ATTEMPTS = 3
 #: seam turns tried (added to --start-angle) before a spring layout is given up
 SEAM_STEPS_DEG = (0.0, 90.0, 180.0, 270.0)
-#: springs that do not pack on a projection at a small slope pad are tried on projections at
-#: the larger pads of ``projection.SLOPE_PADS`` from this one on (spot: 0.01 did not pack,
-#: 0.02 did)
-RETRY_PAD = 0.02
+#: seams tried on a projection at a slope pad below ``projection.SLOPE_PAD`` before the
+#: springs are laid out on one at that pad (K = 4: branch and fandisk packed at pad 0 with
+#: the seam turned to 90°; spot and the bunny needed the larger pad)
+TIGHT_SEAMS = 2
 
 # ----------------------------------------------------------------------------- intake and analysis
 # (owned by the analysis stage: intake → axis → frame → layers → segmentation)
@@ -306,11 +306,11 @@ def plan_geometry(path, *, d: float | None = None, h: float | None = None,
     # flat gaps keep a margin over g after the polyline is discretised (tol.SLOPE_MARGIN)
     a_shape = min(params.a_min + tol.SLOPE_MARGIN, 0.95)
 
-    def at_seams(shape):
+    def at_seams(shape, steps=SEAM_STEPS_DEG):
         # where the windings are split into half turns depends on the seam; a layout whose
         # proof fails at one seam often passes at another, which costs a second, not an axis
         first = None
-        for step in SEAM_STEPS_DEG:
+        for step in steps:
             angle = (start_angle_deg + step) % 360.0
             spring_set = springs(shape, params, clockwise=clockwise, start_angle_deg=angle,
                                  verify=False, stages=stages)
@@ -332,27 +332,24 @@ def plan_geometry(path, *, d: float | None = None, h: float | None = None,
         from springcam.geometry import projection
 
         shape = optimize(an, a_min=a_shape, stages=stages, **op_kw)
-        try:
+        tight = shape.optimizer == "projection" and shape.slope_pad < projection.SLOPE_PAD \
+            and "slope_pads" not in op_kw
+        if not tight:
             return at_seams(shape)
+        # a projection tight to the bound (a small slope pad) may keep thin tips and creases
+        # that the windings cannot pack around (spot's feet, the bunny's ears): after
+        # TIGHT_SEAMS seams, the same axis at the largest pad (every seam), before another
+        # axis; each spring layout costs seconds (bunny: 8 s), a projection 2-4 s
+        try:
+            return at_seams(shape, SEAM_STEPS_DEG[:TIGHT_SEAMS])
         except GeometryError as exc:
-            # a projection tight to the bound (a small slope pad) keeps thin tips and creases
-            # that the windings cannot pack around (spot's feet, the bunny's ears): the same
-            # axis with larger pads costs a projection each, a runner-up axis a whole plan
-            retry = [p for p in projection.SLOPE_PADS if p >= RETRY_PAD and p > shape.slope_pad]
-            if shape.optimizer != "projection" or "slope_pads" in op_kw or not retry:
-                raise
-            tight, err = shape.slope_pad, exc
-            for pad in retry:
-                log.warning("%s; shape again with slope pad %g", err, pad)
-                shape = optimize(an, a_min=a_shape, stages=stages, slope_pads=(pad,), **op_kw)
-                try:
-                    out = at_seams(shape)
-                except GeometryError as again:
-                    err = again
-                    continue
-                fired.append(f"slope pad {pad:g} for the springs (pad {tight:g} did not pack)")
-                return out
-            raise exc from None
+            pad = projection.SLOPE_PAD
+            log.warning("%s; shape again with slope pad %g", exc, pad)
+            small = shape.slope_pad
+            shape = optimize(an, a_min=a_shape, stages=stages, slope_pads=(pad,), **op_kw)
+            out = at_seams(shape)
+            fired.append(f"slope pad {pad:g} for the springs (pad {small:g} did not pack)")
+            return out
 
     analysis, (shape, spring_set, report, seam) = with_axis_fallback(
         analysis, attempt, analyze_kw=an_kw, stages=stages,
