@@ -2,7 +2,8 @@
 
 Every slice loop s gets a 2D signed distance field φ_s on one xy grid (negative in the
 material; a hole loop's field is negated, so its material is outside it): the Euclidean
-distance transform of the rasterised loop (rasterised in a window around it). A layer
+distance transform of the rasterised loop (a scanline fill in a window around it; the
+inside's transform in that window too, the outside's over the grid). A layer
 without a slice on one side gets a virtual apex node there (distance to its apex point, or
 the signed distance of its flat end face). Each layer gives difference constraints
 φ'_inner ≥ φ'_outer + c·Δz, c = a/√(1−a²), between its inner side (upper when it contracts,
@@ -23,11 +24,14 @@ hole too): it is constrained hole against hole and cuts into the layer it lies i
 Between two planes a layer is the zero set of its two sides' fields interpolated in z (monotone
 in z, so nested); the union of all layers is meshed by marching cubes with grid levels exactly
 on the planes, so every derived face lies in one slab and the slices are the mesh's own
-horizontal edges. The few faces whose chords cross a crease of the fields and tilt below the
-bound are touched up by moves in x and y well under the nesting tolerance. That mesh is
-layered again (slices can vanish, split or merge), checked (slope, nesting, no layer of both
-directions, the fields' constraints) and returned as a ``ConeShape``, so springs, holders
-and exports read it like an optimised mesh.
+horizontal edges. The faces whose chords cross a crease of the fields, or cut a wall that
+the projection made exactly as steep as allowed, and tilt below the bound are touched up by
+moves in x and y well under the nesting tolerance. That mesh is layered again (slices can
+vanish, split or merge), checked (slope, nesting, no layer of both directions, the fields'
+constraints) and returned as a ``ConeShape``, so springs, holders and exports read it like
+an optimised mesh. The fields are projected for the bound itself first and for slightly
+steeper ones (SLOPE_PADS) only when that mesh does not verify: a steeper bound moves every
+column that violates it by more, and was most of the deviation from the input.
 """
 
 from __future__ import annotations
