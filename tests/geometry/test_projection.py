@@ -357,14 +357,23 @@ def _random_region(seed):
     return shapely.union_all([outer.difference(hole), other])
 
 
-@pytest.mark.parametrize("seed", [0, 1, 2])
+def _on_the_grid():
+    """Walls exactly through grid nodes (x0 = -60, h = 0.5), as a CAD part's straight walls
+    run through the columns of a grid that starts at its own bounds: boundary nodes."""
+    box = shapely.box(-20.0, -10.0, 30.0, 25.0).difference(shapely.box(-5.0, 0.0, 5.0, 10.0))
+    return box.union(shapely.Polygon([(40, -10), (60, -10), (40, 10)]))
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, -1])
 def test_windowed_fields_match_the_full_plane_reference(seed):
-    """The scanline raster equals shapely's point-in-polygon test on the window, and the
-    windowed inside transform gives the same field as transforms over the whole grid."""
+    """The scanline raster equals shapely's point-in-polygon test on the window (nodes on
+    the boundary too), and the windowed inside transform gives the same field as transforms
+    over the whole grid."""
     from scipy.ndimage import distance_transform_edt
 
-    geom = _random_region(seed)
-    grid = P.Grid(-60.13, -45.71, 0.5, 260, 190)
+    geom = _random_region(seed) if seed >= 0 else _on_the_grid()
+    grid = P.Grid(-60.13, -45.71, 0.5, 260, 190) if seed >= 0 else P.Grid(-60.0, -45.0, 0.5,
+                                                                          260, 190)
     wi, wj = grid.window(geom.bounds, 2 * grid.h)
     X, Y = grid.points()
     ref = shapely.contains_xy(geom, X[wi, wj], Y[wi, wj])

@@ -161,31 +161,40 @@ def _rings(geom) -> list[np.ndarray]:
 
 
 def rasterize(geom, grid: Grid, wi: slice, wj: slice) -> np.ndarray:
-    """(rows, cols) bool: the grid nodes of the window (wi, wj) inside ``geom`` (even-odd over
-    all its rings, as ``shapely.contains_xy`` up to nodes on the boundary). A scanline fill:
-    every ring edge toggles the node right of where it crosses each row, and a running sum
-    along the rows gives the parity; linear in the window and the number of crossings, where
-    point-in-polygon tests cost the window times the ring size (branch: 4 s of 15 s)."""
+    """(rows, cols) bool: the grid nodes of the window (wi, wj) inside ``geom``, the same as
+    ``shapely.contains_xy`` at those nodes. A scanline fill: every ring edge toggles the node
+    right of where it crosses each row, and a running sum along the rows gives the even-odd
+    parity; only the nodes where it changes within 3 × 3 (the band a node exactly on the boundary
+    lies in: fandisk's straight walls run through grid columns) are asked shapely again.
+    Linear in the window and the number of crossings, where point-in-polygon tests cost the
+    window times the ring size (branch: 4 s of its 15 s of fields)."""
+    import shapely
+    from scipy.ndimage import maximum_filter, minimum_filter
+
     ni, nj = wi.stop - wi.start, wj.stop - wj.start
-    toggle = np.zeros(ni * (nj + 1), np.int32)
-    y0 = grid.y0 + grid.h * wi.start
-    x0 = grid.x0 + grid.h * wj.start
+    toggle = np.zeros(ni * (nj + 1), np.int64)
+    h = grid.h
     for r in _rings(geom):
         p, q = r[:-1], r[1:]
-        lo = np.floor((np.minimum(p[:, 1], q[:, 1]) - y0) / grid.h).astype(np.int64)
-        hi = np.ceil((np.maximum(p[:, 1], q[:, 1]) - y0) / grid.h).astype(np.int64)
+        lo = np.floor((np.minimum(p[:, 1], q[:, 1]) - grid.y0) / h).astype(np.int64) - wi.start
+        hi = np.ceil((np.maximum(p[:, 1], q[:, 1]) - grid.y0) / h).astype(np.int64) - wi.start
         lo, hi = np.clip(lo, 0, ni - 1), np.clip(hi, 0, ni - 1)
         n = np.maximum(hi - lo + 1, 0)
         e = np.repeat(np.arange(len(p)), n)
         i = lo[e] + (np.arange(len(e)) - np.repeat(np.cumsum(n) - n, n))
-        y = y0 + grid.h * i
+        y = grid.y0 + h * (wi.start + i)  # as Grid.points computes it
         cross = (p[e, 1] > y) != (q[e, 1] > y)
         e, i, y = e[cross], i[cross], y[cross]
         xc = p[e, 0] + (y - p[e, 1]) * (q[e, 0] - p[e, 0]) / (q[e, 1] - p[e, 1])
-        j = np.clip(np.ceil((xc - x0) / grid.h), 0, nj).astype(np.int64)
-        toggle += np.bincount(i * (nj + 1) + j, minlength=len(toggle)).astype(np.int32)
-    parity = np.cumsum(toggle.reshape(ni, nj + 1), axis=1)[:, :nj] & 1
-    return parity.astype(bool)
+        j = np.clip(np.ceil((xc - grid.x0) / h) - wj.start, 0, nj).astype(np.int64)
+        toggle += np.bincount(i * (nj + 1) + j, minlength=len(toggle))
+    inside = (np.cumsum(toggle.reshape(ni, nj + 1), axis=1)[:, :nj] & 1).astype(bool)
+    # the 3 × 3 neighbourhood: a node on a hole's corner has edge nodes on both sides
+    band = maximum_filter(inside, size=3) != minimum_filter(inside, size=3)
+    bi, bj = np.nonzero(band)
+    inside[bi, bj] = shapely.contains_xy(geom, grid.x0 + h * (wj.start + bj),
+                                         grid.y0 + h * (wi.start + bi))
+    return inside
 
 
 def signed_distance(geom, grid: Grid) -> np.ndarray:
