@@ -137,6 +137,37 @@ def test_a_failing_seam_is_turned_before_the_axis_is_given_up(shape_file, monkey
     assert geo.start_angle_deg == 120.0 and geo.report.ok
 
 
+@pytest.mark.slow
+def test_springs_that_do_not_pack_on_a_tight_projection_get_the_largest_pad(shape_file,
+                                                                           monkeypatch):
+    """A projection at a slope pad below projection.SLOPE_PAD whose springs fail at
+    TIGHT_SEAMS seams is projected again at SLOPE_PAD (every seam) before the axis changes,
+    and the plan says so."""
+    from springcam.geometry import projection
+    from springcam.geometry import springs as springs_mod
+
+    real_make, real_verify = springs_mod.make_springs, springs_mod.verify_springs
+    tried = []
+
+    def recording_make(shape, params, *, start_angle_deg=0.0, **kw):
+        tried.append((shape.slope_pad, start_angle_deg))
+        return real_make(shape, params, start_angle_deg=start_angle_deg, **kw)
+
+    def tight_fails(spring_set, **kw):
+        if tried[-1][0] < projection.SLOPE_PAD:
+            raise GeometryError("sub-spring S1.1 is not packable: windings 0.1 mm apart")
+        return real_verify(spring_set, **kw)
+
+    monkeypatch.setattr(springs_mod, "make_springs", recording_make)
+    monkeypatch.setattr(springs_mod, "verify_springs", tight_fails)
+    geo = pipeline.plan_geometry(shape_file("cone"), axis="z", slices=12, face_budget=3000)
+    small = [pad for pad, _ in tried if pad < projection.SLOPE_PAD]
+    assert len(small) == pipeline.TIGHT_SEAMS  # the cone verified at a small pad first
+    assert tried[len(small)] == (projection.SLOPE_PAD, 0.0)
+    assert geo.shape.slope_pad == projection.SLOPE_PAD and geo.report.ok
+    assert any("slope pad" in f for f in geo.shape.fallbacks)
+
+
 def test_a_layout_cam_would_refuse_is_rewound_before_cam(shape_file, monkeypatch):
     """CAM's kerf + web test runs inside the geometry attempts, so it can still turn the seam."""
     from springcam.cam import kerf
