@@ -21,6 +21,10 @@ log = logging.getLogger(__name__)
 AXIS_ATTEMPTS = 3
 #: seam turns tried (added to --start-angle) before a spring layout is given up
 SEAM_STEPS_DEG = (0.0, 90.0, 180.0, 270.0)
+#: seams tried on a projection at a slope pad below ``projection.SLOPE_PAD`` before the
+#: springs are laid out on one at that pad (K = 4: branch and fandisk packed at pad 0 with
+#: the seam turned to 90°; spot and the bunny needed the larger pad)
+TIGHT_SEAMS = 2
 
 # ----------------------------------------------------------------------------- intake and analysis
 # (owned by the analysis stage: intake → axis → frame → layers → segmentation)
@@ -302,12 +306,11 @@ def plan_geometry(path, *, d: float | None = None, h: float | None = None,
     # flat gaps keep a margin over g after the polyline is discretised (tol.SLOPE_MARGIN)
     a_shape = min(params.a_min + tol.SLOPE_MARGIN, 0.95)
 
-    def attempt(an):
-        shape = optimize(an, a_min=a_shape, stages=stages, **op_kw)
+    def at_seams(shape, steps=SEAM_STEPS_DEG):
         # where the windings are split into half turns depends on the seam; a layout whose
         # proof fails at one seam often passes at another, which costs a second, not an axis
         first = None
-        for step in SEAM_STEPS_DEG:
+        for step in steps:
             angle = (start_angle_deg + step) % 360.0
             spring_set = springs(shape, params, clockwise=clockwise, start_angle_deg=angle,
                                  verify=False, stages=stages)
@@ -324,6 +327,29 @@ def plan_geometry(path, *, d: float | None = None, h: float | None = None,
                 fired.append(f"seam turned to {angle:g}°")
             return shape, spring_set, report, angle
         raise first
+
+    def attempt(an):
+        from springcam.geometry import projection
+
+        shape = optimize(an, a_min=a_shape, stages=stages, **op_kw)
+        tight = shape.optimizer == "projection" and shape.slope_pad < projection.SLOPE_PAD \
+            and "slope_pads" not in op_kw
+        if not tight:
+            return at_seams(shape)
+        # a projection tight to the bound (a small slope pad) may keep thin tips and creases
+        # that the windings cannot pack around (spot's feet, the bunny's ears): after
+        # TIGHT_SEAMS seams, the same axis at the largest pad (every seam), before another
+        # axis; each spring layout costs seconds (bunny: 8 s), a projection 2-4 s
+        try:
+            return at_seams(shape, SEAM_STEPS_DEG[:TIGHT_SEAMS])
+        except GeometryError as exc:
+            pad = projection.SLOPE_PAD
+            log.warning("%s; shape again with slope pad %g", exc, pad)
+            small = shape.slope_pad
+            shape = optimize(an, a_min=a_shape, stages=stages, slope_pads=(pad,), **op_kw)
+            out = at_seams(shape)
+            fired.append(f"slope pad {pad:g} for the springs (pad {small:g} did not pack)")
+            return out
 
     analysis, (shape, spring_set, report, seam) = with_axis_fallback(
         analysis, attempt, analyze_kw=an_kw, stages=stages,
@@ -963,11 +989,13 @@ def cam_summary(cam: CamResult, exported: dict | None = None) -> dict:
 def optimize(analysis, *, optimizer: str = OPTIMIZERS[0], a_min: float = 0.2,
              w_prox: float = 1.0, w_smooth: float = 0.1, w_sim: float = 1.0,
              max_iter: int = 300, max_seconds: float = 600.0, grid_mm: float | None = None,
-             blend: float | None = None, stages: Stages | None = None):
+             blend: float | None = None, slope_pads: tuple | None = None,
+             stages: Stages | None = None):
     """Shape optimisation of an ``Analysis`` onto stacked generalized cones → ``ConeShape``.
 
     optimizer : "projection" (default; ``geometry.projection``: distance fields projected
-        onto nested slices, ``grid_mm`` / ``blend`` its field spacing and fill weight) or
+        onto nested slices, ``grid_mm`` / ``blend`` its field spacing and fill weight,
+        ``slope_pads`` the pads it tries in turn, default ``projection.SLOPE_PADS``) or
         "ipopt" (the paper's formulation, ``geometry.shape_opt``; ``w_*``, ``max_iter``,
         ``max_seconds``). Whichever runs first, a result that fails its check is handed to the other
         (the projection first with twice its slope pad): every such fallback is named in
@@ -1002,18 +1030,21 @@ def optimize(analysis, *, optimizer: str = OPTIMIZERS[0], a_min: float = 0.2,
                               stages=stages)
 
     def run_projection():
+        # the projection tries its own slope pads in turn (projection.SLOPE_PADS); when none
+        # verifies, twice the largest is the fallback
         first = None
-        for pad in (projection.SLOPE_PAD, 2 * projection.SLOPE_PAD):
+        own = tuple(slope_pads) if slope_pads is not None else projection.SLOPE_PADS
+        for pads in (own, 2 * projection.SLOPE_PAD):
             try:
                 return projection.project_shape(layered, seg, a_min=float(a_min),
                                                 grid_mm=float(grid_mm), blend=float(blend),
-                                                slope_pad=pad, stages=stages,
+                                                slope_pad=pads, stages=stages,
                                                 input_mesh=surface)
             except SolverError as exc:
                 first = first or exc
-                if pad == projection.SLOPE_PAD:
-                    fallbacks.append(f"projection with slope pad {pad:g} failed ({exc}); "
-                                     f"twice the pad")
+                if pads == own:
+                    fallbacks.append(f"projection with slope pads up to {max(own):g} "
+                                     f"failed ({exc}); pad {2 * projection.SLOPE_PAD:g}")
                     log.warning("fallback: %s", fallbacks[-1])
         raise first
 

@@ -2,7 +2,8 @@
 
 Every slice loop s gets a 2D signed distance field φ_s on one xy grid (negative in the
 material; a hole loop's field is negated, so its material is outside it): the Euclidean
-distance transform of the rasterised loop (rasterised in a window around it). A layer
+distance transform of the rasterised loop (a scanline fill in a window around it; the
+inside's transform in that window too, the outside's over the grid). A layer
 without a slice on one side gets a virtual apex node there (distance to its apex point, or
 the signed distance of its flat end face). Each layer gives difference constraints
 φ'_inner ≥ φ'_outer + c·Δz, c = a/√(1−a²), between its inner side (upper when it contracts,
@@ -23,11 +24,14 @@ hole too): it is constrained hole against hole and cuts into the layer it lies i
 Between two planes a layer is the zero set of its two sides' fields interpolated in z (monotone
 in z, so nested); the union of all layers is meshed by marching cubes with grid levels exactly
 on the planes, so every derived face lies in one slab and the slices are the mesh's own
-horizontal edges. The few faces whose chords cross a crease of the fields and tilt below the
-bound are touched up by moves in x and y well under the nesting tolerance. That mesh is
-layered again (slices can vanish, split or merge), checked (slope, nesting, no layer of both
-directions, the fields' constraints) and returned as a ``ConeShape``, so springs, holders
-and exports read it like an optimised mesh.
+horizontal edges. The faces whose chords cross a crease of the fields, or cut a wall that
+the projection made exactly as steep as allowed, and tilt below the bound are touched up by
+moves in x and y well under the nesting tolerance. That mesh is layered again (slices can
+vanish, split or merge), checked (slope, nesting, no layer of both directions, the fields'
+constraints) and returned as a ``ConeShape``, so springs, holders and exports read it like
+an optimised mesh. The fields are projected for the bound itself first and for slightly
+steeper ones (SLOPE_PADS) only when that mesh does not verify: a steeper bound moves every
+column that violates it by more, and was most of the deviation from the input.
 """
 
 from __future__ import annotations
@@ -50,8 +54,16 @@ GRID_MM = 0.5
 BLEND = 0.6
 #: the fields are projected with a slope bound this much steeper than asked, so the faces of
 #: the marching-cubes mesh (chords of the surface, tilted most across creases of the fields)
-#: keep f·n_z ≥ a_min (vase: 0.02 left 0.35 % of the area below, 0.05 none)
+#: keep f·n_z ≥ a_min (vase: 0.02 left 0.35 % of the area below, 0.05 none). The largest pad
+#: of SLOPE_PADS; the pipeline's own fallback is twice it.
 SLOPE_PAD = 0.05
+#: pads tried in turn (the input fields are computed once for all): the smallest whose derived
+#: mesh verifies wins. Every pad moves each violating column by pad·Δz more per layer, so the
+#: pad, not the grid or the mesh, was most of the deviation (vase at K = 4, mean % of H: pad
+#: 0.05 → 0.23, 0.02 → 0.17, 0.01 → 0.155, 0 → 0.139; the unprojected fields meshed: 0.038);
+#: with pad 0 the few faces a marching-cubes chord tilts below the bound are lifted by the
+#: slope touch-up (moves ≤ TOUCH_MM)
+SLOPE_PADS = (0.0, 0.01, 0.02, SLOPE_PAD)
 #: marching cubes runs on the field nodes about MESH_MM apart in x and y (faces ∝ 1/MESH_MM²;
 #: vase on a 0.5 mm grid: 1 mm → 109k faces, mean deviation 0.41 mm; 1.5 mm → 55k, 0.40 mm;
 #: 2 mm → 34k, 0.42 mm)
@@ -137,12 +149,63 @@ def _boundary_samples(geom, spacing: float) -> np.ndarray:
     return np.concatenate(out)
 
 
+def _rings(geom) -> list[np.ndarray]:
+    """Coordinates (k, 2) of every exterior and interior ring of a (multi)polygon."""
+    out = []
+    for poly in getattr(geom, "geoms", [geom]):
+        if poly.is_empty or poly.geom_type != "Polygon":
+            continue
+        out.append(np.asarray(poly.exterior.coords)[:, :2])
+        out += [np.asarray(r.coords)[:, :2] for r in poly.interiors]
+    return out
+
+
+def rasterize(geom, grid: Grid, wi: slice, wj: slice) -> np.ndarray:
+    """(rows, cols) bool: the grid nodes of the window (wi, wj) inside ``geom``, the same as
+    ``shapely.contains_xy`` at those nodes. A scanline fill: every ring edge toggles the node
+    right of where it crosses each row, and a running sum along the rows gives the even-odd
+    parity; only the nodes where it changes within 3 × 3 (the band a node exactly on the boundary
+    lies in: fandisk's straight walls run through grid columns) are asked shapely again.
+    Linear in the window and the number of crossings, where point-in-polygon tests cost the
+    window times the ring size (branch: 4 s of its 15 s of fields)."""
+    import shapely
+    from scipy.ndimage import maximum_filter, minimum_filter
+
+    ni, nj = wi.stop - wi.start, wj.stop - wj.start
+    toggle = np.zeros(ni * (nj + 1), np.int64)
+    h = grid.h
+    for r in _rings(geom):
+        p, q = r[:-1], r[1:]
+        lo = np.floor((np.minimum(p[:, 1], q[:, 1]) - grid.y0) / h).astype(np.int64) - wi.start
+        hi = np.ceil((np.maximum(p[:, 1], q[:, 1]) - grid.y0) / h).astype(np.int64) - wi.start
+        lo, hi = np.clip(lo, 0, ni - 1), np.clip(hi, 0, ni - 1)
+        n = np.maximum(hi - lo + 1, 0)
+        e = np.repeat(np.arange(len(p)), n)
+        i = lo[e] + (np.arange(len(e)) - np.repeat(np.cumsum(n) - n, n))
+        y = grid.y0 + h * (wi.start + i)  # as Grid.points computes it
+        cross = (p[e, 1] > y) != (q[e, 1] > y)
+        e, i, y = e[cross], i[cross], y[cross]
+        xc = p[e, 0] + (y - p[e, 1]) * (q[e, 0] - p[e, 0]) / (q[e, 1] - p[e, 1])
+        j = np.clip(np.ceil((xc - grid.x0) / h) - wj.start, 0, nj).astype(np.int64)
+        toggle += np.bincount(i * (nj + 1) + j, minlength=len(toggle))
+    inside = (np.cumsum(toggle.reshape(ni, nj + 1), axis=1)[:, :nj] & 1).astype(bool)
+    # the 3 × 3 neighbourhood: a node on a hole's corner has edge nodes on both sides
+    band = maximum_filter(inside, size=3) != minimum_filter(inside, size=3)
+    bi, bj = np.nonzero(band)
+    inside[bi, bj] = shapely.contains_xy(geom, grid.x0 + h * (wj.start + bj),
+                                         grid.y0 + h * (wi.start + bi))
+    return inside
+
+
 def signed_distance(geom, grid: Grid) -> np.ndarray:
     """(ny, nx) signed distance to the region ``geom`` (negative inside), float32.
 
     Euclidean distance transform of the rasterised region (grid nodes inside ``geom``),
     moved by h/2 so the zero set lies between inside and outside nodes: 1-Lipschitz on the
-    grid, within h/2 of the true distance.
+    grid, within h/2 of the true distance. Windowed where that is exact: the region is
+    rasterised in a window around it, and the distance inside it (to the nearest outside
+    node, never farther than the window's frame) is transformed in that window only; the
+    distance outside it (to the nearest inside node) needs the whole grid.
     """
     import shapely
     from scipy.ndimage import distance_transform_edt
@@ -150,17 +213,20 @@ def signed_distance(geom, grid: Grid) -> np.ndarray:
     if geom.is_empty or not geom.area > 0:  # a loop with no inside: no material anywhere
         return np.full((grid.ny, grid.nx), 1e3, np.float32)
     wi, wj = grid.window(geom.bounds, 2 * grid.h)
-    X, Y = grid.points()
     inside = np.zeros((grid.ny, grid.nx), bool)
-    inside[wi, wj] = shapely.contains_xy(geom, X[wi, wj], Y[wi, wj])
+    inside[wi, wj] = rasterize(geom, grid, wi, wj)
     if not inside.any():  # smaller than a grid cell: distance to its centre
         c = shapely.centroid(geom)
         return point_distance([[c.x, c.y]], grid)
     h = grid.h
-    out = distance_transform_edt(~inside, sampling=h) - 0.5 * h
-    d_in = distance_transform_edt(inside, sampling=h) - 0.5 * h
-    out[inside] = -d_in[inside]
-    return out.astype(np.float32)
+    out = distance_transform_edt(~inside, sampling=h).astype(np.float32)
+    out -= np.float32(0.5 * h)
+    # the window's frame lies outside (2 cells beyond the bounds), so within it every inside
+    # node's nearest outside node is found
+    sub = inside[wi, wj]
+    d_in = distance_transform_edt(sub, sampling=h).astype(np.float32) - np.float32(0.5 * h)
+    out[wi, wj][sub] = -d_in[sub]
+    return out
 
 
 def point_distance(points, grid: Grid) -> np.ndarray:
@@ -532,14 +598,17 @@ def input_fields(layered: LayeredMesh, seg: Segmentation, *, c: float, blend: fl
 def project_fields(layered: LayeredMesh, seg: Segmentation, *, a_min: float,
                    grid_mm: float = GRID_MM, blend: float = BLEND, gap: float | None = None,
                    barrier: bool = True, smooth: float | None = None,
-                   raw: tuple | None = None) -> Projection:
+                   raw: tuple | None = None, sample: int = 1) -> Projection:
     """Fields, graph and the blended projection (module docstring); ``gap`` (mm, default
     SEPARATION_CELLS marching-cubes cells of MESH_MM) keeps the loops of one plane and the
     layers of one slab apart; ``barrier=False`` lets the fill grow them into each other (for
     tests that show why it is there);
     ``smooth`` is the σ (mm) of the Gaussian on the result (default: one grid spacing;
     hourglass carved at w = 0: min f·n_z 0.198 without, 0.227 with σ = 0.5 mm); ``raw``:
-    ``input_fields`` of the same analysis, slope and grid (computed when not given)."""
+    ``input_fields`` of the same analysis, slope and grid (computed when not given);
+    ``sample``: the fields are returned on every sample-th node in x and y only (their grid
+    then has sample·h spacing; the nodes marching cubes reads with that stride, smoothed at
+    the full resolution all the same: the second Gaussian pass runs on the kept rows only)."""
     if not 0.0 < a_min < 1.0:
         raise SolverError(f"a_min must lie in (0, 1), got {a_min:g}; try 0.05-0.3")
     if not 0.0 <= blend <= 1.0:
@@ -569,9 +638,18 @@ def project_fields(layered: LayeredMesh, seg: Segmentation, *, a_min: float,
         # one Gaussian for every field: a probability kernel keeps each difference
         # constraint (linear, shift-invariant) and 1-Lipschitz, and rounds the creases of
         # max / min whose marching-cubes chords would tilt below the slope bound
-        from scipy.ndimage import gaussian_filter
+        # (separable: rows filtered, every sample-th kept, then columns: the full-resolution
+        # Gaussian at the kept nodes exactly, for about half its cost when sample > 1)
+        from scipy.ndimage import gaussian_filter1d
 
-        fields = [gaussian_filter(f, smooth / h, mode="nearest") for f in fields]
+        sig, k = smooth / h, max(int(sample), 1)
+        fields = [gaussian_filter1d(gaussian_filter1d(f, sig, axis=0, mode="nearest")[::k],
+                                    sig, axis=1, mode="nearest")[:, ::k] for f in fields]
+    k = max(int(sample), 1)
+    if k > 1:
+        fields = [f if smooth > 0 else f[::k, ::k] for f in fields]
+        ny, nx = fields[0].shape
+        grid = Grid(grid.x0, grid.y0, grid.h * k, nx, ny)
     return Projection(grid, tuple(nodes), tuple(sides), tuple(edges), tuple(fields), c,
                       float(gap) if barrier else 0.0)
 
@@ -902,16 +980,25 @@ def relayer(vertices, faces, heights) -> LayeredMesh:
 #: chord across it) are straightened by moving their corners in x and y at most this far
 #: (mm; well under tol.NESTING_MM, so the slices stay nested)
 TOUCH_MM = 0.08
+#: the touch-up gives up after this many sweeps without fewer faces below the bound (the
+#: next slope pad is cheaper than sweeping on: fandisk at pad 0 sat at ~700 faces)
+STALL_SWEEPS = 80
 
 
 def touch_up_slope(vertices, faces, face_f, free, a: float, *, max_mm: float = TOUCH_MM,
-                   sweeps: int = 60) -> tuple[np.ndarray, int]:
+                   sweeps: int = 400, omega: float = 1.9, band: float = 0.02
+                   ) -> tuple[np.ndarray, int]:
     """Vertices with the faces ``free`` (not end caps) below f·n_z = ``a`` lifted to it by
     small moves in x and y (z stays: every vertex keeps its plane or level), each corner
     at most ``max_mm`` from where it was. Gauss-Newton steps on g = f·n_z − a of the faces
-    still below (a projection onto each one's constraint, averaged over shared corners);
-    the result is checked by the caller like any other shape. Returns (vertices, faces
-    still below)."""
+    still below (a projection onto each one's constraint, averaged over shared corners and
+    over-relaxed by ``omega``: a wall projected tight to the bound has thousands of faces
+    around it, and plain averaging pushes neighbours below as often as it lifts; 1.9 needs
+    ~140 sweeps where 1 needed ~460 on spot) until none is below ``a`` (or STALL_SWEEPS in
+    a row bring no fewer faces below). Only the faces
+    within ``band`` of the bound and their neighbours are evaluated per sweep (the rest
+    cannot move); the result is checked by the caller like any other shape. Returns
+    (vertices, faces still below)."""
     v0 = np.asarray(vertices, float)
     v = v0.copy()
     f = np.asarray(faces, np.int64)
@@ -919,20 +1006,35 @@ def touch_up_slope(vertices, faces, face_f, free, a: float, *, max_mm: float = T
     target = a + 1e-4
     free = np.asarray(free, bool)
 
-    def below():
-        p0, p1, p2 = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+    def slope(ids):
+        p0, p1, p2 = v[f[ids, 0]], v[f[ids, 1]], v[f[ids, 2]]
         n = np.cross(p1 - p0, p2 - p0)
         norm = np.linalg.norm(n, axis=1)
         with np.errstate(invalid="ignore", divide="ignore"):
-            g = sign * n[:, 2] / norm
-        return np.flatnonzero(free & (norm > 0) & (g < target)), n, norm, g
+            g = sign[ids] * n[:, 2] / norm
+        return n, norm, g
 
-    bad, n, norm, g = below()
+    every = np.arange(len(f))
+    _, norm, g = slope(every)
+    near = free & (norm > 0) & (g < a + band)
+    if not np.any(near & (g < a)):
+        return v, 0
+    touched = np.zeros(len(v), bool)
+    touched[f[near].ravel()] = True
+    region = np.flatnonzero(free & touched[f].any(axis=1))
+    n, norm, g = slope(region)
+    best, since = np.inf, 0
     for _ in range(sweeps):
-        if not len(bad):
+        sel = (norm > 0) & (g < target)
+        below = int(np.count_nonzero(sel & (g < a)))
+        if not below:
             break
+        best, since = (below, 0) if below < best else (best, since + 1)
+        if since > STALL_SWEEPS:  # no fewer faces below for a while: moves ≤ max_mm won't do
+            break
+        bad = region[sel]
         tri = v[f[bad]]
-        N, L, sg = n[bad], norm[bad][:, None], sign[bad][:, None]
+        N, L, sg = n[sel], norm[sel][:, None], sign[bad][:, None]
         grad = np.zeros((len(bad), 3, 2))
         for i in range(3):
             E = tri[:, (i + 1) % 3] - tri[:, (i + 2) % 3]  # dN = δ × E
@@ -942,19 +1044,20 @@ def touch_up_slope(vertices, faces, face_f, free, a: float, *, max_mm: float = T
                 grad[:, i, k] = (sg * dn)[:, 0]
         gg = np.sum(grad**2, axis=(1, 2))
         ok = gg > 0
-        step = np.where(ok, (target - g[bad]) / np.where(ok, gg, 1.0), 0.0)
+        step = np.where(ok, (target - g[sel]) / np.where(ok, gg, 1.0), 0.0)
         move = np.zeros((len(v), 2))
         count = np.zeros(len(v))
         np.add.at(move, f[bad].ravel(), (grad * step[:, None, None]).reshape(-1, 2))
         np.add.at(count, f[bad].ravel(), 1.0)
-        has = count > 0
-        v[has, :2] += move[has] / count[has, None]
-        off = v[:, :2] - v0[:, :2]
+        has = np.flatnonzero(count > 0)
+        v[has, :2] += omega * move[has] / count[has, None]
+        off = v[has, :2] - v0[has, :2]
         dist = np.hypot(off[:, 0], off[:, 1])
         far = dist > max_mm
-        v[far, :2] = v0[far, :2] + off[far] * (max_mm / dist[far])[:, None]
-        bad, n, norm, g = below()
-    return v, int(np.count_nonzero(g[bad] < a))
+        v[has[far], :2] = v0[has[far], :2] + off[far] * (max_mm / dist[far])[:, None]
+        n, norm, g = slope(region)
+    _, norm, g = slope(every)  # a face outside the region may have lost a corner's support
+    return v, int(np.count_nonzero(free & (norm > 0) & (g < a)))
 
 
 # ----------------------------------------------------------------------------- verification
@@ -1088,32 +1191,103 @@ def _new_segmentation(layered: LayeredMesh, seg: Segmentation, proj: Projection,
 
 def project_shape(layered: LayeredMesh, segmentation: Segmentation, *, a_min: float = 0.2,
                   grid_mm: float = GRID_MM, blend: float = BLEND, stride: int | None = None,
-                  slope_pad: float = SLOPE_PAD, stages=None, input_mesh=None) -> ConeShape:
+                  slope_pad=SLOPE_PADS, stages=None, input_mesh=None) -> ConeShape:
     """The nearest stack of nested slice regions (module docstring) as a verified ``ConeShape``.
 
     layered, segmentation : the analysis (spring frame, mm)
     a_min : slope bound the result must satisfy (f·n_z on its faces, inset c·Δz per layer)
-    grid_mm : field grid spacing; blend : w of fill against carve; stride : marching cubes
-        on every stride-th field node (default: nodes about MESH_MM apart); slope_pad : the fields are projected for a_min + this
+    grid_mm : field grid spacing (with the default stride: coarser where the face budget
+        makes the mesh coarser than MESH_MM, one third of its cells); blend : w of fill
+        against carve; stride : marching cubes on every stride-th field node (default:
+        nodes about MESH_MM apart, fewer for MAX_FACES); slope_pad : the
+        fields are projected for a_min + this (a number, or pads tried in turn: the first
+        whose shape verifies is returned; default SLOPE_PADS)
     input_mesh : (vertices, faces) of the surface deviations are measured to (default: the
         layered input)
 
-    Raises ``SolverError`` when the derived shape fails its own check (not expected; it says
-    what was measured).
+    Raises ``SolverError`` when the derived shape fails its own check at every pad (not
+    expected; it says what was measured at the last).
     """
-    from springcam import tol
-    from springcam.geometry.fidelity import surface_to_surface
-    from springcam.geometry.shape_opt import face_fnz
     if len(segmentation.f) != layered.n_layers:
         raise SolverError(
             f"segmentation has {len(segmentation.f)} layers but the mesh has {layered.n_layers}; "
             "segment this layered mesh again"
         )
-    if not 0.0 < a_min < 1.0 - slope_pad:
-        raise SolverError(f"a_min must lie in (0, {1 - slope_pad:g}), got {a_min:g}; try 0.05-0.3")
-    auto = stride is None
-    stride = max(1, round(MESH_MM / grid_mm)) if auto else int(stride)
-    stride0 = stride
+    pads = tuple(float(p) for p in np.atleast_1d(np.asarray(slope_pad, float)))
+    if not pads or not all(0.0 <= p for p in pads) or not 0.0 < a_min < 1.0 - max(pads):
+        raise SolverError(f"a_min must lie in (0, {1 - max(pads, default=0):g}) and slope pads "
+                          f"be ≥ 0, got {a_min:g} and {pads}; try 0.05-0.3")
+    if stride is None:
+        # a mesh that must be coarser than MESH_MM (the face budget) reads the fields every
+        # stride-th node only: fields finer than a third of its cells cost time for nothing
+        # (branch lying down, 4.5 mm cells: input fields 15 s at 0.5 mm, 0.5 s at 1.5 mm;
+        # mean deviation 0.81 → 0.83 mm)
+        stride0 = max(1, round(MESH_MM / grid_mm))
+        coarse = _first_stride(layered, grid_mm, stride0)
+        if coarse > stride0:
+            log.info("derived mesh needs %.2f mm cells: fields on a %.2f mm grid",
+                     coarse * grid_mm, coarse * grid_mm / stride0)
+            grid_mm = coarse * grid_mm / stride0
+    # the input fields depend on the pad only through the grid's margin: the widest serves all
+    c_max = (a_min + max(pads)) / math.sqrt(1 - (a_min + max(pads)) ** 2)
+    with _stage(stages, "shape: fields"):
+        raw = input_fields(layered, segmentation, blend=blend, grid_mm=grid_mm, c=c_max)
+    first = None
+    memo = {"stride": stride}  # the mesh stride the first pad settled on serves the next ones
+    for k, pad in enumerate(pads):
+        try:
+            shape = _project_once(layered, segmentation, raw, a_min=a_min, grid_mm=grid_mm,
+                                  blend=blend, memo=memo, slope_pad=pad, stages=stages,
+                                  input_mesh=input_mesh)
+        except SolverError as exc:
+            first = first or exc
+            if k + 1 < len(pads):
+                log.info("projection with slope pad %g did not verify (%s); pad %g", pad, exc,
+                         pads[k + 1])
+                continue
+            raise exc from None
+        if k:
+            log.info("projection verified with slope pad %g", pad)
+        return shape
+    raise first  # pragma: no cover (the loop returns or raises)
+
+
+#: marching-cubes faces per cell the input surface crosses (cells hm × hm × Δz; measured
+#: 2.12-2.29 on vase, spot, cheburashka, two hills and branch at hm = 1.5 mm)
+FACES_PER_CELL = 2.2
+
+
+def _first_stride(layered: LayeredMesh, grid_mm: float, stride0: int) -> int:
+    """The finest stride ≥ ``stride0`` whose derived mesh is expected to stay within
+    MAX_FACES, from the input's area seen along z (lids, floors: ∝ 1/hm²) and across it
+    (walls: ∝ 1/(hm·Δz)), so that a big flat input is not projected once only to count its
+    faces (branch lying down: 332k faces at 1.5 mm, 20 s of its shape stage)."""
+    v, f = layered.vertices, layered.faces
+    n = 0.5 * np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    hs = np.asarray(layered.heights, float)
+    dz = float(np.median(np.diff(hs))) if len(hs) > 1 else float(np.ptp(v[:, 2])) or 1.0
+    flat = float(np.sum(np.abs(n[:, 2])))
+    wall = float(np.sum(np.hypot(n[:, 0], n[:, 1]))) / dz
+    stride = stride0
+    while FACES_PER_CELL * (flat / (stride * grid_mm) ** 2 + wall / (stride * grid_mm)) \
+            > MAX_FACES and stride < 64 * stride0:
+        stride += 1
+    return stride
+
+
+def _project_once(layered: LayeredMesh, segmentation: Segmentation, raw, *, a_min: float,
+                  grid_mm: float, blend: float, memo: dict, slope_pad: float, stages,
+                  input_mesh) -> ConeShape:
+    """One projection of the input fields ``raw`` at one slope pad → the verified shape.
+    ``memo["stride"]``: the mesh stride (None: chosen here, then kept in memo for the next
+    pad; the face count hardly depends on the pad)."""
+    from springcam import tol
+    from springcam.geometry.fidelity import surface_to_surface
+    from springcam.geometry.shape_opt import face_fnz
+
+    stride0 = max(1, round(MESH_MM / grid_mm))
+    auto = memo.get("stride") is None
+    stride = _first_stride(layered, grid_mm, stride0) if auto else int(memo["stride"])
 
     def fields(stride: int) -> Projection:
         # layers kept apart by SEPARATION_CELLS cells of the mesh; coarser chords need rounder
@@ -1122,14 +1296,12 @@ def project_shape(layered: LayeredMesh, segmentation: Segmentation, *, a_min: fl
         with _stage(stages, "shape: fields"):
             return project_fields(layered, segmentation, a_min=a_min + slope_pad,
                                   grid_mm=grid_mm, blend=blend, smooth=sigma,
-                                  gap=SEPARATION_CELLS * stride * grid_mm, raw=raw)
+                                  gap=SEPARATION_CELLS * stride * grid_mm, raw=raw,
+                                  sample=stride)
 
-    with _stage(stages, "shape: fields"):
-        raw = input_fields(layered, segmentation, blend=blend, grid_mm=grid_mm,
-                           c=(a_min + slope_pad) / math.sqrt(1 - (a_min + slope_pad) ** 2))
     proj = fields(stride)
     with _stage(stages, "shape: mesh"):
-        xyz, faces, levels, origin = derived_mesh(proj, layered.heights, stride=stride)
+        xyz, faces, levels, origin = derived_mesh(proj, layered.heights)
     while auto and len(faces) > MAX_FACES:  # big flat lids and floors: a coarser mesh
         # faces go as 1/spacing² on lids and floors but as 1/spacing on walls between two
         # levels: the power between makes one projection again enough (cow upright: 4 with ½)
@@ -1138,7 +1310,8 @@ def project_shape(layered: LayeredMesh, segmentation: Segmentation, *, a_min: fl
                  len(faces), MAX_FACES, stride * grid_mm)
         proj = fields(stride)
         with _stage(stages, "shape: mesh"):
-            xyz, faces, levels, origin = derived_mesh(proj, layered.heights, stride=stride)
+            xyz, faces, levels, origin = derived_mesh(proj, layered.heights)
+    memo["stride"] = stride
     with _stage(stages, "shape: mesh"):
         log.info("derived mesh: %d faces at %.2f mm", len(faces), stride * grid_mm)
         out = relayer(xyz, faces, layered.heights)
@@ -1156,15 +1329,15 @@ def project_shape(layered: LayeredMesh, segmentation: Segmentation, *, a_min: fl
             fnz = face_fnz(out.vertices, out.faces, face_f)
             ok = np.isfinite(fnz)
             ok[seg.end_caps] = False
-        src = input_mesh if input_mesh is not None else (layered.vertices, layered.faces)
-        dist = surface_to_surface(out.vertices, src[0], src[1])
+        dist = np.zeros(len(out.vertices))  # measured below, once the shape has verified
         shape = ConeShape(
             layered=out, segmentation=seg, vertices=out.vertices, face_f=face_f,
             a_min=float(a_min), min_fnz=float(np.min(fnz[ok])) if ok.any() else float("nan"),
             displacement=dist, max_deviation_mm=float(dist.max(initial=0.0)),
             mean_deviation_mm=float(dist.mean()) if len(dist) else 0.0, iterations=0,
-            solver_status="projection", optimizer="projection", surface_max_mm=float(dist.max(initial=0.0)),
-            surface_mean_mm=float(dist.mean()) if len(dist) else 0.0,
+            solver_status="projection", optimizer="projection",
+            surface_max_mm=float(dist.max(initial=0.0)),
+            surface_mean_mm=float(dist.mean()) if len(dist) else 0.0, slope_pad=float(slope_pad),
         )
         c = a_min / math.sqrt(1.0 - a_min * a_min)
         check = check_projection(shape, c, constraint_violation(list(proj.fields), proj.edges),
@@ -1187,4 +1360,10 @@ def project_shape(layered: LayeredMesh, segmentation: Segmentation, *, a_min: fl
     if problems:
         raise SolverError("projected shape failed its check: " + "; ".join(problems)
                           + f"; try another --grid than {grid_mm:g} mm")
-    return shape
+    with _stage(stages, "shape: verify"):
+        src = input_mesh if input_mesh is not None else (layered.vertices, layered.faces)
+        dist = surface_to_surface(out.vertices, src[0], src[1])
+    return dataclasses.replace(shape, displacement=dist, max_deviation_mm=float(dist.max(initial=0.0)),
+                               mean_deviation_mm=float(dist.mean()) if len(dist) else 0.0,
+                               surface_max_mm=float(dist.max(initial=0.0)),
+                               surface_mean_mm=float(dist.mean()) if len(dist) else 0.0)
