@@ -71,6 +71,14 @@ TRIM_MAX_TURNS = 0.5
 #: … judged on that stretch and this many turns before it (the winding it crowds is one
 #: turn before, the proof's neighbours are up to two half-turns farther)
 TRIM_WINDOW_TURNS = 1.5
+#: the seam and the winding's reference points are carried up the surface in steps of at
+#: most this height, mm (the keyframe bands of a marching-cubes shape are 0.25 mm apart)
+TRACK_MM = 0.25
+#: reference points along a contour are at most this far apart (arc length), mm: between
+#: two the winding's position is interpolated in arc length
+TRACER_MM = 2.0
+#: … and relaxed toward even arc-length spacing with this time constant, in turns
+SEAM_RELAX_TURNS = float(__import__("os").environ.get("SEAM_TAU", "1.0"))
 #: most turns a single spring may have (guards against a near-flat shape and a tiny h)
 MAX_TURNS = 5000
 
@@ -170,11 +178,17 @@ def _corner_points(lin, sharp, ivs, j, spos, cum, per, z, phi, clockwise, xy_at)
     m = j[rep] + 1 + (np.arange(int(cnt.sum())) - np.repeat(np.cumsum(cnt) - cnt, cnt))
     wrap = m >= e
     m = np.where(wrap, m - e, m)
-    # arc position of vertex m (its segment's start) on the earlier sample's contour
-    s_v = np.where(m > 0, cum[rep, np.maximum(m - 1, 0)], 0.0) + np.where(wrap, per[rep], 0.0)
+    # arc positions of vertex m (its segment's start) and of the samples on the earlier and
+    # on the later sample's contour: both move with z; the winding meets the vertex where
+    # the two, linear in between, coincide
+    mm = np.maximum(m - 1, 0)
+    s_v0 = np.where(m > 0, cum[rep, mm], 0.0) + np.where(wrap, per[rep], 0.0)
+    s_v1 = np.where(m > 0, cum[rep + 1, mm], 0.0) + np.where(wrap, per[rep + 1], 0.0)
     s0 = spos[rep]
-    s1 = spos[rep + 1] + np.where(j[rep + 1] < j[rep], per[rep], 0.0)
-    ratio = (s_v - s0) / np.where(s1 > s0, s1 - s0, 1.0)
+    s1 = spos[rep + 1] + np.where(j[rep + 1] < j[rep], per[rep + 1], 0.0)
+    den = (s1 - s0) - (s_v1 - s_v0)
+    ratio = (s_v0 - s0) / np.where(den > 0, den, 1.0)
+    ratio = np.where(den > 0, ratio, -1.0)
     v = (e - 1 - m) if clockwise else m
     # only corners a chord would cut noticeably, and not those a sample sits on already
     inside = (ratio > 1e-6) & (ratio < 1.0 - 1e-6) & sharp[rep, v]
@@ -188,6 +202,176 @@ def _corner_points(lin, sharp, ivs, j, spos, cum, per, z, phi, clockwise, xy_at)
     prev = np.concatenate([[-np.inf], np.where(rep[1:] == rep[:-1], t[:-1], -np.inf)])
     fits = (t > 0.0) & (t < 1.0) & (t > prev)
     return ph[fits], zi[fits], xy[fits], rep[fits]
+
+
+# ----------------------------------------------------------------------------- the seam
+
+
+def _at_arc(xy, seg, seglen, cum, target):
+    """Points at arc positions ``target`` (k,) of closed polygons (k, E, 2) (from vertex 0, in
+    the arrays' order): (k, 2) points and (k,) their segment index."""
+    k, e = len(target), xy.shape[1]
+    j = np.minimum((cum <= target[:, None]).sum(axis=1), e - 1)
+    rows = np.arange(k) if len(xy) == k else np.zeros(k, dtype=np.int64)
+    lj = seglen[rows, j]
+    w = np.where(lj > 0, (target - (cum[rows, j] - lj)) / np.where(lj > 0, lj, 1.0), 0.0)
+    return xy[rows, j] + np.clip(w, 0.0, 1.0)[:, None] * seg[rows, j], j
+
+
+def _nearest_arc(xy, seg, seglen, cum, q):
+    """Arc positions (k,) (from vertex 0) of the points of closed polygons (k, E, 2) nearest
+    to the points q (k, 2); one polygon (1, E, 2) serves every point."""
+    dx = q[:, None, 0] - xy[..., 0]
+    dy = q[:, None, 1] - xy[..., 1]
+    l2 = seglen * seglen
+    w = np.clip((dx * seg[..., 0] + dy * seg[..., 1]) / np.where(l2 > 0, l2, 1.0), 0.0, 1.0)
+    rx, ry = dx - w * seg[..., 0], dy - w * seg[..., 1]
+    j = np.argmin(rx * rx + ry * ry, axis=1)
+    rows = np.arange(len(q))
+    pr = rows if len(xy) == len(q) else np.zeros(len(q), dtype=np.int64)
+    return cum[pr, j] - seglen[pr, j] * (1.0 - w[rows, j])
+
+
+def _unwrap(raw, expected, per):
+    """``raw`` arc offsets (mod ``per``) taken nearest to ``expected``."""
+    return expected + np.mod(raw - expected + 0.5 * per, per) - 0.5 * per
+
+
+@dataclass(frozen=True)
+class _Seam:
+    """The seam and the winding's reference points, carried up the surface.
+
+    At tracking height ``z[i]`` the reference points of step i have labels ``label`` (in
+    [0, 1), the seam first, label 0) at arc ``rel`` from the seam along the contour
+    (traversal order) and lie at ``xy``; rows ``off[i]:off[i + 1]`` of the flat arrays.
+    """
+
+    z: np.ndarray  # (T,)
+    off: np.ndarray  # (T + 1,)
+    label: np.ndarray
+    rel: np.ndarray
+    xy: np.ndarray
+    per: np.ndarray  # (T,) contour length at each tracking height
+    stretch: np.ndarray  # (T,) largest arc per label of the step, in units of its length
+
+    def arc(self, xy, seg, seglen, cum, per, z, t):
+        """Arc positions (from vertex 0) on the contours (k, E, 2) at heights z (k,) of the
+        winding's points with labels t (k,).
+
+        Each of the two tracking heights around z gives one: its two reference points
+        around t, carried onto the contour (nearest points), and linear in arc length
+        between them; the two are blended linearly in z, so that the position moves
+        continuously with z (no step where the tracking steps change).
+        """
+        last = len(self.z) - 1
+        a = np.clip(np.searchsorted(self.z, z, side="right") - 1, 0, last)
+        b = np.minimum(a + 1, last)
+        dz = self.z[b] - self.z[a]
+        w = np.clip((z - self.z[a]) / np.where(dz > 0, dz, 1.0), 0.0, 1.0)
+        safe = np.where(per > 0, per, 1.0)
+        sa = self._at(a, xy, seg, seglen, cum, safe, t)
+        sb = self._at(b, xy, seg, seglen, cum, safe, t)
+        sb = sa + _unwrap(np.mod(sb - sa, safe), 0.0, safe)
+        return np.mod((1.0 - w) * sa + w * sb, safe)
+
+    def _at(self, a, xy, seg, seglen, cum, per, t):
+        """Unwrapped arc positions of labels t by the reference points of steps a."""
+        first = self.off[a]
+        key = np.repeat(np.arange(len(self.z)), np.diff(self.off)) + self.label
+        i1 = np.maximum(np.searchsorted(key, a + t, side="right") - 1, first)
+        wrap = i1 + 1 >= self.off[a + 1]
+        i2 = np.where(wrap, first, i1 + 1)
+        pa = self.per[a]
+        scale = per / np.where(pa > 0, pa, 1.0)
+        s0 = _nearest_arc(xy, seg, seglen, cum, self.xy[first])
+        r1 = _unwrap(np.mod(_nearest_arc(xy, seg, seglen, cum, self.xy[i1]) - s0, per),
+                     self.rel[i1] * scale, per)
+        r2 = _unwrap(np.mod(_nearest_arc(xy, seg, seglen, cum, self.xy[i2]) - s0, per),
+                     self.rel[i2] * scale, per)
+        r1 = np.clip(r1, 0.0, per)
+        r2 = np.where(wrap, per, np.clip(r2, r1, per))
+        u1 = self.label[i1]
+        u2 = np.where(wrap, 1.0, self.label[i2])
+        f = np.clip((t - u1) / np.maximum(u2 - u1, 1e-12), 0.0, 1.0)
+        return s0 + r1 + f * (r2 - r1)
+
+
+def _track_seam(contour_at, z0: float, z1: float, seam_dir, *, step_mm: float,
+                spacing_mm: float, min_width: float, relax_mm: float) -> _Seam:
+    """Carry the seam and reference points from z0 up to z1 along the surface.
+
+    The seam starts where the ray from the bottom contour's centroid along ``seam_dir``
+    leaves it; reference points start evenly spaced in arc length from it. Each step moves
+    every point to the nearest point of the next contour (a path orthogonal to the
+    contours: the steepest ascent on the surface), keeps their order, and adds points where
+    two drift more than ``spacing_mm`` apart (drops some where they crowd). A winding that
+    sits at the same label on every turn thus passes each place one turn (h) higher than
+    the winding below, however the contour's shape changes, and the seam moves
+    continuously. Where the contour is too small to be wound (area/perimeter < min_width)
+    or the number of loops changes (the spring is cut there anyway), the points are spread
+    evenly in arc length again from the carried seam.
+
+    contour_at(z) -> (E, 2) the followed contour at z, in traversal order, and its number
+    of loops that count.
+    """
+    n = max(1, int(math.ceil((z1 - z0) / step_mm)))
+    zt = np.linspace(z0, z1, n + 1) if z1 > z0 else np.array([z0])
+    labels, rels, xys, pers, stretch, offs = [], [], [], [], [], [0]
+    lab = rel = pts = None
+    prev_loops, prev_small = None, True
+    for zi in zt:
+        c, nloops = contour_at(float(zi))
+        xy = c[None]
+        seg, seglen, per_a, _, area = _shape_stats(xy)
+        cum = np.cumsum(seglen, axis=1)
+        per = float(per_a[0])
+        small = per <= 0 or abs(float(area[0])) / per < min_width
+        if pts is None:
+            s_seam = float(points_at_fraction(xy, np.zeros(1), seam_dir, full=True)[5][0])
+        else:
+            s_seam = float(_nearest_arc(xy, seg, seglen, cum, pts[:1])[0])
+        # (a reset blends into the step below: only between two steps too small to wind)
+        if pts is None or (small and prev_small) or nloops != prev_loops or per <= 0:
+            m = max(8, int(math.ceil(per / spacing_mm)))
+            lab = np.arange(m) / m
+            rel = lab * per
+        else:
+            arc = _nearest_arc(xy, seg, seglen, cum, pts)
+            expected = rel * (per / prev_per if prev_per > 0 else 1.0)
+            rel = np.clip(_unwrap(np.mod(arc - s_seam, per), expected, per), 0.0, per)
+            rel[0] = 0.0
+            rel = np.maximum.accumulate(rel)
+            # relax toward even spacing, at most by (1 - e^-1) of the way per relax_mm
+            alpha = 1.0 - math.exp(-(zi - prev_z) / relax_mm)
+            rel = (1.0 - alpha) * rel + alpha * lab * per
+            # add points where neighbours drifted apart, drop every other where they crowd
+            gap = np.diff(np.append(rel, per))
+            du = np.diff(np.append(lab, 1.0))
+            extra = np.maximum(np.ceil(gap / spacing_mm).astype(np.int64) - 1, 0)
+            if extra.any():
+                rep = np.repeat(np.arange(len(rel)), extra)
+                frac = (np.arange(int(extra.sum())) - np.repeat(np.cumsum(extra) - extra, extra) + 1) \
+                    / np.repeat(extra + 1, extra)
+                lab = np.concatenate([lab, lab[rep] + frac * du[rep]])
+                rel = np.concatenate([rel, rel[rep] + frac * gap[rep]])
+                order = np.argsort(lab, kind="stable")
+                lab, rel = lab[order], rel[order]
+            span = np.append(rel[1:], per) - np.concatenate([[0.0], rel[:-1]])
+            drop = (span < 0.5 * spacing_mm) & (np.arange(len(rel)) % 2 == 1)
+            if drop.any() and len(rel) - drop.sum() >= 8:
+                lab, rel = lab[~drop], rel[~drop]
+        pts, _ = _at_arc(xy, seg, seglen, cum, np.mod(s_seam + rel, per if per > 0 else 1.0))
+        gap = np.diff(np.append(rel, per))
+        du = np.diff(np.append(lab, 1.0))
+        stretch.append(float(np.max(gap / np.maximum(du, 1e-12))) / per if per > 0 else 1.0)
+        labels.append(lab)
+        rels.append(rel)
+        xys.append(pts)
+        pers.append(per)
+        offs.append(offs[-1] + len(lab))
+        prev_per, prev_loops, prev_z, prev_small = per, nloops, float(zi), small
+    return _Seam(z=zt, off=np.array(offs), label=np.concatenate(labels), rel=np.concatenate(rels),
+                 xy=np.vstack(xys), per=np.array(pers), stretch=np.array(stretch))
 
 
 # ----------------------------------------------------------------------------- springs
@@ -380,10 +564,25 @@ def _wind(spring_id, layers, params, pitch, seam_dir, clockwise, chord_mm,
         plan = _layer_plan(ly, target if target is not None else prev_c, lmin)
         plans.append(plan)
         prev_c = plan.exit_centroid
-    # samples per turn from each layer's longest contour (chords of about chord_mm)
+
+    def contour_at(zq: float):
+        li = int(np.clip(np.searchsorted(zb, zq, side="right") - 1, 0, len(layers) - 1))
+        plan = plans[li]
+        iv = int(np.clip(np.searchsorted(plan.za, zq, side="right") - 1, 0, len(plan.za) - 1))
+        c = plan.lin[iv, :, :2] + zq * plan.lin[iv, :, 2:]
+        return (c[::-1] if clockwise else c), int(plan.n_big[iv])
+
+    seam = _track_seam(contour_at, float(zb[0]), float(zb[-1]), seam_dir, step_mm=TRACK_MM,
+                       spacing_mm=TRACER_MM, min_width=END_WIDTHS * params.d,
+                       relax_mm=SEAM_RELAX_TURNS * min(ly.h for ly in layers))
+    # samples per turn from each layer's longest contour (chords of about chord_mm, also
+    # where the reference points have spread apart)
     grids = [phib]
     for li, plan in enumerate(plans):
-        n_turn = int(np.clip(math.ceil(plan.lmax / chord_mm), MIN_SAMPLES_PER_TURN, MAX_SAMPLES_PER_TURN))
+        in_layer = (seam.z >= zb[li]) & (seam.z <= zb[li + 1])
+        stretch = float(seam.stretch[in_layer].max()) if in_layer.any() else 1.0
+        n_turn = int(np.clip(math.ceil(plan.lmax * max(stretch, 1.0) / chord_mm),
+                             MIN_SAMPLES_PER_TURN, MAX_SAMPLES_PER_TURN))
         grids.append(np.arange(math.ceil(phib[li] * n_turn), phib[li + 1] * n_turn) / n_turn)
     phi = np.unique(np.concatenate(grids))
     z = np.interp(phi, phib, zb)
@@ -406,8 +605,13 @@ def _wind(spring_id, layers, params, pitch, seam_dir, clockwise, chord_mm,
             # within an interval every contour point moves linearly with z
             lin = plan.lin[ivs]
             xy = lin[..., :2] + z[rows, None, None] * lin[..., 2:]
-            xy, per, c, area, jseg, spos, cum = points_at_fraction(
-                xy, np.mod(phi[rows], 1.0), seam_dir, clockwise=clockwise, full=True)
+            if clockwise:
+                xy = xy[:, ::-1]
+            seg, seglen, per, c, area = _shape_stats(xy)
+            cum = np.cumsum(seglen, axis=1)
+            spos = seam.arc(xy, seg, seglen, cum, per, z[rows], np.mod(phi[rows], 1.0))
+            xy, jseg = _at_arc(xy, seg, seglen, cum, spos)
+            area = np.abs(area)
             pts[rows, :2] = xy
             pts[rows, 2] = z[rows]
             width[rows] = area / np.maximum(per, 1e-300)
