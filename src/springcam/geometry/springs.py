@@ -77,6 +77,8 @@ TRACK_MM = 0.25
 #: reference points along a contour are at most this far apart (arc length), mm: between
 #: two the winding's position is interpolated in arc length
 TRACER_MM = 2.0
+#: spacing of the points that find a contour's nearest segments, mm
+NEAR_MM = 0.5
 #: … and relaxed toward even arc-length spacing with this time constant, in turns
 SEAM_RELAX_TURNS = float(__import__("os").environ.get("SEAM_TAU", "1.0"))
 #: most turns a single spring may have (guards against a near-flat shape and a tiny h)
@@ -200,7 +202,11 @@ def _corner_points(lin, sharp, ivs, j, spos, cum, per, z, phi, clockwise, xy_at)
     a, chord = xy_at[rep], xy_at[rep + 1] - xy_at[rep]
     t = np.einsum("ij,ij->i", xy - a, chord) / np.maximum(np.einsum("ij,ij->i", chord, chord), 1e-30)
     prev = np.concatenate([[-np.inf], np.where(rep[1:] == rep[:-1], t[:-1], -np.inf)])
-    fits = (t > 0.0) & (t < 1.0) & (t > prev)
+    # where the contour itself moves a good part of the chord between the two samples'
+    # heights (a near-flat stretch), its vertex at one height says little about the path
+    moves = np.linalg.norm(lv[:, 2:], axis=1) * np.abs(z[rep + 1] - z[rep])
+    slow = moves <= 0.25 * np.sqrt(np.einsum("ij,ij->i", chord, chord))
+    fits = (t > 0.0) & (t < 1.0) & (t > prev) & slow
     return ph[fits], zi[fits], xy[fits], rep[fits]
 
 
@@ -232,6 +238,37 @@ def _nearest_arc(xy, seg, seglen, cum, q):
     return cum[pr, j] - seglen[pr, j] * (1.0 - w[rows, j])
 
 
+class _Nearest:
+    """Nearest points of one closed polygon c (E, 2) to many points: candidate segments from
+    a k-d tree over points every ``NEAR_MM`` along it (a long segment has many)."""
+
+    def __init__(self, c, seglen, cum):
+        from scipy.spatial import cKDTree
+
+        self.c, self.seglen, self.cum = c, seglen, cum
+        self.seg = np.roll(c, -1, axis=0) - c
+        cnt = np.maximum(np.ceil(seglen / NEAR_MM).astype(np.int64), 1)
+        self.sid = np.repeat(np.arange(len(c)), cnt)
+        frac = (np.arange(int(cnt.sum())) - np.repeat(np.cumsum(cnt) - cnt, cnt)) / np.repeat(cnt, cnt)
+        self.tree = cKDTree(c[self.sid] + frac[:, None] * self.seg[self.sid])
+
+    def __call__(self, q):
+        """(k,) arc positions (from vertex 0) of the points nearest to q (k, 2)."""
+        k = min(8, len(self.sid))
+        _, near = self.tree.query(q, k=k)
+        cand = self.sid[np.asarray(near).reshape(len(q), k)]
+        cand = np.concatenate([cand, (cand - 1) % len(self.c), (cand + 1) % len(self.c)], axis=1)
+        a, sg = self.c[cand], self.seg[cand]
+        d = q[:, None, :] - a
+        l2 = (sg * sg).sum(axis=-1)
+        w = np.clip((d * sg).sum(axis=-1) / np.where(l2 > 0, l2, 1.0), 0.0, 1.0)
+        r = d - w[..., None] * sg
+        best = np.argmin((r * r).sum(axis=-1), axis=1)
+        rows = np.arange(len(q))
+        j = cand[rows, best]
+        return self.cum[j] - self.seglen[j] * (1.0 - w[rows, best])
+
+
 def _unwrap(raw, expected, per):
     """``raw`` arc offsets (mod ``per``) taken nearest to ``expected``."""
     return expected + np.mod(raw - expected + 0.5 * per, per) - 0.5 * per
@@ -253,47 +290,86 @@ class _Seam:
     xy: np.ndarray
     per: np.ndarray  # (T,) contour length at each tracking height
     stretch: np.ndarray  # (T,) largest arc per label of the step, in units of its length
+    width: np.ndarray  # (T,) area/perimeter of each step's contour
+    cent: np.ndarray  # (T, 2) its centroid
+    coff: np.ndarray  # (T + 1,) rows of each step's contour in the arrays below
+    cxy: np.ndarray  # the step's contour from the seam round to the seam again
+    crel: np.ndarray  # arc of each of its points from the seam
+    ckey: np.ndarray  # step index + crel / per (sorted)
 
-    def arc(self, xy, seg, seglen, cum, per, z, t):
-        """Arc positions (from vertex 0) on the contours (k, E, 2) at heights z (k,) of the
-        winding's points with labels t (k,).
-
-        Each of the two tracking heights around z gives one: its two reference points
-        around t, carried onto the contour (nearest points), and linear in arc length
-        between them; the two are blended linearly in z, so that the position moves
-        continuously with z (no step where the tracking steps change).
-        """
+    def _cell(self, z):
         last = len(self.z) - 1
         a = np.clip(np.searchsorted(self.z, z, side="right") - 1, 0, last)
         b = np.minimum(a + 1, last)
         dz = self.z[b] - self.z[a]
-        w = np.clip((z - self.z[a]) / np.where(dz > 0, dz, 1.0), 0.0, 1.0)
-        safe = np.where(per > 0, per, 1.0)
-        sa = self._at(a, xy, seg, seglen, cum, safe, t)
-        sb = self._at(b, xy, seg, seglen, cum, safe, t)
-        sb = sa + _unwrap(np.mod(sb - sa, safe), 0.0, safe)
-        return np.mod((1.0 - w) * sa + w * sb, safe)
+        return a, b, np.clip((z - self.z[a]) / np.where(dz > 0, dz, 1.0), 0.0, 1.0)
 
-    def _at(self, a, xy, seg, seglen, cum, per, t):
-        """Unwrapped arc positions of labels t by the reference points of steps a."""
+    def place(self, z, t):
+        """(k, 2) points of the winding at heights z (k,) with labels t (k,).
+
+        The two tracking heights around z each place label t on their contour (linear in
+        arc length between its two reference points), and the point is their blend,
+        linear in z: the ruled band between the two contours (0.25 mm apart), along
+        which every point moves continuously with z and t.
+        """
+        a, b, w = self._cell(z)
+        return (1.0 - w)[:, None] * self._point(a, t) + w[:, None] * self._point(b, t)
+
+    def between(self, values, z):
+        """Per-step ``values`` (T,) interpolated at heights z."""
+        a, b, w = self._cell(z)
+        return (1.0 - w) * values[a] + w * values[b]
+
+    def breakpoints(self, phi_at_z):
+        """φ where the winding passes a vertex of a tracking step's contour (there the
+        band's points turn: samples there keep the polyline on the band, corners included).
+
+        phi_at_z : (T,) φ at the tracking heights.
+        """
+        step = np.repeat(np.arange(len(self.z)), np.diff(self.coff))
+        lab = np.empty(len(self.crel))
+        for a in range(len(self.z)):
+            r0, r1 = self.coff[a], self.coff[a + 1]
+            o0, o1 = self.off[a], self.off[a + 1]
+            lab[r0:r1] = np.interp(self.crel[r0:r1], np.append(self.rel[o0:o1], self.per[a]),
+                                   np.append(self.label[o0:o1], 1.0))
+        out = []
+        for cell in (step - 1, step):  # a step's contour bounds the cells below and above it
+            ok = (cell >= 0) & (cell < len(self.z) - 1)
+            c, u = cell[ok], lab[ok]
+            lo, hi = phi_at_z[c], phi_at_z[c + 1]
+            for k in (0, 1):
+                ph = np.floor(lo - u) + 1 + k + u
+                out.append(ph[(ph > lo) & (ph < hi)])
+        return np.concatenate(out) if out else np.zeros(0)
+
+    def _point(self, a, t):
+        """(k, 2) points of labels t on the contours of tracking steps a."""
         first = self.off[a]
         key = np.repeat(np.arange(len(self.z)), np.diff(self.off)) + self.label
         i1 = np.maximum(np.searchsorted(key, a + t, side="right") - 1, first)
         wrap = i1 + 1 >= self.off[a + 1]
         i2 = np.where(wrap, first, i1 + 1)
-        pa = self.per[a]
-        scale = per / np.where(pa > 0, pa, 1.0)
-        s0 = _nearest_arc(xy, seg, seglen, cum, self.xy[first])
-        r1 = _unwrap(np.mod(_nearest_arc(xy, seg, seglen, cum, self.xy[i1]) - s0, per),
-                     self.rel[i1] * scale, per)
-        r2 = _unwrap(np.mod(_nearest_arc(xy, seg, seglen, cum, self.xy[i2]) - s0, per),
-                     self.rel[i2] * scale, per)
-        r1 = np.clip(r1, 0.0, per)
-        r2 = np.where(wrap, per, np.clip(r2, r1, per))
         u1 = self.label[i1]
         u2 = np.where(wrap, 1.0, self.label[i2])
+        r1 = self.rel[i1]
+        r2 = np.where(wrap, self.per[a], self.rel[i2])
         f = np.clip((t - u1) / np.maximum(u2 - u1, 1e-12), 0.0, 1.0)
-        return s0 + r1 + f * (r2 - r1)
+        r = r1 + f * (r2 - r1)  # arc from the seam on step a's contour
+        # between two reference points the contour is the polyline through its vertices:
+        # walk it (the step's stored contour vertices)
+        return self._on_contour(a, r)
+
+    def _on_contour(self, a, r):
+        c0 = self.coff[a]
+        n = self.coff[a + 1] - c0
+        # arc from the seam of each stored vertex, per step: searchsorted on a global key
+        key = self.ckey
+        pos = a * 1.0 + r / np.where(self.per[a] > 0, self.per[a], 1.0)
+        j = np.clip(np.searchsorted(key, pos, side="right") - 1, c0, c0 + n - 2)
+        ra, rb = self.crel[j], self.crel[j + 1]
+        f = np.clip((r - ra) / np.where(rb > ra, rb - ra, 1.0), 0.0, 1.0)[:, None]
+        return self.cxy[j] + f * (self.cxy[j + 1] - self.cxy[j])
 
 
 def _track_seam(contour_at, z0: float, z1: float, seam_dir, *, step_mm: float,
@@ -317,26 +393,31 @@ def _track_seam(contour_at, z0: float, z1: float, seam_dir, *, step_mm: float,
     n = max(1, int(math.ceil((z1 - z0) / step_mm)))
     zt = np.linspace(z0, z1, n + 1) if z1 > z0 else np.array([z0])
     labels, rels, xys, pers, stretch, offs = [], [], [], [], [], [0]
+    widths, cents = [], []
+    cxys, crels, ckeys, coffs = [], [], [], [0]
     lab = rel = pts = None
     prev_loops, prev_small = None, True
     for zi in zt:
         c, nloops = contour_at(float(zi))
         xy = c[None]
-        seg, seglen, per_a, _, area = _shape_stats(xy)
+        seg, seglen, per_a, cen, area = _shape_stats(xy)
         cum = np.cumsum(seglen, axis=1)
         per = float(per_a[0])
+        widths.append(abs(float(area[0])) / per if per > 0 else 0.0)
+        cents.append(cen[0])
         small = per <= 0 or abs(float(area[0])) / per < min_width
         if pts is None:
             s_seam = float(points_at_fraction(xy, np.zeros(1), seam_dir, full=True)[5][0])
         else:
-            s_seam = float(_nearest_arc(xy, seg, seglen, cum, pts[:1])[0])
+            near = _Nearest(c, seglen[0], cum[0])
+            s_seam = float(near(pts[:1])[0])
         # (a reset blends into the step below: only between two steps too small to wind)
         if pts is None or (small and prev_small) or nloops != prev_loops or per <= 0:
             m = max(8, int(math.ceil(per / spacing_mm)))
             lab = np.arange(m) / m
             rel = lab * per
         else:
-            arc = _nearest_arc(xy, seg, seglen, cum, pts)
+            arc = near(pts)
             expected = rel * (per / prev_per if prev_per > 0 else 1.0)
             rel = np.clip(_unwrap(np.mod(arc - s_seam, per), expected, per), 0.0, per)
             rel[0] = 0.0
@@ -369,9 +450,22 @@ def _track_seam(contour_at, z0: float, z1: float, seam_dir, *, step_mm: float,
         xys.append(pts)
         pers.append(per)
         offs.append(offs[-1] + len(lab))
+        # the contour from the seam round to it again, with each vertex's arc from the seam
+        safe = per if per > 0 else 1.0
+        vrel = np.mod(cum[0] - seglen[0] - s_seam, safe)
+        order = np.argsort(vrel, kind="stable")
+        seam_pt = _at_arc(xy, seg, seglen, cum, np.array([np.mod(s_seam, safe)]))[0]
+        cxys.append(np.vstack([seam_pt, c[order], seam_pt]))
+        crel = np.concatenate([[0.0], vrel[order], [per]])
+        crels.append(crel)
+        ckeys.append(len(ckeys) + crel / safe)
+        coffs.append(coffs[-1] + len(crel))
         prev_per, prev_loops, prev_z, prev_small = per, nloops, float(zi), small
     return _Seam(z=zt, off=np.array(offs), label=np.concatenate(labels), rel=np.concatenate(rels),
-                 xy=np.vstack(xys), per=np.array(pers), stretch=np.array(stretch))
+                 xy=np.vstack(xys), per=np.array(pers), stretch=np.array(stretch),
+                 width=np.array(widths), cent=np.array(cents),
+                 coff=np.array(coffs), cxy=np.vstack(cxys), crel=np.concatenate(crels),
+                 ckey=np.concatenate(ckeys))
 
 
 # ----------------------------------------------------------------------------- springs
@@ -584,57 +678,23 @@ def _wind(spring_id, layers, params, pitch, seam_dir, clockwise, chord_mm,
         n_turn = int(np.clip(math.ceil(plan.lmax * max(stretch, 1.0) / chord_mm),
                              MIN_SAMPLES_PER_TURN, MAX_SAMPLES_PER_TURN))
         grids.append(np.arange(math.ceil(phib[li] * n_turn), phib[li + 1] * n_turn) / n_turn)
+    grids.append(seam.breakpoints(np.interp(seam.z, zb, phib)))
     phi = np.unique(np.concatenate(grids))
     z = np.interp(phi, phib, zb)
     which = np.clip(np.searchsorted(zb, z, side="right") - 1, 0, len(layers) - 1)
-
-    pts = np.full((len(z), 3), np.nan)
-    width = np.full(len(z), np.nan)  # area/perimeter: ≤ the inradius of a convex contour
-    cent = np.full((len(z), 2), np.nan)
+    pts = np.column_stack([seam.place(z, np.mod(phi, 1.0)), z])
+    width = seam.between(seam.width, z)  # area/perimeter: ≤ the inradius of a convex contour
+    cent = np.column_stack([seam.between(seam.cent[:, 0], z), seam.between(seam.cent[:, 1], z)])
     nloops = np.zeros(len(z), dtype=np.int64)
-    extra = []
     for li, plan in enumerate(plans):
         sel = np.flatnonzero(which == li)
-        if len(sel) == 0:
-            continue
         iv_of = np.clip(np.searchsorted(plan.za, z[sel], side="right") - 1, 0, len(plan.za) - 1)
         nloops[sel] = plan.n_big[iv_of]
-        step = max(1, _BATCH // plan.pairs.shape[1])
-        for c0 in range(0, len(sel), step):
-            rows, ivs = sel[c0:c0 + step], iv_of[c0:c0 + step]
-            # within an interval every contour point moves linearly with z
-            lin = plan.lin[ivs]
-            xy = lin[..., :2] + z[rows, None, None] * lin[..., 2:]
-            if clockwise:
-                xy = xy[:, ::-1]
-            seg, seglen, per, c, area = _shape_stats(xy)
-            cum = np.cumsum(seglen, axis=1)
-            spos = seam.arc(xy, seg, seglen, cum, per, z[rows], np.mod(phi[rows], 1.0))
-            xy, jseg = _at_arc(xy, seg, seglen, cum, spos)
-            area = np.abs(area)
-            pts[rows, :2] = xy
-            pts[rows, 2] = z[rows]
-            width[rows] = area / np.maximum(per, 1e-300)
-            cent[rows] = c
-            ins_ph, ins_z, ins_xy, src = _corner_points(lin, plan.sharp[ivs], ivs, jseg, spos,
-                                                        cum, per, z[rows], phi[rows], clockwise, xy)
-            extra.append((ins_ph, ins_z, ins_xy, rows[src]))
-    if extra:  # merge the contour corners into the samples, ordered by φ
-        ins_ph = np.concatenate([e[0] for e in extra])
-        src = np.concatenate([e[3] for e in extra])
-        ins_pts = np.column_stack([np.concatenate([e[2] for e in extra]),
-                                   np.concatenate([e[1] for e in extra])])
-        order = np.argsort(np.concatenate([phi, ins_ph]), kind="stable")
-        from_src = np.concatenate([np.arange(len(phi)), src])[order]
-        pts = np.vstack([pts, ins_pts])[order]
-        phi = np.concatenate([phi, ins_ph])[order]
-        z = pts[:, 2].copy()
-        which, width, cent, nloops = which[from_src], width[from_src], cent[from_src], nloops[from_src]
-        # drop points that coincide with their predecessor (GEOS dislikes them)
-        step_len = np.linalg.norm(np.diff(pts, axis=0), axis=1)
-        keep_pt = np.concatenate([[True], step_len > 1e-6])
-        pts, phi, z = pts[keep_pt], phi[keep_pt], z[keep_pt]
-        which, width, cent, nloops = which[keep_pt], width[keep_pt], cent[keep_pt], nloops[keep_pt]
+    # drop points that coincide with their predecessor (GEOS dislikes them)
+    step_len = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+    keep_pt = np.concatenate([[True], step_len > 1e-6])
+    pts, phi, z = pts[keep_pt], phi[keep_pt], z[keep_pt]
+    which, width, cent, nloops = which[keep_pt], width[keep_pt], cent[keep_pt], nloops[keep_pt]
     n = len(z)
     keep = np.isfinite(pts[:, 0])
     # clean ends: wind into caps until the contour is too small
