@@ -42,9 +42,6 @@ log = logging.getLogger(__name__)
 
 #: target chord length of the spring polyline, mm (sagitta ≈ chord²/(8r): 0.02 mm at r = 6)
 CHORD_MM = 1.0
-#: contour vertices turning more than this are added to the polyline (a chord across a
-#: corner of angle θ cuts ≈ chord·θ/4 off the gap: 0.02 mm at 5°)
-SHARP_DEG = 5.0
 #: samples per turn, bounds
 MIN_SAMPLES_PER_TURN, MAX_SAMPLES_PER_TURN = 64, 2048
 #: a spring ends where area/perimeter of the contour drops below this many strip widths d:
@@ -159,57 +156,6 @@ def points_at_fraction(xy: np.ndarray, frac: np.ndarray, seam_dir: np.ndarray, *
     return pts, per, center, np.abs(area)
 
 
-def _corner_points(lin, sharp, ivs, j, spos, cum, per, z, phi, clockwise, xy_at):
-    """Contour vertices passed between consecutive samples of one batch (chords would cut
-    the contour's corners, and with them the gap between windings).
-
-    xy_at : (k, 2) the samples' points. A vertex is inserted only where it lies between
-    its two samples along their chord, in order (where the contour slides along itself
-    between two samples, its vertex at the height in between can lie behind the first).
-    Returns (phi', z', xy', src) of the inserted points; src = index of the sample before.
-    """
-    k, e = cum.shape
-    same = ivs[1:] == ivs[:-1]
-    cnt = (j[1:] - j[:-1]) % e
-    ok = same & (cnt > 0) & (cnt < max(2, e // 4))
-    src = np.flatnonzero(ok)
-    if len(src) == 0:
-        return np.zeros(0), np.zeros(0), np.zeros((0, 2)), np.zeros(0, dtype=np.int64)
-    cnt = cnt[src]
-    rep = np.repeat(src, cnt)
-    m = j[rep] + 1 + (np.arange(int(cnt.sum())) - np.repeat(np.cumsum(cnt) - cnt, cnt))
-    wrap = m >= e
-    m = np.where(wrap, m - e, m)
-    # arc positions of vertex m (its segment's start) and of the samples on the earlier and
-    # on the later sample's contour: both move with z; the winding meets the vertex where
-    # the two, linear in between, coincide
-    mm = np.maximum(m - 1, 0)
-    s_v0 = np.where(m > 0, cum[rep, mm], 0.0) + np.where(wrap, per[rep], 0.0)
-    s_v1 = np.where(m > 0, cum[rep + 1, mm], 0.0) + np.where(wrap, per[rep + 1], 0.0)
-    s0 = spos[rep]
-    s1 = spos[rep + 1] + np.where(j[rep + 1] < j[rep], per[rep + 1], 0.0)
-    den = (s1 - s0) - (s_v1 - s_v0)
-    ratio = (s_v0 - s0) / np.where(den > 0, den, 1.0)
-    ratio = np.where(den > 0, ratio, -1.0)
-    v = (e - 1 - m) if clockwise else m
-    # only corners a chord would cut noticeably, and not those a sample sits on already
-    inside = (ratio > 1e-6) & (ratio < 1.0 - 1e-6) & sharp[rep, v]
-    rep, v, ratio = rep[inside], v[inside], ratio[inside]
-    zi = z[rep] + ratio * (z[rep + 1] - z[rep])
-    ph = phi[rep] + ratio * (phi[rep + 1] - phi[rep])
-    lv = lin[rep, v]
-    xy = lv[:, :2] + zi[:, None] * lv[:, 2:]
-    a, chord = xy_at[rep], xy_at[rep + 1] - xy_at[rep]
-    t = np.einsum("ij,ij->i", xy - a, chord) / np.maximum(np.einsum("ij,ij->i", chord, chord), 1e-30)
-    prev = np.concatenate([[-np.inf], np.where(rep[1:] == rep[:-1], t[:-1], -np.inf)])
-    # where the contour itself moves a good part of the chord between the two samples'
-    # heights (a near-flat stretch), its vertex at one height says little about the path
-    moves = np.linalg.norm(lv[:, 2:], axis=1) * np.abs(z[rep + 1] - z[rep])
-    slow = moves <= 0.25 * np.sqrt(np.einsum("ij,ij->i", chord, chord))
-    fits = (t > 0.0) & (t < 1.0) & (t > prev) & slow
-    return ph[fits], zi[fits], xy[fits], rep[fits]
-
-
 # ----------------------------------------------------------------------------- the seam
 
 
@@ -222,20 +168,6 @@ def _at_arc(xy, seg, seglen, cum, target):
     lj = seglen[rows, j]
     w = np.where(lj > 0, (target - (cum[rows, j] - lj)) / np.where(lj > 0, lj, 1.0), 0.0)
     return xy[rows, j] + np.clip(w, 0.0, 1.0)[:, None] * seg[rows, j], j
-
-
-def _nearest_arc(xy, seg, seglen, cum, q):
-    """Arc positions (k,) (from vertex 0) of the points of closed polygons (k, E, 2) nearest
-    to the points q (k, 2); one polygon (1, E, 2) serves every point."""
-    dx = q[:, None, 0] - xy[..., 0]
-    dy = q[:, None, 1] - xy[..., 1]
-    l2 = seglen * seglen
-    w = np.clip((dx * seg[..., 0] + dy * seg[..., 1]) / np.where(l2 > 0, l2, 1.0), 0.0, 1.0)
-    rx, ry = dx - w * seg[..., 0], dy - w * seg[..., 1]
-    j = np.argmin(rx * rx + ry * ry, axis=1)
-    rows = np.arange(len(q))
-    pr = rows if len(xy) == len(q) else np.zeros(len(q), dtype=np.int64)
-    return cum[pr, j] - seglen[pr, j] * (1.0 - w[rows, j])
 
 
 class _Nearest:
@@ -396,7 +328,7 @@ def _track_seam(contour_at, z0: float, z1: float, seam_dir, *, step_mm: float,
     widths, cents = [], []
     cxys, crels, ckeys, coffs = [], [], [], [0]
     lab = rel = pts = None
-    prev_loops, prev_small = None, True
+    prev_loops, prev_small, prev_per, prev_z = None, True, 0.0, z0
     for zi in zt:
         c, nloops = contour_at(float(zi))
         xy = c[None]
@@ -589,7 +521,6 @@ class _LayerPlan:
     za: np.ndarray  # (n_int,) interval bottoms
     pairs: np.ndarray  # (n_int, E, 2) followed loop of every interval, padded by repetition
     lin: np.ndarray  # (n_int, E, 4): contour point x, y = lin[..., :2] + z·lin[..., 2:]
-    sharp: np.ndarray  # (n_int, E) bool: contour vertex turning more than SHARP_DEG
     n_big: np.ndarray  # (n_int,) loops at least as long as an end contour
     lmax: float
     exit_centroid: np.ndarray
@@ -624,13 +555,7 @@ def _layer_plan(ly: _Layer, ref, lmin: float) -> _LayerPlan:
     zs = np.concatenate([za, 0.5 * (za + zb), zb])
     lin3 = np.concatenate([lin] * 3)
     _, _, per, cen, _ = _shape_stats(lin3[..., :2] + zs[:, None, None] * lin3[..., 2:])
-    mid = lin[..., :2] + (0.5 * (za + zb))[:, None, None] * lin[..., 2:]
-    e_in = mid - np.roll(mid, 1, axis=1)
-    e_out = np.roll(mid, -1, axis=1) - mid
-    cross = e_in[..., 0] * e_out[..., 1] - e_in[..., 1] * e_out[..., 0]
-    dot = (e_in * e_out).sum(axis=-1)
-    sharp = np.abs(np.arctan2(cross, dot)) > math.radians(SHARP_DEG)
-    return _LayerPlan(za=za, pairs=pairs, lin=lin, sharp=sharp, n_big=np.array(n_big),
+    return _LayerPlan(za=za, pairs=pairs, lin=lin, n_big=np.array(n_big),
                       lmax=float(per.max()), exit_centroid=cen[3 * n_int - 1])
 
 
