@@ -78,6 +78,8 @@ TRACER_MM = 2.0
 NEAR_MM = 0.5
 #: … and relaxed toward even arc-length spacing with this time constant, in turns
 SEAM_RELAX_TURNS = float(__import__("os").environ.get("SEAM_TAU", "1.0"))
+#: phases (turns) tried for a spring's windings, in order, until every sub-spring packs
+PHASES = (0.0, 0.25, 0.5, 0.75)
 #: most turns a single spring may have (guards against a near-flat shape and a tiny h)
 MAX_TURNS = 5000
 
@@ -603,89 +605,111 @@ def _wind(spring_id, layers, params, pitch, seam_dir, clockwise, chord_mm,
         n_turn = int(np.clip(math.ceil(plan.lmax * max(stretch, 1.0) / chord_mm),
                              MIN_SAMPLES_PER_TURN, MAX_SAMPLES_PER_TURN))
         grids.append(np.arange(math.ceil(phib[li] * n_turn), phib[li + 1] * n_turn) / n_turn)
-    grids.append(seam.breakpoints(np.interp(seam.z, zb, phib)))
-    phi = np.unique(np.concatenate(grids))
-    z = np.interp(phi, phib, zb)
-    which = np.clip(np.searchsorted(zb, z, side="right") - 1, 0, len(layers) - 1)
-    pts = np.column_stack([seam.place(z, np.mod(phi, 1.0)), z])
-    width = seam.between(seam.width, z)  # area/perimeter: ≤ the inradius of a convex contour
-    cent = np.column_stack([seam.between(seam.cent[:, 0], z), seam.between(seam.cent[:, 1], z)])
-    nloops = np.zeros(len(z), dtype=np.int64)
-    for li, plan in enumerate(plans):
-        sel = np.flatnonzero(which == li)
-        iv_of = np.clip(np.searchsorted(plan.za, z[sel], side="right") - 1, 0, len(plan.za) - 1)
-        nloops[sel] = plan.n_big[iv_of]
-    # drop points that coincide with their predecessor (GEOS dislikes them)
-    step_len = np.linalg.norm(np.diff(pts, axis=0), axis=1)
-    keep_pt = np.concatenate([[True], step_len > 1e-6])
-    pts, phi, z = pts[keep_pt], phi[keep_pt], z[keep_pt]
-    which, width, cent, nloops = which[keep_pt], width[keep_pt], cent[keep_pt], nloops[keep_pt]
-    n = len(z)
-    keep = np.isfinite(pts[:, 0])
-    # clean ends: wind into caps until the contour is too small
-    good = keep & (width >= END_WIDTHS * params.d)
-    # where the contour splits or merges, the loop has a neck narrower than the strip just
-    # before the split (after a merge): leave ``neck`` turns out and start a new
-    # sub-spring; at a branch slice the spring ends there
-    cut = np.zeros(n, dtype=bool)
-    neck = NECK_FACTOR * params.d / pitch
-    multi = nloops > 1
-    top_multi = multi & (which == len(layers) - 1)
-    if split_above and top_multi.any():
-        good &= phi < phi[np.flatnonzero(top_multi)[0]] - neck
-    bottom_multi = multi & (which == 0)
-    if split_below and bottom_multi.any():
-        good &= phi > phi[np.flatnonzero(bottom_multi)[-1]] + neck
-    for i in np.flatnonzero(np.diff(nloops) != 0) + 1:
-        if not (good[i - 1] or good[i]):
-            continue
-        if nloops[i] > nloops[i - 1]:  # split going up
-            good &= ~((phi > phi[i] - neck) & (phi < phi[i]))
-        else:  # merge going up
-            good &= ~((phi >= phi[i - 1]) & (phi < phi[i - 1] + neck))
-        cut[i] = True
-    if not good.any():
-        return None
-    idx = np.flatnonzero(good)
-    axis_xy = np.nanmean(cent[idx], axis=0)
+    grid = np.unique(np.concatenate(grids))
+    phi_z = np.interp(seam.z, zb, phib)
 
-    # sub-springs: runs of consecutive kept samples with one f, also cut at the splits
-    fs = np.array([ly.f for ly in layers])
-    run_of_layer = np.concatenate([[0], np.cumsum(fs[1:] != fs[:-1])])
-    runs = run_of_layer[which]
-    start = np.zeros(n, dtype=bool)
-    start[idx[0]] = True
-    start[1:] |= good[1:] & (~good[:-1] | (runs[1:] != runs[:-1]) | cut[1:])
-    piece = np.cumsum(start)
-    subs = []
-    for k in np.unique(piece[idx]):
-        rows = idx[piece[idx] == k]
-        a, b = int(rows[0]), int(rows[-1])
-        # the sample at an f switch ends the lower piece and starts the upper one (it lies
-        # on the shared slice)
-        lids = tuple(dict.fromkeys(int(layers[w].lid) for w in which[a:b + 1]))
-        if b + 1 < n and good[b + 1] and runs[b + 1] != runs[b] and not cut[b + 1]:
-            b += 1
-        p = pts[a:b + 1]
-        if len(p) < 2 or phi[b] - phi[a] < MIN_SUB_TURNS:
-            if len(p) >= 2:
-                log.info("%s: dropped a %.2f-turn piece at z = %.1f mm (too short to be a part)",
-                         spring_id, phi[b] - phi[a], z[a])
-            continue
-        ph = phi[a:b + 1]
-        p, ph = trim_crowded_ends(p, ph, params.d, params.g - GAP_TOL_MM, clockwise)
-        if len(p) < 2 or ph[-1] - ph[0] < MIN_SUB_TURNS:
-            continue
-        gap, _, _ = _min_gap(p[:, :2], ph, p[:, 2], params.d, clockwise)
-        subs.append(SubSpring(
-            id=f"{spring_id}.{len(subs) + 1}", spring_id=spring_id, points=p, flat=p[:, :2],
-            f=int(fs[which[a]]), turns=float(ph[-1] - ph[0]),
-            length_mm=float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum()),
-            z_range=(float(p[0, 2]), float(p[-1, 2])), layers=lids, min_gap_mm=float(gap), phi=ph,
-        ))
-    if not subs:
-        return None
-    return Spring(id=spring_id, sub_springs=tuple(subs), axis_xy=axis_xy, clockwise=clockwise)
+    def lay(psi: float) -> Spring | None:
+        """The spring whose windings cross the seam at φ + psi ∈ ℤ."""
+        phi = np.unique(np.concatenate([grid, seam.breakpoints(phi_z + psi) - psi]))
+        z = np.interp(phi, phib, zb)
+        which = np.clip(np.searchsorted(zb, z, side="right") - 1, 0, len(layers) - 1)
+        pts = np.column_stack([seam.place(z, np.mod(phi + psi, 1.0)), z])
+        width = seam.between(seam.width, z)  # area/perimeter: ≤ the inradius of a convex contour
+        cent = np.column_stack([seam.between(seam.cent[:, 0], z), seam.between(seam.cent[:, 1], z)])
+        nloops = np.zeros(len(z), dtype=np.int64)
+        for li, plan in enumerate(plans):
+            sel = np.flatnonzero(which == li)
+            iv_of = np.clip(np.searchsorted(plan.za, z[sel], side="right") - 1, 0, len(plan.za) - 1)
+            nloops[sel] = plan.n_big[iv_of]
+        # drop points that coincide with their predecessor (GEOS dislikes them)
+        step_len = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+        keep_pt = np.concatenate([[True], step_len > 1e-6])
+        pts, phi, z = pts[keep_pt], phi[keep_pt], z[keep_pt]
+        which, width, cent, nloops = which[keep_pt], width[keep_pt], cent[keep_pt], nloops[keep_pt]
+        n = len(z)
+        keep = np.isfinite(pts[:, 0])
+        # clean ends: wind into caps until the contour is too small
+        good = keep & (width >= END_WIDTHS * params.d)
+        # where the contour splits or merges, the loop has a neck narrower than the strip just
+        # before the split (after a merge): leave ``neck`` turns out and start a new
+        # sub-spring; at a branch slice the spring ends there
+        cut = np.zeros(n, dtype=bool)
+        neck = NECK_FACTOR * params.d / pitch
+        multi = nloops > 1
+        top_multi = multi & (which == len(layers) - 1)
+        if split_above and top_multi.any():
+            good &= phi < phi[np.flatnonzero(top_multi)[0]] - neck
+        bottom_multi = multi & (which == 0)
+        if split_below and bottom_multi.any():
+            good &= phi > phi[np.flatnonzero(bottom_multi)[-1]] + neck
+        for i in np.flatnonzero(np.diff(nloops) != 0) + 1:
+            if not (good[i - 1] or good[i]):
+                continue
+            if nloops[i] > nloops[i - 1]:  # split going up
+                good &= ~((phi > phi[i] - neck) & (phi < phi[i]))
+            else:  # merge going up
+                good &= ~((phi >= phi[i - 1]) & (phi < phi[i - 1] + neck))
+            cut[i] = True
+        if not good.any():
+            return None
+        idx = np.flatnonzero(good)
+        axis_xy = np.nanmean(cent[idx], axis=0)
+
+        # sub-springs: runs of consecutive kept samples with one f, also cut at the splits
+        fs = np.array([ly.f for ly in layers])
+        run_of_layer = np.concatenate([[0], np.cumsum(fs[1:] != fs[:-1])])
+        runs = run_of_layer[which]
+        start = np.zeros(n, dtype=bool)
+        start[idx[0]] = True
+        start[1:] |= good[1:] & (~good[:-1] | (runs[1:] != runs[:-1]) | cut[1:])
+        piece = np.cumsum(start)
+        subs = []
+        for k in np.unique(piece[idx]):
+            rows = idx[piece[idx] == k]
+            a, b = int(rows[0]), int(rows[-1])
+            # the sample at an f switch ends the lower piece and starts the upper one (it lies
+            # on the shared slice)
+            lids = tuple(dict.fromkeys(int(layers[w].lid) for w in which[a:b + 1]))
+            if b + 1 < n and good[b + 1] and runs[b + 1] != runs[b] and not cut[b + 1]:
+                b += 1
+            p = pts[a:b + 1]
+            if len(p) < 2 or phi[b] - phi[a] < MIN_SUB_TURNS:
+                if len(p) >= 2:
+                    log.info("%s: dropped a %.2f-turn piece at z = %.1f mm (too short to be a part)",
+                             spring_id, phi[b] - phi[a], z[a])
+                continue
+            ph = phi[a:b + 1]
+            p, ph = trim_crowded_ends(p, ph, params.d, params.g - GAP_TOL_MM, clockwise)
+            if len(p) < 2 or ph[-1] - ph[0] < MIN_SUB_TURNS:
+                continue
+            gap, _, _ = _min_gap(p[:, :2], ph, p[:, 2], params.d, clockwise)
+            subs.append(SubSpring(
+                id=f"{spring_id}.{len(subs) + 1}", spring_id=spring_id, points=p, flat=p[:, :2],
+                f=int(fs[which[a]]), turns=float(ph[-1] - ph[0]),
+                length_mm=float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum()),
+                z_range=(float(p[0, 2]), float(p[-1, 2])), layers=lids, min_gap_mm=float(gap), phi=ph,
+            ))
+        if not subs:
+            return None
+        return Spring(id=spring_id, sub_springs=tuple(subs), axis_xy=axis_xy, clockwise=clockwise)
+
+    # the winding's phase: where its windings cross the seam. A narrow finger of a contour
+    # (narrower than the strip is wide on both sides) that is wound where it is born folds
+    # the strip; one quarter turn later it has grown wide enough, or the windings pass it
+    # before it exists: the first phase whose every sub-spring packs (same proof as
+    # verify_springs) is kept
+    first = None
+    for k, psi in enumerate(PHASES):
+        spring = lay(psi)
+        if spring is None:
+            return None
+        if all(check_sub_spring(sub, params.d, params.g, clockwise).ok for sub in spring.sub_springs):
+            if k:
+                log.info("%s: windings cross the seam %g turn later (at the first phase a "
+                         "sub-spring does not pack)", spring_id, psi)
+            return spring
+        first = first or spring
+    return first
 
 
 def trim_crowded_ends(points: np.ndarray, phi: np.ndarray, d: float, need: float,
@@ -886,6 +910,23 @@ class SpringReport:
         return min((c.min_gap_mm for c in self.checks), default=math.inf)
 
 
+def check_sub_spring(sub: SubSpring, d: float, g: float, clockwise: bool) -> SubSpringCheck:
+    """One sub-spring's packability: its flat strip is one simple polygon and no two parts
+    of it are closer than g (less ``GAP_TOL_MM``)."""
+    flat = np.asarray(sub.flat)
+    z = np.asarray(sub.points)[:, 2]
+    phi = np.asarray(sub.phi) if sub.phi is not None else _phi_of(sub)
+    gap, at_z, simple, strip = _min_gap(flat, phi, z, d, clockwise, full=True)
+    if simple:
+        # any two parts of the strip closer than g (not only neighbouring windings: a
+        # strip's end beside the next turn too), measured as CAM measures parts
+        found = min_gap(strip, limit=g - GAP_TOL_MM)
+        if found is not None and found[0] < gap:
+            gap = found[0]
+            at_z = float(z[int(np.argmin(np.linalg.norm(flat - found[1], axis=1)))])
+    return SubSpringCheck(sub.id, simple, gap, at_z, simple and gap >= g - GAP_TOL_MM)
+
+
 def verify_springs(springs: SpringSet, *, raise_on_failure: bool = True) -> SpringReport:
     """Check every sub-spring's flat strip: a simple polygon, no two parts of it < g apart.
 
@@ -895,21 +936,10 @@ def verify_springs(springs: SpringSet, *, raise_on_failure: bool = True) -> Spri
     checks = []
     for spring in springs.springs:
         for sub in spring.sub_springs:
-            flat = np.asarray(sub.flat)
-            z = np.asarray(sub.points)[:, 2]
-            phi = np.asarray(sub.phi) if sub.phi is not None else _phi_of(sub)
-            gap, at_z, simple, strip = _min_gap(flat, phi, z, springs.d, spring.clockwise,
-                                                full=True)
-            if simple:
-                # any two parts of the strip closer than g (not only neighbouring windings:
-                # a strip's end beside the next turn too), measured as CAM measures parts
-                found = min_gap(strip, limit=springs.g - GAP_TOL_MM)
-                if found is not None and found[0] < gap:
-                    gap = found[0]
-                    at_z = float(z[int(np.argmin(np.linalg.norm(flat - found[1], axis=1)))])
+            check = check_sub_spring(sub, springs.d, springs.g, spring.clockwise)
+            checks.append(check)
+            gap, at_z, ok = check.min_gap_mm, check.at_z, check.ok
             gap_ok = gap >= springs.g - GAP_TOL_MM
-            ok = simple and gap_ok
-            checks.append(SubSpringCheck(sub.id, simple, gap, at_z, ok))
             if not ok and raise_on_failure:
                 if gap_ok:
                     raise GeometryError(
