@@ -71,13 +71,24 @@ TRIM_WINDOW_TURNS = 1.5
 #: the seam and the winding's reference points are carried up the surface in steps of at
 #: most this height, mm (the keyframe bands of a marching-cubes shape are 0.25 mm apart)
 TRACK_MM = 0.25
+#: … halved where the contour moves more than this in one step (a near-flat shelf), mm …
+TRACK_MOVE_MM = 1.0
+#: … down to this height, mm
+TRACK_MIN_MM = 0.002
 #: reference points along a contour are at most this far apart (arc length), mm: between
 #: two the winding's position is interpolated in arc length
 TRACER_MM = 2.0
+#: samples per turn follow the reference points' largest spread (arc per label over the
+#: even spacing) up to this factor (beyond, the corners between samples are kept anyway)
+MAX_STRETCH = 4.0
+#: a tracking contour's vertices turning more than this get a sample where the winding
+#: passes them (a chord across a corner of angle θ cuts ≈ chord·θ/4 off the gap: 0.02 mm
+#: at 5°)
+SHARP_DEG = 5.0
 #: spacing of the points that find a contour's nearest segments, mm
 NEAR_MM = 0.5
 #: … and relaxed toward even arc-length spacing with this time constant, in turns
-SEAM_RELAX_TURNS = float(__import__("os").environ.get("SEAM_TAU", "1.0"))
+SEAM_RELAX_TURNS = float(__import__("os").environ.get("SEAM_TAU", "2.0"))
 #: phases (turns) tried for a spring's windings, in order, until every sub-spring packs
 PHASES = (0.0, 0.25, 0.5, 0.75)
 #: most turns a single spring may have (guards against a near-flat shape and a tiny h)
@@ -188,7 +199,7 @@ class _Nearest:
 
     def __call__(self, q):
         """(k,) arc positions (from vertex 0) of the points nearest to q (k, 2)."""
-        k = min(8, len(self.sid))
+        k = min(4, len(self.sid))
         _, near = self.tree.query(q, k=k)
         cand = self.sid[np.asarray(near).reshape(len(q), k)]
         cand = np.concatenate([cand, (cand - 1) % len(self.c), (cand + 1) % len(self.c)], axis=1)
@@ -230,6 +241,7 @@ class _Seam:
     cxy: np.ndarray  # the step's contour from the seam round to the seam again
     crel: np.ndarray  # arc of each of its points from the seam
     ckey: np.ndarray  # step index + crel / per (sorted)
+    csharp: np.ndarray  # its points that turn more than SHARP_DEG
 
     def _cell(self, z):
         last = len(self.z) - 1
@@ -255,8 +267,8 @@ class _Seam:
         return (1.0 - w) * values[a] + w * values[b]
 
     def breakpoints(self, phi_at_z):
-        """φ where the winding passes a vertex of a tracking step's contour (there the
-        band's points turn: samples there keep the polyline on the band, corners included).
+        """φ where the winding passes a corner of a tracking step's contour (there the
+        band's points turn: samples there keep the polyline on the band).
 
         phi_at_z : (T,) φ at the tracking heights.
         """
@@ -269,7 +281,7 @@ class _Seam:
                                    np.append(self.label[o0:o1], 1.0))
         out = []
         for cell in (step - 1, step):  # a step's contour bounds the cells below and above it
-            ok = (cell >= 0) & (cell < len(self.z) - 1)
+            ok = (cell >= 0) & (cell < len(self.z) - 1) & self.csharp
             c, u = cell[ok], lab[ok]
             lo, hi = phi_at_z[c], phi_at_z[c + 1]
             for k in (0, 1):
@@ -306,99 +318,154 @@ class _Seam:
         return self.cxy[j] + f * (self.cxy[j + 1] - self.cxy[j])
 
 
-def _track_seam(contour_at, z0: float, z1: float, seam_dir, *, step_mm: float,
+@dataclass(frozen=True)
+class _Step:
+    """One tracking height: the contour there and the reference points on it."""
+
+    z: float
+    c: np.ndarray  # (E, 2) contour, traversal order
+    seglen: np.ndarray
+    cum: np.ndarray
+    per: float
+    width: float  # area / perimeter
+    cent: np.ndarray
+    nloops: int
+    small: bool
+    s_seam: float  # arc of the seam from vertex 0
+    lab: np.ndarray
+    rel: np.ndarray
+    pts: np.ndarray
+    moved: float  # how far the contour moved since the step below, mm
+
+
+def _advance(prev: _Step | None, contour_at, z: float, seam_dir, spacing_mm: float,
+             min_width: float, relax_mm: float) -> _Step:
+    c, nloops = contour_at(z)
+    xy = c[None]
+    seg, seglen, per_a, cen, area = _shape_stats(xy)
+    cum = np.cumsum(seglen, axis=1)
+    per = float(per_a[0])
+    width = abs(float(area[0])) / per if per > 0 else 0.0
+    small = per <= 0 or width < min_width
+    moved = 0.0
+    if prev is None:
+        s_seam = float(points_at_fraction(xy, np.zeros(1), seam_dir, full=True)[5][0])
+    else:
+        near = _Nearest(c, seglen[0], cum[0])
+        arc = near(prev.pts)
+        s_seam = float(arc[0])
+    # (a reset blends into the step below: only between two steps too small to wind)
+    if prev is None or (small and prev.small) or nloops != prev.nloops or per <= 0:
+        m = max(8, int(math.ceil(per / spacing_mm)))
+        lab = np.arange(m) / m
+        rel = lab * per
+    else:
+        lab = prev.lab
+        scale = per / prev.per if prev.per > 0 else 1.0
+        rel = np.clip(_unwrap(np.mod(arc - s_seam, per), prev.rel * scale, per), 0.0, per)
+        rel[0] = 0.0
+        rel = np.maximum.accumulate(rel)
+        # how far the contour moved: the points' own moves, and arc that opened between two
+        moved_pts, _ = _at_arc(xy, seg, seglen, cum, np.mod(s_seam + rel, per))
+        gap_old = np.diff(np.append(prev.rel, prev.per)) * scale
+        gap_new = np.diff(np.append(rel, per))
+        moved = max(float(np.max(np.linalg.norm(moved_pts - prev.pts, axis=1))),
+                    float(np.max(np.abs(gap_new - gap_old))))
+        # relax toward even spacing, each point by at most one perimeter per relax_mm of
+        # height: slower than the winding moves along the contour, so it never turns back
+        step = per * (z - prev.z) / relax_mm
+        rel = np.clip(lab * per, rel - step, rel + step)
+        # add points where neighbours drifted apart, drop every other where they crowd
+        gap = np.diff(np.append(rel, per))
+        du = np.diff(np.append(lab, 1.0))
+        extra = np.maximum(np.ceil(gap / spacing_mm).astype(np.int64) - 1, 0)
+        if extra.any():
+            rep = np.repeat(np.arange(len(rel)), extra)
+            frac = (np.arange(int(extra.sum())) - np.repeat(np.cumsum(extra) - extra, extra) + 1) \
+                / np.repeat(extra + 1, extra)
+            lab = np.concatenate([lab, lab[rep] + frac * du[rep]])
+            rel = np.concatenate([rel, rel[rep] + frac * gap[rep]])
+            order = np.argsort(lab, kind="stable")
+            lab, rel = lab[order], rel[order]
+        span = np.append(rel[1:], per) - np.concatenate([[0.0], rel[:-1]])
+        drop = (span < 0.5 * spacing_mm) & (np.arange(len(rel)) % 2 == 1)
+        if drop.any() and len(rel) - drop.sum() >= 8:
+            lab, rel = lab[~drop], rel[~drop]
+    pts, _ = _at_arc(xy, seg, seglen, cum, np.mod(s_seam + rel, per if per > 0 else 1.0))
+    return _Step(z=z, c=c, seglen=seglen[0], cum=cum[0], per=per, width=width, cent=cen[0],
+                 nloops=nloops, small=small, s_seam=s_seam, lab=lab, rel=rel, pts=pts, moved=moved)
+
+
+def _track_seam(contour_at, z0: float, z1: float, seam_dir, *, knots, step_mm: float,
                 spacing_mm: float, min_width: float, relax_mm: float) -> _Seam:
     """Carry the seam and reference points from z0 up to z1 along the surface.
 
     The seam starts where the ray from the bottom contour's centroid along ``seam_dir``
     leaves it; reference points start evenly spaced in arc length from it. Each step moves
     every point to the nearest point of the next contour (a path orthogonal to the
-    contours: the steepest ascent on the surface), keeps their order, and adds points where
-    two drift more than ``spacing_mm`` apart (drops some where they crowd). A winding that
-    sits at the same label on every turn thus passes each place one turn (h) higher than
-    the winding below, however the contour's shape changes, and the seam moves
-    continuously. Where the contour is too small to be wound (area/perimeter < min_width)
-    or the number of loops changes (the spring is cut there anyway), the points are spread
-    evenly in arc length again from the carried seam.
+    contours: the steepest ascent on the surface), keeps their order, relaxes them toward
+    even spacing over ``relax_mm`` of height, and adds points where two drift more than
+    ``spacing_mm`` apart (drops some where they crowd). So the seam moves continuously, and
+    where the contour changes fast (a near-flat shelf, a lobe that grows out of it) the
+    winding's position along it changes gradually instead of sliding back and folding.
+    Steps are ``step_mm`` high, halved (down to ``TRACK_MIN_MM``) where the contour moves
+    more than ``TRACK_MOVE_MM`` in one. Where the contour is too small to be wound
+    (area/perimeter < min_width) or its number of loops changes (the spring is cut there
+    anyway), the points are spread evenly in arc length again from the carried seam.
 
     contour_at(z) -> (E, 2) the followed contour at z, in traversal order, and its number
-    of loops that count.
+    of loops that count. knots: heights that are tracking heights too (where the contour's
+    motion changes: the layers' bounds and their intervals'), so that between two tracking
+    heights the band is as straight as the surface.
     """
-    n = max(1, int(math.ceil((z1 - z0) / step_mm)))
-    zt = np.linspace(z0, z1, n + 1) if z1 > z0 else np.array([z0])
+    steps = [_advance(None, contour_at, z0, seam_dir, spacing_mm, min_width, relax_mm)]
+    knots = np.append(np.unique(np.clip(np.asarray(knots, dtype=np.float64), z0, z1)), z1)
+    dz = step_mm
+    while steps[-1].z < z1:
+        zl = steps[-1].z
+        zn = min(zl + dz, float(knots[np.searchsorted(knots, zl, side="right")]))
+        nxt = _advance(steps[-1], contour_at, zn, seam_dir, spacing_mm, min_width, relax_mm)
+        if nxt.moved > TRACK_MOVE_MM and zn - zl > 2 * TRACK_MIN_MM:
+            dz = 0.5 * (zn - zl)
+            continue
+        steps.append(nxt)
+        dz = min(2 * dz, step_mm)
     labels, rels, xys, pers, stretch, offs = [], [], [], [], [], [0]
-    widths, cents = [], []
-    cxys, crels, ckeys, coffs = [], [], [], [0]
-    lab = rel = pts = None
-    prev_loops, prev_small, prev_per, prev_z = None, True, 0.0, z0
-    for zi in zt:
-        c, nloops = contour_at(float(zi))
-        xy = c[None]
-        seg, seglen, per_a, cen, area = _shape_stats(xy)
-        cum = np.cumsum(seglen, axis=1)
-        per = float(per_a[0])
-        widths.append(abs(float(area[0])) / per if per > 0 else 0.0)
-        cents.append(cen[0])
-        small = per <= 0 or abs(float(area[0])) / per < min_width
-        if pts is None:
-            s_seam = float(points_at_fraction(xy, np.zeros(1), seam_dir, full=True)[5][0])
-        else:
-            near = _Nearest(c, seglen[0], cum[0])
-            s_seam = float(near(pts[:1])[0])
-        # (a reset blends into the step below: only between two steps too small to wind)
-        if pts is None or (small and prev_small) or nloops != prev_loops or per <= 0:
-            m = max(8, int(math.ceil(per / spacing_mm)))
-            lab = np.arange(m) / m
-            rel = lab * per
-        else:
-            arc = near(pts)
-            expected = rel * (per / prev_per if prev_per > 0 else 1.0)
-            rel = np.clip(_unwrap(np.mod(arc - s_seam, per), expected, per), 0.0, per)
-            rel[0] = 0.0
-            rel = np.maximum.accumulate(rel)
-            # relax toward even spacing, at most by (1 - e^-1) of the way per relax_mm
-            alpha = 1.0 - math.exp(-(zi - prev_z) / relax_mm)
-            rel = (1.0 - alpha) * rel + alpha * lab * per
-            # add points where neighbours drifted apart, drop every other where they crowd
-            gap = np.diff(np.append(rel, per))
-            du = np.diff(np.append(lab, 1.0))
-            extra = np.maximum(np.ceil(gap / spacing_mm).astype(np.int64) - 1, 0)
-            if extra.any():
-                rep = np.repeat(np.arange(len(rel)), extra)
-                frac = (np.arange(int(extra.sum())) - np.repeat(np.cumsum(extra) - extra, extra) + 1) \
-                    / np.repeat(extra + 1, extra)
-                lab = np.concatenate([lab, lab[rep] + frac * du[rep]])
-                rel = np.concatenate([rel, rel[rep] + frac * gap[rep]])
-                order = np.argsort(lab, kind="stable")
-                lab, rel = lab[order], rel[order]
-            span = np.append(rel[1:], per) - np.concatenate([[0.0], rel[:-1]])
-            drop = (span < 0.5 * spacing_mm) & (np.arange(len(rel)) % 2 == 1)
-            if drop.any() and len(rel) - drop.sum() >= 8:
-                lab, rel = lab[~drop], rel[~drop]
-        pts, _ = _at_arc(xy, seg, seglen, cum, np.mod(s_seam + rel, per if per > 0 else 1.0))
+    cxys, crels, ckeys, coffs, sharps = [], [], [], [0], []
+    for k, st in enumerate(steps):
+        per, lab, rel = st.per, st.lab, st.rel
         gap = np.diff(np.append(rel, per))
         du = np.diff(np.append(lab, 1.0))
         stretch.append(float(np.max(gap / np.maximum(du, 1e-12))) / per if per > 0 else 1.0)
         labels.append(lab)
         rels.append(rel)
-        xys.append(pts)
+        xys.append(st.pts)
         pers.append(per)
         offs.append(offs[-1] + len(lab))
         # the contour from the seam round to it again, with each vertex's arc from the seam
         safe = per if per > 0 else 1.0
-        vrel = np.mod(cum[0] - seglen[0] - s_seam, safe)
+        vrel = np.mod(st.cum - st.seglen - st.s_seam, safe)
         order = np.argsort(vrel, kind="stable")
-        seam_pt = _at_arc(xy, seg, seglen, cum, np.array([np.mod(s_seam, safe)]))[0]
-        cxys.append(np.vstack([seam_pt, c[order], seam_pt]))
+        c = st.c
+        seg = np.roll(c, -1, axis=0) - c
+        seam_pt = _at_arc(c[None], seg[None], st.seglen[None], st.cum[None],
+                          np.array([np.mod(st.s_seam, safe)]))[0]
+        cc = np.vstack([seam_pt, c[order], seam_pt])
+        cxys.append(cc)
+        e_in = cc[1:-1] - cc[:-2]
+        e_out = cc[2:] - cc[1:-1]
+        turn = np.arctan2(e_in[:, 0] * e_out[:, 1] - e_in[:, 1] * e_out[:, 0], (e_in * e_out).sum(axis=1))
+        sharps.append(np.concatenate([[False], np.abs(turn) > math.radians(SHARP_DEG), [False]]))
         crel = np.concatenate([[0.0], vrel[order], [per]])
         crels.append(crel)
-        ckeys.append(len(ckeys) + crel / safe)
+        ckeys.append(k + crel / safe)
         coffs.append(coffs[-1] + len(crel))
-        prev_per, prev_loops, prev_z, prev_small = per, nloops, float(zi), small
-    return _Seam(z=zt, off=np.array(offs), label=np.concatenate(labels), rel=np.concatenate(rels),
-                 xy=np.vstack(xys), per=np.array(pers), stretch=np.array(stretch),
-                 width=np.array(widths), cent=np.array(cents),
-                 coff=np.array(coffs), cxy=np.vstack(cxys), crel=np.concatenate(crels),
+    return _Seam(z=np.array([st.z for st in steps]), off=np.array(offs),
+                 label=np.concatenate(labels), rel=np.concatenate(rels), xy=np.vstack(xys),
+                 per=np.array(pers), stretch=np.array(stretch),
+                 width=np.array([st.width for st in steps]),
+                 cent=np.array([st.cent for st in steps]), coff=np.array(coffs),
+                 cxy=np.vstack(cxys), crel=np.concatenate(crels), csharp=np.concatenate(sharps),
                  ckey=np.concatenate(ckeys))
 
 
@@ -524,6 +591,7 @@ class _LayerPlan:
     pairs: np.ndarray  # (n_int, E, 2) followed loop of every interval, padded by repetition
     lin: np.ndarray  # (n_int, E, 4): contour point x, y = lin[..., :2] + z·lin[..., 2:]
     n_big: np.ndarray  # (n_int,) loops at least as long as an end contour
+    n_pts: np.ndarray  # (n_int,) points of the followed loop (the rest is padding)
     lmax: float
     exit_centroid: np.ndarray
 
@@ -558,6 +626,7 @@ def _layer_plan(ly: _Layer, ref, lmin: float) -> _LayerPlan:
     lin3 = np.concatenate([lin] * 3)
     _, _, per, cen, _ = _shape_stats(lin3[..., :2] + zs[:, None, None] * lin3[..., 2:])
     return _LayerPlan(za=za, pairs=pairs, lin=lin, n_big=np.array(n_big),
+                      n_pts=np.array([len(pk) for pk in picks]),
                       lmax=float(per.max()), exit_centroid=cen[3 * n_int - 1])
 
 
@@ -591,9 +660,11 @@ def _wind(spring_id, layers, params, pitch, seam_dir, clockwise, chord_mm,
         plan = plans[li]
         iv = int(np.clip(np.searchsorted(plan.za, zq, side="right") - 1, 0, len(plan.za) - 1))
         c = plan.lin[iv, :, :2] + zq * plan.lin[iv, :, 2:]
+        c = c[:plan.n_pts[iv]]  # without the padding
         return (c[::-1] if clockwise else c), int(plan.n_big[iv])
 
-    seam = _track_seam(contour_at, float(zb[0]), float(zb[-1]), seam_dir, step_mm=TRACK_MM,
+    knots = np.concatenate([zb] + [plan.za for plan in plans])
+    seam = _track_seam(contour_at, float(zb[0]), float(zb[-1]), seam_dir, knots=knots, step_mm=TRACK_MM,
                        spacing_mm=TRACER_MM, min_width=END_WIDTHS * params.d,
                        relax_mm=SEAM_RELAX_TURNS * min(ly.h for ly in layers))
     # samples per turn from each layer's longest contour (chords of about chord_mm, also
@@ -602,7 +673,7 @@ def _wind(spring_id, layers, params, pitch, seam_dir, clockwise, chord_mm,
     for li, plan in enumerate(plans):
         in_layer = (seam.z >= zb[li]) & (seam.z <= zb[li + 1])
         stretch = float(seam.stretch[in_layer].max()) if in_layer.any() else 1.0
-        n_turn = int(np.clip(math.ceil(plan.lmax * max(stretch, 1.0) / chord_mm),
+        n_turn = int(np.clip(math.ceil(plan.lmax * min(max(stretch, 1.0), MAX_STRETCH) / chord_mm),
                              MIN_SAMPLES_PER_TURN, MAX_SAMPLES_PER_TURN))
         grids.append(np.arange(math.ceil(phib[li] * n_turn), phib[li + 1] * n_turn) / n_turn)
     grid = np.unique(np.concatenate(grids))
