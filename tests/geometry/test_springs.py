@@ -353,3 +353,66 @@ def test_springs_on_a_projected_shape_pack_and_lie_on_its_surface():
     for a, b in zip(springs.sub_springs, ref.sub_springs, strict=True):
         assert abs(a.turns - b.turns) < 0.01
         assert abs(a.length_mm - b.length_mm) < 0.002 * b.length_mm
+
+
+def _lobed_cone(*, z_lobe: float, amp: float, angle: float, slices: int = 120, sections: int = 96):
+    """An expanding cone (r = 20 + 0.3 z) out of which a lobe of ``amp`` mm grows at
+    ``angle`` within one 1 mm slab above ``z_lobe``: a near-flat shelf on which the contour's
+    length jumps by ~2·amp (the spot mesh's failure in small)."""
+    lay = layered_revolution(lambda z: 20.0 + 0.3 * z, height=H, slices=slices, sections=sections)
+    v = lay.vertices.copy()
+    ring = v[:-2]
+    th = np.arctan2(ring[:, 1], ring[:, 0])
+    bump = amp * np.exp(-(np.angle(np.exp(1j * (th - angle))) / 0.25) ** 2) * (ring[:, 2] >= z_lobe)
+    r = np.hypot(ring[:, 0], ring[:, 1]) + bump
+    v[:-2, 0], v[:-2, 1] = r * np.cos(th), r * np.sin(th)
+    return as_cone_shape(replace(lay, vertices=v))
+
+
+def _turns_back(flat: np.ndarray) -> int:
+    """Steps of the flat curve that reverse the one before (a fold)."""
+    d = np.diff(flat, axis=0)
+    dot = (d[1:] * d[:-1]).sum(axis=1)
+    return int(np.count_nonzero(dot < -0.5 * np.linalg.norm(d[1:], axis=1) * np.linalg.norm(d[:-1], axis=1)))
+
+
+def test_a_lobe_born_on_a_shelf_packs_at_the_first_seam(monkeypatch):
+    """Arc-length fractions from a seam slide back wherever the contour lengthens fast
+    before them (a lobe growing out of a shelf), by more than the winding moves on, and the
+    curve folds (main before the tracked seam: "strip crosses itself", packed only with the
+    seam turned). Carried reference points move the winding on gradually: it packs at the
+    first seam and first phase, never turns back, and keeps its gap."""
+    from springcam.geometry import springs as springs_mod
+
+    monkeypatch.setattr(springs_mod, "PHASES", (0.0,))  # no second try: the first one packs
+    shape = _lobed_cone(z_lobe=56.0, amp=40.0, angle=1.0)
+    params = spring_params(a_min=shape.min_fnz - 0.01)
+    out = make_springs(shape, params)
+    report = verify_springs(out)
+    assert report.ok and report.min_gap_mm >= params.g - 0.05
+    for sub in out.sub_springs:
+        assert shapely.LineString(sub.flat).is_simple, sub.id
+        assert _turns_back(sub.flat) == 0, sub.id
+        assert np.all(np.diff(sub.phi) > 0) and np.all(np.diff(sub.points[:, 2]) >= 0)
+
+
+def test_the_seam_moves_continuously_where_a_lobe_crosses_its_ray(monkeypatch):
+    """A lobe born on the seam's ray: its outermost crossing jumps out to the lobe's tip
+    (40 mm at once); the tracked seam follows the surface, so where the windings cross it
+    moves continuously (across the shelf, where the surface is flat, farther than a pitch),
+    and the start angle still says where it starts."""
+    from springcam.geometry import springs as springs_mod
+
+    monkeypatch.setattr(springs_mod, "PHASES", (0.0,))  # windings cross the seam at φ ∈ ℤ
+    shape = _lobed_cone(z_lobe=56.0, amp=40.0, angle=0.0)
+    params = spring_params(a_min=shape.min_fnz - 0.01)
+    out = make_springs(shape, params)
+    assert verify_springs(out).ok
+    sub = out.sub_springs[0]
+    k = np.flatnonzero(np.diff(np.floor(sub.phi + 1e-9)) > 0) + 1  # φ ∈ ℤ: on the seam
+    seam = sub.flat[k]
+    assert len(seam) >= 4
+    step = np.linalg.norm(np.diff(seam, axis=0), axis=1)
+    assert step.max() < 0.5 * 40.0, step  # (across the shelf the surface path runs far)
+    # the seam starts on the start angle's ray (the cone's axis is at the origin)
+    assert abs(np.degrees(np.arctan2(seam[0, 1], seam[0, 0]))) < 5.0

@@ -1,17 +1,30 @@
 """Springs on the optimised shape (paper Sec. 5) and the computed proof that they pack.
 
-A winding climbs h per turn: the point at height z sits at arc-length fraction
-frac(φ(z)) of the contour Ω(z) (the shape sliced at z, restricted to the branch's faces),
-measured from a seam that moves continuously, with φ(z) = ∫ dz / h(z). In a layer whose
-smallest slope a_l = min f·n_z is flatter than needed, h(z) shrinks to
-h_l = (d+g)·√(1−a_l²)/a_l (denser windings, better coverage), so the horizontal offset
-between neighbouring windings, ∫ a/√(1−a²) dz over one turn, stays ≥ d + g everywhere.
+A winding climbs h per turn: the point at height z sits at label frac(φ(z) + ψ) of the
+contour Ω(z) (the shape sliced at z, restricted to the branch's faces), with
+φ(z) = ∫ dz / h(z). In a layer whose smallest slope a_l = min f·n_z is flatter than
+needed, h(z) shrinks to h_l = (d+g)·√(1−a_l²)/a_l (denser windings, better coverage), so
+the horizontal offset between neighbouring windings, ∫ a/√(1−a²) dz over one turn, stays
+≥ d + g everywhere.
+
+Labels are carried up the surface (``_track_seam``): the seam (label 0) starts where the
+ray from the contour's centroid along the start angle leaves it, reference points start
+evenly spaced in arc length, and from one tracking height to the next every point moves
+to the nearest point of the next contour (a path orthogonal to the contours), relaxing
+toward even spacing more slowly than the winding moves along the contour. Arc-length
+fractions measured afresh at every height from a ray's crossing slide back wherever the
+contour lengthens fast before them (a near-flat shelf, a lobe growing out of it) or the
+outermost crossing jumps, and the winding folds there; carried labels do not. Between two
+tracking heights (≤ ``TRACK_MM`` apart, closer where the contour moves fast, and at every
+layer bound) a winding point is the blend, linear in z, of its label's points on the two
+contours; samples are added where it passes a contour corner. The phase ψ is 0 unless
+one of a spring's sub-springs does not pack (a narrow finger of a contour wound where it
+is born): then the next of ``PHASES`` that packs.
 
 A layer's contours come as intervals inside which every contour point moves linearly with
 z (``geometry.contours``: one per *critical interval* between two consecutive distinct
 vertex heights, or, on a mesh with a distinct height at nearly every vertex such as the
-projection's marching cubes, keyframe bands ≤ 0.25 mm apart), so all sample heights are
-evaluated in one numpy broadcast.
+projection's marching cubes, keyframe bands ≤ 0.25 mm apart).
 
 Ends and cuts: one spring per branch (maximal chain of the layer graph); a floor or lid
 (an end layer facing the other way than its neighbour) is not wound; caps are wound until
@@ -87,8 +100,10 @@ MAX_STRETCH = 4.0
 SHARP_DEG = 5.0
 #: spacing of the points that find a contour's nearest segments, mm
 NEAR_MM = 0.5
-#: … and relaxed toward even arc-length spacing with this time constant, in turns
-SEAM_RELAX_TURNS = float(__import__("os").environ.get("SEAM_TAU", "2.0"))
+#: reference points relax toward even arc-length spacing by at most one perimeter per this
+#: many turns: at most half as fast as the winding moves along the contour (it never
+#: turns back), and a contour that changed shape is evenly wound again within a few turns
+SEAM_RELAX_TURNS = 2.0
 #: phases (turns) tried for a spring's windings, in order, until every sub-spring packs
 PHASES = (0.0, 0.25, 0.5, 0.75)
 #: most turns a single spring may have (guards against a near-flat shape and a tiny h)
@@ -242,13 +257,17 @@ class _Seam:
     crel: np.ndarray  # arc of each of its points from the seam
     ckey: np.ndarray  # step index + crel / per (sorted)
     csharp: np.ndarray  # its points that turn more than SHARP_DEG
+    reset: np.ndarray  # (T,) bool: the step's points were spread anew
 
     def _cell(self, z):
         last = len(self.z) - 1
         a = np.clip(np.searchsorted(self.z, z, side="right") - 1, 0, last)
         b = np.minimum(a + 1, last)
         dz = self.z[b] - self.z[a]
-        return a, b, np.clip((z - self.z[a]) / np.where(dz > 0, dz, 1.0), 0.0, 1.0)
+        w = np.clip((z - self.z[a]) / np.where(dz > 0, dz, 1.0), 0.0, 1.0)
+        # below a step whose points were spread anew the points of the step below hold
+        # (the spring is cut there: the piece that ends there must not see the new ones)
+        return a, b, np.where(self.reset[b] & (b > a), 0.0, w)
 
     def place(self, z, t):
         """(k, 2) points of the winding at heights z (k,) with labels t (k,).
@@ -336,6 +355,7 @@ class _Step:
     rel: np.ndarray
     pts: np.ndarray
     moved: float  # how far the contour moved since the step below, mm
+    reset: bool  # the points were spread anew (not carried from the step below)
 
 
 def _advance(prev: _Step | None, contour_at, z: float, seam_dir, spacing_mm: float,
@@ -348,14 +368,15 @@ def _advance(prev: _Step | None, contour_at, z: float, seam_dir, spacing_mm: flo
     width = abs(float(area[0])) / per if per > 0 else 0.0
     small = per <= 0 or width < min_width
     moved = 0.0
-    if prev is None:
+    # (a reset blends into the step below: only between two steps too small to wind)
+    reset = prev is None or (small and prev.small) or nloops != prev.nloops or per <= 0
+    if reset:  # the seam where the ray along seam_dir leaves the contour
         s_seam = float(points_at_fraction(xy, np.zeros(1), seam_dir, full=True)[5][0])
     else:
         near = _Nearest(c, seglen[0], cum[0])
         arc = near(prev.pts)
         s_seam = float(arc[0])
-    # (a reset blends into the step below: only between two steps too small to wind)
-    if prev is None or (small and prev.small) or nloops != prev.nloops or per <= 0:
+    if reset:
         m = max(8, int(math.ceil(per / spacing_mm)))
         lab = np.arange(m) / m
         rel = lab * per
@@ -393,15 +414,17 @@ def _advance(prev: _Step | None, contour_at, z: float, seam_dir, spacing_mm: flo
             lab, rel = lab[~drop], rel[~drop]
     pts, _ = _at_arc(xy, seg, seglen, cum, np.mod(s_seam + rel, per if per > 0 else 1.0))
     return _Step(z=z, c=c, seglen=seglen[0], cum=cum[0], per=per, width=width, cent=cen[0],
-                 nloops=nloops, small=small, s_seam=s_seam, lab=lab, rel=rel, pts=pts, moved=moved)
+                 nloops=nloops, small=small, s_seam=s_seam, lab=lab, rel=rel, pts=pts, moved=moved,
+                 reset=reset)
 
 
 def _track_seam(contour_at, z0: float, z1: float, seam_dir, *, knots, step_mm: float,
                 spacing_mm: float, min_width: float, relax_mm: float) -> _Seam:
     """Carry the seam and reference points from z0 up to z1 along the surface.
 
-    The seam starts where the ray from the bottom contour's centroid along ``seam_dir``
-    leaves it; reference points start evenly spaced in arc length from it. Each step moves
+    The seam starts where the ray from the contour's centroid along ``seam_dir`` leaves it
+    (the outermost crossing), at the bottom and again wherever the points are spread anew
+    (below); reference points start evenly spaced in arc length from it. Each step moves
     every point to the nearest point of the next contour (a path orthogonal to the
     contours: the steepest ascent on the surface), keeps their order, relaxes them toward
     even spacing over ``relax_mm`` of height, and adds points where two drift more than
@@ -411,7 +434,7 @@ def _track_seam(contour_at, z0: float, z1: float, seam_dir, *, knots, step_mm: f
     Steps are ``step_mm`` high, halved (down to ``TRACK_MIN_MM``) where the contour moves
     more than ``TRACK_MOVE_MM`` in one. Where the contour is too small to be wound
     (area/perimeter < min_width) or its number of loops changes (the spring is cut there
-    anyway), the points are spread evenly in arc length again from the carried seam.
+    anyway), the points are spread evenly in arc length again, from the ray's seam.
 
     contour_at(z) -> (E, 2) the followed contour at z, in traversal order, and its number
     of loops that count. knots: heights that are tracking heights too (where the contour's
@@ -466,7 +489,7 @@ def _track_seam(contour_at, z0: float, z1: float, seam_dir, *, knots, step_mm: f
                  width=np.array([st.width for st in steps]),
                  cent=np.array([st.cent for st in steps]), coff=np.array(coffs),
                  cxy=np.vstack(cxys), crel=np.concatenate(crels), csharp=np.concatenate(sharps),
-                 ckey=np.concatenate(ckeys))
+                 ckey=np.concatenate(ckeys), reset=np.array([st.reset for st in steps]))
 
 
 # ----------------------------------------------------------------------------- springs
@@ -517,7 +540,10 @@ def make_springs(shape: ConeShape, params, *, clockwise: bool = False, start_ang
     shape : the optimised shape (``ConeShape.vertices`` are used, z unchanged)
     params : ``params.SpringParams`` (d, g, h, a_min)
     clockwise : winding direction seen from +z (counter-clockwise by default)
-    start_angle_deg : direction of the seam from each contour's centroid (0 = +x)
+    start_angle_deg : where each spring's seam starts: the ray from the centroid of its
+        first contour wide enough to wind (and of the first after a split or merge) along
+        this direction (0 = +x); from there the seam follows the surface, orthogonal to
+        the contours, and the windings cross it once per turn
     relax : shrink h in layers flatter than a_min to h_l = (d+g)·√(1−a_l²)/a_l
     chord_mm : target chord length of the polylines
 
@@ -663,7 +689,7 @@ def _wind(spring_id, layers, params, pitch, seam_dir, clockwise, chord_mm,
         c = c[:plan.n_pts[iv]]  # without the padding
         return (c[::-1] if clockwise else c), int(plan.n_big[iv])
 
-    knots = np.concatenate([zb] + [plan.za for plan in plans])
+    knots = zb
     seam = _track_seam(contour_at, float(zb[0]), float(zb[-1]), seam_dir, knots=knots, step_mm=TRACK_MM,
                        spacing_mm=TRACER_MM, min_width=END_WIDTHS * params.d,
                        relax_mm=SEAM_RELAX_TURNS * min(ly.h for ly in layers))
