@@ -396,23 +396,29 @@ def test_a_lobe_born_on_a_shelf_packs_at_the_first_seam(monkeypatch):
         assert np.all(np.diff(sub.phi) > 0) and np.all(np.diff(sub.points[:, 2]) >= 0)
 
 
-def test_the_seam_moves_continuously_where_a_lobe_crosses_its_ray(monkeypatch):
-    """A lobe born on the seam's ray: its outermost crossing jumps out to the lobe's tip
-    (40 mm at once); the tracked seam follows the surface, so where the windings cross it
-    moves continuously (across the shelf, where the surface is flat, farther than a pitch),
-    and the start angle still says where it starts."""
+def test_a_spring_that_does_not_pack_at_the_first_phase_takes_the_next(monkeypatch, caplog):
+    """A lobe born on the seam itself: the windings that cross the seam on the shelf crowd
+    there. The next phase (windings crossing the seam a quarter turn later) packs; the
+    spring keeps the first phase that does, says so, and is proven like any other."""
+    import logging
+
     from springcam.geometry import springs as springs_mod
 
-    monkeypatch.setattr(springs_mod, "PHASES", (0.0,))  # windings cross the seam at φ ∈ ℤ
-    shape = _lobed_cone(z_lobe=56.0, amp=40.0, angle=0.0)
+    shape = _lobed_cone(z_lobe=64.0, amp=40.0, angle=0.0)
     params = spring_params(a_min=shape.min_fnz - 0.01)
-    out = make_springs(shape, params)
-    assert verify_springs(out).ok
+    monkeypatch.setattr(springs_mod, "PHASES", (0.0,))
+    assert not verify_springs(make_springs(shape, params), raise_on_failure=False).ok
+    monkeypatch.undo()
+    with caplog.at_level(logging.INFO, logger="springcam.geometry.springs"):
+        out = make_springs(shape, params)
+    said = [r.getMessage() for r in caplog.records if "turn later" in r.getMessage()]
+    assert len(said) == 1 and said[0].startswith("S1:")
+    psi = float(said[0].split("the seam ")[1].split(" turn")[0])
+    assert psi in springs_mod.PHASES[1:]
+    report = verify_springs(out)
+    assert report.ok and report.min_gap_mm >= params.g - 0.05
+    # the seam starts on the start angle's ray (the cone's axis is at the origin): the
+    # windings cross it where φ + psi ∈ ℤ
     sub = out.sub_springs[0]
-    k = np.flatnonzero(np.diff(np.floor(sub.phi + 1e-9)) > 0) + 1  # φ ∈ ℤ: on the seam
-    seam = sub.flat[k]
-    assert len(seam) >= 4
-    step = np.linalg.norm(np.diff(seam, axis=0), axis=1)
-    assert step.max() < 0.5 * 40.0, step  # (across the shelf the surface path runs far)
-    # the seam starts on the start angle's ray (the cone's axis is at the origin)
-    assert abs(np.degrees(np.arctan2(seam[0, 1], seam[0, 0]))) < 5.0
+    k = np.flatnonzero(np.diff(np.floor(sub.phi + psi + 1e-9)) > 0) + 1
+    assert abs(np.degrees(np.arctan2(sub.flat[k[0], 1], sub.flat[k[0], 0]))) < 5.0

@@ -359,7 +359,7 @@ class _Step:
 
 
 def _advance(prev: _Step | None, contour_at, z: float, seam_dir, spacing_mm: float,
-             min_width: float, relax_mm: float) -> _Step:
+             min_width: float, relax_mm) -> _Step:
     c, nloops = contour_at(z)
     xy = c[None]
     seg, seglen, per_a, cen, area = _shape_stats(xy)
@@ -394,7 +394,7 @@ def _advance(prev: _Step | None, contour_at, z: float, seam_dir, spacing_mm: flo
                     float(np.max(np.abs(gap_new - gap_old))))
         # relax toward even spacing, each point by at most one perimeter per relax_mm of
         # height: slower than the winding moves along the contour, so it never turns back
-        step = per * (z - prev.z) / relax_mm
+        step = per * (z - prev.z) / relax_mm(z)
         rel = np.clip(lab * per, rel - step, rel + step)
         # add points where neighbours drifted apart, drop every other where they crowd
         gap = np.diff(np.append(rel, per))
@@ -419,7 +419,7 @@ def _advance(prev: _Step | None, contour_at, z: float, seam_dir, spacing_mm: flo
 
 
 def _track_seam(contour_at, z0: float, z1: float, seam_dir, *, knots, step_mm: float,
-                spacing_mm: float, min_width: float, relax_mm: float) -> _Seam:
+                spacing_mm: float, min_width: float, relax_mm) -> _Seam:
     """Carry the seam and reference points from z0 up to z1 along the surface.
 
     The seam starts where the ray from the contour's centroid along ``seam_dir`` leaves it
@@ -427,7 +427,7 @@ def _track_seam(contour_at, z0: float, z1: float, seam_dir, *, knots, step_mm: f
     (below); reference points start evenly spaced in arc length from it. Each step moves
     every point to the nearest point of the next contour (a path orthogonal to the
     contours: the steepest ascent on the surface), keeps their order, relaxes them toward
-    even spacing over ``relax_mm`` of height, and adds points where two drift more than
+    even spacing by at most one perimeter per ``relax_mm(z)`` of height, and adds points where two drift more than
     ``spacing_mm`` apart (drops some where they crowd). So the seam moves continuously, and
     where the contour changes fast (a near-flat shelf, a lobe that grows out of it) the
     winding's position along it changes gradually instead of sliding back and folding.
@@ -692,7 +692,8 @@ def _wind(spring_id, layers, params, pitch, seam_dir, clockwise, chord_mm,
     knots = zb
     seam = _track_seam(contour_at, float(zb[0]), float(zb[-1]), seam_dir, knots=knots, step_mm=TRACK_MM,
                        spacing_mm=TRACER_MM, min_width=END_WIDTHS * params.d,
-                       relax_mm=SEAM_RELAX_TURNS * min(ly.h for ly in layers))
+                       relax_mm=lambda zq: SEAM_RELAX_TURNS * layers[int(np.clip(
+                           np.searchsorted(zb, zq, side="right") - 1, 0, len(layers) - 1))].h)
     # samples per turn from each layer's longest contour (chords of about chord_mm, also
     # where the reference points have spread apart)
     grids = [phib]
