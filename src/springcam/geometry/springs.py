@@ -101,9 +101,16 @@ SHARP_DEG = 5.0
 #: spacing of the points that find a contour's nearest segments, mm
 NEAR_MM = 0.5
 #: reference points relax toward even arc-length spacing by at most one perimeter per this
-#: many turns: at most half as fast as the winding moves along the contour (it never
-#: turns back), and a contour that changed shape is evenly wound again within a few turns
-SEAM_RELAX_TURNS = 2.0
+#: many turns (first try: a quarter as fast as the winding moves along the contour, so it
+#: never turns back), or at once (0: second try, where a large part of the contour retracts)
+RELAX_TRIES = (4.0, 0.0)
+#: seam start directions compared per spring (turns of the start angle, degrees; the first
+#: is the start angle itself) …
+SEAM_CANDIDATES = (0.0, 45.0, 90.0, 135.0, 180.0, 225.0, 270.0, 315.0)
+#: … by how far their seam moves, probed every this many mm of height …
+SEAM_PROBE_MM = 0.5
+#: … another replaces the start angle only where its seam moves less than this times as far
+SEAM_PREFER = 0.8
 #: phases (turns) tried for a spring's windings, in order, until every sub-spring packs
 PHASES = (0.0, 0.25, 0.5, 0.75)
 #: most turns a single spring may have (guards against a near-flat shape and a tiny h)
@@ -394,8 +401,12 @@ def _advance(prev: _Step | None, contour_at, z: float, seam_dir, spacing_mm: flo
                     float(np.max(np.abs(gap_new - gap_old))))
         # relax toward even spacing, each point by at most one perimeter per relax_mm of
         # height: slower than the winding moves along the contour, so it never turns back
-        step = per * (z - prev.z) / relax_mm(z)
-        rel = np.clip(lab * per, rel - step, rel + step)
+        rm = relax_mm(z)
+        if rm > 0:
+            step = per * (z - prev.z) / rm
+            rel = np.clip(lab * per, rel - step, rel + step)
+        else:
+            rel = lab * per
         # add points where neighbours drifted apart, drop every other where they crowd
         gap = np.diff(np.append(rel, per))
         du = np.diff(np.append(lab, 1.0))
@@ -416,6 +427,46 @@ def _advance(prev: _Step | None, contour_at, z: float, seam_dir, spacing_mm: flo
     return _Step(z=z, c=c, seglen=seglen[0], cum=cum[0], per=per, width=width, cent=cen[0],
                  nloops=nloops, small=small, s_seam=s_seam, lab=lab, rel=rel, pts=pts, moved=moved,
                  reset=reset)
+
+
+def _steady_seam(contour_at, z0: float, z1: float, seam_dir, *, min_width: float,
+                 spring_id: str = "") -> np.ndarray:
+    """The start direction, among ``SEAM_CANDIDATES`` turns of ``seam_dir``, whose seam
+    moves least on its way up (summed xy steps of the carried seam point, every
+    ``SEAM_PROBE_MM``): a seam on a part of the contour that grows out or retracts (an
+    arm, a lobe) is dragged along it and every label with it, while one on a steady part
+    only moves across. ``seam_dir`` itself is kept unless another moves less than
+    ``SEAM_PREFER`` times as much."""
+    base = math.atan2(float(seam_dir[1]), float(seam_dir[0]))
+    angles = base + np.radians(np.asarray(SEAM_CANDIDATES, dtype=np.float64))
+    dirs = np.column_stack([np.cos(angles), np.sin(angles)])
+    n = max(1, int(math.ceil((z1 - z0) / SEAM_PROBE_MM)))
+    length = np.zeros(len(dirs))
+    pts = None
+    prev_small, prev_loops = True, None
+    for zi in np.linspace(z0, z1, n + 1):
+        c, nloops = contour_at(float(zi))
+        xy = c[None]
+        seg, seglen, per_a, _, area = _shape_stats(xy)
+        per = float(per_a[0])
+        small = per <= 0 or abs(float(area[0])) / per < min_width
+        cum = np.cumsum(seglen, axis=1)
+        if pts is None or (small and prev_small) or nloops != prev_loops or per <= 0:
+            rays = np.stack([points_at_fraction(xy, np.zeros(1), u)[0][0] for u in dirs])
+            pts = rays
+        else:
+            arc = _Nearest(c, seglen[0], cum[0])(pts)
+            new, _ = _at_arc(xy, seg, seglen, cum, np.mod(arc, per))
+            length += np.linalg.norm(new - pts, axis=1)
+            pts = new
+        prev_small, prev_loops = small, nloops
+    k = int(np.argmin(length))
+    if length[k] < SEAM_PREFER * length[0]:
+        log.info("%s: seam started %g° from the start angle (it moves %.0f mm on the surface "
+                 "there, %.0f mm at the start angle)", spring_id, SEAM_CANDIDATES[k], length[k],
+                 length[0])
+        return dirs[k]
+    return dirs[0]
 
 
 def _track_seam(contour_at, z0: float, z1: float, seam_dir, *, knots, step_mm: float,
@@ -690,123 +741,133 @@ def _wind(spring_id, layers, params, pitch, seam_dir, clockwise, chord_mm,
         return (c[::-1] if clockwise else c), int(plan.n_big[iv])
 
     knots = zb
-    seam = _track_seam(contour_at, float(zb[0]), float(zb[-1]), seam_dir, knots=knots, step_mm=TRACK_MM,
-                       spacing_mm=TRACER_MM, min_width=END_WIDTHS * params.d,
-                       relax_mm=lambda zq: SEAM_RELAX_TURNS * layers[int(np.clip(
-                           np.searchsorted(zb, zq, side="right") - 1, 0, len(layers) - 1))].h)
-    # samples per turn from each layer's longest contour (chords of about chord_mm, also
-    # where the reference points have spread apart)
-    grids = [phib]
-    for li, plan in enumerate(plans):
-        in_layer = (seam.z >= zb[li]) & (seam.z <= zb[li + 1])
-        stretch = float(seam.stretch[in_layer].max()) if in_layer.any() else 1.0
-        n_turn = int(np.clip(math.ceil(plan.lmax * min(max(stretch, 1.0), MAX_STRETCH) / chord_mm),
-                             MIN_SAMPLES_PER_TURN, MAX_SAMPLES_PER_TURN))
-        grids.append(np.arange(math.ceil(phib[li] * n_turn), phib[li + 1] * n_turn) / n_turn)
-    grid = np.unique(np.concatenate(grids))
-    phi_z = np.interp(seam.z, zb, phib)
-
-    def lay(psi: float) -> Spring | None:
-        """The spring whose windings cross the seam at φ + psi ∈ ℤ."""
-        phi = np.unique(np.concatenate([grid, seam.breakpoints(phi_z + psi) - psi]))
-        z = np.interp(phi, phib, zb)
-        which = np.clip(np.searchsorted(zb, z, side="right") - 1, 0, len(layers) - 1)
-        pts = np.column_stack([seam.place(z, np.mod(phi + psi, 1.0)), z])
-        width = seam.between(seam.width, z)  # area/perimeter: ≤ the inradius of a convex contour
-        cent = np.column_stack([seam.between(seam.cent[:, 0], z), seam.between(seam.cent[:, 1], z)])
-        nloops = np.zeros(len(z), dtype=np.int64)
+    seam_dir = _steady_seam(contour_at, float(zb[0]), float(zb[-1]), seam_dir,
+                            min_width=END_WIDTHS * params.d, spring_id=spring_id)
+    def layout(tau: float):
+        """``lay`` on labels carried with relaxation ``tau`` (turns per perimeter)."""
+        seam = _track_seam(contour_at, float(zb[0]), float(zb[-1]), seam_dir, knots=knots, step_mm=TRACK_MM,
+                           spacing_mm=TRACER_MM, min_width=END_WIDTHS * params.d,
+                           relax_mm=lambda zq: tau * layers[int(np.clip(
+                               np.searchsorted(zb, zq, side="right") - 1, 0, len(layers) - 1))].h)
+        # samples per turn from each layer's longest contour (chords of about chord_mm, also
+        # where the reference points have spread apart)
+        grids = [phib]
         for li, plan in enumerate(plans):
-            sel = np.flatnonzero(which == li)
-            iv_of = np.clip(np.searchsorted(plan.za, z[sel], side="right") - 1, 0, len(plan.za) - 1)
-            nloops[sel] = plan.n_big[iv_of]
-        # drop points that coincide with their predecessor (GEOS dislikes them)
-        step_len = np.linalg.norm(np.diff(pts, axis=0), axis=1)
-        keep_pt = np.concatenate([[True], step_len > 1e-6])
-        pts, phi, z = pts[keep_pt], phi[keep_pt], z[keep_pt]
-        which, width, cent, nloops = which[keep_pt], width[keep_pt], cent[keep_pt], nloops[keep_pt]
-        n = len(z)
-        keep = np.isfinite(pts[:, 0])
-        # clean ends: wind into caps until the contour is too small
-        good = keep & (width >= END_WIDTHS * params.d)
-        # where the contour splits or merges, the loop has a neck narrower than the strip just
-        # before the split (after a merge): leave ``neck`` turns out and start a new
-        # sub-spring; at a branch slice the spring ends there
-        cut = np.zeros(n, dtype=bool)
-        neck = NECK_FACTOR * params.d / pitch
-        multi = nloops > 1
-        top_multi = multi & (which == len(layers) - 1)
-        if split_above and top_multi.any():
-            good &= phi < phi[np.flatnonzero(top_multi)[0]] - neck
-        bottom_multi = multi & (which == 0)
-        if split_below and bottom_multi.any():
-            good &= phi > phi[np.flatnonzero(bottom_multi)[-1]] + neck
-        for i in np.flatnonzero(np.diff(nloops) != 0) + 1:
-            if not (good[i - 1] or good[i]):
-                continue
-            if nloops[i] > nloops[i - 1]:  # split going up
-                good &= ~((phi > phi[i] - neck) & (phi < phi[i]))
-            else:  # merge going up
-                good &= ~((phi >= phi[i - 1]) & (phi < phi[i - 1] + neck))
-            cut[i] = True
-        if not good.any():
-            return None
-        idx = np.flatnonzero(good)
-        axis_xy = np.nanmean(cent[idx], axis=0)
+            in_layer = (seam.z >= zb[li]) & (seam.z <= zb[li + 1])
+            stretch = float(seam.stretch[in_layer].max()) if in_layer.any() else 1.0
+            n_turn = int(np.clip(math.ceil(plan.lmax * min(max(stretch, 1.0), MAX_STRETCH) / chord_mm),
+                                 MIN_SAMPLES_PER_TURN, MAX_SAMPLES_PER_TURN))
+            grids.append(np.arange(math.ceil(phib[li] * n_turn), phib[li + 1] * n_turn) / n_turn)
+        grid = np.unique(np.concatenate(grids))
+        phi_z = np.interp(seam.z, zb, phib)
 
-        # sub-springs: runs of consecutive kept samples with one f, also cut at the splits
-        fs = np.array([ly.f for ly in layers])
-        run_of_layer = np.concatenate([[0], np.cumsum(fs[1:] != fs[:-1])])
-        runs = run_of_layer[which]
-        start = np.zeros(n, dtype=bool)
-        start[idx[0]] = True
-        start[1:] |= good[1:] & (~good[:-1] | (runs[1:] != runs[:-1]) | cut[1:])
-        piece = np.cumsum(start)
-        subs = []
-        for k in np.unique(piece[idx]):
-            rows = idx[piece[idx] == k]
-            a, b = int(rows[0]), int(rows[-1])
-            # the sample at an f switch ends the lower piece and starts the upper one (it lies
-            # on the shared slice)
-            lids = tuple(dict.fromkeys(int(layers[w].lid) for w in which[a:b + 1]))
-            if b + 1 < n and good[b + 1] and runs[b + 1] != runs[b] and not cut[b + 1]:
-                b += 1
-            p = pts[a:b + 1]
-            if len(p) < 2 or phi[b] - phi[a] < MIN_SUB_TURNS:
-                if len(p) >= 2:
-                    log.info("%s: dropped a %.2f-turn piece at z = %.1f mm (too short to be a part)",
-                             spring_id, phi[b] - phi[a], z[a])
-                continue
-            ph = phi[a:b + 1]
-            p, ph = trim_crowded_ends(p, ph, params.d, params.g - GAP_TOL_MM, clockwise)
-            if len(p) < 2 or ph[-1] - ph[0] < MIN_SUB_TURNS:
-                continue
-            gap, _, _ = _min_gap(p[:, :2], ph, p[:, 2], params.d, clockwise)
-            subs.append(SubSpring(
-                id=f"{spring_id}.{len(subs) + 1}", spring_id=spring_id, points=p, flat=p[:, :2],
-                f=int(fs[which[a]]), turns=float(ph[-1] - ph[0]),
-                length_mm=float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum()),
-                z_range=(float(p[0, 2]), float(p[-1, 2])), layers=lids, min_gap_mm=float(gap), phi=ph,
-            ))
-        if not subs:
-            return None
-        return Spring(id=spring_id, sub_springs=tuple(subs), axis_xy=axis_xy, clockwise=clockwise)
+        def lay(psi: float) -> Spring | None:
+            """The spring whose windings cross the seam at φ + psi ∈ ℤ."""
+            phi = np.unique(np.concatenate([grid, seam.breakpoints(phi_z + psi) - psi]))
+            z = np.interp(phi, phib, zb)
+            which = np.clip(np.searchsorted(zb, z, side="right") - 1, 0, len(layers) - 1)
+            pts = np.column_stack([seam.place(z, np.mod(phi + psi, 1.0)), z])
+            width = seam.between(seam.width, z)  # area/perimeter: ≤ the inradius of a convex contour
+            cent = np.column_stack([seam.between(seam.cent[:, 0], z), seam.between(seam.cent[:, 1], z)])
+            nloops = np.zeros(len(z), dtype=np.int64)
+            for li, plan in enumerate(plans):
+                sel = np.flatnonzero(which == li)
+                iv_of = np.clip(np.searchsorted(plan.za, z[sel], side="right") - 1, 0, len(plan.za) - 1)
+                nloops[sel] = plan.n_big[iv_of]
+            # drop points that coincide with their predecessor (GEOS dislikes them)
+            step_len = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+            keep_pt = np.concatenate([[True], step_len > 1e-6])
+            pts, phi, z = pts[keep_pt], phi[keep_pt], z[keep_pt]
+            which, width, cent, nloops = which[keep_pt], width[keep_pt], cent[keep_pt], nloops[keep_pt]
+            n = len(z)
+            keep = np.isfinite(pts[:, 0])
+            # clean ends: wind into caps until the contour is too small
+            good = keep & (width >= END_WIDTHS * params.d)
+            # where the contour splits or merges, the loop has a neck narrower than the strip just
+            # before the split (after a merge): leave ``neck`` turns out and start a new
+            # sub-spring; at a branch slice the spring ends there
+            cut = np.zeros(n, dtype=bool)
+            neck = NECK_FACTOR * params.d / pitch
+            multi = nloops > 1
+            top_multi = multi & (which == len(layers) - 1)
+            if split_above and top_multi.any():
+                good &= phi < phi[np.flatnonzero(top_multi)[0]] - neck
+            bottom_multi = multi & (which == 0)
+            if split_below and bottom_multi.any():
+                good &= phi > phi[np.flatnonzero(bottom_multi)[-1]] + neck
+            for i in np.flatnonzero(np.diff(nloops) != 0) + 1:
+                if not (good[i - 1] or good[i]):
+                    continue
+                if nloops[i] > nloops[i - 1]:  # split going up
+                    good &= ~((phi > phi[i] - neck) & (phi < phi[i]))
+                else:  # merge going up
+                    good &= ~((phi >= phi[i - 1]) & (phi < phi[i - 1] + neck))
+                cut[i] = True
+            if not good.any():
+                return None
+            idx = np.flatnonzero(good)
+            axis_xy = np.nanmean(cent[idx], axis=0)
+
+            # sub-springs: runs of consecutive kept samples with one f, also cut at the splits
+            fs = np.array([ly.f for ly in layers])
+            run_of_layer = np.concatenate([[0], np.cumsum(fs[1:] != fs[:-1])])
+            runs = run_of_layer[which]
+            start = np.zeros(n, dtype=bool)
+            start[idx[0]] = True
+            start[1:] |= good[1:] & (~good[:-1] | (runs[1:] != runs[:-1]) | cut[1:])
+            piece = np.cumsum(start)
+            subs = []
+            for k in np.unique(piece[idx]):
+                rows = idx[piece[idx] == k]
+                a, b = int(rows[0]), int(rows[-1])
+                # the sample at an f switch ends the lower piece and starts the upper one (it lies
+                # on the shared slice)
+                lids = tuple(dict.fromkeys(int(layers[w].lid) for w in which[a:b + 1]))
+                if b + 1 < n and good[b + 1] and runs[b + 1] != runs[b] and not cut[b + 1]:
+                    b += 1
+                p = pts[a:b + 1]
+                if len(p) < 2 or phi[b] - phi[a] < MIN_SUB_TURNS:
+                    if len(p) >= 2:
+                        log.info("%s: dropped a %.2f-turn piece at z = %.1f mm (too short to be a part)",
+                                 spring_id, phi[b] - phi[a], z[a])
+                    continue
+                ph = phi[a:b + 1]
+                p, ph = trim_crowded_ends(p, ph, params.d, params.g - GAP_TOL_MM, clockwise)
+                if len(p) < 2 or ph[-1] - ph[0] < MIN_SUB_TURNS:
+                    continue
+                gap, _, _ = _min_gap(p[:, :2], ph, p[:, 2], params.d, clockwise)
+                subs.append(SubSpring(
+                    id=f"{spring_id}.{len(subs) + 1}", spring_id=spring_id, points=p, flat=p[:, :2],
+                    f=int(fs[which[a]]), turns=float(ph[-1] - ph[0]),
+                    length_mm=float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum()),
+                    z_range=(float(p[0, 2]), float(p[-1, 2])), layers=lids, min_gap_mm=float(gap), phi=ph,
+                ))
+            if not subs:
+                return None
+            return Spring(id=spring_id, sub_springs=tuple(subs), axis_xy=axis_xy, clockwise=clockwise)
+        return lay
 
     # the winding's phase: where its windings cross the seam. A narrow finger of a contour
     # (narrower than the strip is wide on both sides) that is wound where it is born folds
     # the strip; one quarter turn later it has grown wide enough, or the windings pass it
     # before it exists: the first phase whose every sub-spring packs (same proof as
     # verify_springs) is kept
+    # the relaxation: slow first (labels stay with their places), then none (labels evenly
+    # spaced in arc length from the seam at every height: where a large part of the contour
+    # retracts, carried labels crowd at its base and the windings dwell there)
     first = None
-    for k, psi in enumerate(PHASES):
-        spring = lay(psi)
-        if spring is None:
-            return None
-        if all(check_sub_spring(sub, params.d, params.g, clockwise).ok for sub in spring.sub_springs):
-            if k:
-                log.info("%s: windings cross the seam %g turn later (at the first phase a "
-                         "sub-spring does not pack)", spring_id, psi)
-            return spring
-        first = first or spring
+    for i, tau in enumerate(RELAX_TRIES):
+        lay = layout(tau)
+        for k, psi in enumerate(PHASES):
+            spring = lay(psi)
+            if spring is None:
+                return None
+            if all(check_sub_spring(sub, params.d, params.g, clockwise).ok for sub in spring.sub_springs):
+                if i or k:
+                    log.info("%s: windings cross the seam %g turn later, labels relaxed over %g "
+                             "turns (at the first try a sub-spring does not pack)", spring_id, psi, tau)
+                return spring
+            first = first or spring
     return first
 
 
