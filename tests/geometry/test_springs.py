@@ -355,15 +355,18 @@ def test_springs_on_a_projected_shape_pack_and_lie_on_its_surface():
         assert abs(a.length_mm - b.length_mm) < 0.002 * b.length_mm
 
 
-def _lobed_cone(*, z_lobe: float, amp: float, angle: float, slices: int = 120, sections: int = 96):
+def _lobed_cone(*, z_lobe: float, amp: float, angle: float, grow: float = 0.0,
+                slices: int = 120, sections: int = 96):
     """An expanding cone (r = 20 + 0.3 z) out of which a lobe of ``amp`` mm grows at
-    ``angle`` within one 1 mm slab above ``z_lobe``: a near-flat shelf on which the contour's
-    length jumps by ~2·amp (the spot mesh's failure in small)."""
+    ``angle``: within one 1 mm slab above ``z_lobe`` (``grow`` = 0: a near-flat shelf on
+    which the contour's length jumps by ~2·amp, the spot mesh's failure in small), or
+    evenly over ``grow`` mm above it (an arm growing out)."""
     lay = layered_revolution(lambda z: 20.0 + 0.3 * z, height=H, slices=slices, sections=sections)
     v = lay.vertices.copy()
     ring = v[:-2]
     th = np.arctan2(ring[:, 1], ring[:, 0])
-    bump = amp * np.exp(-(np.angle(np.exp(1j * (th - angle))) / 0.25) ** 2) * (ring[:, 2] >= z_lobe)
+    rise = (ring[:, 2] >= z_lobe) if grow <= 0 else np.clip((ring[:, 2] - z_lobe) / grow, 0.0, 1.0)
+    bump = amp * np.exp(-(np.angle(np.exp(1j * (th - angle))) / 0.25) ** 2) * rise
     r = np.hypot(ring[:, 0], ring[:, 1]) + bump
     v[:-2, 0], v[:-2, 1] = r * np.cos(th), r * np.sin(th)
     return as_cone_shape(replace(lay, vertices=v))
@@ -385,6 +388,8 @@ def test_a_lobe_born_on_a_shelf_packs_at_the_first_seam(monkeypatch):
     from springcam.geometry import springs as springs_mod
 
     monkeypatch.setattr(springs_mod, "PHASES", (0.0,))  # no second try: the first one packs
+    monkeypatch.setattr(springs_mod, "RELAX_TRIES", springs_mod.RELAX_TRIES[:1])
+    monkeypatch.setattr(springs_mod, "SEAM_CANDIDATES", (0.0,))  # the seam at the start angle
     shape = _lobed_cone(z_lobe=56.0, amp=40.0, angle=1.0)
     params = spring_params(a_min=shape.min_fnz - 0.01)
     out = make_springs(shape, params)
@@ -396,29 +401,26 @@ def test_a_lobe_born_on_a_shelf_packs_at_the_first_seam(monkeypatch):
         assert np.all(np.diff(sub.phi) > 0) and np.all(np.diff(sub.points[:, 2]) >= 0)
 
 
-def test_a_spring_that_does_not_pack_at_the_first_phase_takes_the_next(monkeypatch, caplog):
-    """A lobe born on the seam itself: the windings that cross the seam on the shelf crowd
-    there. The next phase (windings crossing the seam a quarter turn later) packs; the
-    spring keeps the first phase that does, says so, and is proven like any other."""
-    import logging
+def test_the_seam_starts_where_it_moves_least_not_on_a_growing_arm():
+    """A contour out of which an arm grows along the start angle's ray: a seam carried on
+    the surface from there rides out on the arm's tip (100 mm), dragging every label with
+    it. The seam starts at a turn of the start angle where it hardly moves; on a contour
+    that only grows evenly, the start angle is kept."""
+    from springcam.geometry.springs import SEAM_CANDIDATES, _steady_seam
 
-    from springcam.geometry import springs as springs_mod
+    theta = np.linspace(0, 2 * np.pi, 360, endpoint=False)
 
-    shape = _lobed_cone(z_lobe=64.0, amp=40.0, angle=0.0)
-    params = spring_params(a_min=shape.min_fnz - 0.01)
-    monkeypatch.setattr(springs_mod, "PHASES", (0.0,))
-    assert not verify_springs(make_springs(shape, params), raise_on_failure=False).ok
-    monkeypatch.undo()
-    with caplog.at_level(logging.INFO, logger="springcam.geometry.springs"):
-        out = make_springs(shape, params)
-    said = [r.getMessage() for r in caplog.records if "turn later" in r.getMessage()]
-    assert len(said) == 1 and said[0].startswith("S1:")
-    psi = float(said[0].split("the seam ")[1].split(" turn")[0])
-    assert psi in springs_mod.PHASES[1:]
-    report = verify_springs(out)
-    assert report.ok and report.min_gap_mm >= params.g - 0.05
-    # the seam starts on the start angle's ray (the cone's axis is at the origin): the
-    # windings cross it where φ + psi ∈ ℤ
-    sub = out.sub_springs[0]
-    k = np.flatnonzero(np.diff(np.floor(sub.phi + psi + 1e-9)) > 0) + 1
-    assert abs(np.degrees(np.arctan2(sub.flat[k[0], 1], sub.flat[k[0], 0]))) < 5.0
+    def arm(z):
+        r = 30.0 + 0.3 * z + 5.0 * z * np.exp(-(np.angle(np.exp(1j * theta)) / 0.1) ** 2)
+        return np.column_stack([r * np.cos(theta), r * np.sin(theta)]), 1
+
+    def even(z):
+        r = 30.0 + 0.3 * z
+        return np.column_stack([r * np.cos(theta), r * np.sin(theta)]), 1
+
+    u = _steady_seam(arm, 0.0, 20.0, np.array([1.0, 0.0]), min_width=2.0)
+    turned = np.degrees(np.arctan2(u[1], u[0])) % 360.0
+    assert turned != pytest.approx(0.0, abs=1.0)
+    assert min(abs(turned - c) for c in SEAM_CANDIDATES) < 1e-6
+    keep = _steady_seam(even, 0.0, 20.0, np.array([0.0, 1.0]), min_width=2.0)
+    np.testing.assert_allclose(keep, [0.0, 1.0], atol=1e-12)
