@@ -213,7 +213,8 @@ def analyze(path, *, cones: int = 4, slices: int = 30, height_mm: float = 200.0,
 
 
 def springs(shape, params, *, clockwise: bool = False, start_angle_deg: float = 0.0,
-            relax: bool = True, verify: bool = True, stages: Stages | None = None):
+            relax: bool = True, verify: bool = True, stages: Stages | None = None,
+            accept=None):
     """Springs on an optimised ``ConeShape`` and their packability proof.
 
     Returns a ``SpringSet``; raises ``GeometryError`` naming the sub-spring that does not pack.
@@ -223,7 +224,7 @@ def springs(shape, params, *, clockwise: bool = False, start_angle_deg: float = 
     stages = stages if stages is not None else Stages()
     with stages.stage("springs"):
         out = make_springs(shape, params, clockwise=clockwise, start_angle_deg=start_angle_deg,
-                           relax=relax)
+                           relax=relax, accept=accept)
     if verify:
         with stages.stage("springs: verify"):
             verify_springs(out)
@@ -302,6 +303,9 @@ def plan_geometry(path, *, d: float | None = None, h: float | None = None,
     # flat gaps keep a margin over g after the polyline is discretised (tol.SLOPE_MARGIN)
     a_shape = min(params.a_min + tol.SLOPE_MARGIN, 0.95)
 
+    def cuttable(sub) -> bool:  # CAM's test, also inside the springs stage's own tries
+        return _cuttable(sub, params.d, spring_profile or params.profile or None)
+
     def attempt(an):
         shape = optimize(an, a_min=a_shape, stages=stages, **op_kw)
         # where the windings are split into half turns depends on the seam; a layout whose
@@ -310,7 +314,7 @@ def plan_geometry(path, *, d: float | None = None, h: float | None = None,
         for step in SEAM_STEPS_DEG:
             angle = (start_angle_deg + step) % 360.0
             spring_set = springs(shape, params, clockwise=clockwise, start_angle_deg=angle,
-                                 verify=False, stages=stages)
+                                 verify=False, stages=stages, accept=cuttable)
             try:
                 with stages.stage("springs: verify"):
                     report = verify_springs(spring_set)
@@ -337,16 +341,32 @@ def plan_geometry(path, *, d: float | None = None, h: float | None = None,
     return PlanGeometry(str(path), analysis, shape, params, spring_set, report, seam)
 
 
-def _check_cuttable(spring_set, spring_profile=None) -> None:
-    """CAM's own test of every strip (kerf + web between windings), run while the geometry
-    can still change: a layout the proof accepts but CAM would refuse is tried again."""
+def _cuttable(sub, d: float, spring_profile=None) -> bool:
+    """Whether CAM's test of one strip (``_check_cuttable``) passes: the springs stage
+    keeps trying a spring's seam and phase until it does."""
+    from springcam.errors import GeometryError, LayoutError
+
+    try:
+        _check_cuttable_one(sub, d, spring_profile)
+    except (GeometryError, LayoutError):
+        return False
+    return True
+
+
+def _check_cuttable_one(sub, d: float, spring_profile=None) -> None:
     from springcam.cam import kerf as cam_kerf
     from springcam.cam import strips as cam_strips
     from springcam.params import DEFAULT_SPRING_PROFILE
 
     sp = _profile(spring_profile, DEFAULT_SPRING_PROFILE)
+    cam_kerf.check_strip_gap(sub.id, cam_strips.strip_polygon(sub.flat, d), sp)
+
+
+def _check_cuttable(spring_set, spring_profile=None) -> None:
+    """CAM's own test of every strip (kerf + web between windings), run while the geometry
+    can still change: a layout the proof accepts but CAM would refuse is tried again."""
     for s in spring_set.sub_springs:
-        cam_kerf.check_strip_gap(s.id, cam_strips.strip_polygon(s.flat, spring_set.d), sp)
+        _check_cuttable_one(s, spring_set.d, spring_profile)
 
 
 def with_axis_fallback(analysis, attempt, *, analyze_kw: dict, stages: Stages,

@@ -585,7 +585,7 @@ def _neighbours(pairs: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def make_springs(shape: ConeShape, params, *, clockwise: bool = False, start_angle_deg: float = 0.0,
-                 relax: bool = True, chord_mm: float = CHORD_MM) -> SpringSet:
+                 relax: bool = True, chord_mm: float = CHORD_MM, accept=None) -> SpringSet:
     """One spring per branch of the layer graph, split into sub-springs where f switches.
 
     shape : the optimised shape (``ConeShape.vertices`` are used, z unchanged)
@@ -597,6 +597,8 @@ def make_springs(shape: ConeShape, params, *, clockwise: bool = False, start_ang
         the contours, and the windings cross it once per turn
     relax : shrink h in layers flatter than a_min to h_l = (d+g)·√(1−a_l²)/a_l
     chord_mm : target chord length of the polylines
+    accept : optional test a sub-spring must also pass before a spring's try is kept
+        (the pipeline passes CAM's kerf + web test; the proof itself is always run)
 
     End layers of a branch whose f differs from the next layer's (a flat floor or lid) are
     not wound; caps with the same f are wound until area/perimeter of the contour falls
@@ -651,7 +653,7 @@ def make_springs(shape: ConeShape, params, *, clockwise: bool = False, start_ang
             layers = layers[:-1]
         if not layers:
             continue
-        spring = _wind(spring_id, layers, params, pitch, seam_dir, clockwise, chord_mm,
+        spring = _wind(spring_id, layers, params, pitch, seam_dir, clockwise, chord_mm, accept,
                        split_below=bool(has_below[layers[0].lid]), split_above=bool(has_above[layers[-1].lid]))
         if spring is not None:
             springs.append(spring)
@@ -707,7 +709,7 @@ def _layer_plan(ly: _Layer, ref, lmin: float) -> _LayerPlan:
                       lmax=float(per.max()), exit_centroid=cen[3 * n_int - 1])
 
 
-def _wind(spring_id, layers, params, pitch, seam_dir, clockwise, chord_mm,
+def _wind(spring_id, layers, params, pitch, seam_dir, clockwise, chord_mm, accept,
           *, split_below, split_above) -> Spring | None:
     # φ(z) piecewise linear over the layers' z ranges
     zb = np.array([layers[0].z0] + [ly.z1 for ly in layers])
@@ -862,7 +864,8 @@ def _wind(spring_id, layers, params, pitch, seam_dir, clockwise, chord_mm,
             spring = lay(psi)
             if spring is None:
                 return None
-            if all(check_sub_spring(sub, params.d, params.g, clockwise).ok for sub in spring.sub_springs):
+            if all(check_sub_spring(sub, params.d, params.g, clockwise).ok
+                   and (accept is None or accept(sub)) for sub in spring.sub_springs):
                 if i or k:
                     log.info("%s: windings cross the seam %g turn later, labels relaxed over %g "
                              "turns (at the first try a sub-spring does not pack)", spring_id, psi, tau)
