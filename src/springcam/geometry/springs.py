@@ -198,7 +198,10 @@ def _at_arc(xy, seg, seglen, cum, target):
     """Points at arc positions ``target`` (k,) of closed polygons (k, E, 2) (from vertex 0, in
     the arrays' order): (k, 2) points and (k,) their segment index."""
     k, e = len(target), xy.shape[1]
-    j = np.minimum((cum <= target[:, None]).sum(axis=1), e - 1)
+    if len(xy) == 1:  # one polygon: a binary search per point
+        j = np.minimum(np.searchsorted(cum[0], target, side="right"), e - 1)
+    else:
+        j = np.minimum((cum <= target[:, None]).sum(axis=1), e - 1)
     rows = np.arange(k) if len(xy) == k else np.zeros(k, dtype=np.int64)
     lj = seglen[rows, j]
     w = np.where(lj > 0, (target - (cum[rows, j] - lj)) / np.where(lj > 0, lj, 1.0), 0.0)
@@ -265,6 +268,24 @@ class _Seam:
     ckey: np.ndarray  # step index + crel / per (sorted)
     csharp: np.ndarray  # its points that turn more than SHARP_DEG
     reset: np.ndarray  # (T,) bool: the step's points were spread anew
+
+    def even(self, spacing_mm: float) -> _Seam:
+        """The same seam and contours, with the points at every step evenly spaced in arc
+        length from the seam (no carrying, no relaxation)."""
+        import dataclasses
+
+        labels, rels, xys, offs = [], [], [], [0]
+        for a in range(len(self.z)):
+            per = float(self.per[a])
+            m = max(8, int(math.ceil(per / spacing_mm)))
+            lab = np.arange(m) / m
+            labels.append(lab)
+            rels.append(lab * per)
+            xys.append(self._on_contour(np.full(m, a), lab * per))
+            offs.append(offs[-1] + m)
+        return dataclasses.replace(self, off=np.array(offs), label=np.concatenate(labels),
+                                   rel=np.concatenate(rels), xy=np.vstack(xys),
+                                   stretch=np.ones(len(self.z)))
 
     def _cell(self, z):
         last = len(self.z) - 1
@@ -745,12 +766,19 @@ def _wind(spring_id, layers, params, pitch, seam_dir, clockwise, chord_mm, accep
     knots = zb
     seam_dir = _steady_seam(contour_at, float(zb[0]), float(zb[-1]), seam_dir,
                             min_width=END_WIDTHS * params.d, spring_id=spring_id)
+    tracked = {}
+
     def layout(tau: float):
-        """``lay`` on labels carried with relaxation ``tau`` (turns per perimeter)."""
-        seam = _track_seam(contour_at, float(zb[0]), float(zb[-1]), seam_dir, knots=knots, step_mm=TRACK_MM,
-                           spacing_mm=TRACER_MM, min_width=END_WIDTHS * params.d,
-                           relax_mm=lambda zq: tau * layers[int(np.clip(
-                               np.searchsorted(zb, zq, side="right") - 1, 0, len(layers) - 1))].h)
+        """``lay`` on labels carried with relaxation ``tau`` (turns per perimeter; 0: even
+        in arc length from the same carried seam, derived from any tracking)."""
+        if tau == 0 and tracked:
+            seam = next(iter(tracked.values())).even(TRACER_MM)
+        else:
+            seam = _track_seam(contour_at, float(zb[0]), float(zb[-1]), seam_dir, knots=knots,
+                               step_mm=TRACK_MM, spacing_mm=TRACER_MM, min_width=END_WIDTHS * params.d,
+                               relax_mm=lambda zq: tau * layers[int(np.clip(
+                                   np.searchsorted(zb, zq, side="right") - 1, 0, len(layers) - 1))].h)
+            tracked[tau] = seam
         # samples per turn from each layer's longest contour (chords of about chord_mm, also
         # where the reference points have spread apart)
         grids = [phib]
