@@ -138,7 +138,8 @@ def test_a_failing_seam_is_turned_before_the_axis_is_given_up(shape_file, monkey
 
 
 def test_a_layout_cam_would_refuse_is_rewound_before_cam(shape_file, monkeypatch):
-    """CAM's kerf + web test runs inside the geometry attempts, so it can still turn the seam."""
+    """CAM's kerf + web test runs inside the springs stage's own tries: the spring it refuses
+    is wound again (next phase), without turning the seam for every spring."""
     from springcam.cam import kerf
     from springcam.errors import LayoutError
 
@@ -153,7 +154,8 @@ def test_a_layout_cam_would_refuse_is_rewound_before_cam(shape_file, monkeypatch
 
     monkeypatch.setattr(kerf, "check_strip_gap", refuses_first)
     geo = pipeline.plan_geometry(shape_file("cone"), axis="z", slices=12, face_budget=3000)
-    assert geo.start_angle_deg == 90.0 and geo.report.ok
+    assert geo.start_angle_deg == 0.0 and geo.report.ok
+    assert len(calls) >= 2 and not any("seam" in f for f in geo.shape.fallbacks)
 
 
 # ----------------------------------------------------------------------------- working copy
