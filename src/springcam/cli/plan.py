@@ -46,7 +46,7 @@ def plan_cmd(
     gap: Annotated[float | None, ranged_option("g", "--gap", help="Gap between windings in the sheet, mm (default: kerf + min web).")] = None,
     a_min: Annotated[float | None, ranged_option("a_min", "--a-min", help="Slope bound min f·n_z (any two of d, h, a-min fix the third).")] = None,
     clockwise: Annotated[bool, typer.Option("--clockwise", help="Wind clockwise seen from +z.")] = False,
-    start_angle: Annotated[float, ranged_option("start_angle_deg", "--start-angle", help="Seam direction, degrees from +x.")] = 0.0,
+    start_angle: Annotated[float, ranged_option("start_angle_deg", "--start-angle", help="Where each spring's seam starts: degrees from +x, seen from its first wound contour's centroid; turned by 45° steps for a spring whose seam would move far less there (logged). The seam then follows the surface.")] = 0.0,
     spring_profile: Annotated[str | None, typer.Option("--spring-profile", help="Material profile of the springs (name or .toml).")] = None,
     holder_profile: Annotated[str | None, typer.Option("--holder-profile", help="Material profile of the holder plates (name or .toml; default: the spring profile).")] = None,
     machine: Annotated[str | None, typer.Option("--machine", help="Machine definition (name or .toml).")] = None,
