@@ -17,9 +17,16 @@ contour lengthens fast before them (a near-flat shelf, a lobe growing out of it)
 outermost crossing jumps, and the winding folds there; carried labels do not. Between two
 tracking heights (≤ ``TRACK_MM`` apart, closer where the contour moves fast, and at every
 layer bound) a winding point is the blend, linear in z, of its label's points on the two
-contours; samples are added where it passes a contour corner. The phase ψ is 0 unless
-one of a spring's sub-springs does not pack (a narrow finger of a contour wound where it
-is born): then the next of ``PHASES`` that packs.
+contours; samples are added where it passes a contour corner.
+
+Per spring, the seam starts at the turn of the start angle (``SEAM_CANDIDATES``) where it
+moves least on the surface (probed cheaply before winding: a seam on an arm that grows
+out or retracts is dragged along it, and every label with it). The phase ψ is 0 and the
+labels relax slowly unless one of the spring's sub-springs does not pack (or fails the
+caller's ``accept``: the pipeline passes CAM's kerf + web test); then the next of
+``PHASES``, and then labels evenly spaced from the same seam (``RELAX_TRIES``), each
+logged. A narrow finger of a contour wound where it is born, or a large part of the
+contour retracting, is what those tries are for.
 
 A layer's contours come as intervals inside which every contour point moves linearly with
 z (``geometry.contours``: one per *critical interval* between two consecutive distinct
