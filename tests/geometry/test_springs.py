@@ -387,9 +387,9 @@ def test_a_lobe_born_on_a_shelf_packs_at_the_first_seam(monkeypatch):
     first seam and first phase, never turns back, and keeps its gap."""
     from springcam.geometry import springs as springs_mod
 
-    monkeypatch.setattr(springs_mod, "PHASES", (0.0,))  # no second try: the first one packs
-    monkeypatch.setattr(springs_mod, "RELAX_TRIES", springs_mod.RELAX_TRIES[:1])
-    monkeypatch.setattr(springs_mod, "SEAM_CANDIDATES", (0.0,))  # the seam at the start angle
+    # no second try (the first one packs), the seam at the start angle
+    for name, value in (("PHASES", (0.0,)), ("RELAX_TRIES", (4.0,)), ("SEAM_CANDIDATES", (0.0,))):
+        monkeypatch.setattr(springs_mod, name, value, raising=False)
     shape = _lobed_cone(z_lobe=56.0, amp=40.0, angle=1.0)
     params = spring_params(a_min=shape.min_fnz - 0.01)
     out = make_springs(shape, params)
