@@ -516,8 +516,8 @@ def _track_seam(contour_at, z0: float, z1: float, seam_dir, *, knots, step_mm: f
     anyway), the points are spread evenly in arc length again, from the ray's seam.
 
     contour_at(z) -> (E, 2) the followed contour at z, in traversal order, and its number
-    of loops that count. knots: heights that are tracking heights too (where the contour's
-    motion changes: the layers' bounds and their intervals'), so that between two tracking
+    of loops that count. knots: heights that are tracking heights too (the layers' bounds,
+    where the contour's motion changes abruptly), so that between two tracking
     heights the band is as straight as the surface.
     """
     steps = [_advance(None, contour_at, z0, seam_dir, spacing_mm, min_width, relax_mm)]
