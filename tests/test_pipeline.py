@@ -169,7 +169,8 @@ def test_springs_that_do_not_pack_on_a_tight_projection_get_the_largest_pad(shap
 
 
 def test_a_layout_cam_would_refuse_is_rewound_before_cam(shape_file, monkeypatch):
-    """CAM's kerf + web test runs inside the geometry attempts, so it can still turn the seam."""
+    """CAM's kerf + web test runs inside the springs stage's own tries: the spring it refuses
+    is wound again (next phase), without turning the seam for every spring."""
     from springcam.cam import kerf
     from springcam.errors import LayoutError
 
@@ -184,7 +185,8 @@ def test_a_layout_cam_would_refuse_is_rewound_before_cam(shape_file, monkeypatch
 
     monkeypatch.setattr(kerf, "check_strip_gap", refuses_first)
     geo = pipeline.plan_geometry(shape_file("cone"), axis="z", slices=12, face_budget=3000)
-    assert geo.start_angle_deg == 90.0 and geo.report.ok
+    assert geo.start_angle_deg == 0.0 and geo.report.ok
+    assert len(calls) >= 2 and not any("seam" in f for f in geo.shape.fallbacks)
 
 
 def test_a_strip_pinched_thinner_than_a_web_is_refused_before_cam():

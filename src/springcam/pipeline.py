@@ -217,7 +217,8 @@ def analyze(path, *, cones: int = 4, slices: int = 30, height_mm: float = 200.0,
 
 
 def springs(shape, params, *, clockwise: bool = False, start_angle_deg: float = 0.0,
-            relax: bool = True, verify: bool = True, stages: Stages | None = None):
+            relax: bool = True, verify: bool = True, stages: Stages | None = None,
+            accept=None):
     """Springs on an optimised ``ConeShape`` and their packability proof.
 
     Returns a ``SpringSet``; raises ``GeometryError`` naming the sub-spring that does not pack.
@@ -227,7 +228,7 @@ def springs(shape, params, *, clockwise: bool = False, start_angle_deg: float = 
     stages = stages if stages is not None else Stages()
     with stages.stage("springs"):
         out = make_springs(shape, params, clockwise=clockwise, start_angle_deg=start_angle_deg,
-                           relax=relax)
+                           relax=relax, accept=accept)
     if verify:
         with stages.stage("springs: verify"):
             verify_springs(out)
@@ -306,6 +307,9 @@ def plan_geometry(path, *, d: float | None = None, h: float | None = None,
     # flat gaps keep a margin over g after the polyline is discretised (tol.SLOPE_MARGIN)
     a_shape = min(params.a_min + tol.SLOPE_MARGIN, 0.95)
 
+    def cuttable(sub) -> bool:  # CAM's test, also inside the springs stage's own tries
+        return _cuttable(sub, params.d, spring_profile or params.profile or None)
+
     def at_seams(shape, steps=SEAM_STEPS_DEG):
         # where the windings are split into half turns depends on the seam; a layout whose
         # proof fails at one seam often passes at another, which costs a second, not an axis
@@ -313,7 +317,7 @@ def plan_geometry(path, *, d: float | None = None, h: float | None = None,
         for step in steps:
             angle = (start_angle_deg + step) % 360.0
             spring_set = springs(shape, params, clockwise=clockwise, start_angle_deg=angle,
-                                 verify=False, stages=stages)
+                                 verify=False, stages=stages, accept=cuttable)
             try:
                 with stages.stage("springs: verify"):
                     report = verify_springs(spring_set)
@@ -363,18 +367,27 @@ def plan_geometry(path, *, d: float | None = None, h: float | None = None,
     return PlanGeometry(str(path), analysis, shape, params, spring_set, report, seam)
 
 
-def _check_cuttable(spring_set, spring_profile=None) -> None:
-    """CAM's own test of every strip (kerf + web between windings), run while the geometry
-    can still change: a layout the proof accepts but CAM would refuse is tried again."""
+def _cuttable(sub, d: float, spring_profile=None) -> bool:
+    """Whether CAM's test of one strip (``_check_cuttable``) passes: the springs stage
+    keeps trying a spring's seam and phase until it does."""
+    from springcam.errors import GeometryError, LayoutError
+
+    try:
+        _check_cuttable_one(sub, d, spring_profile)
+    except (GeometryError, LayoutError):
+        return False
+    return True
+
+
+def _check_cuttable_one(sub, d: float, spring_profile=None) -> None:
     from springcam.cam import kerf as cam_kerf
     from springcam.cam import strips as cam_strips
     from springcam.params import DEFAULT_SPRING_PROFILE
 
     sp = _profile(spring_profile, DEFAULT_SPRING_PROFILE)
-    for s in spring_set.sub_springs:
-        strip = cam_strips.strip_polygon(s.flat, spring_set.d)
-        cam_kerf.check_strip_gap(s.id, strip, sp)
-        _refuse_thin_web(s.id, strip, sp)  # a bend sharper than d pinches the strip itself
+    strip = cam_strips.strip_polygon(sub.flat, d)
+    cam_kerf.check_strip_gap(sub.id, strip, sp)
+    _refuse_thin_web(sub.id, strip, sp)  # a bend sharper than d pinches the strip itself
 
 
 def _refuse_thin_web(part_id: str, shape, prof) -> None:
@@ -390,6 +403,13 @@ def _refuse_thin_web(part_id: str, shape, prof) -> None:
             "burn through or break off: raise the gap g, or give other plate angles with "
             "--holders"
         )
+
+
+def _check_cuttable(spring_set, spring_profile=None) -> None:
+    """CAM's own test of every strip (kerf + web between windings), run while the geometry
+    can still change: a layout the proof accepts but CAM would refuse is tried again."""
+    for s in spring_set.sub_springs:
+        _check_cuttable_one(s, spring_set.d, spring_profile)
 
 
 def with_axis_fallback(analysis, attempt, *, analyze_kw: dict, stages: Stages,

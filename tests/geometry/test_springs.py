@@ -353,3 +353,74 @@ def test_springs_on_a_projected_shape_pack_and_lie_on_its_surface():
     for a, b in zip(springs.sub_springs, ref.sub_springs, strict=True):
         assert abs(a.turns - b.turns) < 0.01
         assert abs(a.length_mm - b.length_mm) < 0.002 * b.length_mm
+
+
+def _lobed_cone(*, z_lobe: float, amp: float, angle: float, grow: float = 0.0,
+                slices: int = 120, sections: int = 96):
+    """An expanding cone (r = 20 + 0.3 z) out of which a lobe of ``amp`` mm grows at
+    ``angle``: within one 1 mm slab above ``z_lobe`` (``grow`` = 0: a near-flat shelf on
+    which the contour's length jumps by ~2·amp, the spot mesh's failure in small), or
+    evenly over ``grow`` mm above it (an arm growing out)."""
+    lay = layered_revolution(lambda z: 20.0 + 0.3 * z, height=H, slices=slices, sections=sections)
+    v = lay.vertices.copy()
+    ring = v[:-2]
+    th = np.arctan2(ring[:, 1], ring[:, 0])
+    rise = (ring[:, 2] >= z_lobe) if grow <= 0 else np.clip((ring[:, 2] - z_lobe) / grow, 0.0, 1.0)
+    bump = amp * np.exp(-(np.angle(np.exp(1j * (th - angle))) / 0.25) ** 2) * rise
+    r = np.hypot(ring[:, 0], ring[:, 1]) + bump
+    v[:-2, 0], v[:-2, 1] = r * np.cos(th), r * np.sin(th)
+    return as_cone_shape(replace(lay, vertices=v))
+
+
+def _turns_back(flat: np.ndarray) -> int:
+    """Steps of the flat curve that reverse the one before (a fold)."""
+    d = np.diff(flat, axis=0)
+    dot = (d[1:] * d[:-1]).sum(axis=1)
+    return int(np.count_nonzero(dot < -0.5 * np.linalg.norm(d[1:], axis=1) * np.linalg.norm(d[:-1], axis=1)))
+
+
+def test_a_lobe_born_on_a_shelf_packs_at_the_first_seam(monkeypatch):
+    """Arc-length fractions from a seam slide back wherever the contour lengthens fast
+    before them (a lobe growing out of a shelf), by more than the winding moves on, and the
+    curve folds (main before the tracked seam: "strip crosses itself", packed only with the
+    seam turned). Carried reference points move the winding on gradually: it packs at the
+    first seam and first phase, never turns back, and keeps its gap."""
+    from springcam.geometry import springs as springs_mod
+
+    # no second try (the first one packs), the seam at the start angle
+    for name, value in (("PHASES", (0.0,)), ("RELAX_TRIES", (4.0,)), ("SEAM_CANDIDATES", (0.0,))):
+        monkeypatch.setattr(springs_mod, name, value, raising=False)
+    shape = _lobed_cone(z_lobe=56.0, amp=40.0, angle=1.0)
+    params = spring_params(a_min=shape.min_fnz - 0.01)
+    out = make_springs(shape, params)
+    report = verify_springs(out)
+    assert report.ok and report.min_gap_mm >= params.g - 0.05
+    for sub in out.sub_springs:
+        assert shapely.LineString(sub.flat).is_simple, sub.id
+        assert _turns_back(sub.flat) == 0, sub.id
+        assert np.all(np.diff(sub.phi) > 0) and np.all(np.diff(sub.points[:, 2]) >= 0)
+
+
+def test_the_seam_starts_where_it_moves_least_not_on_a_growing_arm():
+    """A contour out of which an arm grows along the start angle's ray: a seam carried on
+    the surface from there rides out on the arm's tip (100 mm), dragging every label with
+    it. The seam starts at a turn of the start angle where it hardly moves; on a contour
+    that only grows evenly, the start angle is kept."""
+    from springcam.geometry.springs import SEAM_CANDIDATES, _steady_seam
+
+    theta = np.linspace(0, 2 * np.pi, 360, endpoint=False)
+
+    def arm(z):
+        r = 30.0 + 0.3 * z + 5.0 * z * np.exp(-(np.angle(np.exp(1j * theta)) / 0.1) ** 2)
+        return np.column_stack([r * np.cos(theta), r * np.sin(theta)]), 1
+
+    def even(z):
+        r = 30.0 + 0.3 * z
+        return np.column_stack([r * np.cos(theta), r * np.sin(theta)]), 1
+
+    u = _steady_seam(arm, 0.0, 20.0, np.array([1.0, 0.0]), min_width=2.0)
+    turned = np.degrees(np.arctan2(u[1], u[0])) % 360.0
+    assert turned != pytest.approx(0.0, abs=1.0)
+    assert min(abs(turned - c) for c in SEAM_CANDIDATES) < 1e-6
+    keep = _steady_seam(even, 0.0, 20.0, np.array([0.0, 1.0]), min_width=2.0)
+    np.testing.assert_allclose(keep, [0.0, 1.0], atol=1e-12)

@@ -1,17 +1,37 @@
 """Springs on the optimised shape (paper Sec. 5) and the computed proof that they pack.
 
-A winding climbs h per turn: the point at height z sits at arc-length fraction
-frac(φ(z)) of the contour Ω(z) (the shape sliced at z, restricted to the branch's faces),
-measured from a seam that moves continuously, with φ(z) = ∫ dz / h(z). In a layer whose
-smallest slope a_l = min f·n_z is flatter than needed, h(z) shrinks to
-h_l = (d+g)·√(1−a_l²)/a_l (denser windings, better coverage), so the horizontal offset
-between neighbouring windings, ∫ a/√(1−a²) dz over one turn, stays ≥ d + g everywhere.
+A winding climbs h per turn: the point at height z sits at label frac(φ(z) + ψ) of the
+contour Ω(z) (the shape sliced at z, restricted to the branch's faces), with
+φ(z) = ∫ dz / h(z). In a layer whose smallest slope a_l = min f·n_z is flatter than
+needed, h(z) shrinks to h_l = (d+g)·√(1−a_l²)/a_l (denser windings, better coverage), so
+the horizontal offset between neighbouring windings, ∫ a/√(1−a²) dz over one turn, stays
+≥ d + g everywhere.
+
+Labels are carried up the surface (``_track_seam``): the seam (label 0) starts where the
+ray from the contour's centroid along the start angle leaves it, reference points start
+evenly spaced in arc length, and from one tracking height to the next every point moves
+to the nearest point of the next contour (a path orthogonal to the contours), relaxing
+toward even spacing more slowly than the winding moves along the contour. Arc-length
+fractions measured afresh at every height from a ray's crossing slide back wherever the
+contour lengthens fast before them (a near-flat shelf, a lobe growing out of it) or the
+outermost crossing jumps, and the winding folds there; carried labels do not. Between two
+tracking heights (≤ ``TRACK_MM`` apart, closer where the contour moves fast, and at every
+layer bound) a winding point is the blend, linear in z, of its label's points on the two
+contours; samples are added where it passes a contour corner.
+
+Per spring, the seam starts at the turn of the start angle (``SEAM_CANDIDATES``) where it
+moves least on the surface (probed cheaply before winding: a seam on an arm that grows
+out or retracts is dragged along it, and every label with it). The phase ψ is 0 and the
+labels relax slowly unless one of the spring's sub-springs does not pack (or fails the
+caller's ``accept``: the pipeline passes CAM's kerf + web test); then the next of
+``PHASES``, and then labels evenly spaced from the same seam (``RELAX_TRIES``), each
+logged. A narrow finger of a contour wound where it is born, or a large part of the
+contour retracting, is what those tries are for.
 
 A layer's contours come as intervals inside which every contour point moves linearly with
 z (``geometry.contours``: one per *critical interval* between two consecutive distinct
 vertex heights, or, on a mesh with a distinct height at nearly every vertex such as the
-projection's marching cubes, keyframe bands ≤ 0.25 mm apart), so all sample heights are
-evaluated in one numpy broadcast.
+projection's marching cubes, keyframe bands ≤ 0.25 mm apart).
 
 Ends and cuts: one spring per branch (maximal chain of the layer graph); a floor or lid
 (an end layer facing the other way than its neighbour) is not wound; caps are wound until
@@ -42,9 +62,6 @@ log = logging.getLogger(__name__)
 
 #: target chord length of the spring polyline, mm (sagitta ≈ chord²/(8r): 0.02 mm at r = 6)
 CHORD_MM = 1.0
-#: contour vertices turning more than this are added to the polyline (a chord across a
-#: corner of angle θ cuts ≈ chord·θ/4 off the gap: 0.02 mm at 5°)
-SHARP_DEG = 5.0
 #: samples per turn, bounds
 MIN_SAMPLES_PER_TURN, MAX_SAMPLES_PER_TURN = 64, 2048
 #: a spring ends where area/perimeter of the contour drops below this many strip widths d:
@@ -71,6 +88,38 @@ TRIM_MAX_TURNS = 0.5
 #: … judged on that stretch and this many turns before it (the winding it crowds is one
 #: turn before, the proof's neighbours are up to two half-turns farther)
 TRIM_WINDOW_TURNS = 1.5
+#: the seam and the winding's reference points are carried up the surface in steps of at
+#: most this height, mm (the keyframe bands of a marching-cubes shape are 0.25 mm apart)
+TRACK_MM = 0.25
+#: … halved where the contour moves more than this in one step (a near-flat shelf), mm …
+TRACK_MOVE_MM = 1.0
+#: … down to this height, mm
+TRACK_MIN_MM = 0.002
+#: reference points along a contour are at most this far apart (arc length), mm: between
+#: two the winding's position is interpolated in arc length
+TRACER_MM = 2.0
+#: samples per turn follow the reference points' largest spread (arc per label over the
+#: even spacing) up to this factor (beyond, the corners between samples are kept anyway)
+MAX_STRETCH = 4.0
+#: a tracking contour's vertices turning more than this get a sample where the winding
+#: passes them (a chord across a corner of angle θ cuts ≈ chord·θ/4 off the gap: 0.02 mm
+#: at 5°)
+SHARP_DEG = 5.0
+#: spacing of the points that find a contour's nearest segments, mm
+NEAR_MM = 0.5
+#: reference points relax toward even arc-length spacing by at most one perimeter per this
+#: many turns (first try: a quarter as fast as the winding moves along the contour, so it
+#: never turns back), or at once (0: second try, where a large part of the contour retracts)
+RELAX_TRIES = (4.0, 0.0)
+#: seam start directions compared per spring (turns of the start angle, degrees; the first
+#: is the start angle itself) …
+SEAM_CANDIDATES = (0.0, 45.0, 90.0, 135.0, 180.0, 225.0, 270.0, 315.0)
+#: … by how far their seam moves, probed every this many mm of height …
+SEAM_PROBE_MM = 0.5
+#: … another replaces the start angle only where its seam moves less than this times as far
+SEAM_PREFER = 0.8
+#: phases (turns) tried for a spring's windings, in order, until every sub-spring packs
+PHASES = (0.0, 0.25, 0.5, 0.75)
 #: most turns a single spring may have (guards against a near-flat shape and a tiny h)
 MAX_TURNS = 5000
 
@@ -149,45 +198,377 @@ def points_at_fraction(xy: np.ndarray, frac: np.ndarray, seam_dir: np.ndarray, *
     return pts, per, center, np.abs(area)
 
 
-def _corner_points(lin, sharp, ivs, j, spos, cum, per, z, phi, clockwise, xy_at):
-    """Contour vertices passed between consecutive samples of one batch (chords would cut
-    the contour's corners, and with them the gap between windings).
+# ----------------------------------------------------------------------------- the seam
 
-    xy_at : (k, 2) the samples' points. A vertex is inserted only where it lies between
-    its two samples along their chord, in order (where the contour slides along itself
-    between two samples, its vertex at the height in between can lie behind the first).
-    Returns (phi', z', xy', src) of the inserted points; src = index of the sample before.
+
+def _at_arc(xy, seg, seglen, cum, target):
+    """Points at arc positions ``target`` (k,) of closed polygons (k, E, 2) (from vertex 0, in
+    the arrays' order): (k, 2) points and (k,) their segment index."""
+    k, e = len(target), xy.shape[1]
+    if len(xy) == 1:  # one polygon: a binary search per point
+        j = np.minimum(np.searchsorted(cum[0], target, side="right"), e - 1)
+    else:
+        j = np.minimum((cum <= target[:, None]).sum(axis=1), e - 1)
+    rows = np.arange(k) if len(xy) == k else np.zeros(k, dtype=np.int64)
+    lj = seglen[rows, j]
+    w = np.where(lj > 0, (target - (cum[rows, j] - lj)) / np.where(lj > 0, lj, 1.0), 0.0)
+    return xy[rows, j] + np.clip(w, 0.0, 1.0)[:, None] * seg[rows, j], j
+
+
+class _Nearest:
+    """Nearest points of one closed polygon c (E, 2) to many points: candidate segments from
+    a k-d tree over points every ``NEAR_MM`` along it (a long segment has many)."""
+
+    def __init__(self, c, seglen, cum):
+        from scipy.spatial import cKDTree
+
+        self.c, self.seglen, self.cum = c, seglen, cum
+        self.seg = np.roll(c, -1, axis=0) - c
+        cnt = np.maximum(np.ceil(seglen / NEAR_MM).astype(np.int64), 1)
+        self.sid = np.repeat(np.arange(len(c)), cnt)
+        frac = (np.arange(int(cnt.sum())) - np.repeat(np.cumsum(cnt) - cnt, cnt)) / np.repeat(cnt, cnt)
+        self.tree = cKDTree(c[self.sid] + frac[:, None] * self.seg[self.sid])
+
+    def __call__(self, q):
+        """(k,) arc positions (from vertex 0) of the points nearest to q (k, 2)."""
+        k = min(4, len(self.sid))
+        _, near = self.tree.query(q, k=k)
+        cand = self.sid[np.asarray(near).reshape(len(q), k)]
+        cand = np.concatenate([cand, (cand - 1) % len(self.c), (cand + 1) % len(self.c)], axis=1)
+        a, sg = self.c[cand], self.seg[cand]
+        d = q[:, None, :] - a
+        l2 = (sg * sg).sum(axis=-1)
+        w = np.clip((d * sg).sum(axis=-1) / np.where(l2 > 0, l2, 1.0), 0.0, 1.0)
+        r = d - w[..., None] * sg
+        best = np.argmin((r * r).sum(axis=-1), axis=1)
+        rows = np.arange(len(q))
+        j = cand[rows, best]
+        return self.cum[j] - self.seglen[j] * (1.0 - w[rows, best])
+
+
+def _unwrap(raw, expected, per):
+    """``raw`` arc offsets (mod ``per``) taken nearest to ``expected``."""
+    return expected + np.mod(raw - expected + 0.5 * per, per) - 0.5 * per
+
+
+@dataclass(frozen=True)
+class _Seam:
+    """The seam and the winding's reference points, carried up the surface.
+
+    At tracking height ``z[i]`` the reference points of step i have labels ``label`` (in
+    [0, 1), the seam first, label 0) at arc ``rel`` from the seam along the contour
+    (traversal order) and lie at ``xy``; rows ``off[i]:off[i + 1]`` of the flat arrays.
     """
-    k, e = cum.shape
-    same = ivs[1:] == ivs[:-1]
-    cnt = (j[1:] - j[:-1]) % e
-    ok = same & (cnt > 0) & (cnt < max(2, e // 4))
-    src = np.flatnonzero(ok)
-    if len(src) == 0:
-        return np.zeros(0), np.zeros(0), np.zeros((0, 2)), np.zeros(0, dtype=np.int64)
-    cnt = cnt[src]
-    rep = np.repeat(src, cnt)
-    m = j[rep] + 1 + (np.arange(int(cnt.sum())) - np.repeat(np.cumsum(cnt) - cnt, cnt))
-    wrap = m >= e
-    m = np.where(wrap, m - e, m)
-    # arc position of vertex m (its segment's start) on the earlier sample's contour
-    s_v = np.where(m > 0, cum[rep, np.maximum(m - 1, 0)], 0.0) + np.where(wrap, per[rep], 0.0)
-    s0 = spos[rep]
-    s1 = spos[rep + 1] + np.where(j[rep + 1] < j[rep], per[rep], 0.0)
-    ratio = (s_v - s0) / np.where(s1 > s0, s1 - s0, 1.0)
-    v = (e - 1 - m) if clockwise else m
-    # only corners a chord would cut noticeably, and not those a sample sits on already
-    inside = (ratio > 1e-6) & (ratio < 1.0 - 1e-6) & sharp[rep, v]
-    rep, v, ratio = rep[inside], v[inside], ratio[inside]
-    zi = z[rep] + ratio * (z[rep + 1] - z[rep])
-    ph = phi[rep] + ratio * (phi[rep + 1] - phi[rep])
-    lv = lin[rep, v]
-    xy = lv[:, :2] + zi[:, None] * lv[:, 2:]
-    a, chord = xy_at[rep], xy_at[rep + 1] - xy_at[rep]
-    t = np.einsum("ij,ij->i", xy - a, chord) / np.maximum(np.einsum("ij,ij->i", chord, chord), 1e-30)
-    prev = np.concatenate([[-np.inf], np.where(rep[1:] == rep[:-1], t[:-1], -np.inf)])
-    fits = (t > 0.0) & (t < 1.0) & (t > prev)
-    return ph[fits], zi[fits], xy[fits], rep[fits]
+
+    z: np.ndarray  # (T,)
+    off: np.ndarray  # (T + 1,)
+    label: np.ndarray
+    rel: np.ndarray
+    xy: np.ndarray
+    per: np.ndarray  # (T,) contour length at each tracking height
+    stretch: np.ndarray  # (T,) largest arc per label of the step, in units of its length
+    width: np.ndarray  # (T,) area/perimeter of each step's contour
+    cent: np.ndarray  # (T, 2) its centroid
+    coff: np.ndarray  # (T + 1,) rows of each step's contour in the arrays below
+    cxy: np.ndarray  # the step's contour from the seam round to the seam again
+    crel: np.ndarray  # arc of each of its points from the seam
+    ckey: np.ndarray  # step index + crel / per (sorted)
+    csharp: np.ndarray  # its points that turn more than SHARP_DEG
+    reset: np.ndarray  # (T,) bool: the step's points were spread anew
+
+    def even(self, spacing_mm: float) -> _Seam:
+        """The same seam and contours, with the points at every step evenly spaced in arc
+        length from the seam (no carrying, no relaxation)."""
+        import dataclasses
+
+        labels, rels, xys, offs = [], [], [], [0]
+        for a in range(len(self.z)):
+            per = float(self.per[a])
+            m = max(8, int(math.ceil(per / spacing_mm)))
+            lab = np.arange(m) / m
+            labels.append(lab)
+            rels.append(lab * per)
+            xys.append(self._on_contour(np.full(m, a), lab * per))
+            offs.append(offs[-1] + m)
+        return dataclasses.replace(self, off=np.array(offs), label=np.concatenate(labels),
+                                   rel=np.concatenate(rels), xy=np.vstack(xys),
+                                   stretch=np.ones(len(self.z)))
+
+    def _cell(self, z):
+        last = len(self.z) - 1
+        a = np.clip(np.searchsorted(self.z, z, side="right") - 1, 0, last)
+        b = np.minimum(a + 1, last)
+        dz = self.z[b] - self.z[a]
+        w = np.clip((z - self.z[a]) / np.where(dz > 0, dz, 1.0), 0.0, 1.0)
+        # below a step whose points were spread anew the points of the step below hold
+        # (the spring is cut there: the piece that ends there must not see the new ones)
+        return a, b, np.where(self.reset[b] & (b > a), 0.0, w)
+
+    def place(self, z, t):
+        """(k, 2) points of the winding at heights z (k,) with labels t (k,).
+
+        The two tracking heights around z each place label t on their contour (linear in
+        arc length between its two reference points), and the point is their blend,
+        linear in z: the ruled band between the two contours (0.25 mm apart), along
+        which every point moves continuously with z and t.
+        """
+        a, b, w = self._cell(z)
+        return (1.0 - w)[:, None] * self._point(a, t) + w[:, None] * self._point(b, t)
+
+    def between(self, values, z):
+        """Per-step ``values`` (T,) interpolated at heights z."""
+        a, b, w = self._cell(z)
+        return (1.0 - w) * values[a] + w * values[b]
+
+    def breakpoints(self, phi_at_z):
+        """φ where the winding passes a corner of a tracking step's contour (there the
+        band's points turn: samples there keep the polyline on the band).
+
+        phi_at_z : (T,) φ at the tracking heights.
+        """
+        step = np.repeat(np.arange(len(self.z)), np.diff(self.coff))
+        lab = np.empty(len(self.crel))
+        for a in range(len(self.z)):
+            r0, r1 = self.coff[a], self.coff[a + 1]
+            o0, o1 = self.off[a], self.off[a + 1]
+            lab[r0:r1] = np.interp(self.crel[r0:r1], np.append(self.rel[o0:o1], self.per[a]),
+                                   np.append(self.label[o0:o1], 1.0))
+        out = []
+        for cell in (step - 1, step):  # a step's contour bounds the cells below and above it
+            ok = (cell >= 0) & (cell < len(self.z) - 1) & self.csharp
+            c, u = cell[ok], lab[ok]
+            lo, hi = phi_at_z[c], phi_at_z[c + 1]
+            for k in (0, 1):
+                ph = np.floor(lo - u) + 1 + k + u
+                out.append(ph[(ph > lo) & (ph < hi)])
+        return np.concatenate(out) if out else np.zeros(0)
+
+    def _point(self, a, t):
+        """(k, 2) points of labels t on the contours of tracking steps a."""
+        first = self.off[a]
+        key = np.repeat(np.arange(len(self.z)), np.diff(self.off)) + self.label
+        i1 = np.maximum(np.searchsorted(key, a + t, side="right") - 1, first)
+        wrap = i1 + 1 >= self.off[a + 1]
+        i2 = np.where(wrap, first, i1 + 1)
+        u1 = self.label[i1]
+        u2 = np.where(wrap, 1.0, self.label[i2])
+        r1 = self.rel[i1]
+        r2 = np.where(wrap, self.per[a], self.rel[i2])
+        f = np.clip((t - u1) / np.maximum(u2 - u1, 1e-12), 0.0, 1.0)
+        r = r1 + f * (r2 - r1)  # arc from the seam on step a's contour
+        # between two reference points the contour is the polyline through its vertices:
+        # walk it (the step's stored contour vertices)
+        return self._on_contour(a, r)
+
+    def _on_contour(self, a, r):
+        c0 = self.coff[a]
+        n = self.coff[a + 1] - c0
+        # arc from the seam of each stored vertex, per step: searchsorted on a global key
+        key = self.ckey
+        pos = a * 1.0 + r / np.where(self.per[a] > 0, self.per[a], 1.0)
+        j = np.clip(np.searchsorted(key, pos, side="right") - 1, c0, c0 + n - 2)
+        ra, rb = self.crel[j], self.crel[j + 1]
+        f = np.clip((r - ra) / np.where(rb > ra, rb - ra, 1.0), 0.0, 1.0)[:, None]
+        return self.cxy[j] + f * (self.cxy[j + 1] - self.cxy[j])
+
+
+@dataclass(frozen=True)
+class _Step:
+    """One tracking height: the contour there and the reference points on it."""
+
+    z: float
+    c: np.ndarray  # (E, 2) contour, traversal order
+    seglen: np.ndarray
+    cum: np.ndarray
+    per: float
+    width: float  # area / perimeter
+    cent: np.ndarray
+    nloops: int
+    small: bool
+    s_seam: float  # arc of the seam from vertex 0
+    lab: np.ndarray
+    rel: np.ndarray
+    pts: np.ndarray
+    moved: float  # how far the contour moved since the step below, mm
+    reset: bool  # the points were spread anew (not carried from the step below)
+
+
+def _advance(prev: _Step | None, contour_at, z: float, seam_dir, spacing_mm: float,
+             min_width: float, relax_mm) -> _Step:
+    c, nloops = contour_at(z)
+    xy = c[None]
+    seg, seglen, per_a, cen, area = _shape_stats(xy)
+    cum = np.cumsum(seglen, axis=1)
+    per = float(per_a[0])
+    width = abs(float(area[0])) / per if per > 0 else 0.0
+    small = per <= 0 or width < min_width
+    moved = 0.0
+    # (a reset blends into the step below: only between two steps too small to wind)
+    reset = prev is None or (small and prev.small) or nloops != prev.nloops or per <= 0
+    if reset:  # the seam where the ray along seam_dir leaves the contour
+        s_seam = float(points_at_fraction(xy, np.zeros(1), seam_dir, full=True)[5][0])
+    else:
+        near = _Nearest(c, seglen[0], cum[0])
+        arc = near(prev.pts)
+        s_seam = float(arc[0])
+    if reset:
+        m = max(8, int(math.ceil(per / spacing_mm)))
+        lab = np.arange(m) / m
+        rel = lab * per
+    else:
+        lab = prev.lab
+        scale = per / prev.per if prev.per > 0 else 1.0
+        rel = np.clip(_unwrap(np.mod(arc - s_seam, per), prev.rel * scale, per), 0.0, per)
+        rel[0] = 0.0
+        rel = np.maximum.accumulate(rel)
+        # how far the contour moved: the points' own moves, and arc that opened between two
+        moved_pts, _ = _at_arc(xy, seg, seglen, cum, np.mod(s_seam + rel, per))
+        gap_old = np.diff(np.append(prev.rel, prev.per)) * scale
+        gap_new = np.diff(np.append(rel, per))
+        moved = max(float(np.max(np.linalg.norm(moved_pts - prev.pts, axis=1))),
+                    float(np.max(np.abs(gap_new - gap_old))))
+        # relax toward even spacing, each point by at most one perimeter per relax_mm of
+        # height: slower than the winding moves along the contour, so it never turns back
+        rm = relax_mm(z)
+        if rm > 0:
+            step = per * (z - prev.z) / rm
+            rel = np.clip(lab * per, rel - step, rel + step)
+        else:
+            rel = lab * per
+        # add points where neighbours drifted apart, drop every other where they crowd
+        gap = np.diff(np.append(rel, per))
+        du = np.diff(np.append(lab, 1.0))
+        extra = np.maximum(np.ceil(gap / spacing_mm).astype(np.int64) - 1, 0)
+        if extra.any():
+            rep = np.repeat(np.arange(len(rel)), extra)
+            frac = (np.arange(int(extra.sum())) - np.repeat(np.cumsum(extra) - extra, extra) + 1) \
+                / np.repeat(extra + 1, extra)
+            lab = np.concatenate([lab, lab[rep] + frac * du[rep]])
+            rel = np.concatenate([rel, rel[rep] + frac * gap[rep]])
+            order = np.argsort(lab, kind="stable")
+            lab, rel = lab[order], rel[order]
+        span = np.append(rel[1:], per) - np.concatenate([[0.0], rel[:-1]])
+        drop = (span < 0.5 * spacing_mm) & (np.arange(len(rel)) % 2 == 1)
+        if drop.any() and len(rel) - drop.sum() >= 8:
+            lab, rel = lab[~drop], rel[~drop]
+    pts, _ = _at_arc(xy, seg, seglen, cum, np.mod(s_seam + rel, per if per > 0 else 1.0))
+    return _Step(z=z, c=c, seglen=seglen[0], cum=cum[0], per=per, width=width, cent=cen[0],
+                 nloops=nloops, small=small, s_seam=s_seam, lab=lab, rel=rel, pts=pts, moved=moved,
+                 reset=reset)
+
+
+def _steady_seam(contour_at, z0: float, z1: float, seam_dir, *, min_width: float,
+                 spring_id: str = "") -> np.ndarray:
+    """The start direction, among ``SEAM_CANDIDATES`` turns of ``seam_dir``, whose seam
+    moves least on its way up (summed xy steps of the carried seam point, every
+    ``SEAM_PROBE_MM``): a seam on a part of the contour that grows out or retracts (an
+    arm, a lobe) is dragged along it and every label with it, while one on a steady part
+    only moves across. ``seam_dir`` itself is kept unless another moves less than
+    ``SEAM_PREFER`` times as much."""
+    base = math.atan2(float(seam_dir[1]), float(seam_dir[0]))
+    angles = base + np.radians(np.asarray(SEAM_CANDIDATES, dtype=np.float64))
+    dirs = np.column_stack([np.cos(angles), np.sin(angles)])
+    n = max(1, int(math.ceil((z1 - z0) / SEAM_PROBE_MM)))
+    length = np.zeros(len(dirs))
+    pts = None
+    prev_small, prev_loops = True, None
+    for zi in np.linspace(z0, z1, n + 1):
+        c, nloops = contour_at(float(zi))
+        xy = c[None]
+        seg, seglen, per_a, _, area = _shape_stats(xy)
+        per = float(per_a[0])
+        small = per <= 0 or abs(float(area[0])) / per < min_width
+        cum = np.cumsum(seglen, axis=1)
+        if pts is None or (small and prev_small) or nloops != prev_loops or per <= 0:
+            rays = np.stack([points_at_fraction(xy, np.zeros(1), u)[0][0] for u in dirs])
+            pts = rays
+        else:
+            arc = _Nearest(c, seglen[0], cum[0])(pts)
+            new, _ = _at_arc(xy, seg, seglen, cum, np.mod(arc, per))
+            length += np.linalg.norm(new - pts, axis=1)
+            pts = new
+        prev_small, prev_loops = small, nloops
+    k = int(np.argmin(length))
+    if length[k] < SEAM_PREFER * length[0]:
+        log.info("%s: seam started %g° from the start angle (it moves %.0f mm on the surface "
+                 "there, %.0f mm at the start angle)", spring_id, SEAM_CANDIDATES[k], length[k],
+                 length[0])
+        return dirs[k]
+    return dirs[0]
+
+
+def _track_seam(contour_at, z0: float, z1: float, seam_dir, *, knots, step_mm: float,
+                spacing_mm: float, min_width: float, relax_mm) -> _Seam:
+    """Carry the seam and reference points from z0 up to z1 along the surface.
+
+    The seam starts where the ray from the contour's centroid along ``seam_dir`` leaves it
+    (the outermost crossing), at the bottom and again wherever the points are spread anew
+    (below); reference points start evenly spaced in arc length from it. Each step moves
+    every point to the nearest point of the next contour (a path orthogonal to the
+    contours: the steepest ascent on the surface), keeps their order, relaxes them toward
+    even spacing by at most one perimeter per ``relax_mm(z)`` of height, and adds points where two drift more than
+    ``spacing_mm`` apart (drops some where they crowd). So the seam moves continuously, and
+    where the contour changes fast (a near-flat shelf, a lobe that grows out of it) the
+    winding's position along it changes gradually instead of sliding back and folding.
+    Steps are ``step_mm`` high, halved (down to ``TRACK_MIN_MM``) where the contour moves
+    more than ``TRACK_MOVE_MM`` in one. Where the contour is too small to be wound
+    (area/perimeter < min_width) or its number of loops changes (the spring is cut there
+    anyway), the points are spread evenly in arc length again, from the ray's seam.
+
+    contour_at(z) -> (E, 2) the followed contour at z, in traversal order, and its number
+    of loops that count. knots: heights that are tracking heights too (the layers' bounds,
+    where the contour's motion changes abruptly), so that between two tracking
+    heights the band is as straight as the surface.
+    """
+    steps = [_advance(None, contour_at, z0, seam_dir, spacing_mm, min_width, relax_mm)]
+    knots = np.append(np.unique(np.clip(np.asarray(knots, dtype=np.float64), z0, z1)), z1)
+    dz = step_mm
+    while steps[-1].z < z1:
+        zl = steps[-1].z
+        zn = min(zl + dz, float(knots[np.searchsorted(knots, zl, side="right")]))
+        nxt = _advance(steps[-1], contour_at, zn, seam_dir, spacing_mm, min_width, relax_mm)
+        if nxt.moved > TRACK_MOVE_MM and zn - zl > 2 * TRACK_MIN_MM:
+            dz = 0.5 * (zn - zl)
+            continue
+        steps.append(nxt)
+        dz = min(2 * dz, step_mm)
+    labels, rels, xys, pers, stretch, offs = [], [], [], [], [], [0]
+    cxys, crels, ckeys, coffs, sharps = [], [], [], [0], []
+    for k, st in enumerate(steps):
+        per, lab, rel = st.per, st.lab, st.rel
+        gap = np.diff(np.append(rel, per))
+        du = np.diff(np.append(lab, 1.0))
+        stretch.append(float(np.max(gap / np.maximum(du, 1e-12))) / per if per > 0 else 1.0)
+        labels.append(lab)
+        rels.append(rel)
+        xys.append(st.pts)
+        pers.append(per)
+        offs.append(offs[-1] + len(lab))
+        # the contour from the seam round to it again, with each vertex's arc from the seam
+        safe = per if per > 0 else 1.0
+        vrel = np.mod(st.cum - st.seglen - st.s_seam, safe)
+        order = np.argsort(vrel, kind="stable")
+        c = st.c
+        seg = np.roll(c, -1, axis=0) - c
+        seam_pt = _at_arc(c[None], seg[None], st.seglen[None], st.cum[None],
+                          np.array([np.mod(st.s_seam, safe)]))[0]
+        cc = np.vstack([seam_pt, c[order], seam_pt])
+        cxys.append(cc)
+        e_in = cc[1:-1] - cc[:-2]
+        e_out = cc[2:] - cc[1:-1]
+        turn = np.arctan2(e_in[:, 0] * e_out[:, 1] - e_in[:, 1] * e_out[:, 0], (e_in * e_out).sum(axis=1))
+        sharps.append(np.concatenate([[False], np.abs(turn) > math.radians(SHARP_DEG), [False]]))
+        crel = np.concatenate([[0.0], vrel[order], [per]])
+        crels.append(crel)
+        ckeys.append(k + crel / safe)
+        coffs.append(coffs[-1] + len(crel))
+    return _Seam(z=np.array([st.z for st in steps]), off=np.array(offs),
+                 label=np.concatenate(labels), rel=np.concatenate(rels), xy=np.vstack(xys),
+                 per=np.array(pers), stretch=np.array(stretch),
+                 width=np.array([st.width for st in steps]),
+                 cent=np.array([st.cent for st in steps]), coff=np.array(coffs),
+                 cxy=np.vstack(cxys), crel=np.concatenate(crels), csharp=np.concatenate(sharps),
+                 ckey=np.concatenate(ckeys), reset=np.array([st.reset for st in steps]))
 
 
 # ----------------------------------------------------------------------------- springs
@@ -232,15 +613,20 @@ def _neighbours(pairs: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def make_springs(shape: ConeShape, params, *, clockwise: bool = False, start_angle_deg: float = 0.0,
-                 relax: bool = True, chord_mm: float = CHORD_MM) -> SpringSet:
+                 relax: bool = True, chord_mm: float = CHORD_MM, accept=None) -> SpringSet:
     """One spring per branch of the layer graph, split into sub-springs where f switches.
 
     shape : the optimised shape (``ConeShape.vertices`` are used, z unchanged)
     params : ``params.SpringParams`` (d, g, h, a_min)
     clockwise : winding direction seen from +z (counter-clockwise by default)
-    start_angle_deg : direction of the seam from each contour's centroid (0 = +x)
+    start_angle_deg : where each spring's seam starts: the ray from the centroid of its
+        first contour wide enough to wind (and of the first after a split or merge) along
+        this direction (0 = +x); from there the seam follows the surface, orthogonal to
+        the contours, and the windings cross it once per turn
     relax : shrink h in layers flatter than a_min to h_l = (d+g)·√(1−a_l²)/a_l
     chord_mm : target chord length of the polylines
+    accept : optional test a sub-spring must also pass before a spring's try is kept
+        (the pipeline passes CAM's kerf + web test; the proof itself is always run)
 
     End layers of a branch whose f differs from the next layer's (a flat floor or lid) are
     not wound; caps with the same f are wound until area/perimeter of the contour falls
@@ -295,7 +681,7 @@ def make_springs(shape: ConeShape, params, *, clockwise: bool = False, start_ang
             layers = layers[:-1]
         if not layers:
             continue
-        spring = _wind(spring_id, layers, params, pitch, seam_dir, clockwise, chord_mm,
+        spring = _wind(spring_id, layers, params, pitch, seam_dir, clockwise, chord_mm, accept,
                        split_below=bool(has_below[layers[0].lid]), split_above=bool(has_above[layers[-1].lid]))
         if spring is not None:
             springs.append(spring)
@@ -311,8 +697,8 @@ class _LayerPlan:
     za: np.ndarray  # (n_int,) interval bottoms
     pairs: np.ndarray  # (n_int, E, 2) followed loop of every interval, padded by repetition
     lin: np.ndarray  # (n_int, E, 4): contour point x, y = lin[..., :2] + z·lin[..., 2:]
-    sharp: np.ndarray  # (n_int, E) bool: contour vertex turning more than SHARP_DEG
     n_big: np.ndarray  # (n_int,) loops at least as long as an end contour
+    n_pts: np.ndarray  # (n_int,) points of the followed loop (the rest is padding)
     lmax: float
     exit_centroid: np.ndarray
 
@@ -346,17 +732,12 @@ def _layer_plan(ly: _Layer, ref, lmin: float) -> _LayerPlan:
     zs = np.concatenate([za, 0.5 * (za + zb), zb])
     lin3 = np.concatenate([lin] * 3)
     _, _, per, cen, _ = _shape_stats(lin3[..., :2] + zs[:, None, None] * lin3[..., 2:])
-    mid = lin[..., :2] + (0.5 * (za + zb))[:, None, None] * lin[..., 2:]
-    e_in = mid - np.roll(mid, 1, axis=1)
-    e_out = np.roll(mid, -1, axis=1) - mid
-    cross = e_in[..., 0] * e_out[..., 1] - e_in[..., 1] * e_out[..., 0]
-    dot = (e_in * e_out).sum(axis=-1)
-    sharp = np.abs(np.arctan2(cross, dot)) > math.radians(SHARP_DEG)
-    return _LayerPlan(za=za, pairs=pairs, lin=lin, sharp=sharp, n_big=np.array(n_big),
+    return _LayerPlan(za=za, pairs=pairs, lin=lin, n_big=np.array(n_big),
+                      n_pts=np.array([len(pk) for pk in picks]),
                       lmax=float(per.max()), exit_centroid=cen[3 * n_int - 1])
 
 
-def _wind(spring_id, layers, params, pitch, seam_dir, clockwise, chord_mm,
+def _wind(spring_id, layers, params, pitch, seam_dir, clockwise, chord_mm, accept,
           *, split_below, split_above) -> Spring | None:
     # φ(z) piecewise linear over the layers' z ranges
     zb = np.array([layers[0].z0] + [ly.z1 for ly in layers])
@@ -380,123 +761,152 @@ def _wind(spring_id, layers, params, pitch, seam_dir, clockwise, chord_mm,
         plan = _layer_plan(ly, target if target is not None else prev_c, lmin)
         plans.append(plan)
         prev_c = plan.exit_centroid
-    # samples per turn from each layer's longest contour (chords of about chord_mm)
-    grids = [phib]
-    for li, plan in enumerate(plans):
-        n_turn = int(np.clip(math.ceil(plan.lmax / chord_mm), MIN_SAMPLES_PER_TURN, MAX_SAMPLES_PER_TURN))
-        grids.append(np.arange(math.ceil(phib[li] * n_turn), phib[li + 1] * n_turn) / n_turn)
-    phi = np.unique(np.concatenate(grids))
-    z = np.interp(phi, phib, zb)
-    which = np.clip(np.searchsorted(zb, z, side="right") - 1, 0, len(layers) - 1)
 
-    pts = np.full((len(z), 3), np.nan)
-    width = np.full(len(z), np.nan)  # area/perimeter: ≤ the inradius of a convex contour
-    cent = np.full((len(z), 2), np.nan)
-    nloops = np.zeros(len(z), dtype=np.int64)
-    extra = []
-    for li, plan in enumerate(plans):
-        sel = np.flatnonzero(which == li)
-        if len(sel) == 0:
-            continue
-        iv_of = np.clip(np.searchsorted(plan.za, z[sel], side="right") - 1, 0, len(plan.za) - 1)
-        nloops[sel] = plan.n_big[iv_of]
-        step = max(1, _BATCH // plan.pairs.shape[1])
-        for c0 in range(0, len(sel), step):
-            rows, ivs = sel[c0:c0 + step], iv_of[c0:c0 + step]
-            # within an interval every contour point moves linearly with z
-            lin = plan.lin[ivs]
-            xy = lin[..., :2] + z[rows, None, None] * lin[..., 2:]
-            xy, per, c, area, jseg, spos, cum = points_at_fraction(
-                xy, np.mod(phi[rows], 1.0), seam_dir, clockwise=clockwise, full=True)
-            pts[rows, :2] = xy
-            pts[rows, 2] = z[rows]
-            width[rows] = area / np.maximum(per, 1e-300)
-            cent[rows] = c
-            ins_ph, ins_z, ins_xy, src = _corner_points(lin, plan.sharp[ivs], ivs, jseg, spos,
-                                                        cum, per, z[rows], phi[rows], clockwise, xy)
-            extra.append((ins_ph, ins_z, ins_xy, rows[src]))
-    if extra:  # merge the contour corners into the samples, ordered by φ
-        ins_ph = np.concatenate([e[0] for e in extra])
-        src = np.concatenate([e[3] for e in extra])
-        ins_pts = np.column_stack([np.concatenate([e[2] for e in extra]),
-                                   np.concatenate([e[1] for e in extra])])
-        order = np.argsort(np.concatenate([phi, ins_ph]), kind="stable")
-        from_src = np.concatenate([np.arange(len(phi)), src])[order]
-        pts = np.vstack([pts, ins_pts])[order]
-        phi = np.concatenate([phi, ins_ph])[order]
-        z = pts[:, 2].copy()
-        which, width, cent, nloops = which[from_src], width[from_src], cent[from_src], nloops[from_src]
-        # drop points that coincide with their predecessor (GEOS dislikes them)
-        step_len = np.linalg.norm(np.diff(pts, axis=0), axis=1)
-        keep_pt = np.concatenate([[True], step_len > 1e-6])
-        pts, phi, z = pts[keep_pt], phi[keep_pt], z[keep_pt]
-        which, width, cent, nloops = which[keep_pt], width[keep_pt], cent[keep_pt], nloops[keep_pt]
-    n = len(z)
-    keep = np.isfinite(pts[:, 0])
-    # clean ends: wind into caps until the contour is too small
-    good = keep & (width >= END_WIDTHS * params.d)
-    # where the contour splits or merges, the loop has a neck narrower than the strip just
-    # before the split (after a merge): leave ``neck`` turns out and start a new
-    # sub-spring; at a branch slice the spring ends there
-    cut = np.zeros(n, dtype=bool)
-    neck = NECK_FACTOR * params.d / pitch
-    multi = nloops > 1
-    top_multi = multi & (which == len(layers) - 1)
-    if split_above and top_multi.any():
-        good &= phi < phi[np.flatnonzero(top_multi)[0]] - neck
-    bottom_multi = multi & (which == 0)
-    if split_below and bottom_multi.any():
-        good &= phi > phi[np.flatnonzero(bottom_multi)[-1]] + neck
-    for i in np.flatnonzero(np.diff(nloops) != 0) + 1:
-        if not (good[i - 1] or good[i]):
-            continue
-        if nloops[i] > nloops[i - 1]:  # split going up
-            good &= ~((phi > phi[i] - neck) & (phi < phi[i]))
-        else:  # merge going up
-            good &= ~((phi >= phi[i - 1]) & (phi < phi[i - 1] + neck))
-        cut[i] = True
-    if not good.any():
-        return None
-    idx = np.flatnonzero(good)
-    axis_xy = np.nanmean(cent[idx], axis=0)
+    def contour_at(zq: float):
+        li = int(np.clip(np.searchsorted(zb, zq, side="right") - 1, 0, len(layers) - 1))
+        plan = plans[li]
+        iv = int(np.clip(np.searchsorted(plan.za, zq, side="right") - 1, 0, len(plan.za) - 1))
+        c = plan.lin[iv, :, :2] + zq * plan.lin[iv, :, 2:]
+        c = c[:plan.n_pts[iv]]  # without the padding
+        return (c[::-1] if clockwise else c), int(plan.n_big[iv])
 
-    # sub-springs: runs of consecutive kept samples with one f, also cut at the splits
-    fs = np.array([ly.f for ly in layers])
-    run_of_layer = np.concatenate([[0], np.cumsum(fs[1:] != fs[:-1])])
-    runs = run_of_layer[which]
-    start = np.zeros(n, dtype=bool)
-    start[idx[0]] = True
-    start[1:] |= good[1:] & (~good[:-1] | (runs[1:] != runs[:-1]) | cut[1:])
-    piece = np.cumsum(start)
-    subs = []
-    for k in np.unique(piece[idx]):
-        rows = idx[piece[idx] == k]
-        a, b = int(rows[0]), int(rows[-1])
-        # the sample at an f switch ends the lower piece and starts the upper one (it lies
-        # on the shared slice)
-        lids = tuple(dict.fromkeys(int(layers[w].lid) for w in which[a:b + 1]))
-        if b + 1 < n and good[b + 1] and runs[b + 1] != runs[b] and not cut[b + 1]:
-            b += 1
-        p = pts[a:b + 1]
-        if len(p) < 2 or phi[b] - phi[a] < MIN_SUB_TURNS:
-            if len(p) >= 2:
-                log.info("%s: dropped a %.2f-turn piece at z = %.1f mm (too short to be a part)",
-                         spring_id, phi[b] - phi[a], z[a])
-            continue
-        ph = phi[a:b + 1]
-        p, ph = trim_crowded_ends(p, ph, params.d, params.g - GAP_TOL_MM, clockwise)
-        if len(p) < 2 or ph[-1] - ph[0] < MIN_SUB_TURNS:
-            continue
-        gap, _, _ = _min_gap(p[:, :2], ph, p[:, 2], params.d, clockwise)
-        subs.append(SubSpring(
-            id=f"{spring_id}.{len(subs) + 1}", spring_id=spring_id, points=p, flat=p[:, :2],
-            f=int(fs[which[a]]), turns=float(ph[-1] - ph[0]),
-            length_mm=float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum()),
-            z_range=(float(p[0, 2]), float(p[-1, 2])), layers=lids, min_gap_mm=float(gap), phi=ph,
-        ))
-    if not subs:
-        return None
-    return Spring(id=spring_id, sub_springs=tuple(subs), axis_xy=axis_xy, clockwise=clockwise)
+    knots = zb
+    seam_dir = _steady_seam(contour_at, float(zb[0]), float(zb[-1]), seam_dir,
+                            min_width=END_WIDTHS * params.d, spring_id=spring_id)
+    tracked = {}
+
+    def layout(tau: float):
+        """``lay`` on labels carried with relaxation ``tau`` (turns per perimeter; 0: even
+        in arc length from the same carried seam, derived from any tracking)."""
+        if tau == 0 and tracked:
+            seam = next(iter(tracked.values())).even(TRACER_MM)
+        else:
+            seam = _track_seam(contour_at, float(zb[0]), float(zb[-1]), seam_dir, knots=knots,
+                               step_mm=TRACK_MM, spacing_mm=TRACER_MM, min_width=END_WIDTHS * params.d,
+                               relax_mm=lambda zq: tau * layers[int(np.clip(
+                                   np.searchsorted(zb, zq, side="right") - 1, 0, len(layers) - 1))].h)
+            tracked[tau] = seam
+        # samples per turn from each layer's longest contour (chords of about chord_mm, also
+        # where the reference points have spread apart)
+        grids = [phib]
+        for li, plan in enumerate(plans):
+            in_layer = (seam.z >= zb[li]) & (seam.z <= zb[li + 1])
+            stretch = float(seam.stretch[in_layer].max()) if in_layer.any() else 1.0
+            n_turn = int(np.clip(math.ceil(plan.lmax * min(max(stretch, 1.0), MAX_STRETCH) / chord_mm),
+                                 MIN_SAMPLES_PER_TURN, MAX_SAMPLES_PER_TURN))
+            grids.append(np.arange(math.ceil(phib[li] * n_turn), phib[li + 1] * n_turn) / n_turn)
+        grid = np.unique(np.concatenate(grids))
+        phi_z = np.interp(seam.z, zb, phib)
+
+        def lay(psi: float) -> Spring | None:
+            """The spring whose windings cross the seam at φ + psi ∈ ℤ."""
+            phi = np.unique(np.concatenate([grid, seam.breakpoints(phi_z + psi) - psi]))
+            z = np.interp(phi, phib, zb)
+            which = np.clip(np.searchsorted(zb, z, side="right") - 1, 0, len(layers) - 1)
+            pts = np.column_stack([seam.place(z, np.mod(phi + psi, 1.0)), z])
+            width = seam.between(seam.width, z)  # area/perimeter: ≤ the inradius of a convex contour
+            cent = np.column_stack([seam.between(seam.cent[:, 0], z), seam.between(seam.cent[:, 1], z)])
+            nloops = np.zeros(len(z), dtype=np.int64)
+            for li, plan in enumerate(plans):
+                sel = np.flatnonzero(which == li)
+                iv_of = np.clip(np.searchsorted(plan.za, z[sel], side="right") - 1, 0, len(plan.za) - 1)
+                nloops[sel] = plan.n_big[iv_of]
+            # drop points that coincide with their predecessor (GEOS dislikes them)
+            step_len = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+            keep_pt = np.concatenate([[True], step_len > 1e-6])
+            pts, phi, z = pts[keep_pt], phi[keep_pt], z[keep_pt]
+            which, width, cent, nloops = which[keep_pt], width[keep_pt], cent[keep_pt], nloops[keep_pt]
+            n = len(z)
+            keep = np.isfinite(pts[:, 0])
+            # clean ends: wind into caps until the contour is too small
+            good = keep & (width >= END_WIDTHS * params.d)
+            # where the contour splits or merges, the loop has a neck narrower than the strip just
+            # before the split (after a merge): leave ``neck`` turns out and start a new
+            # sub-spring; at a branch slice the spring ends there
+            cut = np.zeros(n, dtype=bool)
+            neck = NECK_FACTOR * params.d / pitch
+            multi = nloops > 1
+            top_multi = multi & (which == len(layers) - 1)
+            if split_above and top_multi.any():
+                good &= phi < phi[np.flatnonzero(top_multi)[0]] - neck
+            bottom_multi = multi & (which == 0)
+            if split_below and bottom_multi.any():
+                good &= phi > phi[np.flatnonzero(bottom_multi)[-1]] + neck
+            for i in np.flatnonzero(np.diff(nloops) != 0) + 1:
+                if not (good[i - 1] or good[i]):
+                    continue
+                if nloops[i] > nloops[i - 1]:  # split going up
+                    good &= ~((phi > phi[i] - neck) & (phi < phi[i]))
+                else:  # merge going up
+                    good &= ~((phi >= phi[i - 1]) & (phi < phi[i - 1] + neck))
+                cut[i] = True
+            if not good.any():
+                return None
+            idx = np.flatnonzero(good)
+            axis_xy = np.nanmean(cent[idx], axis=0)
+
+            # sub-springs: runs of consecutive kept samples with one f, also cut at the splits
+            fs = np.array([ly.f for ly in layers])
+            run_of_layer = np.concatenate([[0], np.cumsum(fs[1:] != fs[:-1])])
+            runs = run_of_layer[which]
+            start = np.zeros(n, dtype=bool)
+            start[idx[0]] = True
+            start[1:] |= good[1:] & (~good[:-1] | (runs[1:] != runs[:-1]) | cut[1:])
+            piece = np.cumsum(start)
+            subs = []
+            for k in np.unique(piece[idx]):
+                rows = idx[piece[idx] == k]
+                a, b = int(rows[0]), int(rows[-1])
+                # the sample at an f switch ends the lower piece and starts the upper one (it lies
+                # on the shared slice)
+                lids = tuple(dict.fromkeys(int(layers[w].lid) for w in which[a:b + 1]))
+                if b + 1 < n and good[b + 1] and runs[b + 1] != runs[b] and not cut[b + 1]:
+                    b += 1
+                p = pts[a:b + 1]
+                if len(p) < 2 or phi[b] - phi[a] < MIN_SUB_TURNS:
+                    if len(p) >= 2:
+                        log.info("%s: dropped a %.2f-turn piece at z = %.1f mm (too short to be a part)",
+                                 spring_id, phi[b] - phi[a], z[a])
+                    continue
+                ph = phi[a:b + 1]
+                p, ph = trim_crowded_ends(p, ph, params.d, params.g - GAP_TOL_MM, clockwise)
+                if len(p) < 2 or ph[-1] - ph[0] < MIN_SUB_TURNS:
+                    continue
+                gap, _, _ = _min_gap(p[:, :2], ph, p[:, 2], params.d, clockwise)
+                subs.append(SubSpring(
+                    id=f"{spring_id}.{len(subs) + 1}", spring_id=spring_id, points=p, flat=p[:, :2],
+                    f=int(fs[which[a]]), turns=float(ph[-1] - ph[0]),
+                    length_mm=float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum()),
+                    z_range=(float(p[0, 2]), float(p[-1, 2])), layers=lids, min_gap_mm=float(gap), phi=ph,
+                ))
+            if not subs:
+                return None
+            return Spring(id=spring_id, sub_springs=tuple(subs), axis_xy=axis_xy, clockwise=clockwise)
+        return lay
+
+    # the winding's phase: where its windings cross the seam. A narrow finger of a contour
+    # (narrower than the strip is wide on both sides) that is wound where it is born folds
+    # the strip; one quarter turn later it has grown wide enough, or the windings pass it
+    # before it exists: the first phase whose every sub-spring packs (same proof as
+    # verify_springs) is kept
+    # the relaxation: slow first (labels stay with their places), then none (labels evenly
+    # spaced in arc length from the seam at every height: where a large part of the contour
+    # retracts, carried labels crowd at its base and the windings dwell there)
+    first = None
+    for i, tau in enumerate(RELAX_TRIES):
+        lay = layout(tau)
+        for k, psi in enumerate(PHASES):
+            spring = lay(psi)
+            if spring is None:
+                return None
+            if all(check_sub_spring(sub, params.d, params.g, clockwise).ok
+                   and (accept is None or accept(sub)) for sub in spring.sub_springs):
+                if i or k:
+                    log.info("%s: windings cross the seam %g turn later, labels relaxed over %g "
+                             "turns (at the first try a sub-spring does not pack)", spring_id, psi, tau)
+                return spring
+            first = first or spring
+    return first
 
 
 def trim_crowded_ends(points: np.ndarray, phi: np.ndarray, d: float, need: float,
@@ -697,6 +1107,23 @@ class SpringReport:
         return min((c.min_gap_mm for c in self.checks), default=math.inf)
 
 
+def check_sub_spring(sub: SubSpring, d: float, g: float, clockwise: bool) -> SubSpringCheck:
+    """One sub-spring's packability: its flat strip is one simple polygon and no two parts
+    of it are closer than g (less ``GAP_TOL_MM``)."""
+    flat = np.asarray(sub.flat)
+    z = np.asarray(sub.points)[:, 2]
+    phi = np.asarray(sub.phi) if sub.phi is not None else _phi_of(sub)
+    gap, at_z, simple, strip = _min_gap(flat, phi, z, d, clockwise, full=True)
+    if simple:
+        # any two parts of the strip closer than g (not only neighbouring windings: a
+        # strip's end beside the next turn too), measured as CAM measures parts
+        found = min_gap(strip, limit=g - GAP_TOL_MM)
+        if found is not None and found[0] < gap:
+            gap = found[0]
+            at_z = float(z[int(np.argmin(np.linalg.norm(flat - found[1], axis=1)))])
+    return SubSpringCheck(sub.id, simple, gap, at_z, simple and gap >= g - GAP_TOL_MM)
+
+
 def verify_springs(springs: SpringSet, *, raise_on_failure: bool = True) -> SpringReport:
     """Check every sub-spring's flat strip: a simple polygon, no two parts of it < g apart.
 
@@ -706,21 +1133,10 @@ def verify_springs(springs: SpringSet, *, raise_on_failure: bool = True) -> Spri
     checks = []
     for spring in springs.springs:
         for sub in spring.sub_springs:
-            flat = np.asarray(sub.flat)
-            z = np.asarray(sub.points)[:, 2]
-            phi = np.asarray(sub.phi) if sub.phi is not None else _phi_of(sub)
-            gap, at_z, simple, strip = _min_gap(flat, phi, z, springs.d, spring.clockwise,
-                                                full=True)
-            if simple:
-                # any two parts of the strip closer than g (not only neighbouring windings:
-                # a strip's end beside the next turn too), measured as CAM measures parts
-                found = min_gap(strip, limit=springs.g - GAP_TOL_MM)
-                if found is not None and found[0] < gap:
-                    gap = found[0]
-                    at_z = float(z[int(np.argmin(np.linalg.norm(flat - found[1], axis=1)))])
+            check = check_sub_spring(sub, springs.d, springs.g, spring.clockwise)
+            checks.append(check)
+            gap, at_z, ok = check.min_gap_mm, check.at_z, check.ok
             gap_ok = gap >= springs.g - GAP_TOL_MM
-            ok = simple and gap_ok
-            checks.append(SubSpringCheck(sub.id, simple, gap, at_z, ok))
             if not ok and raise_on_failure:
                 if gap_ok:
                     raise GeometryError(
