@@ -94,7 +94,7 @@ TRACK_MM = 0.25
 #: … halved where the contour moves more than this in one step (a near-flat shelf), mm …
 TRACK_MOVE_MM = 1.0
 #: … down to this height, mm
-TRACK_MIN_MM = 0.002
+TRACK_MIN_MM = 0.02
 #: reference points along a contour are at most this far apart (arc length), mm: between
 #: two the winding's position is interpolated in arc length
 TRACER_MM = 2.0
