@@ -208,11 +208,11 @@ class CoarseLayers:
     pairs: np.ndarray
     weights: np.ndarray
     cap_credit: float
-    cap: np.ndarray | None = None  # (m,) bool, faces on the bottom/top plane (not wound)
+    cap: np.ndarray  # (m,) bool, faces on the bottom/top plane (not wound)
     # the pieces of faces in slabs: (k,) face, layer and the share of the face's area
-    node_face: np.ndarray | None = None
-    node_layer: np.ndarray | None = None
-    node_share: np.ndarray | None = None
+    node_face: np.ndarray
+    node_layer: np.ndarray
+    node_share: np.ndarray
 
 
 def _slab_of(h, lo: float, hi: float, slices: int) -> np.ndarray:
@@ -362,17 +362,10 @@ def slope_deficit(sm: ScoringMesh, direction, layers: CoarseLayers, f, *, a_min:
     """
     area2 = np.linalg.norm(sm.cross, axis=1)
     nz = (sm.cross @ np.asarray(direction, float)) / np.where(area2 > 0, area2, 1.0)
-    f = np.asarray(f)
-    if layers.node_face is not None:  # each piece of a face with its own layer's f
-        t = layers.node_face
-        short = np.maximum(0.0, float(a_min) - f[layers.node_layer] * nz[t])
-        if layers.cap is not None:
-            short[layers.cap[t]] = 0.0
-        return float((0.5 * area2[t] * layers.node_share * short).sum() / (sm.total_area or 1.0))
-    short = np.maximum(0.0, float(a_min) - f[layers.face_layer] * nz)
-    if layers.cap is not None:
-        short[layers.cap] = 0.0
-    return float((0.5 * area2 * short).sum() / (sm.total_area or 1.0))
+    t = layers.node_face  # each piece of a face with its own layer's f
+    short = np.maximum(0.0, float(a_min) - np.asarray(f)[layers.node_layer] * nz[t])
+    short[layers.cap[t]] = 0.0
+    return float((0.5 * area2[t] * layers.node_share * short).sum() / (sm.total_area or 1.0))
 
 
 def _key(c: AxisCandidate):
