@@ -291,7 +291,7 @@ def plan_geometry(path, *, d: float | None = None, h: float | None = None,
     from springcam.errors import GeometryError, LayoutError
     from springcam.geometry.springs import verify_springs
     from springcam.options import check
-    from springcam.params import spring_params
+    from springcam.params import DEFAULT_SPRING_PROFILE, spring_params
 
     stages = stages if stages is not None else Stages()
     check("start_angle_deg", start_angle_deg)
@@ -307,8 +307,11 @@ def plan_geometry(path, *, d: float | None = None, h: float | None = None,
     # flat gaps keep a margin over g after the polyline is discretised (tol.SLOPE_MARGIN)
     a_shape = min(params.a_min + tol.SLOPE_MARGIN, 0.95)
 
-    def cuttable(sub) -> bool:  # CAM's test, also inside the springs stage's own tries
-        return _cuttable(sub, params.d, spring_profile or params.profile or None)
+    # CAM's test, also inside the springs stage's own tries (the profile read once)
+    cam_profile = _profile(spring_profile or params.profile or None, DEFAULT_SPRING_PROFILE)
+
+    def cuttable(sub) -> bool:
+        return _cuttable(sub, params.d, cam_profile)
 
     def at_seams(shape, steps=SEAM_STEPS_DEG):
         # where the windings are split into half turns depends on the seam; a layout whose
@@ -321,7 +324,7 @@ def plan_geometry(path, *, d: float | None = None, h: float | None = None,
             try:
                 with stages.stage("springs: verify"):
                     report = verify_springs(spring_set)
-                    _check_cuttable(spring_set, spring_profile or params.profile or None)
+                    _check_cuttable(spring_set, cam_profile)
             except (GeometryError, LayoutError) as exc:
                 first = first or GeometryError(str(exc))
                 continue
