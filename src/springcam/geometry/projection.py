@@ -125,16 +125,22 @@ class Grid:
 # ----------------------------------------------------------------------------- fields
 
 
+def _rings(geom) -> list[np.ndarray]:
+    """Coordinates (k, 2) of every exterior and interior ring of a (multi)polygon."""
+    out = []
+    for poly in getattr(geom, "geoms", [geom]):
+        if poly.is_empty or poly.geom_type != "Polygon":
+            continue
+        out.append(np.asarray(poly.exterior.coords)[:, :2])
+        out += [np.asarray(r.coords)[:, :2] for r in poly.interiors]
+    return out
+
+
 def _boundary_samples(geom, spacing: float) -> np.ndarray:
     """(k, 2) points along every ring of ``geom`` no farther than ``spacing`` apart."""
     import shapely
 
-    rings = []
-    for poly in getattr(geom, "geoms", [geom]):
-        if poly.is_empty or poly.geom_type != "Polygon":
-            continue
-        rings.append(np.asarray(poly.exterior.coords))
-        rings += [np.asarray(r.coords) for r in poly.interiors]
+    rings = _rings(geom)
     if not rings:
         c = shapely.centroid(geom)
         return np.array([[c.x, c.y]])
@@ -147,17 +153,6 @@ def _boundary_samples(geom, spacing: float) -> np.ndarray:
         idx = np.repeat(np.arange(len(seg)), n)
         out.append(r[idx] + t[:, None] * seg[idx])
     return np.concatenate(out)
-
-
-def _rings(geom) -> list[np.ndarray]:
-    """Coordinates (k, 2) of every exterior and interior ring of a (multi)polygon."""
-    out = []
-    for poly in getattr(geom, "geoms", [geom]):
-        if poly.is_empty or poly.geom_type != "Polygon":
-            continue
-        out.append(np.asarray(poly.exterior.coords)[:, :2])
-        out += [np.asarray(r.coords)[:, :2] for r in poly.interiors]
-    return out
 
 
 def rasterize(geom, grid: Grid, wi: slice, wj: slice) -> np.ndarray:
