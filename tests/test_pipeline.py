@@ -177,11 +177,11 @@ def test_a_layout_cam_would_refuse_is_rewound_before_cam(shape_file, monkeypatch
     calls = []
     real = kerf.check_strip_gap
 
-    def refuses_first(part_id, strip, profile):
+    def refuses_first(part_id, strip, profile, **kw):
         calls.append(part_id)
         if len(calls) == 1:
             raise LayoutError(f"part {part_id}: gap between windings is 0.59 mm")
-        return real(part_id, strip, profile)
+        return real(part_id, strip, profile, **kw)
 
     monkeypatch.setattr(kerf, "check_strip_gap", refuses_first)
     geo = pipeline.plan_geometry(shape_file("cone"), axis="z", slices=12, face_budget=3000)

@@ -324,7 +324,8 @@ def plan_geometry(path, *, d: float | None = None, h: float | None = None,
             try:
                 with stages.stage("springs: verify"):
                     report = verify_springs(spring_set)
-                    _check_cuttable(spring_set, cam_profile)
+                    if not spring_set.accepted:  # each strip passed it while winding
+                        _check_cuttable(spring_set, cam_profile)
             except (GeometryError, LayoutError) as exc:
                 first = first or GeometryError(str(exc))
                 continue
@@ -385,11 +386,13 @@ def _cuttable(sub, d: float, spring_profile=None) -> bool:
 def _check_cuttable_one(sub, d: float, spring_profile=None) -> None:
     from springcam.cam import kerf as cam_kerf
     from springcam.cam import strips as cam_strips
+    from springcam.geometry.gaps import apart_along
     from springcam.params import DEFAULT_SPRING_PROFILE
 
     sp = _profile(spring_profile, DEFAULT_SPRING_PROFILE)
     strip = cam_strips.strip_polygon(sub.flat, d)
-    cam_kerf.check_strip_gap(sub.id, strip, sp)
+    keep = apart_along(sub.flat, sub.phi, d) if sub.phi is not None else None
+    cam_kerf.check_strip_gap(sub.id, strip, sp, keep=keep)  # as the springs' proof measures
     _refuse_thin_web(sub.id, strip, sp)  # a bend sharper than d pinches the strip itself
 
 
@@ -487,13 +490,19 @@ def with_axis_fallback(analysis, attempt, *, analyze_kw: dict, stages: Stages,
 
 
 def springs_summary(spring_set, report=None) -> list[dict]:
-    """plan.json ``springs``: [{id, sub_springs: [{id, turns, length_mm, z_range, min_gap_mm}]}]."""
+    """plan.json ``springs``: [{id, clockwise, axis_xy, layout: {tries, phase_turns,
+    relax_turns}, sub_springs: [{id, f, turns, length_mm, z_range, layers, min_gap_mm}]}]."""
     out = []
     for spring in spring_set.springs:
         out.append({
             "id": spring.id,
             "clockwise": bool(spring.clockwise),
             "axis_xy": [round(float(x), 4) for x in spring.axis_xy],
+            # the layout kept (geometry.springs: the first of its phases and relaxations
+            # whose every sub-spring packs) and how many were tried
+            "layout": {"tries": int(spring.tries), "phase_turns": float(spring.phase_turns),
+                       "relax_turns": None if spring.relax_turns is None
+                       else float(spring.relax_turns)},
             "sub_springs": [
                 {
                     "id": s.id,

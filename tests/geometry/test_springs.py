@@ -149,6 +149,22 @@ def test_verify_names_sub_spring_height_and_shortfall(cone):
         verify_springs(out)
 
 
+@pytest.mark.parametrize("a_min", [0.3, 0.6])
+def test_the_proof_made_while_winding_is_the_proof(cone, a_min):
+    """make_springs keeps each sub-spring's proof; verify_springs reports it, and it is
+    what checking every sub-spring again gives (also when it fails: a_min 0.6, no relax)."""
+    params = spring_params(a_min=a_min)
+    out = make_springs(cone, params, relax=False)
+    assert out.proof is not None and len(out.proof) == len(out.sub_springs)
+    again = verify_springs(replace(out, proof=None), raise_on_failure=False)
+    kept = verify_springs(out, raise_on_failure=False)
+    assert kept.checks == again.checks and kept.ok == (a_min < 0.5)
+    for sub, check in zip(out.sub_springs, again.checks, strict=True):
+        assert sub.min_gap_mm == check.min_gap_mm
+    spring = out.springs[0]
+    assert spring.tries == (1 if kept.ok else 8) and spring.relax_turns is not None
+
+
 def _side_by_side(a: LayeredMesh, b: LayeredMesh, dx: float) -> LayeredMesh:
     """Two layered bodies in one mesh (two branches of the layer graph)."""
     nv, nl = len(a.vertices), a.n_layers

@@ -42,14 +42,16 @@ def cut_paths(shape, kerf: float) -> list[tuple[np.ndarray, bool]]:
     return list(_rings(grown))
 
 
-def check_strip_gap(part_id: str, strip: Polygon, profile) -> None:
+def check_strip_gap(part_id: str, strip: Polygon, profile, *, keep=None) -> None:
     """Refuse a strip whose windings are closer than kerf + min web (``LayoutError``).
 
     Checked on the strip polygon (width d) whatever the cut style: with ``strip`` the web
     left between two kerfs must hold, with ``single`` the strips must not be narrower than d.
+    ``keep`` filters the pairs as in the springs' proof (``geometry.gaps.apart_along``:
+    the sides of a notch in one winding are not a gap).
     """
     need = profile.min_gap_mm - tolerances.GAP_MM
-    found = min_gap(strip, limit=need) if need > 0 else None
+    found = min_gap(strip, limit=need, keep=keep) if need > 0 else None
     if found is not None:
         gap, (x, y) = found
         raise LayoutError(

@@ -99,6 +99,12 @@ def plan_cmd(
         f"a_min {p['a_min']:.3f}); min gap {summary['packability']['min_gap_mm']} mm"
     )
     for spring in summary["springs"]:
+        lay = spring.get("layout") or {}
+        if lay.get("tries", 1) > 1:
+            console.print(
+                f"  {spring['id']}: wound at layout {lay['tries']} (windings cross the seam "
+                f"{lay['phase_turns']:g} turn later, labels relaxed over {lay['relax_turns']:g} "
+                "turns): the earlier ones did not pack")
         for s in spring["sub_springs"]:
             console.print(
                 f"  {s['id']}: {s['turns']:.1f} turns, {s['length_mm']:.0f} mm, "

@@ -21,13 +21,45 @@ def polygon_rings(geom):
             yield np.asarray(r.coords), True
 
 
-def min_gap(shape, *, limit: float, spacing: float | None = None):
+def apart_along(flat, phi, d: float, *, turns: float = 0.5, spacing: float = 0.25):
+    """``keep`` for ``min_gap`` on the strip (width ``d``, either side) of the curve
+    ``flat`` (n, 2) with winding parameter ``phi``: a pair of boundary points counts when
+    the windings they lie on are at least ``turns`` apart.
+
+    Two windings, or a strip's end and the winding beside it, are a turn apart. A sharp
+    concave crease of a contour (the crotch between two arms) gives a V-notch in one
+    winding whose sides are closer than g near its apex: that wedge is waste beside one
+    winding, it lifts with it and the laser cuts it as a rounded corner. Where two
+    windings' strips run into each other the outline has such a wedge too, but its sides
+    are a turn apart: it stays a gap. A boundary point lies on the curve or on its offset
+    by d, so it takes the φ of the nearest point of those (resampled every ``spacing``).
+    """
+    flat = np.asarray(flat, dtype=np.float64)
+    phi = np.asarray(phi, dtype=np.float64)
+    cum = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(flat, axis=0), axis=1))]
+    s = np.linspace(0.0, cum[-1], max(int(np.ceil(cum[-1] / spacing)), 2) + 1)
+    pts = np.c_[np.interp(s, cum, flat[:, 0]), np.interp(s, cum, flat[:, 1])]
+    ph = np.interp(s, cum, phi)
+    tangent = np.gradient(pts, axis=0)
+    tangent /= np.maximum(np.linalg.norm(tangent, axis=1, keepdims=True), 1e-12)
+    normal = np.c_[-tangent[:, 1], tangent[:, 0]] * float(d)
+    tree = cKDTree(np.vstack([pts, pts + normal, pts - normal]))
+    tags = np.concatenate([ph, ph, ph])
+
+    def keep(a, b):
+        return np.abs(tags[tree.query(a)[1]] - tags[tree.query(b)[1]]) >= turns
+
+    return keep
+
+
+def min_gap(shape, *, limit: float, spacing: float | None = None, keep=None):
     """Narrowest gap *outside* the polygon between two non-neighbouring boundary parts.
 
     Looks only for gaps narrower than ``limit``; returns (gap_mm, (x, y)) of the worst
     one, or None. Boundary points are sampled every ``spacing`` (default limit/4); a pair
     counts as a gap when the segment joining them runs outside the material and the two
-    points are far apart along the boundary (not just either side of a corner).
+    points are far apart along the boundary (not just either side of a corner) and, given
+    ``keep`` ((k, 2) points, (k, 2) points → (k,) bool, e.g. ``apart_along``), kept by it.
     """
     spacing = spacing or max(limit / 4, 0.02)
     worst = None
@@ -51,6 +83,10 @@ def min_gap(shape, *, limit: float, spacing: float | None = None):
         outside = ~shapely.contains_xy(shape, mids[:, 0], mids[:, 1]).reshape(3, -1).any(axis=0)
         if not outside.any():
             continue
+        if keep is not None:
+            outside[outside] = keep(a[outside], b[outside])
+            if not outside.any():
+                continue
         dist = np.linalg.norm(a - b, axis=1)
         dist[~outside] = np.inf
         i = int(np.argmin(dist))

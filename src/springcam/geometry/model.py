@@ -308,6 +308,12 @@ class Spring:
     sub_springs: tuple[SubSpring, ...]
     axis_xy: FloatArray = field(default_factory=lambda: frozen(np.zeros(2)))
     clockwise: bool = False
+    # the layout that was kept: where its windings cross the seam (turns after the first
+    # try), how fast the labels relax (turns per perimeter; 0: even in arc length), and
+    # how many layouts were tried before it (1: the first one packed)
+    phase_turns: float = 0.0
+    relax_turns: float | None = None
+    tries: int = 1
 
     def __post_init__(self):
         object.__setattr__(self, "axis_xy", frozen(self.axis_xy, np.float64))
@@ -322,6 +328,11 @@ class SpringSet:
     g: float
     h: float
     a_min: float
+    # the packability proof computed while winding (``springs.SubSpringCheck`` per
+    # sub-spring, in ``sub_springs`` order; ``verify_springs`` reports it), and whether
+    # every sub-spring also passed the ``accept`` test (None: none was given)
+    proof: tuple | None = None
+    accepted: bool | None = None
 
     @property
     def sub_springs(self) -> tuple[SubSpring, ...]:

@@ -47,6 +47,7 @@ polygon without holes, and every two non-adjacent pieces are ≥ g apart.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 from dataclasses import dataclass
@@ -55,7 +56,7 @@ import numpy as np
 
 from springcam.errors import GeometryError
 from springcam.geometry.contours import Interval, layer_contours, loop_xy
-from springcam.geometry.gaps import min_gap
+from springcam.geometry.gaps import apart_along, min_gap
 from springcam.geometry.model import ConeShape, Spring, SpringSet, SubSpring
 
 log = logging.getLogger(__name__)
@@ -681,11 +682,14 @@ def make_springs(shape: ConeShape, params, *, clockwise: bool = False, start_ang
             layers = layers[:-1]
         if not layers:
             continue
-        spring = _wind(spring_id, layers, params, pitch, seam_dir, clockwise, chord_mm, accept,
-                       split_below=bool(has_below[layers[0].lid]), split_above=bool(has_above[layers[-1].lid]))
-        if spring is not None:
-            springs.append(spring)
-    return SpringSet(springs=tuple(springs), d=params.d, g=params.g, h=params.h, a_min=params.a_min)
+        wound = _wind(spring_id, layers, params, pitch, seam_dir, clockwise, chord_mm, accept,
+                      split_below=bool(has_below[layers[0].lid]), split_above=bool(has_above[layers[-1].lid]))
+        if wound is not None:
+            springs.append(wound)
+    proof = tuple(c for _, checks, _ in springs for c in checks)
+    accepted = all(ok for _, _, ok in springs) if accept is not None else None
+    return SpringSet(springs=tuple(sp for sp, _, _ in springs), d=params.d, g=params.g, h=params.h,
+                     a_min=params.a_min, proof=proof, accepted=accepted)
 
 
 #: most (sample, contour point) pairs evaluated in one numpy batch
@@ -738,7 +742,9 @@ def _layer_plan(ly: _Layer, ref, lmin: float) -> _LayerPlan:
 
 
 def _wind(spring_id, layers, params, pitch, seam_dir, clockwise, chord_mm, accept,
-          *, split_below, split_above) -> Spring | None:
+          *, split_below, split_above) -> tuple[Spring, list, bool] | None:
+    """(spring, the proof of its sub-springs, whether each packs and passed ``accept``):
+    the first layout that does, else the first one tried (None: nothing to wind)."""
     # φ(z) piecewise linear over the layers' z ranges
     zb = np.array([layers[0].z0] + [ly.z1 for ly in layers])
     zb = np.maximum.accumulate(zb)
@@ -872,12 +878,11 @@ def _wind(spring_id, layers, params, pitch, seam_dir, clockwise, chord_mm, accep
                 p, ph = trim_crowded_ends(p, ph, params.d, params.g - GAP_TOL_MM, clockwise)
                 if len(p) < 2 or ph[-1] - ph[0] < MIN_SUB_TURNS:
                     continue
-                gap, _, _ = _min_gap(p[:, :2], ph, p[:, 2], params.d, clockwise)
                 subs.append(SubSpring(
                     id=f"{spring_id}.{len(subs) + 1}", spring_id=spring_id, points=p, flat=p[:, :2],
                     f=int(fs[which[a]]), turns=float(ph[-1] - ph[0]),
                     length_mm=float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum()),
-                    z_range=(float(p[0, 2]), float(p[-1, 2])), layers=lids, min_gap_mm=float(gap), phi=ph,
+                    z_range=(float(p[0, 2]), float(p[-1, 2])), layers=lids, min_gap_mm=math.nan, phi=ph,
                 ))
             if not subs:
                 return None
@@ -893,20 +898,39 @@ def _wind(spring_id, layers, params, pitch, seam_dir, clockwise, chord_mm, accep
     # spaced in arc length from the seam at every height: where a large part of the contour
     # retracts, carried labels crowd at its base and the windings dwell there)
     first = None
+    tries = 0
     for i, tau in enumerate(RELAX_TRIES):
         lay = layout(tau)
         for k, psi in enumerate(PHASES):
             spring = lay(psi)
             if spring is None:
                 return None
-            if all(check_sub_spring(sub, params.d, params.g, clockwise).ok
-                   and (accept is None or accept(sub)) for sub in spring.sub_springs):
+            tries += 1
+            spring = dataclasses.replace(spring, phase_turns=float(psi), relax_turns=float(tau),
+                                         tries=tries)
+            checks = []  # the proof of each sub-spring, up to the first that fails
+            for sub in spring.sub_springs:
+                checks.append(check_sub_spring(sub, params.d, params.g, clockwise))
+                if not checks[-1].ok or (accept is not None and not accept(sub)):
+                    break
+            else:
                 if i or k:
                     log.info("%s: windings cross the seam %g turn later, labels relaxed over %g "
                              "turns (at the first try a sub-spring does not pack)", spring_id, psi, tau)
-                return spring
-            first = first or spring
-    return first
+                return _proven(spring, checks), checks, True
+            if first is None:
+                first = (spring, checks)
+    spring, checks = first  # none packs: the first layout, with its whole (failing) proof
+    checks = checks + [check_sub_spring(sub, params.d, params.g, clockwise)
+                       for sub in spring.sub_springs[len(checks):]]
+    return _proven(dataclasses.replace(spring, tries=tries), checks), checks, False
+
+
+def _proven(spring: Spring, checks) -> Spring:
+    """``spring`` whose sub-springs carry the gaps their proof measured."""
+    subs = tuple(dataclasses.replace(sub, min_gap_mm=float(c.min_gap_mm))
+                 for sub, c in zip(spring.sub_springs, checks, strict=True))
+    return dataclasses.replace(spring, sub_springs=subs)
 
 
 def trim_crowded_ends(points: np.ndarray, phi: np.ndarray, d: float, need: float,
@@ -926,9 +950,11 @@ def trim_crowded_ends(points: np.ndarray, phi: np.ndarray, d: float, need: float
     the whole curve: on a 13 m strip a step costs 1/15 of a whole check.
     """
     flat = points[:, :2]
+    apart = apart_along(flat, phi, d)
 
     def crowded(lo: int, hi: int, origin: float):
-        return min_gap(_strip(flat[lo:hi], phi[lo:hi], d, clockwise, origin), limit=need)
+        return min_gap(_strip(flat[lo:hi], phi[lo:hi], d, clockwise, origin), limit=need,
+                       keep=apart)
 
     def clear(lo: int, hi: int, origin: float) -> bool:
         return crowded(lo, hi, origin) is None
@@ -1117,7 +1143,7 @@ def check_sub_spring(sub: SubSpring, d: float, g: float, clockwise: bool) -> Sub
     if simple:
         # any two parts of the strip closer than g (not only neighbouring windings: a
         # strip's end beside the next turn too), measured as CAM measures parts
-        found = min_gap(strip, limit=g - GAP_TOL_MM)
+        found = min_gap(strip, limit=g - GAP_TOL_MM, keep=apart_along(flat, phi, d))
         if found is not None and found[0] < gap:
             gap = found[0]
             at_z = float(z[int(np.argmin(np.linalg.norm(flat - found[1], axis=1)))])
@@ -1130,10 +1156,13 @@ def verify_springs(springs: SpringSet, *, raise_on_failure: bool = True) -> Spri
     Raises ``GeometryError`` naming the first failing sub-spring, the height and the
     shortfall (unless ``raise_on_failure`` is false: then the report says what failed).
     """
+    proof = springs.proof if springs.proof is not None and \
+        len(springs.proof) == len(springs.sub_springs) else None  # computed while winding
     checks = []
     for spring in springs.springs:
         for sub in spring.sub_springs:
-            check = check_sub_spring(sub, springs.d, springs.g, spring.clockwise)
+            check = proof[len(checks)] if proof is not None else \
+                check_sub_spring(sub, springs.d, springs.g, spring.clockwise)
             checks.append(check)
             gap, at_z, ok = check.min_gap_mm, check.at_z, check.ok
             gap_ok = gap >= springs.g - GAP_TOL_MM
