@@ -491,7 +491,7 @@ def with_axis_fallback(analysis, attempt, *, analyze_kw: dict, stages: Stages,
 
 def springs_summary(spring_set, report=None) -> list[dict]:
     """plan.json ``springs``: [{id, clockwise, axis_xy, layout: {tries, phase_turns,
-    relax_turns}, sub_springs: [{id, f, turns, length_mm, z_range, layers, min_gap_mm}]}]."""
+    relax_turns, widened_layers}, sub_springs: [{id, f, turns, length_mm, z_range, layers, min_gap_mm}]}]."""
     out = []
     for spring in spring_set.springs:
         out.append({
@@ -502,7 +502,7 @@ def springs_summary(spring_set, report=None) -> list[dict]:
             # whose every sub-spring packs) and how many were tried
             "layout": {"tries": int(spring.tries), "phase_turns": float(spring.phase_turns),
                        "relax_turns": None if spring.relax_turns is None
-                       else float(spring.relax_turns)},
+                       else float(spring.relax_turns), "widened_layers": int(spring.widened)},
             "sub_springs": [
                 {
                     "id": s.id,

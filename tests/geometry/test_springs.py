@@ -165,6 +165,35 @@ def test_the_proof_made_while_winding_is_the_proof(cone, a_min):
     assert spring.tries == (1 if kept.ok else 8) and spring.relax_turns is not None
 
 
+def test_a_band_wound_closer_than_g_is_relaxed_less_there():
+    """Where the relaxed windings of a layer come closer than g (here: the relaxation is
+    made to overshoot on the flat shoulder only), that layer is wound less densely and the
+    spring packs at the first phase; the other layers keep their spacing."""
+    import dataclasses
+
+    def shoulder(z):  # steep sides, one flat layer at 60-64 mm
+        return np.where(z < 60, 40 - 0.3 * z, np.where(z < 64, 22 - 3.0 * (z - 60), 10 - 0.1 * (z - 64)))
+
+    shape = as_cone_shape(layered_revolution(shoulder, height=H, slices=30))
+    base = spring_params(a_min=0.09)
+
+    @dataclasses.dataclass(frozen=True)
+    class Overshoot(type(base)):
+        def local_h(self, a: float) -> float:
+            return super().local_h(a) * (0.7 if a > 0.8 else 1.0)
+
+    params = Overshoot(**{f.name: getattr(base, f.name) for f in dataclasses.fields(base)})
+    out = make_springs(shape, params)
+    assert verify_springs(out).ok
+    (spring,) = out.springs
+    assert 1 <= spring.widened <= 3 and spring.phase_turns == 0.0 and spring.tries >= 2
+    plain = make_springs(shape, base)
+    assert plain.springs[0].widened == 0 and plain.springs[0].tries == 1
+    # the steep layers are wound as before: the same turns below the shoulder
+    below = [s for s in out.sub_springs if s.z_range[0] < 50]
+    assert below and below[0].z_range[0] == pytest.approx(plain.sub_springs[0].z_range[0])
+
+
 def _side_by_side(a: LayeredMesh, b: LayeredMesh, dx: float) -> LayeredMesh:
     """Two layered bodies in one mesh (two branches of the layer graph)."""
     nv, nl = len(a.vertices), a.n_layers

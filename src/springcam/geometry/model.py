@@ -310,10 +310,12 @@ class Spring:
     clockwise: bool = False
     # the layout that was kept: where its windings cross the seam (turns after the first
     # try), how fast the labels relax (turns per perimeter; 0: even in arc length), and
-    # how many layouts were tried before it (1: the first one packed)
+    # how many layouts were tried before it (1: the first one packed), and in how many
+    # layers it winds less densely than the relaxation asked, to keep g between windings
     phase_turns: float = 0.0
     relax_turns: float | None = None
     tries: int = 1
+    widened: int = 0
 
     def __post_init__(self):
         object.__setattr__(self, "axis_xy", frozen(self.axis_xy, np.float64))

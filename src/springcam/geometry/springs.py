@@ -121,6 +121,10 @@ SEAM_PROBE_MM = 0.5
 SEAM_PREFER = 0.8
 #: phases (turns) tried for a spring's windings, in order, until every sub-spring packs
 PHASES = (0.0, 0.25, 0.5, 0.75)
+#: where neighbouring windings come closer than g, the layers around get the spacing the
+#: gap asks for times this, at most this many times per relaxation (``_wind``'s widen)
+WIDEN_MARGIN = 1.05
+WIDEN_TRIES = 2
 #: most turns a single spring may have (guards against a near-flat shape and a tiny h)
 MAX_TURNS = 5000
 
@@ -748,8 +752,8 @@ def _wind(spring_id, layers, params, pitch, seam_dir, clockwise, chord_mm, accep
     # φ(z) piecewise linear over the layers' z ranges
     zb = np.array([layers[0].z0] + [ly.z1 for ly in layers])
     zb = np.maximum.accumulate(zb)
-    dphi = np.diff(zb) / np.array([ly.h for ly in layers])
-    phib = np.concatenate([[0.0], np.cumsum(dphi)])
+    hs = base_hs = np.array([ly.h for ly in layers])  # each layer's winding spacing (widen)
+    phib = np.concatenate([[0.0], np.cumsum(np.diff(zb) / hs)])
     total = float(phib[-1])
     if total <= 0:
         return None
@@ -789,8 +793,8 @@ def _wind(spring_id, layers, params, pitch, seam_dir, clockwise, chord_mm, accep
         else:
             seam = _track_seam(contour_at, float(zb[0]), float(zb[-1]), seam_dir, knots=knots,
                                step_mm=TRACK_MM, spacing_mm=TRACER_MM, min_width=END_WIDTHS * params.d,
-                               relax_mm=lambda zq: tau * layers[int(np.clip(
-                                   np.searchsorted(zb, zq, side="right") - 1, 0, len(layers) - 1))].h)
+                               relax_mm=lambda zq: tau * hs[int(np.clip(
+                                   np.searchsorted(zb, zq, side="right") - 1, 0, len(layers) - 1))])
             tracked[tau] = seam
         # samples per turn from each layer's longest contour (chords of about chord_mm, also
         # where the reference points have spread apart)
@@ -897,11 +901,35 @@ def _wind(spring_id, layers, params, pitch, seam_dir, clockwise, chord_mm, accep
     # the relaxation: slow first (labels stay with their places), then none (labels evenly
     # spaced in arc length from the seam at every height: where a large part of the contour
     # retracts, carried labels crowd at its base and the windings dwell there)
+    def widen(check) -> bool:
+        """Relax less where neighbouring windings came closer than g: the layers around
+        the gap get the spacing that gap asks for (at most h). Relaxation only adds turns
+        for the shape's sake; where the labels drift along a contour that loses a lobe (a
+        lying cylinder's top), the next winding passes a place less than a turn later."""
+        nonlocal phib, hs
+        if not check.simple or not math.isfinite(check.min_gap_mm) or check.ok:
+            return False
+        grow = WIDEN_MARGIN * pitch / max(params.d + check.min_gap_mm, 0.1 * pitch)
+        li = int(np.clip(np.searchsorted(zb, check.at_z, side="right") - 1, 0, len(layers) - 1))
+        near = (zb[1:] >= check.at_z - 2 * hs[li]) & (zb[:-1] <= check.at_z + 2 * hs[li])
+        near &= hs < params.h
+        if not near.any():
+            return False
+        hs = np.where(near, np.minimum(hs * grow, params.h), hs)
+        phib = np.concatenate([[0.0], np.cumsum(np.diff(zb) / hs)])
+        tracked.clear()
+        log.info("%s: windings %.3f mm apart at z = %.1f mm; relaxed less there (spacing ×%.2f)",
+                 spring_id, check.min_gap_mm, check.at_z, grow)
+        return True
+
     first = None
     tries = 0
-    for i, tau in enumerate(RELAX_TRIES):
+    for tau in RELAX_TRIES:
         lay = layout(tau)
-        for k, psi in enumerate(PHASES):
+        k = 0
+        widened = 0
+        while k < len(PHASES):
+            psi = PHASES[k]
             spring = lay(psi)
             if spring is None:
                 return None
@@ -914,12 +942,20 @@ def _wind(spring_id, layers, params, pitch, seam_dir, clockwise, chord_mm, accep
                 if not checks[-1].ok or (accept is not None and not accept(sub)):
                     break
             else:
-                if i or k:
-                    log.info("%s: windings cross the seam %g turn later, labels relaxed over %g "
-                             "turns (at the first try a sub-spring does not pack)", spring_id, psi, tau)
-                return _proven(spring, checks), checks, True
+                if tries > 1:
+                    log.info("%s: layout %d packs: windings cross the seam %g turn later, labels "
+                             "relaxed over %g turns, %d layer(s) relaxed less", spring_id, tries, psi,
+                             tau, int(np.count_nonzero(hs > base_hs)))
+                return _proven(dataclasses.replace(spring, widened=int(np.count_nonzero(
+                    hs > base_hs))), checks), checks, True
             if first is None:
                 first = (spring, checks)
+            # a gap short of g: first relax less around it (same phase), then the next phase
+            if widened < WIDEN_TRIES and widen(checks[-1]):
+                widened += 1
+                lay = layout(tau)
+                continue
+            k += 1
     spring, checks = first  # none packs: the first layout, with its whole (failing) proof
     checks = checks + [check_sub_spring(sub, params.d, params.g, clockwise)
                        for sub in spring.sub_springs[len(checks):]]
