@@ -532,11 +532,17 @@ def _track_seam(contour_at, z0: float, z1: float, seam_dir, *, knots, step_mm: f
         zl = steps[-1].z
         zn = min(zl + dz, float(knots[np.searchsorted(knots, zl, side="right")]))
         nxt = _advance(steps[-1], contour_at, zn, seam_dir, spacing_mm, min_width, relax_mm)
+        # the next step from this one's motion (the contour moves about linearly in z):
+        # aim at 0.8 × the limit, at most halving or doubling
+        aim = 0.8 * TRACK_MOVE_MM / max(nxt.moved, 1e-9) * (zn - zl)
         if nxt.moved > TRACK_MOVE_MM and zn - zl > 2 * TRACK_MIN_MM:
-            dz = 0.5 * (zn - zl)
+            dz = max(min(aim, 0.5 * (zn - zl)), TRACK_MIN_MM)
             continue
         steps.append(nxt)
-        dz = min(2 * dz, step_mm)
+        took = zn - zl  # (less than dz where a knot cut the step short)
+        dz = float(np.clip(aim, max(0.5 * took, TRACK_MIN_MM), max(2 * took, dz) if took < dz
+                           else 2 * took))
+        dz = min(max(dz, TRACK_MIN_MM), step_mm)
     labels, rels, xys, pers, stretch, offs = [], [], [], [], [], [0]
     cxys, crels, ckeys, coffs, sharps = [], [], [], [0], []
     for k, st in enumerate(steps):
@@ -788,8 +794,10 @@ def _wind(spring_id, layers, params, pitch, seam_dir, clockwise, chord_mm, accep
     def layout(tau: float):
         """``lay`` on labels carried with relaxation ``tau`` (turns per perimeter; 0: even
         in arc length from the same carried seam, derived from any tracking)."""
-        if tau == 0 and tracked:
-            seam = next(iter(tracked.values())).even(TRACER_MM)
+        if tau in tracked:
+            seam = tracked[tau]
+        elif tau == 0 and tracked:
+            seam = tracked[tau] = next(iter(tracked.values())).even(TRACER_MM)
         else:
             seam = _track_seam(contour_at, float(zb[0]), float(zb[-1]), seam_dir, knots=knots,
                                step_mm=TRACK_MM, spacing_mm=TRACER_MM, min_width=END_WIDTHS * params.d,
@@ -917,7 +925,6 @@ def _wind(spring_id, layers, params, pitch, seam_dir, clockwise, chord_mm, accep
             return False
         hs = np.where(near, np.minimum(hs * grow, params.h), hs)
         phib = np.concatenate([[0.0], np.cumsum(np.diff(zb) / hs)])
-        tracked.clear()
         log.info("%s: windings %.3f mm apart at z = %.1f mm; relaxed less there (spacing ×%.2f)",
                  spring_id, check.min_gap_mm, check.at_z, grow)
         return True
@@ -953,7 +960,7 @@ def _wind(spring_id, layers, params, pitch, seam_dir, clockwise, chord_mm, accep
             # a gap short of g: first relax less around it (same phase), then the next phase
             if widened < WIDEN_TRIES and widen(checks[-1]):
                 widened += 1
-                lay = layout(tau)
+                lay = layout(tau)  # the same tracked seam, the new φ(z)
                 continue
             k += 1
     spring, checks = first  # none packs: the first layout, with its whole (failing) proof
@@ -977,37 +984,38 @@ def trim_crowded_ends(points: np.ndarray, phi: np.ndarray, d: float, need: float
     Where a spring ends (at a cap, or where f switches) its last stretch can curl in beside
     the winding before it, closer than the cut needs (kerf + web) although every winding
     pair is far enough apart. Such an end is shortened in ``step_mm`` steps, by at most
-    ``max_turns``, first at the end, then at the start; if that does not clear the gap the
-    curve is returned as it was (the proof then reports it).
-
-    An end is shortened only when the narrowest gap lies within reach of it. Each step is
-    judged on the end's last ``max_turns`` + ``TRIM_WINDOW_TURNS`` (cut into the same
-    half-turn pieces as the whole curve), and only a step that clears there is checked on
-    the whole curve: on a 13 m strip a step costs 1/15 of a whole check.
+    ``max_turns``, first at the end, then at the start, until the end's last ``max_turns``
+    + ``TRIM_WINDOW_TURNS`` (cut into the same half-turn pieces as the whole curve) are
+    clear; if that does not clear them the end is kept as it was (the proof then reports
+    it). Only the ends are looked at: a gap elsewhere is not one trimming can clear (on a
+    13 m strip an end's window costs 1/6 of the whole).
     """
     flat = points[:, :2]
+    n = len(flat)
+    if need <= 0 or n < 2:
+        return points, phi
     apart = apart_along(flat, phi, d)
 
     def crowded(lo: int, hi: int, origin: float):
         return min_gap(_strip(flat[lo:hi], phi[lo:hi], d, clockwise, origin), limit=need,
                        keep=apart)
 
-    def clear(lo: int, hi: int, origin: float) -> bool:
-        return crowded(lo, hi, origin) is None
-
-    n = len(flat)
-    found = crowded(0, n, phi[0]) if need > 0 else None
-    if found is None:
-        return points, phi
     arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(flat, axis=0), axis=1))])
     span = max_turns + TRIM_WINDOW_TURNS
+    lo, hi = 0, n
     for from_end in (True, False):
-        if from_end:  # rows [0, stop) kept; the window starts span turns before the end
-            window = int(np.searchsorted(phi, phi[-1] - span, side="left"))
-            loose = phi >= phi[-1] - max_turns
-        else:  # rows [start, n) kept; the window ends span turns after the start
-            window = int(np.searchsorted(phi, phi[0] + span, side="right"))
-            loose = phi <= phi[0] + max_turns
+        if from_end:  # rows [lo, stop) kept; the window starts span turns before the end
+            window = int(np.searchsorted(phi, phi[hi - 1] - span, side="left"))
+            window = max(window, lo)
+            found = crowded(window, hi, phi[lo])
+            loose = (phi >= phi[hi - 1] - max_turns) & (np.arange(n) < hi)
+        else:  # rows [start, hi) kept; the window ends span turns after the start
+            window = int(np.searchsorted(phi, phi[lo] + span, side="right"))
+            window = min(window, hi)
+            found = crowded(lo, window, phi[lo])
+            loose = (phi <= phi[lo] + max_turns) & (np.arange(n) >= lo)
+        if found is None:
+            continue
         # the narrowest gap lies between two strip edges (each within d of its curve) less
         # than need apart: shortening cannot clear it farther than d + need from this end
         if np.min(np.linalg.norm(flat[loose] - np.asarray(found[1]), axis=1)) > d + need:
@@ -1015,23 +1023,21 @@ def trim_crowded_ends(points: np.ndarray, phi: np.ndarray, d: float, need: float
         k = 1
         while True:
             if from_end:
-                lo, hi = 0, int(np.searchsorted(arc, arc[-1] - k * step_mm, side="right"))
-                lost = phi[-1] - phi[hi - 1] if hi >= 2 else math.inf
+                a_, b_ = lo, int(np.searchsorted(arc, arc[hi - 1] - k * step_mm, side="right"))
+                lost = phi[hi - 1] - phi[b_ - 1] if b_ - a_ >= 2 else math.inf
             else:
-                lo, hi = int(np.searchsorted(arc, k * step_mm, side="left")), n
-                lost = phi[lo] - phi[0] if n - lo >= 2 else math.inf
+                a_, b_ = int(np.searchsorted(arc, arc[lo] + k * step_mm, side="left")), hi
+                lost = phi[a_] - phi[lo] if b_ - a_ >= 2 else math.inf
             if lost > max_turns:
                 break
-            local = clear(max(lo, window), hi, phi[lo]) if from_end else \
-                clear(lo, min(hi, window), phi[lo])
-            if local:
-                whole = window <= lo if from_end else window >= hi
-                if whole or clear(lo, hi, phi[lo]):
-                    return points[lo:hi], phi[lo:hi]
-                if from_end:  # crowded away from the end: shortening it cannot help
-                    break
+            w_lo, w_hi = (max(a_, window), b_) if from_end else (a_, min(b_, window))
+            if w_hi - w_lo >= 2 and crowded(w_lo, w_hi, phi[a_]) is None:
+                lo, hi = a_, b_
+                break
             k += 1
-    return points, phi
+    if lo == 0 and hi == n:
+        return points, phi
+    return points[lo:hi], phi[lo:hi]
 
 
 def _entry_centroid(ly: _Layer) -> np.ndarray:
