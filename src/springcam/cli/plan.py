@@ -109,7 +109,9 @@ def plan_cmd(
         for s in spring["sub_springs"]:
             console.print(
                 f"  {s['id']}: {s['turns']:.1f} turns, {s['length_mm']:.0f} mm, "
-                f"z {s['z_range'][0]:.1f}–{s['z_range'][1]:.1f} mm, gap {s['min_gap_mm']} mm"
+                f"z {s['z_range'][0]:.1f}–{s['z_range'][1]:.1f} mm, "
+                + (f"gap {s['min_gap_mm']} mm" if s["min_gap_mm"] is not None
+                   else "no winding beside another (under a turn)")
             )
     for sh in summary.get("sheets", []):
         console.print(
