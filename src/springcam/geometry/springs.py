@@ -540,9 +540,7 @@ def _track_seam(contour_at, z0: float, z1: float, seam_dir, *, knots, step_mm: f
             continue
         steps.append(nxt)
         took = zn - zl  # (less than dz where a knot cut the step short)
-        dz = float(np.clip(aim, max(0.5 * took, TRACK_MIN_MM), max(2 * took, dz) if took < dz
-                           else 2 * took))
-        dz = min(max(dz, TRACK_MIN_MM), step_mm)
+        dz = min(float(np.clip(aim, max(0.5 * took, TRACK_MIN_MM), max(2 * took, dz))), step_mm)
     labels, rels, xys, pers, stretch, offs = [], [], [], [], [], [0]
     cxys, crels, ckeys, coffs, sharps = [], [], [], [0], []
     for k, st in enumerate(steps):
@@ -751,6 +749,11 @@ def _layer_plan(ly: _Layer, ref, lmin: float) -> _LayerPlan:
                       lmax=float(per.max()), exit_centroid=cen[3 * n_int - 1])
 
 
+def _turns_at(zb: np.ndarray, hs: np.ndarray) -> np.ndarray:
+    """φ at the layer bounds ``zb``: each layer winds at its spacing ``hs``."""
+    return np.concatenate([[0.0], np.cumsum(np.diff(zb) / hs)])
+
+
 def _wind(spring_id, layers, params, pitch, seam_dir, clockwise, chord_mm, accept,
           *, split_below, split_above) -> tuple[Spring, list, bool] | None:
     """(spring, the proof of its sub-springs, whether each packs and passed ``accept``):
@@ -759,7 +762,7 @@ def _wind(spring_id, layers, params, pitch, seam_dir, clockwise, chord_mm, accep
     zb = np.array([layers[0].z0] + [ly.z1 for ly in layers])
     zb = np.maximum.accumulate(zb)
     hs = base_hs = np.array([ly.h for ly in layers])  # each layer's winding spacing (widen)
-    phib = np.concatenate([[0.0], np.cumsum(np.diff(zb) / hs)])
+    phib = _turns_at(zb, hs)
     total = float(phib[-1])
     if total <= 0:
         return None
@@ -901,14 +904,6 @@ def _wind(spring_id, layers, params, pitch, seam_dir, clockwise, chord_mm, accep
             return Spring(id=spring_id, sub_springs=tuple(subs), axis_xy=axis_xy, clockwise=clockwise)
         return lay
 
-    # the winding's phase: where its windings cross the seam. A narrow finger of a contour
-    # (narrower than the strip is wide on both sides) that is wound where it is born folds
-    # the strip; one quarter turn later it has grown wide enough, or the windings pass it
-    # before it exists: the first phase whose every sub-spring packs (same proof as
-    # verify_springs) is kept
-    # the relaxation: slow first (labels stay with their places), then none (labels evenly
-    # spaced in arc length from the seam at every height: where a large part of the contour
-    # retracts, carried labels crowd at its base and the windings dwell there)
     def widen(check) -> bool:
         """Relax less where neighbouring windings came closer than g: the layers around
         the gap get the spacing that gap asks for (at most h). Relaxation only adds turns
@@ -924,11 +919,19 @@ def _wind(spring_id, layers, params, pitch, seam_dir, clockwise, chord_mm, accep
         if not near.any():
             return False
         hs = np.where(near, np.minimum(hs * grow, params.h), hs)
-        phib = np.concatenate([[0.0], np.cumsum(np.diff(zb) / hs)])
+        phib = _turns_at(zb, hs)
         log.info("%s: windings %.3f mm apart at z = %.1f mm; relaxed less there (spacing ×%.2f)",
                  spring_id, check.min_gap_mm, check.at_z, grow)
         return True
 
+    # the winding's phase: where its windings cross the seam. A narrow finger of a contour
+    # (narrower than the strip is wide on both sides) that is wound where it is born folds
+    # the strip; one quarter turn later it has grown wide enough, or the windings pass it
+    # before it exists: the first phase whose every sub-spring packs (same proof as
+    # verify_springs) is kept
+    # the relaxation: slow first (labels stay with their places), then none (labels evenly
+    # spaced in arc length from the seam at every height: where a large part of the contour
+    # retracts, carried labels crowd at its base and the windings dwell there)
     first = None
     tries = 0
     for tau in RELAX_TRIES:
@@ -949,12 +952,12 @@ def _wind(spring_id, layers, params, pitch, seam_dir, clockwise, chord_mm, accep
                 if not checks[-1].ok or (accept is not None and not accept(sub)):
                     break
             else:
+                less = int(np.count_nonzero(hs > base_hs))
                 if tries > 1:
                     log.info("%s: layout %d packs: windings cross the seam %g turn later, labels "
                              "relaxed over %g turns, %d layer(s) relaxed less", spring_id, tries, psi,
-                             tau, int(np.count_nonzero(hs > base_hs)))
-                return _proven(dataclasses.replace(spring, widened=int(np.count_nonzero(
-                    hs > base_hs))), checks), checks, True
+                             tau, less)
+                return _proven(dataclasses.replace(spring, widened=less), checks), checks, True
             if first is None:
                 first = (spring, checks)
             # a gap short of g: first relax less around it (same phase), then the next phase
