@@ -286,3 +286,52 @@ def test_working_copy_agrees_with_the_full_mesh(meshes_dir, monkeypatch, name):
     assert abs(a_work.layered.n_layers - a_full.layered.n_layers) <= 1  # cow: 67 vs 68
     assert abs(sw.switches - sf.switches) <= 1
     assert abs(sw.mismatch - sf.mismatch) < 0.01
+
+
+def test_a_part_too_big_for_the_sheet_at_the_default_height_is_planned_lower(monkeypatch):
+    """No --height: the object is planned again (same mesh, same axis) at the height the
+    sheet allows, and the note says so. A height the user gave is kept: the error stands."""
+    import dataclasses
+
+    from springcam.errors import PartTooBigError
+
+    calls, made = [], []
+
+    @dataclasses.dataclass(frozen=True)
+    class Shape:
+        fallbacks: tuple = ()
+
+    @dataclasses.dataclass(frozen=True)
+    class Analysis:
+        input: str = "mesh"
+        axis: tuple = (0.0, 0.6, 0.8)
+
+    @dataclasses.dataclass(frozen=True)
+    class Geo:
+        height: float
+        springs: object = None
+        params: object = dataclasses.field(default_factory=lambda: type("P", (), {"profile": None}))
+        analysis: Analysis = Analysis()
+        shape: Shape = Shape()
+
+    def fake_geometry(path, *, stages=None, **options):
+        assert path == "mesh"  # the loaded mesh again, not the file
+        calls.append(options)
+        return Geo(options["height_mm"])
+
+    def fake_cam(springs, shape, **kw):
+        made.append(kw)
+        if len(made) == 1:
+            raise PartTooBigError("part S1.1 is 354.6 × 374.7 mm and does not fit; try", 0.75)
+        return "cam"
+
+    monkeypatch.setattr(pipeline, "plan_geometry", fake_geometry)
+    monkeypatch.setattr(pipeline, "make_cam", fake_cam)
+    geo, cam = pipeline._fitted_cam(Geo(200.0), {"cones": 4}, {}, pipeline.Stages())
+    assert cam == "cam"
+    assert calls == [{"cones": 4, "height_mm": 150.0, "axis": (0.0, 0.6, 0.8)}]
+    assert geo.height == 150.0
+    assert geo.shape.fallbacks[0].startswith("height 150 mm instead of 200 mm: part S1.1")
+    made.clear()
+    with pytest.raises(PartTooBigError):
+        pipeline._fitted_cam(Geo(120.0), {"height_mm": 120.0}, {}, pipeline.Stages())

@@ -33,6 +33,14 @@ class LayoutError(SpringcamError):
     """Parts cannot be made or placed (too big for a sheet, gap narrower than the kerf)."""
 
 
+class PartTooBigError(LayoutError):
+    """A part does not fit its sheet; ``scale`` (< 1) is the size factor that would fit it."""
+
+    def __init__(self, message: str, scale: float | None = None):
+        super().__init__(message)
+        self.scale = scale
+
+
 class MachineError(SpringcamError):
     """The machine or its connection is not in a state that allows the job."""
 

@@ -25,6 +25,9 @@ SEAM_STEPS_DEG = (0.0, 90.0, 180.0, 270.0)
 #: springs are laid out on one at that pad (K = 4: branch and fandisk packed at pad 0 with
 #: the seam turned to 90°; spot and the bunny needed the larger pad)
 TIGHT_SEAMS = 2
+#: the spring's height along its axis when none is given, mm (``plan`` lowers it when a
+#: part would not fit its sheet)
+HEIGHT_MM = 200.0
 
 # ----------------------------------------------------------------------------- intake and analysis
 # (owned by the analysis stage: intake → axis → frame → layers → segmentation)
@@ -131,7 +134,7 @@ def _check_analysis_options(cones, slices, height_mm, face_budget, directions,
     check_all(allow_none=True, solidify=solidify, min_feature_mm=min_feature_mm)
 
 
-def analyze(path, *, cones: int = 4, slices: int = 30, height_mm: float = 200.0, axis=None,
+def analyze(path, *, cones: int = 4, slices: int = 30, height_mm: float = HEIGHT_MM, axis=None,
             largest_body: bool = False, solidify: int | None = None, face_budget: int = 10_000,
             directions: int = 128, min_feature_mm: float | None = None,
             stages: Stages | None = None) -> Analysis:
@@ -562,9 +565,7 @@ def plan(path, *, out_dir, stages: Stages | None = None, **options) -> PlanResul
     _check_cam_options(cam_kw)  # bad CAM options fail before the (slow) geometry stages
     geo = plan_geometry(path, stages=stages, **options)
     # --- CAM hook: flatten sub-springs → strips, holders, sheets (adds files + sections) ---
-    cam = make_cam(geo.springs, geo.shape,
-                   spring_profile=options.get("spring_profile") or geo.params.profile or None,
-                   stages=stages, **cam_kw)
+    geo, cam = _fitted_cam(geo, options, cam_kw, stages)
     cam_files: dict = {}
 
     def _write_cam(geo_, folder):
@@ -602,6 +603,45 @@ def plan(path, *, out_dir, stages: Stages | None = None, **options) -> PlanResul
         (tmp / "plan.json").write_text(json.dumps(summary, indent=2, default=_json_default) + "\n")
     summary["timings_s"] = dict(stages.timings_s)
     return PlanResult(str(out_dir), tuple(files), summary, geo, dict(stages.timings_s))
+
+
+#: re-plans at a lower height when the default one gives a part too big for its sheet
+FIT_TRIES = 2
+
+
+def _fitted_cam(geo: PlanGeometry, options: dict, cam_kw: dict, stages: Stages):
+    """``make_cam`` of ``geo``; when a part is too big for its sheet and the user gave no
+    height, the object is planned again (same mesh and axis) at the height that fits it,
+    and a note in ``shape.fallbacks`` says so: the default height is a size, not something
+    the user asked for."""
+    import dataclasses
+    import math
+
+    from springcam.errors import PartTooBigError
+
+    height, notes = HEIGHT_MM, []
+    for k in range(FIT_TRIES + 1):
+        try:
+            cam = make_cam(geo.springs, geo.shape,
+                           spring_profile=options.get("spring_profile") or geo.params.profile
+                           or None, stages=stages, **cam_kw)
+        except PartTooBigError as exc:
+            if "height_mm" in options or k == FIT_TRIES or not exc.scale or exc.scale >= 1:
+                raise
+            why = str(exc).split(";")[0]
+            lower = math.floor(height * exc.scale)
+            log.warning("%s: planned again %d mm high (give --height to choose)", why, lower)
+            notes.append(f"height {lower} mm instead of {height:g} mm: {why}")
+            height = lower
+            geo = plan_geometry(geo.analysis.input, stages=stages,
+                                **{**options, "height_mm": float(height),
+                                   "axis": tuple(float(x) for x in geo.analysis.axis)})
+            continue
+        if notes:
+            geo = dataclasses.replace(geo, shape=dataclasses.replace(
+                geo.shape, fallbacks=tuple(notes) + tuple(geo.shape.fallbacks)))
+        return geo, cam
+    raise AssertionError("unreachable")  # pragma: no cover
 
 
 def _input_path(path) -> str:
@@ -1093,4 +1133,5 @@ def optimize(analysis, *, optimizer: str = OPTIMIZERS[0], a_min: float = 0.2,
             raise exc from None
     with stages.stage("shape: fidelity"):
         fid = fidelity(surface[0], surface[1], shape.vertices, shape.layered.faces)
-    return dataclasses.replace(shape, fallbacks=tuple(fallbacks), fidelity=fid)
+    return dataclasses.replace(shape, fallbacks=tuple(fallbacks) + tuple(shape.fallbacks),
+                               fidelity=fid)

@@ -513,3 +513,39 @@ def test_a_notch_beside_a_slot_is_merged_into_it():
         for n in piece.notches:
             if piece.plate_id == "H1" and n.u > 0 and 70 < n.z < 110:
                 assert not piece.polygon.covers(Point(slot_half + 0.04, n.z))
+
+
+def test_a_part_the_plates_leave_apart_gets_a_joining_plate(monkeypatch):
+    """Two hills whose own plates (90° and 30° through each axis) never cross inside the
+    solid: each hill is held, but by a group of its own. make_holders adds the plate that
+    joins them (the cow's loose leg, the bunny's ear) instead of leaving a plan that CAM's
+    connected check refuses."""
+    from springcam.cam import holders as holders_mod
+    from springcam.cam.structure import check_structure
+
+    shape, springs = two_hills_case()
+    plates = {"angles": [0.0, 90.0], "centre": [0.0, 45.0],  # they meet no winding: dropped
+              "springs": {"S1": [90.0, 30.0], "S2": [90.0, 30.0]}, "auto": True}
+    strips = [s.id for s in springs.sub_springs]
+    monkeypatch.setattr(holders_mod, "MAX_JOINING_PLATES", 0)
+    apart = build(shape, springs, plates=plates)
+    assert len(apart.groups(strips)) == 2
+    assert len(apart.plates) == 4
+    monkeypatch.undo()
+    joined = build(shape, springs, plates=plates)
+    st = check_structure(joined, springs, strip_thickness=PROFILE.thickness_mm)
+    assert st.connected, st.components
+    assert len(joined.plates) == 5
+    extra = joined.plates[-1]
+    assert any(np.allclose(extra.origin[:2], joined.axis_of(s)) for s in ("S1", "S2"))
+    assert set(extra.spring_ids) == {"S1", "S2"}  # it holds both hills
+    assert joined.supported
+
+
+def test_plates_given_without_auto_are_left_as_they_are():
+    shape, springs = two_hills_case()
+    plates = {"angles": [0.0, 90.0], "centre": [0.0, 45.0],
+              "springs": {"S1": [90.0, 30.0], "S2": [90.0, 30.0]}, "auto": False}
+    hold = build(shape, springs, plates=plates)
+    assert len(hold.plates) == 4
+    assert len(hold.groups([s.id for s in springs.sub_springs])) == 2

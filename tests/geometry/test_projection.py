@@ -410,3 +410,35 @@ def test_a_mesh_that_must_be_coarse_starts_coarse():
     assert s > 3
     est = P.FACES_PER_CELL * (2 * np.pi * 200**2 / (s * 0.5) ** 2)
     assert est <= 1.2 * P.MAX_FACES
+
+
+def test_a_derived_mesh_that_came_apart_keeps_its_largest_body():
+    """The carve can cut a thin part's neck (the cow's leg tip): the piece left in the air is
+    dropped, faces and their origins renumbered together, and the note says how much."""
+    big = trimesh.creation.icosphere(subdivisions=3, radius=40.0)
+    small = trimesh.creation.icosphere(subdivisions=1, radius=5.0)
+    small.apply_translation((100.0, 0.0, 0.0))
+    xyz = np.vstack([small.vertices, big.vertices])  # the small one first: indices shift
+    faces = np.vstack([small.faces, big.faces + len(small.vertices)])
+    origin = np.r_[np.full(len(small.faces), 7), np.arange(len(big.faces)) % 5]
+    v, f, o, note = P.one_body(xyz, faces, origin)
+    kept = trimesh.Trimesh(v, f, process=False)
+    assert len(f) == len(big.faces) and len(v) == len(big.vertices)
+    assert kept.is_watertight and math.isclose(kept.volume, big.volume, rel_tol=1e-9)
+    assert np.array_equal(o, np.arange(len(big.faces)) % 5)
+    assert f"{len(small.faces)} faces" in note and "around (100, " in note
+    same = P.one_body(big.vertices, big.faces, np.zeros(len(big.faces), int))
+    assert same[3] == "" and len(same[1]) == len(big.faces)
+
+
+def test_the_cow_plans_as_one_body(meshes_dir):
+    """cow K = 4 came apart in the projection (a leg tip of 352 faces): its springs made a
+    plan whose holders could not join it. The shape is one body and says what it left out."""
+    from springcam.pipeline import plan_geometry
+
+    geo = plan_geometry(meshes_dir / "cow.obj", cones=4)
+    mesh = trimesh.Trimesh(geo.shape.vertices, geo.shape.layered.faces, process=False)
+    assert len(mesh.split(only_watertight=False)) == 1
+    assert mesh.is_watertight
+    lost = [f for f in geo.shape.fallbacks if "came apart" in f]
+    assert len(lost) <= 1

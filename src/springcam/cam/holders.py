@@ -293,6 +293,28 @@ class Holders:
         """True if every sub-spring has ≥ 2 supports per turn."""
         return all(s.ok for s in self.supports)
 
+    def groups(self, strip_ids) -> list[list[str]]:
+        """Connected groups of strips (``strip_ids``) and pieces, largest first: the edges
+        are the contacts (a strip seated in a notch) and the joints (two pieces slotted)."""
+        nodes = list(strip_ids) + [p.id for p in self.pieces]
+        edges = {(c.sub_spring_id, c.holder_id) for c in self.contacts}
+        edges |= {(j.a, j.b) for j in self.joints}
+        parent = {n: n for n in nodes}
+
+        def find(x):
+            while parent[x] != x:
+                parent[x] = parent[parent[x]]
+                x = parent[x]
+            return x
+
+        for a, b in sorted(edges):
+            if a in parent and b in parent:
+                parent[find(a)] = find(b)
+        out: dict[str, list[str]] = {}
+        for n in nodes:
+            out.setdefault(find(n), []).append(n)
+        return sorted((sorted(g) for g in out.values()), key=lambda g: (-len(g), g))
+
     def contact_points(self) -> dict[str, np.ndarray]:
         """Sub-spring id → (k, 2) contact points on its flat curve (for engraved marks)."""
         out: dict[str, list] = {}
@@ -948,16 +970,11 @@ def make_holders(
     """
     import trimesh
 
-    from springcam.cam.webs import remove_thin_webs
-
     if clearance_mm < 0:
         raise InputError(f"clearance_mm = {clearance_mm} must be ≥ 0")
     if feet not in ("low", "all"):
         raise InputError(f"feet = {feet!r}: use 'low' or 'all'")
     d = float(springs.d)
-    t_strip = float(spring_profile.thickness_mm)
-    thick = float(holder_profile.thickness_mm)
-    notch_h = t_strip + clearance_mm
     if d <= 0:
         raise InputError(f"strip width d = {d} must be > 0")
     mesh = trimesh.Trimesh(np.asarray(shape.vertices), np.asarray(shape.layered.faces),
@@ -966,18 +983,158 @@ def make_holders(
     all_subs = [(spring, sub) for spring in springs.springs for sub in spring.sub_springs]
     axes = {spring.id: _axis_point(shape, spring) for spring in springs.springs
             if spring.sub_springs}
-    centre = np.asarray(layout.centre if layout.centre is not None else
-                        _structure_centre(shape, springs, mesh), dtype=np.float64)
-    sub_phi = {sub.id: winding_angle(sub.flat, axes[spring.id]) for spring, sub in all_subs}
-    sub_by_id = {sub.id: sub for _, sub in all_subs}
-    spring_of = {sub.id: spring.id for spring, sub in all_subs}
-    play = 0.5 * clearance_mm
-    bounds = (mesh.bounds[0, :2], mesh.bounds[1, :2])
-    specs = choose_plates(springs, axes, centre, layout, bounds,
-                          min_gap=2.0 * float(holder_profile.thickness_mm) + 2.0 * d)
-    kerf = float(getattr(holder_profile, "kerf_mm", 0.0))
-    min_web = float(getattr(holder_profile, "min_web_mm", 0.0))
+    t_strip = float(spring_profile.thickness_mm)
+    thick = float(holder_profile.thickness_mm)
+    st = _Setting(
+        mesh=mesh, all_subs=all_subs, axes=axes,
+        centre=np.asarray(layout.centre if layout.centre is not None else
+                          _structure_centre(shape, springs, mesh), dtype=np.float64),
+        sub_phi={sub.id: winding_angle(sub.flat, axes[spring.id]) for spring, sub in all_subs},
+        d=d, t_strip=t_strip, thick=thick, notch_h=t_strip + clearance_mm,
+        clearance=float(clearance_mm), kerf=float(getattr(holder_profile, "kerf_mm", 0.0)),
+        min_web=float(getattr(holder_profile, "min_web_mm", 0.0)),
+        bounds=(mesh.bounds[0, :2], mesh.bounds[1, :2]), min_gap=2.0 * thick + 2.0 * d)
+    specs = choose_plates(springs, axes, st.centre, layout, st.bounds, min_gap=st.min_gap)
+    hold = _build(st, specs, feet, foot_mm)
+    if layout.auto:
+        hold = _joined(st, specs, hold, feet, foot_mm)
+    bad = [s.sub_spring_id for s in hold.supports if not s.ok]
+    if bad:
+        log.warning("sub-springs with < 2 holder supports per turn: %s", ", ".join(bad))
+    return hold
 
+
+def _joined(st: _Setting, specs, hold: Holders, feet: str, foot_mm) -> Holders:
+    """``hold`` with plates added while a part is held but not joined to the rest (a leg or
+    an ear whose plates' sections are cut off from the body): each round, the candidates
+    ``_joining_plates`` ranks are built in turn (a notch where a strip runs along the plate
+    can still cut a section apart) and the first that leaves fewer groups is kept."""
+    strips = [sub.id for _, sub in st.all_subs]
+    for _ in range(MAX_JOINING_PLATES):
+        groups = hold.groups(strips)
+        if len(groups) <= 1:
+            break
+        for cand in _joining_plates(st, specs, hold, groups)[:JOIN_TRIES]:
+            trial = _build(st, specs + [cand], feet, foot_mm)
+            if len(trial.groups(strips)) < len(groups):
+                log.info("holders: a plate at %.0f° through %s's axis joins %s to the "
+                         "structure", cand.angle, cand.owner, ", ".join(groups[1][:4]))
+                specs, hold = specs + [cand], trial
+                break
+        else:
+            break
+    return hold
+
+
+#: most plates ``make_holders`` adds to join parts the chosen plates leave apart, and the
+#: candidates it builds for each (the best by ``_joining_plates``' estimate first)
+MAX_JOINING_PLATES, JOIN_TRIES = 4, 4
+
+
+@dataclass(frozen=True)
+class _Setting:
+    """What every build of one object's holders shares (``make_holders`` → ``_build``)."""
+
+    mesh: object  # trimesh.Trimesh, the solid in the spring frame
+    all_subs: list  # [(spring, sub-spring)]
+    axes: dict  # spring id → (2,) axis point
+    centre: np.ndarray  # (2,) where the main plates cross
+    sub_phi: dict  # sub-spring id → winding angle per flat point
+    d: float
+    t_strip: float
+    thick: float
+    notch_h: float
+    clearance: float
+    kerf: float
+    min_web: float
+    bounds: tuple  # (lo, hi) xy of the solid
+    min_gap: float  # plates (nearly) parallel keep this far apart
+
+    @property
+    def spring_of(self) -> dict:
+        return {sub.id: spring.id for spring, sub in self.all_subs}
+
+
+def _joining_plates(st: _Setting, specs, hold: Holders, groups) -> list[_PlateSpec]:
+    """Plates through a loose group's spring axis whose section pieces would join groups,
+    those joining most first (estimated on the plain section: a piece joins the groups whose
+    windings it crosses and the pieces whose column it meets over ≥ 2 plate thicknesses)."""
+    spring_of = st.spring_of
+    group_of = {n: k for k, g in enumerate(groups) for n in g}
+    loose = sorted({spring_of[n] for g in groups[1:] for n in g if n in spring_of})
+    held = sorted({spring_of[n] for n in groups[0] if n in spring_of})
+    cands = []
+    for sid in loose:
+        axis = np.asarray(st.axes[sid], dtype=np.float64)
+        angles = [k * 15.0 for k in range(12)]
+        for other in [st.centre] + [st.axes[s] for s in held]:
+            v = np.subtract(other, axis)
+            if np.linalg.norm(v) > 1e-6:
+                angles.insert(0, math.degrees(math.atan2(v[1], v[0])) % 180.0)
+        cands += [_PlateSpec((float(axis[0]), float(axis[1])), a % 180.0, sid) for a in angles]
+    lim = max(0.5 * st.d, st.notch_h)
+    ranked = []
+    for cand in cands:
+        if _too_parallel(cand, specs, st.bounds, min_gap=st.min_gap):
+            continue
+        e2 = _unit(cand.angle)
+        origin = np.asarray(cand.origin)
+        pieces = _pieces(cross_section(st.mesh, origin, e2), min_area=1e-6)
+        if not pieces:
+            continue
+        touch = [set() for _ in pieces]
+        crs = _plate_crossings(st.all_subs, st.axes, st.sub_phi, origin, e2,
+                               end_band=st.thick / 2 + st.clearance, end_gap=st.thick + st.d)
+        for cr in crs:
+            pt = Point(cr.u, cr.z)
+            for k, pc in enumerate(pieces):
+                if pc.distance(pt) <= lim:
+                    touch[k].add(group_of[cr.sub_id])
+        for q in hold.pieces:
+            other = _PlateSpec(tuple(q.placement.origin[:2]), q.placement.angle_deg, "")
+            p = _line_meet(cand, other)
+            if p is None:
+                continue
+            mine = float((p - origin) @ e2)
+            theirs = _vertical_intervals(q.polygon, float((p - other.origin) @ q.placement.direction[:2]),
+                                         st.thick)
+            for k, pc in enumerate(pieces):
+                ivs = _intersect_intervals(_vertical_intervals(pc, mine, st.thick), theirs)
+                if any(hi - lo >= 2.0 * st.thick for lo, hi in ivs):
+                    touch[k].add(group_of[q.id])
+        merged = _merge_groups(len(groups), touch)
+        if merged < len(groups):
+            ranked.append((merged, len(ranked), cand))
+    return [cand for *_, cand in sorted(ranked, key=lambda r: r[:2])]
+
+
+def _merge_groups(n: int, links) -> int:
+    """How many of ``n`` groups remain when every set in ``links`` is joined into one."""
+    parent = list(range(n))
+
+    def find(x):
+        while parent[x] != x:
+            parent[x] = parent[parent[x]]
+            x = parent[x]
+        return x
+
+    for link in links:
+        link = sorted(link)
+        for a in link[1:]:
+            parent[find(a)] = find(link[0])
+    return len({find(x) for x in range(n)})
+
+
+def _build(st: _Setting, specs, feet: str, foot_mm) -> Holders:
+    """Sections, slots, notches and pieces of the plates ``specs`` (see ``make_holders``)."""
+    from springcam.cam.webs import remove_thin_webs
+
+    mesh, all_subs, axes, centre, sub_phi = st.mesh, st.all_subs, st.axes, st.centre, st.sub_phi
+    d, t_strip, thick, notch_h = st.d, st.t_strip, st.thick, st.notch_h
+    clearance_mm, kerf, min_web = st.clearance, st.kerf, st.min_web
+    sub_by_id = {sub.id: sub for _, sub in all_subs}
+    spring_of = st.spring_of
+    play = 0.5 * clearance_mm
     # 1. every plate's section (the whole solid's cross-section in its plane), with a flat
     #    foot down to the table (the lowest strip's underside, if that hangs lower)
     z_table = min([float(mesh.bounds[0, 2])] +
@@ -1241,10 +1398,6 @@ def make_holders(
         n_plates = len({pc.plate_id for pc in pieces for nt in pc.notches
                         if nt.sub_spring_id == sub.id})
         supports.append(Support(sub.id, n, float(sub.turns), per_turn, gap, n_plates))
-    bad = [s.sub_spring_id for s in supports if not s.ok]
-    if bad:
-        log.warning("sub-springs with < 2 holder supports per turn: %s", ", ".join(bad))
-
     parts = tuple(
         Part(id=p.id, kind="holder", role="holder", shape=p.polygon,
              label=f"{p.id} {p.spring_id}")

@@ -20,7 +20,7 @@ from shapely import affinity
 from shapely.ops import polylabel
 
 from springcam.cam.model import Part, Placement, Sheet
-from springcam.errors import LayoutError
+from springcam.errors import PartTooBigError
 
 log = logging.getLogger(__name__)
 
@@ -193,10 +193,10 @@ def _too_big(part: Part, profile, model_height_mm, m) -> None:
         if model_height_mm
         else f"scale the object down by {ratio:.2f}×"
     )
-    raise LayoutError(
+    raise PartTooBigError(
         f"part {part.id} is {w:.1f} × {h:.1f} mm and does not fit the {profile.name} sheet "
         f"{W:g} × {H:g} mm ({uw:.1f} × {uh:.1f} mm inside the margins); {hint}, "
-        "or use a profile with bigger sheets"
+        "or use a profile with bigger sheets", scale=ratio
     )
 
 

@@ -71,34 +71,15 @@ class StructureReport:
         }
 
 
-def _components(nodes, edges) -> list[list[str]]:
-    parent = {n: n for n in nodes}
-
-    def find(x):
-        while parent[x] != x:
-            parent[x] = parent[parent[x]]
-            x = parent[x]
-        return x
-
-    for a, b in edges:
-        if a in parent and b in parent:
-            parent[find(a)] = find(b)
-    groups: dict[str, list[str]] = {}
-    for n in nodes:
-        groups.setdefault(find(n), []).append(n)
-    return sorted((sorted(g) for g in groups.values()), key=lambda g: (-len(g), g))
-
-
 def check_structure(holders, springs, *, strip_thickness: float) -> StructureReport:
     """Contact graph and centre of mass of strips + holder pieces (see module doc)."""
     d = float(springs.d)
     t = float(strip_thickness)
     thick = float(holders.thickness)
     strips = [s for s in springs.sub_springs if len(s.points) >= 2]
-    nodes = [s.id for s in strips] + [p.id for p in holders.pieces]
     edges = {(c.sub_spring_id, c.holder_id) for c in holders.contacts}
     edges |= {(j.a, j.b) for j in holders.joints}
-    comps = _components(nodes, sorted(edges))
+    comps = holders.groups([s.id for s in strips])
 
     masses, centres, low_pts, low_z = [], [], [], []
     for s in strips:

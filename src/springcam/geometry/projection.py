@@ -843,6 +843,41 @@ def derived_mesh(proj: Projection, heights, *, stride: int = 1
     return xyz, faces, levels, origin
 
 
+def one_body(xyz, faces, origin) -> tuple[np.ndarray, np.ndarray, np.ndarray, str]:
+    """The derived mesh's largest body (by area) and what was left out ("" if nothing).
+
+    The input is one body, but the carve can cut a thin part's neck (cow: a leg tip
+    25 mm long, 352 faces, left hanging in the air); nothing could hold such a piece, and
+    its springs would make a plan whose holders do not join into one object."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    m = len(faces)
+    if m == 0:
+        return xyz, faces, origin, ""
+    rows = np.repeat(np.arange(m), 3)
+    graph = coo_matrix((np.ones(3 * m), (rows, faces.ravel() + m)),
+                       shape=(m + len(xyz), m + len(xyz)))
+    n, label = connected_components(graph, directed=False)
+    label = label[:m]
+    if len(np.unique(label)) <= 1:
+        return xyz, faces, origin, ""
+    tri = xyz[faces]
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    per = np.bincount(label, weights=area, minlength=n)
+    keep = label == int(np.argmax(per))
+    used = np.unique(faces[keep])
+    remap = np.full(len(xyz), -1, np.int64)
+    remap[used] = np.arange(len(used))
+    lost = ~keep
+    at = tri[lost].reshape(-1, 3).mean(axis=0) + 0.0  # no "-0"
+    note = (f"the projected shape came apart: {len(np.unique(label[lost]))} piece(s) of "
+            f"{int(lost.sum())} faces ({100 * area[lost].sum() / area.sum():.1f} % of the "
+            f"area) around ({at[0]:.0f}, {at[1]:.0f}, {at[2]:.0f}) mm are left out: nothing "
+            "could hold them")
+    return xyz[used], remap[faces[keep]], origin[keep], note
+
+
 def _face_origin(proj, xyz, faces, levels, vals, hm, heights, owner, empty) -> np.ndarray:
     """Layer (index into proj.sides) of the face's slab that is lowest at the grid node under
     its centroid on the two levels around it: the layer whose material the face bounds
@@ -1308,6 +1343,7 @@ def _project_once(layered: LayeredMesh, segmentation: Segmentation, raw, *, a_mi
             xyz, faces, levels, origin = derived_mesh(proj, layered.heights)
     memo["stride"] = stride
     with _stage(stages, "shape: mesh"):
+        xyz, faces, origin, apart = one_body(xyz, faces, origin)
         log.info("derived mesh: %d faces at %.2f mm", len(faces), stride * grid_mm)
         out = relayer(xyz, faces, layered.heights)
         seg, mixed = _new_segmentation(out, segmentation, proj, origin, levels)
@@ -1334,6 +1370,9 @@ def _project_once(layered: LayeredMesh, segmentation: Segmentation, raw, *, a_mi
             surface_max_mm=float(dist.max(initial=0.0)),
             surface_mean_mm=float(dist.mean()) if len(dist) else 0.0, slope_pad=float(slope_pad),
         )
+        if apart:
+            log.info("%s", apart)
+            shape = dataclasses.replace(shape, fallbacks=(apart,))
         c = a_min / math.sqrt(1.0 - a_min * a_min)
         check = check_projection(shape, c, constraint_violation(list(proj.fields), proj.edges),
                                  mixed)
