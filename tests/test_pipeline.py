@@ -305,6 +305,7 @@ def test_a_part_too_big_for_the_sheet_at_the_default_height_is_planned_lower(mon
     class Analysis:
         input: str = "mesh"
         axis: tuple = (0.0, 0.6, 0.8)
+        height_mm: float = 200.0
 
     @dataclasses.dataclass(frozen=True)
     class Geo:
@@ -335,3 +336,45 @@ def test_a_part_too_big_for_the_sheet_at_the_default_height_is_planned_lower(mon
     made.clear()
     with pytest.raises(PartTooBigError):
         pipeline._fitted_cam(Geo(120.0), {"height_mm": 120.0}, {}, pipeline.Stages())
+
+
+def test_a_layer_wider_than_the_sheet_lowers_the_default_height_before_the_springs(
+        shape_file, monkeypatch):
+    """On a sheet too small for the cone at 200 mm, the shape's widest layer is measured
+    before any spring is wound, and the cone is planned again as high as fits: every layer
+    of the result fits the sheet, the note says so. A height given is kept."""
+    import dataclasses
+
+    from shapely import MultiPoint
+
+    from springcam.cam.layout import fit_scale
+    from springcam.geometry import springs as springs_mod
+
+    real = pipeline._profile
+
+    def small_sheet(value, default):
+        return dataclasses.replace(real(value, default), sheet_mm=(130.0, 110.0))
+
+    wound = []
+    real_make = springs_mod.make_springs
+
+    def counting(shape, *a, **kw):
+        wound.append(float(np.ptp(np.asarray(shape.vertices)[:, 2])))
+        return real_make(shape, *a, **kw)
+
+    monkeypatch.setattr(pipeline, "_profile", small_sheet)
+    monkeypatch.setattr(springs_mod, "make_springs", counting)
+    path = shape_file("cone")
+    geo = pipeline.plan_geometry(path, cones=2)
+    prof = small_sheet(None, "plywood-3mm")
+    assert geo.analysis.height_mm < 200.0
+    assert any(f.startswith(f"height {geo.analysis.height_mm:.0f} mm instead of 200 mm")
+               for f in geo.shape.fallbacks)
+    lay, v = geo.shape.layered, np.asarray(geo.shape.vertices)
+    hulls = [MultiPoint(v[np.unique(lay.faces[lay.face_layer == k])][:, :2]).convex_hull
+             for k in range(lay.n_layers)]
+    assert fit_scale(hulls, prof) == 1.0
+    assert max(wound) < 200.0  # no spring was wound at the height that did not fit
+    kept = pipeline.plan_geometry(path, cones=2, height_mm=200.0)
+    assert kept.analysis.height_mm == 200.0
+    assert not any("instead of" in f for f in kept.shape.fallbacks)

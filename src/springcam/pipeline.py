@@ -9,6 +9,7 @@ progress display) what is running.
 from __future__ import annotations
 
 import logging
+import math
 from dataclasses import dataclass, field
 
 from springcam import tol
@@ -25,9 +26,6 @@ SEAM_STEPS_DEG = (0.0, 90.0, 180.0, 270.0)
 #: springs are laid out on one at that pad (K = 4: branch and fandisk packed at pad 0 with
 #: the seam turned to 90°; spot and the bunny needed the larger pad)
 TIGHT_SEAMS = 2
-#: the spring's height along its axis when none is given, mm (``plan`` lowers it when a
-#: part would not fit its sheet)
-HEIGHT_MM = 200.0
 
 # ----------------------------------------------------------------------------- intake and analysis
 # (owned by the analysis stage: intake → axis → frame → layers → segmentation)
@@ -50,6 +48,7 @@ class Analysis:
     layered: object  # LayeredMesh
     segmentation: object  # Segmentation
     features: object = None  # geometry.features.FeatureReport (None: not run)
+    height_mm: float = 200.0  # the height along the axis the frame scales the input to
 
     @property
     def axis(self):
@@ -134,7 +133,7 @@ def _check_analysis_options(cones, slices, height_mm, face_budget, directions,
     check_all(allow_none=True, solidify=solidify, min_feature_mm=min_feature_mm)
 
 
-def analyze(path, *, cones: int = 4, slices: int = 30, height_mm: float = HEIGHT_MM, axis=None,
+def analyze(path, *, cones: int = 4, slices: int = 30, height_mm: float = 200.0, axis=None,
             largest_body: bool = False, solidify: int | None = None, face_budget: int = 10_000,
             directions: int = 128, min_feature_mm: float | None = None,
             stages: Stages | None = None) -> Analysis:
@@ -212,7 +211,7 @@ def analyze(path, *, cones: int = 4, slices: int = 30, height_mm: float = HEIGHT
     with stages.stage("segmentation"):
         segmentation = segment(layered, cones=int(cones))
     return Analysis(input=mesh, frame=frame, axis_choice=choice, layered=layered,
-                    segmentation=segmentation, features=features)
+                    segmentation=segmentation, features=features, height_mm=float(height_mm))
 
 
 # ----------------------------------------------------------------------------- springs and plan
@@ -339,10 +338,14 @@ def plan_geometry(path, *, d: float | None = None, h: float | None = None,
             return shape, spring_set, report, angle
         raise first
 
+    sized = "height_mm" in an_kw  # a height the user gave is kept (CAM says what fits)
+
     def attempt(an):
         from springcam.geometry import projection
 
         shape = optimize(an, a_min=a_shape, stages=stages, **op_kw)
+        if not sized:
+            _refuse_too_big(an, shape, cam_profile)
         tight = shape.optimizer == "projection" and shape.slope_pad < projection.SLOPE_PAD \
             and "slope_pads" not in op_kw
         if not tight:
@@ -362,16 +365,67 @@ def plan_geometry(path, *, d: float | None = None, h: float | None = None,
             fired.append(f"slope pad {pad:g} for the springs (pad {small:g} did not pack)")
             return out
 
-    analysis, (shape, spring_set, report, seam) = with_axis_fallback(
-        analysis, attempt, analyze_kw=an_kw, stages=stages,
-        feature_mm=params.pitch,  # what these springs cannot wind around
-        fired=fired,
-    )
+    for k in range(FIT_TRIES + 1):
+        try:
+            analysis, (shape, spring_set, report, seam) = with_axis_fallback(
+                analysis, attempt, analyze_kw=an_kw, stages=stages,
+                feature_mm=params.pitch,  # what these springs cannot wind around
+                fired=fired,
+            )
+            break
+        except _TooBig as big:
+            # the default height makes a layer wider than the sheet: the same mesh along
+            # the same axis, as high as fits (before the springs, which cost most)
+            analysis = big.analysis
+            height = math.floor(analysis.height_mm * big.scale * FIT_MARGIN)
+            note = (f"height {height} mm instead of {analysis.height_mm:g} mm: a layer of "
+                    f"the shape is {big.size[0]:.0f} × {big.size[1]:.0f} mm, more than the "
+                    f"{cam_profile.name} sheet holds (give --height to choose)")
+            log.warning("%s", note)
+            fired.append(note)
+            sized = k + 1 == FIT_TRIES  # the last try is kept, CAM judges it
+            analysis = analyze(analysis.input, stages=stages,
+                               **{**an_kw, "height_mm": float(height),
+                                  "axis": tuple(float(x) for x in analysis.axis)})
     if fired:
         import dataclasses
 
         shape = dataclasses.replace(shape, fallbacks=tuple(fired) + tuple(shape.fallbacks))
     return PlanGeometry(str(path), analysis, shape, params, spring_set, report, seam)
+
+
+#: heights tried when the default one makes a part too big for its sheet
+FIT_TRIES = 2
+#: the height is lowered a little more than the shape's widest layer asks: a strip's part
+#: is that layer's outer winding plus kerf, and the shape at the new height differs a little
+FIT_MARGIN = 0.97
+
+
+class _TooBig(Exception):  # noqa: N818 - a signal inside plan_geometry, never raised out
+    def __init__(self, analysis, scale: float, size):
+        super().__init__(f"scale {scale:.3f}")
+        self.analysis, self.scale, self.size = analysis, scale, size
+
+
+def _refuse_too_big(analysis, shape, profile) -> None:
+    """Raise ``_TooBig`` if a layer of ``shape`` (its xy outline: a strip wound in it is cut
+    that size) does not fit an empty sheet of ``profile`` at any angle the layout tries."""
+    import numpy as np
+    from shapely import MultiPoint
+
+    from springcam.cam.layout import fit_scale
+
+    lay = shape.layered
+    v = np.asarray(shape.vertices)
+    order = np.argsort(lay.face_layer, kind="stable")
+    cuts = np.searchsorted(lay.face_layer[order], np.arange(lay.n_layers + 1))
+    hulls = [MultiPoint(v[np.unique(lay.faces[order[a:b]])][:, :2]).convex_hull
+             for a, b in zip(cuts[:-1], cuts[1:], strict=True) if b > a]
+    scale = fit_scale(hulls, profile)
+    if scale < 1.0:
+        widest = max(hulls, key=lambda h: fit_scale([h], profile) ** -1)
+        b = widest.bounds
+        raise _TooBig(analysis, scale, (b[2] - b[0], b[3] - b[1]))
 
 
 def _cuttable(sub, d: float, spring_profile=None) -> bool:
@@ -568,9 +622,12 @@ def plan(path, *, out_dir, stages: Stages | None = None, **options) -> PlanResul
     geo, cam = _fitted_cam(geo, options, cam_kw, stages)
     cam_files: dict = {}
 
+    step: list = []  # the STEP writer, started first: it runs beside the other files
+
     def _write_cam(geo_, folder):
         cam_files.update(export_cam(cam, folder, stages=stages, **export_kw))
-        solid_files, check = _write_holder_solids(cam, geo_, folder, stages)
+        solid_files, check = _write_holder_solids(cam, geo_, folder, stages,
+                                                  step[0] if step else None)
         if check is not None:
             cam_files["assembly_check"] = check
         return list(cam_files["files"]) + solid_files
@@ -588,8 +645,16 @@ def plan(path, *, out_dir, stages: Stages | None = None, **options) -> PlanResul
                               "min_gap_mm": _finite(geo.report.min_gap_mm)}
     files: list[str] = []
     with stages.stage("write"), staged_output(out_dir) as tmp:
-        for write in writers:
-            files += write(geo, tmp)
+        if cam.holders is not None and cam.holders.parts:
+            from springcam.export.step_writer import StepWriter
+
+            step.append(StepWriter(cam.holders, tmp / "holders.step"))
+        try:
+            for write in writers:
+                files += write(geo, tmp)
+        finally:
+            for writer in step:
+                writer.cancel()  # no-op once it has finished
         summary.update(cam_summary(cam, cam_files))
         part_sheet = {pl.part_id: sh.id for sh in cam.sheets for pl in sh.placements}
         for spring in summary["springs"]:
@@ -605,21 +670,16 @@ def plan(path, *, out_dir, stages: Stages | None = None, **options) -> PlanResul
     return PlanResult(str(out_dir), tuple(files), summary, geo, dict(stages.timings_s))
 
 
-#: re-plans at a lower height when the default one gives a part too big for its sheet
-FIT_TRIES = 2
-
-
 def _fitted_cam(geo: PlanGeometry, options: dict, cam_kw: dict, stages: Stages):
     """``make_cam`` of ``geo``; when a part is too big for its sheet and the user gave no
     height, the object is planned again (same mesh and axis) at the height that fits it,
     and a note in ``shape.fallbacks`` says so: the default height is a size, not something
     the user asked for."""
     import dataclasses
-    import math
 
     from springcam.errors import PartTooBigError
 
-    height, notes = HEIGHT_MM, []
+    notes: list[str] = []
     for k in range(FIT_TRIES + 1):
         try:
             cam = make_cam(geo.springs, geo.shape,
@@ -629,12 +689,12 @@ def _fitted_cam(geo: PlanGeometry, options: dict, cam_kw: dict, stages: Stages):
             if "height_mm" in options or k == FIT_TRIES or not exc.scale or exc.scale >= 1:
                 raise
             why = str(exc).split(";")[0]
+            height = geo.analysis.height_mm
             lower = math.floor(height * exc.scale)
             log.warning("%s: planned again %d mm high (give --height to choose)", why, lower)
             notes.append(f"height {lower} mm instead of {height:g} mm: {why}")
-            height = lower
             geo = plan_geometry(geo.analysis.input, stages=stages,
-                                **{**options, "height_mm": float(height),
+                                **{**options, "height_mm": float(lower),
                                    "axis": tuple(float(x) for x in geo.analysis.axis)})
             continue
         if notes:
@@ -705,17 +765,22 @@ _CAM_OPTIONS = ("holder_profile", "machine", "cut_style", "holders", "plates", "
                 "origin", "dxf_r12")
 
 
-def _write_holder_solids(cam, geo, folder, stages) -> tuple[list[str], dict | None]:
-    """holders.step/.stl, assembly.glb and the assembly check (``export.solids``)."""
+def _write_holder_solids(cam, geo, folder, stages, step=None) -> tuple[list[str], dict | None]:
+    """holders.step/.stl, assembly.glb and the assembly check (``export.solids``); ``step``:
+    a ``StepWriter`` already writing holders.step (waited for here), None: written here."""
     if cam.holders is None or not cam.holders.parts:
         return [], None
     from springcam.export import solids
 
     t = cam.spring_profile.thickness_mm
     with stages.stage("cam: solids"):
-        solids.write_holder_files(cam.holders, folder / "holders.step", folder / "holders.stl")
+        solids.write_holder_stl(cam.holders, folder / "holders.stl")
         solids.write_assembly_glb(cam.holders, geo.springs, folder / "assembly.glb",
                                   strip_thickness=t)
+        if step is None:
+            solids.write_holder_step(cam.holders, folder / "holders.step")
+        else:
+            step.wait()
     check = cam.assembly_check  # run by make_cam (refuses a plan that fails)
     if check is None:
         with stages.stage("cam: assembly check"):

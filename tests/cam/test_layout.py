@@ -104,3 +104,25 @@ def test_check_sheet_reports_overlaps(profile):
         for k, p in enumerate(sheets[0].placements)))
     problems = layout.check_sheet(bad, by_id, profile)
     assert len(problems) == 2 and "closer than 1.2 mm" in problems[0]
+
+
+def test_fit_scale_is_the_factor_at_which_a_part_just_fits(profile):
+    """A 500 mm disc needs 289.8/500 (the sheet's short side inside the margins); a long bar
+    fits diagonally-free only when turned to the long side; what fits gives 1."""
+    W, H = profile.sheet_mm
+    m = profile.margin_mm + profile.kerf_mm / 2
+    disc = Point(0, 0).buffer(250, quad_segs=64)
+    s = layout.fit_scale([disc], profile)
+    assert s == pytest.approx((H - 2 * m) / 500.0, rel=1e-3)
+    bar = box(0, 0, 20, 2 * (W - 2 * m))  # along y: only turned by 90° is it 2× too long
+    assert layout.fit_scale([bar], profile) == pytest.approx(0.5, rel=1e-6)
+    small = box(0, 0, 100, 100)
+    assert layout.fit_scale([small], profile) == 1.0
+    assert layout.fit_scale([small, disc], profile) == s
+    # scaled by it, the disc is laid out (and by a little more, it is refused)
+    fits = shapely.affinity.scale(disc, s * 0.999, s * 0.999)
+    assert layout.layout_sheets([Part(id="S1.1", kind="strip", role="spring", shape=fits)],
+                                profile)
+    with pytest.raises(LayoutError):
+        too = shapely.affinity.scale(disc, s * 1.01, s * 1.01)
+        layout.layout_sheets([Part(id="S1.1", kind="strip", role="spring", shape=too)], profile)

@@ -86,6 +86,24 @@ def _angles(shape) -> list[float]:
     return out
 
 
+def fit_scale(shapes, profile) -> float:
+    """The largest factor ≤ 1 by which every shape (shapely geometry, mm) fits an empty
+    sheet of ``profile`` inside its margins at one of the angles ``layout_sheets`` tries
+    (1.0: they all fit as they are). The pipeline sizes an object with it."""
+    W, H = profile.sheet_mm
+    m = profile.margin_mm + profile.kerf_mm / 2
+    uw, uh = W - 2 * m, H - 2 * m
+    scale = 1.0
+    for shape in shapes:
+        if shape.is_empty:
+            continue
+        need = min(max((b[2] - b[0]) / uw, (b[3] - b[1]) / uh) for b in
+                   (affinity.rotate(shape, a, origin=(0.0, 0.0)).bounds for a in _angles(shape)))
+        if need > 0:
+            scale = min(scale, 1.0 / need)
+    return scale
+
+
 def _fits(b, W, H, m) -> bool:
     return (b[2] - b[0]) <= W - 2 * m + 1e-9 and (b[3] - b[1]) <= H - 2 * m + 1e-9
 
@@ -187,7 +205,7 @@ def _too_big(part: Part, profile, model_height_mm, m) -> None:
     w, h = b[2] - b[0], b[3] - b[1]
     W, H = profile.sheet_mm
     uw, uh = W - 2 * m, H - 2 * m
-    ratio = min(max(uw, uh) / max(w, h), min(uw, uh) / min(w, h)) * 0.95
+    ratio = fit_scale([part.shape], profile) * 0.95
     hint = (
         f"try --height {model_height_mm * ratio:.0f} (now {model_height_mm:.0f} mm)"
         if model_height_mm
