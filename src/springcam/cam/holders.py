@@ -296,24 +296,9 @@ class Holders:
     def groups(self, strip_ids) -> list[list[str]]:
         """Connected groups of strips (``strip_ids``) and pieces, largest first: the edges
         are the contacts (a strip seated in a notch) and the joints (two pieces slotted)."""
-        nodes = list(strip_ids) + [p.id for p in self.pieces]
         edges = {(c.sub_spring_id, c.holder_id) for c in self.contacts}
         edges |= {(j.a, j.b) for j in self.joints}
-        parent = {n: n for n in nodes}
-
-        def find(x):
-            while parent[x] != x:
-                parent[x] = parent[parent[x]]
-                x = parent[x]
-            return x
-
-        for a, b in sorted(edges):
-            if a in parent and b in parent:
-                parent[find(a)] = find(b)
-        out: dict[str, list[str]] = {}
-        for n in nodes:
-            out.setdefault(find(n), []).append(n)
-        return sorted((sorted(g) for g in out.values()), key=lambda g: (-len(g), g))
+        return connected(list(strip_ids) + [p.id for p in self.pieces], sorted(edges))
 
     def contact_points(self) -> dict[str, np.ndarray]:
         """Sub-spring id → (k, 2) contact points on its flat curve (for engraved marks)."""
@@ -1102,15 +1087,17 @@ def _joining_plates(st: _Setting, specs, hold: Holders, groups) -> list[_PlateSp
                 ivs = _intersect_intervals(_vertical_intervals(pc, mine, st.thick), theirs)
                 if any(hi - lo >= 2.0 * st.thick for lo, hi in ivs):
                     touch[k].add(group_of[q.id])
-        merged = _merge_groups(len(groups), touch)
+        merged = len(connected(range(len(groups)),
+                               [(min(t), x) for t in touch for x in t]))
         if merged < len(groups):
             ranked.append((merged, len(ranked), cand))
     return [cand for *_, cand in sorted(ranked, key=lambda r: r[:2])]
 
 
-def _merge_groups(n: int, links) -> int:
-    """How many of ``n`` groups remain when every set in ``links`` is joined into one."""
-    parent = list(range(n))
+def connected(nodes, edges) -> list[list]:
+    """The connected groups of ``nodes`` joined by ``edges`` (pairs; others ignored), each
+    sorted, largest first."""
+    parent = {n: n for n in nodes}
 
     def find(x):
         while parent[x] != x:
@@ -1118,11 +1105,13 @@ def _merge_groups(n: int, links) -> int:
             x = parent[x]
         return x
 
-    for link in links:
-        link = sorted(link)
-        for a in link[1:]:
-            parent[find(a)] = find(link[0])
-    return len({find(x) for x in range(n)})
+    for a, b in edges:
+        if a in parent and b in parent:
+            parent[find(a)] = find(b)
+    out: dict = {}
+    for n in nodes:
+        out.setdefault(find(n), []).append(n)
+    return sorted((sorted(g) for g in out.values()), key=lambda g: (-len(g), g))
 
 
 def _build(st: _Setting, specs, feet: str, foot_mm) -> Holders:
