@@ -220,8 +220,9 @@ def analyze(path, *, cones: int = 4, slices: int = 30, height_mm: float = 200.0,
 
 def springs(shape, params, *, clockwise: bool = False, start_angle_deg: float = 0.0,
             relax: bool = True, verify: bool = True, stages: Stages | None = None,
-            accept=None):
-    """Springs on an optimised ``ConeShape`` and their packability proof.
+            accept=None, contours: dict | None = None):
+    """Springs on an optimised ``ConeShape`` and their packability proof (``contours``: the
+    cache ``make_springs`` fills, kept between seams on the same shape).
 
     Returns a ``SpringSet``; raises ``GeometryError`` naming the sub-spring that does not pack.
     """
@@ -230,7 +231,7 @@ def springs(shape, params, *, clockwise: bool = False, start_angle_deg: float = 
     stages = stages if stages is not None else Stages()
     with stages.stage("springs"):
         out = make_springs(shape, params, clockwise=clockwise, start_angle_deg=start_angle_deg,
-                           relax=relax, accept=accept)
+                           relax=relax, accept=accept, contours=contours)
     if verify:
         with stages.stage("springs: verify"):
             verify_springs(out)
@@ -318,11 +319,12 @@ def plan_geometry(path, *, d: float | None = None, h: float | None = None,
     def at_seams(shape, steps=SEAM_STEPS_DEG):
         # where the windings are split into half turns depends on the seam; a layout whose
         # proof fails at one seam often passes at another, which costs a second, not an axis
-        first = None
+        first, contours = None, {}
         for step in steps:
             angle = (start_angle_deg + step) % 360.0
             spring_set = springs(shape, params, clockwise=clockwise, start_angle_deg=angle,
-                                 verify=False, stages=stages, accept=cuttable)
+                                 verify=False, stages=stages, accept=cuttable,
+                                 contours=contours)
             try:
                 with stages.stage("springs: verify"):
                     report = verify_springs(spring_set)

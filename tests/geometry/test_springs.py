@@ -469,3 +469,32 @@ def test_the_seam_starts_where_it_moves_least_not_on_a_growing_arm():
     assert min(abs(turned - c) for c in SEAM_CANDIDATES) < 1e-6
     keep = _steady_seam(even, 0.0, 20.0, np.array([0.0, 1.0]), min_width=2.0)
     np.testing.assert_allclose(keep, [0.0, 1.0], atol=1e-12)
+
+
+def test_contours_kept_between_seams_give_the_same_springs(monkeypatch):
+    """The pipeline keeps one ``contours`` dict while it turns the seam on one shape: each
+    layer's contours are computed once, and the springs at every seam are the ones
+    computed without it."""
+    from springcam.geometry import springs as springs_mod
+
+    shape = as_cone_shape(layered_revolution(hourglass_r, height=H, slices=20))
+    params = spring_params()
+    calls = []
+    real = springs_mod.layer_contours
+
+    def counting(*a, **kw):
+        calls.append(1)
+        return real(*a, **kw)
+
+    monkeypatch.setattr(springs_mod, "layer_contours", counting)
+    cache: dict = {}
+    for angle in (0.0, 90.0):
+        kept = make_springs(shape, params, start_angle_deg=angle, contours=cache)
+        n_once = len(calls)
+        fresh = make_springs(shape, params, start_angle_deg=angle)
+        assert len(calls) - n_once == shape.layered.n_layers  # without the cache: again
+        assert [s.id for s in kept.sub_springs] == [s.id for s in fresh.sub_springs]
+        for a, b in zip(kept.sub_springs, fresh.sub_springs, strict=True):
+            assert np.array_equal(a.points, b.points)
+    # with the cache, the layers' contours were computed at the first seam only
+    assert len(calls) == 3 * shape.layered.n_layers

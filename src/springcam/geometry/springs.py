@@ -622,7 +622,8 @@ def _neighbours(pairs: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def make_springs(shape: ConeShape, params, *, clockwise: bool = False, start_angle_deg: float = 0.0,
-                 relax: bool = True, chord_mm: float = CHORD_MM, accept=None) -> SpringSet:
+                 relax: bool = True, chord_mm: float = CHORD_MM, accept=None,
+                 contours: dict | None = None) -> SpringSet:
     """One spring per branch of the layer graph, split into sub-springs where f switches.
 
     shape : the optimised shape (``ConeShape.vertices`` are used, z unchanged)
@@ -636,6 +637,9 @@ def make_springs(shape: ConeShape, params, *, clockwise: bool = False, start_ang
     chord_mm : target chord length of the polylines
     accept : optional test a sub-spring must also pass before a spring's try is kept
         (the pipeline passes CAM's kerf + web test; the proof itself is always run)
+    contours : a dict kept by the caller between calls on the same ``shape`` and params
+        (another seam): each layer's contours (``layer_contours``) and each branch's loop
+        plans are computed once into it (branch: 5 s of each 13 s try)
 
     End layers of a branch whose f differs from the next layer's (a flat floor or lid) are
     not wound; caps with the same f are wound until area/perimeter of the contour falls
@@ -671,7 +675,12 @@ def make_springs(shape: ConeShape, params, *, clockwise: bool = False, start_ang
             h = params.h
             if relax and math.isfinite(a) and a > params.a_min:
                 h = min(params.h, max(RELAX_MARGIN * params.local_h(a), 1e-3 * params.h))
-            pts, ivs = layer_contours(vertices, fl)
+            if contours is not None and lid in contours:
+                pts, ivs = contours[lid]
+            else:
+                pts, ivs = layer_contours(vertices, fl)
+                if contours is not None:
+                    contours[lid] = (pts, ivs)
             cache[lid] = _Layer(lid, int(layer_f[lid]), float(zs.min()), float(zs.max()), a, h,
                                 tuple(ivs), pts)
         return cache[lid]
@@ -691,7 +700,8 @@ def make_springs(shape: ConeShape, params, *, clockwise: bool = False, start_ang
         if not layers:
             continue
         wound = _wind(spring_id, layers, params, pitch, seam_dir, clockwise, chord_mm, accept,
-                      split_below=bool(has_below[layers[0].lid]), split_above=bool(has_above[layers[-1].lid]))
+                      split_below=bool(has_below[layers[0].lid]),
+                      split_above=bool(has_above[layers[-1].lid]), cache=contours)
         if wound is not None:
             springs.append(wound)
     proof = tuple(c for _, checks, _ in springs for c in checks)
@@ -755,7 +765,7 @@ def _turns_at(zb: np.ndarray, hs: np.ndarray) -> np.ndarray:
 
 
 def _wind(spring_id, layers, params, pitch, seam_dir, clockwise, chord_mm, accept,
-          *, split_below, split_above) -> tuple[Spring, list, bool] | None:
+          *, split_below, split_above, cache=None) -> tuple[Spring, list, bool] | None:
     """(spring, the proof of its sub-springs, whether each packs and passed ``accept``):
     the first layout that does, else the first one tried (None: nothing to wind)."""
     # φ(z) piecewise linear over the layers' z ranges
@@ -774,12 +784,17 @@ def _wind(spring_id, layers, params, pitch, seam_dir, clockwise, chord_mm, accep
     lmin = 2 * math.pi * pitch  # loops shorter than a circle of radius d + g do not count
     # which loop of every interval the spring follows: where a contour splits, the one that
     # leads to the next layer (or continues from the previous one)
-    plans, prev_c = [], None
-    for li, ly in enumerate(layers):
-        target = _entry_centroid(layers[li + 1]) if li + 1 < len(layers) else None
-        plan = _layer_plan(ly, target if target is not None else prev_c, lmin)
-        plans.append(plan)
-        prev_c = plan.exit_centroid
+    key = ("plans", tuple(ly.lid for ly in layers), lmin)  # the same on another seam
+    plans = None if cache is None else cache.get(key)
+    if plans is None:
+        plans, prev_c = [], None
+        for li, ly in enumerate(layers):
+            target = _entry_centroid(layers[li + 1]) if li + 1 < len(layers) else None
+            plan = _layer_plan(ly, target if target is not None else prev_c, lmin)
+            plans.append(plan)
+            prev_c = plan.exit_centroid
+        if cache is not None:
+            cache[key] = plans
 
     def contour_at(zq: float):
         li = int(np.clip(np.searchsorted(zb, zq, side="right") - 1, 0, len(layers) - 1))
