@@ -8,7 +8,8 @@ One row per (case, K), run the way ``springcam plan MESH --cones K`` runs its ge
 (``pipeline.plan_geometry``: analysis, shape, springs and their packability proof; CAM is
 not included): verified (the shape's own check and the springs' proof passed), the
 optimiser that produced the shape, the fallbacks that fired (retries inside the shape stage,
-seam turns, the thin-part filter, runner-up axes), seconds, the two-sided surface distance
+seam turns, the thin-part filter, runner-up axes; a height lowered to fit the sheet is a
+note, not a fallback), seconds, the two-sided surface distance
 input ↔ shape as mean / p95 / max in % of the height (and the shape stage's own seconds,
 every attempt of it, springs not included), and the number of spring parts
 (sub-springs). Cases: every closed mesh in ../shared/meshes (teapot through --solidify;
@@ -65,7 +66,7 @@ def row(name, path, kw, K, optimizer):
     s = geo.shape
     fid = s.fidelity
     pct = [100 * fid.rel(x) for x in (fid.mean_mm, fid.p95_mm, fid.max_mm)]
-    fb = "; ".join(f[:70] for f in s.fallbacks)
+    fb = "; ".join([f[:70] for f in s.fallbacks] + [n[:40] for n in geo.notes])
     print(f"{name:<16}{K:>3}{'yes':>9}{s.optimizer:>11}{len(s.fallbacks):>10}"
           f"{time.perf_counter() - t0:>8.1f}{shape_s():>8.1f}{pct[0]:>8.2f}{pct[1]:>7.2f}{pct[2]:>7.2f}"
           f"{len(geo.springs.sub_springs):>6}  {fb}", flush=True)

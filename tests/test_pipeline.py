@@ -314,6 +314,7 @@ def test_a_part_too_big_for_the_sheet_at_the_default_height_is_planned_lower(mon
         params: object = dataclasses.field(default_factory=lambda: type("P", (), {"profile": None}))
         analysis: Analysis = Analysis()
         shape: Shape = Shape()
+        notes: tuple = ()
 
     def fake_geometry(path, *, stages=None, **options):
         assert path == "mesh"  # the loaded mesh again, not the file
@@ -332,7 +333,7 @@ def test_a_part_too_big_for_the_sheet_at_the_default_height_is_planned_lower(mon
     assert cam == "cam"
     assert calls == [{"cones": 4, "height_mm": 150.0, "axis": (0.0, 0.6, 0.8)}]
     assert geo.height == 150.0
-    assert geo.shape.fallbacks[0].startswith("height 150 mm instead of 200 mm: part S1.1")
+    assert geo.notes[0].startswith("height 150 mm instead of 200 mm: part S1.1")
     made.clear()
     with pytest.raises(PartTooBigError):
         pipeline._fitted_cam(Geo(120.0), {"height_mm": 120.0}, {}, pipeline.Stages())
@@ -368,8 +369,8 @@ def test_a_layer_wider_than_the_sheet_lowers_the_default_height_before_the_sprin
     geo = pipeline.plan_geometry(path, cones=2)
     prof = small_sheet(None, "plywood-3mm")
     assert geo.analysis.height_mm < 200.0
-    assert any(f.startswith(f"height {geo.analysis.height_mm:.0f} mm instead of 200 mm")
-               for f in geo.shape.fallbacks)
+    assert geo.notes[0].startswith(f"height {geo.analysis.height_mm:.0f} mm instead of 200 mm")
+    assert not any("instead of" in f for f in geo.shape.fallbacks)  # a choice, not a retry
     lay, v = geo.shape.layered, np.asarray(geo.shape.vertices)
     hulls = [MultiPoint(v[np.unique(lay.faces[lay.face_layer == k])][:, :2]).convex_hull
              for k in range(lay.n_layers)]
@@ -377,4 +378,4 @@ def test_a_layer_wider_than_the_sheet_lowers_the_default_height_before_the_sprin
     assert max(wound) < 200.0  # no spring was wound at the height that did not fit
     kept = pipeline.plan_geometry(path, cones=2, height_mm=200.0)
     assert kept.analysis.height_mm == 200.0
-    assert not any("instead of" in f for f in kept.shape.fallbacks)
+    assert kept.notes == ()

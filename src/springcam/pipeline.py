@@ -249,6 +249,7 @@ class PlanGeometry:
     springs: object  # SpringSet
     report: object  # geometry.springs.SpringReport
     start_angle_deg: float = 0.0  # the seam the springs were wound with
+    notes: tuple[str, ...] = ()  # choices made for the user (a height lowered to fit a sheet)
 
 
 @dataclass(frozen=True)
@@ -341,6 +342,7 @@ def plan_geometry(path, *, d: float | None = None, h: float | None = None,
         raise first
 
     sized = "height_mm" in an_kw  # a height the user gave is kept (CAM says what fits)
+    notes: list[str] = []
 
     def attempt(an):
         from springcam.geometry import projection
@@ -384,7 +386,7 @@ def plan_geometry(path, *, d: float | None = None, h: float | None = None,
                     f"the shape is {big.size[0]:.0f} × {big.size[1]:.0f} mm, more than the "
                     f"{cam_profile.name} sheet holds (give --height to choose)")
             log.warning("%s", note)
-            fired.append(note)
+            notes.append(note)
             sized = k + 1 == FIT_TRIES  # the last try is kept, CAM judges it
             analysis = analyze(analysis.input, stages=stages,
                                **{**an_kw, "height_mm": float(height),
@@ -393,7 +395,8 @@ def plan_geometry(path, *, d: float | None = None, h: float | None = None,
         import dataclasses
 
         shape = dataclasses.replace(shape, fallbacks=tuple(fired) + tuple(shape.fallbacks))
-    return PlanGeometry(str(path), analysis, shape, params, spring_set, report, seam)
+    return PlanGeometry(str(path), analysis, shape, params, spring_set, report, seam,
+                        tuple(notes))
 
 
 #: heights tried when the default one makes a part too big for its sheet
@@ -642,6 +645,7 @@ def plan(path, *, out_dir, stages: Stages | None = None, **options) -> PlanResul
                                 "profile": p.profile,
                                 "start_angle_deg": float(getattr(geo, "start_angle_deg", 0.0))}
     summary["springs"] = springs_summary(geo.springs, geo.report)
+    summary["notes"] = list(geo.notes)
     summary["parts"] = {"spring": len(geo.springs.sub_springs)}
     summary["packability"] = {"ok": bool(geo.report.ok),
                               "min_gap_mm": _finite(geo.report.min_gap_mm)}
@@ -675,8 +679,8 @@ def plan(path, *, out_dir, stages: Stages | None = None, **options) -> PlanResul
 def _fitted_cam(geo: PlanGeometry, options: dict, cam_kw: dict, stages: Stages):
     """``make_cam`` of ``geo``; when a part is too big for its sheet and the user gave no
     height, the object is planned again (same mesh and axis) at the height that fits it,
-    and a note in ``shape.fallbacks`` says so: the default height is a size, not something
-    the user asked for."""
+    and a note in ``geo.notes`` says so: the default height is a size, not something the
+    user asked for."""
     import dataclasses
 
     from springcam.errors import PartTooBigError
@@ -700,8 +704,7 @@ def _fitted_cam(geo: PlanGeometry, options: dict, cam_kw: dict, stages: Stages):
                                    "axis": tuple(float(x) for x in geo.analysis.axis)})
             continue
         if notes:
-            geo = dataclasses.replace(geo, shape=dataclasses.replace(
-                geo.shape, fallbacks=tuple(notes) + tuple(geo.shape.fallbacks)))
+            geo = dataclasses.replace(geo, notes=tuple(notes) + tuple(geo.notes))
         return geo, cam
     raise AssertionError("unreachable")  # pragma: no cover
 

@@ -151,3 +151,23 @@ def test_plan_holders_angles_and_one_line_per_check(tmp_path, fake_stages):
     centre = plan["holders"]["centre_mm"]
     main = sorted(p["angle_deg"] for p in plan["holders"]["plates"] if p["origin_mm"] == centre)
     assert main == [30.0, 120.0]
+
+
+@pytest.mark.slow
+def test_plan_says_when_it_lowered_the_default_height_for_the_sheet(tmp_path, shape_file):
+    """A profile whose sheet is too small for the cone at 200 mm: plan prints the height it
+    chose and why, plan.json keeps it in ``notes`` and its frame; every part fits."""
+    text = (Path(__file__).resolve().parents[2] / "profiles" / "plywood-3mm.toml").read_text()
+    small = tmp_path / "small-sheet.toml"
+    small.write_text(text.replace('name = "plywood-3mm"', 'name = "small-sheet"')
+                     .replace("width_mm = 400", "width_mm = 130")
+                     .replace("height_mm = 300", "height_mm = 110"))
+    out = tmp_path / "plan"
+    result = runner.invoke(app, ["plan", str(shape_file("cone")), "--out", str(out), "--cones",
+                                 "2", "--spring-profile", str(small), "--no-progress"])
+    assert result.exit_code == 0, result.output
+    assert "note" in result.output and "instead of 200 mm" in result.output
+    summary = json.loads((out / "plan.json").read_text())
+    assert summary["notes"] and summary["notes"][0].startswith("height ")
+    assert summary["analysis"]["height_mm"] < 200.0
+    assert all(sh["id"].startswith("small-sheet") for sh in summary["sheets"])

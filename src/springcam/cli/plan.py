@@ -123,6 +123,8 @@ def plan_cmd(
     if shape:
         for line in shape_lines(shape):
             console.print("  " + line, soft_wrap=True)
+    for note in summary.get("notes") or ():
+        console.print(f"  [bold]note[/]  {note}", soft_wrap=True)
     for line in _check_lines(summary.get("assembly_check")):
         console.print(line)
     if "cam" in summary:
