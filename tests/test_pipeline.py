@@ -223,10 +223,12 @@ def _subdivided(meshes_dir, name):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name", ["spot", "suzanne"])
+@pytest.mark.parametrize("name", ["spot", "suzanne", "stanford-bunny"])
 def test_working_copy_axis_agrees_with_the_full_mesh(meshes_dir, monkeypatch, name):
     """The axis searched on the 40k-face working copy of a big input is the one searched
-    on every face of it: within a few degrees, with the same part count (issue 15)."""
+    on every face of it, and the one searched on the mesh itself: within a few degrees,
+    with the same part count (issue 15; the bunny's search refined other seeds on its
+    subdivision before ``axis.REFINED`` was raised: 5 vs 8 parts, 35.7° apart)."""
     from springcam.geometry import axis as axis_mod
     from springcam.geometry import intake
 
@@ -236,11 +238,15 @@ def test_working_copy_axis_agrees_with_the_full_mesh(meshes_dir, monkeypatch, na
     from_work = axis_mod.search_axis(work).best
     monkeypatch.setattr(axis_mod, "SCORING_FACES", 10**9)  # really every face
     from_full = axis_mod.search_axis(big).best
-    cos = abs(float(np.dot(from_work.axis, from_full.axis)))
-    assert np.degrees(np.arccos(min(cos, 1.0))) < 3.0
-    # suzanne's 40k copy of 224k faces smooths a feature of the head: along the axis the
-    # two agree on (1.6° apart) the copy counts 8 parts, every face 9
-    assert abs(from_work.parts - from_full.parts) <= (1 if name == "suzanne" else 0)
+    monkeypatch.undo()
+    from_mesh = axis_mod.search_axis(pipeline.load(
+        meshes_dir / f"{name}.obj", largest_body=name == "suzanne").work).best
+    for other in (from_full, from_mesh):
+        cos = abs(float(np.dot(from_work.axis, other.axis)))
+        assert np.degrees(np.arccos(min(cos, 1.0))) < 3.0
+        # suzanne's 40k copy of 224k faces can close a saddle of the head (a leaf layer of
+        # 0.1 % of the area): along the same axis the copy counts 8 parts, every face 9
+        assert abs(from_work.parts - other.parts) <= (1 if name == "suzanne" else 0)
 
 
 @pytest.mark.slow

@@ -33,8 +33,11 @@ log = logging.getLogger(__name__)
 #: faces directions are scored on at most (the working copy has 40,000: all of them; a
 #: bigger mesh, from a large --face-budget, is decimated to this)
 SCORING_FACES = 60_000
-#: distinct best seeds refined by rings of directions around them
-REFINED = 3
+#: distinct best seeds refined by rings of directions around them: the score has many
+#: local minima, and with 3 a mesh and its own subdivision could refine different seeds
+#: (bunny: 5 vs 8 parts, 35.7° apart); with 5 the shared meshes, their subdivisions and
+#: the working copies of those agree exactly (0.0°, same parts) for 48 more directions
+REFINED = 5
 #: candidates closer than this (degrees, up to sign) count as the same axis in the report
 DISTINCT_DEG = 15.0
 #: how many runner-ups AxisChoice keeps
