@@ -76,8 +76,13 @@ def test_axis_fallback_tries_runner_ups_and_reports_the_first_error(shape_file):
                                     stages=pipeline.Stages())
 
 
-def test_a_failing_shape_is_tried_without_its_thin_parts_first(box_with_tail):
+def test_a_failing_shape_is_tried_without_its_thin_parts_first(box_with_tail, monkeypatch):
     """Before any runner-up axis, the same axis is tried with the minimum-feature filter."""
+    from springcam.geometry import axis as axis_mod
+
+    # the axis found with 3 refined seeds: along the one found with 5, the filtered box does
+    # not layer (a 0° triangle; the next test has that fall-through)
+    monkeypatch.setattr(axis_mod, "REFINED", 3)
     src = box_with_tail
     kw = dict(cones=2, slices=12, face_budget=3000)
     analysis = pipeline.analyze(src, **kw)
@@ -110,6 +115,42 @@ def test_a_failing_shape_is_tried_without_its_thin_parts_first(box_with_tail):
                                     analyze_kw=dict(kw, min_feature_mm=0),
                                     stages=pipeline.Stages(), attempts=1)
     assert len(seen) == 1
+
+
+def test_a_filtered_mesh_that_does_not_layer_falls_through_to_the_runner_ups(box_with_tail):
+    """When the mesh without its thin parts cannot be layered along the same axis (or a
+    runner-up cannot), the next runner-up is tried instead of the layering error ending
+    the plan; when none layers, the first error is raised saying what else was tried."""
+    kw = dict(cones=2, slices=12, face_budget=3000)
+    analysis = pipeline.analyze(box_with_tail, **kw)
+    runner_ups = [tuple(float(x) for x in c.axis) for c in analysis.axis_choice.runner_ups]
+    asked = []
+    same = tuple(float(x) for x in analysis.frame.axis)
+
+    def analyze_fn(src, *, stages=None, min_feature_mm=None, **options):
+        asked.append(options)
+        if options["axis"] in (same, runner_ups[0]):
+            raise GeometryError("layering failed: a triangle has a 0.00° angle")
+        return pipeline.analyze(src, min_feature_mm=min_feature_mm, **options)
+
+    def fails_first(an):
+        if an is analysis:
+            raise SolverError("no feasible shape")
+        return "shape"
+
+    an, result = pipeline.with_axis_fallback(
+        analysis, fails_first, analyze_kw=kw, stages=pipeline.Stages(), feature_mm=3.0,
+        analyze_fn=analyze_fn, attempts=3)
+    assert result == "shape"
+    assert [o["axis"] for o in asked] == [same, runner_ups[0], runner_ups[1]]
+    assert _angle_deg(an.frame.axis, runner_ups[1]) < 1e-6
+
+    def never(an):
+        raise SolverError("no feasible shape")
+
+    with pytest.raises(SolverError, match="also tried along the runner-up axes"):
+        pipeline.with_axis_fallback(analysis, never, analyze_kw=kw, stages=pipeline.Stages(),
+                                    feature_mm=3.0, analyze_fn=analyze_fn, attempts=2)
 
 
 def test_a_failing_seam_is_turned_before_the_axis_is_given_up(shape_file, monkeypatch):
@@ -244,9 +285,7 @@ def test_working_copy_axis_agrees_with_the_full_mesh(meshes_dir, monkeypatch, na
     for other in (from_full, from_mesh):
         cos = abs(float(np.dot(from_work.axis, other.axis)))
         assert np.degrees(np.arccos(min(cos, 1.0))) < 3.0
-        # suzanne's 40k copy of 224k faces can close a saddle of the head (a leaf layer of
-        # 0.1 % of the area): along the same axis the copy counts 8 parts, every face 9
-        assert abs(from_work.parts - other.parts) <= (1 if name == "suzanne" else 0)
+        assert from_work.parts == other.parts  # suzanne: 8 vs 9 at decimation agg 7
 
 
 @pytest.mark.slow
@@ -385,3 +424,14 @@ def test_a_layer_wider_than_the_sheet_lowers_the_default_height_before_the_sprin
     kept = pipeline.plan_geometry(path, cones=2, height_mm=200.0)
     assert kept.analysis.height_mm == 200.0
     assert kept.notes == ()
+
+
+def test_a_remesh_with_a_degenerate_triangle_ends(box_with_tail):
+    """Along this axis the box without its tail remeshes to a 0° triangle. The smoothing's
+    undo loop moved that triangle's vertices back for ever (it was bad where it was); now
+    the layering ends with its one-line error, and ``with_axis_fallback`` moves on."""
+    kw = dict(cones=2, slices=12, face_budget=3000)
+    searched = pipeline.analyze(box_with_tail, **kw).frame.axis  # (0.718, -0.696, 0.009)
+    with pytest.raises(GeometryError, match="layering failed: a triangle has a"):
+        pipeline.analyze(box_with_tail, axis=tuple(float(c) for c in searched),
+                         min_feature_mm=3.0, **kw)

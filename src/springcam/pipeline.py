@@ -522,7 +522,11 @@ def with_axis_fallback(analysis, attempt, *, analyze_kw: dict, stages: Stages,
                 analyze_kw["min_feature_mm"] = float(feature_mm)
                 log.warning("%s; trying again without parts thinner than %g mm", exc, feature_mm)
                 kw = dict(analyze_kw, axis=tuple(float(c) for c in analysis.frame.axis))
-                again = analyze_fn(analysis.input, stages=stages, **kw)
+                try:
+                    again = analyze_fn(analysis.input, stages=stages, **kw)
+                except GeometryError as err:  # the filtered mesh does not layer: next axis
+                    log.warning("without thin parts the mesh does not layer (%s)", err)
+                    again = None
                 if getattr(again, "features", None) is not None and again.features.applied:
                     if dataclasses.is_dataclass(again):
                         again = dataclasses.replace(again, axis_choice=choice)
@@ -541,14 +545,23 @@ def with_axis_fallback(analysis, attempt, *, analyze_kw: dict, stages: Stages,
                     ) from exc
                 raise
             tried_axes = True
-            nxt = fallbacks.pop(0)
-            log.warning("axis %s failed (%s); trying runner-up %s",
-                        [round(float(c), 4) for c in analysis.frame.axis], exc,
-                        [round(float(c), 4) for c in nxt.axis])
-            kw = dict(analyze_kw, axis=tuple(float(c) for c in nxt.axis))
-            if fired is not None:
-                fired.append(f"runner-up axis {[round(float(c), 4) for c in nxt.axis]}")
-            analysis = analyze_fn(analysis.input, stages=stages, **kw)
+            while fallbacks:  # the next runner-up the mesh layers along
+                nxt = fallbacks.pop(0)
+                log.warning("axis %s failed (%s); trying runner-up %s",
+                            [round(float(c), 4) for c in analysis.frame.axis], exc,
+                            [round(float(c), 4) for c in nxt.axis])
+                kw = dict(analyze_kw, axis=tuple(float(c) for c in nxt.axis))
+                if fired is not None:
+                    fired.append(f"runner-up axis {[round(float(c), 4) for c in nxt.axis]}")
+                try:
+                    analysis = analyze_fn(analysis.input, stages=stages, **kw)
+                    break
+                except GeometryError as err:
+                    exc = err
+            else:
+                raise type(first_error)(
+                    f"{first_error} (also tried {'without thin parts and ' if filtered else ''}"
+                    "along the runner-up axes; give --axis to choose)") from exc
 
 
 def springs_summary(spring_set, report=None) -> list[dict]:

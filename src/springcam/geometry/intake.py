@@ -889,13 +889,23 @@ def _drop_bad_edges(v, f, rings: int = 0) -> tuple[np.ndarray, np.ndarray]:
 CHILD_DECIMATION_FACES = 300_000
 
 
+#: fast-simplification's aggressiveness (0-10, its default 7): at 7 suzanne's 40k copy of
+#: 224k faces closed a saddle of the head (8 parts where every face gives 9); at 3 the axis
+#: and part count of the working copy are those of every face on all six shared meshes
+DECIMATION_AGG = 3
+
+
 def _quadric(v, f, target: int) -> tuple[np.ndarray, np.ndarray]:
     import fast_simplification
 
-    dv, df = fast_simplification.simplify(
-        np.array(v, dtype=np.float64), np.array(f, dtype=np.int64),
-        target_reduction=1.0 - int(target) / len(f))
-    return np.asarray(dv, dtype=np.float64), np.asarray(df, dtype=np.int64)
+    dv, df = np.array(v, dtype=np.float64), np.array(f, dtype=np.int64)
+    for _ in range(3):  # at agg 3 it can stop a little short (suzanne: 40,514 for 40,000)
+        if len(df) <= int(target):
+            break
+        dv, df = fast_simplification.simplify(dv, df, target_reduction=1.0 - int(target) / len(df),
+                                              agg=DECIMATION_AGG)
+        dv, df = np.asarray(dv, dtype=np.float64), np.asarray(df, dtype=np.int64)
+    return dv, df
 
 
 def _simplify(v, f, target: int) -> tuple[np.ndarray, np.ndarray]:

@@ -1075,6 +1075,9 @@ class _Remesher:
             if not bad.any():
                 break
             back = np.unique(F[bad].ravel())
+            back = back[np.any(new[back] != V[back], axis=1)]
+            if len(back) == 0:  # bad where they were already (a degenerate face): not ours
+                break
             new[back] = V[back]
         self.V = new
         self.size = self.sizing(new)
