@@ -640,12 +640,11 @@ def plan(path, *, out_dir, stages: Stages | None = None, **options) -> PlanResul
     geo, cam = _fitted_cam(geo, options, cam_kw, stages)
     cam_files: dict = {}
 
-    step: list = []  # the STEP writer, started first: it runs beside the other files
+    step = None  # the STEP writer, started first in the staging folder: it runs beside the rest
 
     def _write_cam(geo_, folder):
         cam_files.update(export_cam(cam, folder, stages=stages, **export_kw))
-        solid_files, check = _write_holder_solids(cam, geo_, folder, stages,
-                                                  step[0] if step else None)
+        solid_files, check = _write_holder_solids(cam, geo_, folder, stages, step)
         if check is not None:
             cam_files["assembly_check"] = check
         return list(cam_files["files"]) + solid_files
@@ -667,13 +666,13 @@ def plan(path, *, out_dir, stages: Stages | None = None, **options) -> PlanResul
         if cam.holders is not None and cam.holders.parts:
             from springcam.export.step_writer import StepWriter
 
-            step.append(StepWriter(cam.holders, tmp / "holders.step"))
+            step = StepWriter(cam.holders, tmp / "holders.step")
         try:
             for write in writers:
                 files += write(geo, tmp)
         finally:
-            for writer in step:
-                writer.cancel()  # no-op once it has finished
+            if step is not None:
+                step.cancel()  # a no-op once it has finished
         summary.update(cam_summary(cam, cam_files))
         part_sheet = {pl.part_id: sh.id for sh in cam.sheets for pl in sh.placements}
         for spring in summary["springs"]:
