@@ -426,11 +426,11 @@ def _refuse_too_big(analysis, shape, profile) -> None:
     cuts = np.searchsorted(lay.face_layer[order], np.arange(lay.n_layers + 1))
     hulls = [MultiPoint(v[np.unique(lay.faces[order[a:b]])][:, :2]).convex_hull
              for a, b in zip(cuts[:-1], cuts[1:], strict=True) if b > a]
-    scale = fit_scale(hulls, profile)
-    if scale < 1.0:
-        widest = max(hulls, key=lambda h: fit_scale([h], profile) ** -1)
-        b = widest.bounds
-        raise _TooBig(analysis, scale, (b[2] - b[0], b[3] - b[1]))
+    scales = [fit_scale([h], profile) for h in hulls]
+    k = int(np.argmin(scales)) if scales else 0
+    if scales and scales[k] < 1.0:
+        b = hulls[k].bounds
+        raise _TooBig(analysis, scales[k], (b[2] - b[0], b[3] - b[1]))
 
 
 def _cuttable(sub, d: float, spring_profile=None) -> bool:
