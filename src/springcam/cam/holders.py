@@ -809,6 +809,18 @@ class _SupportModel:
         return sum(ok), -short, -round(excess, 3), worst
 
 
+def _plates_through(axis, owner: str, towards) -> list[_PlateSpec]:
+    """Candidate plates through a spring's ``axis``: towards each point of ``towards`` (the
+    last one first), then every 15°."""
+    axis = np.asarray(axis, dtype=np.float64)
+    angles = [k * 15.0 for k in range(12)]
+    for other in towards:
+        v = np.subtract(other, axis)
+        if np.linalg.norm(v) > 1e-6:
+            angles.insert(0, math.degrees(math.atan2(v[1], v[0])) % 180.0)
+    return [_PlateSpec((float(axis[0]), float(axis[1])), a % 180.0, owner) for a in angles]
+
+
 def _too_parallel(spec: _PlateSpec, others, bounds, min_deg: float = 20.0,
                   min_gap: float = 0.0) -> bool:
     """True if ``spec`` crosses a plate of ``others`` inside ``bounds`` at < min_deg, or runs
@@ -893,15 +905,7 @@ def choose_plates(springs, axes, centre, layout: _Layout, bounds, *,
             break
         bad = {sp for _, sp, n, _, gap in stats
                if n < 2 or gap > MAX_SUPPORT_GAP_DEG + 1e-6}
-        cands = []
-        for sid in sorted(bad):
-            axis = np.asarray(axes[sid], dtype=np.float64)
-            towards = np.subtract(c, axis)
-            angles = [k * 15.0 for k in range(12)]
-            if np.linalg.norm(towards) > 1e-6:
-                angles.insert(0, math.degrees(math.atan2(towards[1], towards[0])) % 180.0)
-            cands += [_PlateSpec((float(axis[0]), float(axis[1])), a % 180.0, sid)
-                      for a in angles]
+        cands = [cand for sid in sorted(bad) for cand in _plates_through(axes[sid], sid, [c])]
         best, best_key = None, None
         for cand in cands:
             if _too_parallel(cand, specs, bounds, min_gap=min_gap):
@@ -1048,15 +1052,8 @@ def _joining_plates(st: _Setting, specs, hold: Holders, groups) -> list[_PlateSp
     group_of = {n: k for k, g in enumerate(groups) for n in g}
     loose = sorted({spring_of[n] for g in groups[1:] for n in g if n in spring_of})
     held = sorted({spring_of[n] for n in groups[0] if n in spring_of})
-    cands = []
-    for sid in loose:
-        axis = np.asarray(st.axes[sid], dtype=np.float64)
-        angles = [k * 15.0 for k in range(12)]
-        for other in [st.centre] + [st.axes[s] for s in held]:
-            v = np.subtract(other, axis)
-            if np.linalg.norm(v) > 1e-6:
-                angles.insert(0, math.degrees(math.atan2(v[1], v[0])) % 180.0)
-        cands += [_PlateSpec((float(axis[0]), float(axis[1])), a % 180.0, sid) for a in angles]
+    cands = [cand for sid in loose for cand in
+             _plates_through(st.axes[sid], sid, [st.centre] + [st.axes[s] for s in held])]
     lim = max(0.5 * st.d, st.notch_h)
     ranked = []
     for cand in cands:
