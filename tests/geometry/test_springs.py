@@ -498,3 +498,106 @@ def test_contours_kept_between_seams_give_the_same_springs(monkeypatch):
             assert np.array_equal(a.points, b.points)
     # with the cache, the layers' contours were computed at the first seam only
     assert len(calls) == 3 * shape.layered.n_layers
+
+
+class _NearestByPairs:
+    """``springs._Nearest`` as first written (candidates as (k, 12, 2) arrays): the
+    reference its split-coordinate form must match bit for bit."""
+
+    def __init__(self, c, seglen, cum):
+        from scipy.spatial import cKDTree
+
+        from springcam.geometry.springs import NEAR_MM
+
+        self.c, self.seglen, self.cum = c, seglen, cum
+        self.seg = np.roll(c, -1, axis=0) - c
+        cnt = np.maximum(np.ceil(seglen / NEAR_MM).astype(np.int64), 1)
+        self.sid = np.repeat(np.arange(len(c)), cnt)
+        frac = (np.arange(int(cnt.sum())) - np.repeat(np.cumsum(cnt) - cnt, cnt)) / np.repeat(cnt, cnt)
+        self.tree = cKDTree(c[self.sid] + frac[:, None] * self.seg[self.sid])
+
+    def __call__(self, q):
+        k = min(4, len(self.sid))
+        _, near = self.tree.query(q, k=k)
+        cand = self.sid[np.asarray(near).reshape(len(q), k)]
+        cand = np.concatenate([cand, (cand - 1) % len(self.c), (cand + 1) % len(self.c)], axis=1)
+        a, sg = self.c[cand], self.seg[cand]
+        d = q[:, None, :] - a
+        l2 = (sg * sg).sum(axis=-1)
+        w = np.clip((d * sg).sum(axis=-1) / np.where(l2 > 0, l2, 1.0), 0.0, 1.0)
+        r = d - w[..., None] * sg
+        best = np.argmin((r * r).sum(axis=-1), axis=1)
+        rows = np.arange(len(q))
+        j = cand[rows, best]
+        return self.cum[j] - self.seglen[j] * (1.0 - w[rows, best])
+
+
+def _along_by_pairs(lo, pts):
+    """``contours._along`` as first written (einsum over (k, 4, 2) arrays)."""
+    from scipy.spatial import cKDTree
+
+    n = len(lo.xy)
+    start = np.concatenate([[0.0], np.cumsum(lo.seg)[:-1]])
+    k = min(2, n)
+    _, near = cKDTree(lo.xy).query(pts, k=k)
+    near = near.reshape(len(pts), k)
+    cand = np.concatenate([near, (near - 1) % n], axis=1)
+    a = lo.xy[cand]
+    d = lo.xy[(cand + 1) % n] - a
+    ln2 = np.maximum(np.einsum("ijk,ijk->ij", d, d), 1e-30)
+    t = np.clip(np.einsum("ijk,ijk->ij", pts[:, None] - a, d) / ln2, 0.0, 1.0)
+    foot = a + t[..., None] * d
+    dist = np.einsum("ijk,ijk->ij", foot - pts[:, None], foot - pts[:, None])
+    best = np.argmin(dist, axis=1)
+    rows = np.arange(len(pts))
+    return (start[cand[rows, best]] + t[rows, best] * lo.seg[cand[rows, best]],
+            np.sqrt(dist[rows, best]))
+
+
+def _same_spring_sets(a, b) -> None:
+    assert a.accepted == b.accepted and a.proof == b.proof
+    assert len(a.springs) == len(b.springs)
+    for sa, sb in zip(a.springs, b.springs, strict=True):
+        assert (sa.id, sa.tries, sa.phase_turns, sa.relax_turns, sa.widened) == \
+            (sb.id, sb.tries, sb.phase_turns, sb.relax_turns, sb.widened)
+        assert np.array_equal(sa.axis_xy, sb.axis_xy)
+        assert len(sa.sub_springs) == len(sb.sub_springs)
+        for x, y in zip(sa.sub_springs, sb.sub_springs, strict=True):
+            assert (x.id, x.f, x.turns, x.length_mm, x.z_range, x.layers, x.min_gap_mm) == \
+                (y.id, y.f, y.turns, y.length_mm, y.z_range, y.layers, y.min_gap_mm)
+            assert np.array_equal(x.points, y.points) and np.array_equal(x.phi, y.phi)
+
+
+def test_the_fast_paths_wind_the_same_springs(monkeypatch):
+    """The speed-ups of the springs stage (nearest points and keyframe feet on split x/y
+    arrays, the contour solver's node ranks by marking, the tracked seam's labels kept
+    between phases) change no bit of the springs: the same ``SpringSet`` as the reference
+    forms on a projected (marching-cubes, keyframe-banded) shape, every try included."""
+    from springcam.geometry import contours
+    from springcam.geometry import springs as springs_mod
+    from springcam.geometry.projection import project_shape
+    from springcam.geometry.segmentation import segment
+
+    lay = layered_revolution(lambda z: 20 + 5 * np.sin(np.pi * z / 60) + 2 * np.sin(3 * np.pi * z / 60),
+                             height=60, slices=8, sections=48)
+    shape = project_shape(lay, segment(lay, cones=2), a_min=0.21)
+    params = spring_params(a_min=0.2)
+    seen = []
+
+    def accept(sub):  # every phase and relaxation tried: the cached labels are reused
+        seen.append(sub.id)
+        return False
+
+    fast = [make_springs(shape, params), make_springs(shape, params, accept=accept,
+                                                      start_angle_deg=90.0)]
+    assert len(seen) >= len(springs_mod.PHASES) * len(springs_mod.RELAX_TRIES)
+    monkeypatch.setattr(springs_mod, "_Nearest", _NearestByPairs)
+    monkeypatch.setattr(contours, "_along", _along_by_pairs)
+    monkeypatch.setattr(contours, "_MARK_PER_NODE", 0)  # always unique + searchsorted
+    for name in ("_corner_labels", "_label_key"):  # computed afresh at every use
+        monkeypatch.setattr(springs_mod._Seam, name,
+                            property(springs_mod._Seam.__dict__[name].func))
+    ref = [make_springs(shape, params), make_springs(shape, params, accept=lambda sub: False,
+                                                     start_angle_deg=90.0)]
+    for a, b in zip(fast, ref, strict=True):
+        _same_spring_sets(a, b)

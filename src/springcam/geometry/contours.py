@@ -44,6 +44,9 @@ KEY_SIMPLIFY_MM = 0.01
 #: a layer is sliced exactly at every critical height while it has at most this many
 #: intervals per keyframe gap (a layered remesh: ≤ 3; marching cubes: 10-200)
 EXACT_PER_GAP = 4
+#: ``_solve`` ranks its (interval, edge) nodes with a mark array (one flag per possible
+#: node) while that has at most this many entries per node (else by sorting them)
+_MARK_PER_NODE = 64
 
 
 @dataclass(frozen=True)
@@ -128,10 +131,21 @@ def _solve(vertices, faces, levels, only) -> dict[int, tuple[np.ndarray, ...]]:
         return {}
     node_up = iu[ou] * ne + eu[ou]
     node_down = idn[od] * ne + ed[od]
-    nodes = np.unique(np.concatenate([node_up, node_down]))
+    if n_act * ne <= _MARK_PER_NODE * len(node_up):
+        # the same sorted node set and ranks as unique + searchsorted, by marking the node
+        # ids (sorting them was a sixth of a marching-cubes layer's contours)
+        mark = np.zeros(n_act * ne, dtype=bool)
+        mark[node_up] = True
+        mark[node_down] = True
+        nodes = np.flatnonzero(mark)
+        rank = np.empty(n_act * ne, dtype=np.int64)  # only the nodes' entries are read
+        rank[nodes] = np.arange(len(nodes))
+        up_c, down_c = rank[node_up], rank[node_down]
+    else:
+        nodes = np.unique(np.concatenate([node_up, node_down]))
+        up_c = np.searchsorted(nodes, node_up)
+        down_c = np.searchsorted(nodes, node_down)
     n = len(nodes)
-    up_c = np.searchsorted(nodes, node_up)
-    down_c = np.searchsorted(nodes, node_down)
     succ = np.arange(n)
     succ[down_c] = up_c
     terminal = succ == np.arange(n)  # open chain ends (a boundary): dropped below
@@ -423,12 +437,17 @@ def _along(lo: _KeyLoop, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     # the segments before and after the two nearest vertices (one of them ends the nearest
     # segment also where simplified segments are long)
     cand = np.concatenate([near, (near - 1) % n], axis=1)
-    a = lo.xy[cand]
-    d = lo.xy[(cand + 1) % n] - a
-    ln2 = np.maximum(np.einsum("ijk,ijk->ij", d, d), 1e-30)
-    t = np.clip(np.einsum("ijk,ijk->ij", pts[:, None] - a, d) / ln2, 0.0, 1.0)
-    foot = a + t[..., None] * d
-    dist = np.einsum("ijk,ijk->ij", foot - pts[:, None], foot - pts[:, None])
+    # x and y apart (contiguous (k, 4) arrays: a third of the time of (k, 4, 2) ones, the
+    # same sums of two products)
+    x, y = lo.xy[:, 0].copy(), lo.xy[:, 1].copy()
+    ax, ay = x[cand], y[cand]
+    nb = (cand + 1) % n
+    dx, dy = x[nb] - ax, y[nb] - ay
+    px, py = pts[:, 0:1], pts[:, 1:2]
+    ln2 = np.maximum(dx * dx + dy * dy, 1e-30)
+    t = np.clip(((px - ax) * dx + (py - ay) * dy) / ln2, 0.0, 1.0)
+    fx, fy = ax + t * dx - px, ay + t * dy - py
+    dist = fx * fx + fy * fy
     best = np.argmin(dist, axis=1)
     rows = np.arange(len(pts))
     return (start[cand[rows, best]] + t[rows, best] * lo.seg[cand[rows, best]],

@@ -48,6 +48,7 @@ polygon without holes, and every two non-adjacent pieces are ≥ g apart.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import logging
 import math
 from dataclasses import dataclass
@@ -233,6 +234,12 @@ class _Nearest:
         self.sid = np.repeat(np.arange(len(c)), cnt)
         frac = (np.arange(int(cnt.sum())) - np.repeat(np.cumsum(cnt) - cnt, cnt)) / np.repeat(cnt, cnt)
         self.tree = cKDTree(c[self.sid] + frac[:, None] * self.seg[self.sid])
+        # x and y apart: the candidates below are contiguous (k, 12) arrays, a third of the
+        # time of (k, 12, 2) ones for the same sums of two products (one per tracking step)
+        self.cx, self.cy = c[:, 0].copy(), c[:, 1].copy()
+        self.sx, self.sy = self.seg[:, 0].copy(), self.seg[:, 1].copy()
+        self.l2 = self.sx * self.sx + self.sy * self.sy
+        self.l2_safe = np.where(self.l2 > 0, self.l2, 1.0)
 
     def __call__(self, q):
         """(k,) arc positions (from vertex 0) of the points nearest to q (k, 2)."""
@@ -240,12 +247,11 @@ class _Nearest:
         _, near = self.tree.query(q, k=k)
         cand = self.sid[np.asarray(near).reshape(len(q), k)]
         cand = np.concatenate([cand, (cand - 1) % len(self.c), (cand + 1) % len(self.c)], axis=1)
-        a, sg = self.c[cand], self.seg[cand]
-        d = q[:, None, :] - a
-        l2 = (sg * sg).sum(axis=-1)
-        w = np.clip((d * sg).sum(axis=-1) / np.where(l2 > 0, l2, 1.0), 0.0, 1.0)
-        r = d - w[..., None] * sg
-        best = np.argmin((r * r).sum(axis=-1), axis=1)
+        sx, sy = self.sx[cand], self.sy[cand]
+        dx, dy = q[:, 0:1] - self.cx[cand], q[:, 1:2] - self.cy[cand]
+        w = np.clip((dx * sx + dy * sy) / self.l2_safe[cand], 0.0, 1.0)
+        rx, ry = dx - w * sx, dy - w * sy
+        best = np.argmin(rx * rx + ry * ry, axis=1)
         rows = np.arange(len(q))
         j = cand[rows, best]
         return self.cum[j] - self.seglen[j] * (1.0 - w[rows, best])
@@ -331,13 +337,7 @@ class _Seam:
 
         phi_at_z : (T,) φ at the tracking heights.
         """
-        step = np.repeat(np.arange(len(self.z)), np.diff(self.coff))
-        lab = np.empty(len(self.crel))
-        for a in range(len(self.z)):
-            r0, r1 = self.coff[a], self.coff[a + 1]
-            o0, o1 = self.off[a], self.off[a + 1]
-            lab[r0:r1] = np.interp(self.crel[r0:r1], np.append(self.rel[o0:o1], self.per[a]),
-                                   np.append(self.label[o0:o1], 1.0))
+        step, lab = self._corner_labels
         out = []
         for cell in (step - 1, step):  # a step's contour bounds the cells below and above it
             ok = (cell >= 0) & (cell < len(self.z) - 1) & self.csharp
@@ -348,10 +348,29 @@ class _Seam:
                 out.append(ph[(ph > lo) & (ph < hi)])
         return np.concatenate(out) if out else np.zeros(0)
 
+    @functools.cached_property
+    def _corner_labels(self):
+        """Tracking step (the rows of ``cxy``) and label of every stored contour point: the
+        same for every phase a spring's layout tries (one interpolation per step, a second
+        of a 3000-step spring's tries)."""
+        step = np.repeat(np.arange(len(self.z)), np.diff(self.coff))
+        lab = np.empty(len(self.crel))
+        for a in range(len(self.z)):
+            r0, r1 = self.coff[a], self.coff[a + 1]
+            o0, o1 = self.off[a], self.off[a + 1]
+            lab[r0:r1] = np.interp(self.crel[r0:r1], np.append(self.rel[o0:o1], self.per[a]),
+                                   np.append(self.label[o0:o1], 1.0))
+        return step, lab
+
+    @functools.cached_property
+    def _label_key(self):
+        """Step index + label of every reference point (sorted; searched by ``_point``)."""
+        return np.repeat(np.arange(len(self.z)), np.diff(self.off)) + self.label
+
     def _point(self, a, t):
         """(k, 2) points of labels t on the contours of tracking steps a."""
         first = self.off[a]
-        key = np.repeat(np.arange(len(self.z)), np.diff(self.off)) + self.label
+        key = self._label_key
         i1 = np.maximum(np.searchsorted(key, a + t, side="right") - 1, first)
         wrap = i1 + 1 >= self.off[a + 1]
         i2 = np.where(wrap, first, i1 + 1)
