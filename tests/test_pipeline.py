@@ -435,3 +435,27 @@ def test_a_remesh_with_a_degenerate_triangle_ends(box_with_tail):
     with pytest.raises(GeometryError, match="layering failed: a triangle has a"):
         pipeline.analyze(box_with_tail, axis=tuple(float(c) for c in searched),
                          min_feature_mm=3.0, **kw)
+
+
+def test_an_analysis_at_another_height_is_the_scaled_one(shape_file):
+    """Lowering the height for the sheet scales the analysis instead of layering again: the
+    same layers, slices, pairs and segmentation as analysing at that height, a valid
+    layered mesh (every vertex on a plane still exactly on it), the frame scaled too."""
+    from springcam.geometry.layering import check_layered
+
+    path = shape_file("cone")
+    a = pipeline.analyze(path, cones=2)
+    low = pipeline._at_height(a, 150.0, {"cones": 2}, pipeline.Stages())
+    fresh = pipeline.analyze(a.input, cones=2, height_mm=150.0, axis=tuple(a.axis))
+    lay, ref = low.layered, fresh.layered
+    check_layered(lay)
+    assert low.height_mm == 150.0 and np.allclose(lay.heights, ref.heights, atol=1e-9)
+    assert lay.n_layers == ref.n_layers and np.array_equal(lay.layer_slab, ref.layer_slab)
+    assert np.array_equal(lay.layer_pairs, ref.layer_pairs)
+    assert np.array_equal(low.segmentation.f, fresh.segmentation.f)
+    on = lay.vertex_plane >= 0
+    assert np.array_equal(lay.vertices[on, 2], lay.heights[lay.vertex_plane[on]])
+    assert np.allclose(low.frame.to_spring(a.input.work.vertices),
+                       fresh.frame.to_spring(a.input.work.vertices), atol=1e-9)
+    assert np.allclose(lay.vertices.min(axis=0), ref.vertices.min(axis=0), atol=0.01)
+    assert np.allclose(lay.vertices.max(axis=0), ref.vertices.max(axis=0), atol=0.01)

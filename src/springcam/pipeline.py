@@ -349,7 +349,7 @@ def plan_geometry(path, *, d: float | None = None, h: float | None = None,
 
         shape = optimize(an, a_min=a_shape, stages=stages, **op_kw)
         if not sized:
-            _refuse_too_big(an, shape, cam_profile)
+            _refuse_too_big(an, shape.vertices, shape.layered, cam_profile)
         tight = shape.optimizer == "projection" and shape.slope_pad < projection.SLOPE_PAD \
             and "slope_pads" not in op_kw
         if not tight:
@@ -388,9 +388,7 @@ def plan_geometry(path, *, d: float | None = None, h: float | None = None,
             log.warning("%s", note)
             notes.append(note)
             sized = k + 1 == FIT_TRIES  # the last try is kept, CAM judges it
-            analysis = analyze(analysis.input, stages=stages,
-                               **{**an_kw, "height_mm": float(height),
-                                  "axis": tuple(float(x) for x in analysis.axis)})
+            analysis = _at_height(analysis, float(height), an_kw, stages)
     if fired:
         import dataclasses
 
@@ -412,16 +410,34 @@ class _TooBig(Exception):  # noqa: N818 - a signal inside plan_geometry, never r
         self.analysis, self.scale, self.size = analysis, scale, size
 
 
-def _refuse_too_big(analysis, shape, profile) -> None:
-    """Raise ``_TooBig`` if a layer of ``shape`` (its xy outline: a strip wound in it is cut
-    that size) does not fit an empty sheet of ``profile`` at any angle the layout tries."""
+def _at_height(analysis, height_mm: float, an_kw: dict, stages):
+    """``analysis`` of the same mesh along the same axis at ``height_mm``. Axis, layering
+    and segmentation do not depend on the size (the planes are a fixed number, every
+    length of the remesh is relative to their spacing: layered again, cone, spot and
+    fandisk got the same layers and segmentation, the triangles differing by rounding), so
+    the layered mesh is scaled (fandisk: a layering of 1.1 s saved); an analysis whose
+    thin parts were filtered (an absolute width) is done again."""
+    import dataclasses
+
+    if analysis.features is not None:
+        return analyze(analysis.input, stages=stages,
+                       **{**an_kw, "height_mm": height_mm,
+                          "axis": tuple(float(x) for x in analysis.axis)})
+    s = height_mm / analysis.height_mm
+    return dataclasses.replace(analysis, frame=analysis.frame.scaled(s),
+                               layered=analysis.layered.scaled(s), height_mm=height_mm)
+
+
+def _refuse_too_big(analysis, vertices, lay, profile) -> None:
+    """Raise ``_TooBig`` if a layer of the mesh ``lay`` with ``vertices`` (its xy outline:
+    a strip wound in it is cut that size) does not fit an empty sheet of ``profile`` at any
+    angle the layout tries."""
     import numpy as np
     from shapely import MultiPoint
 
     from springcam.cam.layout import fit_scale
 
-    lay = shape.layered
-    v = np.asarray(shape.vertices)
+    v = np.asarray(vertices)
     order = np.argsort(lay.face_layer, kind="stable")
     cuts = np.searchsorted(lay.face_layer[order], np.arange(lay.n_layers + 1))
     hulls = [MultiPoint(v[np.unique(lay.faces[order[a:b]])][:, :2]).convex_hull

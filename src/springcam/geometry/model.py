@@ -9,7 +9,7 @@ z along the spring axis, the bottom of the shape at z = 0.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -80,6 +80,12 @@ class SpringFrame:
         """(n, 3) input points → (n, 3) spring-frame points (mm)."""
         p = np.asarray(points, dtype=np.float64)
         return self.scale * p @ self.rotation.T + self.offset
+
+    def scaled(self, s: float) -> SpringFrame:
+        """The same frame with every spring-frame length times ``s`` (the object s times as
+        high, its base still on z = 0)."""
+        return SpringFrame(axis=self.axis, rotation=self.rotation, scale=self.scale * s,
+                           offset=self.offset * s)
 
     def to_input(self, points) -> np.ndarray:
         """(n, 3) spring-frame points (mm) → (n, 3) input points."""
@@ -173,6 +179,11 @@ class LayeredMesh:
     @property
     def n_layers(self) -> int:
         return int(self.layer_slab.shape[0])
+
+    def scaled(self, s: float) -> LayeredMesh:
+        """Every length times ``s`` about the origin: the same layers, slices and pairs (a
+        vertex on a plane stays exactly on it: both are multiplied by the same number)."""
+        return replace(self, vertices=self.vertices * s, heights=self.heights * s)
 
     def layer_normal_z(self) -> np.ndarray:
         """(nl,) Σ_t A_t n_t^z per layer (area-weighted z of the normals)."""
