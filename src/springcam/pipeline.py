@@ -347,9 +347,9 @@ def plan_geometry(path, *, d: float | None = None, h: float | None = None,
     def attempt(an):
         from springcam.geometry import projection
 
-        shape = optimize(an, a_min=a_shape, stages=stages, **op_kw)
-        if not sized:
-            _refuse_too_big(an, shape.vertices, shape.layered, cam_profile)
+        shape = optimize(an, a_min=a_shape, stages=stages, **op_kw,
+                         refuse=None if sized else lambda sh: _refuse_too_big(
+                             an, sh.vertices, sh.layered, cam_profile))
         tight = shape.optimizer == "projection" and shape.slope_pad < projection.SLOPE_PAD \
             and "slope_pads" not in op_kw
         if not tight:
@@ -1160,7 +1160,7 @@ def optimize(analysis, *, optimizer: str = OPTIMIZERS[0], a_min: float = 0.2,
              w_prox: float = 1.0, w_smooth: float = 0.1, w_sim: float = 1.0,
              max_iter: int = 300, max_seconds: float = 600.0, grid_mm: float | None = None,
              blend: float | None = None, slope_pads: tuple | None = None,
-             stages: Stages | None = None):
+             stages: Stages | None = None, refuse=None):
     """Shape optimisation of an ``Analysis`` onto stacked generalized cones → ``ConeShape``.
 
     optimizer : "projection" (default; ``geometry.projection``: distance fields projected
@@ -1171,7 +1171,8 @@ def optimize(analysis, *, optimizer: str = OPTIMIZERS[0], a_min: float = 0.2,
         (the projection first with twice its slope pad): every such fallback is named in
         ``shape.fallbacks`` and logged as a warning. Both results are verified, not trusted.
     The result carries ``fidelity`` (two-sided surface distance to the input, the same for
-    both optimisers). Raises the first optimiser's ``SolverError``/``GeometryError`` (one
+    both optimisers); ``refuse(shape)`` is called on the verified shape before that is
+    measured (the plan's sheet test: a shape planned again lower is not measured). Raises the first optimiser's ``SolverError``/``GeometryError`` (one
     line, with what to try) when neither gives a verified shape.
     """
     import dataclasses
@@ -1229,6 +1230,8 @@ def optimize(analysis, *, optimizer: str = OPTIMIZERS[0], a_min: float = 0.2,
             shape = runs[other]()
         except (SolverError, GeometryError):
             raise exc from None
+    if refuse is not None:
+        refuse(shape)
     with stages.stage("shape: fidelity"):
         fid = fidelity(surface[0], surface[1], shape.vertices, shape.layered.faces)
     return dataclasses.replace(shape, fallbacks=tuple(fallbacks) + tuple(shape.fallbacks),

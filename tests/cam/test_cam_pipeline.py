@@ -114,7 +114,7 @@ def test_plan_writes_cam_files_and_sections(tmp_path, monkeypatch):
     def analyze(path, *, stages=None):
         return {"source": str(path)}
 
-    def optimize(analysis, *, a_min=None, stages=None):
+    def optimize(analysis, *, a_min=None, stages=None, refuse=None):
         return shape
 
     monkeypatch.setattr(pipeline, "analyze", analyze, raising=False)
@@ -146,7 +146,7 @@ def test_plan_cli_cam_options(tmp_path, monkeypatch):
 
     springs, shape = _cone_case()
     monkeypatch.setattr(pipeline, "analyze", lambda path, *, stages=None: {}, raising=False)
-    monkeypatch.setattr(pipeline, "optimize", lambda an, *, a_min=None, stages=None: shape,
+    monkeypatch.setattr(pipeline, "optimize", lambda an, *, a_min=None, stages=None, refuse=None: shape,
                         raising=False)
     out = tmp_path / "out"
     res = CliRunner().invoke(app, ["plan", str(tmp_path / "cone.obj"), "--out", str(out),
