@@ -16,6 +16,8 @@ so two strips never claim the same notch. Pictures: ``export.guide_render`` (mat
 
 from __future__ import annotations
 
+import contextlib
+import gc
 import io
 import re
 import textwrap
@@ -446,20 +448,21 @@ def _sheet_page(fig, cam, sheet, title: str | None = None):
     from matplotlib.collections import LineCollection
 
     from springcam.cam.layout import placed_geometry
+    from springcam.export import guide_render as gr
 
     job = next(j for j in cam.jobs if j.sheet.id == sheet.id)
     W, H = sheet.size_mm
     ax = fig.add_axes((0.06, 0.08, 0.88, 0.8))
     if title:
         fig.text(0.06, 0.95, title, fontsize=13, weight="bold", va="top")
-    ax.set_title(f"sheet {sheet.id}: {sheet.material}, {W:g} x {H:g} mm, "
+    gr.set_title(ax, f"sheet {sheet.id}: {sheet.material}, {W:g} x {H:g} mm, "
                  f"{len(sheet.placements)} parts, utilisation {100 * sheet.utilisation:.0f}%",
                  fontsize=9)
     ax.plot([0, W, W, 0, 0], [0, 0, H, H, 0], color="0.3", lw=0.8)
     for op, colour, lw in (("cut", "#ff0000", 0.35), ("engrave", "#0000ff", 0.2)):
         lines = [p.points for p in job.paths if p.op == op]
         if lines:
-            ax.add_collection(LineCollection(lines, colors=colour, linewidths=lw))
+            ax.add_collection(LineCollection(lines, colors=colour, linewidths=lw), autolim=False)
     by_id = {p.id: p for p in cam.parts}
     for pl in sheet.placements:
         shape = placed_geometry(by_id[pl.part_id].shape, pl)
@@ -605,7 +608,7 @@ def _step_page(fig, step: Step, n_steps: int, cam, scene, springs, done: set, re
                       if sid in colours else gr.highlight(0), (0.58, y0, 0.41, top - y0))
     elif step.kind == "holders":
         tv = fig.add_axes((0.6, y0 + 0.02, 0.38, top - y0 - 0.04))
-        tv.set_title("Top view (looking down). 0° = +x of the model; angles counter-\n"
+        gr.set_title(tv, "Top view (looking down). 0° = +x of the model; angles counter-\n"
                      "clockwise; arrowhead = the way the plate's engraving reads", fontsize=7)
         gr.draw_top_view(tv, hold, springs, {pid: colours[pid] for pid in step.added},
                          marks=[c.xy for c in crossings(hold) if set(c.pieces) & set(step.added)])
@@ -615,7 +618,7 @@ def _step_page(fig, step: Step, n_steps: int, cam, scene, springs, done: set, re
                   if pid in scene.anchors and len(scene.ids) <= 24]
         if hold is not None and hold.pieces:
             tv = fig.add_axes((0.6, y0 + 0.02, 0.38, top - y0 - 0.04))
-            tv.set_title("Top view of every plate (looking down). 0° = +x of the model;\n"
+            gr.set_title(tv, "Top view of every plate (looking down). 0° = +x of the model;\n"
                          "angles counter-clockwise; arrowhead = the way the engraving reads",
                          fontsize=7)
             groups = holder_groups(hold)
@@ -640,10 +643,10 @@ def _piece_panels(fig, cam, hold, pieces, sid, refs, colour, rect):
     parts = {p.id: p for p in cam.parts}
     for i, pid in enumerate(pieces):
         r, c = divmod(i, cols)
-        ax = fig.add_axes((x0 + c * w / cols, y0 + h - (r + 1) * h / rows, w / cols,
-                           h / rows * 0.92))
+        cell = (x0 + c * w / cols, y0 + h - (r + 1) * h / rows, w / cols, h / rows * 0.92)
         mine = [(ref.notch, ref.number) for ref in refs if ref.piece_id == pid]
-        gr.draw_piece(ax, parts.get(pid), hold.piece(pid), mine, colour, title=pid)
+        gr.draw_piece(fig, cell, parts.get(pid), hold.piece(pid), mine, colour, title=pid,
+                      layer=i)
 
 
 def figures(cam, springs=None):
@@ -690,14 +693,32 @@ def figures(cam, springs=None):
         done |= set(step.added)
 
 
+@contextlib.contextmanager
+def _gc_paused():
+    """Python's cyclic garbage collector off inside (as it was, after).
+
+    A guide makes some 10^5 matplotlib objects (artists, transforms, paths) that live for a
+    page; each full collection the allocations trigger walks all of them and cost 10-15 % of
+    the guide. The pages' garbage (about 30 MB) is collected after, at the next collection.
+    """
+    was = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was:
+            gc.enable()
+
+
 def assembly_pdf(cam, springs=None) -> bytes:
     """The guide as PDF bytes (nothing written)."""
     from matplotlib.backends.backend_pdf import PdfPages
 
     buf = io.BytesIO()
     ids = " ".join(p.id for p in cam.parts)
-    with PdfPages(buf, metadata={"Title": "springcam assembly guide", "Creator": "springcam",
-                                 "Subject": f"parts: {ids}"}) as pdf:
+    with _gc_paused(), PdfPages(buf, metadata={"Title": "springcam assembly guide",
+                                               "Creator": "springcam",
+                                               "Subject": f"parts: {ids}"}) as pdf:
         for fig in figures(cam, springs):
             pdf.savefig(fig, dpi=RASTER_DPI)
     return buf.getvalue()

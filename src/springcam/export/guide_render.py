@@ -15,6 +15,7 @@ engraved on it, its notches numbered) and callout labels with leader lines.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -52,16 +53,23 @@ class Camera:
     elevation_deg: float = ELEVATION_DEG
 
     def axes(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        return self._basis
+
+    @functools.cached_property
+    def _basis(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        # computed once: a scene projects every plate cell on its own (thousands of calls)
         az, el = np.radians(self.azimuth_deg), np.radians(self.elevation_deg)
         towards = np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
         right = np.cross(-towards, (0.0, 0.0, 1.0))
         right /= np.linalg.norm(right)
         up = np.cross(right, -towards)
+        for v in (right, up, towards):
+            v.flags.writeable = False
         return right, up, towards
 
     def project(self, p) -> tuple[np.ndarray, np.ndarray]:
         """(..., 3) points → ((..., 2) screen, (...) depth; larger = nearer)."""
-        right, up, towards = self.axes()
+        right, up, towards = self._basis
         p = np.asarray(p, dtype=np.float64)
         return np.stack([p @ right, p @ up], axis=-1), p @ towards
 
@@ -271,13 +279,23 @@ def build_scene(holders, springs, *, strip_thickness: float = 1.0,
 
     depth = np.concatenate(depth)
     order = np.argsort(depth, kind="stable")
-    paths = tuple(Path(np.vstack([polys[i], polys[i][:1]]), closed=True) for i in order)
+    paths = tuple(Path(np.concatenate([polys[i], polys[i][:1]]), closed=True) for i in order)
     allpts = np.concatenate(polys)
     x0, y0 = allpts.min(axis=0)
     x1, y1 = allpts.max(axis=0)
     return Scene(tuple(ids), tuple(kinds), paths, np.asarray(part)[order],
                  np.asarray(kind)[order], np.concatenate(shade)[order], anchors,
                  (float(x0), float(x1), float(y0), float(y1)))
+
+
+def set_title(ax, text: str, **kw) -> None:
+    """``ax.set_title(text, **kw)`` at the height matplotlib would choose for our axes.
+
+    Its automatic placement (no fixed ``y``) lays out the y tick labels once more on every
+    draw, only to learn that nothing is above the axes; with tick labels below the axes (or
+    none) the title sits at y = 1 plus its pad either way.
+    """
+    ax.set_title(text, y=1.0, **kw)
 
 
 def draw_scene(ax, scene: Scene, colours: dict, *, edge_dark: float = 0.45,
@@ -317,7 +335,9 @@ def draw_scene(ax, scene: Scene, colours: dict, *, edge_dark: float = 0.45,
     coll = PathCollection([scene.paths[i] for i in sel], facecolors=rgba_face,
                           edgecolors=rgba_edge, linewidths=0.5, antialiaseds=True)
     coll.set_rasterized(True)
-    ax.add_collection(coll)
+    # the limits are the scene's (set above): data limits over every path would cost a
+    # pass over ~10^4 paths per picture for nothing
+    ax.add_collection(coll, autolim=False)
 
 
 def callouts(ax, labels, *, fontsize: float = 8.0) -> None:
@@ -347,10 +367,12 @@ def callouts(ax, labels, *, fontsize: float = 8.0) -> None:
             ys[i] = min(ys[i], ys[i + 1] - gap)
         xt = x0 + 0.02 * (x1 - x0) if left else x1 - 0.02 * (x1 - x0)
         for (text, (ax_, ay), rgb), yt in zip(side, ys, strict=True):
+            # the leader starts at the label's centre, under its opaque box: clipping it to
+            # the box (matplotlib's default patchA) costs a Bezier search per label per draw
             ax.annotate(text, (ax_, ay), xytext=(xt, yt), fontsize=fontsize, weight="bold",
                         color=rgb, ha="left" if left else "right", va="center",
                         arrowprops={"arrowstyle": "-", "color": rgb, "lw": 0.7,
-                                    "shrinkA": 1, "shrinkB": 0},
+                                    "patchA": None, "shrinkA": 0, "shrinkB": 0},
                         bbox={"boxstyle": "round,pad=0.15", "fc": "white", "ec": rgb,
                               "lw": 0.6})
             ax.plot([ax_], [ay], "o", ms=2.5, color=rgb)
@@ -467,48 +489,83 @@ def thin_numbers(numbered, spacing: float):
     return out
 
 
-def draw_piece(ax, part, piece, numbered, colour, *, title: str | None = None) -> None:
-    """A holder piece as cut, engraved face towards the viewer (+u right, z up): outline,
-    engraving, and the notches in ``numbered`` ((Notch, number) pairs) filled in ``colour``
-    with their number beside them."""
+def _panel(fig, rect, xlim, ylim):
+    """(data → display transform, clip box, (width, height) in inches) of a picture with
+    equal aspect in ``rect`` (figure fraction): the box that an axes at ``rect`` with these
+    limits and ``set_aspect("equal")`` shrinks to, centred in ``rect``."""
+    from matplotlib.transforms import Affine2D, Bbox, TransformedBbox
+
+    fw, fh = fig.get_size_inches()
+    x, y, w, h = rect
+    dx, dy = xlim[1] - xlim[0], ylim[1] - ylim[0]
+    k = min(w * fw / dx, h * fh / dy)  # inches per data unit
+    bw, bh = k * dx, k * dy
+    bx, by = x * fw + (w * fw - bw) / 2, y * fh + (h * fh - bh) / 2
+    trans = Affine2D().translate(-xlim[0], -ylim[0]).scale(k).translate(bx, by)
+    return (trans + fig.dpi_scale_trans,
+            TransformedBbox(Bbox.from_bounds(bx, by, bw, bh), fig.dpi_scale_trans), (bw, bh))
+
+
+def draw_piece(fig, rect, part, piece, numbered, colour, *, title: str | None = None,
+               layer: int = 0) -> None:
+    """A holder piece as cut, engraved face towards the viewer (+u right, z up), in ``rect``
+    (figure fraction): outline, engraving, and the notches in ``numbered`` ((Notch, number)
+    pairs) filled in ``colour`` with their number beside them.
+
+    Drawn straight on the figure, as an axes with equal aspect and no axis would draw it
+    (``_panel``): a strip's page has up to six pieces, and an axes costs more to make than
+    its piece to draw. A higher ``layer`` draws over a lower one, as a later axes would.
+    """
+    import matplotlib as mpl
     from matplotlib.collections import LineCollection
-    from matplotlib.patches import Rectangle
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Polygon, Rectangle
+    from matplotlib.text import Text
+    from matplotlib.transforms import ScaledTranslation
 
     poly = piece.polygon
+    u0, z0, u1, z1 = poly.bounds
+    pad = 0.12 * max(u1 - u0, z1 - z0)
+    trans, clip, (bw, bh) = _panel(fig, rect, (u0 - pad, u1 + pad),
+                                   (z0 - 0.03 * pad, z1 + 0.03 * pad))
+
+    def add(artist, clipped=True):  # an axes clips what it draws to its box, not text
+        artist.set_zorder(artist.get_zorder() + 5 * layer)
+        artist.set_transform(trans)
+        if clipped:
+            artist.set_clip_box(clip)
+        fig.add_artist(artist)
+
     rings = shapely.get_rings(poly)  # exterior first, then the holes
     for i, ring in enumerate(rings):
         c = shapely.get_coordinates(ring)
-        ax.fill(c[:, 0], c[:, 1], color=(0.91, 0.93, 0.96) if i == 0 else "white", lw=0,
-                zorder=0)
-        ax.plot(c[:, 0], c[:, 1], color=HOLDER_FULL, lw=0.6, zorder=1)
+        add(Polygon(c, closed=True, color=(0.91, 0.93, 0.96) if i == 0 else "white", lw=0,
+                    zorder=0))
+        add(Line2D(c[:, 0], c[:, 1], color=HOLDER_FULL, lw=0.6, zorder=1))
     if part is not None and part.engrave:
-        ax.add_collection(LineCollection([np.asarray(e) for e in part.engrave],
-                                         colors=[(0.1, 0.3, 0.9)], linewidths=0.4))
-    u0, z0, u1, z1 = poly.bounds
-    pad = 0.12 * max(u1 - u0, z1 - z0)
-    ax.set_xlim(u0 - pad, u1 + pad)
-    ax.set_ylim(z0 - 0.03 * pad, z1 + 0.03 * pad)
-    ax.set_aspect("equal")
-    ax.set_axis_off()
+        add(LineCollection([np.asarray(e) for e in part.engrave], colors=[(0.1, 0.3, 0.9)],
+                           linewidths=0.4))
     fs = 6.0
     # the text height in data units: numbers closer than that along an edge are thinned out
-    bbox = ax.get_position()
-    fig_h = ax.figure.get_size_inches()[1] * bbox.height
-    scale = (z1 - z0 + 0.06 * pad) / max(fig_h * 72.0, 1e-9)  # mm per point (aspect equal)
-    w_pt = ax.figure.get_size_inches()[0] * bbox.width * 72.0
-    scale = max(scale, (u1 - u0 + 2 * pad) / max(w_pt, 1e-9))
+    scale = max((z1 - z0 + 0.06 * pad) / max(bh * 72.0, 1e-9),  # mm per point
+                (u1 - u0 + 2 * pad) / max(bw * 72.0, 1e-9))
     for n, _number in numbered:
         lo = n.z_lo if np.isfinite(n.z_lo) else n.z - n.height / 2
         hi = n.z_hi if np.isfinite(n.z_hi) else n.z + n.height / 2
         a, b = sorted((n.u, n.u + n.inward * n.depth))
-        ax.add_patch(Rectangle((a, lo), b - a, hi - lo, color=colour, lw=0, zorder=3))
+        add(Rectangle((a, lo), b - a, hi - lo, color=colour, lw=0, zorder=3))
     for n, number in thin_numbers(numbered, 1.15 * fs * scale):
         x = n.u - n.inward * 0.02 * (u1 - u0)
-        ax.text(x, n.z, str(number), fontsize=fs, color=colour, weight="bold",
-                ha="right" if n.inward > 0 else "left", va="center", zorder=4)
-    if title:
-        ax.set_title(title, fontsize=7, weight="bold")
+        add(Text(x, n.z, str(number), fontsize=fs, color=colour, weight="bold",
+                 ha="right" if n.inward > 0 else "left", va="center", zorder=4), clipped=False)
+    if title:  # where an axes puts its title: top centre, axes.titlepad above
+        pad_in = mpl.rcParams["axes.titlepad"] / 72.0
+        t = Text((u0 + u1) / 2, z1 + 0.03 * pad, title, fontsize=7, weight="bold",
+                 ha="center", va="baseline")
+        t.set_transform(trans + ScaledTranslation(0.0, pad_in, fig.dpi_scale_trans))
+        t.set_zorder(t.get_zorder() + 5 * layer)
+        fig.add_artist(t)
 
 
 __all__ = ["Camera", "Scene", "build_scene", "callouts", "draw_piece", "draw_scene",
-           "draw_top_view", "highlight"]
+           "draw_top_view", "highlight", "set_title"]
