@@ -23,8 +23,8 @@ AXIS_ATTEMPTS = 3
 #: seam turns tried (added to --start-angle) before a spring layout is given up
 SEAM_STEPS_DEG = (0.0, 90.0, 180.0, 270.0)
 #: seams tried on a projection at a slope pad below ``projection.SLOPE_PAD`` before the
-#: springs are laid out on one at that pad (K = 4: branch and fandisk packed at pad 0 with
-#: the seam turned to 90°; spot and the bunny needed the larger pad)
+#: springs are laid out on one at that pad (every seam, the untried ones first; K = 4,
+#: 115 mm: branch packed at that pad with the seam turned to 270°)
 TIGHT_SEAMS = 2
 
 # ----------------------------------------------------------------------------- intake and analysis
@@ -335,8 +335,8 @@ def plan_geometry(path, *, d: float | None = None, h: float | None = None,
                 first = first or GeometryError(str(exc))
                 continue
             if step:
-                log.warning("%s; with the seam turned to %g° every sub-spring packs", first,
-                            angle)
+                log.warning("%s; with the seam turned to %g° every sub-spring packs",
+                            first or "the seams tried before did not pack", angle)
                 fired.append(f"seam turned to {angle:g}°")
             return shape, spring_set, report, angle
         raise first
@@ -365,7 +365,10 @@ def plan_geometry(path, *, d: float | None = None, h: float | None = None,
             log.warning("%s; shape again with slope pad %g", exc, pad)
             small = shape.slope_pad
             shape = optimize(an, a_min=a_shape, stages=stages, slope_pads=(pad,), **op_kw)
-            out = at_seams(shape)
+            # the seams not tried yet first: the pad changes the shape a little, and a seam
+            # whose windings did not pack on it mostly does not on this one either (branch
+            # at 115 mm: 0° and 90° failed at both pads, 270° packed at this one)
+            out = at_seams(shape, SEAM_STEPS_DEG[TIGHT_SEAMS:] + SEAM_STEPS_DEG[:TIGHT_SEAMS])
             fired.append(f"slope pad {pad:g} for the springs (pad {small:g} did not pack)")
             return out
 
