@@ -72,3 +72,27 @@ def test_make_cam_refuses_a_part_with_a_thin_web():
     with pytest.raises(LayoutError, match=r"part H2a: a web 0\.084 mm wide .* at \(1\.6, 2"):
         pipeline._assembly_checks((ok, bad), None, None, prof, prof)
     assert pipeline._assembly_checks((ok,), None, None, prof, prof)["ok"] is True
+
+
+def test_the_lost_material_is_what_the_opening_inside_the_part_loses(monkeypatch):
+    """``_lost`` subtracts the erode-dilate of a part without first cutting it back to the
+    part (a mitre may reach past a corner, outside it): the same webs as with that cut, on
+    notched plates and on a wound strip."""
+    import numpy as np
+    from shapely.geometry import LineString
+
+    from springcam.cam import webs as webs_mod
+
+    t = np.linspace(0, 6 * np.pi, 800)
+    curve = np.c_[(30 - 1.2 * t) * np.cos(t), (30 - 1.2 * t) * np.sin(t)]
+    strip = LineString(curve).buffer(2.0, single_sided=True, quad_segs=8)
+    shapes = (plate_with_slot_and_notch(0.084), plate_with_slot_and_notch(0.3), strip)
+    r = web_radius(MIN_WEB, KERF)
+    got = [webs_mod._lost(shape, r) for shape in shapes]
+    opened = webs_mod._opened
+    monkeypatch.setattr(webs_mod, "_opened", lambda g, r: opened(g, r).intersection(g))
+    ref = [webs_mod._lost(shape, r) for shape in shapes]
+    assert [len(w) for w in got] == [len(w) for w in ref] and len(got[0]) == 1
+    for a, b in zip(got, ref, strict=True):
+        for (ga, la), (gb, lb) in zip(a, b, strict=True):
+            assert ga.symmetric_difference(gb).area < 1e-9 and la == pytest.approx(lb)

@@ -50,9 +50,12 @@ def web_radius(min_web: float, kerf: float) -> float:
     return 0.5 * (float(min_web) + max(float(kerf), 0.0))
 
 
-def _opening(shape, r: float):
+def _opened(shape, r: float):
+    """Erosion then dilation by r (mitred). It may reach a little outside ``shape`` (a mitre
+    beyond a corner): what the opening loses is ``shape`` minus this, exactly as minus its
+    part inside ``shape``, without that intersection (half of the test on a long strip)."""
     inner = shape.buffer(-r, join_style="mitre", mitre_limit=10.0)
-    return inner.buffer(r, join_style="mitre", mitre_limit=10.0).intersection(shape)
+    return inner.buffer(r, join_style="mitre", mitre_limit=10.0)
 
 
 def _lost(shape, r: float, *, slack: float = 1.0) -> list:
@@ -67,7 +70,7 @@ def _lost(shape, r: float, *, slack: float = 1.0) -> list:
     # test the same as the plate it was cut from)
     parts = [shapely.orient_polygons(shapely.normalize(g)) for g in shapely.get_parts(shape)
              if g.geom_type == "Polygon"]
-    lost = shapely.union_all([g.difference(_opening(g, r)) for g in parts])
+    lost = shapely.union_all([g.difference(_opened(g, r)) for g in parts])
     out = []
     for g in shapely.get_parts(lost):
         if g.geom_type != "Polygon" or g.area < slack * MIN_AREA_MM2:
