@@ -646,20 +646,28 @@ def plan(path, *, out_dir, stages: Stages | None = None, **options) -> PlanResul
     ``holders``, ``plates``, ``clearance_mm``, ``origin``, ``dxf_r12``) go to ``make_cam`` /
     ``export_cam``.
     """
-    import json
-
-    from springcam.export.files import staged_output
-
     stages = stages if stages is not None else Stages()
     cam_kw = {k: options.pop(k) for k in _CAM_OPTIONS if k in options}
     export_kw = {k: cam_kw.pop(k) for k in ("origin", "dxf_r12") if k in cam_kw}
     _check_cam_options(cam_kw)  # bad CAM options fail before the (slow) geometry stages
     geo = plan_geometry(path, stages=stages, **options)
     # --- CAM hook: flatten sub-springs → strips, holders, sheets (adds files + sections) ---
-    geo, cam = _fitted_cam(geo, options, cam_kw, stages)
-    cam_files: dict = {}
+    step = _StepAhead()  # holders.step, written beside the rest of CAM and the files
+    try:
+        return _plan_files(path, out_dir, geo, options, cam_kw, export_kw, stages, step)
+    finally:
+        step.cancel()  # a no-op once it has finished
 
-    step = None  # the STEP writer, started first in the staging folder: it runs beside the rest
+
+def _plan_files(path, out_dir, geo, options, cam_kw, export_kw, stages, step) -> PlanResult:
+    """``plan`` from CAM on: make_cam (fitted to the sheet), then every file into a staging
+    folder that replaces ``out_dir`` only when all are written."""
+    import json
+
+    from springcam.export.files import staged_output
+
+    geo, cam = _fitted_cam(geo, options, cam_kw, stages, on_holders=step.start)
+    cam_files: dict = {}
 
     def _write_cam(geo_, folder):
         cam_files.update(export_cam(cam, folder, stages=stages, **export_kw))
@@ -682,16 +690,8 @@ def plan(path, *, out_dir, stages: Stages | None = None, **options) -> PlanResul
                               "min_gap_mm": _finite(geo.report.min_gap_mm)}
     files: list[str] = []
     with stages.stage("write"), staged_output(out_dir) as tmp:
-        if cam.holders is not None and cam.holders.parts:
-            from springcam.export.step_writer import StepWriter
-
-            step = StepWriter(cam.holders, tmp / "holders.step")
-        try:
-            for write in writers:
-                files += write(geo, tmp)
-        finally:
-            if step is not None:
-                step.cancel()  # a no-op once it has finished
+        for write in writers:
+            files += write(geo, tmp)
         summary.update(cam_summary(cam, cam_files))
         part_sheet = {pl.part_id: sh.id for sh in cam.sheets for pl in sh.placements}
         for spring in summary["springs"]:
@@ -707,7 +707,52 @@ def plan(path, *, out_dir, stages: Stages | None = None, **options) -> PlanResul
     return PlanResult(str(out_dir), tuple(files), summary, geo, dict(stages.timings_s))
 
 
-def _fitted_cam(geo: PlanGeometry, options: dict, cam_kw: dict, stages: Stages):
+class _StepAhead:
+    """holders.step, started (``export.step_writer``, a process of its own) as soon as CAM
+    has the holders: it runs beside layout, toolpaths and the assembly check, then beside
+    the other files (spot: 4 s less waiting for it). It writes into a folder of its own
+    and is moved into the plan's staging folder when done; a start for holders planned
+    again (lower, for the sheet) cancels the one before."""
+
+    def __init__(self):
+        self.writer = None
+        self.folder = None
+
+    def start(self, holders) -> None:
+        import tempfile
+        from pathlib import Path
+
+        from springcam.export.step_writer import StepWriter
+
+        self.cancel()
+        if holders is None or not holders.parts:
+            return
+        self.folder = Path(tempfile.mkdtemp(prefix="springcam-step-"))
+        self.writer = StepWriter(holders, self.folder / "holders.step")
+
+    def wait_into(self, folder) -> bool:
+        """Wait for holders.step and move it into ``folder``; False if none was started."""
+        import shutil
+        from pathlib import Path
+
+        if self.writer is None:
+            return False
+        shutil.move(str(self.writer.wait()), str(Path(folder) / "holders.step"))
+        return True
+
+    def cancel(self) -> None:
+        import shutil
+
+        if self.writer is not None:
+            self.writer.cancel()  # a no-op once it has finished
+            self.writer = None
+        if self.folder is not None:
+            shutil.rmtree(self.folder, ignore_errors=True)
+            self.folder = None
+
+
+def _fitted_cam(geo: PlanGeometry, options: dict, cam_kw: dict, stages: Stages,
+                on_holders=None):
     """``make_cam`` of ``geo``; when a part is too big for its sheet and the user gave no
     height, the object is planned again (same mesh and axis) at the height that fits it,
     and a note in ``geo.notes`` says so: the default height is a size, not something the
@@ -721,7 +766,7 @@ def _fitted_cam(geo: PlanGeometry, options: dict, cam_kw: dict, stages: Stages):
         try:
             cam = make_cam(geo.springs, geo.shape,
                            spring_profile=options.get("spring_profile") or geo.params.profile
-                           or None, stages=stages, **cam_kw)
+                           or None, stages=stages, on_holders=on_holders, **cam_kw)
         except PartTooBigError as exc:
             if "height_mm" in options or k == FIT_TRIES or not exc.scale or exc.scale >= 1:
                 raise
@@ -803,7 +848,8 @@ _CAM_OPTIONS = ("holder_profile", "machine", "cut_style", "holders", "plates", "
 
 def _write_holder_solids(cam, geo, folder, stages, step=None) -> tuple[list[str], dict | None]:
     """holders.step/.stl, assembly.glb and the assembly check (``export.solids``); ``step``:
-    a ``StepWriter`` already writing holders.step (waited for here), None: written here."""
+    a ``_StepAhead`` already writing holders.step (waited for and moved here), None or one
+    that did not start: written here."""
     if cam.holders is None or not cam.holders.parts:
         return [], None
     from springcam.export import solids
@@ -813,10 +859,8 @@ def _write_holder_solids(cam, geo, folder, stages, step=None) -> tuple[list[str]
         solids.write_holder_stl(cam.holders, folder / "holders.stl")
         solids.write_assembly_glb(cam.holders, geo.springs, folder / "assembly.glb",
                                   strip_thickness=t)
-        if step is None:
+        if step is None or not step.wait_into(folder):
             solids.write_holder_step(cam.holders, folder / "holders.step")
-        else:
-            step.wait()
     check = cam.assembly_check  # run by make_cam (refuses a plan that fails)
     if check is None:
         with stages.stage("cam: assembly check"):
@@ -988,7 +1032,8 @@ def _assembly_checks(parts, hold, springs, sp, hp) -> dict:
 
 def make_cam(springs, shape=None, *, spring_profile=None, holder_profile=None, machine=None,
              cut_style="strip", holders: bool = True, plates=None, clearance_mm: float = 0.2,
-             model_height_mm: float | None = None, stages: Stages | None = None) -> CamResult:
+             model_height_mm: float | None = None, stages: Stages | None = None,
+             on_holders=None) -> CamResult:
     """Sub-springs (and holders on ``shape``) → parts → sheets → jobs.
 
     springs : ``SpringSet``; shape : ``ConeShape`` the holders are cut from (None: strips
@@ -998,7 +1043,9 @@ def make_cam(springs, shape=None, *, spring_profile=None, holder_profile=None, m
     or "strip" / "single". Raises ``LayoutError`` for a gap narrower than kerf + min web,
     a part too big for its sheet, or an assembly that fails a check of ``_assembly_checks``
     (thin web, overlap, loose part, tips over); the checks' figures are
-    ``CamResult.assembly_check`` (plan.json ``assembly_check``).
+    ``CamResult.assembly_check`` (plan.json ``assembly_check``). ``on_holders(holders)`` is
+    called as soon as the holders are final (``plan`` starts holders.step there, beside the
+    rest of CAM).
     """
     import numpy as np
 
@@ -1042,6 +1089,8 @@ def make_cam(springs, shape=None, *, spring_profile=None, holder_profile=None, m
                                     "plate gets a flat foot %.0f mm high", k * hp.thickness_mm)
                         hold = wide
                         break
+        if on_holders is not None and hold is not None:
+            on_holders(hold)
         contacts = hold.contact_points() if hold is not None else {}
         strip_parts = strips.make_strips(springs, style=style, contacts=contacts)
         by_style = strips.cut_lengths_by_style(springs)

@@ -134,8 +134,40 @@ def test_plan_writes_cam_files_and_sections(tmp_path, monkeypatch):
     assert sub["sheet"] in {s["id"] for s in summary["sheets"]}
     assert (out / "assembly.pdf").is_file()
     assert {"holders.step", "holders.stl", "assembly.glb"} <= set(result.files)
+    assert (out / "holders.step").read_text()[:64].startswith("ISO-10303-21")
     assert "ENTITIES" in (out / summary["sheets"][0]["files"][1]).read_text()
     assert any(k.startswith("cam: ") for k in summary["timings_s"])
+
+
+def test_holders_step_starts_with_the_holders_and_goes_when_cam_fails(tmp_path, monkeypatch):
+    """holders.step is started as soon as CAM has the holders (it is running while the
+    sheets are laid out); a plan that fails after that stops it and leaves no trace."""
+    from springcam.cam import layout
+
+    springs, shape = _cone_case()
+    monkeypatch.setattr(pipeline, "analyze", lambda path, *, stages=None: {}, raising=False)
+    monkeypatch.setattr(pipeline, "optimize",
+                        lambda an, *, a_min=None, stages=None, refuse=None: shape, raising=False)
+    started, seen = [], {}
+    real_start = pipeline._StepAhead.start
+
+    def start(self, holders):
+        real_start(self, holders)
+        started.append(self)
+
+    def no_room(*a, **kw):
+        ahead = started[-1]
+        seen["running"] = ahead.writer is not None and ahead.writer._proc.poll() is None
+        seen["folder"], seen["proc"] = ahead.folder, ahead.writer._proc
+        raise LayoutError("part S1.1 does not fit the sheet; try a smaller --height")
+
+    monkeypatch.setattr(pipeline._StepAhead, "start", start)
+    monkeypatch.setattr(layout, "layout_sheets", no_room)
+    with pytest.raises(LayoutError):
+        pipeline.plan("cone.obj", out_dir=tmp_path / "plan", d=3.0, a_min=0.25)
+    assert seen["running"]  # STEP was being written while the layout ran
+    assert seen["proc"].poll() is not None and not seen["folder"].exists()
+    assert not (tmp_path / "plan").exists()
 
 
 @pytest.mark.slow
