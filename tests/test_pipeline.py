@@ -461,3 +461,67 @@ def test_an_analysis_at_another_height_is_the_scaled_one(shape_file):
                        fresh.frame.to_spring(a.input.work.vertices), atol=1e-9)
     assert np.allclose(lay.vertices.min(axis=0), ref.vertices.min(axis=0), atol=0.01)
     assert np.allclose(lay.vertices.max(axis=0), ref.vertices.max(axis=0), atol=0.01)
+
+
+def test_a_small_part_no_plate_joins_is_left_out_with_a_note(monkeypatch):
+    """The holders leave a small sub-spring apart from the rest: it is left out of the CAM
+    result (and its proof check with it) and a note says so; a loose part too big to leave
+    out is not (the assembly check then refuses the plan, naming it)."""
+    import dataclasses
+
+    from springcam.cam.samples import spiral_spring_set
+
+    springs = spiral_spring_set()
+    ids = [s.id for s in springs.sub_springs]
+    assert len(ids) >= 2
+    small = min(springs.sub_springs, key=lambda s: s.length_mm)
+
+    @dataclasses.dataclass(frozen=True)
+    class Hold:
+        loose: tuple
+        parts: tuple = ("H1a",)
+
+        def groups(self, strip_ids):
+            rest = [i for i in strip_ids if i not in self.loose]
+            return [rest + ["H1a"], list(self.loose)]
+
+    share = small.length_mm / sum(s.length_mm for s in springs.sub_springs)
+    monkeypatch.setattr(pipeline, "LOOSE_MAX_SHARE", share * 1.001)
+    assert pipeline._loose_strips(Hold((small.id,)), springs) == (small.id,)
+    assert pipeline._loose_strips(Hold(()), springs) == ()  # all joined
+    monkeypatch.setattr(pipeline, "LOOSE_MAX_SHARE", share * 0.999)
+    assert pipeline._loose_strips(Hold((small.id,)), springs) == ()  # too big: refused later
+    kept = springs.without([small.id])
+    assert [s.id for s in kept.sub_springs] == [i for i in ids if i != small.id]
+    if springs.proof is not None:
+        assert len(kept.proof) == len(kept.sub_springs)
+
+
+@pytest.mark.slow
+def test_a_mug_whose_handle_tip_no_plate_joins_still_plans(tmp_path):
+    """A mug (a cup with a cavity and a handle): along the axis it gets, no plate joins the
+    handle's last little sub-spring to the rest. The plan leaves it out and says so, and
+    everything it writes agrees (every strip of plan.json is a part on a sheet)."""
+    import json
+
+    import trimesh
+
+    from springcam.geometry.shapes import _manifold, _trimesh
+
+    cup = _manifold(trimesh.creation.cylinder(30, 80, sections=64)) - _manifold(
+        trimesh.creation.cylinder(26, 80, sections=64).apply_translation((0, 0, 6)))
+    handle = trimesh.creation.torus(18, 4, major_sections=48, minor_sections=16)
+    handle.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, (1, 0, 0)))
+    handle.apply_translation((32, 0, 0))
+    path = tmp_path / "mug.stl"
+    _trimesh(cup + _manifold(handle)).export(path)
+    out = tmp_path / "plan"
+    result = pipeline.plan(path, out_dir=out)
+    summary = json.loads((out / "plan.json").read_text())
+    left = [n for n in summary["notes"] if "left out: no holder plate joins" in n]
+    assert left, summary["notes"]
+    subs = [s["id"] for sp in summary["springs"] for s in sp["sub_springs"]]
+    assert left[0].split(" left out")[0] not in subs
+    assert all(s["sheet"] for sp in summary["springs"] for s in sp["sub_springs"])
+    assert summary["assembly_check"]["connected"]["ok"]
+    assert len(result.geometry.report.checks) == len(result.geometry.springs.sub_springs)

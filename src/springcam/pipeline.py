@@ -779,6 +779,12 @@ def _fitted_cam(geo: PlanGeometry, options: dict, cam_kw: dict, stages: Stages,
                                 **{**options, "height_mm": float(lower),
                                    "axis": tuple(float(x) for x in geo.analysis.axis)})
             continue
+        if getattr(cam, "notes", ()):  # parts CAM left out: the plan is of the springs it cut
+            left = {s.id for s in geo.springs.sub_springs} - {s.id for s in cam.springs.sub_springs}
+            report = dataclasses.replace(
+                geo.report, checks=tuple(c for c in geo.report.checks if c.id not in left))
+            geo = dataclasses.replace(geo, springs=cam.springs, report=report)
+            notes += list(cam.notes)
         if notes:
             geo = dataclasses.replace(geo, notes=tuple(notes) + tuple(geo.notes))
         return geo, cam
@@ -900,6 +906,7 @@ class CamResult:
     timings_s: dict = field(hash=False, default_factory=dict)
     springs: object = None  # the SpringSet the strips came from
     assembly_check: dict | None = field(hash=False, default=None)  # _assembly_checks
+    notes: tuple[str, ...] = ()  # what CAM left out (a small part no plate could join)
 
     def part(self, part_id: str):
         for p in self.parts:
@@ -1067,28 +1074,24 @@ def make_cam(springs, shape=None, *, spring_profile=None, holder_profile=None, m
     if model_height_mm is None and springs.sub_springs:
         z = np.concatenate([np.asarray(s.points)[:, 2] for s in springs.sub_springs])
         model_height_mm = float(z.max() - z.min()) if len(z) else None
+    notes: list[str] = []
     with stages.stage("cam: strips"):
         _check_cuttable(springs, sp)
         hold = None
         if holders and shape is not None:
-            from springcam.cam import holders as holders_mod
-
-            hold = holders_mod.make_holders(shape, springs, spring_profile=sp, holder_profile=hp,
-                                clearance_mm=clearance_mm, plates=plates)
-            from springcam.cam.structure import check_structure
-
-            if not check_structure(hold, springs, strip_thickness=sp.thickness_mm).stands:
-                # repair: every plate stands on a flat foot (a wider stance), as low as helps
-                for k in (2.0, 5.0, 10.0, 20.0):
-                    wide = holders_mod.make_holders(
-                        shape, springs, spring_profile=sp, holder_profile=hp,
-                        clearance_mm=clearance_mm, plates=plates, feet="all",
-                        foot_mm=k * hp.thickness_mm)
-                    if check_structure(wide, springs, strip_thickness=sp.thickness_mm).stands:
-                        log.warning("the assembly would tip over on its plates' bottoms; every "
-                                    "plate gets a flat foot %.0f mm high", k * hp.thickness_mm)
-                        hold = wide
-                        break
+            hold = _standing_holders(shape, springs, sp, hp, clearance_mm, plates)
+            loose = _loose_strips(hold, springs) if plates is None else ()
+            if loose:
+                # a small part no plate joins to the rest (a lobe the shape stage left
+                # hanging by a thread): the object without it, rather than no plan
+                note = (f"{', '.join(loose)} left out: no holder plate joins "
+                        f"{'it' if len(loose) == 1 else 'them'} to the rest "
+                        f"({_length_share(springs, loose):.1%} of the strip length; give "
+                        "plate angles with --holders to keep it)")
+                log.warning("%s", note)
+                notes.append(note)
+                springs = springs.without(loose)
+                hold = _standing_holders(shape, springs, sp, hp, clearance_mm, plates)
         if on_holders is not None and hold is not None:
             on_holders(hold)
         contacts = hold.contact_points() if hold is not None else {}
@@ -1131,7 +1134,56 @@ def make_cam(springs, shape=None, *, spring_profile=None, holder_profile=None, m
     return CamResult(parts=parts, sheets=sheets, jobs=jobs, stats=stats, cut_style=style.value,
                      cut_length_by_style=by_style, spring_profile=sp, holder_profile=hp,
                      machine=mach, holders=hold, timings_s=timings, springs=springs,
-                     assembly_check=check)
+                     assembly_check=check, notes=tuple(notes))
+
+
+#: a part the holders leave apart is left out of the plan (with a note) when its strips are
+#: at most this share of the strip length; a bigger one is an error naming it
+LOOSE_MAX_SHARE = 0.05
+
+
+def _standing_holders(shape, springs, sp, hp, clearance_mm, plates):
+    """``make_holders``; when the assembly would tip over, every plate on a flat foot (a
+    wider stance), as low as helps."""
+    from springcam.cam import holders as holders_mod
+    from springcam.cam.structure import check_structure
+
+    hold = holders_mod.make_holders(shape, springs, spring_profile=sp, holder_profile=hp,
+                                    clearance_mm=clearance_mm, plates=plates)
+    if check_structure(hold, springs, strip_thickness=sp.thickness_mm).stands:
+        return hold
+    for k in (2.0, 5.0, 10.0, 20.0):
+        wide = holders_mod.make_holders(
+            shape, springs, spring_profile=sp, holder_profile=hp,
+            clearance_mm=clearance_mm, plates=plates, feet="all",
+            foot_mm=k * hp.thickness_mm)
+        if check_structure(wide, springs, strip_thickness=sp.thickness_mm).stands:
+            log.warning("the assembly would tip over on its plates' bottoms; every "
+                        "plate gets a flat foot %.0f mm high", k * hp.thickness_mm)
+            return wide
+    return hold
+
+
+def _length_share(springs, ids) -> float:
+    total = sum(s.length_mm for s in springs.sub_springs)
+    return sum(s.length_mm for s in springs.sub_springs if s.id in set(ids)) / (total or 1.0)
+
+
+def _loose_strips(hold, springs) -> tuple[str, ...]:
+    """Sub-springs the holders leave apart from the largest group when they are a small
+    share of the strips (``LOOSE_MAX_SHARE``); () when all join (or the loose ones are too
+    big to leave out: the assembly check then names them)."""
+    if hold is None or not hold.parts:
+        return ()
+    ids = [s.id for s in springs.sub_springs]
+    groups = hold.groups(ids)
+    if len(groups) <= 1:
+        return ()
+    main = max(groups, key=lambda g: _length_share(springs, g))
+    loose = tuple(i for i in ids if i not in set(main))
+    if not loose or len(loose) == len(ids) or _length_share(springs, loose) > LOOSE_MAX_SHARE:
+        return ()
+    return loose
 
 
 def export_cam(cam: CamResult, folder, *, origin=(0.0, 0.0), dxf_r12: bool = False,

@@ -350,3 +350,14 @@ class SpringSet:
     @property
     def sub_springs(self) -> tuple[SubSpring, ...]:
         return tuple(s for spring in self.springs for s in spring.sub_springs)
+
+    def without(self, ids) -> SpringSet:
+        """The set without the sub-springs ``ids`` (a spring left with none goes; the proof
+        keeps the checks of the rest, in order)."""
+        ids = set(ids)
+        proof = None if self.proof is None else tuple(
+            c for s, c in zip(self.sub_springs, self.proof, strict=True) if s.id not in ids)
+        springs = tuple(replace(sp, sub_springs=tuple(s for s in sp.sub_springs
+                                                      if s.id not in ids))
+                        for sp in self.springs)
+        return replace(self, springs=tuple(sp for sp in springs if sp.sub_springs), proof=proof)
