@@ -525,3 +525,27 @@ def test_a_mug_whose_handle_tip_no_plate_joins_still_plans(tmp_path):
     assert all(s["sheet"] for sp in summary["springs"] for s in sp["sub_springs"])
     assert summary["assembly_check"]["connected"]["ok"]
     assert len(result.geometry.report.checks) == len(result.geometry.springs.sub_springs)
+
+
+def test_an_object_far_wider_than_the_sheet_is_analysed_as_high_as_its_outline_fits(tmp_path):
+    """A flat plate along its thickness is 3000 mm wide at 200 mm: with ``fit_xy`` (what
+    plan passes without --height) it is layered at the height its outline fits the sheet,
+    not at 200 mm; an outline that fits keeps 200 mm."""
+    import trimesh
+
+    from springcam.cam.layout import fit_scale
+    from springcam.params import DEFAULT_SPRING_PROFILE
+
+    prof = pipeline._profile(None, DEFAULT_SPRING_PROFILE)
+    path = tmp_path / "plate.stl"
+    trimesh.creation.box((120.0, 80.0, 12.0)).export(path)
+    fit = lambda xy: pipeline._outline_fit(xy, prof)  # noqa: E731
+    a = pipeline.analyze(path, cones=2, axis="z", slices=12, face_budget=3000, fit_xy=fit)
+    assert a.height_mm < 200.0 * pipeline.EARLY_FIT
+    v = a.layered.vertices
+    assert np.ptp(v[:, 2]) == pytest.approx(a.height_mm, rel=1e-6)
+    from shapely import MultiPoint
+
+    assert fit_scale([MultiPoint(v[:, :2]).convex_hull], prof) == 1.0
+    tall = pipeline.analyze(path, cones=2, axis="x", slices=12, face_budget=3000, fit_xy=fit)
+    assert tall.height_mm == 200.0  # along its length it fits

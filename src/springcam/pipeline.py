@@ -133,15 +133,23 @@ def _check_analysis_options(cones, slices, height_mm, face_budget, directions,
     check_all(allow_none=True, solidify=solidify, min_feature_mm=min_feature_mm)
 
 
-def analyze(path, *, cones: int = 4, slices: int = 30, height_mm: float = 200.0, axis=None,
-            largest_body: bool = False, solidify: int | None = None, face_budget: int = 10_000,
+#: the height along the axis an object is planned at when none is given (mm)
+DEFAULT_HEIGHT_MM = 200.0
+
+
+def analyze(path, *, cones: int = 4, slices: int = 30, height_mm: float = DEFAULT_HEIGHT_MM,
+            axis=None, largest_body: bool = False, solidify: int | None = None, face_budget: int = 10_000,
             directions: int = 128, min_feature_mm: float | None = None,
-            stages: Stages | None = None) -> Analysis:
+            stages: Stages | None = None, fit_xy=None) -> Analysis:
     """intake → axis search → spring frame → minimum feature → layered remesh → segmentation.
 
     path : mesh file (or an ``InputMesh`` already loaded)
     axis : spring axis in input coordinates ("x,y,z", a name like "z", or 3 numbers);
            None searches for the best one
+    fit_xy : optional ``(n, 2) points → scale at which they fit the sheet``; an object whose
+           outline across the axis is far too big at ``height_mm`` (scale < EARLY_FIT: a
+           plate or a hand along its thickness, 3000 mm wide at 200 mm) is analysed as high
+           as that outline fits (``plan_geometry`` passes it when no height was given)
     min_feature_mm : parts thinner and slots narrower than this across the axis (and than
            one slab along it) go before the layering (``geometry.features``); None or 0:
            the mesh is layered as it is (``with_axis_fallback`` turns the filter on, at one
@@ -174,6 +182,16 @@ def analyze(path, *, cones: int = 4, slices: int = 30, height_mm: float = 200.0,
             choice = search_axis(work, cones=int(cones), slices=int(slices),
                                  directions=int(directions))
             given = choice.best.axis
+    if fit_xy is not None:
+        with stages.stage("frame"):
+            xy = spring_frame(work, given, height_mm=float(height_mm)).to_spring(
+                work.vertices)[:, :2]
+            scale = float(fit_xy(xy))
+        if scale < EARLY_FIT:
+            height_mm = float(math.floor(float(height_mm) * scale * FIT_MARGIN))
+            if height_mm < 1.0:
+                raise GeometryError("the object is too flat along its spring axis to fit the "
+                                    "sheet at any height; give --axis along its length")
     # a searched axis along which the remesh fails (a sliver it cannot clean up, from a
     # coincidence of the mesh with the planes) is tilted by LAYERING_TILT_DEG, then gives
     # way to the next runner-up; a given axis is final
@@ -305,14 +323,27 @@ def plan_geometry(path, *, d: float | None = None, h: float | None = None,
         an_kw.pop(k, None)
         op_kw.pop(k, None)
 
+    # CAM's test, also inside the springs stage's own tries (the profile read once)
+    cam_profile = _profile(spring_profile or params.profile or None, DEFAULT_SPRING_PROFILE)
+    sized = "height_mm" in an_kw  # a height the user gave is kept (CAM says what fits)
+    notes: list[str] = []
+    if not sized and "fit_xy" in _params_of(analyze):
+        an_kw["fit_xy"] = lambda xy: _outline_fit(xy, cam_profile)
     analysis = analyze(path, stages=stages, **an_kw)
+    asked = DEFAULT_HEIGHT_MM
+    if not sized and getattr(analysis, "height_mm", asked) < asked:
+        import numpy as np
+
+        v = analysis.layered.vertices
+        w, dp = (np.ptp(v[:, :2], axis=0) * asked / analysis.height_mm).round()
+        notes.append(f"height {analysis.height_mm:g} mm instead of {asked:g} mm: across its "
+                     f"axis the object is {w:.0f} × {dp:.0f} mm at {asked:g} mm, far more than "
+                     f"the {cam_profile.name} sheet holds (give --height to choose)")
+        log.warning("%s", notes[-1])
     fired: list[str] = []  # fallbacks outside the shape stage (seam turns, features, axes)
     # the shape gets a slightly steeper bound than the springs need, so that the windings'
     # flat gaps keep a margin over g after the polyline is discretised (tol.SLOPE_MARGIN)
     a_shape = min(params.a_min + tol.SLOPE_MARGIN, 0.95)
-
-    # CAM's test, also inside the springs stage's own tries (the profile read once)
-    cam_profile = _profile(spring_profile or params.profile or None, DEFAULT_SPRING_PROFILE)
 
     def cuttable(sub) -> bool:
         return _cuttable(sub, params.d, cam_profile)
@@ -340,9 +371,6 @@ def plan_geometry(path, *, d: float | None = None, h: float | None = None,
                 fired.append(f"seam turned to {angle:g}°")
             return shape, spring_set, report, angle
         raise first
-
-    sized = "height_mm" in an_kw  # a height the user gave is kept (CAM says what fits)
-    notes: list[str] = []
 
     def attempt(an):
         from springcam.geometry import projection
@@ -402,6 +430,12 @@ def plan_geometry(path, *, d: float | None = None, h: float | None = None,
 
 #: heights tried when the default one makes a part too big for its sheet
 FIT_TRIES = 2
+#: an object whose whole outline across the axis fits the sheet only below this scale is
+#: analysed at the height that outline fits, before any layering (a plate along its
+#: thickness: 3000 × 2000 mm at 200 mm, a 10 mm field grid and 114 s of failing shapes);
+#: above it the shape's widest layer decides (the shape can outgrow the input's outline:
+#: fandisk's fits at 0.996, its shape's at 0.93)
+EARLY_FIT = 0.5
 #: the height is lowered a little more than the shape's widest layer asks: a strip's part
 #: is that layer's outer winding plus kerf, and the shape at the new height differs a little
 FIT_MARGIN = 0.97
@@ -411,6 +445,17 @@ class _TooBig(Exception):  # noqa: N818 - a signal inside plan_geometry, never r
     def __init__(self, analysis, scale: float, size):
         super().__init__(f"scale {scale:.3f}")
         self.analysis, self.scale, self.size = analysis, scale, size
+
+
+def _outline_fit(xy, profile) -> float:
+    """Scale at which the convex outline of ``xy`` (n, 2) fits an empty sheet of
+    ``profile`` (the layout's angles): no layer of the object is wider than it."""
+    import numpy as np
+    from shapely import MultiPoint
+
+    from springcam.cam.layout import fit_scale
+
+    return fit_scale([MultiPoint(np.asarray(xy)).convex_hull], profile)
 
 
 def _at_height(analysis, height_mm: float, an_kw: dict, stages):
