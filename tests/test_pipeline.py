@@ -182,8 +182,8 @@ def test_a_failing_seam_is_turned_before_the_axis_is_given_up(shape_file, monkey
 def test_springs_that_do_not_pack_on_a_tight_projection_get_the_largest_pad(shape_file,
                                                                            monkeypatch):
     """A projection at a slope pad below projection.SLOPE_PAD whose springs fail at
-    TIGHT_SEAMS seams is projected again at SLOPE_PAD (every seam, those not tried yet
-    first) before the axis changes, and the plan says so."""
+    TIGHT_SEAMS seams is projected again at SLOPE_PAD (every seam) before the axis changes,
+    and the plan says so."""
     from springcam.geometry import projection
     from springcam.geometry import springs as springs_mod
 
@@ -204,11 +204,9 @@ def test_springs_that_do_not_pack_on_a_tight_projection_get_the_largest_pad(shap
     geo = pipeline.plan_geometry(shape_file("cone"), axis="z", slices=12, face_budget=3000)
     small = [pad for pad, _ in tried if pad < projection.SLOPE_PAD]
     assert len(small) == pipeline.TIGHT_SEAMS  # the cone verified at a small pad first
-    first = pipeline.SEAM_STEPS_DEG[pipeline.TIGHT_SEAMS]
-    assert tried[len(small)] == (projection.SLOPE_PAD, first)
+    assert tried[len(small)] == (projection.SLOPE_PAD, 0.0)
     assert geo.shape.slope_pad == projection.SLOPE_PAD and geo.report.ok
     assert any("slope pad" in f for f in geo.shape.fallbacks)
-    assert f"seam turned to {first:g}°" in geo.shape.fallbacks
 
 
 def test_a_layout_cam_would_refuse_is_rewound_before_cam(shape_file, monkeypatch):

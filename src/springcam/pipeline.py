@@ -23,8 +23,8 @@ AXIS_ATTEMPTS = 3
 #: seam turns tried (added to --start-angle) before a spring layout is given up
 SEAM_STEPS_DEG = (0.0, 90.0, 180.0, 270.0)
 #: seams tried on a projection at a slope pad below ``projection.SLOPE_PAD`` before the
-#: springs are laid out on one at that pad (every seam, the untried ones first; K = 4,
-#: 115 mm: branch packed at that pad with the seam turned to 270°)
+#: springs are laid out on one at that pad (every seam; K = 4, 115 mm: branch packed at
+#: that pad, seam 0°)
 TIGHT_SEAMS = 2
 
 # ----------------------------------------------------------------------------- intake and analysis
@@ -138,8 +138,8 @@ DEFAULT_HEIGHT_MM = 200.0
 
 
 def analyze(path, *, cones: int = 4, slices: int = 30, height_mm: float = DEFAULT_HEIGHT_MM,
-            axis=None, largest_body: bool = False, solidify: int | None = None, face_budget: int = 10_000,
-            directions: int = 128, min_feature_mm: float | None = None,
+            axis=None, largest_body: bool = False, solidify: int | None = None,
+            face_budget: int = 10_000, directions: int = 128, min_feature_mm: float | None = None,
             stages: Stages | None = None, fit_xy=None) -> Analysis:
     """intake → axis search → spring frame → minimum feature → layered remesh → segmentation.
 
@@ -393,10 +393,7 @@ def plan_geometry(path, *, d: float | None = None, h: float | None = None,
             log.warning("%s; shape again with slope pad %g", exc, pad)
             small = shape.slope_pad
             shape = optimize(an, a_min=a_shape, stages=stages, slope_pads=(pad,), **op_kw)
-            # the seams not tried yet first: the pad changes the shape a little, and a seam
-            # whose windings did not pack on it mostly does not on this one either (branch
-            # at 115 mm: 0° and 90° failed at both pads, 270° packed at this one)
-            out = at_seams(shape, SEAM_STEPS_DEG[TIGHT_SEAMS:] + SEAM_STEPS_DEG[:TIGHT_SEAMS])
+            out = at_seams(shape)
             fired.append(f"slope pad {pad:g} for the springs (pad {small:g} did not pack)")
             return out
 
