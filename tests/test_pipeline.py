@@ -545,5 +545,9 @@ def test_an_object_far_wider_than_the_sheet_is_analysed_as_high_as_its_outline_f
     from shapely import MultiPoint
 
     assert fit_scale([MultiPoint(v[:, :2]).convex_hull], prof) == 1.0
+    assert a.fitted_from == 200.0
+    note = pipeline._fitted_note(a, prof)
+    assert note.startswith(f"height {a.height_mm:g} mm instead of 200 mm") and "2000 × 1333 mm" in note
     tall = pipeline.analyze(path, cones=2, axis="x", slices=12, face_budget=3000, fit_xy=fit)
     assert tall.height_mm == 200.0  # along its length it fits
+    assert tall.fitted_from is None and pipeline._fitted_note(tall, prof) is None

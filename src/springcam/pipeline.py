@@ -49,6 +49,9 @@ class Analysis:
     segmentation: object  # Segmentation
     features: object = None  # geometry.features.FeatureReport (None: not run)
     height_mm: float = 200.0  # the height along the axis the frame scales the input to
+    # the height asked when ``fit_xy`` lowered it (the object's outline far wider than the
+    # sheet there), else None
+    fitted_from: float | None = None
 
     @property
     def axis(self):
@@ -182,13 +185,18 @@ def analyze(path, *, cones: int = 4, slices: int = 30, height_mm: float = DEFAUL
             choice = search_axis(work, cones=int(cones), slices=int(slices),
                                  directions=int(directions))
             given = choice.best.axis
+    fitted_from = None
     if fit_xy is not None:
         with stages.stage("frame"):
             xy = spring_frame(work, given, height_mm=float(height_mm)).to_spring(
                 work.vertices)[:, :2]
             scale = float(fit_xy(xy))
         if scale < EARLY_FIT:
-            height_mm = float(math.floor(float(height_mm) * scale * FIT_MARGIN))
+            fitted_from = float(height_mm)
+            height_mm = float(math.floor(fitted_from * scale * FIT_MARGIN))
+            log.warning("across its axis the object fits the sheet only at %.0f %% size: "
+                        "analysed %g mm high instead of %g mm", 100 * scale, height_mm,
+                        fitted_from)
             if height_mm < 1.0:
                 raise GeometryError("the object is too flat along its spring axis to fit the "
                                     "sheet at any height; give --axis along its length")
@@ -229,7 +237,8 @@ def analyze(path, *, cones: int = 4, slices: int = 30, height_mm: float = DEFAUL
     with stages.stage("segmentation"):
         segmentation = segment(layered, cones=int(cones))
     return Analysis(input=mesh, frame=frame, axis_choice=choice, layered=layered,
-                    segmentation=segmentation, features=features, height_mm=float(height_mm))
+                    segmentation=segmentation, features=features, height_mm=float(height_mm),
+                    fitted_from=fitted_from)
 
 
 # ----------------------------------------------------------------------------- springs and plan
@@ -330,16 +339,6 @@ def plan_geometry(path, *, d: float | None = None, h: float | None = None,
     if not sized and "fit_xy" in _params_of(analyze):
         an_kw["fit_xy"] = lambda xy: _outline_fit(xy, cam_profile)
     analysis = analyze(path, stages=stages, **an_kw)
-    asked = DEFAULT_HEIGHT_MM
-    if not sized and getattr(analysis, "height_mm", asked) < asked:
-        import numpy as np
-
-        v = analysis.layered.vertices
-        w, dp = (np.ptp(v[:, :2], axis=0) * asked / analysis.height_mm).round()
-        notes.append(f"height {analysis.height_mm:g} mm instead of {asked:g} mm: across its "
-                     f"axis the object is {w:.0f} × {dp:.0f} mm at {asked:g} mm, far more than "
-                     f"the {cam_profile.name} sheet holds (give --height to choose)")
-        log.warning("%s", notes[-1])
     fired: list[str] = []  # fallbacks outside the shape stage (seam turns, features, axes)
     # the shape gets a slightly steeper bound than the springs need, so that the windings'
     # flat gaps keep a margin over g after the polyline is discretised (tol.SLOPE_MARGIN)
@@ -421,8 +420,23 @@ def plan_geometry(path, *, d: float | None = None, h: float | None = None,
         import dataclasses
 
         shape = dataclasses.replace(shape, fallbacks=tuple(fired) + tuple(shape.fallbacks))
+    early = _fitted_note(analysis, cam_profile)  # the analysis kept (a runner-up axis too)
     return PlanGeometry(str(path), analysis, shape, params, spring_set, report, seam,
-                        tuple(notes))
+                        tuple(([early] if early else []) + notes))
+
+
+def _fitted_note(analysis, profile) -> str | None:
+    """The note for a height ``analyze`` lowered because the object's outline across its
+    axis was far wider than the sheet (``Analysis.fitted_from``), else None."""
+    asked = getattr(analysis, "fitted_from", None)
+    if not asked:
+        return None
+    import numpy as np
+
+    w, dp = np.ptp(analysis.layered.vertices[:, :2], axis=0) * asked / analysis.height_mm
+    return (f"height {analysis.height_mm:g} mm instead of {asked:g} mm: across its axis the "
+            f"object is {w:.0f} × {dp:.0f} mm at {asked:g} mm, far more than the "
+            f"{profile.name} sheet holds (give --height to choose)")
 
 
 #: heights tried when the default one makes a part too big for its sheet
@@ -465,9 +479,10 @@ def _at_height(analysis, height_mm: float, an_kw: dict, stages):
     import dataclasses
 
     if analysis.features is not None:
-        return analyze(analysis.input, stages=stages,
-                       **{**an_kw, "height_mm": height_mm,
-                          "axis": tuple(float(x) for x in analysis.axis)})
+        again = analyze(analysis.input, stages=stages,
+                        **{**an_kw, "height_mm": height_mm,
+                           "axis": tuple(float(x) for x in analysis.axis)})
+        return dataclasses.replace(again, fitted_from=analysis.fitted_from)
     s = height_mm / analysis.height_mm
     return dataclasses.replace(analysis, frame=analysis.frame.scaled(s),
                                layered=analysis.layered.scaled(s), height_mm=height_mm)
@@ -1207,8 +1222,9 @@ def _standing_holders(shape, springs, sp, hp, clearance_mm, plates):
 
 
 def _length_share(springs, ids) -> float:
+    ids = set(ids)
     total = sum(s.length_mm for s in springs.sub_springs)
-    return sum(s.length_mm for s in springs.sub_springs if s.id in set(ids)) / (total or 1.0)
+    return sum(s.length_mm for s in springs.sub_springs if s.id in ids) / (total or 1.0)
 
 
 def _loose_strips(hold, springs) -> tuple[str, ...]:
@@ -1221,8 +1237,8 @@ def _loose_strips(hold, springs) -> tuple[str, ...]:
     groups = hold.groups(ids)
     if len(groups) <= 1:
         return ()
-    main = max(groups, key=lambda g: _length_share(springs, g))
-    loose = tuple(i for i in ids if i not in set(main))
+    main = set(max(groups, key=lambda g: _length_share(springs, g)))
+    loose = tuple(i for i in ids if i not in main)
     if not loose or len(loose) == len(ids) or _length_share(springs, loose) > LOOSE_MAX_SHARE:
         return ()
     return loose
