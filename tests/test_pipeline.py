@@ -387,19 +387,21 @@ def test_a_part_too_big_for_the_sheet_at_the_default_height_is_planned_lower(mon
 def test_a_layer_wider_than_the_sheet_lowers_the_default_height_before_the_springs(
         shape_file, monkeypatch):
     """On a sheet too small for the cone at 200 mm, the shape's widest layer is measured
-    before any spring is wound, and the cone is planned again as high as fits: every layer
-    of the result fits the sheet, the note says so. A height given is kept."""
+    on its first derived mesh (before that is checked, before any spring is wound), and the
+    cone is planned again as high as fits: every layer of the result fits the sheet, the
+    note says so. A height given is kept."""
     import dataclasses
 
     from shapely import MultiPoint
 
     from springcam.cam.layout import fit_scale
+    from springcam.geometry import projection
     from springcam.geometry import springs as springs_mod
 
     real = pipeline._profile
 
     def small_sheet(value, default):
-        return dataclasses.replace(real(value, default), sheet_mm=(130.0, 110.0))
+        return dataclasses.replace(real(value, default), sheet_mm=(190.0, 180.0))
 
     wound = []
     real_make = springs_mod.make_springs
@@ -408,8 +410,16 @@ def test_a_layer_wider_than_the_sheet_lowers_the_default_height_before_the_sprin
         wound.append(float(np.ptp(np.asarray(shape.vertices)[:, 2])))
         return real_make(shape, *a, **kw)
 
+    checked = []
+    real_check = projection.check_projection
+
+    def checking(shape, *a, **kw):
+        checked.append(float(np.ptp(np.asarray(shape.vertices)[:, 2])))
+        return real_check(shape, *a, **kw)
+
     monkeypatch.setattr(pipeline, "_profile", small_sheet)
     monkeypatch.setattr(springs_mod, "make_springs", counting)
+    monkeypatch.setattr(projection, "check_projection", checking)
     path = shape_file("cone")
     geo = pipeline.plan_geometry(path, cones=2)
     prof = small_sheet(None, "plywood-3mm")
@@ -421,6 +431,7 @@ def test_a_layer_wider_than_the_sheet_lowers_the_default_height_before_the_sprin
              for k in range(lay.n_layers)]
     assert fit_scale(hulls, prof) == 1.0
     assert max(wound) < 200.0  # no spring was wound at the height that did not fit
+    assert checked and max(checked) < 200.0  # the shape too wide was not even checked
     kept = pipeline.plan_geometry(path, cones=2, height_mm=200.0)
     assert kept.analysis.height_mm == 200.0
     assert kept.notes == ()

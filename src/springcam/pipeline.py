@@ -375,8 +375,8 @@ def plan_geometry(path, *, d: float | None = None, h: float | None = None,
         from springcam.geometry import projection
 
         shape = optimize(an, a_min=a_shape, stages=stages, **op_kw,
-                         refuse=None if sized else lambda sh: _refuse_too_big(
-                             an, sh.vertices, sh.layered, cam_profile))
+                         refuse=None if sized else lambda v, lay: _refuse_too_big(
+                             an, v, lay, cam_profile))
         tight = shape.optimizer == "projection" and shape.slope_pad < projection.SLOPE_PAD \
             and "slope_pads" not in op_kw
         if not tight:
@@ -1333,8 +1333,9 @@ def optimize(analysis, *, optimizer: str = OPTIMIZERS[0], a_min: float = 0.2,
         (the projection first with twice its slope pad): every such fallback is named in
         ``shape.fallbacks`` and logged as a warning. Both results are verified, not trusted.
     The result carries ``fidelity`` (two-sided surface distance to the input, the same for
-    both optimisers); ``refuse(shape)`` is called on the verified shape before that is
-    measured (the plan's sheet test: a shape planned again lower is not measured). Raises the first optimiser's ``SolverError``/``GeometryError`` (one
+    both optimisers); ``refuse(vertices, layered)`` is the plan's sheet test, called on the
+    projection's first derived mesh before its check and on an IPOPT shape before its
+    fidelity (a shape planned again lower is neither checked further nor measured). Raises the first optimiser's ``SolverError``/``GeometryError`` (one
     line, with what to try) when neither gives a verified shape.
     """
     import dataclasses
@@ -1372,7 +1373,7 @@ def optimize(analysis, *, optimizer: str = OPTIMIZERS[0], a_min: float = 0.2,
                 return projection.project_shape(layered, seg, a_min=float(a_min),
                                                 grid_mm=float(grid_mm), blend=float(blend),
                                                 slope_pad=pads, stages=stages,
-                                                input_mesh=surface)
+                                                input_mesh=surface, refuse=refuse)
             except SolverError as exc:
                 first = first or exc
                 if pads == own:
@@ -1392,8 +1393,8 @@ def optimize(analysis, *, optimizer: str = OPTIMIZERS[0], a_min: float = 0.2,
             shape = runs[other]()
         except (SolverError, GeometryError):
             raise exc from None
-    if refuse is not None:
-        refuse(shape)
+    if refuse is not None and shape.optimizer != "projection":  # the projection asked already
+        refuse(shape.vertices, shape.layered)
     with stages.stage("shape: fidelity"):
         fid = fidelity(surface[0], surface[1], shape.vertices, shape.layered.faces)
     return dataclasses.replace(shape, fallbacks=tuple(fallbacks) + tuple(shape.fallbacks),

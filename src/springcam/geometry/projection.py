@@ -1221,7 +1221,7 @@ def _new_segmentation(layered: LayeredMesh, seg: Segmentation, proj: Projection,
 
 def project_shape(layered: LayeredMesh, segmentation: Segmentation, *, a_min: float = 0.2,
                   grid_mm: float = GRID_MM, blend: float = BLEND, stride: int | None = None,
-                  slope_pad=SLOPE_PADS, stages=None, input_mesh=None) -> ConeShape:
+                  slope_pad=SLOPE_PADS, stages=None, input_mesh=None, refuse=None) -> ConeShape:
     """The nearest stack of nested slice regions (module docstring) as a verified ``ConeShape``.
 
     layered, segmentation : the analysis (spring frame, mm)
@@ -1234,6 +1234,9 @@ def project_shape(layered: LayeredMesh, segmentation: Segmentation, *, a_min: fl
         whose shape verifies is returned; default SLOPE_PADS)
     input_mesh : (vertices, faces) of the surface deviations are measured to (default: the
         layered input)
+    refuse : optional ``refuse(vertices, layered)`` called on the first derived mesh, before
+        it is checked (the plan's sheet test: what it raises ends the run, and a shape too
+        wide for the sheet costs no touch-up, check or second pad)
 
     Raises ``SolverError`` when the derived shape fails its own check at every pad (not
     expected; it says what was measured at the last).
@@ -1263,7 +1266,8 @@ def project_shape(layered: LayeredMesh, segmentation: Segmentation, *, a_min: fl
     with _stage(stages, "shape: fields"):
         raw = input_fields(layered, segmentation, blend=blend, grid_mm=grid_mm, c=c_max)
     first = None
-    memo = {"stride": stride}  # the mesh stride the first pad settled on serves the next ones
+    # the mesh stride the first pad settled on serves the next ones; refuse asks once
+    memo = {"stride": stride, "refuse": refuse}
     for k, pad in enumerate(pads):
         try:
             shape = _project_once(layered, segmentation, raw, a_min=a_min, grid_mm=grid_mm,
@@ -1310,7 +1314,8 @@ def _project_once(layered: LayeredMesh, segmentation: Segmentation, raw, *, a_mi
                   input_mesh) -> ConeShape:
     """One projection of the input fields ``raw`` at one slope pad → the verified shape.
     ``memo["stride"]``: the mesh stride (None: chosen here, then kept in memo for the next
-    pad; the face count hardly depends on the pad)."""
+    pad; the face count hardly depends on the pad); ``memo["refuse"]``: the sheet test still
+    to ask (``project_shape``), cleared once asked."""
     from springcam import tol
     from springcam.geometry.fidelity import surface_to_surface
     from springcam.geometry.shape_opt import face_fnz
@@ -1346,6 +1351,10 @@ def _project_once(layered: LayeredMesh, segmentation: Segmentation, raw, *, a_mi
         xyz, faces, origin, apart = one_body(xyz, faces, origin)
         log.info("derived mesh: %d faces at %.2f mm", len(faces), stride * grid_mm)
         out = relayer(xyz, faces, layered.heights)
+    if memo.get("refuse") is not None:
+        refuse, memo["refuse"] = memo["refuse"], None
+        refuse(out.vertices, out)
+    with _stage(stages, "shape: mesh"):
         seg, mixed = _new_segmentation(out, segmentation, proj, origin, levels)
     with _stage(stages, "shape: verify"):
         face_f = seg.face_f(out)
