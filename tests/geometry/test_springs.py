@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from dataclasses import replace
 
+import os
+
 import numpy as np
 import pytest
 import shapely
@@ -498,6 +500,35 @@ def test_contours_kept_between_seams_give_the_same_springs(monkeypatch):
             assert np.array_equal(a.points, b.points)
     # with the cache, the layers' contours were computed at the first seam only
     assert len(calls) == 3 * shape.layered.n_layers
+
+
+def test_layer_contours_solved_by_forked_workers_wind_the_same_springs(monkeypatch):
+    """Every layer's contours solved at once by forked workers (on the layer's own
+    vertices) give bit for bit the springs of solving them one by one in this process."""
+    from springcam import forked
+    from springcam.geometry import springs as springs_mod
+
+    shape = as_cone_shape(layered_revolution(hourglass_r, height=H, slices=20))
+    params = spring_params()
+    monkeypatch.setenv(forked.JOBS_ENV, "1")
+    alone = make_springs(shape, params)
+    monkeypatch.delenv(forked.JOBS_ENV)
+    monkeypatch.setattr(forked, "cores", lambda: 2)
+    monkeypatch.setattr(springs_mod, "FORK_FACES", 0)
+    pids = []
+    real = springs_mod.layer_contours
+
+    def where(*a, **kw):
+        pids.append(os.getpid())
+        return real(*a, **kw)
+
+    monkeypatch.setattr(springs_mod, "layer_contours", where)
+    cache: dict = {}
+    spread = make_springs(shape, params, contours=cache)
+    assert all(lid in cache for lid in range(shape.layered.n_layers))
+    if "fork" in forked.multiprocessing.get_all_start_methods():
+        assert not pids  # (the workers' calls are counted in their own copies)
+    _same_spring_sets(spread, alone)
 
 
 class _NearestByPairs:

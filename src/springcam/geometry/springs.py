@@ -56,6 +56,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from springcam.errors import GeometryError
+from springcam.forked import forked_map
 from springcam.geometry.contours import Interval, layer_contours, loop_xy
 from springcam.geometry.gaps import apart_along, min_gap
 from springcam.geometry.model import ConeShape, Spring, SpringSet, SubSpring
@@ -80,6 +81,9 @@ NECK_FACTOR = 1.0
 RELAX_MARGIN = 1.10
 #: sub-springs shorter than this many turns are left out (not worth a part)
 MIN_SUB_TURNS = 0.25
+#: a shape's layers have their contours solved by forked workers from this many faces on
+#: (fewer: starting the workers costs more than they save)
+FORK_FACES = 20_000
 #: accepted shortfall of a measured gap below g, mm: chords cut the contour's corners a
 #: little (and the laser is not more precise than this anyway)
 GAP_TOL_MM = 0.05
@@ -686,6 +690,23 @@ def make_springs(shape: ConeShape, params, *, clockwise: bool = False, start_ang
 
     cache: dict[int, _Layer] = {}
 
+    def solve(lid: int):
+        # on the layer's own vertices (numbered in the same order: the same loops), so that
+        # a forked worker sends back only those
+        fl = faces[order[bounds[lid]:bounds[lid + 1]]]
+        used, local = np.unique(fl, return_inverse=True)
+        return layer_contours(vertices[used], local.reshape(fl.shape))
+
+    # every layer's contours at once, on the machine's cores (they are independent: a
+    # third of a projected fandisk's springs stage)
+    contours = {} if contours is None else contours
+    missing = np.array([lid for lid in range(nl) if lid not in contours], dtype=np.int64)
+    sizes = bounds[missing + 1] - bounds[missing]
+    if len(missing) > 1 and int(sizes.sum()) >= FORK_FACES:
+        solved = forked_map(lambda k: solve(int(missing[k])), len(missing),
+                            order=np.argsort(-sizes, kind="stable"))
+        contours.update(zip(missing.tolist(), solved, strict=True))
+
     def layer(lid: int) -> _Layer:
         if lid not in cache:
             fl = faces[order[bounds[lid]:bounds[lid + 1]]]
@@ -694,12 +715,9 @@ def make_springs(shape: ConeShape, params, *, clockwise: bool = False, start_ang
             h = params.h
             if relax and math.isfinite(a) and a > params.a_min:
                 h = min(params.h, max(RELAX_MARGIN * params.local_h(a), 1e-3 * params.h))
-            if contours is not None and lid in contours:
-                pts, ivs = contours[lid]
-            else:
-                pts, ivs = layer_contours(vertices, fl)
-                if contours is not None:
-                    contours[lid] = (pts, ivs)
+            if lid not in contours:
+                contours[lid] = solve(lid)
+            pts, ivs = contours[lid]
             cache[lid] = _Layer(lid, int(layer_f[lid]), float(zs.min()), float(zs.max()), a, h,
                                 tuple(ivs), pts)
         return cache[lid]

@@ -1,0 +1,43 @@
+"""``forked_map``: the same results as a loop, in the caller's order, from other processes
+when there are cores to spare, and in this process when told so."""
+
+import os
+
+import numpy as np
+import pytest
+
+from springcam import forked
+from springcam.errors import GeometryError
+
+
+def test_forked_workers_give_the_results_of_a_loop_in_order(monkeypatch):
+    monkeypatch.setattr(forked, "cores", lambda: 2)
+    data = np.arange(40.0).reshape(8, 5)  # inherited by the workers, not sent to them
+
+    def piece(i):
+        return os.getpid(), float(data[i].sum()) * (i + 1)
+
+    got = forked.forked_map(piece, len(data), order=[7, 3, 0, 1, 2, 4, 5, 6])
+    assert [r for _, r in got] == [float(data[i].sum()) * (i + 1) for i in range(len(data))]
+    if "fork" in forked.multiprocessing.get_all_start_methods():
+        assert os.getpid() not in {pid for pid, _ in got}
+    assert forked._task is None  # nothing left behind for the next call
+
+
+def test_one_job_works_in_this_process(monkeypatch):
+    monkeypatch.setenv(forked.JOBS_ENV, "1")
+    assert forked.cores() == 1
+    assert {pid for pid in forked.forked_map(lambda i: os.getpid(), 3)} == {os.getpid()}
+
+
+def test_a_piece_that_fails_raises_its_error_here(monkeypatch):
+    monkeypatch.setattr(forked, "cores", lambda: 2)
+
+    def piece(i):
+        if i == 2:
+            raise GeometryError("layer 2 is not a closed strip")
+        return i
+
+    with pytest.raises(GeometryError, match="layer 2 is not a closed strip"):
+        forked.forked_map(piece, 4)
+    assert forked._task is None
