@@ -124,6 +124,26 @@ def test_axis_of_a_rotated_elongated_shape_is_found(shape):
     assert choice.best.switches == 1
 
 
+def test_directions_scored_by_forked_workers_choose_what_one_process_chooses(shape, monkeypatch):
+    """The search scored batch by batch on two cores (seeds, then every start's ring of
+    one radius) picks the same axis and runner-ups, in the same order, as one process
+    walking each start's rings in turn."""
+    from springcam import forked
+
+    rot = Rotation.from_euler("xyz", [37, -21, 64], degrees=True).as_matrix()
+    mesh = as_input(shape("hourglass", height=160.0, radius=40.0, waist=16.0), rot)
+    monkeypatch.setenv(forked.JOBS_ENV, "1")
+    alone = A.search_axis(mesh, directions=48)
+    monkeypatch.delenv(forked.JOBS_ENV)
+    monkeypatch.setattr(forked, "cores", lambda: 2)
+    monkeypatch.setattr(A, "FORK_FACES", 0)
+    spread = A.search_axis(mesh, directions=48)
+    assert spread.directions_tried == alone.directions_tried
+    for a, b in zip((spread.best,) + spread.runner_ups, (alone.best,) + alone.runner_ups,
+                    strict=True):
+        assert np.array_equal(a.axis, b.axis) and a.mismatch == b.mismatch
+
+
 def test_search_axis_validates():
     box = InputMesh(*_box())
     with pytest.raises(InputError):

@@ -24,6 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from springcam.errors import GeometryError, InputError
+from springcam.forked import forked_map
 from springcam.geometry import segmentation as seg
 from springcam.geometry.model import AxisCandidate, AxisChoice, InputMesh, SpringFrame
 from springcam.typed import frozen
@@ -33,6 +34,9 @@ log = logging.getLogger(__name__)
 #: faces directions are scored on at most (the working copy has 40,000: all of them; a
 #: bigger mesh, from a large --face-budget, is decimated to this)
 SCORING_FACES = 60_000
+#: a scoring mesh from this many faces has its directions scored by forked workers (on
+#: fewer, starting them costs more than they save)
+FORK_FACES = 4_000
 #: distinct best seeds refined by rings of directions around them: the score has many
 #: local minima, and with 3 a mesh and its own subdivision could refine different seeds
 #: (bunny: 5 vs 8 parts, 35.7° apart); with 5 the shared meshes, their subdivisions and
@@ -438,22 +442,37 @@ def search_axis(
     seg._budget(cones)
     sm = scoring_mesh(mesh.vertices, mesh.faces, max_faces=SCORING_FACES)
 
-    def score(d):
-        return score_direction(sm, d, slices=slices, cones=cones, part_weight=part_weight)
+    def scores(dirs) -> list[AxisCandidate]:
+        # every direction of a batch at once, on the machine's cores for a big mesh
+        dirs = np.asarray(dirs, dtype=np.float64).reshape(-1, 3)
+
+        def one(i):
+            return score_direction(sm, dirs[i], slices=slices, cones=cones,
+                                   part_weight=part_weight)
+
+        if len(sm.faces) < FORK_FACES:
+            return [one(i) for i in range(len(dirs))]
+        return forked_map(one, len(dirs))
 
     seeds = np.vstack([fibonacci_hemisphere(int(directions)), np.eye(3),
                        principal_axes(sm.vertices, sm.faces)])
-    tried = [score(d) for d in seeds]
+    tried = scores(seeds)
     if refine:
+        # each start walks its own rings: all starts' rings of one radius form one batch,
+        # and ``tried`` keeps the order of walking them one start after the other
         spacing = float(np.sqrt(2 * np.pi / max(int(directions), 1)))
-        for start in _distinct(tried, REFINED, np.degrees(spacing)):
-            best = start
-            for radius in (0.5 * spacing, 0.25 * spacing, 0.125 * spacing):
-                ring = [score(d) for d in _ring(best.axis, radius, 8)]
-                tried.extend(ring)
+        bests = _distinct(tried, REFINED, np.degrees(spacing))
+        walked = [[] for _ in bests]
+        for radius in (0.5 * spacing, 0.25 * spacing, 0.125 * spacing):
+            got = scores([_ring(b.axis, radius, 8) for b in bests])
+            for k in range(len(bests)):
+                ring = got[8 * k:8 * (k + 1)]
+                walked[k].extend(ring)
                 top = min(ring, key=_key)
-                if _key(top) < _key(best):
-                    best = top
+                if _key(top) < _key(bests[k]):
+                    bests[k] = top
+        for ring in walked:
+            tried.extend(ring)
     ranked = _distinct(tried, 1 + RUNNER_UPS, DISTINCT_DEG)
     log.info(
         "axis search: %d directions on %d faces, best %s mismatch %.4f",
