@@ -502,14 +502,18 @@ def test_contours_kept_between_seams_give_the_same_springs(monkeypatch):
     assert len(calls) == 3 * shape.layered.n_layers
 
 
-def test_layer_contours_solved_by_forked_workers_wind_the_same_springs(monkeypatch):
+def test_springs_wound_by_forked_workers_are_those_wound_in_turn(monkeypatch):
     """Every layer's contours solved at once by forked workers (on the layer's own
-    vertices) give bit for bit the springs of solving them one by one in this process."""
+    vertices), then the springs (one per branch) wound by them side by side, give bit
+    for bit the springs of doing it all in this process; the loop plans the workers made
+    come back for the next seam."""
     from springcam import forked
     from springcam.geometry import springs as springs_mod
 
-    shape = as_cone_shape(layered_revolution(hourglass_r, height=H, slices=20))
-    params = spring_params()
+    a = layered_revolution(cone_r, height=H, slices=20)
+    b = layered_revolution(lambda z: 30.0 - 20.0 * z / H, height=H, slices=20)
+    shape = as_cone_shape(_side_by_side(a, b, 150.0))
+    params = spring_params(a_min=min(0.3, 0.999 * shape.min_fnz))
     monkeypatch.setenv(forked.JOBS_ENV, "1")
     alone = make_springs(shape, params)
     monkeypatch.delenv(forked.JOBS_ENV)
@@ -526,8 +530,10 @@ def test_layer_contours_solved_by_forked_workers_wind_the_same_springs(monkeypat
     cache: dict = {}
     spread = make_springs(shape, params, contours=cache)
     assert all(lid in cache for lid in range(shape.layered.n_layers))
+    assert sum(1 for key in cache if isinstance(key, tuple) and key[0] == "plans") == 2
     if "fork" in forked.multiprocessing.get_all_start_methods():
         assert not pids  # (the workers' calls are counted in their own copies)
+    assert len(spread.springs) == 2
     _same_spring_sets(spread, alone)
 
 

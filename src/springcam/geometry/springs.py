@@ -722,7 +722,7 @@ def make_springs(shape: ConeShape, params, *, clockwise: bool = False, start_ang
                                 tuple(ivs), pts)
         return cache[lid]
 
-    springs = []
+    jobs = []  # (spring id, its layers, whether it splits below, above)
     for bi, chain in enumerate(_branches(shape)):
         spring_id = f"S{bi + 1}"
         layers = [layer(lid) for lid in chain]
@@ -736,9 +736,27 @@ def make_springs(shape: ConeShape, params, *, clockwise: bool = False, start_ang
             layers = layers[:-1]
         if not layers:
             continue
+        jobs.append((spring_id, layers, bool(has_below[layers[0].lid]),
+                     bool(has_above[layers[-1].lid])))
+
+    def wind(k: int):
+        """The k-th spring wound, and what it added to ``contours`` (its loop plans: a
+        forked worker sends them back for the next seam)."""
+        spring_id, layers, below, above = jobs[k]
+        before = set(contours)
         wound = _wind(spring_id, layers, params, pitch, seam_dir, clockwise, chord_mm, accept,
-                      split_below=bool(has_below[layers[0].lid]),
-                      split_above=bool(has_above[layers[-1].lid]), cache=contours)
+                      split_below=below, split_above=above, cache=contours)
+        return wound, {key: contours[key] for key in set(contours) - before}
+
+    # the springs are independent: several are wound on the machine's cores at once
+    if len(jobs) > 1 and len(faces) >= FORK_FACES:
+        work = [sum(len(ly.vertices) for ly in layers) for _, layers, _, _ in jobs]
+        results = forked_map(wind, len(jobs), order=np.argsort(work, kind="stable")[::-1])
+    else:
+        results = [wind(k) for k in range(len(jobs))]
+    springs = []
+    for wound, added in results:
+        contours.update(added)
         if wound is not None:
             springs.append(wound)
     proof = tuple(c for _, checks, _ in springs for c in checks)
