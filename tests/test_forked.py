@@ -41,3 +41,31 @@ def test_a_piece_that_fails_raises_its_error_here(monkeypatch):
     with pytest.raises(GeometryError, match="layer 2 is not a closed strip"):
         forked.forked_map(piece, 4)
     assert forked._task is None
+
+
+def test_a_job_beside_runs_in_another_process_and_raises_here(monkeypatch):
+    monkeypatch.setattr(forked, "cores", lambda: 2)
+    job = forked.Beside(lambda: os.getpid())
+    pid = job.result()
+    if "fork" in forked.multiprocessing.get_all_start_methods():
+        assert pid != os.getpid()
+    with pytest.raises(RuntimeError, match="asked once"):
+        job.result()
+
+    def fails():
+        raise GeometryError("windings 0.4 mm apart")
+
+    with pytest.raises(GeometryError, match="windings 0.4 mm apart"):
+        forked.Beside(fails).result()
+    slow = forked.Beside(lambda: __import__("time").sleep(30))
+    slow.cancel()  # at once, not after 30 s
+    slow.cancel()  # twice is fine
+    assert slow._pool is None
+
+
+def test_a_job_beside_with_one_job_runs_here_when_asked(monkeypatch):
+    monkeypatch.setenv(forked.JOBS_ENV, "1")
+    ran = []
+    job = forked.Beside(lambda: ran.append(os.getpid()) or len(ran))
+    assert ran == []  # not before it is asked
+    assert job.result() == 1 and ran == [os.getpid()]

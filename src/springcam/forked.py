@@ -8,6 +8,9 @@ exist (Windows, macOS' default), with one core, or with ``SPRINGCAM_JOBS=1``, th
 run in this process, in order: the results are the same either way.
 
     results = forked_map(solve_one, len(pieces))   # [solve_one(0), solve_one(1), …]
+    ahead = Beside(try_next)                         # runs while this process goes on
+    ahead.result()                                   # its return value (or its error)
+    ahead.cancel()                                   # when it is not needed after all
 """
 
 from __future__ import annotations
@@ -41,6 +44,11 @@ def _run(i: int):
     return _task(i)
 
 
+def _can_fork(pieces: int) -> bool:
+    return (min(cores(), pieces) >= 2 and "fork" in multiprocessing.get_all_start_methods()
+            and _task is None)  # (_task set: inside a forked worker already)
+
+
 def forked_map(fn, n: int, *, order=None) -> list:
     """``[fn(0), …, fn(n - 1)]``, computed by forked workers when that can help.
 
@@ -49,9 +57,9 @@ def forked_map(fn, n: int, *, order=None) -> list:
     An exception in a piece is raised here, as ``fn`` would raise it.
     """
     global _task
+    if not _can_fork(n):
+        return [fn(i) for i in range(n)]
     workers = min(cores(), n)
-    if workers < 2 or "fork" not in multiprocessing.get_all_start_methods() or _task is not None:
-        return [fn(i) for i in range(n)]  # (_task set: already inside a forked_map)
     order = list(range(n)) if order is None else [int(i) for i in order]
     _task = fn
     try:
@@ -66,3 +74,48 @@ def forked_map(fn, n: int, *, order=None) -> list:
     for i, r in zip(order, done, strict=True):
         out[i] = r
     return out
+
+
+def _adopt(fn) -> None:  # a Beside's worker: its one task
+    global _task
+    _task = fn
+
+
+def _call():
+    return _task()
+
+
+class Beside:
+    """``fn()`` run by a forked worker beside what this process does next (with one
+    core, without fork, or inside a worker already: run here when ``result`` is asked)."""
+
+    def __init__(self, fn):
+        self._fn, self._pool, self._job, self._asked = fn, None, None, False
+        if _can_fork(2):
+            try:
+                # fork: the initializer and its argument are inherited, not pickled
+                self._pool = multiprocessing.get_context("fork").Pool(
+                    1, initializer=_adopt, initargs=(fn,))
+                self._job = self._pool.apply_async(_call)
+            except OSError as exc:
+                log.info("working in this process (%s)", exc)
+                self.cancel()
+
+    def result(self):
+        """What ``fn()`` returned; its exception is raised here (asked once)."""
+        if self._asked:
+            raise RuntimeError("a Beside's result is asked once")
+        self._asked = True
+        if self._job is None:
+            return self._fn()
+        try:
+            return self._job.get()
+        finally:
+            self.cancel()
+
+    def cancel(self) -> None:
+        """Stop the worker (a no-op once it has finished, or when there is none)."""
+        if self._pool is not None:
+            self._pool.terminate()
+            self._pool.join()
+            self._pool, self._job = None, None

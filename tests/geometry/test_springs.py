@@ -537,6 +537,41 @@ def test_springs_wound_by_forked_workers_are_those_wound_in_turn(monkeypatch):
     _same_spring_sets(spread, alone)
 
 
+@pytest.mark.parametrize("rule", ["none", "some"])
+def test_phases_tried_beside_the_current_one_keep_what_trying_in_turn_keeps(rule, monkeypatch):
+    """After a layout fails, the next phase is laid and proven by a forked worker while
+    the current one is tried: the same tries, the same spring kept (the first that packs,
+    or the first tried with its whole proof when none does) as trying them one by one."""
+    from springcam import forked
+    from springcam.geometry import springs as springs_mod
+
+    shape = as_cone_shape(layered_revolution(cone_r, height=H, slices=30))
+    params = spring_params(a_min=min(0.3, 0.999 * shape.min_fnz))
+
+    def accept(sub):  # a rule of the strip alone (a worker's calls are not seen here)
+        return rule == "some" and int(round(sub.length_mm * 1e3)) % 3 == 0
+
+    monkeypatch.setenv(forked.JOBS_ENV, "1")
+    alone = make_springs(shape, params, accept=accept)
+    monkeypatch.delenv(forked.JOBS_ENV)
+    monkeypatch.setattr(forked, "cores", lambda: 2)
+    begun = []
+    real = forked.Beside.__init__
+
+    def counting(self, fn):
+        begun.append(1)
+        real(self, fn)
+
+    monkeypatch.setattr(forked.Beside, "__init__", counting)
+    beside = make_springs(shape, params, accept=accept)
+    assert begun  # a worker tried phases ahead
+    assert [s.tries for s in beside.springs] == [s.tries for s in alone.springs]
+    assert beside.springs[0].tries > 1
+    assert beside.accepted == alone.accepted
+    _same_spring_sets(beside, alone)
+    assert springs_mod.Beside is forked.Beside
+
+
 class _NearestByPairs:
     """``springs._Nearest`` as first written (candidates as (k, 12, 2) arrays): the
     reference its split-coordinate form must match bit for bit."""

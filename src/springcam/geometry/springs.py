@@ -56,7 +56,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from springcam.errors import GeometryError
-from springcam.forked import forked_map
+from springcam.forked import Beside, forked_map
 from springcam.geometry.contours import Interval, layer_contours, loop_xy
 from springcam.geometry.gaps import apart_along, min_gap
 from springcam.geometry.model import ConeShape, Spring, SpringSet, SubSpring
@@ -1002,40 +1002,63 @@ def _wind(spring_id, layers, params, pitch, seam_dir, clockwise, chord_mm, accep
     # the relaxation: slow first (labels stay with their places), then none (labels evenly
     # spaced in arc length from the seam at every height: where a large part of the contour
     # retracts, carried labels crowd at its base and the windings dwell there)
-    first = None
-    tries = 0
-    for tau in RELAX_TRIES:
-        lay = layout(tau)
-        k = 0
-        widened = 0
-        while k < len(PHASES):
-            psi = PHASES[k]
-            spring = lay(psi)
-            if spring is None:
-                return None
-            tries += 1
-            spring = dataclasses.replace(spring, phase_turns=float(psi), relax_turns=float(tau),
-                                         tries=tries)
-            checks = []  # the proof of each sub-spring, up to the first that fails
-            for sub in spring.sub_springs:
-                checks.append(check_sub_spring(sub, params.d, params.g, clockwise))
-                if not checks[-1].ok or (accept is not None and not accept(sub)):
-                    break
-            else:
-                less = int(np.count_nonzero(hs > base_hs))
-                if tries > 1:
-                    log.info("%s: layout %d packs: windings cross the seam %g turn later, labels "
-                             "relaxed over %g turns, %d layer(s) relaxed less", spring_id, tries, psi,
-                             tau, less)
-                return _proven(dataclasses.replace(spring, widened=less), checks), checks, True
-            if first is None:
-                first = (spring, checks)
-            # a gap short of g: first relax less around it (same phase), then the next phase
-            if widened < WIDEN_TRIES and widen(checks[-1]):
-                widened += 1
-                lay = layout(tau)  # the same tracked seam, the new φ(z)
-                continue
-            k += 1
+    def attempt(lay, psi):
+        """(the spring laid at phase psi, the proof of its sub-springs up to the first that
+        fails, whether all pass), or None (nothing to wind)."""
+        spring = lay(psi)
+        if spring is None:
+            return None
+        checks = []
+        for sub in spring.sub_springs:
+            checks.append(check_sub_spring(sub, params.d, params.g, clockwise))
+            if not checks[-1].ok or (accept is not None and not accept(sub)):
+                return spring, checks, False
+        return spring, checks, True
+
+    # once a layout has failed, the next phase is laid and proven by a forked worker while
+    # this process tries the current one: the tries, and what is kept, stay those of trying
+    # them in turn (the worker's layout is dropped when a gap relaxes φ(z) in between)
+    first, tries, ahead = None, 0, None
+    try:
+        for tau in RELAX_TRIES:
+            lay = layout(tau)
+            k = 0
+            widened = 0
+            while k < len(PHASES):
+                psi = PHASES[k]
+                if ahead is not None:  # this phase, laid beside the one before
+                    got, ahead = ahead.result(), None
+                else:
+                    if first is not None and k + 1 < len(PHASES):
+                        ahead = Beside(functools.partial(attempt, lay, PHASES[k + 1]))
+                    got = attempt(lay, psi)
+                if got is None:
+                    return None
+                spring, checks, ok = got
+                tries += 1
+                spring = dataclasses.replace(spring, phase_turns=float(psi),
+                                             relax_turns=float(tau), tries=tries)
+                if ok:
+                    less = int(np.count_nonzero(hs > base_hs))
+                    if tries > 1:
+                        log.info("%s: layout %d packs: windings cross the seam %g turn later, "
+                                 "labels relaxed over %g turns, %d layer(s) relaxed less",
+                                 spring_id, tries, psi, tau, less)
+                    return _proven(dataclasses.replace(spring, widened=less), checks), checks, True
+                if first is None:
+                    first = (spring, checks)
+                # a gap short of g: first relax less around it (same phase), then the next phase
+                if widened < WIDEN_TRIES and widen(checks[-1]):
+                    widened += 1
+                    if ahead is not None:  # laid on the φ(z) before
+                        ahead.cancel()
+                        ahead = None
+                    lay = layout(tau)  # the same tracked seam, the new φ(z)
+                    continue
+                k += 1
+    finally:
+        if ahead is not None:
+            ahead.cancel()
     spring, checks = first  # none packs: the first layout, with its whole (failing) proof
     checks = checks + [check_sub_spring(sub, params.d, params.g, clockwise)
                        for sub in spring.sub_springs[len(checks):]]
