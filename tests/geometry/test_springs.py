@@ -2,9 +2,8 @@
 
 from __future__ import annotations
 
-from dataclasses import replace
-
 import os
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -645,11 +644,13 @@ def test_the_fast_paths_wind_the_same_springs(monkeypatch):
     arrays, the contour solver's node ranks by marking, the tracked seam's labels kept
     between phases) change no bit of the springs: the same ``SpringSet`` as the reference
     forms on a projected (marching-cubes, keyframe-banded) shape, every try included."""
+    from springcam import forked
     from springcam.geometry import contours
     from springcam.geometry import springs as springs_mod
     from springcam.geometry.projection import project_shape
     from springcam.geometry.segmentation import segment
 
+    monkeypatch.setenv(forked.JOBS_ENV, "1")  # every accept() asked here, to count them
     lay = layered_revolution(lambda z: 20 + 5 * np.sin(np.pi * z / 60) + 2 * np.sin(3 * np.pi * z / 60),
                              height=60, slices=8, sections=48)
     shape = project_shape(lay, segment(lay, cones=2), a_min=0.21)

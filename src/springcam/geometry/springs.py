@@ -842,12 +842,23 @@ def _wind(spring_id, layers, params, pitch, seam_dir, clockwise, chord_mm, accep
     key = ("plans", tuple(ly.lid for ly in layers), lmin)  # the same on another seam
     plans = None if cache is None else cache.get(key)
     if plans is None:
-        plans, prev_c = [], None
-        for li, ly in enumerate(layers):
-            target = _entry_centroid(layers[li + 1]) if li + 1 < len(layers) else None
-            plan = _layer_plan(ly, target if target is not None else prev_c, lmin)
-            plans.append(plan)
-            prev_c = plan.exit_centroid
+        # each layer's plan aims at the next layer's entry; only the top one continues from
+        # the plan below it. The others are independent: forked workers for a big shape
+        targets = [_entry_centroid(layers[li + 1]) for li in range(len(layers) - 1)]
+
+        def plan_of(li: int) -> _LayerPlan:
+            return _layer_plan(layers[li], targets[li], lmin)
+
+        if sum(len(ly.vertices) for ly in layers) >= FORK_FACES and \
+                all(t is not None for t in targets):
+            plans = forked_map(plan_of, len(targets))
+        else:  # in turn: a layer without an entry continues from the plan below it too
+            plans, prev_c = [], None
+            for li in range(len(targets)):
+                plans.append(_layer_plan(layers[li], targets[li] if targets[li] is not None
+                                         else prev_c, lmin))
+                prev_c = plans[-1].exit_centroid
+        plans.append(_layer_plan(layers[-1], plans[-1].exit_centroid if plans else None, lmin))
         if cache is not None:
             cache[key] = plans
 
