@@ -19,9 +19,9 @@ def test_forked_workers_give_the_results_of_a_loop_in_order(monkeypatch):
 
     got = forked.forked_map(piece, len(data), order=[7, 3, 0, 1, 2, 4, 5, 6])
     assert [r for _, r in got] == [float(data[i].sum()) * (i + 1) for i in range(len(data))]
-    if "fork" in forked.multiprocessing.get_all_start_methods():
-        assert os.getpid() not in {pid for pid, _ in got}
-    assert forked._task is None  # nothing left behind for the next call
+    if hasattr(os, "fork"):  # this process takes a share, a worker the other
+        assert len({pid for pid, _ in got}) == 2
+    assert not forked._inside
 
 
 def test_one_job_works_in_this_process(monkeypatch):
@@ -40,14 +40,16 @@ def test_a_piece_that_fails_raises_its_error_here(monkeypatch):
 
     with pytest.raises(GeometryError, match="layer 2 is not a closed strip"):
         forked.forked_map(piece, 4)
-    assert forked._task is None
+    with pytest.raises(GeometryError, match="layer 2 is not a closed strip"):
+        forked.forked_map(piece, 4, order=[2, 0, 1, 3])  # raised here, not in a worker
+    assert not forked._inside
 
 
 def test_a_job_beside_runs_in_another_process_and_raises_here(monkeypatch):
     monkeypatch.setattr(forked, "cores", lambda: 2)
     job = forked.Beside(lambda: os.getpid())
     pid = job.result()
-    if "fork" in forked.multiprocessing.get_all_start_methods():
+    if hasattr(os, "fork"):
         assert pid != os.getpid()
     with pytest.raises(RuntimeError, match="asked once"):
         job.result()
@@ -58,9 +60,13 @@ def test_a_job_beside_runs_in_another_process_and_raises_here(monkeypatch):
     with pytest.raises(GeometryError, match="windings 0.4 mm apart"):
         forked.Beside(fails).result()
     slow = forked.Beside(lambda: __import__("time").sleep(30))
+    child = slow._child.pid if slow._child is not None else None
     slow.cancel()  # at once, not after 30 s
     slow.cancel()  # twice is fine
-    assert slow._pool is None
+    assert slow._child is None
+    if child is not None:
+        with pytest.raises(ChildProcessError):
+            os.waitpid(child, 0)  # gone and reaped
 
 
 def test_a_job_beside_with_one_job_runs_here_when_asked(monkeypatch):

@@ -1,11 +1,13 @@
 """Independent pieces of one stage spread over the machine's cores by forked workers.
 
-A forked child inherits the parent's arrays, so nothing is pickled on the way in (only
-each piece's index) and only the results come back. Fork is what makes that cheap and
-safe here: no ``__main__`` is re-imported (spawn would re-run a user's script without a
-main guard), and the work done in a child is plain numpy and GEOS. Where fork does not
-exist (Windows, macOS' default), with one core, or with ``SPRINGCAM_JOBS=1``, the pieces
-run in this process, in order: the results are the same either way.
+A forked child inherits the parent's arrays, so nothing is pickled on the way in and only
+the results come back (through a pipe). Plain ``os.fork`` is used, not a
+``multiprocessing.Pool``: no threads, queues or shared locks in this process (a pool's
+``terminate`` can hang on its task queue's lock), and no ``__main__`` re-imported (spawn
+would re-run a user's script without a main guard). What a child runs is plain numpy and
+GEOS, and it leaves by ``os._exit``. Where fork does not exist (Windows), with one core, or
+with ``SPRINGCAM_JOBS=1``, the pieces run in this process, in order: the results are the
+same either way.
 
     results = forked_map(solve_one, len(pieces))   # [solve_one(0), solve_one(1), …]
     ahead = Beside(try_next)                         # runs while this process goes on
@@ -16,15 +18,16 @@ run in this process, in order: the results are the same either way.
 from __future__ import annotations
 
 import logging
-import multiprocessing
 import os
+import pickle
+import signal
 
 log = logging.getLogger(__name__)
 
 #: environment variable: most worker processes (1 = everything in this process)
 JOBS_ENV = "SPRINGCAM_JOBS"
 
-_task = None  # the function the forked workers call (inherited, never pickled)
+_inside = False  # True in a forked worker: it forks no workers of its own
 
 
 def cores() -> int:
@@ -40,49 +43,93 @@ def cores() -> int:
     return max(n, 1)
 
 
-def _run(i: int):
-    return _task(i)
-
-
 def _can_fork(pieces: int) -> bool:
-    return (min(cores(), pieces) >= 2 and "fork" in multiprocessing.get_all_start_methods()
-            and _task is None)  # (_task set: inside a forked worker already)
+    return min(cores(), pieces) >= 2 and hasattr(os, "fork") and not _inside
+
+
+class _Child:
+    """A forked process running ``fn()``; its pickled ``(ok, value)`` comes back by a pipe."""
+
+    def __init__(self, fn):
+        read, write = os.pipe()
+        pid = os.fork()
+        if pid == 0:  # the child: never returns
+            global _inside
+            code = 0
+            try:
+                _inside = True
+                os.close(read)
+                try:
+                    out = (True, fn())
+                except BaseException as exc:  # noqa: BLE001 - sent to the parent, raised there
+                    out = (False, exc)
+                try:
+                    data = pickle.dumps(out, protocol=pickle.HIGHEST_PROTOCOL)
+                except Exception as exc:  # noqa: BLE001
+                    data = pickle.dumps((False, RuntimeError(f"a forked worker's result: {exc}")))
+                with os.fdopen(write, "wb") as f:
+                    f.write(data)
+            except BaseException:  # noqa: BLE001 - nothing may escape into the parent's code
+                code = 1
+            finally:
+                os._exit(code)
+        os.close(write)
+        self.pid, self._read = pid, read
+
+    def result(self):
+        try:
+            with os.fdopen(self._read, "rb") as f:
+                data = f.read()
+        finally:
+            self._read = None
+            os.waitpid(self.pid, 0)
+            self.pid = None
+        if not data:
+            raise RuntimeError("a forked worker ended without an answer (killed?)")
+        ok, value = pickle.loads(data)
+        if not ok:
+            raise value
+        return value
+
+    def kill(self) -> None:
+        if self.pid is not None:
+            try:
+                os.kill(self.pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+            os.waitpid(self.pid, 0)
+            self.pid = None
+        if self._read is not None:
+            os.close(self._read)
+            self._read = None
 
 
 def forked_map(fn, n: int, *, order=None) -> list:
     """``[fn(0), …, fn(n - 1)]``, computed by forked workers when that can help.
 
-    order : optional sequence of the indices, the biggest pieces first (they are handed out
-        in that order, one at a time, so that the cores finish together)
+    order : optional sequence of the indices, the biggest pieces first (dealt round the
+        workers in that order, so that they finish at about the same time)
     An exception in a piece is raised here, as ``fn`` would raise it.
     """
-    global _task
     if not _can_fork(n):
         return [fn(i) for i in range(n)]
     workers = min(cores(), n)
     order = list(range(n)) if order is None else [int(i) for i in order]
-    _task = fn
+    shares = [order[w::workers] for w in range(workers)]
+    children = []
     try:
-        with multiprocessing.get_context("fork").Pool(workers) as pool:
-            done = pool.map(_run, order, chunksize=1)
-    except OSError as exc:  # no processes here (a sandbox): the same results, in turn
-        log.info("working in this process (%s)", exc)
-        return [fn(i) for i in range(n)]
+        for share in shares[1:]:
+            children.append(_Child(lambda share=share: [fn(i) for i in share]))
+        mine = [fn(i) for i in shares[0]]  # this process takes the first share
+        done = [mine] + [c.result() for c in children]
     finally:
-        _task = None
+        for c in children:
+            c.kill()
     out = [None] * n
-    for i, r in zip(order, done, strict=True):
-        out[i] = r
+    for share, got in zip(shares, done, strict=True):
+        for i, r in zip(share, got, strict=True):
+            out[i] = r
     return out
-
-
-def _adopt(fn) -> None:  # a Beside's worker: its one task
-    global _task
-    _task = fn
-
-
-def _call():
-    return _task()
 
 
 class Beside:
@@ -90,32 +137,27 @@ class Beside:
     core, without fork, or inside a worker already: run here when ``result`` is asked)."""
 
     def __init__(self, fn):
-        self._fn, self._pool, self._job, self._asked = fn, None, None, False
+        self._fn, self._child, self._asked = fn, None, False
         if _can_fork(2):
             try:
-                # fork: the initializer and its argument are inherited, not pickled
-                self._pool = multiprocessing.get_context("fork").Pool(
-                    1, initializer=_adopt, initargs=(fn,))
-                self._job = self._pool.apply_async(_call)
-            except OSError as exc:
+                self._child = _Child(fn)
+            except OSError as exc:  # no processes here (a sandbox): run when asked
                 log.info("working in this process (%s)", exc)
-                self.cancel()
 
     def result(self):
         """What ``fn()`` returned; its exception is raised here (asked once)."""
         if self._asked:
             raise RuntimeError("a Beside's result is asked once")
         self._asked = True
-        if self._job is None:
+        if self._child is None:
             return self._fn()
         try:
-            return self._job.get()
+            return self._child.result()
         finally:
             self.cancel()
 
     def cancel(self) -> None:
         """Stop the worker (a no-op once it has finished, or when there is none)."""
-        if self._pool is not None:
-            self._pool.terminate()
-            self._pool.join()
-            self._pool, self._job = None, None
+        if self._child is not None:
+            self._child.kill()
+            self._child = None

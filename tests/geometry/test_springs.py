@@ -530,8 +530,8 @@ def test_springs_wound_by_forked_workers_are_those_wound_in_turn(monkeypatch):
     spread = make_springs(shape, params, contours=cache)
     assert all(lid in cache for lid in range(shape.layered.n_layers))
     assert sum(1 for key in cache if isinstance(key, tuple) and key[0] == "plans") == 2
-    if "fork" in forked.multiprocessing.get_all_start_methods():
-        assert not pids  # (the workers' calls are counted in their own copies)
+    if hasattr(os, "fork"):  # this process solved its share, a worker the rest
+        assert 0 < len(pids) < shape.layered.n_layers
     assert len(spread.springs) == 2
     _same_spring_sets(spread, alone)
 
