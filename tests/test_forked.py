@@ -75,3 +75,20 @@ def test_a_job_beside_with_one_job_runs_here_when_asked(monkeypatch):
     job = forked.Beside(lambda: ran.append(os.getpid()) or len(ran))
     assert ran == []  # not before it is asked
     assert job.result() == 1 and ran == [os.getpid()]
+
+
+def test_what_a_worker_logs_is_logged_here_when_its_result_comes(monkeypatch, caplog):
+    import logging
+
+    monkeypatch.setattr(forked, "cores", lambda: 2)
+    log = logging.getLogger("springcam.geometry.springs")
+
+    def piece(i):
+        log.warning("S%d: layout %d packs", i, i + 1)
+        return i
+
+    with caplog.at_level(logging.INFO):
+        assert forked.forked_map(piece, 2) == [0, 1]
+        assert forked.Beside(lambda: piece(7)).result() == 7
+    got = sorted(r.getMessage() for r in caplog.records if r.name == log.name)
+    assert got == ["S0: layout 1 packs", "S1: layout 2 packs", "S7: layout 8 packs"]

@@ -5,7 +5,8 @@ the results come back (through a pipe). Plain ``os.fork`` is used, not a
 ``multiprocessing.Pool``: no threads, queues or shared locks in this process (a pool's
 ``terminate`` can hang on its task queue's lock), and no ``__main__`` re-imported (spawn
 would re-run a user's script without a main guard). What a child runs is plain numpy and
-GEOS, and it leaves by ``os._exit``. Where fork does not exist (Windows), with one core, or
+GEOS, and it leaves by ``os._exit``; what it logs is handled by this process's handlers
+when its result is collected. Where fork does not exist (Windows), with one core, or
 with ``SPRINGCAM_JOBS=1``, the pieces run in this process, in order: the results are the
 same either way.
 
@@ -21,6 +22,7 @@ import logging
 import os
 import pickle
 import signal
+import sys
 
 log = logging.getLogger(__name__)
 
@@ -47,26 +49,58 @@ def _can_fork(pieces: int) -> bool:
     return min(cores(), pieces) >= 2 and hasattr(os, "fork") and not _inside
 
 
+class _Records(logging.Handler):
+    """A forked worker's log records, kept to be handled by the parent's own handlers."""
+
+    def __init__(self):
+        super().__init__()
+        self.records: list[logging.LogRecord] = []
+
+    def emit(self, record: logging.LogRecord) -> None:
+        record.msg, record.args = record.getMessage(), None  # picklable whatever the args
+        if record.exc_info:
+            record.exc_text = logging.Formatter().formatException(record.exc_info)
+            record.exc_info = None
+        self.records.append(record)
+
+
+def _in_child() -> _Records:
+    """A forked worker's own log handler and streams: the parent's may be held by one of
+    its threads at the fork (a progress display writing to stderr) and would never be
+    released here."""
+    global _inside
+    _inside = True
+    keep = _Records()
+    logging.getLogger().handlers = [keep]
+    for logger in list(logging.Logger.manager.loggerDict.values()):
+        if isinstance(logger, logging.Logger) and logger.handlers:
+            logger.handlers = []
+    sys.stdout = open(os.dup(1), "w", buffering=1)  # noqa: SIM115 - lives until os._exit
+    sys.stderr = open(os.dup(2), "w", buffering=1)  # noqa: SIM115
+    return keep
+
+
 class _Child:
-    """A forked process running ``fn()``; its pickled ``(ok, value)`` comes back by a pipe."""
+    """A forked process running ``fn()``; its pickled ``(ok, value, log records)`` comes
+    back by a pipe, and the records are handled here when it is asked."""
 
     def __init__(self, fn):
         read, write = os.pipe()
         pid = os.fork()
         if pid == 0:  # the child: never returns
-            global _inside
             code = 0
             try:
-                _inside = True
                 os.close(read)
+                keep = _in_child()
                 try:
                     out = (True, fn())
                 except BaseException as exc:  # noqa: BLE001 - sent to the parent, raised there
                     out = (False, exc)
                 try:
-                    data = pickle.dumps(out, protocol=pickle.HIGHEST_PROTOCOL)
+                    data = pickle.dumps(out + (keep.records,), protocol=pickle.HIGHEST_PROTOCOL)
                 except Exception as exc:  # noqa: BLE001
-                    data = pickle.dumps((False, RuntimeError(f"a forked worker's result: {exc}")))
+                    data = pickle.dumps((False, RuntimeError(f"a forked worker's result: {exc}"),
+                                         keep.records))
                 with os.fdopen(write, "wb") as f:
                     f.write(data)
             except BaseException:  # noqa: BLE001 - nothing may escape into the parent's code
@@ -86,7 +120,9 @@ class _Child:
             self.pid = None
         if not data:
             raise RuntimeError("a forked worker ended without an answer (killed?)")
-        ok, value = pickle.loads(data)
+        ok, value, records = pickle.loads(data)
+        for record in records:  # as if it had been logged here
+            logging.getLogger(record.name).handle(record)
         if not ok:
             raise value
         return value
