@@ -2,6 +2,7 @@
 when there are cores to spare, and in this process when told so."""
 
 import os
+import sys
 
 import numpy as np
 import pytest
@@ -19,7 +20,7 @@ def test_forked_workers_give_the_results_of_a_loop_in_order(monkeypatch):
 
     got = forked.forked_map(piece, len(data), order=[7, 3, 0, 1, 2, 4, 5, 6])
     assert [r for _, r in got] == [float(data[i].sum()) * (i + 1) for i in range(len(data))]
-    if hasattr(os, "fork"):  # this process takes a share, a worker the other
+    if sys.platform.startswith("linux"):  # this process takes a share, a worker the other
         assert len({pid for pid, _ in got}) == 2
     assert not forked._inside
 
@@ -49,7 +50,7 @@ def test_a_job_beside_runs_in_another_process_and_raises_here(monkeypatch):
     monkeypatch.setattr(forked, "cores", lambda: 2)
     job = forked.Beside(lambda: os.getpid())
     pid = job.result()
-    if hasattr(os, "fork"):
+    if sys.platform.startswith("linux"):
         assert pid != os.getpid()
     with pytest.raises(RuntimeError, match="asked once"):
         job.result()

@@ -6,8 +6,8 @@ the results come back (through a pipe). Plain ``os.fork`` is used, not a
 ``terminate`` can hang on its task queue's lock), and no ``__main__`` re-imported (spawn
 would re-run a user's script without a main guard). What a child runs is plain numpy and
 GEOS, and it leaves by ``os._exit``; what it logs is handled by this process's handlers
-when its result is collected. Where fork does not exist (Windows), with one core, or
-with ``SPRINGCAM_JOBS=1``, the pieces run in this process, in order: the results are the
+when its result is collected. Off Linux (no fork on Windows; an unsafe one on macOS), with
+one core, or with ``SPRINGCAM_JOBS=1``, the pieces run in this process, in order: the results are the
 same either way.
 
     results = forked_map(solve_one, len(pieces))   # [solve_one(0), solve_one(1), …]
@@ -46,7 +46,9 @@ def cores() -> int:
 
 
 def _can_fork(pieces: int) -> bool:
-    return min(cores(), pieces) >= 2 and hasattr(os, "fork") and not _inside
+    # Linux only: macOS has fork, but a forked child of a process that loaded its system
+    # frameworks may crash (hence spawn, its default)
+    return min(cores(), pieces) >= 2 and sys.platform.startswith("linux") and not _inside
 
 
 class _Records(logging.Handler):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import sys
 from dataclasses import replace
 
 import numpy as np
@@ -530,7 +531,7 @@ def test_springs_wound_by_forked_workers_are_those_wound_in_turn(monkeypatch):
     spread = make_springs(shape, params, contours=cache)
     assert all(lid in cache for lid in range(shape.layered.n_layers))
     assert sum(1 for key in cache if isinstance(key, tuple) and key[0] == "plans") == 2
-    if hasattr(os, "fork"):  # this process solved its share, a worker the rest
+    if sys.platform.startswith("linux"):  # this process solved its share, a worker the rest
         assert 0 < len(pids) < shape.layered.n_layers
     assert len(spread.springs) == 2
     _same_spring_sets(spread, alone)
