@@ -15,7 +15,7 @@ import pytest
 
 SRC = Path(__file__).resolve().parents[1] / "src" / "springcam"
 #: the bottom every layer may use
-BASE = {"errors", "tol", "typed", "params", "stages", "options"}
+BASE = {"errors", "tol", "typed", "params", "stages", "options", "forked"}
 #: what each layer may import besides BASE (DESIGN.md: machine code never imports geometry)
 ALLOWED = {
     "geometry": {"geometry"},
