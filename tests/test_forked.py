@@ -93,3 +93,27 @@ def test_what_a_worker_logs_is_logged_here_when_its_result_comes(monkeypatch, ca
         assert forked.Beside(lambda: piece(7)).result() == 7
     got = sorted(r.getMessage() for r in caplog.records if r.name == log.name)
     assert got == ["S0: layout 1 packs", "S1: layout 2 packs", "S7: layout 8 packs"]
+
+
+def test_workers_solve_with_highs_after_this_process_did():
+    """HiGHS keeps a thread pool between solves; a forked worker has none of its threads
+    and waited for them for ever (the axis search's segmentations hung). Run in a child
+    interpreter, so that a hang fails the test instead of stopping the suite."""
+    import subprocess
+    import textwrap
+
+    code = textwrap.dedent("""
+        import numpy as np
+        from springcam import forked
+        from springcam.geometry import segmentation as seg
+        forked.cores = lambda: 2
+        pairs = np.array([[i, i + 1] for i in range(29)])
+        w = np.sin(np.arange(30.0))
+        here = seg.segment_graph(w, pairs, cones=2)[2]
+        got = forked.forked_map(lambda i: seg.segment_graph(w * (i + 1), pairs, cones=2)[2], 4)
+        print(here, got)
+    """)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == ["1", "[1,", "1,", "1,", "1]"]

@@ -82,12 +82,23 @@ def _in_child() -> _Records:
     return keep
 
 
+def _before_fork() -> None:
+    """Stop the thread pools of libraries that keep one between calls: a forked child has
+    none of those threads and would wait for them for ever (HiGHS, whose scheduler the
+    axis search's segmentations use, spun 15 minutes in a child). They start again on
+    their next use, here and in the child."""
+    highspy = sys.modules.get("highspy")
+    if highspy is not None:
+        highspy.Highs.resetGlobalScheduler(True)
+
+
 class _Child:
     """A forked process running ``fn()``; its pickled ``(ok, value, log records)`` comes
     back by a pipe, and the records are handled here when it is asked."""
 
     def __init__(self, fn):
         read, write = os.pipe()
+        _before_fork()
         pid = os.fork()
         if pid == 0:  # the child: never returns
             code = 0
