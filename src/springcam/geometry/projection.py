@@ -1266,13 +1266,12 @@ def project_shape(layered: LayeredMesh, segmentation: Segmentation, *, a_min: fl
     with _stage(stages, "shape: fields"):
         raw = input_fields(layered, segmentation, blend=blend, grid_mm=grid_mm, c=c_max)
     first = None
-    # the mesh stride the first pad settled on serves the next ones; refuse asks once
-    memo = {"stride": stride, "refuse": refuse}
+    memo = {"stride": stride}  # the mesh stride the first pad settled on serves the next ones
     for k, pad in enumerate(pads):
         try:
             shape = _project_once(layered, segmentation, raw, a_min=a_min, grid_mm=grid_mm,
                                   blend=blend, memo=memo, slope_pad=pad, stages=stages,
-                                  input_mesh=input_mesh)
+                                  input_mesh=input_mesh, refuse=refuse if k == 0 else None)
         except SolverError as exc:
             first = first or exc
             if k + 1 < len(pads):
@@ -1311,11 +1310,11 @@ def _first_stride(layered: LayeredMesh, grid_mm: float, stride0: int) -> int:
 
 def _project_once(layered: LayeredMesh, segmentation: Segmentation, raw, *, a_min: float,
                   grid_mm: float, blend: float, memo: dict, slope_pad: float, stages,
-                  input_mesh) -> ConeShape:
+                  input_mesh, refuse=None) -> ConeShape:
     """One projection of the input fields ``raw`` at one slope pad → the verified shape.
     ``memo["stride"]``: the mesh stride (None: chosen here, then kept in memo for the next
-    pad; the face count hardly depends on the pad); ``memo["refuse"]``: the sheet test still
-    to ask (``project_shape``), cleared once asked."""
+    pad; the face count hardly depends on the pad); ``refuse``: the sheet test, asked of
+    the first pad's derived mesh (``project_shape``)."""
     from springcam import tol
     from springcam.geometry.fidelity import surface_to_surface
     from springcam.geometry.shape_opt import face_fnz
@@ -1351,8 +1350,7 @@ def _project_once(layered: LayeredMesh, segmentation: Segmentation, raw, *, a_mi
         xyz, faces, origin, apart = one_body(xyz, faces, origin)
         log.info("derived mesh: %d faces at %.2f mm", len(faces), stride * grid_mm)
         out = relayer(xyz, faces, layered.heights)
-    if memo.get("refuse") is not None:
-        refuse, memo["refuse"] = memo["refuse"], None
+    if refuse is not None:
         refuse(out.vertices, out)
     with _stage(stages, "shape: mesh"):
         seg, mixed = _new_segmentation(out, segmentation, proj, origin, levels)
