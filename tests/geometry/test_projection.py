@@ -431,14 +431,14 @@ def test_a_derived_mesh_that_came_apart_keeps_its_largest_body():
     assert same[3] == "" and len(same[1]) == len(big.faces)
 
 
-def test_the_cow_plans_as_one_body(meshes_dir):
-    """cow K = 4 came apart in the projection (a leg tip of 352 faces): its springs made a
-    plan whose holders could not join it. The shape is one body and says what it left out."""
+def test_the_cow_plans_as_one_body_with_its_tail(meshes_dir):
+    """cow K = 4 came apart in the projection (its tail, 352 faces: the layer where it joins
+    the body contracted, see segmentation.forced_orientation), and its springs made a plan
+    whose holders could not join it. The shape is one body and nothing is left out."""
     from springcam.pipeline import plan_geometry
 
     geo = plan_geometry(meshes_dir / "cow.obj", cones=4)
     mesh = trimesh.Trimesh(geo.shape.vertices, geo.shape.layered.faces, process=False)
     assert len(mesh.split(only_watertight=False)) == 1
     assert mesh.is_watertight
-    lost = [f for f in geo.shape.fallbacks if "came apart" in f]
-    assert len(lost) <= 1
+    assert not [f for f in geo.shape.fallbacks if "came apart" in f]

@@ -219,6 +219,42 @@ def test_forced_orientation_marks_bottom_and_top_caps():
     assert S.forced_orientation(5, pairs, face_layer, cap).tolist() == [0, 0, 1, 1, 0]
 
 
+def test_forced_orientation_turns_joins_of_two_loops_outwards():
+    """A layer joining two outer loops below into one above must expand (its faces point
+    down), one splitting a loop in two above must contract; a cap keeps its own sign, and a
+    layer with two loops on both sides is left free (neither direction can be a graph)."""
+    pairs = np.array([[0, 2], [1, 2], [2, 3], [2, 4], [7, 5], [5, 6]])
+    below = np.array([1, 1, 2, 1, 1, 2, 2, 0])  # outer loops on each layer's lower side
+    above = np.array([1, 1, 1, 2, 0, 2, 0, 1])
+    forced = S.forced_orientation(8, pairs, loops=(below, above))
+    assert forced[2] == -1  # two legs into a body
+    assert forced[3] == 1  # a body into two horns
+    assert forced[4] == 1  # a top cap, whatever its loops
+    assert forced[5] == 0  # two loops on both sides
+    assert forced[6] == 1  # a cap over two loops: still a cap
+    assert S.forced_orientation(8, pairs)[2] == 0  # without the loops: free
+
+
+def test_segment_turns_every_join_of_a_real_mesh_outwards(meshes_dir):
+    """suzanne at K = 6 contracted the layer where an ear joins the head: no projection can
+    keep that ear (it came apart, 4.8 % of the area). Every such join now expands."""
+    from springcam.pipeline import analyze
+
+    an = analyze(meshes_dir / "suzanne.obj", cones=6, largest_body=True)
+    lay, seg = an.layered, an.segmentation
+    below, above = S.outer_loops(lay)
+    merges, splits = (below >= 2) & (above <= 1), (above >= 2) & (below <= 1)
+    assert merges.any()
+    assert np.all(seg.f[merges] == -1) and np.all(seg.f[splits] == 1)
+    # the same solve without the joins held turns one of them the wrong way
+    cap = np.zeros(len(lay.faces), bool)
+    cap[seg.end_caps] = True
+    w, _ = S.layer_weights(lay.vertices, lay.faces, lay.face_layer, lay.n_layers)
+    free = S.forced_orientation(lay.n_layers, lay.layer_pairs, lay.face_layer, cap)
+    f, *_ = S.solve_oriented(w, lay.layer_pairs, cones=6, forced=free)
+    assert np.any(f[merges] == 1) or np.any(f[splits] == -1)
+
+
 def test_solve_oriented_holds_caps_against_the_weights_and_raises_k():
     # a chain whose weights all say "expanding": the top cap must still close (f = +1)
     w = np.array([-0.3, -0.3, -0.3, -0.01])

@@ -846,9 +846,12 @@ def derived_mesh(proj: Projection, heights, *, stride: int = 1
 def one_body(xyz, faces, origin) -> tuple[np.ndarray, np.ndarray, np.ndarray, str]:
     """The derived mesh's largest body (by area) and what was left out ("" if nothing).
 
-    The input is one body, but the carve can cut a thin part's neck (cow: a leg tip
-    25 mm long, 352 faces, left hanging in the air); nothing could hold such a piece, and
-    its springs would make a plan whose holders do not join into one object."""
+    The input is one body, but the projection can cut what holds a part: a layer whose
+    loops on both sides are apart and join only between the two planes (cow along its K = 2
+    axis: two hoof tips, 412 faces, left hanging in the air). Nothing could hold such a
+    piece, and its springs would make a plan whose holders do not join into one object.
+    (A join the segmentation turned the wrong way, cow's tail and suzanne's ears at K = 6,
+    is no longer made: ``segmentation.forced_orientation``.)"""
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
 

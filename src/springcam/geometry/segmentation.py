@@ -361,16 +361,50 @@ def solve(weights, pairs, *, cones: int) -> tuple[np.ndarray, float, int]:
     return segment_graph(w, pairs, cones=cones)
 
 
-def forced_orientation(n_layers: int, pairs, face_layer=None, cap_faces=None) -> np.ndarray:
+def outer_loops(layered: LayeredMesh) -> tuple[np.ndarray, np.ndarray]:
+    """(below, above): per layer, how many of its slice loops on its lower and its upper
+    side bound material inside them (counter-clockwise seen from +z; hole loops left out).
+    A loop shorter than the slab height is not counted: a feature under the layering's
+    resolution, born within about a slab (a subdivided cheburashka had one of 3 mm at a
+    plane where its decimated working copy had none yet)."""
+    n = layered.n_layers
+    below, above = np.zeros(n, np.int64), np.zeros(n, np.int64)
+    v = layered.vertices
+    hs = np.asarray(layered.heights, float)
+    slab = float(np.median(np.diff(hs))) if len(hs) > 1 else float(np.ptp(v[:, 2]))
+    for s in layered.slices:
+        xy = v[s.loop, :2]
+        area2 = float(np.sum(xy[:, 0] * np.roll(xy[:, 1], -1) - np.roll(xy[:, 0], -1) * xy[:, 1]))
+        length = float(np.linalg.norm(xy - np.roll(xy, -1, axis=0), axis=1).sum())
+        if area2 <= 0.0 or length < slab:
+            continue
+        if s.above >= 0:
+            below[s.above] += 1
+        if s.below >= 0:
+            above[s.below] += 1
+    return below, above
+
+
+def forced_orientation(n_layers: int, pairs, face_layer=None, cap_faces=None,
+                       loops=None) -> np.ndarray:
     """(nl,) int: −1 for bottom caps, +1 for top caps, 0 for free layers (see module doc).
 
     pairs : (p, 2) adjacent layers, lower first. face_layer (m,) and cap_faces (m,) bool
-    (the end caps): a layer holding an end-cap face is never forced.
+    (the end caps): a layer holding an end-cap face is never forced. loops : optional
+    ``outer_loops`` counts. A layer that joins two outer loops below into one above (a tail
+    or an ear grown into the body) must expand: a surface whose faces all point up is a graph
+    over its outer side minus its inner side, which cannot be connected when the outer side
+    is two loops apart (cow's tail, suzanne's ears at K = 6: the projection cut them off).
+    A layer that splits one loop into two above must contract, for the same reason.
     """
     pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
     has_above = np.bincount(pairs[:, 0], minlength=n_layers) > 0
     has_below = np.bincount(pairs[:, 1], minlength=n_layers) > 0
     out = np.zeros(n_layers, dtype=np.int64)
+    if loops is not None:
+        below, above = (np.asarray(x, np.int64) for x in loops)
+        out[(below >= 2) & (above <= 1)] = -1
+        out[(above >= 2) & (below <= 1)] = 1
     out[has_above & ~has_below] = -1
     out[has_below & ~has_above] = 1
     if face_layer is not None and cap_faces is not None:
@@ -482,12 +516,14 @@ def segment(layered: LayeredMesh, *, cones: int = 4) -> Segmentation:
     cap_mask = end_cap_faces(layered.vertices, layered.faces)
     caps = np.nonzero(cap_mask)[0]
     w, cap_credit = layer_weights(layered.vertices, layered.faces, layered.face_layer, n)
-    forced = forced_orientation(n, layered.layer_pairs, layered.face_layer, cap_mask)
+    forced = forced_orientation(n, layered.layer_pairs, layered.face_layer, cap_mask,
+                                loops=outer_loops(layered))
     f, mismatch, switches, used = solve_oriented(w, layered.layer_pairs, cones=cones,
                                                  forced=forced)
     if used > cones:
-        log.warning("K = %d cones cannot close this shape's %d caps (tops and bottoms of its "
-                    "parts); using K = %d", cones, int(np.count_nonzero(forced)), used)
+        log.warning("K = %d cones cannot close this shape's %d caps and joins (tops and "
+                    "bottoms of its parts, where they meet); using K = %d", cones,
+                    int(np.count_nonzero(forced)), used)
     order = np.argsort(layered.layer_slab, kind="stable")
     rank = np.empty(n, dtype=np.int64)
     rank[order] = np.arange(n)
