@@ -642,7 +642,8 @@ def with_axis_fallback(analysis, attempt, *, analyze_kw: dict, stages: Stages,
 
 def springs_summary(spring_set, report=None) -> list[dict]:
     """plan.json ``springs``: [{id, clockwise, axis_xy, layout: {tries, phase_turns,
-    relax_turns, widened_layers}, sub_springs: [{id, f, turns, length_mm, z_range, layers, min_gap_mm}]}]."""
+    relax_turns, widened_layers, widest_spacing_mm}, sub_springs: [{id, f, turns,
+    length_mm, z_range, layers, min_gap_mm}]}]."""
     out = []
     for spring in spring_set.springs:
         out.append({
@@ -653,7 +654,8 @@ def springs_summary(spring_set, report=None) -> list[dict]:
             # whose every sub-spring packs) and how many were tried
             "layout": {"tries": int(spring.tries), "phase_turns": float(spring.phase_turns),
                        "relax_turns": None if spring.relax_turns is None
-                       else float(spring.relax_turns), "widened_layers": int(spring.widened)},
+                       else float(spring.relax_turns), "widened_layers": int(spring.widened),
+                       "widest_spacing_mm": round(float(spring.widest_mm), 3)},
             "sub_springs": [
                 {
                     "id": s.id,

@@ -57,7 +57,7 @@ def test_plan_writes_the_folder(tmp_path, fake_stages):
     assert ids == ["S1.1", "S1.2"]
     # the layout kept: the first one packs on this cone
     assert spring["layout"] == {"tries": 1, "phase_turns": 0.0, "relax_turns": 4.0,
-                                "widened_layers": 0}
+                                "widened_layers": 0, "widest_spacing_mm": 0.0}
     for s in spring["sub_springs"]:
         assert s["turns"] > 1 and s["length_mm"] > 0 and s["min_gap_mm"] >= 0.65
         assert s["z_range"][0] < s["z_range"][1]

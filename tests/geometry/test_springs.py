@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import os
 import sys
 from dataclasses import replace
@@ -194,6 +195,89 @@ def test_a_band_wound_closer_than_g_is_relaxed_less_there():
     # the steep layers are wound as before: the same turns below the shoulder
     below = [s for s in out.sub_springs if s.z_range[0] < 50]
     assert below and below[0].z_range[0] == pytest.approx(plain.sub_springs[0].z_range[0])
+
+
+def test_a_band_flatter_than_a_min_is_wound_wider_than_h_and_packs(monkeypatch):
+    """Windings h apart on a band of layers at f·n_z = 0.19 < a_min = 0.2 come 0.54 mm
+    apart, short of g: the same layers at h cannot pack, at any phase. Those layers are wound
+    wider (at most MAX_WIDEN·h) and the spring packs; the spring says how wide."""
+    from springcam.geometry import springs as S
+
+    steep, flat = 0.3 / math.sqrt(1 - 0.3**2), 0.19 / math.sqrt(1 - 0.19**2)
+
+    def r(z):
+        z = np.asarray(z, float)
+        return 60 - steep * np.minimum(z, 48) - flat * np.clip(z - 48, 0, 30) \
+            - steep * np.maximum(z - 78, 0)
+
+    shape = as_cone_shape(layered_revolution(r, height=H, slices=30, sections=96))
+    params = spring_params(a_min=0.2)
+    out = make_springs(shape, params)
+    report = verify_springs(out, raise_on_failure=False)
+    (spring,) = out.springs
+    assert report.ok and report.min_gap_mm >= params.g - S.GAP_TOL_MM
+    assert spring.widened > 0 and params.h < spring.widest_mm <= S.MAX_WIDEN * params.h + 1e-9
+    monkeypatch.setattr(S, "MAX_WIDEN", 1.0)  # at most h: no layout packs
+    assert not verify_springs(make_springs(shape, params), raise_on_failure=False).ok
+
+
+def test_labels_stay_in_order_where_a_lobe_grows_out_between_two():
+    """A lobe growing out of a contour between two carried labels is split at every step;
+    the halves used to round to their ends, equal labels sorted the arcs out of order, and
+    the winding jumped across the contour (branch: a 147 mm chord, crossing 3 windings)."""
+    from springcam.geometry import springs as S
+
+    def contour_at(z):
+        th = np.linspace(0, 2 * np.pi, 720, endpoint=False)
+        lobe = 200.0 * min(max(z / 30.0, 0.0), 1.0) * np.exp(-(np.angle(np.exp(1j * (th - 1.0))) / 0.08) ** 2)
+        return np.column_stack([(20 + lobe) * np.cos(th), (20 + lobe) * np.sin(th)]), 1
+
+    seam = S._track_seam(contour_at, 0.0, 40.0, np.array([1.0, 0.0]), knots=np.array([0.0, 40.0]),
+                         step_mm=0.25, spacing_mm=2.0, min_width=2.0, relax_mm=lambda z: 50.0)
+    for a in range(len(seam.z)):
+        lab, rel = seam.label[seam.off[a]:seam.off[a + 1]], seam.rel[seam.off[a]:seam.off[a + 1]]
+        assert np.all(np.diff(lab) > 0) and np.all(np.diff(rel) >= 0)
+    # the winding moves continuously with its label: no step between two near labels jumps
+    t = np.linspace(0.0, 1.0, 20001)[:-1]
+    for a in range(0, len(seam.z), 25):
+        pts = seam._point(np.full(len(t), a), t)
+        assert np.linalg.norm(np.diff(pts, axis=0), axis=1).max() < 0.25 * seam.per[a]
+
+
+def test_a_finger_narrower_than_the_strip_is_cut_across():
+    """A winding that runs out along a contour's finger 1 mm wide and back would fold its
+    strip (a web of hundredths of a mm, which CAM refuses): the finger is cut across by its
+    short chord; a polyline without one is left as it is."""
+    from springcam.geometry.springs import cut_excursions, strip_polygon
+
+    phi = np.linspace(0.0, 3.0, 3001)
+    rad = 30 + 2.7 * phi
+    th = 2 * np.pi * phi
+    xy = np.column_stack([rad * np.cos(th), rad * np.sin(th)])
+    pts = np.column_stack([xy, 13.0 * phi])
+    same = cut_excursions(pts, phi, 2.0, longest=80.0)
+    assert same[2] == 0 and same[0] is pts
+    # windings closer than d on a small contour are no finger (the proof reports them)
+    tight = np.column_stack([(5 + 1.5 * phi) * np.cos(th), (5 + 1.5 * phi) * np.sin(th), phi])
+    assert cut_excursions(tight, phi, 2.0, longest=80.0)[2] == 0
+    # a finger 12 mm long and 1 mm wide at φ = 1.5 (pointing outwards, then back)
+    k = int(np.searchsorted(phi, 1.5))
+    out = np.array([np.cos(th[k]), np.sin(th[k])])
+    side = np.array([-out[1], out[0]])
+    go = xy[k] + np.outer(np.linspace(0, 12, 25), out)
+    back = xy[k] + 1.0 * side + np.outer(np.linspace(12, 0, 25), out)
+    fxy = np.vstack([xy[:k + 1], go[1:], back, xy[k + 3:]])
+    fphi = np.concatenate([phi[:k + 1], np.linspace(phi[k], phi[k + 3], 51)[1:-1], phi[k + 3:]])
+    fpts = np.column_stack([fxy, 13.0 * fphi])
+    before = strip_polygon(fxy, fphi, 2.0)
+    assert len(before.interiors) > 0  # the strip folds round the finger: not one simple part
+    kept, kept_phi, cuts = cut_excursions(fpts, fphi, 2.0, longest=80.0)
+    assert cuts == 1 and len(kept) < len(fpts) and np.all(np.diff(kept_phi) > 0)
+    assert np.linalg.norm(kept[:, :2], axis=1).max() < rad.max() + 1.0  # the finger is gone
+    after = strip_polygon(kept[:, :2], kept_phi, 2.0)
+    plain = strip_polygon(xy, phi, 2.0)
+    assert after.geom_type == "Polygon" and not after.interiors
+    assert after.area == pytest.approx(plain.area, rel=0.01)
 
 
 def _side_by_side(a: LayeredMesh, b: LayeredMesh, dx: float) -> LayeredMesh:

@@ -104,8 +104,10 @@ def plan_cmd(
             console.print(
                 f"  {spring['id']}: wound at layout {lay['tries']} (windings cross the seam "
                 f"{lay['phase_turns']:g} turn later, labels relaxed over {lay['relax_turns']:g} "
-                f"turns, {lay.get('widened_layers', 0)} layer(s) wound less densely): the "
-                "earlier ones did not pack")
+                f"turns, {lay.get('widened_layers', 0)} layer(s) wound less densely"
+                + (f", windings up to {lay['widest_spacing_mm']:.1f} mm apart"
+                   if lay.get("widest_spacing_mm") else "")
+                + "): the earlier ones did not pack")
         for s in spring["sub_springs"]:
             console.print(
                 f"  {s['id']}: {s['turns']:.1f} turns, {s['length_mm']:.0f} mm, "

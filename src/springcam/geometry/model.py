@@ -322,11 +322,14 @@ class Spring:
     # the layout that was kept: where its windings cross the seam (turns after the first
     # try), how fast the labels relax (turns per perimeter; 0: even in arc length), and
     # how many layouts were tried before it (1: the first one packed), and in how many
-    # layers it winds less densely than the relaxation asked, to keep g between windings
+    # layers it winds less densely than the relaxation asked, to keep g between windings,
+    # and its widest winding spacing there (mm; 0: none widened; more than h where a layer
+    # at the slope bound needed it, see springs.MAX_WIDEN)
     phase_turns: float = 0.0
     relax_turns: float | None = None
     tries: int = 1
     widened: int = 0
+    widest_mm: float = 0.0
 
     def __post_init__(self):
         object.__setattr__(self, "axis_xy", frozen(self.axis_xy, np.float64))

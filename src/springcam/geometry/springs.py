@@ -65,6 +65,11 @@ log = logging.getLogger(__name__)
 
 #: target chord length of the spring polyline, mm (sagitta ≈ chord²/(8r): 0.02 mm at r = 6)
 CHORD_MM = 1.0
+#: a stretch that leaves and comes back within d is cut across when it is shorter than this
+#: many d (``cut_excursions``)
+EXCURSION_WIDTHS = 40.0
+#: labels closer than this are not split again (``_advance``)
+DU_MIN = 1e-9
 #: samples per turn, bounds
 MIN_SAMPLES_PER_TURN, MAX_SAMPLES_PER_TURN = 64, 2048
 #: a spring ends where area/perimeter of the contour drops below this many strip widths d:
@@ -130,6 +135,12 @@ PHASES = (0.0, 0.25, 0.5, 0.75)
 #: gap asks for times this, at most this many times per relaxation (``_wind``'s widen)
 WIDEN_MARGIN = 1.05
 WIDEN_TRIES = 2
+#: widest winding spacing a widen may give, in h: a layer the shape made exactly as steep as
+#: a_min leaves its windings c·h − d ≈ g + 0.14 mm apart (the 0.01 slope margin), which a
+#: winding not quite orthogonal to the contours uses up (branch lying down: 0.14-0.5 mm
+#: short over z = 16-30 mm at every layout; it packed only after the whole shape was made
+#: 0.05 steeper, and packs at its 4th layout with these layers up to 1.33 h apart)
+MAX_WIDEN = 1.4
 #: most turns a single spring may have (guards against a near-flat shape and a tiny h)
 MAX_TURNS = 5000
 
@@ -467,6 +478,10 @@ def _advance(prev: _Step | None, contour_at, z: float, seam_dir, spacing_mm: flo
         gap = np.diff(np.append(rel, per))
         du = np.diff(np.append(lab, 1.0))
         extra = np.maximum(np.ceil(gap / spacing_mm).astype(np.int64) - 1, 0)
+        # a label interval split so often that its halves would round to its ends stays
+        # whole (a lobe growing out between two labels, split at every step: equal labels
+        # then sorted the arcs out of order, and the winding jumped across the contour)
+        extra[du < DU_MIN * (extra + 1)] = 0
         if extra.any():
             rep = np.repeat(np.arange(len(rel)), extra)
             frac = (np.arange(int(extra.sum())) - np.repeat(np.cumsum(extra) - extra, extra) + 1) \
@@ -971,6 +986,10 @@ def _wind(spring_id, layers, params, pitch, seam_dir, clockwise, chord_mm, accep
                                  spring_id, phi[b] - phi[a], z[a])
                     continue
                 ph = phi[a:b + 1]
+                p, ph, cuts = cut_excursions(p, ph, params.d, longest=EXCURSION_WIDTHS * params.d)
+                if cuts:
+                    log.info("%s: %d stretch(es) narrower than the strip cut across at "
+                             "z = %.1f-%.1f mm", spring_id, cuts, p[0, 2], p[-1, 2])
                 p, ph = trim_crowded_ends(p, ph, params.d, params.g - GAP_TOL_MM, clockwise)
                 if len(p) < 2 or ph[-1] - ph[0] < MIN_SUB_TURNS:
                     continue
@@ -987,7 +1006,7 @@ def _wind(spring_id, layers, params, pitch, seam_dir, clockwise, chord_mm, accep
 
     def widen(check) -> bool:
         """Relax less where neighbouring windings came closer than g: the layers around
-        the gap get the spacing that gap asks for (at most h). Relaxation only adds turns
+        the gap get the spacing that gap asks for (at most MAX_WIDEN·h). Relaxation only adds turns
         for the shape's sake; where the labels drift along a contour that loses a lobe (a
         lying cylinder's top), the next winding passes a place less than a turn later."""
         nonlocal phib, hs
@@ -996,10 +1015,11 @@ def _wind(spring_id, layers, params, pitch, seam_dir, clockwise, chord_mm, accep
         grow = WIDEN_MARGIN * pitch / max(params.d + check.min_gap_mm, 0.1 * pitch)
         li = int(np.clip(np.searchsorted(zb, check.at_z, side="right") - 1, 0, len(layers) - 1))
         near = (zb[1:] >= check.at_z - 2 * hs[li]) & (zb[:-1] <= check.at_z + 2 * hs[li])
-        near &= hs < params.h
+        cap = MAX_WIDEN * params.h
+        near &= hs < cap
         if not near.any():
             return False
-        hs = np.where(near, np.minimum(hs * grow, params.h), hs)
+        hs = np.where(near, np.minimum(hs * grow, cap), hs)
         phib = _turns_at(zb, hs)
         log.info("%s: windings %.3f mm apart at z = %.1f mm; relaxed less there (spacing ×%.2f)",
                  spring_id, check.min_gap_mm, check.at_z, grow)
@@ -1055,7 +1075,9 @@ def _wind(spring_id, layers, params, pitch, seam_dir, clockwise, chord_mm, accep
                         log.info("%s: layout %d packs: windings cross the seam %g turn later, "
                                  "labels relaxed over %g turns, %d layer(s) relaxed less",
                                  spring_id, tries, psi, tau, less)
-                    return _proven(dataclasses.replace(spring, widened=less), checks), checks, True
+                    widest = float(hs[hs > base_hs].max()) if less else 0.0
+                    return _proven(dataclasses.replace(spring, widened=less, widest_mm=widest),
+                                   checks), checks, True
                 if first is None:
                     first = (spring, checks)
                 # a gap short of g: first relax less around it (same phase), then the next phase
@@ -1081,6 +1103,43 @@ def _proven(spring: Spring, checks) -> Spring:
     subs = tuple(dataclasses.replace(sub, min_gap_mm=float(c.min_gap_mm))
                  for sub, c in zip(spring.sub_springs, checks, strict=True))
     return dataclasses.replace(spring, sub_springs=subs)
+
+
+def cut_excursions(points: np.ndarray, phi: np.ndarray, reach: float, *,
+                   longest: float) -> tuple[np.ndarray, np.ndarray, int]:
+    """(points, phi, how many stretches were cut): every stretch of the polyline that leaves
+    and comes back within ``reach`` of where it left (a contour's finger narrower than the
+    strip, a zigzag where the winding turned back) replaced by the short chord across it.
+    The strip, buffered by d to one side, would fold over itself there: a web a few hundredths
+    of a millimetre wide that CAM must refuse (branch's top: fingers 10 mm long, 2 mm wide).
+    Only stretches shorter than ``longest`` and than half a turn are local enough to be one
+    (two windings closer than d are the proof's to report, not a finger)."""
+    from scipy.spatial import cKDTree
+
+    flat = points[:, :2]
+    if len(flat) < 4 or reach <= 0:
+        return points, phi, 0
+    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(flat, axis=0), axis=1))])
+    pairs = cKDTree(flat).query_pairs(reach, output_type="ndarray")
+    if not len(pairs):
+        return points, phi, 0
+    i, j = pairs.min(axis=1), pairs.max(axis=1)
+    chord = np.linalg.norm(flat[j] - flat[i], axis=1)
+    path = arc[j] - arc[i]
+    out = (path > 2.0 * reach + 2.0 * chord) & (path < longest) & (phi[j] - phi[i] < 0.5)
+    if not out.any():
+        return points, phi, 0
+    i, j = i[out], j[out]
+    # the union of the stretches: a point strictly inside one goes
+    order = np.argsort(i, kind="stable")
+    i, j = i[order], np.maximum.accumulate(j[order])
+    start = np.concatenate([[True], i[1:] >= j[:-1]])
+    lo, hi = i[start], np.maximum.reduceat(j, np.flatnonzero(start))
+    drop = np.zeros(len(flat), dtype=np.int64)
+    np.add.at(drop, lo + 1, 1)
+    np.add.at(drop, hi, -1)
+    keep = np.cumsum(drop) == 0
+    return points[keep], phi[keep], int(len(lo))
 
 
 def trim_crowded_ends(points: np.ndarray, phi: np.ndarray, d: float, need: float,
