@@ -549,3 +549,37 @@ def test_plates_given_without_auto_are_left_as_they_are():
     hold = build(shape, springs, plates=plates)
     assert len(hold.plates) == 4
     assert len(hold.groups([s.id for s in springs.sub_springs])) == 2
+
+
+def knob_case(solid_union):
+    """A drum with a knob on top 50 mm off its axis; one spring winds the drum and then
+    the knob (a sub-spring whose windings do not go round the spring's axis)."""
+    drum = trimesh.creation.cylinder(radius=40.0, height=60.0, sections=96)
+    drum.apply_translation((0, 0, 30.0))
+    knob = trimesh.creation.cylinder(radius=12.0, height=44.0, sections=64)
+    knob.apply_translation((50.0, 0, 78.0))
+    subs = (helix(38.0, 5.0, 55.0, 8.0, sid="S1.1"),
+            helix(10.0, 64.0, 96.0, 8.0, center=(50.0, 0.0), sid="S1.2"))
+    springs = SpringSet(springs=(Spring(id="S1", sub_springs=subs, axis_xy=np.array([0.0, 0.0])),),
+                        d=3.0, g=0.5, h=8.0, a_min=0.2)
+    return mesh_shape(solid_union(drum, knob)), springs
+
+
+def test_a_sub_spring_off_its_springs_axis_is_held_by_plates_through_its_own_middle(
+        solid_union, monkeypatch):
+    """Plates through a spring's axis cross a knob 50 mm off it within ±12° only, so no two
+    of them (20° apart at least) can hold its sub-spring twice per turn (cow's head at
+    K = 4 was left apart: the plan failed). Its windings' own middle gets plates too."""
+    from springcam.cam import holders as H
+
+    shape, springs = knob_case(solid_union)
+    centres = H.winding_centres(springs, {"S1": np.zeros(2)})
+    assert np.allclose(centres["S1.1"], 0.0)
+    assert np.allclose(centres["S1.2"], (50.0, 0.0), atol=0.5)
+    hold = build(shape, springs)
+    assert all(s.ok for s in hold.supports)
+    assert len(hold.groups(["S1.1", "S1.2"])) == 1
+    monkeypatch.setattr(H, "winding_centres", lambda springs, axes: {
+        sub.id: np.asarray(axes[sp.id]) for sp in springs.springs for sub in sp.sub_springs})
+    before = build(shape, springs)
+    assert not all(s.ok for s in before.supports)

@@ -376,6 +376,26 @@ def winding_angle(flat, axis_xy) -> np.ndarray:
     return np.unwrap(np.arctan2(p[:, 1], p[:, 0]))
 
 
+def winding_centres(springs, axes) -> dict:
+    """{sub-spring id: the point its windings go round}: its spring's axis, or the middle
+    of its own windings when they do not go round that axis by half their turns (a lobe far
+    off it: cow's head at K = 4, a sub-spring 45 mm off its spring's axis that no plate
+    through that axis crossed twice per turn, so the holders could not join it)."""
+    out = {}
+    for spring in springs.springs:
+        for sub in spring.sub_springs:
+            flat = np.asarray(sub.flat, dtype=np.float64)[:, :2]
+            axis = np.asarray(axes[spring.id], dtype=np.float64)
+            ang = winding_angle(flat, axis)
+            turned = abs(float(ang[-1] - ang[0])) / (2.0 * math.pi) if len(ang) else 0.0
+            if turned >= 0.5 * float(sub.turns):
+                out[sub.id] = axis
+            else:
+                lo, hi = flat.min(axis=0), flat.max(axis=0)
+                out[sub.id] = 0.5 * (lo + hi)
+    return out
+
+
 def line_crossings(flat, origin_xy, direction_xy) -> tuple[np.ndarray, np.ndarray]:
     """Where a polyline crosses an infinite line.
 
@@ -756,13 +776,14 @@ def _unit(angle_deg: float) -> np.ndarray:
 class _SupportModel:
     """Supports of every sub-spring by a set of plate lines (for choosing the plates)."""
 
-    def __init__(self, springs, axes):
+    def __init__(self, springs, axes, centres=None):
+        centres = winding_centres(springs, axes) if centres is None else centres
+        self.centres = centres
         self.curves = []
         for spring in springs.springs:
             for sub in spring.sub_springs:
                 flat = np.asarray(sub.flat)[:, :2]
-                self.curves.append((sub.id, spring.id, flat,
-                                    winding_angle(flat, axes[spring.id])))
+                self.curves.append((sub.id, spring.id, flat, winding_angle(flat, centres[sub.id])))
         self._cache: dict = {}
 
     def hits(self, spec: _PlateSpec):
@@ -852,7 +873,7 @@ def _too_parallel(spec: _PlateSpec, others, bounds, min_deg: float = 20.0,
 
 
 def choose_plates(springs, axes, centre, layout: _Layout, bounds, *,
-                  min_gap: float = 0.0) -> list[_PlateSpec]:
+                  min_gap: float = 0.0, centres=None) -> list[_PlateSpec]:
     """Plate lines for the whole object.
 
     1. main plates through the structure's centre (the paper's orthogonal planes): n = 2, 3
@@ -865,7 +886,7 @@ def choose_plates(springs, axes, centre, layout: _Layout, bounds, *,
     Every plate is the solid's whole cross-section, so a plate added for one spring passes
     through the others it meets and is slotted with the plates it crosses.
     """
-    model = _SupportModel(springs, axes)
+    model = _SupportModel(springs, axes, centres)
     c = (float(centre[0]), float(centre[1]))
     if layout.main_angles is not None:
         specs = [_PlateSpec(c, float(a) % 180.0, "") for a in layout.main_angles]
@@ -903,9 +924,13 @@ def choose_plates(springs, axes, centre, layout: _Layout, bounds, *,
         stats = model.stats(specs)
         if score[0] == len(model.curves):
             break
-        bad = {sp for _, sp, n, _, gap in stats
+        bad = {(sp, sub) for sub, sp, n, _, gap in stats
                if n < 2 or gap > MAX_SUPPORT_GAP_DEG + 1e-6}
-        cands = [cand for sid in sorted(bad) for cand in _plates_through(axes[sid], sid, [c])]
+        # through the unsupported spring's axis, and through the middle of a sub-spring's
+        # windings where they do not go round that axis
+        through = {(sp, tuple(np.round(model.centres[sub], 9))) for sp, sub in bad}
+        through |= {(sp, tuple(np.round(axes[sp], 9))) for sp, _ in bad}
+        cands = [cand for sid, pt in sorted(through) for cand in _plates_through(pt, sid, [c])]
         best, best_key = None, None
         for cand in cands:
             if _too_parallel(cand, specs, bounds, min_gap=min_gap):
@@ -972,18 +997,21 @@ def make_holders(
     all_subs = [(spring, sub) for spring in springs.springs for sub in spring.sub_springs]
     axes = {spring.id: _axis_point(shape, spring) for spring in springs.springs
             if spring.sub_springs}
+    centres = winding_centres(springs, axes)
     t_strip = float(spring_profile.thickness_mm)
     thick = float(holder_profile.thickness_mm)
     st = _Setting(
         mesh=mesh, all_subs=all_subs, axes=axes,
         centre=np.asarray(layout.centre if layout.centre is not None else
                           _structure_centre(shape, springs, mesh), dtype=np.float64),
-        sub_phi={sub.id: winding_angle(sub.flat, axes[spring.id]) for spring, sub in all_subs},
+        sub_phi={sub.id: winding_angle(sub.flat, centres[sub.id]) for _, sub in all_subs},
+        centres=centres,
         d=d, t_strip=t_strip, thick=thick, notch_h=t_strip + clearance_mm,
         clearance=float(clearance_mm), kerf=float(getattr(holder_profile, "kerf_mm", 0.0)),
         min_web=float(getattr(holder_profile, "min_web_mm", 0.0)),
         bounds=(mesh.bounds[0, :2], mesh.bounds[1, :2]), min_gap=2.0 * thick + 2.0 * d)
-    specs = choose_plates(springs, axes, st.centre, layout, st.bounds, min_gap=st.min_gap)
+    specs = choose_plates(springs, axes, st.centre, layout, st.bounds, min_gap=st.min_gap,
+                          centres=centres)
     hold = _build(st, specs, feet, foot_mm)
     if layout.auto:
         hold = _joined(st, specs, hold, feet, foot_mm)
@@ -1028,7 +1056,7 @@ class _Setting:
     all_subs: list  # [(spring, sub-spring)]
     axes: dict  # spring id → (2,) axis point
     centre: np.ndarray  # (2,) where the main plates cross
-    sub_phi: dict  # sub-spring id → winding angle per flat point
+    sub_phi: dict  # sub-spring id → winding angle per flat point (about its centre)
     d: float
     t_strip: float
     thick: float
@@ -1038,6 +1066,7 @@ class _Setting:
     min_web: float
     bounds: tuple  # (lo, hi) xy of the solid
     min_gap: float  # plates (nearly) parallel keep this far apart
+    centres: dict = field(default_factory=dict)  # sub id → ``winding_centres``
 
     @property
     def spring_of(self) -> dict:
@@ -1052,8 +1081,14 @@ def _joining_plates(st: _Setting, specs, hold: Holders, groups) -> list[_PlateSp
     group_of = {n: k for k, g in enumerate(groups) for n in g}
     loose = sorted({spring_of[n] for g in groups[1:] for n in g if n in spring_of})
     held = sorted({spring_of[n] for n in groups[0] if n in spring_of})
-    cands = [cand for sid in loose for cand in
-             _plates_through(st.axes[sid], sid, [st.centre] + [st.axes[s] for s in held])]
+    towards = [st.centre] + [st.axes[s] for s in held]
+    cands = [cand for sid in loose for cand in _plates_through(st.axes[sid], sid, towards)]
+    # and through the middle of a loose sub-spring's windings that do not go round its
+    # spring's axis
+    off = sorted({(spring_of[n], tuple(np.round(st.centres[n], 9))) for g in groups[1:]
+                  for n in g if n in spring_of and n in st.centres
+                  and not np.allclose(st.centres[n], st.axes[spring_of[n]])})
+    cands += [cand for sid, pt in off for cand in _plates_through(pt, sid, towards)]
     lim = max(0.5 * st.d, st.notch_h)
     ranked = []
     for cand in cands:
