@@ -38,6 +38,7 @@ import numpy as np
 
 from springcam.errors import InputError, SolverError
 from springcam.geometry.model import LayeredMesh, Segmentation
+from springcam.geometry.regions import loop_signs
 
 log = logging.getLogger(__name__)
 
@@ -372,11 +373,11 @@ def outer_loops(layered: LayeredMesh) -> tuple[np.ndarray, np.ndarray]:
     v = layered.vertices
     hs = np.asarray(layered.heights, float)
     slab = float(np.median(np.diff(hs))) if len(hs) > 1 else float(np.ptp(v[:, 2]))
-    for s in layered.slices:
+    signs = loop_signs(v, [s.loop for s in layered.slices])
+    for s, sign in zip(layered.slices, signs, strict=True):
         xy = v[s.loop, :2]
-        area2 = float(np.sum(xy[:, 0] * np.roll(xy[:, 1], -1) - np.roll(xy[:, 0], -1) * xy[:, 1]))
         length = float(np.linalg.norm(xy - np.roll(xy, -1, axis=0), axis=1).sum())
-        if area2 <= 0.0 or length < slab:
+        if sign <= 0 or length < slab:
             continue
         if s.above >= 0:
             below[s.above] += 1
