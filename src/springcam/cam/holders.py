@@ -381,18 +381,21 @@ def winding_centres(springs, axes) -> dict:
     of its own windings when they do not go round that axis by half their turns (a lobe far
     off it: cow's head at K = 4, a sub-spring 45 mm off its spring's axis that no plate
     through that axis crossed twice per turn, so the holders could not join it)."""
+    def turns_round(flat, point) -> float:
+        ang = winding_angle(flat, point)
+        return abs(float(ang[-1] - ang[0])) / (2.0 * math.pi) if len(ang) else 0.0
+
     out = {}
     for spring in springs.springs:
         for sub in spring.sub_springs:
             flat = np.asarray(sub.flat, dtype=np.float64)[:, :2]
             axis = np.asarray(axes[spring.id], dtype=np.float64)
-            ang = winding_angle(flat, axis)
-            turned = abs(float(ang[-1] - ang[0])) / (2.0 * math.pi) if len(ang) else 0.0
-            if turned >= 0.5 * float(sub.turns):
-                out[sub.id] = axis
-            else:
-                lo, hi = flat.min(axis=0), flat.max(axis=0)
-                out[sub.id] = 0.5 * (lo + hi)
+            out[sub.id] = axis
+            round_axis = turns_round(flat, axis)
+            if len(flat) and round_axis < 0.5 * float(sub.turns):
+                middle = 0.5 * (flat.min(axis=0) + flat.max(axis=0))
+                if turns_round(flat, middle) > round_axis:
+                    out[sub.id] = middle
     return out
 
 
