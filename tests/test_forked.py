@@ -31,6 +31,22 @@ def test_one_job_works_in_this_process(monkeypatch):
     assert {pid for pid in forked.forked_map(lambda i: os.getpid(), 3)} == {os.getpid()}
 
 
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="forks on Linux only")
+def test_without_processes_to_fork_the_pieces_run_here_and_nothing_stays_open(monkeypatch):
+    """A sandbox that refuses fork (EAGAIN): the same results in this process, as the pool
+    before gave, and the pipe made for the child is closed again."""
+    monkeypatch.setattr(forked, "cores", lambda: 4)
+
+    def refuse():
+        raise BlockingIOError(11, "Resource temporarily unavailable")
+
+    monkeypatch.setattr(forked.os, "fork", refuse)
+    before = len(os.listdir("/proc/self/fd"))
+    got = forked.forked_map(lambda i: (os.getpid(), i * i), 6)
+    assert got == [(os.getpid(), i * i) for i in range(6)]
+    assert len(os.listdir("/proc/self/fd")) == before
+
+
 def test_a_piece_that_fails_raises_its_error_here(monkeypatch):
     monkeypatch.setattr(forked, "cores", lambda: 2)
 

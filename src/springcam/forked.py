@@ -99,7 +99,12 @@ class _Child:
     def __init__(self, fn):
         read, write = os.pipe()
         _before_fork()
-        pid = os.fork()
+        try:
+            pid = os.fork()
+        except OSError:  # no process to be had: nothing may stay open
+            os.close(read)
+            os.close(write)
+            raise
         if pid == 0:  # the child: never returns
             code = 0
             try:
@@ -167,8 +172,12 @@ def forked_map(fn, n: int, *, order=None) -> list:
     shares = [order[w::workers] for w in range(workers)]
     children = []
     try:
-        for share in shares[1:]:
-            children.append(_Child(lambda share=share: [fn(i) for i in share]))
+        try:
+            for share in shares[1:]:
+                children.append(_Child(lambda share=share: [fn(i) for i in share]))
+        except OSError as exc:  # no processes here (a sandbox): the same results, in turn
+            log.info("working in this process (%s)", exc)
+            return [fn(i) for i in range(n)]
         mine = [fn(i) for i in shares[0]]  # this process takes the first share
         done = [mine] + [c.result() for c in children]
     finally:
