@@ -74,3 +74,37 @@ def test_plan_files_are_readable_by_others_under_umask_022(planned):
     for p in [out, *out.rglob("*")]:
         mode = stat.S_IMODE(p.stat().st_mode)
         assert mode == (0o755 if p.is_dir() else 0o644), (p, oct(mode))
+
+
+@pytest.mark.slow
+def test_geometry_files_drawn_beside_cam_are_those_of_the_final_geometry(planned, tmp_path):
+    """springs.obj and the previews are drawn by a worker while CAM runs; when CAM's
+    geometry is not the one drawn (a part left out), they are drawn again from it."""
+    import dataclasses
+
+    from springcam.export.springs_obj import springs_obj
+
+    out, _, result = planned
+    geo = result.geometry
+    assert (out / "springs.obj").read_text() == springs_obj(geo.springs)
+    ahead = pipeline._PreviewsAhead()
+    ahead.start(geo)
+    drawn = ahead.folder
+    (tmp_path / "same").mkdir()
+    names = ahead.write_into(geo, tmp_path / "same")
+    assert {"springs.obj", "optimized.ply", "preview/springs.png"} <= set(names)
+    assert {p.relative_to(tmp_path / "same").as_posix()
+            for p in (tmp_path / "same").rglob("*") if p.is_file()} == set(names)
+    assert (tmp_path / "same" / "springs.obj").read_text() == springs_obj(geo.springs)
+    assert not drawn.exists()  # the worker's folder is gone
+
+    left = geo.springs.sub_springs[-1].id
+    fewer = dataclasses.replace(geo, springs=geo.springs.without([left]))
+    ahead.start(geo)
+    drawn = ahead.folder
+    (tmp_path / "fewer").mkdir()
+    ahead.write_into(fewer, tmp_path / "fewer")
+    text = (tmp_path / "fewer" / "springs.obj").read_text()
+    assert text == springs_obj(fewer.springs) != springs_obj(geo.springs)
+    assert not drawn.exists()
+    ahead.cancel()  # nothing left to stop

@@ -721,21 +721,44 @@ def plan(path, *, out_dir, stages: Stages | None = None, **options) -> PlanResul
 def _plan_files(path, out_dir, geo, options, cam_kw, export_kw, stages, step) -> PlanResult:
     """``plan`` from CAM on: make_cam (fitted to the sheet), then every file into a staging
     folder that replaces ``out_dir`` only when all are written."""
+    previews = _PreviewsAhead()  # springs.obj, optimized.ply and previews, beside CAM
+    try:
+        geo, cam = _fitted_cam(geo, options, cam_kw, stages, on_holders=step.start,
+                               on_geometry=previews.start)
+        return _write_plan(path, out_dir, geo, cam, export_kw, stages, step, previews)
+    finally:
+        previews.cancel()
+
+
+def _write_plan(path, out_dir, geo, cam, export_kw, stages, step, previews) -> PlanResult:
+    """Every file of the plan into a staging folder that replaces ``out_dir`` when all are
+    written; plan.json last."""
     import json
 
     from springcam.export.files import staged_output
+    from springcam.forked import Beside
 
-    geo, cam = _fitted_cam(geo, options, cam_kw, stages, on_holders=step.start)
     cam_files: dict = {}
 
     def _write_cam(geo_, folder):
-        cam_files.update(export_cam(cam, folder, stages=stages, **export_kw))
-        solid_files, check = _write_holder_solids(cam, geo_, folder, stages, step)
+        cam_files.update(export_cam(cam, folder, stages=stages, guide=False, **export_kw))
+        # the guide (matplotlib, 1-4 s) is drawn by a worker beside the holder solids
+        guide = Beside(lambda: write_guide(cam, cam_files["sheets"], folder))
+        try:
+            solid_files, check = _write_holder_solids(cam, geo_, folder, stages, step)
+            with stages.stage("cam: guide"):  # what is left of it once the solids are written
+                cam_files["files"].append(guide.result())
+        finally:
+            guide.cancel()
         if check is not None:
             cam_files["assembly_check"] = check
         return list(cam_files["files"]) + solid_files
 
-    writers = [_write_geometry_files, _write_cam]
+    def _write_geometry(geo_, folder):
+        with stages.stage("write: previews"):  # what is left of them once CAM is done
+            return previews.write_into(geo_, folder)
+
+    writers = [_write_geometry, _write_cam]
     summary: dict = {"input": _input_path(path)}
     summary.update(_report_sections(geo))
     p = geo.params
@@ -764,6 +787,60 @@ def _plan_files(path, out_dir, geo, options, cam_kw, export_kw, stages, step) ->
         (tmp / "plan.json").write_text(json.dumps(summary, indent=2, default=_json_default) + "\n")
     summary["timings_s"] = dict(stages.timings_s)
     return PlanResult(str(out_dir), tuple(files), summary, geo, dict(stages.timings_s))
+
+
+class _PreviewsAhead:
+    """The geometry's files (``_write_geometry_files``: springs.obj, optimized.ply and the
+    matplotlib previews, 2-3 s), drawn by a forked worker into a folder of its own while
+    this process runs CAM, and moved into the staging folder when it is written. A start
+    for geometry planned again (lower, for the sheet) cancels the one before; when the
+    final geometry is not the one drawn (CAM left a part out), the files are written here."""
+
+    def __init__(self):
+        self.ahead = None
+        self.folder = None
+        self.geo = None
+
+    def start(self, geo) -> None:
+        import tempfile
+        from pathlib import Path
+
+        from springcam.forked import Beside
+
+        self.cancel()
+        self.geo = geo
+        self.folder = folder = Path(tempfile.mkdtemp(prefix="springcam-previews-"))
+        self.ahead = Beside(lambda: _write_geometry_files(geo, folder))
+
+    def _same(self, geo) -> bool:
+        drawn = self.geo
+        return drawn is not None and all(
+            getattr(geo, k) is getattr(drawn, k) for k in ("shape", "springs", "analysis"))
+
+    def write_into(self, geo, folder) -> list[str]:
+        """The geometry files of ``geo`` in ``folder``: the worker's, when it drew ``geo``."""
+        import shutil
+
+        if self.ahead is None or not self._same(geo):
+            self.cancel()
+            return _write_geometry_files(geo, folder)
+        names = self.ahead.result()
+        self.ahead = None
+        for name in names:
+            (folder / name).parent.mkdir(parents=True, exist_ok=True)
+            shutil.move(str(self.folder / name), str(folder / name))
+        self.cancel()
+        return names
+
+    def cancel(self) -> None:
+        import shutil
+
+        if self.ahead is not None:
+            self.ahead.cancel()  # a no-op once it has finished
+            self.ahead = None
+        if self.folder is not None:
+            shutil.rmtree(self.folder, ignore_errors=True)
+            self.folder = None
 
 
 class _StepAhead:
@@ -811,17 +888,20 @@ class _StepAhead:
 
 
 def _fitted_cam(geo: PlanGeometry, options: dict, cam_kw: dict, stages: Stages,
-                on_holders=None):
+                on_holders=None, on_geometry=None):
     """``make_cam`` of ``geo``; when a part is too big for its sheet and the user gave no
     height, the object is planned again (same mesh and axis) at the height that fits it,
     and a note in ``geo.notes`` says so: the default height is a size, not something the
-    user asked for."""
+    user asked for. ``on_geometry(geo)`` is called before each try (``plan`` starts the
+    geometry's files there, beside CAM)."""
     import dataclasses
 
     from springcam.errors import PartTooBigError
 
     notes: list[str] = []
     for k in range(FIT_TRIES + 1):
+        if on_geometry is not None:
+            on_geometry(geo)
         try:
             cam = make_cam(geo.springs, geo.shape,
                            spring_profile=options.get("spring_profile") or geo.params.profile
@@ -1282,20 +1362,26 @@ def export_cam(cam: CamResult, folder, *, origin=(0.0, 0.0), dxf_r12: bool = Fal
     files = [f for fs in files_by_sheet.values() for f in fs]
     if guide:
         with stages.stage("cam: guide"):
-            from dataclasses import replace
-
-            from springcam.export.files import atomic_write_bytes
-            from springcam.export.guide import assembly_pdf
-
-            timed = tuple(  # the guide shows the same times as plan.json
-                replace(st, estimated_s=info[st.sheet_id]["estimated_s"])
-                if "estimated_s" in info.get(st.sheet_id, {}) else st
-                for st in cam.stats
-            )  # fmt: skip
-            atomic_write_bytes(Path(folder) / "assembly.pdf",
-                               assembly_pdf(replace(cam, stats=timed)))  # fmt: skip
-            files.append("assembly.pdf")
+            files.append(write_guide(cam, info, folder))
     return {"files": files, "sheets": info}
+
+
+def write_guide(cam: CamResult, sheets_info: dict, folder) -> str:
+    """``folder/assembly.pdf`` (atomically), showing the sheet times of ``sheets_info`` (the
+    ``"sheets"`` of ``export_cam``: the same times as plan.json); returns its name."""
+    from dataclasses import replace
+    from pathlib import Path
+
+    from springcam.export.files import atomic_write_bytes
+    from springcam.export.guide import assembly_pdf
+
+    timed = tuple(
+        replace(st, estimated_s=sheets_info[st.sheet_id]["estimated_s"])
+        if "estimated_s" in sheets_info.get(st.sheet_id, {}) else st
+        for st in cam.stats
+    )  # fmt: skip
+    atomic_write_bytes(Path(folder) / "assembly.pdf", assembly_pdf(replace(cam, stats=timed)))
+    return "assembly.pdf"
 
 
 def cam_summary(cam: CamResult, exported: dict | None = None) -> dict:

@@ -233,6 +233,11 @@ def test_the_step_from_its_own_process_is_the_step_written_here(cone, tmp_path):
     assert np.isclose(back.volume, here.volume, rtol=1e-9)
     expected = sum(p.polygon.area for p in holders.pieces) * holders.thickness
     assert np.isclose(back.volume, expected, rtol=1e-6)
+    text = path.read_text()  # an assembly "holders" with one part per piece, named by its id
+    assert "PRODUCT('holders'" in text and "SI_UNIT(.MILLI.,.METRE.)" in text
+    assert all(f"PRODUCT('{p.id}'" in text for p in holders.pieces)
+    assert text.count("NEXT_ASSEMBLY_USAGE_OCCURRENCE") == len(holders.pieces)
+    assert all(s.is_valid for s in back.solids())
 
 
 def test_a_failing_step_export_says_why(cone, tmp_path):

@@ -1,9 +1,9 @@
 """3D output: holder plates as solids (STEP/STL) and the assembled model (GLB) + its check.
 
-* ``holder_solids`` / ``write_holder_files``: every holder piece as a build123d solid
-  (algebra mode: ``Location(plane) * extrude(Polygon(...) - Polygon(hole), T)``), placed in
-  the spring frame, written to ``holders.step`` and ``holders.stl`` (atomically).
-  build123d/OCP is imported inside these functions only.
+* ``write_holder_files``: every holder piece as an OCCT solid (its outline extruded by T,
+  placed in the spring frame), written to ``holders.step`` (one named part per piece) and
+  ``holders.stl`` (atomically); ``holder_solids`` gives the same solids as build123d
+  objects. OCP/build123d is imported inside these functions only.
 * ``strip_mesh`` / ``holder_mesh``: fast triangle meshes (numpy ribbon tube for a strip:
   its d × t profile swept along the 3D polyline; manifold3d extrusion for a plate).
 * ``assembly_scene`` / ``write_assembly_glb``: one node per part, coloured per kind; the
@@ -52,7 +52,10 @@ COLOURS = {
 ASSEMBLY_TOLERANCE_MM = 0.25
 
 
-# ----------------------------------------------------------------------------- build123d
+# ----------------------------------------------------------------------------- solids (OCP)
+# The solids are made and written with OCP (OCCT's bindings, which build123d wraps) directly:
+# build123d's import alone is 2 s and its Polygon/extrude/Location copies and cleans each
+# shape; the same STEP (products, volume, placement) came in 4 s instead of 12 (spot).
 
 
 def _rings(polygon):
@@ -62,29 +65,55 @@ def _rings(polygon):
     return ext, holes
 
 
-def holder_solid(piece, *, thickness: float | None = None):
-    """One holder piece → a build123d ``Part`` placed in the spring frame.
+def _occ_piece(piece, thick: float):
+    """One holder piece as an OCCT solid in its plate's frame (the (u, z) outline extruded
+    by the plate thickness, centred on the plane) and the location placing it in the
+    spring frame: (TopoDS_Solid, TopLoc_Location)."""
+    from OCP.BRepBuilderAPI import BRepBuilderAPI_MakeFace, BRepBuilderAPI_MakePolygon
+    from OCP.BRepPrimAPI import BRepPrimAPI_MakePrism
+    from OCP.gp import gp_Ax3, gp_Dir, gp_Pnt, gp_Trsf, gp_Vec
+    from OCP.TopLoc import TopLoc_Location
+    from OCP.TopoDS import TopoDS
 
-    The (u, z) outline is extruded by the plate thickness, centred on the plate's plane.
-    """
+    def wire(ring):
+        mp = BRepBuilderAPI_MakePolygon()
+        for x, y in ring:
+            mp.Add(gp_Pnt(float(x), float(y), -thick / 2))
+        mp.Close()
+        return mp.Wire()
+
+    # counter-clockwise outline, clockwise holes: the face's normal is +z and the holes cut
+    ext, holes = _rings(shapely.orient_polygons(piece.polygon))
+    face = BRepBuilderAPI_MakeFace(wire(ext), True)
+    for hole in holes:
+        face.Add(wire(hole))
+    if not face.IsDone():
+        raise GeometryError(f"holder piece {piece.id}: its outline makes no face")
+    solid = BRepPrimAPI_MakePrism(face.Face(), gp_Vec(0.0, 0.0, thick)).Shape()
+    pl = piece.placement
+    plane = gp_Ax3(gp_Pnt(*map(float, pl.origin)), gp_Dir(*map(float, pl.normal)),
+                   gp_Dir(*map(float, pl.direction)))
+    to_world = gp_Trsf()
+    to_world.SetTransformation(plane)  # world → plane
+    to_world.Invert()
+    return TopoDS.Solid(solid), TopLoc_Location(to_world)
+
+
+def holder_solid(piece, *, thickness: float | None = None):
+    """One holder piece → a build123d ``Solid`` placed in the spring frame, labelled with
+    the piece's id (for scripts that go on in build123d)."""
     import build123d as bd
+    from OCP.TopoDS import TopoDS
 
     thick = float(thickness if thickness is not None else piece.placement.thickness)
-    # counter-clockwise outline: the face's normal is +z (a clockwise one would extrude down)
-    ext, holes = _rings(shapely.orient_polygons(piece.polygon))
-    sketch = bd.Polygon(*[tuple(p) for p in ext])
-    for hole in holes:
-        sketch = sketch - bd.Polygon(*[tuple(p) for p in hole])
-    solid = bd.Pos(0, 0, -thick / 2) * bd.extrude(sketch, amount=thick, dir=(0, 0, 1))
-    pl = piece.placement
-    plane = bd.Plane(origin=tuple(pl.origin), x_dir=tuple(pl.direction), z_dir=tuple(pl.normal))
-    placed = bd.Location(plane) * solid
+    solid, loc = _occ_piece(piece, thick)
+    placed = bd.Solid(TopoDS.Solid(solid.Moved(loc)))
     placed.label = piece.id
     return placed
 
 
 def holder_solids(holders) -> tuple:
-    """Every holder piece as a placed build123d ``Part`` (order of ``holders.pieces``)."""
+    """Every holder piece as a placed build123d ``Solid`` (order of ``holders.pieces``)."""
     return tuple(holder_solid(p, thickness=holders.thickness) for p in holders.pieces)
 
 
@@ -107,14 +136,58 @@ def write_holder_files(holders, step_path, stl_path=None) -> dict[str, Path]:
 
 
 def write_holder_step(holders, path) -> Path:
-    """``holders.step``: every piece a labelled build123d solid (atomically)."""
+    """``holders.step`` (AP214, mm), atomically: an assembly "holders" with one part per
+    piece, each named by its id (the names CAD shows), placed in the spring frame."""
     import io
 
-    import build123d as bd
+    from OCP.APIHeaderSection import APIHeaderSection_MakeHeader
+    from OCP.IFSelect import IFSelect_ReturnStatus
+    from OCP.Interface import Interface_Static
+    from OCP.Message import Message, Message_Gravity
+    from OCP.STEPCAFControl import STEPCAFControl_Controller, STEPCAFControl_Writer
+    from OCP.STEPControl import STEPControl_StepModelType
+    from OCP.TCollection import TCollection_ExtendedString, TCollection_HAsciiString
+    from OCP.TDataStd import TDataStd_Name
+    from OCP.TDocStd import TDocStd_Document
+    from OCP.XCAFApp import XCAFApp_Application
+    from OCP.XCAFDoc import XCAFDoc_DocumentTool
+    from OCP.XSControl import XSControl_WorkSession
 
-    compound = holders_compound(holders)
+    if not holders.pieces:
+        raise GeometryError("no holder pieces to export; make_holders returned none")
+    path = Path(path)
+    doc = TDocStd_Document(TCollection_ExtendedString("XmlOcaf"))
+    app = XCAFApp_Application.GetApplication_s()
+    app.NewDocument(TCollection_ExtendedString("MDTV-XCAF"), doc)
+    app.InitDocument(doc)
+    XCAFDoc_DocumentTool.SetLengthUnit_s(doc, 0.001)  # mm
+    tool = XCAFDoc_DocumentTool.ShapeTool_s(doc.Main())
+    tool.SetAutoNaming_s(False)
+    assembly = tool.NewShape()
+    TDataStd_Name.Set_s(assembly, TCollection_ExtendedString("holders"))
+    for piece in holders.pieces:
+        solid, loc = _occ_piece(piece, float(holders.thickness))
+        part = tool.AddShape(solid, False)
+        TDataStd_Name.Set_s(part, TCollection_ExtendedString(piece.id))
+        TDataStd_Name.Set_s(tool.AddComponent(assembly, part, loc),
+                            TCollection_ExtendedString(piece.id))
+    tool.UpdateAssemblies()
+
+    for printer in Message.DefaultMessenger_s().Printers():  # OCCT's console chatter
+        printer.SetTraceLevel(Message_Gravity.Message_Fail)
+    STEPCAFControl_Controller.Init_s()
+    writer = STEPCAFControl_Writer(XSControl_WorkSession(), False)
+    writer.SetNameMode(True)
+    header = APIHeaderSection_MakeHeader(writer.Writer().Model())
+    if not header.IsDone():
+        header = APIHeaderSection_MakeHeader(0)
+        header.Apply(writer.Writer().Model())
+    header.SetName(TCollection_HAsciiString("holders"))
+    header.SetOriginatingSystem(TCollection_HAsciiString("springcam"))
+    Interface_Static.SetIVal_s("write.surfacecurve.mode", 1)  # pcurves, as CAD expects
+    writer.Transfer(doc, STEPControl_StepModelType.STEPControl_AsIs)
     buf = io.BytesIO()
-    if not bd.export_step(compound, buf):
+    if writer.WriteStream(buf) != IFSelect_ReturnStatus.IFSelect_RetDone:
         raise GeometryError(f"{path}: STEP export of the holders failed")
     return atomic_write_bytes(path, buf.getvalue())
 

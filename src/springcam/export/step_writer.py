@@ -1,8 +1,7 @@
 """``holders.step`` written by a process of its own while ``plan`` writes the other files.
 
-OCCT's STEP transfer holds the GIL, and with build123d's import it is 3-7 s of a plan
-(cheburashka: 7.3 s of 24 s), so it runs beside the sheets, the guide and the previews on
-the second core. The child is ``python -m springcam.export.step_writer PATH`` reading the
+OCCT's STEP transfer holds the GIL, and with OCP's import it is 2-5 s of a plan (spot:
+4 s), so it runs beside the sheets, the guide and the previews on the second core. The child is ``python -m springcam.export.step_writer PATH`` reading the
 pickled ``Holders`` on stdin: a fresh interpreter that imports nothing of the caller's
 ``__main__`` (multiprocessing's spawn would re-run a user's script without a main guard).
 
