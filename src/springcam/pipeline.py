@@ -1283,24 +1283,37 @@ LOOSE_MAX_SHARE = 0.05
 
 def _standing_holders(shape, springs, sp, hp, clearance_mm, plates):
     """``make_holders``; when the assembly would tip over, every plate on a flat foot (a
-    wider stance), as low as helps."""
+    wider stance), as low as helps: the foot heights ``FOOT_HEIGHTS`` are judged on
+    ``holders.footed`` stand-ins of the plates first, and only those that may stand are
+    built (each build is 1-2 s of thin-web repair)."""
     from springcam.cam import holders as holders_mod
     from springcam.cam.structure import check_structure
 
+    def stands(h) -> bool:
+        return check_structure(h, springs, strip_thickness=sp.thickness_mm).stands
+
     hold = holders_mod.make_holders(shape, springs, spring_profile=sp, holder_profile=hp,
                                     clearance_mm=clearance_mm, plates=plates)
-    if check_structure(hold, springs, strip_thickness=sp.thickness_mm).stands:
+    if stands(hold):
         return hold
-    for k in (2.0, 5.0, 10.0, 20.0):
+    heights = [k * hp.thickness_mm for k in FOOT_HEIGHTS]
+    likely = [h for h in heights if stands(holders_mod.footed(
+        hold, shape, springs, strip_thickness=sp.thickness_mm, foot_mm=h))]
+    # from the lowest foot that may stand up (the stand-in misses the notches and webs);
+    # the highest alone when none may: a lower one stands less
+    for h in heights[heights.index(likely[0]):] if likely else heights[-1:]:
         wide = holders_mod.make_holders(
             shape, springs, spring_profile=sp, holder_profile=hp,
-            clearance_mm=clearance_mm, plates=plates, feet="all",
-            foot_mm=k * hp.thickness_mm)
-        if check_structure(wide, springs, strip_thickness=sp.thickness_mm).stands:
+            clearance_mm=clearance_mm, plates=plates, feet="all", foot_mm=h)
+        if stands(wide):
             log.warning("the assembly would tip over on its plates' bottoms; every "
-                        "plate gets a flat foot %.0f mm high", k * hp.thickness_mm)
+                        "plate gets a flat foot %.0f mm high", h)
             return wide
     return hold
+
+
+#: the flat feet ``_standing_holders`` tries, in plate thicknesses above a section's bottom
+FOOT_HEIGHTS = (2.0, 5.0, 10.0, 20.0)
 
 
 def _length_share(springs, ids) -> float:

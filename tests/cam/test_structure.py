@@ -96,3 +96,23 @@ def test_flat_feet_widen_the_stance():
         assert bottom.length > 10.0 or bottom.area > 0  # a flat edge, not a point
     with pytest.raises(Exception, match="feet"):
         build(shape, springs, feet="some")
+
+
+def test_the_footed_stand_in_stands_as_the_footed_build_does():
+    """``holders.footed`` (how ``make_cam`` picks a foot height without building each):
+    its stance and margin are those of the plates built with that foot."""
+    from springcam.cam.holders import footed
+
+    shape, springs = cone_case()
+    low = build(shape, springs)
+    t = PROFILE.thickness_mm
+    for h in (2.0 * t, 5.0 * t, 20.0 * t):
+        real = check_structure(build(shape, springs, feet="all", foot_mm=h), springs,
+                               strip_thickness=t)
+        guess = check_structure(footed(low, shape, springs, strip_thickness=t, foot_mm=h),
+                                springs, strip_thickness=t)
+        assert guess.margin_mm == pytest.approx(real.margin_mm, abs=0.5)
+        assert guess.support_area_mm2 == pytest.approx(real.support_area_mm2, rel=0.05)
+        assert guess.stands == real.stands
+    plain = check_structure(low, springs, strip_thickness=t)
+    assert guess.support_area_mm2 > 10 * max(plain.support_area_mm2, 1.0)

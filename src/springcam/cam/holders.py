@@ -1161,8 +1161,7 @@ def _build(st: _Setting, specs, feet: str, foot_mm) -> Holders:
     play = 0.5 * clearance_mm
     # 1. every plate's section (the whole solid's cross-section in its plane), with a flat
     #    foot down to the table (the lowest strip's underside, if that hangs lower)
-    z_table = min([float(mesh.bounds[0, 2])] +
-                  [float(np.asarray(sub.points)[:, 2].min()) - t_strip / 2 for _, sub in all_subs])
+    z_table = _table_z(float(mesh.bounds[0, 2]), [sub for _, sub in all_subs], t_strip)
     sections = []
     for spec in specs:
         e2 = _unit(spec.angle)
@@ -1452,6 +1451,38 @@ def _most(items) -> str:
         return ""
     vals, counts = np.unique(np.asarray(items, dtype=object).astype(str), return_counts=True)
     return str(vals[int(np.argmax(counts))])
+
+
+def _table_z(z_bottom: float, subs, t_strip: float) -> float:
+    """Where the table is: the solid's bottom, or the lowest strip's underside if that
+    hangs lower."""
+    return min([float(z_bottom)] +
+               [float(np.asarray(sub.points)[:, 2].min()) - t_strip / 2 for sub in subs])
+
+
+def footed(hold: Holders, shape, springs, *, strip_thickness: float, foot_mm: float) -> Holders:
+    """``hold`` as it would stand with every plate on a flat foot ``foot_mm`` high
+    (``make_holders(feet="all")``): the foot ``_with_foot`` adds to each plate's section is
+    added to its lowest piece. A stand-in for choosing the foot height (``check_structure``
+    of it: spot's margins came within 0.15 mm of the real builds') without building the
+    plates again; the notches and webs cut into the foot are left out."""
+    from dataclasses import replace
+
+    import trimesh
+
+    mesh = trimesh.Trimesh(np.asarray(shape.vertices), np.asarray(shape.layered.faces),
+                           process=False)
+    z_table = _table_z(float(mesh.bounds[0, 2]), springs.sub_springs, float(strip_thickness))
+    pieces = list(hold.pieces)
+    for plate in hold.plates:
+        ks = [k for k, pc in enumerate(pieces) if pc.plate_id == plate.plate_id]
+        section = _polygonal(cross_section(mesh, plate.origin[:2], plate.direction[:2]))
+        if not ks or section.is_empty:
+            continue
+        foot = _with_foot(section, z_table, float(foot_mm), always=True).difference(section)
+        low = min(ks, key=lambda k: pieces[k].polygon.bounds[1])
+        pieces[low] = replace(pieces[low], polygon=_polygonal(pieces[low].polygon.union(foot)))
+    return replace(hold, pieces=tuple(pieces), feet="all", foot_mm=float(foot_mm))
 
 
 def _with_foot(section, z_table: float, height: float, *, always: bool = False):
