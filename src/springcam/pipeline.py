@@ -741,10 +741,11 @@ def _write_plan(path, out_dir, geo, cam, export_kw, stages, step, previews) -> P
     cam_files: dict = {}
 
     def _write_cam(geo_, folder):
-        cam_files.update(export_cam(cam, folder, stages=stages, guide=False, **export_kw))
-        # the guide (matplotlib, 1-4 s) is drawn by a worker beside the holder solids
-        guide = Beside(lambda: write_guide(cam, cam_files["sheets"], folder))
+        # the guide (matplotlib, 2-4 s) is drawn by a worker beside the sheet files and the
+        # holder solids; it times the sheets' G-code itself (the same times as plan.json)
+        guide = Beside(lambda: write_guide(cam, sheet_estimates(cam, **export_kw), folder))
         try:
+            cam_files.update(export_cam(cam, folder, stages=stages, guide=False, **export_kw))
             solid_files, check = _write_holder_solids(cam, geo_, folder, stages, step)
             with stages.stage("cam: guide"):  # what is left of it once the solids are written
                 cam_files["files"].append(guide.result())
@@ -1356,7 +1357,6 @@ def export_cam(cam: CamResult, folder, *, origin=(0.0, 0.0), dxf_r12: bool = Fal
         rendered = render_sheets(cam.jobs, opts, formats)
         files_by_sheet = write_sheet_files(rendered, folder)
     info = {}
-    from springcam.machine import planner
     for sid, texts in rendered.items():
         g = texts.get("gcode")
         info[sid] = {
@@ -1366,17 +1366,32 @@ def export_cam(cam: CamResult, folder, *, origin=(0.0, 0.0), dxf_r12: bool = Fal
         }
         if g is not None:  # GRBL planner time of the written file
             with stages.stage("cam: time estimate"):
-                sim = planner.simulate(g.splitlines(), cam.machine)
-            # the time a user sees: planner or serial line, whichever is slower
-            info[sid].update(estimated_s=round(float(sim.expected_s), 2),
-                             full_stops=int(sim.full_stops),
-                             time_limited_by="serial line" if sim.serial_s > sim.time_s
-                             else "planner")  # fmt: skip
+                info[sid].update(_gcode_estimate(g, cam.machine))
     files = [f for fs in files_by_sheet.values() for f in fs]
     if guide:
         with stages.stage("cam: guide"):
             files.append(write_guide(cam, info, folder))
     return {"files": files, "sheets": info}
+
+
+def _gcode_estimate(gcode: str, machine) -> dict:
+    """plan.json's time of one sheet's G-code: the GRBL planner's, or the serial line's
+    when that is slower (the time a user sees)."""
+    from springcam.machine import planner
+
+    sim = planner.simulate(gcode.splitlines(), machine)
+    return {"estimated_s": round(float(sim.expected_s), 2), "full_stops": int(sim.full_stops),
+            "time_limited_by": "serial line" if sim.serial_s > sim.time_s else "planner"}
+
+
+def sheet_estimates(cam: CamResult, *, origin=(0.0, 0.0), dxf_r12: bool = False) -> dict:
+    """{sheet id: {"estimated_s", …}} of the G-code ``export_cam`` writes with these options
+    (rendered here, not written): what the guide needs, without waiting for the files."""
+    from springcam.export.sheets import ExportOptions, render_sheets
+
+    opts = ExportOptions(machine=cam.machine, origin=tuple(map(float, origin)), dxf_r12=dxf_r12)
+    rendered = render_sheets(cam.jobs, opts, ("gcode",))
+    return {sid: _gcode_estimate(texts["gcode"], cam.machine) for sid, texts in rendered.items()}
 
 
 def write_guide(cam: CamResult, sheets_info: dict, folder) -> str:
