@@ -319,6 +319,8 @@ def plan_geometry(path, *, d: float | None = None, h: float | None = None,
     ``options`` go to ``analyze`` or ``optimize`` by name (their own keyword arguments);
     the slope bound passed to the optimiser is the one the spring parameters imply.
     """
+    import dataclasses
+
     from springcam.errors import GeometryError, LayoutError
     from springcam.geometry.springs import verify_springs
     from springcam.options import check
@@ -356,6 +358,7 @@ def plan_geometry(path, *, d: float | None = None, h: float | None = None,
             spring_set = springs(shape, params, clockwise=clockwise, start_angle_deg=angle,
                                  verify=False, stages=stages, accept=cuttable,
                                  contours=contours)
+            spring_set = dataclasses.replace(spring_set, accepted_by=cam_profile)
             try:
                 with stages.stage("springs: verify"):
                     report = verify_springs(spring_set)
@@ -1216,7 +1219,8 @@ def make_cam(springs, shape=None, *, spring_profile=None, holder_profile=None, m
         model_height_mm = float(z.max() - z.min()) if len(z) else None
     notes: list[str] = []
     with stages.stage("cam: strips"):
-        _check_cuttable(springs, sp)
+        if not (springs.accepted and springs.accepted_by == sp):  # else passed while winding
+            _check_cuttable(springs, sp)
         hold = None
         if holders and shape is not None:
             hold = _standing_holders(shape, springs, sp, hp, clearance_mm, plates)

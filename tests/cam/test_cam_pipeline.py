@@ -79,6 +79,33 @@ def test_narrow_gap_is_refused():
         pipeline.make_cam(springs)
 
 
+def test_strips_accepted_while_winding_are_tested_again_only_for_another_profile():
+    """The springs stage runs CAM's strip test while it winds (``accepted_by``: the profile
+    it used); make_cam trusts that for the same profile and tests again for any other."""
+    from springcam.params import DEFAULT_SPRING_PROFILE
+
+    sub = spiral_sub_spring("S1.1", r0=50, turns=3, d=3.0, g=0.4)
+    springs = SpringSet(springs=(Spring(id="S1", sub_springs=(sub,)),), d=3.0, g=0.4, h=8.0,
+                        a_min=0.4, accepted=True,
+                        accepted_by=replace(load_profile(DEFAULT_SPRING_PROFILE), kerf_mm=0.0))
+    with pytest.raises(LayoutError, match=r"part S1\.1: gap between windings"):
+        pipeline.make_cam(springs)
+    with pytest.raises(LayoutError, match=r"part S1\.1: gap between windings"):
+        pipeline.make_cam(replace(springs, accepted=False,
+                                  accepted_by=load_profile(DEFAULT_SPRING_PROFILE)))
+    trusted = replace(springs, accepted_by=load_profile(DEFAULT_SPRING_PROFILE))
+    assert pipeline.make_cam(trusted).sheets
+
+
+def test_the_guide_times_are_the_sheet_files_times(cam, tmp_path):
+    """``plan`` draws the guide beside the sheet files, from ``sheet_estimates``: the same
+    times as ``export_cam`` writes into plan.json."""
+    ex = pipeline.export_cam(cam, tmp_path, guide=False, origin=(0.0, 5.0))
+    keys = ("estimated_s", "full_stops", "time_limited_by")
+    assert pipeline.sheet_estimates(cam, origin=(0.0, 5.0)) == {
+        sid: {k: v[k] for k in keys} for sid, v in ex["sheets"].items()}
+
+
 def test_part_too_big_for_the_profile_sheet():
     small = replace(load_profile("plywood-3mm"), name="tiny", sheet_mm=(80.0, 80.0))
     with pytest.raises(LayoutError, match=r"part S1\.1 is .* tiny sheet 80 × 80 mm.*--height"):

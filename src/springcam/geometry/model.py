@@ -346,9 +346,12 @@ class SpringSet:
     a_min: float
     # the packability proof computed while winding (``springs.SubSpringCheck`` per
     # sub-spring, in ``sub_springs`` order; ``verify_springs`` reports it), and whether
-    # every sub-spring also passed the ``accept`` test (None: none was given)
+    # every sub-spring also passed the ``accept`` test (None: none was given); accepted_by
+    # names that test for a later stage (the pipeline: the spring ``Profile`` its CAM test
+    # used, so that CAM does not run the same test again)
     proof: tuple | None = None
     accepted: bool | None = None
+    accepted_by: object = None
 
     @property
     def sub_springs(self) -> tuple[SubSpring, ...]:
