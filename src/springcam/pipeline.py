@@ -234,11 +234,39 @@ def analyze(path, *, cones: int = 4, slices: int = 30, height_mm: float = DEFAUL
                         [round(float(c), 4) for c in nxt.axis])
             choice = dataclasses.replace(choice, best=nxt, runner_ups=rest)
             given = nxt.axis
+    layered = _with_join_planes(layered, spring_vertices, spring_faces, int(face_budget), stages)
     with stages.stage("segmentation"):
         segmentation = segment(layered, cones=int(cones))
     return Analysis(input=mesh, frame=frame, axis_choice=choice, layered=layered,
                     segmentation=segmentation, features=features, height_mm=float(height_mm),
                     fitted_from=fitted_from)
+
+
+def _with_join_planes(layered, vertices, faces, face_budget: int, stages: Stages):
+    """``layered``, layered again with a plane added inside every slab where a layer joins
+    two or more loops below and two or more above (``segmentation.join_planes``): no
+    orientation keeps such a layer in one piece, so the projection would leave a part out
+    (cow along its length: two hoof tips). Kept as it is when the remesh with the added
+    planes fails."""
+    import numpy as np
+
+    from springcam.errors import GeometryError
+    from springcam.geometry.layering import layer_mesh
+    from springcam.geometry.segmentation import join_planes
+
+    extra = join_planes(layered)
+    if not len(extra):
+        return layered
+    log.info("layering: a plane added at z = %s mm, where a layer joins its parts both ways",
+             ", ".join(f"{z:.1f}" for z in extra))
+    try:
+        with stages.stage("layering"):
+            return layer_mesh(np.array(vertices), np.array(faces), face_budget=face_budget,
+                              heights=np.union1d(layered.heights, extra))
+    except GeometryError as exc:
+        log.warning("layering with planes added where parts join failed (%s); the layers "
+                    "stay as they were", exc)
+        return layered
 
 
 # ----------------------------------------------------------------------------- springs and plan

@@ -283,3 +283,56 @@ def test_segment_closes_every_cap_of_a_real_mesh(meshes_dir):
     assert np.all(seg.f[held] == forced[held])
     assert seg.cones_asked == 2 and seg.cones >= 2
     assert seg.switches <= seg.cones - 1
+
+
+def _legs_bar_tips(solid_union):
+    """Two upright legs (z 0-40) joined by a bar at z 22-28 only: a slab 18-34 holds one
+    connected layer with two loops below (the legs) and two above (their tips)."""
+    import trimesh
+
+    legs = [trimesh.creation.box(extents=(8, 8, 40)) for _ in range(2)]
+    legs[0].apply_translation((-20, 0, 20))
+    legs[1].apply_translation((20, 0, 20))
+    bar = trimesh.creation.box(extents=(48, 8, 6))
+    bar.apply_translation((0, 0, 25))
+    return solid_union(*legs, bar)
+
+
+def test_a_layer_joined_both_ways_gets_a_plane_where_it_is_one_loop(solid_union):
+    """Neither orientation keeps such a layer in one piece (expanding, it is inside its two
+    upper loops; contracting, inside its two lower ones): ``join_planes`` puts a plane
+    through the bar, and with it every layer can be oriented and the shape stays one body."""
+    from springcam.geometry.layering import layer_mesh
+    from springcam.geometry.projection import project_shape
+
+    mesh = _legs_bar_tips(solid_union)
+    v, f = np.asarray(mesh.vertices, float), np.asarray(mesh.faces)
+    lay = layer_mesh(v, f, heights=[6.0, 18.0, 34.0], face_budget=4000)
+    bad = S.unorientable_layers(lay)
+    assert len(bad) == 1 and lay.layer_slab[bad[0]] == 2
+    extra = S.join_planes(lay)
+    assert len(extra) == 1 and 22.0 < extra[0] < 28.0  # inside the bar
+    fixed = layer_mesh(v, f, heights=np.union1d(lay.heights, extra), face_budget=4000)
+    assert len(fixed.heights) == 4 and len(S.unorientable_layers(fixed)) == 0
+    assert len(S.join_planes(fixed)) == 0
+    seg = S.segment(fixed, cones=4)
+    below, above = S.outer_loops(fixed)
+    assert np.all(seg.f[(below >= 2) & (above <= 1)] == -1)  # legs into the bar: expands
+    assert np.all(seg.f[(above >= 2) & (below <= 1)] == 1)  # the bar into the tips: contracts
+    shape = project_shape(fixed, seg, a_min=0.2)
+    assert not [x for x in shape.fallbacks if "came apart" in x]
+    # without the plane the projection cannot hold both legs and tips as one body
+    lost = project_shape(lay, S.segment(lay, cones=4), a_min=0.2)
+    assert [x for x in lost.fallbacks if "came apart" in x]
+
+
+def test_analyze_adds_the_join_plane(solid_union, tmp_path):
+    from springcam.pipeline import analyze
+
+    mesh = _legs_bar_tips(solid_union)
+    mesh.export(tmp_path / "legs.stl")
+    # planes at 6.7, 20 and 33.3: the slab 20-33.3 holds the bar and the legs' tips above it
+    an = analyze(tmp_path / "legs.stl", axis="z", slices=3, height_mm=40.0, cones=4)
+    hs = an.layered.heights
+    assert len(hs) == 4 and 22.0 < hs[2] < 28.0
+    assert len(S.unorientable_layers(an.layered)) == 0

@@ -1270,6 +1270,7 @@ def layer_mesh(
     slices: int = 30,
     face_budget: int = 10_000,
     iterations: int = 4,
+    heights=None,
 ) -> LayeredMesh:
     """Remesh a closed mesh into horizontal layers (paper 4.1).
 
@@ -1278,6 +1279,9 @@ def layer_mesh(
     slices : L, the number of planes (at ``z_min + (k + ½)·H/L``)
     face_budget : the face count to aim for (the layer height may ask for more)
     iterations : rounds of split / collapse / flip / smooth
+    heights : the planes' heights instead (ascending, strictly inside the mesh's z range):
+        the even planes with a few added where a layer cannot be oriented
+        (``segmentation.join_planes``); ``slices`` is then their number
 
     Returns a new, checked ``LayeredMesh``.
     """
@@ -1294,8 +1298,18 @@ def layer_mesh(
     H = z_max - z_min
     if not H > 0:
         raise GeometryError("expected a mesh with some height along z, found a flat one")
-    heights = slice_heights(z_min, z_max, slices)
+    if heights is None:
+        heights = slice_heights(z_min, z_max, slices)
+    else:
+        heights = np.asarray(heights, dtype=np.float64).ravel()
+        if (len(heights) < 1 or not np.all(np.diff(heights) > 0) or heights[0] <= z_min
+                or heights[-1] >= z_max):
+            raise GeometryError("expected ascending plane heights strictly inside the mesh's "
+                                f"height range ({z_min:g}, {z_max:g})")
+        slices = len(heights)
     dz = H / slices
+    # the thinnest slab bounds what is pushed off a plane (an added plane halves a slab)
+    dz_min = min(dz, float(np.diff(heights).min())) if len(heights) > 1 else dz
     area = float(
         np.linalg.norm(
             np.cross(V0[F0[:, 1]] - V0[F0[:, 0]], V0[F0[:, 2]] - V0[F0[:, 0]]), axis=1
@@ -1344,7 +1358,7 @@ def layer_mesh(
         sizing.expected_faces(),
     )
     corner = _angle_defect(V, F) > CORNER_DEFECT
-    delta = 1e-6 * dz
+    delta = 1e-6 * dz_min
     surface = _SurfaceProjector(V0, F0)
     # crease vertices slide along the creases of the mesh we start from (the input's, or the
     # decimated one's: those are what the crease edges we carry follow)
@@ -1376,7 +1390,7 @@ def layer_mesh(
     # 2. conditioning, 3. slicing
     on_feature = corner | (np.bincount(crease.ravel(), minlength=len(V)) > 0)
     V, moved = _condition(
-        V, F, heights, 0.1 * min(e, dz), delta, on_feature, SNAP_FRACTION * sizing(V)
+        V, F, heights, 0.1 * min(e, dz_min), delta, on_feature, SNAP_FRACTION * sizing(V)
     )
     if moved:
         log.info("layering: %d vertices of small caps or features pushed off a plane", moved)

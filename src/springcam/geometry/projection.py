@@ -278,10 +278,15 @@ def _snap_apex(z: float, layered: LayeredMesh, layer: int, top: bool) -> float:
     """``z`` on the lattice plane ± j·APEX_STEP·Δz of the layer's slab (1 ≤ j < 1/APEX_STEP:
     an apex off the far plane, so it does not touch the slices of that plane)."""
     hs = layered.heights
-    dz = float(hs[1] - hs[0]) if len(hs) > 1 else float(np.ptp(layered.vertices[:, 2]))
+    k = int(layered.layer_slab[layer])  # slab k lies between heights[k-1] and heights[k]
+    # the slab's own height (planes added where a layer joins both ways make thinner ones);
+    # the caps' lattice steps by the thinnest slab
+    if 1 <= k < len(hs):
+        dz = float(hs[k] - hs[k - 1])
+    else:
+        dz = float(np.diff(hs).min()) if len(hs) > 1 else float(np.ptp(layered.vertices[:, 2]))
     q = APEX_STEP * dz
     jmax = round(1 / APEX_STEP) - 1
-    k = int(layered.layer_slab[layer])  # slab k lies between heights[k-1] and heights[k]
     if top:
         base = float(hs[k - 1]) if k >= 1 else float(hs[0]) - dz * math.ceil(
             (hs[0] - z) / dz + 1e-9)
@@ -696,7 +701,7 @@ def _levels(sides, heights) -> tuple[np.ndarray, float]:
     """Grid levels: the planes, the apexes and one lattice step beyond each apex (where the
     field is empty, so a flat lid or floor closes flat)."""
     hs = np.asarray(heights, float)
-    pad = APEX_STEP * (float(hs[1] - hs[0]) if len(hs) > 1 else 1.0)
+    pad = APEX_STEP * (float(np.diff(hs).min()) if len(hs) > 1 else 1.0)  # thinnest slab
     zs = set(float(z) for z in heights)
     for ly in sides:
         zs |= {ly.z_lo, ly.z_hi}

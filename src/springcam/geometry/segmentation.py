@@ -386,6 +386,82 @@ def outer_loops(layered: LayeredMesh) -> tuple[np.ndarray, np.ndarray]:
     return below, above
 
 
+def unorientable_layers(layered: LayeredMesh) -> np.ndarray:
+    """Layers that neither orientation keeps in one piece: two or more outer loops on each
+    side (``outer_loops``). Expanding, the layer lies inside its upper loops, which are apart;
+    contracting, inside its lower ones (cow along its length: two legs below, the body and
+    the two hoof tips above, joined only between the planes)."""
+    below, above = outer_loops(layered)
+    return np.flatnonzero((below >= 2) & (above >= 2))
+
+
+#: a plane added inside a slab stays this share of the slab height away from its planes
+JOIN_PLANE_MARGIN = 0.2
+
+
+def join_planes(layered: LayeredMesh) -> np.ndarray:
+    """Heights of planes that make every ``unorientable_layers`` layer orientable: one per
+    such layer, inside its slab where its contour is a single outer loop (between the
+    heights where its parts join and where they part again), so that the lower half has
+    one loop above (it expands) and the upper half one loop below (it contracts). A layer
+    whose contour is nowhere one loop (its parts part before they have all joined) gets
+    none; the projection then leaves out what it cannot hold, as before."""
+    from springcam.geometry.contours import layer_intervals
+
+    bad = unorientable_layers(layered)
+    hs = np.asarray(layered.heights, float)
+    v, faces = layered.vertices, layered.faces
+    slab_mm = float(np.median(np.diff(hs))) if len(hs) > 1 else float(np.ptp(v[:, 2]))
+    out = []
+    for lid in bad:
+        k = int(layered.layer_slab[lid])
+        if not 1 <= k < len(hs):  # a cap slab: its open end is no plane
+            continue
+        z0, z1 = float(hs[k - 1]), float(hs[k])
+        margin = JOIN_PLANE_MARGIN * (z1 - z0)
+        fl = faces[layered.face_layer == lid]
+        used, local = np.unique(fl, return_inverse=True)
+        lv, lf = v[used], local.reshape(fl.shape)
+        # runs of critical intervals where the contour is one outer loop; the longest, clipped
+        runs: list[list[float]] = []
+        for iv in layer_intervals(lv, lf):
+            if _outer_count(lv, iv, slab_mm) != 1:
+                runs.append([])
+                continue
+            if runs and runs[-1] and abs(runs[-1][1] - iv.za) < 1e-9:
+                runs[-1][1] = iv.zb
+            else:
+                runs.append([iv.za, iv.zb])
+        best = (0.0, None)
+        for run in runs:
+            if run:
+                lo, hi = max(run[0], z0 + margin), min(run[1], z1 - margin)
+                if hi - lo > best[0]:
+                    best = (hi - lo, 0.5 * (lo + hi))
+        if best[1] is None:
+            log.info("layer %d joins several outer loops below and above and is nowhere "
+                     "one loop in between", lid)
+            continue
+        out.append(best[1])
+    return np.array(sorted(out))
+
+
+def _outer_count(vertices, interval, slab_mm: float) -> int:
+    """Outer loops of a critical interval's contour at its mid-height, counted as
+    ``outer_loops`` counts them (loops shorter than a slab are under the resolution)."""
+    from springcam.geometry.contours import loop_xy
+
+    zm = np.array([0.5 * (interval.za + interval.zb)])
+    n = 0
+    for lp in interval.loops:
+        xy = loop_xy(vertices, lp, zm)[0]
+        nxt = np.roll(xy, -1, axis=0)
+        area = 0.5 * float(np.sum(xy[:, 0] * nxt[:, 1] - nxt[:, 0] * xy[:, 1]))
+        if area > 0 and float(np.linalg.norm(nxt - xy, axis=1).sum()) >= slab_mm:
+            n += 1
+    return n
+
+
 def forced_orientation(n_layers: int, pairs, face_layer=None, cap_faces=None,
                        loops=None) -> np.ndarray:
     """(nl,) int: −1 for bottom caps, +1 for top caps, 0 for free layers (see module doc).
