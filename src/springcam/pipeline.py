@@ -1379,7 +1379,6 @@ def export_cam(cam: CamResult, folder, *, origin=(0.0, 0.0), dxf_r12: bool = Fal
 
     Returns {"files": [...], "sheets": {sheet id: {"files", "gcode_lines", "gcode_bytes"}}}.
     """
-    from pathlib import Path
 
     from springcam.export.sheets import ExportOptions, render_sheets, write_sheet_files
 
