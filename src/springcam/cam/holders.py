@@ -479,6 +479,15 @@ def _slices_centroid(shape, layers=None) -> np.ndarray | None:
 # ----------------------------------------------------------------------------- sections
 
 
+#: a plate's section drops the points within this of the line through their neighbours,
+#: mm: a section of a marching-cubes shape has a point every grid step along smooth curves
+#: (suzanne: 10k points on 26 pieces, a 41 MB STEP written in 8 s); the laser's kerf is 2-4
+#: times wider
+SECTION_TOL_MM = 0.05
+#: ... and a piece, notches cut, those within this (a twentieth of the notch clearance)
+PIECE_TOL_MM = 0.01
+
+
 def cross_section(mesh, origin_xy, direction_xy):
     """The solid's cross-section in the vertical plane through ``origin_xy`` along
     ``direction_xy``, as a shapely (Multi)Polygon in plate coordinates (u, z).
@@ -509,7 +518,8 @@ def cross_section(mesh, origin_xy, direction_xy):
     solid = shapely.union_all(faces[depth % 2 == 1])
     if not solid.is_valid:
         solid = shapely.make_valid(solid)
-    return _polygonal(solid)
+    simple = shapely.simplify(solid, SECTION_TOL_MM, preserve_topology=True)
+    return _polygonal(simple if simple.is_valid else solid)
 
 
 def _polygonal(geom):
@@ -1341,9 +1351,10 @@ def _build(st: _Setting, specs, feet: str, foot_mm) -> Holders:
         _, notch_geoms, notch_info, plate_poly = plate_out[i]
         e2 = _unit(spec.angle)
         webs = []
-        # drop collinear / repeated vertices (short edges upset OCC and G-code), then cut
-        # away every web too thin for the laser
-        plate_poly = _polygonal(plate_poly.simplify(1e-4))
+        # drop near-collinear / repeated vertices (the staircases of the strips' footprints:
+        # half of suzanne's edges were under 0.2 mm; short edges upset OCC and G-code), then
+        # cut away every web too thin for the laser
+        plate_poly = _polygonal(plate_poly.simplify(PIECE_TOL_MM))
         if min_web > 0 or kerf > 0:
             plate_poly, webs = remove_thin_webs(plate_poly, min_web=min_web, kerf=kerf)
         parts_here = _pieces(plate_poly, min_area=min_area)
