@@ -771,26 +771,23 @@ def _write_plan(path, out_dir, geo, cam, export_kw, stages, step, previews) -> P
 
     cam_files: dict = {}
 
-    def _write_cam(geo_, folder):
-        # the guide (matplotlib, 2-4 s) is drawn by a worker beside the sheet files and the
-        # holder solids; it times the sheets' G-code itself (the same times as plan.json)
+    def _write_files(folder) -> list[str]:
+        # the guide (matplotlib, 2-4 s) is drawn by a worker beside everything else written
+        # here; it times the sheets' G-code itself (the same times as plan.json)
         guide = Beside(lambda: write_guide(cam, sheet_estimates(cam, **export_kw), folder))
         try:
+            with stages.stage("write: previews"):  # what is left of them once CAM is done
+                written = previews.write_into(geo, folder)
             cam_files.update(export_cam(cam, folder, stages=stages, guide=False, **export_kw))
-            solid_files, check = _write_holder_solids(cam, geo_, folder, stages, step)
-            with stages.stage("cam: guide"):  # what is left of it once the solids are written
+            solid_files, check = _write_holder_solids(cam, geo, folder, stages, step)
+            with stages.stage("cam: guide"):  # what is left of it once the rest is written
                 cam_files["files"].append(guide.result())
         finally:
             guide.cancel()
         if check is not None:
             cam_files["assembly_check"] = check
-        return list(cam_files["files"]) + solid_files
+        return written + list(cam_files["files"]) + solid_files
 
-    def _write_geometry(geo_, folder):
-        with stages.stage("write: previews"):  # what is left of them once CAM is done
-            return previews.write_into(geo_, folder)
-
-    writers = [_write_geometry, _write_cam]
     summary: dict = {"input": _input_path(path)}
     summary.update(_report_sections(geo))
     p = geo.params
@@ -804,8 +801,7 @@ def _write_plan(path, out_dir, geo, cam, export_kw, stages, step, previews) -> P
                               "min_gap_mm": _finite(geo.report.min_gap_mm)}
     files: list[str] = []
     with stages.stage("write"), staged_output(out_dir) as tmp:
-        for write in writers:
-            files += write(geo, tmp)
+        files += _write_files(tmp)
         summary.update(cam_summary(cam, cam_files))
         part_sheet = {pl.part_id: sh.id for sh in cam.sheets for pl in sh.placements}
         for spring in summary["springs"]:

@@ -63,11 +63,13 @@ def _arc_ok(pts: np.ndarray, i: int, j: int, tol: float):
         return None
     seg = pts[i : j + 1] - c
     rad_err = np.abs(np.hypot(seg[:, 0], seg[:, 1]) - r)
-    ang = np.unwrap(np.arctan2(seg[:, 1], seg[:, 0]))
-    dang = np.diff(ang)
-    if not (np.all(dang > 0) or np.all(dang < 0)):
+    ang = np.arctan2(seg[:, 1], seg[:, 0])
+    # the steps between neighbours, unwrapped into (−π, π] (np.unwrap's, at a fifth of
+    # its cost: this test runs once per polyline point of every part)
+    dang = (ang[1:] - ang[:-1] + math.pi) % (2.0 * math.pi) - math.pi
+    if not ((dang > 0).all() or (dang < 0).all()):
         return None
-    if abs(ang[-1] - ang[0]) > MAX_ARC_SWEEP:
+    if abs(float(dang.sum())) > MAX_ARC_SWEEP:
         return None
     sag = r * (1 - np.cos(np.abs(dang) / 2))
     err = np.maximum(rad_err[:-1], rad_err[1:]) + sag
