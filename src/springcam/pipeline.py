@@ -817,28 +817,62 @@ def _write_plan(path, out_dir, geo, cam, export_kw, stages, step, previews) -> P
     return PlanResult(str(out_dir), tuple(files), summary, geo, dict(stages.timings_s))
 
 
-class _PreviewsAhead:
-    """The geometry's files (``_write_geometry_files``: springs.obj, optimized.ply and the
-    matplotlib previews, 2-3 s), drawn by a forked worker into a folder of its own while
-    this process runs CAM, and moved into the staging folder when it is written. A start
-    for geometry planned again (lower, for the sheet) cancels the one before; when the
-    final geometry is not the one drawn (CAM left a part out), the files are written here."""
+class _Ahead:
+    """A job that writes files into a folder of its own beside the rest of the plan (a
+    process, a forked worker); they are moved into the plan's staging folder when it is
+    done. ``cancel`` stops it and removes its folder (a no-op once it has finished)."""
 
     def __init__(self):
-        self.ahead = None
+        self.job = None
         self.folder = None
-        self.geo = None
 
-    def start(self, geo) -> None:
+    def _begin(self, prefix: str, make_job) -> None:
+        """Cancel the job before and start ``make_job(folder)`` in a new folder."""
         import tempfile
         from pathlib import Path
 
+        self.cancel()
+        self.folder = Path(tempfile.mkdtemp(prefix=prefix))
+        self.job = make_job(self.folder)
+
+    def _move_into(self, names, folder) -> list[str]:
+        """The finished job's files ``names`` moved into ``folder``; its own folder goes."""
+        import shutil
+        from pathlib import Path
+
+        for name in names:
+            (Path(folder) / name).parent.mkdir(parents=True, exist_ok=True)
+            shutil.move(str(self.folder / name), str(Path(folder) / name))
+        self.job = None
+        self.cancel()
+        return list(names)
+
+    def cancel(self) -> None:
+        import shutil
+
+        if self.job is not None:
+            self.job.cancel()  # a no-op once it has finished
+            self.job = None
+        if self.folder is not None:
+            shutil.rmtree(self.folder, ignore_errors=True)
+            self.folder = None
+
+
+class _PreviewsAhead(_Ahead):
+    """The geometry's files (``_write_geometry_files``: springs.obj, optimized.ply and the
+    matplotlib previews, 2-3 s), drawn by a forked worker while this process runs CAM. A
+    start for geometry planned again (lower, for the sheet) cancels the one before; when
+    the final geometry is not the one drawn (CAM left a part out), the files are written
+    here."""
+
+    geo = None
+
+    def start(self, geo) -> None:
         from springcam.forked import Beside
 
-        self.cancel()
         self.geo = geo
-        self.folder = folder = Path(tempfile.mkdtemp(prefix="springcam-previews-"))
-        self.ahead = Beside(lambda: _write_geometry_files(geo, folder))
+        self._begin("springcam-previews-",
+                    lambda folder: Beside(lambda: _write_geometry_files(geo, folder)))
 
     def _same(self, geo) -> bool:
         drawn = self.geo
@@ -847,72 +881,34 @@ class _PreviewsAhead:
 
     def write_into(self, geo, folder) -> list[str]:
         """The geometry files of ``geo`` in ``folder``: the worker's, when it drew ``geo``."""
-        import shutil
-
-        if self.ahead is None or not self._same(geo):
+        if self.job is None or not self._same(geo):
             self.cancel()
             return _write_geometry_files(geo, folder)
-        names = self.ahead.result()
-        self.ahead = None
-        for name in names:
-            (folder / name).parent.mkdir(parents=True, exist_ok=True)
-            shutil.move(str(self.folder / name), str(folder / name))
-        self.cancel()
-        return names
-
-    def cancel(self) -> None:
-        import shutil
-
-        if self.ahead is not None:
-            self.ahead.cancel()  # a no-op once it has finished
-            self.ahead = None
-        if self.folder is not None:
-            shutil.rmtree(self.folder, ignore_errors=True)
-            self.folder = None
+        return self._move_into(self.job.result(), folder)
 
 
-class _StepAhead:
+class _StepAhead(_Ahead):
     """holders.step, started (``export.step_writer``, a process of its own) as soon as CAM
     has the holders: it runs beside layout, toolpaths and the assembly check, then beside
-    the other files (spot: 4 s less waiting for it). It writes into a folder of its own
-    and is moved into the plan's staging folder when done; a start for holders planned
-    again (lower, for the sheet) cancels the one before."""
-
-    def __init__(self):
-        self.writer = None
-        self.folder = None
+    the other files (spot: 4 s less waiting for it). A start for holders planned again
+    (lower, for the sheet) cancels the one before."""
 
     def start(self, holders) -> None:
-        import tempfile
-        from pathlib import Path
-
         from springcam.export.step_writer import StepWriter
 
         self.cancel()
         if holders is None or not holders.parts:
             return
-        self.folder = Path(tempfile.mkdtemp(prefix="springcam-step-"))
-        self.writer = StepWriter(holders, self.folder / "holders.step")
+        self._begin("springcam-step-",
+                    lambda folder: StepWriter(holders, folder / "holders.step"))
 
     def wait_into(self, folder) -> bool:
         """Wait for holders.step and move it into ``folder``; False if none was started."""
-        import shutil
-        from pathlib import Path
-
-        if self.writer is None:
+        if self.job is None:
             return False
-        shutil.move(str(self.writer.wait()), str(Path(folder) / "holders.step"))
+        self.job.wait()
+        self._move_into(["holders.step"], folder)
         return True
-
-    def cancel(self) -> None:
-        import shutil
-
-        if self.writer is not None:
-            self.writer.cancel()  # a no-op once it has finished
-            self.writer = None
-        if self.folder is not None:
-            shutil.rmtree(self.folder, ignore_errors=True)
-            self.folder = None
 
 
 def _fitted_cam(geo: PlanGeometry, options: dict, cam_kw: dict, stages: Stages,

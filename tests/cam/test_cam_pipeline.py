@@ -184,8 +184,8 @@ def test_holders_step_starts_with_the_holders_and_goes_when_cam_fails(tmp_path, 
 
     def no_room(*a, **kw):
         ahead = started[-1]
-        seen["running"] = ahead.writer is not None and ahead.writer._proc.poll() is None
-        seen["folder"], seen["proc"] = ahead.folder, ahead.writer._proc
+        seen["running"] = ahead.job is not None and ahead.job._proc.poll() is None
+        seen["folder"], seen["proc"] = ahead.folder, ahead.job._proc
         raise LayoutError("part S1.1 does not fit the sheet; try a smaller --height")
 
     monkeypatch.setattr(pipeline._StepAhead, "start", start)
