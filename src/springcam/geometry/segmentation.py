@@ -370,20 +370,29 @@ def outer_loops(layered: LayeredMesh) -> tuple[np.ndarray, np.ndarray]:
     plane where its decimated working copy had none yet)."""
     n = layered.n_layers
     below, above = np.zeros(n, np.int64), np.zeros(n, np.int64)
-    v = layered.vertices
-    hs = np.asarray(layered.heights, float)
-    slab = float(np.median(np.diff(hs))) if len(hs) > 1 else float(np.ptp(v[:, 2]))
-    signs = loop_signs(v, [s.loop for s in layered.slices])
-    for s, sign in zip(layered.slices, signs, strict=True):
-        xy = v[s.loop, :2]
-        length = float(np.linalg.norm(xy - np.roll(xy, -1, axis=0), axis=1).sum())
-        if sign <= 0 or length < slab:
+    counted = _counted(layered.vertices, [s.loop for s in layered.slices], _slab_mm(layered))
+    for s, outer in zip(layered.slices, counted, strict=True):
+        if not outer:
             continue
         if s.above >= 0:
             below[s.above] += 1
         if s.below >= 0:
             above[s.below] += 1
     return below, above
+
+
+def _slab_mm(layered: LayeredMesh) -> float:
+    hs = np.asarray(layered.heights, float)
+    return float(np.median(np.diff(hs))) if len(hs) > 1 else float(np.ptp(layered.vertices[:, 2]))
+
+
+def _counted(points, loops, slab_mm: float) -> np.ndarray:
+    """(k,) bool: which ``loops`` (index arrays into ``points``) ``outer_loops`` counts: they
+    bound material and are at least a slab long."""
+    signs = loop_signs(points, loops)
+    lengths = np.array([float(np.linalg.norm(points[lp, :2] - np.roll(points[lp, :2], -1, axis=0),
+                                             axis=1).sum()) for lp in loops])
+    return (signs > 0) & (lengths >= slab_mm)
 
 
 def unorientable_layers(layered: LayeredMesh) -> np.ndarray:
@@ -411,7 +420,7 @@ def join_planes(layered: LayeredMesh) -> np.ndarray:
     bad = unorientable_layers(layered)
     hs = np.asarray(layered.heights, float)
     v, faces = layered.vertices, layered.faces
-    slab_mm = float(np.median(np.diff(hs))) if len(hs) > 1 else float(np.ptp(v[:, 2]))
+    slab_mm = _slab_mm(layered)
     out = []
     for lid in bad:
         k = int(layered.layer_slab[lid])
@@ -448,18 +457,16 @@ def join_planes(layered: LayeredMesh) -> np.ndarray:
 
 def _outer_count(vertices, interval, slab_mm: float) -> int:
     """Outer loops of a critical interval's contour at its mid-height, counted as
-    ``outer_loops`` counts them (loops shorter than a slab are under the resolution)."""
+    ``outer_loops`` counts a plane's."""
     from springcam.geometry.contours import loop_xy
 
     zm = np.array([0.5 * (interval.za + interval.zb)])
-    n = 0
-    for lp in interval.loops:
-        xy = loop_xy(vertices, lp, zm)[0]
-        nxt = np.roll(xy, -1, axis=0)
-        area = 0.5 * float(np.sum(xy[:, 0] * nxt[:, 1] - nxt[:, 0] * xy[:, 1]))
-        if area > 0 and float(np.linalg.norm(nxt - xy, axis=1).sum()) >= slab_mm:
-            n += 1
-    return n
+    xys = [loop_xy(vertices, lp, zm)[0] for lp in interval.loops]
+    if not xys:
+        return 0
+    ends = np.cumsum([0] + [len(xy) for xy in xys])
+    loops = [np.arange(a, b) for a, b in zip(ends[:-1], ends[1:], strict=True)]
+    return int(_counted(np.vstack(xys), loops, slab_mm).sum())
 
 
 def forced_orientation(n_layers: int, pairs, face_layer=None, cap_faces=None,
