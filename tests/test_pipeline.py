@@ -437,6 +437,28 @@ def test_a_layer_wider_than_the_sheet_lowers_the_default_height_before_the_sprin
     assert kept.notes == ()
 
 
+def test_the_plan_measures_its_shape_while_the_springs_are_wound(shape_file):
+    """The plan's shape is measured by a worker beside the springs (``optimize`` with
+    ``measure=False``, then ``measured``): its fidelity and the projection's per-vertex
+    deviations are those that ``measured`` gives the same shape, not left at 0."""
+    import dataclasses
+
+    from springcam.geometry.fidelity import surface_to_surface
+
+    geo = pipeline.plan_geometry(shape_file("cone"), cones=2)
+    shape = geo.shape
+    assert shape.optimizer == "projection" and shape.fidelity is not None
+    bare = dataclasses.replace(shape, fidelity=None, displacement=np.zeros(len(shape.vertices)))
+    again = pipeline.measured(bare, geo.analysis)
+    assert again.fidelity == shape.fidelity
+    assert np.array_equal(again.displacement, shape.displacement)
+    an = geo.analysis
+    surface = an.frame.to_spring(an.input.vertices), an.input.faces
+    assert np.allclose(shape.displacement, surface_to_surface(shape.vertices, *surface))
+    assert shape.surface_max_mm == pytest.approx(float(np.max(shape.displacement)))
+    assert shape.surface_max_mm > 0
+
+
 def test_a_remesh_with_a_degenerate_triangle_ends(box_with_tail):
     """Along this axis the box without its tail remeshes to a 0° triangle. The smoothing's
     undo loop moved that triangle's vertices back for ever (it was bad where it was); now

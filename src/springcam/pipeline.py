@@ -402,28 +402,43 @@ def plan_geometry(path, *, d: float | None = None, h: float | None = None,
             return shape, spring_set, report, angle
         raise first
 
+    def sprung(an, shape, steps=SEAM_STEPS_DEG):
+        # the shape's fidelity and deviations are measured by a forked worker while the
+        # springs are wound (nothing of the springs depends on them: bunny 1.6 s, fandisk 0.8)
+        from springcam.forked import Beside
+
+        ahead = Beside(lambda: measured(shape, an))
+        try:
+            out = at_seams(shape, steps)
+        except BaseException:
+            ahead.cancel()
+            raise
+        with stages.stage("shape: fidelity"):  # what is left of it
+            return (ahead.result(),) + out[1:]
+
     def attempt(an):
         from springcam.geometry import projection
 
-        shape = optimize(an, a_min=a_shape, stages=stages, **op_kw,
+        shape = optimize(an, a_min=a_shape, stages=stages, **op_kw, measure=False,
                          refuse=None if sized else lambda v, lay: _refuse_too_big(
                              an, v, lay, cam_profile))
         tight = shape.optimizer == "projection" and shape.slope_pad < projection.SLOPE_PAD \
             and "slope_pads" not in op_kw
         if not tight:
-            return at_seams(shape)
+            return sprung(an, shape)
         # a projection tight to the bound (a small slope pad) may keep thin tips and creases
         # that the windings cannot pack around (spot's feet, the bunny's ears): after
         # TIGHT_SEAMS seams, the same axis at the largest pad (every seam), before another
         # axis; each spring layout costs seconds (bunny: 8 s), a projection 2-4 s
         try:
-            return at_seams(shape, SEAM_STEPS_DEG[:TIGHT_SEAMS])
+            return sprung(an, shape, SEAM_STEPS_DEG[:TIGHT_SEAMS])
         except GeometryError as exc:
             pad = projection.SLOPE_PAD
             log.warning("%s; shape again with slope pad %g", exc, pad)
             small = shape.slope_pad
-            shape = optimize(an, a_min=a_shape, stages=stages, slope_pads=(pad,), **op_kw)
-            out = at_seams(shape)
+            shape = optimize(an, a_min=a_shape, stages=stages, slope_pads=(pad,), **op_kw,
+                             measure=False)
+            out = sprung(an, shape)
             fired.append(f"slope pad {pad:g} for the springs (pad {small:g} did not pack)")
             return out
 
@@ -1461,7 +1476,7 @@ def optimize(analysis, *, optimizer: str = OPTIMIZERS[0], a_min: float = 0.2,
              w_prox: float = 1.0, w_smooth: float = 0.1, w_sim: float = 1.0,
              max_iter: int = 300, max_seconds: float = 600.0, grid_mm: float | None = None,
              blend: float | None = None, slope_pads: tuple | None = None,
-             stages: Stages | None = None, refuse=None):
+             stages: Stages | None = None, refuse=None, measure: bool = True):
     """Shape optimisation of an ``Analysis`` onto stacked generalized cones → ``ConeShape``.
 
     optimizer : "projection" (default; ``geometry.projection``: distance fields projected
@@ -1474,14 +1489,15 @@ def optimize(analysis, *, optimizer: str = OPTIMIZERS[0], a_min: float = 0.2,
     The result carries ``fidelity`` (two-sided surface distance to the input, the same for
     both optimisers); ``refuse(vertices, layered)`` is the plan's sheet test, called on the
     projection's first derived mesh before its check and on an IPOPT shape before its
-    fidelity (a shape planned again lower is neither checked further nor measured). Raises the first optimiser's ``SolverError``/``GeometryError`` (one
+    fidelity (a shape planned again lower is neither checked further nor measured);
+    ``measure=False`` leaves the fidelity and the projection's deviations to ``measured``
+    (the plan measures them beside the springs). Raises the first optimiser's ``SolverError``/``GeometryError`` (one
     line, with what to try) when neither gives a verified shape.
     """
     import dataclasses
 
     from springcam.errors import GeometryError, InputError, SolverError
     from springcam.geometry import projection
-    from springcam.geometry.fidelity import fidelity
     from springcam.geometry.shape_opt import optimize_shape
     from springcam.options import check_all
 
@@ -1512,7 +1528,8 @@ def optimize(analysis, *, optimizer: str = OPTIMIZERS[0], a_min: float = 0.2,
                 return projection.project_shape(layered, seg, a_min=float(a_min),
                                                 grid_mm=float(grid_mm), blend=float(blend),
                                                 slope_pad=pads, stages=stages,
-                                                input_mesh=surface, refuse=refuse)
+                                                input_mesh=surface, refuse=refuse,
+                                                measure=False)
             except SolverError as exc:
                 first = first or exc
                 if pads == own:
@@ -1534,7 +1551,24 @@ def optimize(analysis, *, optimizer: str = OPTIMIZERS[0], a_min: float = 0.2,
             raise exc from None
     if refuse is not None and shape.optimizer != "projection":  # the projection asked already
         refuse(shape.vertices, shape.layered)
+    shape = dataclasses.replace(shape, fallbacks=tuple(fallbacks) + tuple(shape.fallbacks))
+    if not measure:
+        return shape
     with stages.stage("shape: fidelity"):
-        fid = fidelity(surface[0], surface[1], shape.vertices, shape.layered.faces)
-    return dataclasses.replace(shape, fallbacks=tuple(fallbacks) + tuple(shape.fallbacks),
-                               fidelity=fid)
+        return measured(shape, analysis)
+
+
+def measured(shape, analysis):
+    """``shape`` with its fidelity to the analysis's input (and, for a projected shape,
+    each derived vertex's distance to the input surface, measured in the same search)."""
+    import dataclasses
+
+    from springcam.geometry import projection
+    from springcam.geometry.fidelity import fidelity_and_deviation
+
+    surface = (analysis.frame.to_spring(analysis.input.vertices), analysis.input.faces)
+    fid, dist = fidelity_and_deviation(surface[0], surface[1], shape.vertices,
+                                       shape.layered.faces)
+    if shape.optimizer == "projection":
+        shape = projection.with_deviation(shape, dist)
+    return dataclasses.replace(shape, fidelity=fid)

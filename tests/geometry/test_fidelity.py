@@ -52,3 +52,19 @@ def test_point_distances_are_exact_to_the_triangles():
     p = np.array([[1, 1, 3], [20, 0, 0], [-3, -4, 0]], float)
     d = surface_to_surface(p, v, f)
     assert np.allclose(d, [3.0, 10.0, 5.0], atol=1e-9)
+
+
+def test_deviations_measured_with_the_fidelity_are_the_point_distances():
+    """``fidelity_and_deviation`` measures extra points in the same search as the result's
+    samples: the same statistics as ``fidelity`` and, for each point, its own distance."""
+    from springcam.geometry.fidelity import fidelity_and_deviation
+
+    v, f = _sphere(50)
+    v2, f2 = _sphere(52, 3)
+    fid, d = fidelity_and_deviation(v, f, v2, f2, samples=4000)
+    assert fid == fidelity(v, f, v2, f2, samples=4000)
+    assert np.allclose(d, surface_to_surface(v2, v, f), atol=1e-12)
+    assert d.min() > 1.5 and d.max() < 2.05  # the icosphere's vertices lie on r = 52
+    p = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 60.0]])
+    _, dp = fidelity_and_deviation(v, f, v2, f2, samples=4000, points=p)
+    assert np.allclose(dp, [50.0, 10.0], atol=0.2)

@@ -442,3 +442,15 @@ def test_the_cow_plans_as_one_body_with_its_tail(meshes_dir):
     assert len(mesh.split(only_watertight=False)) == 1
     assert mesh.is_watertight
     assert not [f for f in geo.shape.fallbacks if "came apart" in f]
+
+
+def test_the_touch_up_gives_up_when_its_pace_would_not_finish_within_its_sweeps():
+    """``_too_slow``: from RATE_SWEEPS sweeps on, the count's geometric rate over the last
+    half of the sweeps, kept up, must bring the last face up within the sweeps left."""
+    slow = [int(1000 * 0.997 ** k) for k in range(P.RATE_SWEEPS + 1)]  # 2 000 sweeps to go
+    fast = [int(1000 * 0.93 ** k) for k in range(P.RATE_SWEEPS + 1)]  # ~100 sweeps in all
+    assert P._too_slow(slow, 400)
+    assert not P._too_slow(fast, 400)
+    assert not P._too_slow(slow[:-1], 400)  # judged every 20 sweeps only
+    assert not P._too_slow(slow, 100_000)
+    assert not P._too_slow([500] * (P.RATE_SWEEPS + 1), 400)  # a stall: STALL_SWEEPS' call

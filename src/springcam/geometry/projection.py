@@ -1021,6 +1021,12 @@ TOUCH_MM = 0.08
 #: the touch-up gives up after this many sweeps without fewer faces below the bound (the
 #: next slope pad is cheaper than sweeping on: fandisk at pad 0 sat at ~700 faces)
 STALL_SWEEPS = 80
+#: ... and, from this many sweeps on, when the rate at which faces have left the bound over
+#: the last half of its sweeps would not bring the last one up within the sweeps it has
+#: (at pad 0 most shapes end with tens to hundreds of faces below after all 400 sweeps:
+#: 1.6 s of fandisk's 3 s shape stage; those that verify at pad 0 halve their count every
+#: ~15-25 sweeps)
+RATE_SWEEPS = 40
 
 
 def touch_up_slope(vertices, faces, face_f, free, a: float, *, max_mm: float = TOUCH_MM,
@@ -1033,7 +1039,8 @@ def touch_up_slope(vertices, faces, face_f, free, a: float, *, max_mm: float = T
     over-relaxed by ``omega``: a wall projected tight to the bound has thousands of faces
     around it, and plain averaging pushes neighbours below as often as it lifts; 1.9 needs
     ~140 sweeps where 1 needed ~460 on spot) until none is below ``a`` (or STALL_SWEEPS in
-    a row bring no fewer faces below). Only the faces
+    a row bring no fewer faces below, or the pace of the last half of the sweeps, kept up,
+    would not finish within ``sweeps``: see ``_too_slow``). Only the faces
     within ``band`` of the bound and their neighbours are evaluated per sweep (the rest
     cannot move); the result is checked by the caller like any other shape. Returns
     (vertices, faces still below)."""
@@ -1062,13 +1069,17 @@ def touch_up_slope(vertices, faces, face_f, free, a: float, *, max_mm: float = T
     region = np.flatnonzero(free & touched[f].any(axis=1))
     n, norm, g = slope(region)
     best, since = np.inf, 0
-    for _ in range(sweeps):
+    counts = []  # faces below, every sweep
+    for k in range(sweeps):
         sel = (norm > 0) & (g < target)
         below = int(np.count_nonzero(sel & (g < a)))
+        counts.append(below)
         if not below:
             break
         best, since = (below, 0) if below < best else (best, since + 1)
         if since > STALL_SWEEPS:  # no fewer faces below for a while: moves ≤ max_mm won't do
+            break
+        if _too_slow(counts, sweeps):
             break
         bad = region[sel]
         tri = v[f[bad]]
@@ -1096,6 +1107,20 @@ def touch_up_slope(vertices, faces, face_f, free, a: float, *, max_mm: float = T
         n, norm, g = slope(region)
     _, norm, g = slope(every)  # a face outside the region may have lost a corner's support
     return v, int(np.count_nonzero(free & (norm > 0) & (g < a)))
+
+
+def _too_slow(counts: list, sweeps: int) -> bool:
+    """Whether the faces below the bound (``counts``, one per sweep so far) leave too slowly
+    to reach none within ``sweeps``: checked every 20 sweeps from RATE_SWEEPS on, with the
+    geometric rate of the last half of them (a stalled count is STALL_SWEEPS' to judge)."""
+    k = len(counts) - 1
+    if k < RATE_SWEEPS or k % 20:
+        return False
+    start, now = counts[k // 2], counts[k]
+    if now >= start or now == 0:
+        return False
+    per_sweep = math.log(now / start) / (k - k // 2)  # < 0
+    return k + math.log(2.0 * now) / -per_sweep > sweeps
 
 
 # ----------------------------------------------------------------------------- verification
@@ -1229,7 +1254,8 @@ def _new_segmentation(layered: LayeredMesh, seg: Segmentation, proj: Projection,
 
 def project_shape(layered: LayeredMesh, segmentation: Segmentation, *, a_min: float = 0.2,
                   grid_mm: float = GRID_MM, blend: float = BLEND, stride: int | None = None,
-                  slope_pad=SLOPE_PADS, stages=None, input_mesh=None, refuse=None) -> ConeShape:
+                  slope_pad=SLOPE_PADS, stages=None, input_mesh=None, refuse=None,
+                  measure: bool = True) -> ConeShape:
     """The nearest stack of nested slice regions (module docstring) as a verified ``ConeShape``.
 
     layered, segmentation : the analysis (spring frame, mm)
@@ -1245,10 +1271,14 @@ def project_shape(layered: LayeredMesh, segmentation: Segmentation, *, a_min: fl
     refuse : optional ``refuse(vertices, layered)`` called on the first derived mesh, before
         it is checked (the plan's sheet test: what it raises ends the run, and a shape too
         wide for the sheet costs no touch-up, check or second pad)
+    measure : False leaves the deviations (``displacement``, ``surface_*``) at 0 for the
+        caller to set with ``with_deviation`` (the pipeline measures them beside the springs)
 
     Raises ``SolverError`` when the derived shape fails its own check at every pad (not
     expected; it says what was measured at the last).
     """
+    from springcam.geometry.fidelity import surface_to_surface
+
     if len(segmentation.f) != layered.n_layers:
         raise SolverError(
             f"segmentation has {len(segmentation.f)} layers but the mesh has {layered.n_layers}; "
@@ -1279,7 +1309,7 @@ def project_shape(layered: LayeredMesh, segmentation: Segmentation, *, a_min: fl
         try:
             shape = _project_once(layered, segmentation, raw, a_min=a_min, grid_mm=grid_mm,
                                   blend=blend, memo=memo, slope_pad=pad, stages=stages,
-                                  input_mesh=input_mesh, refuse=refuse if k == 0 else None)
+                                  refuse=refuse if k == 0 else None)
         except SolverError as exc:
             first = first or exc
             if k + 1 < len(pads):
@@ -1289,7 +1319,11 @@ def project_shape(layered: LayeredMesh, segmentation: Segmentation, *, a_min: fl
             raise exc from None
         if k:
             log.info("projection verified with slope pad %g", pad)
-        return shape
+        if not measure:
+            return shape
+        with _stage(stages, "shape: verify"):
+            src = input_mesh if input_mesh is not None else (layered.vertices, layered.faces)
+            return with_deviation(shape, surface_to_surface(shape.vertices, src[0], src[1]))
     raise first  # pragma: no cover (the loop returns or raises)
 
 
@@ -1318,13 +1352,12 @@ def _first_stride(layered: LayeredMesh, grid_mm: float, stride0: int) -> int:
 
 def _project_once(layered: LayeredMesh, segmentation: Segmentation, raw, *, a_min: float,
                   grid_mm: float, blend: float, memo: dict, slope_pad: float, stages,
-                  input_mesh, refuse=None) -> ConeShape:
-    """One projection of the input fields ``raw`` at one slope pad → the verified shape.
-    ``memo["stride"]``: the mesh stride (None: chosen here, then kept in memo for the next
+                  refuse=None) -> ConeShape:
+    """One projection of the input fields ``raw`` at one slope pad → the verified shape
+    (its deviations not yet measured: ``project_shape``). ``memo["stride"]``: the mesh stride (None: chosen here, then kept in memo for the next
     pad; the face count hardly depends on the pad); ``refuse``: the sheet test, asked of
     the first pad's derived mesh (``project_shape``)."""
     from springcam import tol
-    from springcam.geometry.fidelity import surface_to_surface
     from springcam.geometry.shape_opt import face_fnz
 
     stride0 = max(1, round(MESH_MM / grid_mm))
@@ -1375,7 +1408,7 @@ def _project_once(layered: LayeredMesh, segmentation: Segmentation, raw, *, a_mi
             fnz = face_fnz(out.vertices, out.faces, face_f)
             ok = np.isfinite(fnz)
             ok[seg.end_caps] = False
-        dist = np.zeros(len(out.vertices))  # measured below, once the shape has verified
+        dist = np.zeros(len(out.vertices))  # measured once the shape has verified (with_deviation)
         shape = ConeShape(
             layered=out, segmentation=seg, vertices=out.vertices, face_f=face_f,
             a_min=float(a_min), min_fnz=float(np.min(fnz[ok])) if ok.any() else float("nan"),
@@ -1409,9 +1442,13 @@ def _project_once(layered: LayeredMesh, segmentation: Segmentation, raw, *, a_mi
     if problems:
         raise SolverError("projected shape failed its check: " + "; ".join(problems)
                           + f"; try another --grid than {grid_mm:g} mm")
-    with _stage(stages, "shape: verify"):
-        src = input_mesh if input_mesh is not None else (layered.vertices, layered.faces)
-        dist = surface_to_surface(out.vertices, src[0], src[1])
+    return shape
+
+
+def with_deviation(shape: ConeShape, dist) -> ConeShape:
+    """A projected ``shape`` with its deviations: ``dist`` (one per vertex) the distance of
+    each derived vertex to the input surface."""
+    dist = np.asarray(dist, float)
     return dataclasses.replace(shape, displacement=dist, max_deviation_mm=float(dist.max(initial=0.0)),
                                mean_deviation_mm=float(dist.mean()) if len(dist) else 0.0,
                                surface_max_mm=float(dist.max(initial=0.0)),
