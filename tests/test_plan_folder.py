@@ -30,8 +30,9 @@ def planned(tmp_path_factory):
     try:
         with pytest.MonkeyPatch.context() as mp:
             mp.setattr(pipeline, "analyze", lambda path, *, stages=None: {}, raising=False)
-            mp.setattr(pipeline, "optimize", lambda an, *, a_min=None, stages=None, refuse=None: shape,
+            mp.setattr(pipeline, "optimize", lambda an, *, a_min=None, stages=None, refuse=None, measure=True: shape,
                        raising=False)
+            mp.setattr(pipeline, "measured", lambda shape, an: shape)  # nothing real to measure against
             mp.chdir(root)
             result = pipeline.plan("cone.obj", out_dir="out", d=3.0, a_min=0.25,
                                    cut_style="single")

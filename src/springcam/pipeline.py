@@ -1133,12 +1133,14 @@ def _estimate_s(job, machine) -> float:
     return 60.0 * (t + job.travel_mm / rapid)
 
 
-def _assembly_checks(parts, hold, springs, sp, hp) -> dict:
+def _assembly_checks(parts, hold, springs, sp, hp, *, webs_tested: bool = False) -> dict:
     """The checks every plan must pass before anything is written (issue 13); refuses
     (``LayoutError`` naming the part and the place) what it cannot repair.
 
     webs : every cut part keeps ≥ min web + kerf everywhere (holders were repaired by
-           ``make_holders``: the thin webs were cut away and are listed here)
+           ``make_holders``: the thin webs were cut away and are listed here);
+           ``webs_tested``: the strips' shapes are the polygons ``_check_cuttable`` (or
+           the springs stage, for the same profile) tested already, and are not again
     overlap : strips and holders interpenetrate ≤ ``solids.ASSEMBLY_TOLERANCE_MM``
     connected : the contact graph (strip–notch, plate–plate slot) is one component
     stands : the centre of mass lies over the support polygon of what touches the table
@@ -1150,7 +1152,8 @@ def _assembly_checks(parts, hold, springs, sp, hp) -> dict:
 
     narrowest, where = None, None
     for p in parts:
-        _refuse_thin_web(p.id, p.shape, sp if p.role == "spring" else hp)
+        if not (webs_tested and p.role == "spring"):
+            _refuse_thin_web(p.id, p.shape, sp if p.role == "spring" else hp)
     if hold is None:
         return {"ok": True, "webs": {"ok": True, "parts": len(parts)}}
     for r in hold.repairs:
@@ -1275,7 +1278,7 @@ def make_cam(springs, shape=None, *, spring_profile=None, holder_profile=None, m
             on_holders(hold)
         contacts = hold.contact_points() if hold is not None else {}
         strip_parts = strips.make_strips(springs, style=style, contacts=contacts)
-        by_style = strips.cut_lengths_by_style(springs)
+        by_style = strips.cut_lengths_by_style(springs, strip_parts, style)
     with stages.stage("cam: engrave"):
         holder_parts = []
         notches = {pc.id: pc.notches for pc in hold.pieces} if hold is not None else {}
@@ -1307,7 +1310,10 @@ def make_cam(springs, shape=None, *, spring_profile=None, holder_profile=None, m
         for j in jobs
     )
     with stages.stage("cam: assembly check"):
-        check = _assembly_checks(parts, hold, springs, sp, hp)
+        # a strip cut as its strip polygon had that polygon's webs tested above, or while
+        # it was wound (the same test on the same polygon: fandisk 0.45 s)
+        check = _assembly_checks(parts, hold, springs, sp, hp,
+                                 webs_tested=style is strips.CutStyle.STRIP)
     timings = {k: v for k, v in stages.timings_s.items() if k.startswith("cam") and
                v != t0.get(k)}
     return CamResult(parts=parts, sheets=sheets, jobs=jobs, stats=stats, cut_style=style.value,

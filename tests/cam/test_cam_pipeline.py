@@ -97,6 +97,30 @@ def test_strips_accepted_while_winding_are_tested_again_only_for_another_profile
     assert pipeline.make_cam(trusted).sheets
 
 
+def test_each_strip_polygon_has_its_webs_tested_once(monkeypatch):
+    """A strip cut as its strip polygon is web-tested by ``_check_cuttable`` (or while it
+    was wound, for the same profile), not again by the assembly checks; holders still are."""
+    from springcam.cam import webs
+
+    tested = []
+    real = webs.thin_webs
+
+    def counting(shape, **kw):
+        tested.append(round(float(shape.area), 6))
+        return real(shape, **kw)
+
+    monkeypatch.setattr(webs, "thin_webs", counting)
+    springs, shape = _cone_case()
+    cam = pipeline.make_cam(springs, shape)
+    strip_areas = [round(float(p.shape.area), 6) for p in cam.parts if p.role == "spring"]
+    assert strip_areas and all(tested.count(a) == 1 for a in strip_areas)
+    assert any(round(float(p.shape.area), 6) in tested for p in cam.parts if p.kind == "holder")
+    tested.clear()
+    pipeline.make_cam(springs, shape, cut_style="single")  # other shapes: tested as parts
+    assert all(tested.count(a) == 1 for a in strip_areas)
+    assert len(tested) > len(strip_areas)
+
+
 def test_the_guide_times_are_the_sheet_files_times(cam, tmp_path):
     """``plan`` draws the guide beside the sheet files, from ``sheet_estimates``: the same
     times as ``export_cam`` writes into plan.json."""
@@ -141,11 +165,12 @@ def test_plan_writes_cam_files_and_sections(tmp_path, monkeypatch):
     def analyze(path, *, stages=None):
         return {"source": str(path)}
 
-    def optimize(analysis, *, a_min=None, stages=None, refuse=None):
+    def optimize(analysis, *, a_min=None, stages=None, refuse=None, measure=True):
         return shape
 
     monkeypatch.setattr(pipeline, "analyze", analyze, raising=False)
     monkeypatch.setattr(pipeline, "optimize", optimize, raising=False)
+    monkeypatch.setattr(pipeline, "measured", lambda shape, an: shape)  # nothing real to measure against
     out = tmp_path / "plan"
     result = pipeline.plan("cone.obj", out_dir=out, d=3.0, a_min=0.25, cut_style="single",
                            origin=(0.0, 0.0), dxf_r12=True)
@@ -174,7 +199,8 @@ def test_holders_step_starts_with_the_holders_and_goes_when_cam_fails(tmp_path, 
     springs, shape = _cone_case()
     monkeypatch.setattr(pipeline, "analyze", lambda path, *, stages=None: {}, raising=False)
     monkeypatch.setattr(pipeline, "optimize",
-                        lambda an, *, a_min=None, stages=None, refuse=None: shape, raising=False)
+                        lambda an, *, a_min=None, stages=None, refuse=None, measure=True: shape, raising=False)
+    monkeypatch.setattr(pipeline, "measured", lambda shape, an: shape)  # nothing real to measure against
     started, seen = [], {}
     real_start = pipeline._StepAhead.start
 
@@ -205,8 +231,9 @@ def test_plan_cli_cam_options(tmp_path, monkeypatch):
 
     springs, shape = _cone_case()
     monkeypatch.setattr(pipeline, "analyze", lambda path, *, stages=None: {}, raising=False)
-    monkeypatch.setattr(pipeline, "optimize", lambda an, *, a_min=None, stages=None, refuse=None: shape,
+    monkeypatch.setattr(pipeline, "optimize", lambda an, *, a_min=None, stages=None, refuse=None, measure=True: shape,
                         raising=False)
+    monkeypatch.setattr(pipeline, "measured", lambda shape, an: shape)  # nothing real to measure against
     out = tmp_path / "out"
     res = CliRunner().invoke(app, ["plan", str(tmp_path / "cone.obj"), "--out", str(out),
                                    "--d", "3", "--a-min", "0.25", "--cut-style", "single",

@@ -1,3 +1,5 @@
+import dataclasses
+
 import numpy as np
 import pytest
 import shapely
@@ -69,6 +71,20 @@ def test_single_style_cuts_about_half():
     assert np.allclose(dist, 0.5, atol=1e-3)
     # strips between two passes of the line are d + g wide: area ≈ (d + g) × length
     assert foot.area == pytest.approx(4.0 * sub.length_mm, rel=0.08)
+
+
+def test_cut_lengths_take_the_parts_made_in_one_style_as_they_are():
+    """CAM passes its strip parts: their style's total is their cut length, the other
+    style's is made as without them (the same numbers either way)."""
+    ss = spiral_spring_set(3)
+    for style in strips.CutStyle:
+        made = strips.make_strips(ss, style=style)
+        assert strips.cut_lengths_by_style(ss, made, style) == pytest.approx(
+            strips.cut_lengths_by_style(ss), abs=1e-9)
+    fake = [dataclasses.replace(p, cut_lines=(np.array([[0.0, 0.0], [1000.0, 0.0]]),))
+            for p in strips.make_strips(ss)]  # 1 m more each: the given parts are used
+    got = strips.cut_lengths_by_style(ss, fake, "strip")
+    assert got["strip"] == pytest.approx(strips.cut_lengths_by_style(ss)["strip"] + 3000.0)
 
 
 def test_make_strips_one_part_per_sub_spring():

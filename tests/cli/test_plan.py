@@ -32,12 +32,13 @@ def fake_stages(monkeypatch):
         return layered_revolution(lambda z: 20.0 + 30.0 * np.abs(2 * z / H - 1), height=H,
                                   slices=slices)
 
-    def optimize(analysis, *, a_min: float, stages=None, refuse=None):
+    def optimize(analysis, *, a_min: float, stages=None, refuse=None, measure=True):
         calls["optimize"] = {"a_min": a_min}
         return as_cone_shape(analysis)
 
     monkeypatch.setattr(pipeline, "analyze", analyze, raising=False)
     monkeypatch.setattr(pipeline, "optimize", optimize, raising=False)
+    monkeypatch.setattr(pipeline, "measured", lambda shape, an: shape)  # nothing real to measure against
     return calls
 
 

@@ -205,12 +205,21 @@ def cut_length(part: Part) -> float:
     return float(total)
 
 
-def cut_lengths_by_style(springs) -> dict[str, float]:
-    """Total strip cut length for each cut style (mm), for the plan's comparison."""
+def cut_lengths_by_style(springs, made=(), made_style=None) -> dict[str, float]:
+    """Total strip cut length for each cut style (mm), for the plan's comparison.
+
+    made : strip parts already cut in ``made_style`` (CAM's own): their lengths are taken
+        as they are, the other styles' shapes are made here
+    """
+    done = {p.id: p for p in made} if made_style is not None else {}
+    made_style = CutStyle.parse(made_style) if made_style is not None else None
     out = {}
     for style in CutStyle:
         total = 0.0
         for s in springs.sub_springs:
+            if style is made_style and s.id in done:
+                total += cut_length(done[s.id])
+                continue
             curve = _clean(s.flat)
             if style is CutStyle.SINGLE:
                 shape, lines = single_cut_geometry(curve, springs.d, springs.g)
