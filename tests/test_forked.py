@@ -3,6 +3,7 @@ when there are cores to spare, and in this process when told so."""
 
 import os
 import sys
+import time
 
 import numpy as np
 import pytest
@@ -16,13 +17,28 @@ def test_forked_workers_give_the_results_of_a_loop_in_order(monkeypatch):
     data = np.arange(40.0).reshape(8, 5)  # inherited by the workers, not sent to them
 
     def piece(i):
+        time.sleep(0.05)
         return os.getpid(), float(data[i].sum()) * (i + 1)
 
     got = forked.forked_map(piece, len(data), order=[7, 3, 0, 1, 2, 4, 5, 6])
     assert [r for _, r in got] == [float(data[i].sum()) * (i + 1) for i in range(len(data))]
-    if sys.platform.startswith("linux"):  # this process takes a share, a worker the other
+    if sys.platform.startswith("linux"):  # this process takes some pieces, a worker the rest
         assert len({pid for pid, _ in got}) == 2
     assert not forked._inside
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="forks on Linux only")
+def test_a_long_piece_does_not_hold_back_the_others(monkeypatch):
+    """The pieces are taken from one queue: while one process works on a long piece, the
+    other takes every short one (dealt in shares beforehand, half of them would wait)."""
+    monkeypatch.setattr(forked, "cores", lambda: 2)
+
+    def piece(i):
+        time.sleep(1.0 if i == 0 else 0.05)
+        return os.getpid()
+
+    got = forked.forked_map(piece, 9)
+    assert all(pid != got[0] for pid in got[1:])  # shares dealt beforehand: 2, 4, 6, 8 too
 
 
 def test_one_job_works_in_this_process(monkeypatch):

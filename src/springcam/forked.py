@@ -158,17 +158,69 @@ class _Child:
             self._read = None
 
 
+#: bytes of one piece's index in the queue ``forked_map`` deals from
+_INDEX = 8
+
+
 def forked_map(fn, n: int, *, order=None) -> list:
     """``[fn(0), …, fn(n - 1)]``, computed by forked workers when that can help.
 
-    order : optional sequence of the indices, the biggest pieces first (dealt round the
-        workers in that order, so that they finish at about the same time)
-    An exception in a piece is raised here, as ``fn`` would raise it.
+    order : optional sequence of the indices, the biggest pieces first
+    The pieces are dealt from one queue (a pipe holding their indices in that order): each
+    worker, this process among them, takes the next one when it has finished its last, so
+    a piece that takes longer than its size said (a layer's contours that need many
+    keyframes) does not hold the others back. An exception in a piece is raised here, as
+    ``fn`` would raise it.
     """
     if not _can_fork(n):
         return [fn(i) for i in range(n)]
     workers = min(cores(), n)
     order = list(range(n)) if order is None else [int(i) for i in order]
+    if n * _INDEX > _PIPE_HOLDS:  # the queue must fit the pipe: dealt in turn instead
+        return _dealt(fn, order, workers)
+    queue_r, queue_w = os.pipe()
+    try:
+        os.write(queue_w, b"".join(i.to_bytes(_INDEX, "little") for i in order))
+    finally:
+        os.close(queue_w)  # once it is empty, a read finds the end: the work is done
+
+    def take() -> list:
+        done = []
+        while True:
+            # a pipe read is whole against other readers, and the queue holds whole indices
+            got = os.read(queue_r, _INDEX)
+            if len(got) < _INDEX:
+                return done
+            i = int.from_bytes(got, "little")
+            done.append((i, fn(i)))
+
+    children = []
+    try:
+        try:
+            for _ in range(workers - 1):
+                children.append(_Child(take))
+        except OSError as exc:  # no processes here (a sandbox): what is left, in turn
+            log.info("working in this process (%s)", exc)
+        got = take()
+        for c in children:
+            got += c.result()
+    finally:
+        for c in children:
+            c.kill()
+        os.close(queue_r)
+    out = [None] * n
+    for i, r in got:
+        out[i] = r
+    return out
+
+
+#: bytes a pipe takes without a reader (Linux: 64 KiB; POSIX promises 512 at least)
+_PIPE_HOLDS = 65536
+
+
+def _dealt(fn, order: list, workers: int) -> list:
+    """``forked_map`` with the pieces dealt round the workers beforehand (for more pieces
+    than the queue holds)."""
     shares = [order[w::workers] for w in range(workers)]
     children = []
     try:
@@ -177,13 +229,13 @@ def forked_map(fn, n: int, *, order=None) -> list:
                 children.append(_Child(lambda share=share: [fn(i) for i in share]))
         except OSError as exc:  # no processes here (a sandbox): the same results, in turn
             log.info("working in this process (%s)", exc)
-            return [fn(i) for i in range(n)]
+            return [fn(i) for i in range(len(order))]
         mine = [fn(i) for i in shares[0]]  # this process takes the first share
         done = [mine] + [c.result() for c in children]
     finally:
         for c in children:
             c.kill()
-    out = [None] * n
+    out = [None] * len(order)
     for share, got in zip(shares, done, strict=True):
         for i, r in zip(share, got, strict=True):
             out[i] = r
