@@ -759,3 +759,30 @@ def test_the_fast_paths_wind_the_same_springs(monkeypatch):
                                                      start_angle_deg=90.0)]
     for a, b in zip(fast, ref, strict=True):
         _same_spring_sets(a, b)
+
+
+def test_loop_stats_in_one_pass_are_those_of_each_loop():
+    """``_loop_stats`` (all loops of a layer's intervals at once, each its own length) gives
+    each loop the perimeter and area centroid ``_shape_stats`` gives it alone, a
+    degenerate (zero-area) loop its mean point."""
+    from springcam.geometry import springs as S
+    from springcam.geometry.contours import loop_xy
+
+    rng = np.random.default_rng(4)
+    loops, zs, verts = [], [], []
+    for k, n in enumerate((3, 7, 40, 5)):
+        t = np.sort(rng.uniform(0, 2 * np.pi, n))
+        r = rng.uniform(5, 20, n) * (k != 3)  # the last loop: every point at the centre
+        lo = np.column_stack([r * np.cos(t), r * np.sin(t), np.zeros(n)])
+        hi = lo * [1.2, 1.2, 0] + [3.0, -1.0, 10.0]
+        base = sum(len(v) for v in verts)
+        verts.append(np.vstack([lo, hi]))
+        loops.append(np.column_stack([base + np.arange(n), base + n + np.arange(n)]))
+        zs.append(rng.uniform(0, 10))
+    v = np.vstack(verts)
+    per, cen = S._loop_stats(v, loops, np.array(zs))
+    for lp, z, p, c in zip(loops, zs, per, cen, strict=True):
+        _, _, p1, c1, _ = S._shape_stats(loop_xy(v, lp, np.array([z])))
+        assert p == pytest.approx(float(p1[0]), abs=1e-9)
+        assert np.allclose(c, c1[0], atol=1e-9)
+    assert per[3] == pytest.approx(0.0, abs=1e-12)

@@ -795,38 +795,83 @@ class _LayerPlan:
     exit_centroid: np.ndarray
 
 
+def _loop_stats(vertices: np.ndarray, loops: list, zs: np.ndarray):
+    """(perimeters (k,), area centroids (k, 2)) of the loops (each (E_i, 2) vertex pairs)
+    at their heights ``zs`` (k,), all in one pass: ``_shape_stats`` of each ``loop_xy``."""
+    counts = np.array([len(lp) for lp in loops], dtype=np.int64)
+    pairs = np.concatenate(loops)
+    owner = np.repeat(np.arange(len(loops)), counts)
+    p, q = vertices[pairs[:, 0]], vertices[pairs[:, 1]]
+    t = np.clip((zs[owner] - p[:, 2]) / (q[:, 2] - p[:, 2]), 0.0, 1.0)
+    return _ring_stats(p[:, :2] + t[:, None] * (q - p)[:, :2], counts)
+
+
+def _ring_stats(xy: np.ndarray, counts: np.ndarray):
+    """(perimeters (k,), area centroids (k, 2)) of k closed polygons given one after the
+    other: ``xy`` (Σ counts, 2), polygon i its next ``counts[i]`` points (as ``_shape_stats``,
+    without padding them to one length)."""
+    k = len(counts)
+    owner = np.repeat(np.arange(k), counts)
+    nxt_i = np.arange(1, len(xy) + 1)
+    ends = np.cumsum(counts)
+    nxt_i[ends - 1] = ends - counts  # each polygon closes on its first point
+    nxt = xy[nxt_i]
+    seg = nxt - xy
+    per = np.bincount(owner, np.sqrt(seg[:, 0] ** 2 + seg[:, 1] ** 2), k)
+    cross = xy[:, 0] * nxt[:, 1] - nxt[:, 0] * xy[:, 1]
+    area = 0.5 * np.bincount(owner, cross, k)
+    ok = np.abs(area) > 1e-12 * np.maximum(1.0, per**2)
+    safe = np.where(ok, area, 1.0)[:, None]
+    c = np.column_stack([np.bincount(owner, (xy[:, 0] + nxt[:, 0]) * cross, k),
+                         np.bincount(owner, (xy[:, 1] + nxt[:, 1]) * cross, k)]) / (6 * safe)
+    mean = np.column_stack([np.bincount(owner, xy[:, 0], k),
+                            np.bincount(owner, xy[:, 1], k)]) / counts[:, None]
+    return per, np.where(ok[:, None], c, mean)
+
+
 def _layer_plan(ly: _Layer, ref, lmin: float) -> _LayerPlan:
     vertices = ly.vertices
-    picks, n_big = [], []
+    # every loop of the intervals with several, at its interval's mid-height, at once
+    multi = [iv for iv in ly.intervals if len(iv.loops) > 1]
+    if multi:
+        loops = [lp for iv in multi for lp in iv.loops]
+        zm = np.repeat([0.5 * (iv.za + iv.zb) for iv in multi], [len(iv.loops) for iv in multi])
+        lens_all, cents_all = _loop_stats(vertices, loops, zm)
+    picks, n_big, at = [], [], 0
     for iv in ly.intervals:
         if len(iv.loops) == 1:
             picks.append(iv.loops[0])
             n_big.append(1)
             continue
-        zm = np.array([0.5 * (iv.za + iv.zb)])
-        stats = [_shape_stats(loop_xy(vertices, lp, zm)) for lp in iv.loops]
-        lens = np.array([st[2][0] for st in stats])
+        lens, cents = lens_all[at:at + len(iv.loops)], cents_all[at:at + len(iv.loops)]
+        at += len(iv.loops)
         n_big.append(int(np.count_nonzero(lens >= lmin)))
         if ref is None:
             k = int(np.argmax(lens))
         else:
-            k = int(np.argmin([np.sum((st[3][0] - ref) ** 2) for st in stats]))
+            k = int(np.argmin(np.sum((cents - ref) ** 2, axis=1)))
         picks.append(iv.loops[k])
-        ref = stats[k][3][0]
-    e = max(len(pk) for pk in picks)
-    pairs = np.stack([np.concatenate([pk, np.repeat(pk[-1:], e - len(pk), axis=0)]) for pk in picks])
+        ref = cents[k]
+    n_pts = np.array([len(pk) for pk in picks])
+    flat = np.concatenate(picks)
     za = np.array([iv.za for iv in ly.intervals])
     zb = np.array([iv.zb for iv in ly.intervals])
-    n_int = len(za)
-    p, q = vertices[pairs[..., 0]], vertices[pairs[..., 1]]
-    slope = (q[..., :2] - p[..., :2]) / (q[..., 2] - p[..., 2])[..., None]
-    lin = np.concatenate([p[..., :2] - p[..., 2:3] * slope, slope], axis=-1)
-    zs = np.concatenate([za, 0.5 * (za + zb), zb])
-    lin3 = np.concatenate([lin] * 3)
-    _, _, per, cen, _ = _shape_stats(lin3[..., :2] + zs[:, None, None] * lin3[..., 2:])
-    return _LayerPlan(za=za, pairs=pairs, lin=lin, n_big=np.array(n_big),
-                      n_pts=np.array([len(pk) for pk in picks]),
-                      lmax=float(per.max()), exit_centroid=cen[3 * n_int - 1])
+    p, q = vertices[flat[:, 0]], vertices[flat[:, 1]]
+    slope = (q[:, :2] - p[:, :2]) / (q[:, 2] - p[:, 2])[:, None]
+    lin_flat = np.concatenate([p[:, :2] - p[:, 2:3] * slope, slope], axis=-1)
+    # the longest contour at the intervals' ends and middles, and where the layer is left
+    row = np.repeat(np.arange(len(za)), n_pts)
+    per, cen = [], None
+    for zq in (za, 0.5 * (za + zb), zb):
+        got = _ring_stats(lin_flat[:, :2] + zq[row][:, None] * lin_flat[:, 2:], n_pts)
+        per.append(got[0])
+        cen = got[1]
+    # each followed loop padded to the longest by repeating its last pair
+    e = int(n_pts.max())
+    first = np.concatenate([[0], np.cumsum(n_pts)[:-1]])
+    pad = first[:, None] + np.minimum(np.arange(e)[None, :], n_pts[:, None] - 1)
+    return _LayerPlan(za=za, pairs=flat[pad], lin=lin_flat[pad], n_big=np.array(n_big),
+                      n_pts=n_pts, lmax=float(np.concatenate(per).max()), exit_centroid=cen[-1])
 
 
 def _turns_at(zb: np.ndarray, hs: np.ndarray) -> np.ndarray:
