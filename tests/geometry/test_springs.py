@@ -786,3 +786,44 @@ def test_loop_stats_in_one_pass_are_those_of_each_loop():
         assert p == pytest.approx(float(p1[0]), abs=1e-9)
         assert np.allclose(c, c1[0], atol=1e-9)
     assert per[3] == pytest.approx(0.0, abs=1e-12)
+
+
+def test_cams_test_of_a_long_strip_runs_beside_its_proof_and_decides_the_same(
+        cone, monkeypatch):
+    """A strip of ACCEPT_BESIDE_POINTS points or more has ``accept`` run by a worker
+    (``Beside``) while its proof runs: the same springs and the same verdict as in turn, a
+    refusal included."""
+    import functools
+
+    from springcam import forked
+    from springcam.geometry import springs as S
+
+    monkeypatch.setattr(forked, "cores", lambda: 2)
+    params = spring_params(d=3.0, a_min=0.25)
+    beside_accepts = []
+
+    class Counting(forked.Beside):
+        def __init__(self, fn):
+            if isinstance(fn, functools.partial) and fn.func is accept:
+                beside_accepts.append(fn.args[0].id)
+            super().__init__(fn)
+
+    verdicts = {}
+
+    def accept(sub):
+        return verdicts["now"]
+
+    monkeypatch.setattr(S, "Beside", Counting)
+    for verdict in (True, False):
+        verdicts["now"] = verdict
+        monkeypatch.setattr(S, "ACCEPT_BESIDE_POINTS", 10**9)
+        alone = S.make_springs(cone, params, accept=accept)
+        assert beside_accepts == []
+        monkeypatch.setattr(S, "ACCEPT_BESIDE_POINTS", 0)
+        beside = S.make_springs(cone, params, accept=accept)
+        assert beside_accepts and set(beside_accepts) <= {s.id for s in beside.sub_springs}
+        beside_accepts.clear()
+        assert beside.accepted is alone.accepted is verdict
+        assert [s.tries for s in beside.springs] == [s.tries for s in alone.springs]
+        for a, b in zip(alone.sub_springs, beside.sub_springs, strict=True):
+            assert np.array_equal(a.points, b.points)

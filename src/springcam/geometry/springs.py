@@ -89,6 +89,10 @@ MIN_SUB_TURNS = 0.25
 #: a shape's layers have their contours solved by forked workers from this many faces on
 #: (fewer: starting the workers costs more than they save)
 FORK_FACES = 20_000
+#: a sub-spring with at least this many points has CAM's test (``accept``) run by a forked
+#: worker beside its proof (fandisk's 15 000-point strip: proof 0.6 s, CAM's test 1.2 s);
+#: a smaller one's tests cost less than the fork
+ACCEPT_BESIDE_POINTS = 4_000
 #: accepted shortfall of a measured gap below g, mm: chords cut the contour's corners a
 #: little (and the laser is not more precise than this anyway)
 GAP_TOL_MM = 0.05
@@ -1086,9 +1090,18 @@ def _wind(spring_id, layers, params, pitch, seam_dir, clockwise, chord_mm, accep
             return None
         checks = []
         for sub in spring.sub_springs:
-            checks.append(check_sub_spring(sub, params.d, params.g, clockwise))
-            if not checks[-1].ok or (accept is not None and not accept(sub)):
-                return spring, checks, False
+            side = None  # CAM's test of a long strip, beside its proof (both must pass)
+            if accept is not None and len(sub.points) >= ACCEPT_BESIDE_POINTS:
+                side = Beside(functools.partial(accept, sub))
+            try:
+                checks.append(check_sub_spring(sub, params.d, params.g, clockwise))
+                if not checks[-1].ok:
+                    return spring, checks, False
+                if accept is not None and not (side.result() if side is not None else accept(sub)):
+                    return spring, checks, False
+            finally:
+                if side is not None:
+                    side.cancel()
         return spring, checks, True
 
     # once a layout has failed, the next phase is laid and proven by a forked worker while
