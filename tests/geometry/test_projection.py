@@ -454,3 +454,5 @@ def test_the_touch_up_gives_up_when_its_pace_would_not_finish_within_its_sweeps(
     assert not P._too_slow(slow[:-1], 400)  # judged every 20 sweeps only
     assert not P._too_slow(slow, 100_000)
     assert not P._too_slow([500] * (P.RATE_SWEEPS + 1), 400)  # a stall: STALL_SWEEPS' call
+    tail = [min(c, P.TAIL_FACES) for c in slow]  # a few faces left: they are let finish
+    assert not P._too_slow(tail, 400)

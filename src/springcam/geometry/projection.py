@@ -1027,6 +1027,9 @@ STALL_SWEEPS = 80
 #: 1.6 s of fandisk's 3 s shape stage; those that verify at pad 0 halve their count every
 #: ~15-25 sweeps)
 RATE_SWEEPS = 40
+#: ... while more than this many faces are below: the last few dozen creep up at a pace of
+#: their own (bunny K = 2: 25 faces below at sweep 40, 13 at 100, none at 247)
+TAIL_FACES = 50
 
 
 def touch_up_slope(vertices, faces, face_f, free, a: float, *, max_mm: float = TOUCH_MM,
@@ -1112,12 +1115,13 @@ def touch_up_slope(vertices, faces, face_f, free, a: float, *, max_mm: float = T
 def _too_slow(counts: list, sweeps: int) -> bool:
     """Whether the faces below the bound (``counts``, one per sweep so far) leave too slowly
     to reach none within ``sweeps``: checked every 20 sweeps from RATE_SWEEPS on, with the
-    geometric rate of the last half of them (a stalled count is STALL_SWEEPS' to judge)."""
+    geometric rate of the last half of them (a stalled count is STALL_SWEEPS' to judge, a
+    count of TAIL_FACES or fewer is left to finish)."""
     k = len(counts) - 1
     if k < RATE_SWEEPS or k % 20:
         return False
     start, now = counts[k // 2], counts[k]
-    if now >= start or now == 0:
+    if now >= start or now <= TAIL_FACES:
         return False
     per_sweep = math.log(now / start) / (k - k // 2)  # < 0
     return k + math.log(2.0 * now) / -per_sweep > sweeps
