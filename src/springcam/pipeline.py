@@ -1011,7 +1011,8 @@ def _write_geometry_files(geo: PlanGeometry, folder) -> list[str]:
         from springcam.export.preview import segmentation_png
 
         (folder / "preview" / "layers.png").write_bytes(segmentation_png(layered, segmentation))
-        (folder / "preview" / "shape.png").write_bytes(shape_png(shape))
+        (folder / "preview" / "shape.png").write_bytes(
+            shape_png(shape, input_mesh=(layered.vertices, layered.faces)))
         written += ["preview/layers.png", "preview/shape.png"]
     return written
 

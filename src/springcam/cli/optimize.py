@@ -101,7 +101,8 @@ def optimize_cmd(
             shape = dataclasses.replace(shape, fallbacks=tuple(fired) + tuple(shape.fallbacks))
         with stages.stage("preview"):
             png = shape_png(shape, title=f"{mesh.name}: input | displacement | f "
-                                         f"(K = {analysis.segmentation.cones}, a_min = {a_min:g})")
+                                         f"(K = {analysis.segmentation.cones}, a_min = {a_min:g})",
+                            input_mesh=(analysis.layered.vertices, analysis.layered.faces))
         with stages.stage("write"), staged_output(out) as stage:
             (stage / "optimized.ply").write_bytes(shape_ply(shape))
             (stage / "preview").mkdir()

@@ -65,20 +65,25 @@ def shape_ply(shape) -> bytes:
     )
 
 
-def shape_png(shape, *, title: str | None = None, view=(18.0, -60.0), **options) -> bytes:
+def shape_png(shape, *, title: str | None = None, view=(18.0, -60.0), input_mesh=None,
+              **options) -> bytes:
     """preview/shape.png (paper Fig. 21): input | optimised by displacement | optimised by f.
 
     The three meshes are drawn side by side in one orthographic view; displacement is
     coloured on the viridis scale from 0 to its maximum (per vertex, averaged per face).
+    input_mesh : (vertices, faces) of the input, spring frame (default: the shape's layered
+        mesh, which is the input for IPOPT's moved copy but the derived mesh itself for a
+        projected shape)
     """
     from matplotlib import colormaps
 
     from springcam.export.preview import f_colors, render_png
 
     layered = shape.layered
-    v_in = np.asarray(layered.vertices, float)
     v_out = np.asarray(shape.vertices, float)
     f = np.asarray(layered.faces)
+    v_in, f_in = (layered.vertices, f) if input_mesh is None else input_mesh
+    v_in, f_in = np.asarray(v_in, float), np.asarray(f_in, np.int64)
     width = float(max(np.ptp(v_in[:, 0]), np.ptp(v_out[:, 0]), 1e-9))
     gap = 1.25 * width
     # place copies along the view's screen-right direction so they appear side by side
@@ -89,12 +94,12 @@ def shape_png(shape, *, title: str | None = None, view=(18.0, -60.0), **options)
     face_disp = disp[f].mean(axis=1) / top
     cmap = colormaps["viridis"]
     colors = np.vstack([
-        np.tile([0.75, 0.75, 0.78], (len(f), 1)),
+        np.tile([0.75, 0.75, 0.78], (len(f_in), 1)),
         cmap(face_disp)[:, :3],
         f_colors(shape.face_f),
     ])
     verts = np.vstack([v_in - gap * right, v_out, v_out + gap * right])
-    faces = np.vstack([f, f + len(v_in), f + 2 * len(v_in)])
+    faces = np.vstack([f_in, f + len(v_in), f + len(v_in) + len(v_out)])
     legend = [
         ((0.75, 0.75, 0.78), "input"),
         (tuple(cmap(0.0)[:3]), "displacement 0"),

@@ -104,9 +104,18 @@ def render_png(
         ax = fig.add_subplot(1, n_views, i + 1)
         ax.set_axis_off()
         ax.set_aspect("equal")
-        ax.set_xlim(-1.05 * radius, 1.05 * radius)
-        ax.set_ylim(-1.05 * radius, 1.05 * radius)
         basis = view_basis(el, az)
+        if n_views == 1 and len(pts_all):
+            # one view fills its panel with what it shows (shape.png: three copies side by
+            # side, a third of the panel's width within a square for the whole scene)
+            seen = (pts_all - centre) @ basis[:2].T
+            lo, hi = seen.min(axis=0), seen.max(axis=0)
+            pad = 0.03 * float(max(hi - lo)) or 1.0
+            ax.set_xlim(lo[0] - pad, hi[0] + pad)
+            ax.set_ylim(lo[1] - pad, hi[1] + pad)
+        else:  # every view at one scale: the bounding sphere's
+            ax.set_xlim(-1.05 * radius, 1.05 * radius)
+            ax.set_ylim(-1.05 * radius, 1.05 * radius)
         if len(f):
             screen = (v - centre) @ basis.T
             facing = normal @ basis[2]
