@@ -1073,7 +1073,7 @@ def touch_up_slope(vertices, faces, face_f, free, a: float, *, max_mm: float = T
     n, norm, g = slope(region)
     best, since = np.inf, 0
     counts = []  # faces below, every sweep
-    for k in range(sweeps):
+    for _ in range(sweeps):
         sel = (norm > 0) & (g < target)
         below = int(np.count_nonzero(sel & (g < a)))
         counts.append(below)
