@@ -225,6 +225,10 @@ def test_a_layout_cam_would_refuse_is_rewound_before_cam(shape_file, monkeypatch
         return real(part_id, strip, profile, **kw)
 
     monkeypatch.setattr(kerf, "check_strip_gap", refuses_first)
+    # the count lives in this process: the test of a long strip stays here, not beside
+    from springcam.geometry import springs as springs_mod
+
+    monkeypatch.setattr(springs_mod, "ACCEPT_BESIDE_POINTS", 10**9)
     geo = pipeline.plan_geometry(shape_file("cone"), axis="z", slices=12, face_budget=3000)
     assert geo.start_angle_deg == 0.0 and geo.report.ok
     assert len(calls) >= 2 and not any("seam" in f for f in geo.shape.fallbacks)

@@ -993,14 +993,13 @@ def _json_default(obj):
 
 def _write_geometry_files(geo: PlanGeometry, folder) -> list[str]:
     """springs.obj, optimized.ply, preview/springs.png into ``folder`` (a staging dir)."""
-    import trimesh
-
+    from springcam.export.mesh import shape_ply
     from springcam.export.springs_obj import springs_obj
 
     shape = geo.shape
     (folder / "springs.obj").write_text(springs_obj(geo.springs))
-    mesh = trimesh.Trimesh(shape.vertices, shape.layered.faces, process=False)
-    (folder / "optimized.ply").write_bytes(mesh.export(file_type="ply"))
+    # as ``springcam optimize`` writes it: with each vertex's displacement and f
+    (folder / "optimized.ply").write_bytes(shape_ply(shape))
     (folder / "preview").mkdir(parents=True, exist_ok=True)
     (folder / "preview" / "springs.png").write_bytes(_springs_preview(geo))
     written = ["springs.obj", "optimized.ply", "preview/springs.png"]

@@ -69,6 +69,9 @@ def test_plan_writes_the_folder(tmp_path, fake_stages):
     assert all(len(p) > 100 and np.all(np.diff(p[:, 2]) >= -1e-6) for p in objs.values())
     mesh = trimesh.load(out / "optimized.ply", process=False)
     assert len(mesh.faces) > 1000
+    # as ``springcam optimize`` writes it: each vertex's displacement and f
+    props = mesh.metadata["_ply_raw"]["vertex"]["data"].dtype.names
+    assert {"displacement", "f"} <= set(props)
     assert (out / "preview" / "springs.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert not list(tmp_path.glob(".*partial"))
 

@@ -678,7 +678,9 @@ def make_springs(shape: ConeShape, params, *, clockwise: bool = False, start_ang
     relax : shrink h in layers flatter than a_min to h_l = (d+g)·√(1−a_l²)/a_l
     chord_mm : target chord length of the polylines
     accept : optional test a sub-spring must also pass before a spring's try is kept
-        (the pipeline passes CAM's kerf + web test; the proof itself is always run)
+        (the pipeline passes CAM's kerf + web test; the proof itself is always run); it may
+        run in a forked worker (ACCEPT_BESIDE_POINTS, the next phase laid ahead), so it
+        must not count on state kept between its calls
     contours : a dict kept by the caller between calls on the same ``shape`` and params
         (another seam): each layer's contours (``layer_contours``) and each branch's loop
         plans are computed once into it (branch: 5 s of each 13 s try)
