@@ -149,3 +149,14 @@ def test_workers_solve_with_highs_after_this_process_did():
                          timeout=120)
     assert out.returncode == 0, out.stderr
     assert out.stdout.split() == ["1", "[1,", "1,", "1,", "1]"]
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="forks on Linux only")
+def test_a_background_job_runs_at_a_lower_priority(monkeypatch):
+    """``Beside(background=True)`` runs its worker BACKGROUND_NICE nicer than this process
+    (it takes what the others leave); a plain one at this process's own priority."""
+    monkeypatch.setattr(forked, "cores", lambda: 2)
+    mine = os.nice(0)
+    assert forked.Beside(lambda: os.nice(0)).result() == mine
+    low = forked.Beside(lambda: os.nice(0), background=True).result()
+    assert low == min(mine + forked.BACKGROUND_NICE, 19)

@@ -96,7 +96,7 @@ class _Child:
     """A forked process running ``fn()``; its pickled ``(ok, value, log records)`` comes
     back by a pipe, and the records are handled here when it is asked."""
 
-    def __init__(self, fn):
+    def __init__(self, fn, *, nice: int = 0):
         read, write = os.pipe()
         _before_fork()
         try:
@@ -110,6 +110,11 @@ class _Child:
             try:
                 os.close(read)
                 keep = _in_child()
+                if nice:
+                    try:
+                        os.nice(nice)
+                    except OSError:  # not allowed here: at the parent's priority
+                        pass
                 try:
                     out = (True, fn())
                 except BaseException as exc:  # noqa: BLE001 - sent to the parent, raised there
@@ -242,15 +247,22 @@ def _dealt(fn, order: list, workers: int) -> list:
     return out
 
 
+#: niceness of a ``Beside(background=True)`` worker: it runs on what the others leave
+BACKGROUND_NICE = 10
+
+
 class Beside:
     """``fn()`` run by a forked worker beside what this process does next (with one
-    core, without fork, or inside a worker already: run here when ``result`` is asked)."""
+    core, without fork, or inside a worker already: run here when ``result`` is asked).
+    ``background``: work whose result is asked for much later (a measurement beside the
+    springs) runs at BACKGROUND_NICE, so that it takes the cores this process and its other
+    workers leave idle, not theirs."""
 
-    def __init__(self, fn):
+    def __init__(self, fn, *, background: bool = False):
         self._fn, self._child, self._asked = fn, None, False
         if _can_fork(2):
             try:
-                self._child = _Child(fn)
+                self._child = _Child(fn, nice=BACKGROUND_NICE if background else 0)
             except OSError as exc:  # no processes here (a sandbox): run when asked
                 log.info("working in this process (%s)", exc)
 

@@ -407,7 +407,7 @@ def plan_geometry(path, *, d: float | None = None, h: float | None = None,
         # springs are wound (nothing of the springs depends on them: bunny 1.6 s, fandisk 0.8)
         from springcam.forked import Beside
 
-        ahead = Beside(lambda: measured(shape, an))
+        ahead = Beside(lambda: measured(shape, an), background=True)  # on the idle core
         try:
             out = at_seams(shape, steps)
         except BaseException:
