@@ -432,7 +432,8 @@ def _along(lo: _KeyLoop, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     n = len(lo.xy)
     start = np.concatenate([[0.0], np.cumsum(lo.seg)[:-1]])
     k = min(2, n)
-    _, near = cKDTree(lo.xy).query(pts, k=k)
+    # built for this one query: midpoint splits and bigger leaves build in half the time
+    _, near = cKDTree(lo.xy, balanced_tree=False, compact_nodes=False, leafsize=32).query(pts, k=k)
     near = near.reshape(len(pts), k)
     # the segments before and after the two nearest vertices (one of them ends the nearest
     # segment also where simplified segments are long)

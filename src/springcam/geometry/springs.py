@@ -89,6 +89,9 @@ MIN_SUB_TURNS = 0.25
 #: a shape's layers have their contours solved by forked workers from this many faces on
 #: (fewer: starting the workers costs more than they save)
 FORK_FACES = 20_000
+#: k-d trees built for one query batch (one per tracking step): midpoint splits, bigger
+#: leaves (built in half the time, queried as fast; the same neighbours)
+QUICK_TREE = {"balanced_tree": False, "compact_nodes": False, "leafsize": 32}
 #: a sub-spring with at least this many points has CAM's test (``accept``) run by a forked
 #: worker beside its proof (fandisk's 15 000-point strip: proof 0.6 s, CAM's test 1.2 s);
 #: a smaller one's tests cost less than the fork
@@ -252,7 +255,7 @@ class _Nearest:
         cnt = np.maximum(np.ceil(seglen / NEAR_MM).astype(np.int64), 1)
         self.sid = np.repeat(np.arange(len(c)), cnt)
         frac = (np.arange(int(cnt.sum())) - np.repeat(np.cumsum(cnt) - cnt, cnt)) / np.repeat(cnt, cnt)
-        self.tree = cKDTree(c[self.sid] + frac[:, None] * self.seg[self.sid])
+        self.tree = cKDTree(c[self.sid] + frac[:, None] * self.seg[self.sid], **QUICK_TREE)
         # x and y apart: the candidates below are contiguous (k, 12) arrays, a third of the
         # time of (k, 12, 2) ones for the same sums of two products (one per tracking step)
         self.cx, self.cy = c[:, 0].copy(), c[:, 1].copy()
