@@ -160,3 +160,13 @@ def test_a_background_job_runs_at_a_lower_priority(monkeypatch):
     assert forked.Beside(lambda: os.nice(0)).result() == mine
     low = forked.Beside(lambda: os.nice(0), background=True).result()
     assert low == min(mine + forked.BACKGROUND_NICE, 19)
+
+
+def test_more_pieces_than_the_queue_holds_are_queued_a_few_at_a_time(monkeypatch):
+    """Pieces beyond what the pipe holds are queued in runs (``chunk`` a queue entry): the
+    same results, in order, every piece once."""
+    monkeypatch.setattr(forked, "cores", lambda: 2)
+    monkeypatch.setattr(forked, "_PIPE_HOLDS", 8 * forked._INDEX)  # 8 entries
+    order = list(range(49, -1, -1))
+    got = forked.forked_map(lambda i: i * i, 50, order=order)
+    assert got == [i * i for i in range(50)]

@@ -181,23 +181,24 @@ def forked_map(fn, n: int, *, order=None) -> list:
         return [fn(i) for i in range(n)]
     workers = min(cores(), n)
     order = list(range(n)) if order is None else [int(i) for i in order]
-    if n * _INDEX > _PIPE_HOLDS:  # the queue must fit the pipe: dealt in turn instead
-        return _dealt(fn, order, workers)
+    # the queue holds positions in ``order`` of runs of ``chunk`` pieces: one piece a
+    # position while they fit the pipe (thousands; more pieces take a few at a time)
+    chunk = -(-n * _INDEX // _PIPE_HOLDS)
     queue_r, queue_w = os.pipe()
     try:
-        os.write(queue_w, b"".join(i.to_bytes(_INDEX, "little") for i in order))
+        os.write(queue_w, b"".join(k.to_bytes(_INDEX, "little") for k in range(0, n, chunk)))
     finally:
         os.close(queue_w)  # once it is empty, a read finds the end: the work is done
 
     def take() -> list:
         done = []
         while True:
-            # a pipe read is whole against other readers, and the queue holds whole indices
+            # a pipe read is whole against other readers, and the queue holds whole entries
             got = os.read(queue_r, _INDEX)
             if len(got) < _INDEX:
                 return done
-            i = int.from_bytes(got, "little")
-            done.append((i, fn(i)))
+            k = int.from_bytes(got, "little")
+            done += [(i, fn(i)) for i in order[k:k + chunk]]
 
     children = []
     try:
@@ -221,30 +222,6 @@ def forked_map(fn, n: int, *, order=None) -> list:
 
 #: bytes a pipe takes without a reader (Linux: 64 KiB; POSIX promises 512 at least)
 _PIPE_HOLDS = 65536
-
-
-def _dealt(fn, order: list, workers: int) -> list:
-    """``forked_map`` with the pieces dealt round the workers beforehand (for more pieces
-    than the queue holds)."""
-    shares = [order[w::workers] for w in range(workers)]
-    children = []
-    try:
-        try:
-            for share in shares[1:]:
-                children.append(_Child(lambda share=share: [fn(i) for i in share]))
-        except OSError as exc:  # no processes here (a sandbox): the same results, in turn
-            log.info("working in this process (%s)", exc)
-            return [fn(i) for i in range(len(order))]
-        mine = [fn(i) for i in shares[0]]  # this process takes the first share
-        done = [mine] + [c.result() for c in children]
-    finally:
-        for c in children:
-            c.kill()
-    out = [None] * len(order)
-    for share, got in zip(shares, done, strict=True):
-        for i, r in zip(share, got, strict=True):
-            out[i] = r
-    return out
 
 
 #: niceness of a ``Beside(background=True)`` worker: it runs on what the others leave

@@ -44,6 +44,10 @@ KEY_SIMPLIFY_MM = 0.01
 #: a layer is sliced exactly at every critical height while it has at most this many
 #: intervals per keyframe gap (a layered remesh: ≤ 3; marching cubes: 10-200)
 EXACT_PER_GAP = 4
+#: options of a k-d tree built for one batch of queries (a tracking step, a band check, a
+#: fidelity search): midpoint splits and bigger leaves build in half the time or less and
+#: find the same neighbours
+QUICK_TREE = {"balanced_tree": False, "compact_nodes": False, "leafsize": 32}
 #: ``_solve`` ranks its (interval, edge) nodes with a mark array (one flag per possible
 #: node) while that has at most this many entries per node (else by sorting them)
 _MARK_PER_NODE = 64
@@ -432,8 +436,7 @@ def _along(lo: _KeyLoop, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     n = len(lo.xy)
     start = np.concatenate([[0.0], np.cumsum(lo.seg)[:-1]])
     k = min(2, n)
-    # built for this one query: midpoint splits and bigger leaves build in half the time
-    _, near = cKDTree(lo.xy, balanced_tree=False, compact_nodes=False, leafsize=32).query(pts, k=k)
+    _, near = cKDTree(lo.xy, **QUICK_TREE).query(pts, k=k)
     near = near.reshape(len(pts), k)
     # the segments before and after the two nearest vertices (one of them ends the nearest
     # segment also where simplified segments are long)

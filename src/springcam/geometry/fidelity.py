@@ -73,6 +73,8 @@ def surface_to_surface(points, vertices, faces, *, dense: int | None = None) -> 
     import trimesh
     from scipy.spatial import cKDTree
 
+    from springcam.geometry.contours import QUICK_TREE
+
     p = np.asarray(points, float)
     v = np.asarray(vertices, float)
     f = np.asarray(faces, np.int64)
@@ -85,8 +87,7 @@ def surface_to_surface(points, vertices, faces, *, dense: int | None = None) -> 
     # every face is a candidate of its own centroid too (small faces may get no sample)
     samples = np.vstack([samples, v[f].mean(axis=1)])
     fid = np.concatenate([fid, np.arange(len(f))])
-    # built once for one batch of queries: midpoint splits build in a third of the time
-    _, idx = cKDTree(samples, balanced_tree=False, compact_nodes=False).query(p, k=CANDIDATES)
+    _, idx = cKDTree(samples, **QUICK_TREE).query(p, k=CANDIDATES)
     cand = fid[idx]  # (k, C)
     tri = v[f[cand.ravel()]]
     q = np.repeat(p, CANDIDATES, axis=0)

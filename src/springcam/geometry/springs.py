@@ -57,7 +57,7 @@ import numpy as np
 
 from springcam.errors import GeometryError
 from springcam.forked import Beside, forked_map
-from springcam.geometry.contours import Interval, layer_contours, loop_xy
+from springcam.geometry.contours import QUICK_TREE, Interval, layer_contours, loop_xy
 from springcam.geometry.gaps import apart_along, min_gap
 from springcam.geometry.model import ConeShape, Spring, SpringSet, SubSpring
 
@@ -89,9 +89,6 @@ MIN_SUB_TURNS = 0.25
 #: a shape's layers have their contours solved by forked workers from this many faces on
 #: (fewer: starting the workers costs more than they save)
 FORK_FACES = 20_000
-#: k-d trees built for one query batch (one per tracking step): midpoint splits, bigger
-#: leaves (built in half the time, queried as fast; the same neighbours)
-QUICK_TREE = {"balanced_tree": False, "compact_nodes": False, "leafsize": 32}
 #: a sub-spring with at least this many points has CAM's test (``accept``) run by a forked
 #: worker beside its proof (fandisk's 15 000-point strip: proof 0.6 s, CAM's test 1.2 s);
 #: a smaller one's tests cost less than the fork
@@ -164,12 +161,19 @@ def _shape_stats(xy: np.ndarray):
     per = seglen.sum(axis=1)
     cross = xy[..., 0] * nxt[..., 1] - nxt[..., 0] * xy[..., 1]
     area = 0.5 * cross.sum(axis=1)
+    c = _area_centroid(((xy[..., 0] + nxt[..., 0]) * cross).sum(axis=1),
+                       ((xy[..., 1] + nxt[..., 1]) * cross).sum(axis=1), area, per,
+                       xy.mean(axis=1))
+    return seg, seglen, per, c, area
+
+
+def _area_centroid(mx, my, area, per, mean) -> np.ndarray:
+    """(k, 2) area centroids from the shoelace moments Σ(x_i + x_i+1)·cross_i (``mx``, ``my``)
+    and signed areas; a polygon of (nearly) no area for its perimeter takes its ``mean``
+    point."""
     ok = np.abs(area) > 1e-12 * np.maximum(1.0, per**2)
     safe = np.where(ok, area, 1.0)[:, None]
-    c = np.column_stack([((xy[..., 0] + nxt[..., 0]) * cross).sum(axis=1),
-                         ((xy[..., 1] + nxt[..., 1]) * cross).sum(axis=1)]) / (6 * safe)
-    c = np.where(ok[:, None], c, xy.mean(axis=1))
-    return seg, seglen, per, c, area
+    return np.where(ok[:, None], np.column_stack([mx, my]) / (6 * safe), mean)
 
 
 def _perimeter(xy: np.ndarray) -> np.ndarray:
@@ -829,13 +833,11 @@ def _ring_stats(xy: np.ndarray, counts: np.ndarray):
     per = np.bincount(owner, np.sqrt(seg[:, 0] ** 2 + seg[:, 1] ** 2), k)
     cross = xy[:, 0] * nxt[:, 1] - nxt[:, 0] * xy[:, 1]
     area = 0.5 * np.bincount(owner, cross, k)
-    ok = np.abs(area) > 1e-12 * np.maximum(1.0, per**2)
-    safe = np.where(ok, area, 1.0)[:, None]
-    c = np.column_stack([np.bincount(owner, (xy[:, 0] + nxt[:, 0]) * cross, k),
-                         np.bincount(owner, (xy[:, 1] + nxt[:, 1]) * cross, k)]) / (6 * safe)
     mean = np.column_stack([np.bincount(owner, xy[:, 0], k),
                             np.bincount(owner, xy[:, 1], k)]) / counts[:, None]
-    return per, np.where(ok[:, None], c, mean)
+    return per, _area_centroid(np.bincount(owner, (xy[:, 0] + nxt[:, 0]) * cross, k),
+                               np.bincount(owner, (xy[:, 1] + nxt[:, 1]) * cross, k), area,
+                               per, mean)
 
 
 def _layer_plan(ly: _Layer, ref, lmin: float) -> _LayerPlan:
