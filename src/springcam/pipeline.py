@@ -1573,8 +1573,10 @@ def measured(shape, analysis):
     from springcam.geometry.fidelity import fidelity_and_deviation
 
     surface = (analysis.frame.to_spring(analysis.input.vertices), analysis.input.faces)
+    projected = shape.optimizer == "projection"  # IPOPT's deviations are its own moves
     fid, dist = fidelity_and_deviation(surface[0], surface[1], shape.vertices,
-                                       shape.layered.faces)
-    if shape.optimizer == "projection":
+                                       shape.layered.faces,
+                                       points=shape.vertices if projected else None)
+    if projected:
         shape = projection.with_deviation(shape, dist)
     return dataclasses.replace(shape, fidelity=fid)

@@ -61,8 +61,9 @@ def test_deviations_measured_with_the_fidelity_are_the_point_distances():
 
     v, f = _sphere(50)
     v2, f2 = _sphere(52, 3)
-    fid, d = fidelity_and_deviation(v, f, v2, f2, samples=4000)
+    fid, d = fidelity_and_deviation(v, f, v2, f2, samples=4000, points=v2)
     assert fid == fidelity(v, f, v2, f2, samples=4000)
+    assert len(fidelity_and_deviation(v, f, v2, f2, samples=4000)[1]) == 0
     assert np.allclose(d, surface_to_surface(v2, v, f), atol=1e-12)
     assert d.min() > 1.5 and d.max() < 2.05  # the icosphere's vertices lie on r = 52
     p = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 60.0]])

@@ -100,18 +100,18 @@ def fidelity(input_vertices, input_faces, result_vertices, result_faces, *,
              samples: int = SAMPLES) -> Fidelity:
     """Two-sided distance statistics between the input and the result surface."""
     return fidelity_and_deviation(input_vertices, input_faces, result_vertices, result_faces,
-                                  samples=samples, points=None)[0]
+                                  samples=samples)[0]
 
 
 def fidelity_and_deviation(input_vertices, input_faces, result_vertices, result_faces, *,
                            samples: int = SAMPLES, points=None) -> tuple[Fidelity, np.ndarray]:
     """(``fidelity``, distance of each of ``points`` to the input surface): the points are
     measured in the same search as the result's samples (one sampling and one tree of the
-    input; a point's distance does not depend on the others measured with it). ``points``
-    default to the result's vertices."""
+    input; a point's distance does not depend on the others measured with it). No
+    ``points``: none measured (an empty array)."""
     a, _ = sample_surface(input_vertices, input_faces, samples, seed=2)
     b, _ = sample_surface(result_vertices, result_faces, samples, seed=3)
-    p = np.asarray(result_vertices if points is None else points, float).reshape(-1, 3)
+    p = np.zeros((0, 3)) if points is None else np.asarray(points, float).reshape(-1, 3)
     d_ab = surface_to_surface(a, result_vertices, result_faces)
     d_both = surface_to_surface(np.vstack([b, p]), input_vertices, input_faces)
     d_ba, d_p = d_both[:len(b)], d_both[len(b):]

@@ -57,7 +57,7 @@ import numpy as np
 
 from springcam.errors import GeometryError
 from springcam.forked import Beside, forked_map
-from springcam.geometry.contours import QUICK_TREE, Interval, layer_contours, loop_xy
+from springcam.geometry.contours import QUICK_TREE, Interval, layer_contours
 from springcam.geometry.gaps import apart_along, min_gap
 from springcam.geometry.model import ConeShape, Spring, SpringSet, SubSpring
 
@@ -174,16 +174,6 @@ def _area_centroid(mx, my, area, per, mean) -> np.ndarray:
     ok = np.abs(area) > 1e-12 * np.maximum(1.0, per**2)
     safe = np.where(ok, area, 1.0)[:, None]
     return np.where(ok[:, None], np.column_stack([mx, my]) / (6 * safe), mean)
-
-
-def _perimeter(xy: np.ndarray) -> np.ndarray:
-    """(k,) lengths of closed polygons (k, E, 2)."""
-    return _shape_stats(xy)[2]
-
-
-def _centroid(xy: np.ndarray) -> np.ndarray:
-    """(k, 2) area centroids of closed polygons (k, E, 2)."""
-    return _shape_stats(xy)[3]
 
 
 def points_at_fraction(xy: np.ndarray, frac: np.ndarray, seam_dir: np.ndarray, *,
@@ -1273,16 +1263,9 @@ def trim_crowded_ends(points: np.ndarray, phi: np.ndarray, d: float, need: float
 
 def _entry_centroid(ly: _Layer) -> np.ndarray:
     """Centroid of a layer's largest contour loop at its bottom."""
-    vertices = ly.vertices
     iv = ly.intervals[0]
-    zs = np.array([iv.za])
-    best, best_len = None, -1.0
-    for lp in iv.loops:
-        xy = loop_xy(vertices, lp, zs)
-        length = float(_perimeter(xy)[0])
-        if length > best_len:
-            best, best_len = _centroid(xy)[0], length
-    return best
+    per, cen = _loop_stats(ly.vertices, list(iv.loops), np.full(len(iv.loops), iv.za))
+    return cen[int(np.argmax(per))]
 
 
 # ----------------------------------------------------------------------------- packability
