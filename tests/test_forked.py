@@ -170,3 +170,75 @@ def test_more_pieces_than_the_queue_holds_are_queued_a_few_at_a_time(monkeypatch
     order = list(range(49, -1, -1))
     got = forked.forked_map(lambda i: i * i, 50, order=order)
     assert got == [i * i for i in range(50)]
+
+
+# ----------------------------------------------------------------------------- Warm
+
+_READY_MARK = "SPRINGCAM_TEST_READY"
+
+
+def _get_ready():
+    """A Warm worker's ``ready``: what it imports stays in its process (marked here)."""
+    time.sleep(0.5)
+    os.environ[_READY_MARK] = "ready"
+    path = os.environ.get(_READY_MARK + "_FILE")
+    if path:
+        open(path, "w").close()
+
+
+def _job(values, scale):
+    """A Warm worker's job: what it saw (its pid, its readiness) and its answer."""
+    return os.getpid(), os.environ.get(_READY_MARK), os.nice(0), float(np.sum(values)) * scale
+
+
+def _failing_job():
+    raise GeometryError("holder plate P3: outline makes no face")
+
+
+def test_a_warm_worker_is_ready_before_its_job_exists(monkeypatch, tmp_path):
+    """``Warm(ready)`` forks now and runs ``ready`` there, nicer than this process; the job,
+    made afterwards, goes to it by pickle, and sending it does not wait for ``ready``."""
+    monkeypatch.setattr(forked, "cores", lambda: 2)
+    monkeypatch.delenv(_READY_MARK, raising=False)
+    monkeypatch.setenv(_READY_MARK + "_FILE", str(tmp_path / "ready"))
+    worker = forked.Warm(_get_ready)
+    child = worker.pid
+    assert child not in (None, os.getpid())
+    values = np.arange(3_000_000, dtype=np.float64)  # 24 MB: far more than a pipe holds
+    worker.submit(_job, values, 2.0)
+    assert not (tmp_path / "ready").exists()  # sent while the worker was still getting ready
+    pid, ready, nice, total = worker.result()
+    assert pid == child
+    assert ready == "ready" and os.environ.get(_READY_MARK) is None  # ready ran there only
+    assert nice == min(os.nice(0) + forked.BACKGROUND_NICE, 19)
+    assert total == 2.0 * float(values.sum())
+    assert worker.pid is None  # ended and reaped
+    with pytest.raises(RuntimeError, match="asked once"):
+        worker.result()
+    with pytest.raises(RuntimeError, match="one job"):
+        worker.submit(_job, values, 1.0)
+
+
+def test_a_warm_workers_error_is_raised_here_and_an_unused_one_goes(monkeypatch):
+    monkeypatch.setattr(forked, "cores", lambda: 2)
+    with pytest.raises(GeometryError, match="outline makes no face"):
+        forked.Warm(_get_ready).submit(_failing_job).result()
+    idle = forked.Warm(_get_ready)
+    pid = idle.pid
+    with pytest.raises(RuntimeError, match="before its job"):
+        idle.result()
+    idle.cancel()  # no job ever came
+    idle.cancel()
+    with pytest.raises(ChildProcessError):
+        os.waitpid(pid, 0)  # gone and reaped
+
+
+def test_a_warm_worker_with_one_job_runs_it_here_when_asked(monkeypatch):
+    monkeypatch.setenv(forked.JOBS_ENV, "1")
+    monkeypatch.delenv(_READY_MARK, raising=False)
+    worker = forked.Warm(_get_ready)
+    assert worker.pid is None
+    worker.submit(_job, np.ones(4), 1.0)
+    pid, ready, _, total = worker.result()
+    assert pid == os.getpid() and total == 4.0
+    assert ready is None  # the job needs no readiness of its own: it imports what it uses

@@ -260,3 +260,114 @@ class Beside:
         if self._child is not None:
             self._child.kill()
             self._child = None
+
+
+class Warm:
+    """One job for a forked worker that gets ready for it before the job is known.
+
+    ``ready()`` (the imports the job needs: matplotlib, OCCT, 0.5-2 s of a plan's last
+    stages) runs at once, at BACKGROUND_NICE: on the core a serial stage (layering, the
+    shape) leaves idle. ``submit(fn, *args)`` sends the job; ``fn`` is a module-level
+    function and ``fn`` and ``args`` go by pickle (the worker was forked before they
+    existed), through a file, so that sending never waits on a worker still getting ready.
+    ``result()`` is its value (its error is raised here), ``cancel()`` ends the worker,
+    given a job or not. The job runs at BACKGROUND_NICE too (a process cannot lower its
+    niceness again): this process goes first, and the worker has the cores once this one
+    waits for it. Without forked workers (one core, SPRINGCAM_JOBS=1, inside a worker), the
+    job runs here when its result is asked.
+
+        ahead = Warm(load_matplotlib)          # ready while the shape is found
+        ahead.submit(draw, geometry, folder)   # later
+        ahead.result()
+    """
+
+    def __init__(self, ready=None):
+        self._child = self._send = self._job = self._file = None
+        self._asked = False
+        if not _can_fork(2):
+            return
+        read, write = os.pipe()
+        try:
+            self._child = _Child(lambda: _serve(read, write, ready), nice=BACKGROUND_NICE)
+            self._send = write
+        except OSError as exc:  # no processes here (a sandbox): the job runs when asked
+            log.info("working in this process (%s)", exc)
+            os.close(write)
+        finally:
+            os.close(read)
+
+    def submit(self, fn, *args) -> Warm:
+        """Give the worker its job, ``fn(*args)`` (once); returns this ``Warm``."""
+        if self._job is not None:
+            raise RuntimeError("a Warm worker takes one job")
+        self._job = (fn, args)
+        if self._send is None:
+            return self
+        import tempfile
+
+        fd, self._file = tempfile.mkstemp(prefix="springcam-job-", suffix=".pickle")
+        with os.fdopen(fd, "wb") as f:
+            pickle.dump(self._job, f, protocol=pickle.HIGHEST_PROTOCOL)
+        try:
+            # one line of a few bytes: the pipe holds it whole (other workers forked since
+            # hold its write end too, so the worker reads up to the line's end, not EOF)
+            os.write(self._send, self._file.encode() + b"\n")
+        except BrokenPipeError:  # it failed getting ready: result() says why
+            pass
+        os.close(self._send)
+        self._send = None
+        return self
+
+    @property
+    def pid(self) -> int | None:
+        """The worker's process id (None: the job runs here, or the worker has ended)."""
+        return None if self._child is None else self._child.pid
+
+    def result(self):
+        """What the job returned; its exception is raised here (asked once)."""
+        if self._job is None:
+            raise RuntimeError("a Warm worker's result is asked before its job was submitted")
+        if self._asked:
+            raise RuntimeError("a Warm worker's result is asked once")
+        self._asked = True
+        if self._child is None:
+            fn, args = self._job
+            return fn(*args)
+        try:
+            return self._child.result()
+        finally:
+            self.cancel()
+
+    def cancel(self) -> None:
+        """Stop the worker (a no-op once it has finished, or when there is none)."""
+        if self._send is not None:  # no job: the worker finds the pipe's end and leaves
+            os.close(self._send)
+            self._send = None
+        if self._child is not None:
+            self._child.kill()
+            self._child = None
+        if self._file is not None:
+            try:
+                os.unlink(self._file)
+            except FileNotFoundError:  # the worker took it
+                pass
+            self._file = None
+
+
+def _serve(read: int, write: int, ready):
+    """A ``Warm`` worker's life: get ready, then wait for the job's file and run it."""
+    os.close(write)
+    if ready is not None:
+        ready()
+    line = b""
+    while not line.endswith(b"\n"):
+        got = os.read(read, 4096)
+        if not got:
+            return None  # cancelled before a job came
+        line += got
+    os.close(read)
+    path = line[:-1].decode()
+    with open(path, "rb") as f:
+        fn, args = pickle.load(f)
+    os.unlink(path)
+    return fn(*args)

@@ -755,50 +755,70 @@ def plan(path, *, out_dir, stages: Stages | None = None, **options) -> PlanResul
     cam_kw = {k: options.pop(k) for k in _CAM_OPTIONS if k in options}
     export_kw = {k: cam_kw.pop(k) for k in ("origin", "dxf_r12") if k in cam_kw}
     _check_cam_options(cam_kw)  # bad CAM options fail before the (slow) geometry stages
-    geo = plan_geometry(path, stages=stages, **options)
-    # --- CAM hook: flatten sub-springs → strips, holders, sheets (adds files + sections) ---
-    step = _StepAhead()  # holders.step, written beside the rest of CAM and the files
-    try:
-        return _plan_files(path, out_dir, geo, options, cam_kw, export_kw, stages, step)
-    finally:
-        step.cancel()  # a no-op once it has finished
+    # the workers of the last stages get their imports (OCCT, matplotlib: 3-4 s of CPU)
+    # done on the core the serial layering and shape stages leave idle
+    from springcam.export.solids import load_occ
+    from springcam.forked import Warm
 
-
-def _plan_files(path, out_dir, geo, options, cam_kw, export_kw, stages, step) -> PlanResult:
-    """``plan`` from CAM on: make_cam (fitted to the sheet), then every file into a staging
-    folder that replaces ``out_dir`` only when all are written."""
-    previews = _PreviewsAhead()  # springs.obj, optimized.ply and previews, beside CAM
+    step = _StepAhead(ready=load_occ)  # holders.step, beside the rest of CAM and the files
+    previews = _PreviewsAhead(ready=_load_drawing)  # the geometry's files, beside CAM
+    guide = Warm(_load_drawing)  # assembly.pdf, beside the other files
     try:
+        geo = plan_geometry(path, stages=stages, **options)
+        # --- CAM hook: flatten sub-springs → strips, holders, sheets (files + sections) ---
         geo, cam = _fitted_cam(geo, options, cam_kw, stages, on_holders=step.start,
                                on_geometry=previews.start)
-        return _write_plan(path, out_dir, geo, cam, export_kw, stages, step, previews)
-    finally:
-        previews.cancel()
+        return _write_plan(path, out_dir, geo, cam, export_kw, stages, step, previews, guide)
+    finally:  # no-ops for what has finished
+        step.close()
+        previews.close()
+        guide.cancel()
 
 
-def _write_plan(path, out_dir, geo, cam, export_kw, stages, step, previews) -> PlanResult:
+def _load_drawing() -> None:
+    """Import what the previews and the guide draw with (matplotlib: 0.5-1 s), ahead of
+    them (``forked.Warm``)."""
+    import matplotlib.backends.backend_agg  # noqa: F401
+    import matplotlib.backends.backend_pdf  # noqa: F401
+
+    import springcam.export.guide  # noqa: F401
+    import springcam.export.mesh  # noqa: F401
+    import springcam.export.preview  # noqa: F401
+    import springcam.export.springs_png  # noqa: F401
+
+
+def _write_plan(path, out_dir, geo, cam, export_kw, stages, step, previews,
+                guide) -> PlanResult:
     """Every file of the plan into a staging folder that replaces ``out_dir`` when all are
-    written; plan.json last."""
+    written; plan.json last. ``guide``: a ``forked.Warm`` worker ready to draw the guide."""
     import json
 
     from springcam.export.files import staged_output
-    from springcam.forked import Beside
 
     cam_files: dict = {}
 
     def _write_files(folder) -> list[str]:
         # the guide (matplotlib, 2-4 s) is drawn by a worker beside everything else written
-        # here; it times the sheets' G-code itself (the same times as plan.json)
-        guide = Beside(lambda: write_guide(cam, sheet_estimates(cam, **export_kw), folder))
+        # here; it times the sheets' G-code (the GRBL planner, 0.2-0.8 s) for plan.json too
+        with stages.stage("cam: export"):
+            gcode = render_cam(cam, formats=("gcode",), **export_kw)
+        guide.submit(_timed_guide, cam, gcode, folder)
         try:
+            with stages.stage("cam: export"):
+                rest = render_cam(cam, formats=("svg", "dxf"), **export_kw)
+                rendered = {sid: {**rest[sid], **texts} for sid, texts in gcode.items()}
             with stages.stage("write: previews"):  # what is left of them once CAM is done
                 written = previews.write_into(geo, folder)
-            cam_files.update(export_cam(cam, folder, stages=stages, guide=False, **export_kw))
+            cam_files.update(export_cam(cam, folder, stages=stages, guide=False,
+                                        rendered=rendered, estimates={}, **export_kw))
             solid_files, check = _write_holder_solids(cam, geo, folder, stages, step)
             with stages.stage("cam: guide"):  # what is left of it once the rest is written
-                cam_files["files"].append(guide.result())
+                guide_file, estimates = guide.result()
         finally:
             guide.cancel()
+        for sid, timed in estimates.items():
+            cam_files["sheets"][sid].update(timed)
+        cam_files["files"].append(guide_file)
         if check is not None:
             cam_files["assembly_check"] = check
         return written + list(cam_files["files"]) + solid_files
@@ -834,21 +854,33 @@ def _write_plan(path, out_dir, geo, cam, export_kw, stages, step, previews) -> P
 
 class _Ahead:
     """A job that writes files into a folder of its own beside the rest of the plan (a
-    process, a forked worker); they are moved into the plan's staging folder when it is
-    done. ``cancel`` stops it and removes its folder (a no-op once it has finished)."""
+    forked worker); they are moved into the plan's staging folder when it is done.
+    ``ready``: the imports its first job needs, done by a ``forked.Warm`` worker from now
+    on; a job started again (geometry planned again, lower) is a plain ``forked.Beside``.
+    ``cancel`` stops the job and removes its folder (a no-op once it has finished);
+    ``close`` also ends the ready worker when no job took it."""
 
-    def __init__(self):
+    def __init__(self, ready=None):
+        from springcam.forked import Warm
+
         self.job = None
         self.folder = None
+        self.spare = Warm(ready) if ready is not None else None
 
-    def _begin(self, prefix: str, make_job) -> None:
-        """Cancel the job before and start ``make_job(folder)`` in a new folder."""
+    def _begin(self, prefix: str, fn, *args) -> None:
+        """Cancel the job before and start ``fn(*args, folder)`` in a new folder (``fn`` a
+        module-level function: the ready worker gets it by pickle)."""
         import tempfile
         from pathlib import Path
 
+        from springcam.forked import Beside
+
         self.cancel()
-        self.folder = Path(tempfile.mkdtemp(prefix=prefix))
-        self.job = make_job(self.folder)
+        self.folder = folder = Path(tempfile.mkdtemp(prefix=prefix))
+        if self.spare is not None:
+            self.job, self.spare = self.spare.submit(fn, *args, folder), None
+        else:
+            self.job = Beside(lambda: fn(*args, folder))
 
     def _move_into(self, names, folder) -> list[str]:
         """The finished job's files ``names`` moved into ``folder``; its own folder goes."""
@@ -872,6 +904,12 @@ class _Ahead:
             shutil.rmtree(self.folder, ignore_errors=True)
             self.folder = None
 
+    def close(self) -> None:
+        self.cancel()
+        if self.spare is not None:
+            self.spare.cancel()
+            self.spare = None
+
 
 class _PreviewsAhead(_Ahead):
     """The geometry's files (``_write_geometry_files``: springs.obj, optimized.ply and the
@@ -883,11 +921,8 @@ class _PreviewsAhead(_Ahead):
     geo = None
 
     def start(self, geo) -> None:
-        from springcam.forked import Beside
-
         self.geo = geo
-        self._begin("springcam-previews-",
-                    lambda folder: Beside(lambda: _write_geometry_files(geo, folder)))
+        self._begin("springcam-previews-", _write_geometry_files, geo)
 
     def _same(self, geo) -> bool:
         drawn = self.geo
@@ -903,27 +938,31 @@ class _PreviewsAhead(_Ahead):
 
 
 class _StepAhead(_Ahead):
-    """holders.step, started (``export.step_writer``, a process of its own) as soon as CAM
-    has the holders: it runs beside layout, toolpaths and the assembly check, then beside
-    the other files (spot: 4 s less waiting for it). A start for holders planned again
+    """holders.step (``export.solids.write_step_beside``), started as soon as CAM has the
+    holders: it runs beside layout, toolpaths and the assembly check, then beside the
+    other files (spot: 4 s less waiting for it). A start for holders planned again
     (lower, for the sheet) cancels the one before."""
 
     def start(self, holders) -> None:
-        from springcam.export.step_writer import StepWriter
-
         self.cancel()
         if holders is None or not holders.parts:
             return
-        self._begin("springcam-step-",
-                    lambda folder: StepWriter(holders, folder / "holders.step"))
+        self._begin("springcam-step-", _write_step_into, holders)
 
     def wait_into(self, folder) -> bool:
         """Wait for holders.step and move it into ``folder``; False if none was started."""
         if self.job is None:
             return False
-        self.job.wait()
+        self.job.result()
         self._move_into(["holders.step"], folder)
         return True
+
+
+def _write_step_into(holders, folder):
+    """holders.step of ``holders`` in ``folder`` (a ``_StepAhead``'s job)."""
+    from springcam.export.solids import write_step_beside
+
+    return write_step_beside(holders, folder / "holders.step")
 
 
 def _fitted_cam(geo: PlanGeometry, options: dict, cam_kw: dict, stages: Stages,
@@ -967,6 +1006,13 @@ def _fitted_cam(geo: PlanGeometry, options: dict, cam_kw: dict, stages: Stages,
             geo = dataclasses.replace(geo, notes=tuple(notes) + tuple(geo.notes))
         return geo, cam
     raise AssertionError("unreachable")  # pragma: no cover
+
+
+def _timed_guide(cam, gcode: dict, folder) -> tuple[str, dict]:
+    """assembly.pdf in ``folder`` timed by the sheets' G-code ``gcode`` (``render_cam``'s):
+    (its name, ``sheet_estimates``, the times plan.json shows too)."""
+    estimates = sheet_estimates(cam, rendered=gcode)
+    return write_guide(cam, estimates, folder), estimates
 
 
 def _input_path(path) -> str:
@@ -1387,19 +1433,26 @@ def _loose_strips(hold, springs) -> tuple[str, ...]:
 
 def export_cam(cam: CamResult, folder, *, origin=(0.0, 0.0), dxf_r12: bool = False,
                formats=("svg", "dxf", "gcode"), guide: bool = True,
-               stages: Stages | None = None) -> dict:
+               stages: Stages | None = None, rendered: dict | None = None,
+               estimates: dict | None = None) -> dict:
     """Write ``folder/sheets/<sheet>.{svg,dxf,gcode}`` (and ``assembly.pdf``) atomically.
+
+    rendered : ``render_cam``'s texts of these options and formats (default: rendered here)
+    estimates : ``sheet_estimates`` of them (default: each sheet's G-code simulated here)
 
     Returns {"files": [...], "sheets": {sheet id: {"files", "gcode_lines", "gcode_bytes"}}}.
     """
 
-    from springcam.export.sheets import ExportOptions, render_sheets, write_sheet_files
+    from springcam.export.sheets import write_sheet_files
 
     stages = stages if stages is not None else Stages()
-    opts = ExportOptions(machine=cam.machine, origin=tuple(map(float, origin)), dxf_r12=dxf_r12)
     with stages.stage("cam: export"):
-        rendered = render_sheets(cam.jobs, opts, formats)
+        if rendered is None:
+            rendered = render_cam(cam, origin=origin, dxf_r12=dxf_r12, formats=formats)
         files_by_sheet = write_sheet_files(rendered, folder)
+    if estimates is None:
+        with stages.stage("cam: time estimate"):  # GRBL planner time of the written files
+            estimates = sheet_estimates(cam, rendered=rendered)
     info = {}
     for sid, texts in rendered.items():
         g = texts.get("gcode")
@@ -1407,15 +1460,22 @@ def export_cam(cam: CamResult, folder, *, origin=(0.0, 0.0), dxf_r12: bool = Fal
             "files": files_by_sheet.get(sid, []),
             "gcode_lines": None if g is None else g.count("\n"),
             "gcode_bytes": None if g is None else len(g.encode()),
+            **estimates.get(sid, {}),
         }
-        if g is not None:  # GRBL planner time of the written file
-            with stages.stage("cam: time estimate"):
-                info[sid].update(_gcode_estimate(g, cam.machine))
     files = [f for fs in files_by_sheet.values() for f in fs]
     if guide:
         with stages.stage("cam: guide"):
             files.append(write_guide(cam, info, folder))
     return {"files": files, "sheets": info}
+
+
+def render_cam(cam: CamResult, *, origin=(0.0, 0.0), dxf_r12: bool = False,
+               formats=("svg", "dxf", "gcode")) -> dict:
+    """{sheet id: {fmt: text}}: every sheet's job files as ``export_cam`` writes them."""
+    from springcam.export.sheets import ExportOptions, render_sheets
+
+    opts = ExportOptions(machine=cam.machine, origin=tuple(map(float, origin)), dxf_r12=dxf_r12)
+    return render_sheets(cam.jobs, opts, formats)
 
 
 def _gcode_estimate(gcode: str, machine) -> dict:
@@ -1428,14 +1488,15 @@ def _gcode_estimate(gcode: str, machine) -> dict:
             "time_limited_by": "serial line" if sim.serial_s > sim.time_s else "planner"}
 
 
-def sheet_estimates(cam: CamResult, *, origin=(0.0, 0.0), dxf_r12: bool = False) -> dict:
+def sheet_estimates(cam: CamResult, *, origin=(0.0, 0.0), dxf_r12: bool = False,
+                    rendered: dict | None = None) -> dict:
     """{sheet id: {"estimated_s", …}} of the G-code ``export_cam`` writes with these options
-    (rendered here, not written): what the guide needs, without waiting for the files."""
-    from springcam.export.sheets import ExportOptions, render_sheets
-
-    opts = ExportOptions(machine=cam.machine, origin=tuple(map(float, origin)), dxf_r12=dxf_r12)
-    rendered = render_sheets(cam.jobs, opts, ("gcode",))
-    return {sid: _gcode_estimate(texts["gcode"], cam.machine) for sid, texts in rendered.items()}
+    (``rendered`` by ``render_cam``, or rendered here, not written): what plan.json and the
+    guide show."""
+    if rendered is None:
+        rendered = render_cam(cam, origin=origin, dxf_r12=dxf_r12, formats=("gcode",))
+    return {sid: _gcode_estimate(texts["gcode"], cam.machine)
+            for sid, texts in rendered.items() if "gcode" in texts}
 
 
 def write_guide(cam: CamResult, sheets_info: dict, folder) -> str:

@@ -2,6 +2,7 @@
 
 import json
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -130,6 +131,26 @@ def test_the_guide_times_are_the_sheet_files_times(cam, tmp_path):
         sid: {k: v[k] for k in keys} for sid, v in ex["sheets"].items()}
 
 
+def test_export_cam_writes_what_it_is_given_rendered_and_timed(cam, tmp_path):
+    """The plan renders the G-code once (the guide's worker times it for plan.json too):
+    export_cam writes texts and times it is given as it would have made them."""
+    own = pipeline.export_cam(cam, tmp_path / "own", guide=False)
+    gcode = pipeline.render_cam(cam, formats=("gcode",))
+    rest = pipeline.render_cam(cam, formats=("svg", "dxf"))
+    rendered = {sid: {**rest[sid], **texts} for sid, texts in gcode.items()}
+    timed = pipeline.sheet_estimates(cam, rendered=gcode)
+    given = pipeline.export_cam(cam, tmp_path / "given", guide=False, rendered=rendered,
+                                estimates=timed)
+    assert given == {"files": own["files"], "sheets": own["sheets"]}
+    for name in own["files"]:
+        if name.endswith(".dxf"):  # its header holds the time it was made
+            continue
+        assert (tmp_path / "given" / name).read_bytes() == (tmp_path / "own" / name).read_bytes()
+    untimed = pipeline.export_cam(cam, tmp_path / "untimed", guide=False, rendered=rendered,
+                                  estimates={})
+    assert all("estimated_s" not in v for v in untimed["sheets"].values())
+
+
 def test_part_too_big_for_the_profile_sheet():
     small = replace(load_profile("plywood-3mm"), name="tiny", sheet_mm=(80.0, 80.0))
     with pytest.raises(LayoutError, match=r"part S1\.1 is .* tiny sheet 80 × 80 mm.*--height"):
@@ -208,10 +229,17 @@ def test_holders_step_starts_with_the_holders_and_goes_when_cam_fails(tmp_path, 
         real_start(self, holders)
         started.append(self)
 
+    def alive(pid) -> bool:  # a process that has not ended (a zombie has)
+        try:
+            return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+        except FileNotFoundError:
+            return False
+
     def no_room(*a, **kw):
         ahead = started[-1]
-        seen["running"] = ahead.job is not None and ahead.job._proc.poll() is None
-        seen["folder"], seen["proc"] = ahead.folder, ahead.job._proc
+        pid = ahead.job.pid if ahead.job is not None else None
+        seen["running"] = pid is not None and alive(pid)
+        seen["folder"], seen["pid"], seen["job"] = ahead.folder, pid, ahead.job._file
         raise LayoutError("part S1.1 does not fit the sheet; try a smaller --height")
 
     monkeypatch.setattr(pipeline._StepAhead, "start", start)
@@ -219,7 +247,8 @@ def test_holders_step_starts_with_the_holders_and_goes_when_cam_fails(tmp_path, 
     with pytest.raises(LayoutError):
         pipeline.plan("cone.obj", out_dir=tmp_path / "plan", d=3.0, a_min=0.25)
     assert seen["running"]  # STEP was being written while the layout ran
-    assert seen["proc"].poll() is not None and not seen["folder"].exists()
+    assert not alive(seen["pid"]) and not seen["folder"].exists()
+    assert not Path(seen["job"]).exists()  # nor the file its job came in
     assert not (tmp_path / "plan").exists()
 
 

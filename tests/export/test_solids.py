@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib.util
+import os
 from dataclasses import replace
 from pathlib import Path
 
@@ -13,7 +14,6 @@ from shapely.geometry import box
 
 from springcam.errors import GeometryError
 from springcam.export import solids
-from springcam.export.step_writer import StepWriter
 
 _spec = importlib.util.spec_from_file_location(
     "_holder_cases", Path(__file__).resolve().parents[1] / "cam" / "test_holders.py"
@@ -216,18 +216,28 @@ def test_glb_is_in_metres_with_y_up(cone, tmp_path):
             assert mesh.volume > 0
 
 
-def test_the_step_from_its_own_process_is_the_step_written_here(cone, tmp_path):
-    """holders.step written by a process of its own (``export.step_writer``) is the one
-    written here."""
+def _step_worker(monkeypatch):
+    """A ready STEP worker (``forked.Warm`` with ``load_occ``), as a plan starts one."""
+    from springcam import forked
+
+    monkeypatch.setattr(forked, "cores", lambda: 2)
+    return forked.Warm(solids.load_occ)
+
+
+def test_the_step_from_a_ready_worker_is_the_step_written_here(cone, tmp_path, monkeypatch):
+    """holders.step written by a worker that got OCCT ready before it had the holders
+    (``write_step_beside``) is the one written here."""
     import build123d as bd
 
     _, _, holders = cone
 
-    writer = StepWriter(holders, tmp_path / "holders.step")
+    writer = _step_worker(monkeypatch)
+    assert writer.pid is not None and writer.pid != os.getpid()
+    writer.submit(solids.write_step_beside, holders, tmp_path / "holders.step")
     solids.write_holder_step(holders, tmp_path / "here.step")
-    path = writer.wait()
+    path = writer.result()
     assert path == tmp_path / "holders.step"
-    writer.cancel()  # after wait: nothing left to stop
+    writer.cancel()  # after the result: nothing left to stop
     back, here = bd.import_step(path), bd.import_step(tmp_path / "here.step")
     assert len(back.solids()) == len(here.solids()) == len(holders.pieces)
     assert np.isclose(back.volume, here.volume, rtol=1e-9)
@@ -240,22 +250,26 @@ def test_the_step_from_its_own_process_is_the_step_written_here(cone, tmp_path):
     assert all(s.is_valid for s in back.solids())
 
 
-def test_a_failing_step_export_says_why(cone, tmp_path):
+def test_a_failing_step_export_says_why(cone, tmp_path, monkeypatch):
     _, _, holders = cone
     taken = tmp_path / "holders.step"  # a folder with something in it: no file goes there
     taken.mkdir()
     (taken / "keep").write_text("")
-    writer = StepWriter(holders, taken)
-    with pytest.raises(GeometryError, match="holders.step: STEP export of the holders failed"):
-        writer.wait()
+    writer = _step_worker(monkeypatch).submit(solids.write_step_beside, holders, taken)
+    with pytest.raises(GeometryError, match="^holders.step: STEP export of the holders failed: "):
+        writer.result()
 
 
-def test_a_cancelled_writer_leaves_nothing(cone, tmp_path):
+def test_a_cancelled_writer_leaves_nothing(cone, tmp_path, monkeypatch):
     _, _, holders = cone
-    writer = StepWriter(holders, tmp_path / "holders.step")
+    writer = _step_worker(monkeypatch)
+    pid = writer.pid
+    writer.submit(solids.write_step_beside, holders, tmp_path / "holders.step")
+    job = writer._file
     writer.cancel()
-    assert writer._proc.returncode is not None
-    assert not (tmp_path / "holders.step").exists()
+    with pytest.raises(ProcessLookupError):  # ended and reaped
+        os.kill(pid, 0)
+    assert not (tmp_path / "holders.step").exists() and not os.path.exists(job)
 
 
 def test_the_stl_holds_every_piece_closed(cone, tmp_path):

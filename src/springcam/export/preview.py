@@ -130,7 +130,8 @@ def render_png(
             colors[:, :3] *= shade[:, None]
             polys = screen[f[idx]][:, :, :2]
             ax.add_collection(
-                PolyCollection(polys, facecolors=colors, edgecolors=colors, linewidths=0.25, antialiased=True)
+                PolyCollection(polys, facecolors=colors, edgecolors=colors, linewidths=0.25, antialiased=True),
+                autolim=False,  # the limits are set above (the data limits of 100k faces: 0.3 s)
             )
         if lines:
             segs = [((p - centre) @ basis.T)[:, :2] for p in lines]
@@ -139,7 +140,8 @@ def render_png(
                     segs,
                     colors=line_rgba if line_rgba is not None else "black",
                     linewidths=polyline_width,
-                )
+                ),
+                autolim=False,
             )
         if titles is not None and i < len(titles):
             ax.set_title(titles[i], fontsize=10)

@@ -135,6 +135,34 @@ def write_holder_files(holders, step_path, stl_path=None) -> dict[str, Path]:
     return out
 
 
+#: the OCP modules ``write_holder_step`` uses (``load_occ``)
+_OCC_MODULES = ("OCP.APIHeaderSection", "OCP.BRepBuilderAPI", "OCP.BRepPrimAPI", "OCP.gp",
+                "OCP.IFSelect", "OCP.Interface", "OCP.Message", "OCP.STEPCAFControl",
+                "OCP.STEPControl", "OCP.TCollection", "OCP.TDataStd", "OCP.TDocStd",
+                "OCP.TopLoc", "OCP.TopoDS", "OCP.XCAFApp", "OCP.XCAFDoc", "OCP.XSControl")
+
+
+def load_occ() -> None:
+    """Import what ``write_holder_step`` needs (OCP: about a second), ahead of it: a plan's
+    STEP worker does so while the shape is found (``forked.Warm``)."""
+    import importlib
+
+    for name in _OCC_MODULES:
+        importlib.import_module(name)
+
+
+def write_step_beside(holders, path) -> Path:
+    """``write_holder_step`` as a worker beside the plan runs it: whatever fails there is
+    one ``GeometryError`` naming the file."""
+    try:
+        return write_holder_step(holders, path)
+    except GeometryError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - said in one line, as the CLI shows errors
+        raise GeometryError(f"{Path(path).name}: STEP export of the holders failed: "
+                            f"{type(exc).__name__}: {exc}") from None
+
+
 def write_holder_step(holders, path) -> Path:
     """``holders.step`` (AP214, mm), atomically: an assembly "holders" with one part per
     piece, each named by its id (the names CAD shows), placed in the spring frame."""
