@@ -35,8 +35,9 @@ log = logging.getLogger(__name__)
 #: bigger mesh, from a large --face-budget, is decimated to this)
 SCORING_FACES = 60_000
 #: a scoring mesh from this many faces has its directions scored by forked workers (on
-#: fewer, starting them costs more than they save)
-FORK_FACES = 4_000
+#: fewer, starting them costs more than they save; from the queue ``forked_map`` deals,
+#: even small ones gain: branch, 1 702 faces, 1.05 → 0.57 s; suzanne, 876, 0.69 → 0.50 s)
+FORK_FACES = 500
 #: distinct best seeds refined by rings of directions around them: the score has many
 #: local minima, and with 3 a mesh and its own subdivision could refine different seeds
 #: (bunny: 5 vs 8 parts, 35.7° apart); with 5 the shared meshes, their subdivisions and
