@@ -588,3 +588,39 @@ def test_an_object_far_wider_than_the_sheet_is_analysed_as_high_as_its_outline_f
     tall = pipeline.analyze(path, cones=2, axis="x", slices=12, face_budget=3000, fit_xy=fit)
     assert tall.height_mm == 200.0  # along its length it fits
     assert tall.fitted_from is None and pipeline._fitted_note(tall, prof) is None
+
+
+def test_the_last_stages_workers_get_ready_once_the_axis_is_chosen(shape_file, tmp_path,
+                                                                    monkeypatch):
+    """``plan`` starts the workers that write holders.step, the previews and the guide
+    (``forked.Warm``: their imports done ahead) when the axis is chosen, before the
+    layering, not during the axis search; each takes its job and the files are theirs."""
+    from springcam import forked
+    from springcam.export.solids import load_occ
+    from springcam.stages import Stages
+
+    stages, made = Stages(), []
+
+    class Recorded(forked.Warm):
+        def __init__(self, ready=None):
+            made.append((ready, set(stages.timings_s)))
+            super().__init__(ready)
+
+        def submit(self, fn, *args):
+            made.append((fn.__name__, None))
+            return super().submit(fn, *args)
+
+    monkeypatch.setattr(forked, "Warm", Recorded)
+    monkeypatch.setattr(forked, "cores", lambda: 2)
+    out = tmp_path / "plan"
+    pipeline.plan(shape_file("cone"), out_dir=out, cones=2, stages=stages)
+    readies = [(r, seen) for r, seen in made if seen is not None]
+    assert sorted(r.__name__ for r, _ in readies) == ["_load_drawing", "_load_drawing",
+                                                      "load_occ"]
+    assert any(r is load_occ for r, _ in readies)
+    for _, seen in readies:
+        assert "axis" in seen and "layering" not in seen
+    jobs = sorted(name for name, seen in made if seen is None)
+    assert jobs == ["_timed_guide", "_write_geometry_files", "_write_step_into"]
+    for name in ("holders.step", "assembly.pdf", "preview/springs.png", "springs.obj"):
+        assert (out / name).stat().st_size > 0

@@ -243,6 +243,11 @@ class Beside:
             except OSError as exc:  # no processes here (a sandbox): run when asked
                 log.info("working in this process (%s)", exc)
 
+    @property
+    def pid(self) -> int | None:
+        """The worker's process id (None: it runs here, or the worker has ended)."""
+        return None if self._child is None else self._child.pid
+
     def result(self):
         """What ``fn()`` returned; its exception is raised here (asked once)."""
         if self._asked:

@@ -143,7 +143,7 @@ DEFAULT_HEIGHT_MM = 200.0
 def analyze(path, *, cones: int = 4, slices: int = 30, height_mm: float = DEFAULT_HEIGHT_MM,
             axis=None, largest_body: bool = False, solidify: int | None = None,
             face_budget: int = 10_000, directions: int = 128, min_feature_mm: float | None = None,
-            stages: Stages | None = None, fit_xy=None) -> Analysis:
+            stages: Stages | None = None, fit_xy=None, on_axis=None) -> Analysis:
     """intake → axis search → spring frame → minimum feature → layered remesh → segmentation.
 
     path : mesh file (or an ``InputMesh`` already loaded)
@@ -153,6 +153,9 @@ def analyze(path, *, cones: int = 4, slices: int = 30, height_mm: float = DEFAUL
            outline across the axis is far too big at ``height_mm`` (scale < EARLY_FIT: a
            plate or a hand along its thickness, 3000 mm wide at 200 mm) is analysed as high
            as that outline fits (``plan_geometry`` passes it when no height was given)
+    on_axis : optional ``()`` called once the axis is chosen, before the layering (``plan``
+           gets the workers of its last stages ready there: on the core the serial
+           layering leaves idle, not on the axis search's)
     min_feature_mm : parts thinner and slots narrower than this across the axis (and than
            one slab along it) go before the layering (``geometry.features``); None or 0:
            the mesh is layered as it is (``with_axis_fallback`` turns the filter on, at one
@@ -185,6 +188,8 @@ def analyze(path, *, cones: int = 4, slices: int = 30, height_mm: float = DEFAUL
             choice = search_axis(work, cones=int(cones), slices=int(slices),
                                  directions=int(directions))
             given = choice.best.axis
+    if on_axis is not None:
+        on_axis()
     fitted_from = None
     if fit_xy is not None:
         with stages.stage("frame"):
@@ -341,11 +346,12 @@ def plan_geometry(path, *, d: float | None = None, h: float | None = None,
                   gap: float | None = None, a_min: float | None = None,
                   spring_profile: str | None = None, clockwise: bool = False,
                   start_angle_deg: float = 0.0, stages: Stages | None = None,
-                  **options) -> PlanGeometry:
+                  on_axis=None, **options) -> PlanGeometry:
     """intake → axis → layers → segmentation → shape optimisation → springs.
 
     ``options`` go to ``analyze`` or ``optimize`` by name (their own keyword arguments);
     the slope bound passed to the optimiser is the one the spring parameters imply.
+    ``on_axis``: ``analyze``'s, called once the axis is chosen (``plan``'s workers)
     """
     import dataclasses
 
@@ -368,6 +374,8 @@ def plan_geometry(path, *, d: float | None = None, h: float | None = None,
     notes: list[str] = []
     if not sized and "fit_xy" in _params_of(analyze):
         an_kw["fit_xy"] = lambda xy: _outline_fit(xy, cam_profile)
+    if on_axis is not None and "on_axis" in _params_of(analyze):
+        an_kw["on_axis"] = on_axis
     analysis = analyze(path, stages=stages, **an_kw)
     fired: list[str] = []  # fallbacks outside the shape stage (seam turns, features, axes)
     # the shape gets a slightly steeper bound than the springs need, so that the windings'
@@ -755,24 +763,28 @@ def plan(path, *, out_dir, stages: Stages | None = None, **options) -> PlanResul
     cam_kw = {k: options.pop(k) for k in _CAM_OPTIONS if k in options}
     export_kw = {k: cam_kw.pop(k) for k in ("origin", "dxf_r12") if k in cam_kw}
     _check_cam_options(cam_kw)  # bad CAM options fail before the (slow) geometry stages
-    # the workers of the last stages get their imports (OCCT, matplotlib: 3-4 s of CPU)
-    # done on the core the serial layering and shape stages leave idle
     from springcam.export.solids import load_occ
-    from springcam.forked import Warm
 
     step = _StepAhead(ready=load_occ)  # holders.step, beside the rest of CAM and the files
     previews = _PreviewsAhead(ready=_load_drawing)  # the geometry's files, beside CAM
-    guide = Warm(_load_drawing)  # assembly.pdf, beside the other files
+    guide = _GuideAhead(ready=_load_drawing)  # assembly.pdf, beside the other files
+    aheads = (step, previews, guide)
+
+    def get_ready():
+        # their imports (OCCT, matplotlib: 3-4 s of CPU) on the core the serial layering
+        # and shape stages leave idle
+        for ahead in aheads:
+            ahead.get_ready()
+
     try:
-        geo = plan_geometry(path, stages=stages, **options)
+        geo = plan_geometry(path, stages=stages, on_axis=get_ready, **options)
         # --- CAM hook: flatten sub-springs → strips, holders, sheets (files + sections) ---
         geo, cam = _fitted_cam(geo, options, cam_kw, stages, on_holders=step.start,
                                on_geometry=previews.start)
         return _write_plan(path, out_dir, geo, cam, export_kw, stages, step, previews, guide)
     finally:  # no-ops for what has finished
-        step.close()
-        previews.close()
-        guide.cancel()
+        for ahead in aheads:
+            ahead.close()
 
 
 def _load_drawing() -> None:
@@ -790,7 +802,7 @@ def _load_drawing() -> None:
 def _write_plan(path, out_dir, geo, cam, export_kw, stages, step, previews,
                 guide) -> PlanResult:
     """Every file of the plan into a staging folder that replaces ``out_dir`` when all are
-    written; plan.json last. ``guide``: a ``forked.Warm`` worker ready to draw the guide."""
+    written; plan.json last."""
     import json
 
     from springcam.export.files import staged_output
@@ -802,7 +814,7 @@ def _write_plan(path, out_dir, geo, cam, export_kw, stages, step, previews,
         # here; it times the sheets' G-code (the GRBL planner, 0.2-0.8 s) for plan.json too
         with stages.stage("cam: export"):
             gcode = render_cam(cam, formats=("gcode",), **export_kw)
-        guide.submit(_timed_guide, cam, gcode, folder)
+        guide.start(cam, gcode)
         try:
             with stages.stage("cam: export"):
                 rest = render_cam(cam, formats=("svg", "dxf"), **export_kw)
@@ -813,7 +825,7 @@ def _write_plan(path, out_dir, geo, cam, export_kw, stages, step, previews,
                                         rendered=rendered, estimates={}, **export_kw))
             solid_files, check = _write_holder_solids(cam, geo, folder, stages, step)
             with stages.stage("cam: guide"):  # what is left of it once the rest is written
-                guide_file, estimates = guide.result()
+                guide_file, estimates = guide.wait_into(folder)
         finally:
             guide.cancel()
         for sid, timed in estimates.items():
@@ -861,11 +873,17 @@ class _Ahead:
     ``close`` also ends the ready worker when no job took it."""
 
     def __init__(self, ready=None):
-        from springcam.forked import Warm
-
         self.job = None
         self.folder = None
-        self.spare = Warm(ready) if ready is not None else None
+        self.ready, self.spare = ready, None
+
+    def get_ready(self) -> None:
+        """Start the ready worker for the first job (once; not when a job has started)."""
+        from springcam.forked import Warm
+
+        if self.ready is not None and self.spare is None and self.job is None:
+            self.spare = Warm(self.ready)
+        self.ready = None
 
     def _begin(self, prefix: str, fn, *args) -> None:
         """Cancel the job before and start ``fn(*args, folder)`` in a new folder (``fn`` a
@@ -876,6 +894,7 @@ class _Ahead:
         from springcam.forked import Beside
 
         self.cancel()
+        self.ready = None  # too late to get ready ahead
         self.folder = folder = Path(tempfile.mkdtemp(prefix=prefix))
         if self.spare is not None:
             self.job, self.spare = self.spare.submit(fn, *args, folder), None
@@ -956,6 +975,21 @@ class _StepAhead(_Ahead):
         self.job.result()
         self._move_into(["holders.step"], folder)
         return True
+
+
+class _GuideAhead(_Ahead):
+    """assembly.pdf (``_timed_guide``), drawn by a forked worker beside the sheet files,
+    the previews and the solids; it times the sheets' G-code for plan.json too."""
+
+    def start(self, cam, gcode: dict) -> None:
+        self._begin("springcam-guide-", _timed_guide, cam, gcode)
+
+    def wait_into(self, folder) -> tuple[str, dict]:
+        """(the guide's name, the sheets' ``sheet_estimates``), the guide moved into
+        ``folder``."""
+        name, estimates = self.job.result()
+        self._move_into([name], folder)
+        return name, estimates
 
 
 def _write_step_into(holders, folder):

@@ -226,6 +226,10 @@ def test_holders_step_starts_with_the_holders_and_goes_when_cam_fails(tmp_path, 
     real_start = pipeline._StepAhead.start
 
     def start(self, holders):
+        from springcam.export.solids import load_occ
+
+        self.ready = load_occ  # as a plan has it ready when the analysis found the axis
+        self.get_ready()
         real_start(self, holders)
         started.append(self)
 
