@@ -391,12 +391,10 @@ def test_a_part_too_big_for_the_sheet_at_the_default_height_is_planned_lower(mon
 def test_a_layer_wider_than_the_sheet_lowers_the_default_height_before_the_springs(
         shape_file, monkeypatch):
     """On a sheet too small for the cone at 200 mm, the shape's widest layer is measured
-    before any spring is wound, and the cone is planned again as high as fits: the shape
-    found too wide, scaled (``ConeShape.scaled``: a projection is the same at any scale),
-    not projected again. Every layer of the result fits the sheet, its slope and nesting
-    hold, the note says so. A height given is kept."""
+    on its first derived mesh (before that is checked, before any spring is wound), and the
+    cone is planned again as high as fits: every layer of the result fits the sheet, the
+    note says so. A height given is kept."""
     import dataclasses
-    import math
 
     from shapely import MultiPoint
 
@@ -416,12 +414,11 @@ def test_a_layer_wider_than_the_sheet_lowers_the_default_height_before_the_sprin
         wound.append(float(np.ptp(np.asarray(shape.vertices)[:, 2])))
         return real_make(shape, *a, **kw)
 
-    checked, shapes = [], []
+    checked = []
     real_check = projection.check_projection
 
     def checking(shape, *a, **kw):
         checked.append(float(np.ptp(np.asarray(shape.vertices)[:, 2])))
-        shapes.append(shape)
         return real_check(shape, *a, **kw)
 
     monkeypatch.setattr(pipeline, "_profile", small_sheet)
@@ -430,42 +427,18 @@ def test_a_layer_wider_than_the_sheet_lowers_the_default_height_before_the_sprin
     path = shape_file("cone")
     geo = pipeline.plan_geometry(path, cones=2)
     prof = small_sheet(None, "plywood-3mm")
-    low = geo.analysis.height_mm
-    assert low < 200.0
-    assert geo.notes[0].startswith(f"height {low:.0f} mm instead of 200 mm")
+    assert geo.analysis.height_mm < 200.0
+    assert geo.notes[0].startswith(f"height {geo.analysis.height_mm:.0f} mm instead of 200 mm")
     assert not any("instead of" in f for f in geo.shape.fallbacks)  # a choice, not a retry
-    shape = geo.shape
-    lay, v = shape.layered, np.asarray(shape.vertices)
+    lay, v = geo.shape.layered, np.asarray(geo.shape.vertices)
     hulls = [MultiPoint(v[np.unique(lay.faces[lay.face_layer == k])][:, :2]).convex_hull
              for k in range(lay.n_layers)]
     assert fit_scale(hulls, prof) == 1.0
-    assert max(wound) < 200.0 and min(wound) == pytest.approx(np.ptp(v[:, 2]))  # no spring
-    # was wound at the height that did not fit; the shape was projected (and checked) there
-    # only, and the one kept is it scaled
-    assert checked and min(checked) > 199.0
-    first = shapes[-1]
-    assert np.allclose(v, np.asarray(first.vertices) * low / 200.0, atol=1e-9)
-    assert np.array_equal(lay.faces, first.layered.faces)
-    assert np.allclose(lay.heights, first.layered.heights * low / 200.0)
-    c = shape.a_min / math.sqrt(1.0 - shape.a_min ** 2)
-    again = real_check(shape, c, 0.0, 0)  # the scaled shape measured, not trusted
-    assert again.slope_faces == 0 and not again.nesting_layers
-    assert again.min_fnz == pytest.approx(first.min_fnz, abs=1e-9) == shape.min_fnz
-    assert shape.fidelity is not None and shape.fidelity.height_mm == pytest.approx(low, rel=0.02)
+    assert max(wound) < 200.0  # no spring was wound at the height that did not fit
+    assert checked and max(checked) < 200.0  # the shape too wide was not even checked
     kept = pipeline.plan_geometry(path, cones=2, height_mm=200.0)
     assert kept.analysis.height_mm == 200.0
     assert kept.notes == ()
-
-
-def test_a_shape_scales_only_down():
-    from springcam.cam.samples import cone_shape
-
-    shape = cone_shape()
-    half = shape.scaled(0.5)
-    assert np.allclose(half.vertices, 0.5 * np.asarray(shape.vertices))
-    assert half.min_fnz == shape.min_fnz and half.fidelity is None
-    with pytest.raises(ValueError, match="0 < s ≤ 1"):
-        shape.scaled(1.5)
 
 
 def test_the_plan_measures_its_shape_while_the_springs_are_wound(shape_file):

@@ -30,7 +30,7 @@ def planned(tmp_path_factory):
     try:
         with pytest.MonkeyPatch.context() as mp:
             mp.setattr(pipeline, "analyze", lambda path, *, stages=None: {}, raising=False)
-            mp.setattr(pipeline, "optimize", lambda an, *, a_min=None, stages=None, measure=True: shape,
+            mp.setattr(pipeline, "optimize", lambda an, *, a_min=None, stages=None, refuse=None, measure=True: shape,
                        raising=False)
             mp.setattr(pipeline, "measured", lambda shape, an: shape)  # nothing real to measure against
             mp.chdir(root)

@@ -424,18 +424,12 @@ def plan_geometry(path, *, d: float | None = None, h: float | None = None,
         with stages.stage("shape: fidelity"):  # what is left of it
             return (ahead.result(),) + out[1:]
 
-    lowered: list = []  # (analysis at a lower height, the shape too wide scaled to it)
-
     def attempt(an):
         from springcam.geometry import projection
 
-        if lowered and lowered[0][0] is an:  # the shape found too wide, scaled: no new one
-            shape = lowered.pop()[1]
-        else:
-            lowered.clear()
-            shape = optimize(an, a_min=a_shape, stages=stages, **op_kw, measure=False)
-        if not sized:  # the sheet test, before any spring is wound
-            _refuse_too_big(an, shape, cam_profile)
+        shape = optimize(an, a_min=a_shape, stages=stages, **op_kw, measure=False,
+                         refuse=None if sized else lambda v, lay: _refuse_too_big(
+                             an, v, lay, cam_profile))
         tight = shape.optimizer == "projection" and shape.slope_pad < projection.SLOPE_PAD \
             and "slope_pads" not in op_kw
         if not tight:
@@ -475,12 +469,7 @@ def plan_geometry(path, *, d: float | None = None, h: float | None = None,
             log.warning("%s", note)
             notes.append(note)
             sized = k + 1 == FIT_TRIES  # the last try is kept, CAM judges it
-            lower = _at_height(analysis, float(height), an_kw, stages)
-            if analysis.features is None:  # scaled, not analysed again: so is the shape
-                # (the projection is the same at any scale, its grid with it; fandisk and
-                # branch: 0.8 s of fields and a first mesh at 200 mm not made again)
-                lowered[:] = [(lower, big.shape.scaled(height / analysis.height_mm))]
-            analysis = lower
+            analysis = _at_height(analysis, float(height), an_kw, stages)
     if fired:
         import dataclasses
 
@@ -518,9 +507,9 @@ FIT_MARGIN = 0.97
 
 
 class _TooBig(Exception):  # noqa: N818 - a signal inside plan_geometry, never raised out
-    def __init__(self, analysis, shape, scale: float, size):
+    def __init__(self, analysis, scale: float, size):
         super().__init__(f"scale {scale:.3f}")
-        self.analysis, self.shape, self.scale, self.size = analysis, shape, scale, size
+        self.analysis, self.scale, self.size = analysis, scale, size
 
 
 def _outline_fit(xy, profile) -> float:
@@ -553,15 +542,16 @@ def _at_height(analysis, height_mm: float, an_kw: dict, stages):
                                layered=analysis.layered.scaled(s), height_mm=height_mm)
 
 
-def _refuse_too_big(analysis, shape, profile) -> None:
-    """Raise ``_TooBig`` if a layer of ``shape`` (its xy outline: a strip wound in it is cut
-    that size) does not fit an empty sheet of ``profile`` at any angle the layout tries."""
+def _refuse_too_big(analysis, vertices, lay, profile) -> None:
+    """Raise ``_TooBig`` if a layer of the mesh ``lay`` with ``vertices`` (its xy outline:
+    a strip wound in it is cut that size) does not fit an empty sheet of ``profile`` at any
+    angle the layout tries."""
     import numpy as np
     from shapely import MultiPoint
 
     from springcam.cam.layout import fit_scale
 
-    v, lay = np.asarray(shape.vertices), shape.layered
+    v = np.asarray(vertices)
     order = np.argsort(lay.face_layer, kind="stable")
     cuts = np.searchsorted(lay.face_layer[order], np.arange(lay.n_layers + 1))
     hulls = [MultiPoint(v[np.unique(lay.faces[order[a:b]])][:, :2]).convex_hull
@@ -570,7 +560,7 @@ def _refuse_too_big(analysis, shape, profile) -> None:
     k = int(np.argmin(scales)) if scales else 0
     if scales and scales[k] < 1.0:
         b = hulls[k].bounds
-        raise _TooBig(analysis, shape, scales[k], (b[2] - b[0], b[3] - b[1]))
+        raise _TooBig(analysis, scales[k], (b[2] - b[0], b[3] - b[1]))
 
 
 def _cuttable(sub, d: float, spring_profile=None) -> bool:
@@ -1587,7 +1577,7 @@ def optimize(analysis, *, optimizer: str = OPTIMIZERS[0], a_min: float = 0.2,
              w_prox: float = 1.0, w_smooth: float = 0.1, w_sim: float = 1.0,
              max_iter: int = 300, max_seconds: float = 600.0, grid_mm: float | None = None,
              blend: float | None = None, slope_pads: tuple | None = None,
-             stages: Stages | None = None, measure: bool = True):
+             stages: Stages | None = None, refuse=None, measure: bool = True):
     """Shape optimisation of an ``Analysis`` onto stacked generalized cones → ``ConeShape``.
 
     optimizer : "projection" (default; ``geometry.projection``: distance fields projected
@@ -1598,11 +1588,12 @@ def optimize(analysis, *, optimizer: str = OPTIMIZERS[0], a_min: float = 0.2,
         (the projection first with twice its slope pad): every such fallback is named in
         ``shape.fallbacks`` and logged as a warning. Both results are verified, not trusted.
     The result carries ``fidelity`` (two-sided surface distance to the input, the same for
-    both optimisers); ``measure=False`` leaves the fidelity and the projection's deviations
-    to ``measured`` (the plan measures them beside the springs, and measures a shape it
-    plans lower for the sheet, ``ConeShape.scaled``, only at that height). Raises the first
-    optimiser's ``SolverError``/``GeometryError`` (one line, with what to try) when neither
-    gives a verified shape.
+    both optimisers); ``refuse(vertices, layered)`` is the plan's sheet test, called on the
+    projection's first derived mesh before its check and on an IPOPT shape before its
+    fidelity (a shape planned again lower is neither checked further nor measured);
+    ``measure=False`` leaves the fidelity and the projection's deviations to ``measured``
+    (the plan measures them beside the springs). Raises the first optimiser's ``SolverError``/``GeometryError`` (one
+    line, with what to try) when neither gives a verified shape.
     """
     import dataclasses
 
@@ -1638,7 +1629,7 @@ def optimize(analysis, *, optimizer: str = OPTIMIZERS[0], a_min: float = 0.2,
                 return projection.project_shape(layered, seg, a_min=float(a_min),
                                                 grid_mm=float(grid_mm), blend=float(blend),
                                                 slope_pad=pads, stages=stages,
-                                                input_mesh=surface,
+                                                input_mesh=surface, refuse=refuse,
                                                 measure=False)
             except SolverError as exc:
                 first = first or exc
@@ -1659,6 +1650,8 @@ def optimize(analysis, *, optimizer: str = OPTIMIZERS[0], a_min: float = 0.2,
             shape = runs[other]()
         except (SolverError, GeometryError):
             raise exc from None
+    if refuse is not None and shape.optimizer != "projection":  # the projection asked already
+        refuse(shape.vertices, shape.layered)
     shape = dataclasses.replace(shape, fallbacks=tuple(fallbacks) + tuple(shape.fallbacks))
     if not measure:
         return shape

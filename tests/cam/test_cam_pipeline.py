@@ -186,7 +186,7 @@ def test_plan_writes_cam_files_and_sections(tmp_path, monkeypatch):
     def analyze(path, *, stages=None):
         return {"source": str(path)}
 
-    def optimize(analysis, *, a_min=None, stages=None, measure=True):
+    def optimize(analysis, *, a_min=None, stages=None, refuse=None, measure=True):
         return shape
 
     monkeypatch.setattr(pipeline, "analyze", analyze, raising=False)
@@ -220,7 +220,7 @@ def test_holders_step_starts_with_the_holders_and_goes_when_cam_fails(tmp_path, 
     springs, shape = _cone_case()
     monkeypatch.setattr(pipeline, "analyze", lambda path, *, stages=None: {}, raising=False)
     monkeypatch.setattr(pipeline, "optimize",
-                        lambda an, *, a_min=None, stages=None, measure=True: shape, raising=False)
+                        lambda an, *, a_min=None, stages=None, refuse=None, measure=True: shape, raising=False)
     monkeypatch.setattr(pipeline, "measured", lambda shape, an: shape)  # nothing real to measure against
     started, seen = [], {}
     real_start = pipeline._StepAhead.start
@@ -264,7 +264,7 @@ def test_plan_cli_cam_options(tmp_path, monkeypatch):
 
     springs, shape = _cone_case()
     monkeypatch.setattr(pipeline, "analyze", lambda path, *, stages=None: {}, raising=False)
-    monkeypatch.setattr(pipeline, "optimize", lambda an, *, a_min=None, stages=None, measure=True: shape,
+    monkeypatch.setattr(pipeline, "optimize", lambda an, *, a_min=None, stages=None, refuse=None, measure=True: shape,
                         raising=False)
     monkeypatch.setattr(pipeline, "measured", lambda shape, an: shape)  # nothing real to measure against
     out = tmp_path / "out"

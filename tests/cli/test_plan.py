@@ -32,7 +32,7 @@ def fake_stages(monkeypatch):
         return layered_revolution(lambda z: 20.0 + 30.0 * np.abs(2 * z / H - 1), height=H,
                                   slices=slices)
 
-    def optimize(analysis, *, a_min: float, stages=None, measure=True):
+    def optimize(analysis, *, a_min: float, stages=None, refuse=None, measure=True):
         calls["optimize"] = {"a_min": a_min}
         return as_cone_shape(analysis)
 

@@ -279,21 +279,6 @@ class ConeShape:
         object.__setattr__(self, "face_f", frozen(self.face_f, np.int64))
         object.__setattr__(self, "displacement", frozen(self.displacement, np.float64))
 
-    def scaled(self, s: float) -> ConeShape:
-        """The same shape with every length times ``s`` about the origin (0 < s ≤ 1: the
-        object planned lower for the sheet). What it was verified for holds: f·n_z and the
-        layers are those of the shape, every nesting gap and slope inset is s times its
-        own (the inset c·Δz with Δz), so a verified shape stays verified; the fidelity is
-        measured again (None)."""
-        if not 0.0 < s <= 1.0:
-            raise ValueError(f"a shape is scaled down for the sheet, by 0 < s ≤ 1, not {s:g}")
-        return replace(self, layered=self.layered.scaled(s), vertices=self.vertices * s,
-                       displacement=self.displacement * s,
-                       max_deviation_mm=self.max_deviation_mm * s,
-                       mean_deviation_mm=self.mean_deviation_mm * s,
-                       surface_max_mm=self.surface_max_mm * s,
-                       surface_mean_mm=self.surface_mean_mm * s, fidelity=None)
-
 
 @dataclass(frozen=True)
 class SubSpring:

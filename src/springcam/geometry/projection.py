@@ -1258,7 +1258,7 @@ def _new_segmentation(layered: LayeredMesh, seg: Segmentation, proj: Projection,
 
 def project_shape(layered: LayeredMesh, segmentation: Segmentation, *, a_min: float = 0.2,
                   grid_mm: float = GRID_MM, blend: float = BLEND, stride: int | None = None,
-                  slope_pad=SLOPE_PADS, stages=None, input_mesh=None,
+                  slope_pad=SLOPE_PADS, stages=None, input_mesh=None, refuse=None,
                   measure: bool = True) -> ConeShape:
     """The nearest stack of nested slice regions (module docstring) as a verified ``ConeShape``.
 
@@ -1272,6 +1272,9 @@ def project_shape(layered: LayeredMesh, segmentation: Segmentation, *, a_min: fl
         whose shape verifies is returned; default SLOPE_PADS)
     input_mesh : (vertices, faces) of the surface deviations are measured to (default: the
         layered input)
+    refuse : optional ``refuse(vertices, layered)`` called on the first derived mesh, before
+        it is checked (the plan's sheet test: what it raises ends the run, and a shape too
+        wide for the sheet costs no touch-up, check or second pad)
     measure : False leaves the deviations (``displacement``, ``surface_*``) at 0 for the
         caller to set with ``with_deviation`` (the pipeline measures them beside the springs)
 
@@ -1309,7 +1312,8 @@ def project_shape(layered: LayeredMesh, segmentation: Segmentation, *, a_min: fl
     for k, pad in enumerate(pads):
         try:
             shape = _project_once(layered, segmentation, raw, a_min=a_min, grid_mm=grid_mm,
-                                  blend=blend, memo=memo, slope_pad=pad, stages=stages)
+                                  blend=blend, memo=memo, slope_pad=pad, stages=stages,
+                                  refuse=refuse if k == 0 else None)
         except SolverError as exc:
             first = first or exc
             if k + 1 < len(pads):
@@ -1351,12 +1355,12 @@ def _first_stride(layered: LayeredMesh, grid_mm: float, stride0: int) -> int:
 
 
 def _project_once(layered: LayeredMesh, segmentation: Segmentation, raw, *, a_min: float,
-                  grid_mm: float, blend: float, memo: dict, slope_pad: float,
-                  stages) -> ConeShape:
+                  grid_mm: float, blend: float, memo: dict, slope_pad: float, stages,
+                  refuse=None) -> ConeShape:
     """One projection of the input fields ``raw`` at one slope pad → the verified shape
-    (its deviations not yet measured: ``project_shape``). ``memo["stride"]``: the mesh
-    stride (None: chosen here, then kept in memo for the next pad; the face count hardly
-    depends on the pad)."""
+    (its deviations not yet measured: ``project_shape``). ``memo["stride"]``: the mesh stride (None: chosen here, then kept in memo for the next
+    pad; the face count hardly depends on the pad); ``refuse``: the sheet test, asked of
+    the first pad's derived mesh (``project_shape``)."""
     from springcam import tol
     from springcam.geometry.shape_opt import face_fnz
 
@@ -1391,6 +1395,8 @@ def _project_once(layered: LayeredMesh, segmentation: Segmentation, raw, *, a_mi
         xyz, faces, origin, apart = one_body(xyz, faces, origin)
         log.info("derived mesh: %d faces at %.2f mm", len(faces), stride * grid_mm)
         out = relayer(xyz, faces, layered.heights)
+    if refuse is not None:
+        refuse(out.vertices, out)
     with _stage(stages, "shape: mesh"):
         seg, mixed = _new_segmentation(out, segmentation, proj, origin, levels)
     with _stage(stages, "shape: verify"):
