@@ -790,10 +790,12 @@ _BATCH = 1_500_000
 @dataclass(frozen=True)
 class _LayerPlan:
     za: np.ndarray  # (n_int,) interval bottoms
-    pairs: np.ndarray  # (n_int, E, 2) followed loop of every interval, padded by repetition
-    lin: np.ndarray  # (n_int, E, 4): contour point x, y = lin[..., :2] + z·lin[..., 2:]
+    # (Σ points, 4): the followed loop of every interval, one after the other (interval i
+    # in rows start[i]:start[i + 1]); contour point x, y = lin[:, :2] + z·lin[:, 2:]
+    # (ragged: padded to the longest loop, fandisk's plans were 111 MB to send back)
+    lin: np.ndarray
+    start: np.ndarray  # (n_int + 1,)
     n_big: np.ndarray  # (n_int,) loops at least as long as an end contour
-    n_pts: np.ndarray  # (n_int,) points of the followed loop (the rest is padding)
     lmax: float
     exit_centroid: np.ndarray
 
@@ -867,12 +869,9 @@ def _layer_plan(ly: _Layer, ref, lmin: float) -> _LayerPlan:
         got = _ring_stats(lin_flat[:, :2] + zq[row][:, None] * lin_flat[:, 2:], n_pts)
         per.append(got[0])
         cen = got[1]
-    # each followed loop padded to the longest by repeating its last pair
-    e = int(n_pts.max())
-    first = np.concatenate([[0], np.cumsum(n_pts)[:-1]])
-    pad = first[:, None] + np.minimum(np.arange(e)[None, :], n_pts[:, None] - 1)
-    return _LayerPlan(za=za, pairs=flat[pad], lin=lin_flat[pad], n_big=np.array(n_big),
-                      n_pts=n_pts, lmax=float(np.concatenate(per).max()), exit_centroid=cen[-1])
+    return _LayerPlan(za=za, lin=lin_flat, start=np.concatenate([[0], np.cumsum(n_pts)]),
+                      n_big=np.array(n_big), lmax=float(np.concatenate(per).max()),
+                      exit_centroid=cen[-1])
 
 
 def _turns_at(zb: np.ndarray, hs: np.ndarray) -> np.ndarray:
@@ -903,22 +902,15 @@ def _wind(spring_id, layers, params, pitch, seam_dir, clockwise, chord_mm, accep
     key = ("plans", tuple(ly.lid for ly in layers), lmin)  # the same on another seam
     plans = None if cache is None else cache.get(key)
     if plans is None:
-        # each layer's plan aims at the next layer's entry; only the top one continues from
-        # the plan below it. The others are independent: forked workers for a big shape
+        # each layer's plan aims at the next layer's entry (a layer without one, and the top
+        # one, continue from the plan below). In this process: forked workers sent back more
+        # than they saved (fandisk: 55 MB of plans for 0.4 s of work)
         targets = [_entry_centroid(layers[li + 1]) for li in range(len(layers) - 1)]
-
-        def plan_of(li: int) -> _LayerPlan:
-            return _layer_plan(layers[li], targets[li], lmin)
-
-        if sum(len(ly.vertices) for ly in layers) >= FORK_FACES and \
-                all(t is not None for t in targets):
-            plans = forked_map(plan_of, len(targets))
-        else:  # in turn: a layer without an entry continues from the plan below it too
-            plans, prev_c = [], None
-            for li in range(len(targets)):
-                plans.append(_layer_plan(layers[li], targets[li] if targets[li] is not None
-                                         else prev_c, lmin))
-                prev_c = plans[-1].exit_centroid
+        plans, prev_c = [], None
+        for li in range(len(targets)):
+            plans.append(_layer_plan(layers[li], targets[li] if targets[li] is not None
+                                     else prev_c, lmin))
+            prev_c = plans[-1].exit_centroid
         plans.append(_layer_plan(layers[-1], plans[-1].exit_centroid if plans else None, lmin))
         if cache is not None:
             cache[key] = plans
@@ -927,8 +919,8 @@ def _wind(spring_id, layers, params, pitch, seam_dir, clockwise, chord_mm, accep
         li = int(np.clip(np.searchsorted(zb, zq, side="right") - 1, 0, len(layers) - 1))
         plan = plans[li]
         iv = int(np.clip(np.searchsorted(plan.za, zq, side="right") - 1, 0, len(plan.za) - 1))
-        c = plan.lin[iv, :, :2] + zq * plan.lin[iv, :, 2:]
-        c = c[:plan.n_pts[iv]]  # without the padding
+        lin = plan.lin[plan.start[iv]:plan.start[iv + 1]]
+        c = lin[:, :2] + zq * lin[:, 2:]
         return (c[::-1] if clockwise else c), int(plan.n_big[iv])
 
     knots = zb
