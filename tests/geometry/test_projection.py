@@ -3,6 +3,7 @@ construction — checked here on the derived mesh, not on the fields' promise.""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -456,3 +457,36 @@ def test_the_touch_up_gives_up_when_its_pace_would_not_finish_within_its_sweeps(
     assert not P._too_slow([500] * (P.RATE_SWEEPS + 1), 400)  # a stall: STALL_SWEEPS' call
     tail = [min(c, P.TAIL_FACES) for c in slow]  # a few faces left: they are let finish
     assert not P._too_slow(tail, 400)
+
+
+def test_the_next_pad_is_projected_beside_and_gives_the_same_shape(monkeypatch, caplog):
+    """While a pad's mesh is checked, the next pad is projected by a worker (on the core the
+    check leaves idle); when the first fails, the worker's shape is the one projecting that
+    pad here would give."""
+    import logging
+    import os
+
+    from springcam import forked
+
+    k = 0.24 / math.sqrt(1 - 0.24**2)
+    lay = layered_revolution(lambda z: 40 - k * z, height=120, slices=12, sections=96)
+    real = P.check_projection
+
+    def unpadded_fails(shape, c, constraint_mm, mixed):  # as fandisk's pad 0 does
+        got = real(shape, c, constraint_mm, mixed)
+        return dataclasses.replace(got, slope_faces=1) if shape.slope_pad == 0 else got
+
+    monkeypatch.setattr(P, "check_projection", unpadded_fails)
+    monkeypatch.setenv(forked.JOBS_ENV, "1")
+    here = P.project_shape(lay, _one_cone(lay), a_min=A, slope_pad=(0.0, 0.01, 0.02))
+    monkeypatch.delenv(forked.JOBS_ENV)
+    monkeypatch.setattr(forked, "cores", lambda: 2)
+    with caplog.at_level(logging.INFO, logger="springcam.geometry.projection"):
+        beside = P.project_shape(lay, _one_cone(lay), a_min=A, slope_pad=(0.0, 0.01, 0.02))
+    assert here.slope_pad == beside.slope_pad == 0.01
+    assert np.array_equal(here.vertices, beside.vertices)
+    assert np.array_equal(here.layered.faces, beside.layered.faces)
+    assert np.array_equal(here.face_f, beside.face_f)
+    projected = [r for r in caplog.records if r.getMessage().startswith("projection: ")]
+    assert len(projected) == 2  # pad 0 here, pad 0.01 by the worker; 0.02 never started
+    assert projected[0].process == os.getpid() != projected[1].process

@@ -44,6 +44,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from springcam.errors import GeometryError, SolverError
+from springcam.forked import Beside
 from springcam.geometry.model import ConeShape, LayeredMesh, Segmentation
 
 log = logging.getLogger(__name__)
@@ -1309,25 +1310,50 @@ def project_shape(layered: LayeredMesh, segmentation: Segmentation, *, a_min: fl
         raw = input_fields(layered, segmentation, blend=blend, grid_mm=grid_mm, c=c_max)
     first = None
     memo = {"stride": stride}  # the mesh stride the first pad settled on serves the next ones
-    for k, pad in enumerate(pads):
-        try:
-            shape = _project_once(layered, segmentation, raw, a_min=a_min, grid_mm=grid_mm,
-                                  blend=blend, memo=memo, slope_pad=pad, stages=stages,
-                                  refuse=refuse if k == 0 else None)
-        except SolverError as exc:
-            first = first or exc
+    ahead = None  # the next pad, projected by a worker while this one is checked
+
+    def project(k: int) -> ConeShape:
+        def next_beside(settled: int) -> None:
+            # once pad k's mesh is made (and fits the sheet), pad k + 1 is projected by a
+            # background worker, on the core this stage leaves idle, while pad k is checked
+            # (fandisk and teapot verify at the second pad only: its 0.3 s not waited for)
+            nonlocal ahead
             if k + 1 < len(pads):
-                log.info("projection with slope pad %g did not verify (%s); pad %g", pad, exc,
-                         pads[k + 1])
-                continue
-            raise exc from None
-        if k:
-            log.info("projection verified with slope pad %g", pad)
-        if not measure:
-            return shape
-        with _stage(stages, "shape: verify"):
-            src = input_mesh if input_mesh is not None else (layered.vertices, layered.faces)
-            return with_deviation(shape, surface_to_surface(shape.vertices, src[0], src[1]))
+                ahead = Beside(lambda: _project_once(
+                    layered, segmentation, raw, a_min=a_min, grid_mm=grid_mm, blend=blend,
+                    memo={"stride": settled}, slope_pad=pads[k + 1], stages=None),
+                    background=True)
+
+        return _project_once(layered, segmentation, raw, a_min=a_min, grid_mm=grid_mm,
+                             blend=blend, memo=memo, slope_pad=pads[k], stages=stages,
+                             refuse=refuse if k == 0 else None, on_meshed=next_beside)
+
+    try:
+        for k, pad in enumerate(pads):
+            try:
+                if ahead is not None:  # projected beside the pad before
+                    job, ahead = ahead, None
+                    with _stage(stages, "shape: next pad"):  # what is left of it
+                        shape = job.result()
+                else:
+                    shape = project(k)
+            except SolverError as exc:
+                first = first or exc
+                if k + 1 < len(pads):
+                    log.info("projection with slope pad %g did not verify (%s); pad %g", pad,
+                             exc, pads[k + 1])
+                    continue
+                raise exc from None
+            if k:
+                log.info("projection verified with slope pad %g", pad)
+            if not measure:
+                return shape
+            with _stage(stages, "shape: verify"):
+                src = input_mesh if input_mesh is not None else (layered.vertices, layered.faces)
+                return with_deviation(shape, surface_to_surface(shape.vertices, src[0], src[1]))
+    finally:
+        if ahead is not None:  # a pad that verified first: the next one is not needed
+            ahead.cancel()
     raise first  # pragma: no cover (the loop returns or raises)
 
 
@@ -1356,11 +1382,13 @@ def _first_stride(layered: LayeredMesh, grid_mm: float, stride0: int) -> int:
 
 def _project_once(layered: LayeredMesh, segmentation: Segmentation, raw, *, a_min: float,
                   grid_mm: float, blend: float, memo: dict, slope_pad: float, stages,
-                  refuse=None) -> ConeShape:
+                  refuse=None, on_meshed=None) -> ConeShape:
     """One projection of the input fields ``raw`` at one slope pad → the verified shape
-    (its deviations not yet measured: ``project_shape``). ``memo["stride"]``: the mesh stride (None: chosen here, then kept in memo for the next
-    pad; the face count hardly depends on the pad); ``refuse``: the sheet test, asked of
-    the first pad's derived mesh (``project_shape``)."""
+    (its deviations not yet measured: ``project_shape``). ``memo["stride"]``: the mesh
+    stride (None: chosen here, then kept in memo for the next pad; the face count hardly
+    depends on the pad); ``refuse``: the sheet test, asked of the first pad's derived mesh
+    (``project_shape``); ``on_meshed(stride)``: called once the derived mesh is made and
+    has passed ``refuse``, before it is checked."""
     from springcam import tol
     from springcam.geometry.shape_opt import face_fnz
 
@@ -1397,6 +1425,8 @@ def _project_once(layered: LayeredMesh, segmentation: Segmentation, raw, *, a_mi
         out = relayer(xyz, faces, layered.heights)
     if refuse is not None:
         refuse(out.vertices, out)
+    if on_meshed is not None:
+        on_meshed(stride)
     with _stage(stages, "shape: mesh"):
         seg, mixed = _new_segmentation(out, segmentation, proj, origin, levels)
     with _stage(stages, "shape: verify"):
