@@ -345,7 +345,7 @@ class Warm:
 
     def cancel(self) -> None:
         """Stop the worker (a no-op once it has finished, or when there is none)."""
-        if self._send is not None:  # no job: the worker finds the pipe's end and leaves
+        if self._send is not None:  # no job came (the worker is stopped below)
             os.close(self._send)
             self._send = None
         if self._child is not None:

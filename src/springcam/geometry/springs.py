@@ -792,7 +792,7 @@ class _LayerPlan:
     za: np.ndarray  # (n_int,) interval bottoms
     # (Σ points, 4): the followed loop of every interval, one after the other (interval i
     # in rows start[i]:start[i + 1]); contour point x, y = lin[:, :2] + z·lin[:, 2:]
-    # (ragged: padded to the longest loop, fandisk's plans were 111 MB to send back)
+    # (ragged, not padded to the longest loop: padded, fandisk's plans were 111 MB)
     lin: np.ndarray
     start: np.ndarray  # (n_int + 1,)
     n_big: np.ndarray  # (n_int,) loops at least as long as an end contour
