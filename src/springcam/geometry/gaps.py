@@ -7,6 +7,8 @@ polygon, so both use ``min_gap`` (else a proof passes that CAM then rejects).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import shapely
 from scipy.spatial import cKDTree
@@ -93,3 +95,44 @@ def min_gap(shape, *, limit: float, spacing: float | None = None, keep=None):
         if worst is None or dist[i] < worst[0]:
             worst = (float(dist[i]), tuple(np.round((a[i] + b[i]) / 2, 2)))
     return worst
+
+
+
+
+def closest_pairs(a, b, *, guess: float = 1.0, measured: int = 4):
+    """(rows, distances): ``shapely.distance(a[rows], b[rows])`` for the only pairs
+    (a[i], b[i]) of polygons that can be the closest one; every other pair is farther
+    apart than all of these, so the argmin over ``rows`` is the argmin over all.
+
+    GEOS measures polygon to polygon by every pair of segments (a long strip against the
+    next winding: 3-5 ms a pair), but answers "within t?" on prepared geometries from an
+    index of segments (0.2 ms). So a threshold t, from ``guess`` (mm) up or down, is halved
+    until at most ``measured`` pairs lie within it, and only those are measured.
+    """
+    a = np.asarray(a, dtype=object)
+    b = np.asarray(b, dtype=object)
+    n = len(a)
+    if n <= measured or shapely.is_empty(np.concatenate([a, b])).any():
+        return np.arange(n), shapely.distance(a, b)
+    shapely.prepare(a)
+    lo, hi, t, within = 0.0, math.inf, float(guess), None
+    for _ in range(12):
+        w = shapely.dwithin(a, b, t)
+        count = int(w.sum())
+        if 0 < count <= measured:
+            within = w
+            break
+        if count == 0:
+            lo = t
+        else:
+            hi, within = t, w
+        t = 4.0 * t if math.isinf(hi) else 0.5 * (lo + hi)
+    else:
+        t = hi
+    if within is None:  # nothing within any threshold tried
+        return np.arange(n), shapely.distance(a, b)
+    rows = np.flatnonzero(within)
+    dist = shapely.distance(a[rows], b[rows])
+    if dist.min() >= t * (1.0 - 1e-9):  # the closest is at t itself: "within" could round
+        return np.arange(n), shapely.distance(a, b)
+    return rows, dist

@@ -58,7 +58,7 @@ import numpy as np
 from springcam.errors import GeometryError
 from springcam.forked import Beside, forked_map
 from springcam.geometry.contours import QUICK_TREE, Interval, layer_contours
-from springcam.geometry.gaps import apart_along, min_gap
+from springcam.geometry.gaps import apart_along, closest_pairs, min_gap
 from springcam.geometry.model import ConeShape, Spring, SpringSet, SubSpring
 
 log = logging.getLogger(__name__)
@@ -1346,13 +1346,16 @@ def _min_gap(flat, phi, z, d, clockwise, *, full: bool = False):
     # farther away also break the union checked by ``full``
     ia = np.concatenate([np.arange(len(pieces) - k) for k in (2, 3, 4)])
     ib = np.concatenate([np.arange(k, len(pieces)) for k in (2, 3, 4)])
-    dist = shapely.distance(strips[ia], strips[ib])
+    # only the closest pair counts: the others are bounded, not measured
+    rows, dist = closest_pairs(strips[ia], strips[ib])
+    if (dist <= 0).any():  # strips overlap (a failing try): the overlaps are compared by depth
+        rows, dist = np.arange(len(ia)), shapely.distance(strips[ia], strips[ib])
     # overlapping strips are 0 apart; say by how much they overlap (curve distance − d < 0)
     over = dist <= 0
     if over.any():
         dist[over] = shapely.distance(lines[ia[over]], lines[ib[over]]) - d
-    j = int(np.argmin(dist))
-    out = float(dist[j]), float(np.median(z[pieces[ia[j]]])), simple
+    k = int(np.argmin(dist))
+    out = float(dist[k]), float(np.median(z[pieces[ia[rows[k]]]])), simple
     return out + ((union,) if full else ())
 
 
