@@ -70,9 +70,11 @@ def _lost(shape, r: float, *, slack: float = 1.0) -> list:
     # test the same as the plate it was cut from)
     parts = [shapely.orient_polygons(shapely.normalize(g)) for g in shapely.get_parts(shape)
              if g.geom_type == "Polygon"]
-    lost = shapely.union_all([g.difference(_opened(g, r)) for g in parts])
+    # the pieces' losses are disjoint and each difference is valid: their parts, not their
+    # union (which only nodes them again: a third of the test on a long strip)
+    lost = [p for g in parts for p in shapely.get_parts(g.difference(_opened(g, r)))]
     out = []
-    for g in shapely.get_parts(lost):
+    for g in lost:
         if g.geom_type != "Polygon" or g.area < slack * MIN_AREA_MM2:
             continue
         rect = shapely.minimum_rotated_rectangle(g)
