@@ -592,7 +592,7 @@ def test_an_object_far_wider_than_the_sheet_is_analysed_as_high_as_its_outline_f
 
 def test_the_last_stages_workers_get_ready_once_the_axis_is_chosen(shape_file, tmp_path,
                                                                     monkeypatch):
-    """``plan`` starts the workers that write holders.step, the previews and the guide
+    """``plan`` starts the workers that write holders.step, the previews and the guide (two)
     (``forked.Warm``: their imports done ahead) when the axis is chosen, before the
     layering, not during the axis search; each takes its job and the files are theirs."""
     from springcam import forked
@@ -615,12 +615,26 @@ def test_the_last_stages_workers_get_ready_once_the_axis_is_chosen(shape_file, t
     out = tmp_path / "plan"
     pipeline.plan(shape_file("cone"), out_dir=out, cones=2, stages=stages)
     readies = [(r, seen) for r, seen in made if seen is not None]
-    assert sorted(r.__name__ for r, _ in readies) == ["_load_drawing", "_load_drawing",
-                                                      "load_occ"]
+    assert sorted(r.__name__ for r, _ in readies) == ["_load_drawing"] * 3 + ["load_occ"]
     assert any(r is load_occ for r, _ in readies)
     for _, seen in readies:
         assert "axis" in seen and "layering" not in seen
     jobs = sorted(name for name, seen in made if seen is None)
-    assert jobs == ["_timed_guide", "_write_geometry_files", "_write_step_into"]
+    assert jobs == ["_guide_share", "_guide_share", "_write_geometry_files", "_write_step_into"]
     for name in ("holders.step", "assembly.pdf", "preview/springs.png", "springs.obj"):
         assert (out / name).stat().st_size > 0
+
+
+def test_the_guides_two_workers_take_each_page_once_and_only_one_the_cover(tmp_path):
+    """``_PageClaims``: the first to ask for a page gets it (an atomic mkdir both workers
+    see, pickled to each); the worker without the sheets' times never takes the cover."""
+    import pickle
+
+    timed = pipeline._PageClaims(tmp_path, cover=True)
+    other = pickle.loads(pickle.dumps(pipeline._PageClaims(tmp_path, cover=False)))
+    assert not other(0)
+    got = [(i, other(i), timed(i)) for i in range(1, 6)]
+    assert all(o and not t for _, o, t in got)  # the first to ask took each
+    assert timed(0) and not timed(0)  # the cover, once
+    assert other(6) and not timed(6)
+    assert sorted(p.name for p in tmp_path.iterdir()) == [str(i) for i in range(7)]

@@ -767,8 +767,9 @@ def plan(path, *, out_dir, stages: Stages | None = None, **options) -> PlanResul
 
     step = _StepAhead(ready=load_occ)  # holders.step, beside the rest of CAM and the files
     previews = _PreviewsAhead(ready=_load_drawing)  # the geometry's files, beside CAM
-    guide = _GuideAhead(ready=_load_drawing)  # assembly.pdf, beside the other files
-    aheads = (step, previews, guide)
+    # assembly.pdf, beside the other files: two workers, each drawing the next free page
+    guides = (_GuideAhead(ready=_load_drawing), _GuideAhead(ready=_load_drawing))
+    aheads = (step, previews) + guides
 
     def get_ready():
         # their imports (OCCT, matplotlib: 3-4 s of CPU) on the core the serial layering
@@ -781,7 +782,7 @@ def plan(path, *, out_dir, stages: Stages | None = None, **options) -> PlanResul
         # --- CAM hook: flatten sub-springs → strips, holders, sheets (files + sections) ---
         geo, cam = _fitted_cam(geo, options, cam_kw, stages, on_holders=step.start,
                                on_geometry=previews.start)
-        return _write_plan(path, out_dir, geo, cam, export_kw, stages, step, previews, guide)
+        return _write_plan(path, out_dir, geo, cam, export_kw, stages, step, previews, guides)
     finally:  # no-ops for what has finished
         for ahead in aheads:
             ahead.close()
@@ -800,7 +801,7 @@ def _load_drawing() -> None:
 
 
 def _write_plan(path, out_dir, geo, cam, export_kw, stages, step, previews,
-                guide) -> PlanResult:
+                guides) -> PlanResult:
     """Every file of the plan into a staging folder that replaces ``out_dir`` when all are
     written; plan.json last."""
     import json
@@ -810,12 +811,23 @@ def _write_plan(path, out_dir, geo, cam, export_kw, stages, step, previews,
     cam_files: dict = {}
 
     def _write_files(folder) -> list[str]:
-        # the guide (matplotlib, 2-4 s) is drawn by a worker beside everything else written
-        # here; it times the sheets' G-code (the GRBL planner, 0.2-0.8 s) for plan.json too
-        with stages.stage("cam: export"):
-            gcode = render_cam(cam, formats=("gcode",), **export_kw)
-        guide.start(cam, gcode)
+        # the guide (matplotlib, 2-5 s) is drawn by two workers beside everything else
+        # written here, page by page as each is free; the one that draws the cover times the
+        # sheets' G-code first (the GRBL planner, 0.2-0.8 s), for plan.json too
+        import shutil
+        import tempfile
+        from pathlib import Path
+
+        from springcam.export.files import atomic_write_bytes
+        from springcam.export.guide import join_shares
+
+        timed, other = guides
+        claims = tempfile.mkdtemp(prefix="springcam-pages-")
         try:
+            other.start(cam, _PageClaims(claims, cover=False))
+            with stages.stage("cam: export"):
+                gcode = render_cam(cam, formats=("gcode",), **export_kw)
+            timed.start(cam, _PageClaims(claims, cover=True), gcode)
             with stages.stage("cam: export"):
                 rest = render_cam(cam, formats=("svg", "dxf"), **export_kw)
                 rendered = {sid: {**rest[sid], **texts} for sid, texts in gcode.items()}
@@ -825,12 +837,17 @@ def _write_plan(path, out_dir, geo, cam, export_kw, stages, step, previews,
                                         rendered=rendered, estimates={}, **export_kw))
             solid_files, check = _write_holder_solids(cam, geo, folder, stages, step)
             with stages.stage("cam: guide"):  # what is left of it once the rest is written
-                guide_file, estimates = guide.wait_into(folder)
+                first, estimates = timed.wait()
+                share, _ = other.wait()
+                atomic_write_bytes(Path(folder) / "assembly.pdf",
+                                   join_shares(cam, [first, share]))
         finally:
-            guide.cancel()
-        for sid, timed in estimates.items():
-            cam_files["sheets"][sid].update(timed)
-        cam_files["files"].append(guide_file)
+            for guide in guides:
+                guide.cancel()
+            shutil.rmtree(claims, ignore_errors=True)
+        for sid, timed_s in estimates.items():
+            cam_files["sheets"][sid].update(timed_s)
+        cam_files["files"].append("assembly.pdf")
         if check is not None:
             cam_files["assembly_check"] = check
         return written + list(cam_files["files"]) + solid_files
@@ -978,18 +995,42 @@ class _StepAhead(_Ahead):
 
 
 class _GuideAhead(_Ahead):
-    """assembly.pdf (``_timed_guide``), drawn by a forked worker beside the sheet files,
-    the previews and the solids; it times the sheets' G-code for plan.json too."""
+    """A share of assembly.pdf (``_guide_share``), drawn by a forked worker beside the
+    sheet files, the previews and the solids. Two draw the guide together: the first
+    (``timed``) times the sheets' G-code (for the cover and plan.json), then draws the
+    cover and every page the other has not taken; the other starts before the G-code is
+    rendered, with every page but the cover."""
 
-    def start(self, cam, gcode: dict) -> None:
-        self._begin("springcam-guide-", _timed_guide, cam, gcode)
+    def start(self, cam, claims, gcode=None) -> None:
+        self._begin("springcam-guide-", _guide_share, cam, claims, gcode)
 
-    def wait_into(self, folder) -> tuple[str, dict]:
-        """(the guide's name, the sheets' ``sheet_estimates``), the guide moved into
-        ``folder``."""
-        name, estimates = self.job.result()
-        self._move_into([name], folder)
-        return name, estimates
+    def wait(self) -> tuple[tuple, dict]:
+        """(its share of the guide, the sheets' ``sheet_estimates``: {} untimed)."""
+        out = self.job.result()
+        self.job = None
+        self.cancel()
+        return out
+
+
+class _PageClaims:
+    """Which worker draws which page of the guide: the first to make the page's folder in
+    ``folder`` (``os.mkdir`` is atomic; both see it), each the next page once its last is
+    done (so the two take turns as fast as each is, whatever else runs). ``cover``:
+    whether this worker may draw page 0 (the cover shows the sheets' times)."""
+
+    def __init__(self, folder, *, cover: bool):
+        self.folder, self.cover = str(folder), cover
+
+    def __call__(self, i: int) -> bool:
+        import os
+
+        if i == 0 and not self.cover:
+            return False
+        try:
+            os.mkdir(os.path.join(self.folder, str(i)))
+        except FileExistsError:
+            return False
+        return True
 
 
 def _write_step_into(holders, folder):
@@ -1042,11 +1083,14 @@ def _fitted_cam(geo: PlanGeometry, options: dict, cam_kw: dict, stages: Stages,
     raise AssertionError("unreachable")  # pragma: no cover
 
 
-def _timed_guide(cam, gcode: dict, folder) -> tuple[str, dict]:
-    """assembly.pdf in ``folder`` timed by the sheets' G-code ``gcode`` (``render_cam``'s):
-    (its name, ``sheet_estimates``, the times plan.json shows too)."""
-    estimates = sheet_estimates(cam, rendered=gcode)
-    return write_guide(cam, estimates, folder), estimates
+def _guide_share(cam, claims: _PageClaims, gcode: dict | None, folder) -> tuple[tuple, dict]:
+    """(``guide_share`` of the pages ``claims`` gives this worker, ``sheet_estimates``):
+    with the sheets' G-code ``gcode`` (``render_cam``'s) the sheets are timed first, for the
+    cover and for plan.json; ``folder`` is unused (the share comes back as bytes)."""
+    from springcam.export.guide import guide_share
+
+    estimates = sheet_estimates(cam, rendered=gcode) if gcode is not None else {}
+    return guide_share(_timed_cam(cam, estimates), claims), estimates
 
 
 def _input_path(path) -> str:
@@ -1536,19 +1580,25 @@ def sheet_estimates(cam: CamResult, *, origin=(0.0, 0.0), dxf_r12: bool = False,
 def write_guide(cam: CamResult, sheets_info: dict, folder) -> str:
     """``folder/assembly.pdf`` (atomically), showing the sheet times of ``sheets_info`` (the
     ``"sheets"`` of ``export_cam``: the same times as plan.json); returns its name."""
-    from dataclasses import replace
     from pathlib import Path
 
     from springcam.export.files import atomic_write_bytes
     from springcam.export.guide import assembly_pdf
+
+    atomic_write_bytes(Path(folder) / "assembly.pdf", assembly_pdf(_timed_cam(cam, sheets_info)))
+    return "assembly.pdf"
+
+
+def _timed_cam(cam: CamResult, sheets_info: dict) -> CamResult:
+    """``cam`` whose sheet stats carry the times of ``sheets_info`` (where it has one)."""
+    from dataclasses import replace
 
     timed = tuple(
         replace(st, estimated_s=sheets_info[st.sheet_id]["estimated_s"])
         if "estimated_s" in sheets_info.get(st.sheet_id, {}) else st
         for st in cam.stats
     )  # fmt: skip
-    atomic_write_bytes(Path(folder) / "assembly.pdf", assembly_pdf(replace(cam, stats=timed)))
-    return "assembly.pdf"
+    return replace(cam, stats=timed)
 
 
 def cam_summary(cam: CamResult, exported: dict | None = None) -> dict:

@@ -16,8 +16,10 @@ from springcam.export.guide import (
     build_steps,
     crossings,
     figures,
+    guide_share,
     holder_groups,
     holder_steps,
+    join_shares,
     notch_refs,
     piece_edges,
     steps,
@@ -284,3 +286,37 @@ def test_pdf_without_holders(cam):
     text = pdf_text(pdf)
     for part in cam.parts:
         assert part.id in text
+
+
+def _page_texts(pdf: bytes) -> list[str]:
+    """The text of each page, in page order (pypdf)."""
+    import io
+
+    from pypdf import PdfReader
+
+    return [page.extract_text() for page in PdfReader(io.BytesIO(pdf)).pages]
+
+
+def test_a_guide_drawn_in_shares_is_the_guide_drawn_whole(hills):
+    """Two processes that take pages in turn (here: every third page, the rest) draw one
+    guide: joined, its pages are the whole guide's, in order, with its title."""
+    import io
+
+    from pypdf import PdfReader
+
+    whole = assembly_pdf(hills)
+    n = page_count(whole)
+    assert n >= 4
+    a = guide_share(hills, lambda i: i % 3 == 0)
+    b = guide_share(hills, lambda i: i % 3 != 0)
+    assert a[0] == tuple(range(0, n, 3)) and len(a[0]) + len(b[0]) == n
+    joined = join_shares(hills, [b, a])  # in any order
+    assert _page_texts(joined) == _page_texts(whole)
+    meta = PdfReader(io.BytesIO(joined)).metadata
+    assert meta["/Title"] == "springcam assembly guide"
+    assert meta["/Subject"] == "parts: " + " ".join(p.id for p in hills.parts)
+    # a share holding every page is the guide as drawn; a missing page is refused
+    assert join_shares(hills, [guide_share(hills, lambda i: False), (tuple(range(n)), whole)]) \
+        == whole
+    with pytest.raises(ValueError, match="pages"):
+        join_shares(hills, [a, guide_share(hills, lambda i: i == 1)])

@@ -649,32 +649,47 @@ def _piece_panels(fig, cam, hold, pieces, sid, refs, colour, rect):
                       layer=i)
 
 
-def figures(cam, springs=None):
-    """Every page of the guide as a matplotlib ``Figure``, in order (a generator)."""
+def _cut_page(fig, cam, step: Step, n_steps: int) -> None:
+    _sheet_page(fig, cam, next(s for s in cam.sheets if s.id == step.sheet),
+                f"Step {step.number} of {n_steps}: {step.title}")
+    fig.text(0.06, 0.02, "\n".join(textwrap.wrap(step.text, 170)), fontsize=7.5)
+
+
+def pages(cam, springs=None):
+    """Every page of the guide, in order, as a function that draws it on a new matplotlib
+    ``Figure`` (a generator). A page not drawn costs only its step's bookkeeping: several
+    processes can draw one guide, each its own pages (``guide_share``)."""
     from matplotlib.figure import Figure
 
     from springcam.export import guide_render as gr
 
     springs = springs if springs is not None else getattr(cam, "springs", None)
     hold = cam.holders
-    t_strip = cam.spring_profile.thickness_mm if cam.spring_profile is not None else 1.0
-    scene = gr.build_scene(hold, springs, strip_thickness=float(t_strip))
     all_steps = build_steps(cam, springs)
     d = float(springs.d) if springs is not None else 1.0
     refs = notch_refs(hold, d)
     n = len(all_steps)
-    fig = Figure(figsize=A4_LANDSCAPE)
-    _cover(fig, cam, scene, springs, n)
-    yield fig
+    made: dict = {}
+
+    def scene():  # the 3D scene of every part (0.2 s), made by the first page that shows it
+        if "scene" not in made:
+            t = cam.spring_profile.thickness_mm if cam.spring_profile is not None else 1.0
+            made["scene"] = gr.build_scene(hold, springs, strip_thickness=float(t))
+        return made["scene"]
+
+    def page(draw, *args):
+        def make():
+            fig = Figure(figsize=A4_LANDSCAPE)
+            draw(fig, *args)
+            return fig
+        return make
+
+    yield page(lambda fig: _cover(fig, cam, scene(), springs, n))
     done: set[str] = set()
     pending_text: list[Step] = []
     for step in all_steps:
         if step.kind == "cut":
-            fig = Figure(figsize=A4_LANDSCAPE)
-            _sheet_page(fig, cam, next(s for s in cam.sheets if s.id == step.sheet),
-                        f"Step {step.number} of {n}: {step.title}")
-            fig.text(0.06, 0.02, "\n".join(textwrap.wrap(step.text, 170)), fontsize=7.5)
-            yield fig
+            yield page(_cut_page, cam, step, n)
             continue
         if step.kind == "orient":  # text only: printed with the next step
             pending_text.append(step)
@@ -685,12 +700,17 @@ def figures(cam, springs=None):
                                  for s in pending_text) + " " + step.text,
                         step.added, step.sheet, step.at)
             pending_text = []
-        if step.kind == "finish":
-            done = set(scene.ids)
-        fig = Figure(figsize=A4_LANDSCAPE)
-        _step_page(fig, step, n, cam, scene, springs, done, refs)
-        yield fig
+        shown = None if step.kind == "finish" else frozenset(done)  # None: every part
+        yield page(lambda fig, step=step, shown=shown: _step_page(
+            fig, step, n, cam, scene(), springs,
+            set(scene().ids) if shown is None else shown, refs))
         done |= set(step.added)
+
+
+def figures(cam, springs=None):
+    """Every page of the guide as a matplotlib ``Figure``, in order (a generator)."""
+    for make in pages(cam, springs):
+        yield make()
 
 
 @contextlib.contextmanager
@@ -710,20 +730,58 @@ def _gc_paused():
             gc.enable()
 
 
+def _metadata(cam) -> dict:
+    """The guide's PDF metadata (its subject lists the part ids)."""
+    return {"Title": "springcam assembly guide", "Creator": "springcam",
+            "Subject": "parts: " + " ".join(p.id for p in cam.parts)}
+
+
 def assembly_pdf(cam, springs=None) -> bytes:
     """The guide as PDF bytes (nothing written)."""
+    return guide_share(cam, lambda i: True, springs)[1]
+
+
+def guide_share(cam, claim, springs=None) -> tuple[tuple[int, ...], bytes]:
+    """(page indices, PDF of those pages): the pages of the guide that ``claim(i)`` takes
+    (i = 0 for the cover; asked in order, each when the page before is done), drawn here.
+    Processes that each claim the next page no other has taken draw one guide together,
+    each as fast as it can (``join_shares``). No pages: (), b""."""
     from matplotlib.backends.backend_pdf import PdfPages
 
     buf = io.BytesIO()
-    ids = " ".join(p.id for p in cam.parts)
-    with _gc_paused(), PdfPages(buf, metadata={"Title": "springcam assembly guide",
-                                               "Creator": "springcam",
-                                               "Subject": f"parts: {ids}"}) as pdf:
-        for fig in figures(cam, springs):
-            pdf.savefig(fig, dpi=RASTER_DPI)
+    taken: list[int] = []
+    with _gc_paused(), PdfPages(buf, metadata=_metadata(cam)) as pdf:
+        for i, make in enumerate(pages(cam, springs)):
+            if claim(i):
+                taken.append(i)
+                pdf.savefig(make(), dpi=RASTER_DPI)
+    return tuple(taken), (buf.getvalue() if taken else b"")
+
+
+def join_shares(cam, shares) -> bytes:
+    """One guide from the ``guide_share`` of each process that drew a part of it, its
+    pages in order (pypdf; a share that has every page is the guide as it is)."""
+    shares = [(idx, pdf) for idx, pdf in shares if idx]
+    if len(shares) == 1:
+        return shares[0][1]
+    from pypdf import PdfReader, PdfWriter
+
+    readers = [(idx, PdfReader(io.BytesIO(pdf))) for idx, pdf in shares]
+    order = sorted(((i, r, k) for idx, r in readers for k, i in enumerate(idx)),
+                   key=lambda t: t[0])
+    if [i for i, _, _ in order] != list(range(len(order))):
+        raise ValueError(f"the guide's shares hold pages {[i for i, _, _ in order]}")
+    out = PdfWriter()
+    for _, reader, k in order:
+        out.add_page(reader.pages[k])
+    # the first share's (matplotlib's producer and date), the guide's title and subject
+    out.add_metadata({**(readers[0][1].metadata or {}),
+                      **{f"/{key}": value for key, value in _metadata(cam).items()}})
+    buf = io.BytesIO()
+    out.write(buf)
     return buf.getvalue()
 
 
 __all__ = ["Crossing", "NotchRef", "Step", "assembly_pdf", "build_steps", "crossings",
-           "figures", "holder_groups", "holder_steps", "notch_refs", "notch_summary",
-           "piece_edges", "steps", "tick_order"]
+           "figures", "guide_share", "holder_groups", "holder_steps", "join_shares",
+           "notch_refs", "notch_summary", "pages", "piece_edges", "steps", "tick_order"]
