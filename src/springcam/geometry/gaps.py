@@ -97,8 +97,6 @@ def min_gap(shape, *, limit: float, spacing: float | None = None, keep=None):
     return worst
 
 
-
-
 def closest_pairs(a, b, *, guess: float = 1.0, measured: int = 4):
     """(rows, distances): ``shapely.distance(a[rows], b[rows])`` for the only pairs
     (a[i], b[i]) of polygons that can be the closest one; every other pair is farther
@@ -106,8 +104,9 @@ def closest_pairs(a, b, *, guess: float = 1.0, measured: int = 4):
 
     GEOS measures polygon to polygon by every pair of segments (a long strip against the
     next winding: 3-5 ms a pair), but answers "within t?" on prepared geometries from an
-    index of segments (0.2 ms). So a threshold t, from ``guess`` (mm) up or down, is halved
-    until at most ``measured`` pairs lie within it, and only those are measured.
+    index of segments (0.2 ms). So a threshold t, from ``guess`` (mm), is raised or
+    bisected until 1 to ``measured`` pairs lie within it, and only those are measured.
+    The geometries of ``a`` are prepared in place.
     """
     a = np.asarray(a, dtype=object)
     b = np.asarray(b, dtype=object)
