@@ -12,6 +12,7 @@ import shapely
 import trimesh
 
 from springcam import tol
+from springcam.errors import SolverError
 from springcam.geometry import projection as P
 from springcam.geometry.model import Segmentation
 from springcam.geometry.segmentation import branches, segment
@@ -285,6 +286,27 @@ def test_a_blind_hole_closes_inside_the_shape():
     reach = C * 60 + 5  # what the fill may add around the input
     assert np.all(xyz[:, :2] >= lo[:2] - reach)
     assert np.all(xyz[:, :2] <= hi[:2] + reach)
+
+
+
+@pytest.mark.xfail(strict=True, raises=SolverError, reason=(
+    "known gap (issue 12): separation_gaps keeps no hole wall apart from the outer wall of "
+    "its slab; here the cavity's wall above its floor (hole loops, f = +1) and the outer "
+    "wall (f = -1) of slab 2 meet in one derived layer"))
+def test_a_cup_with_8_mm_walls_projects_to_a_shape_that_verifies():
+    """An open cup (r 30 × 80 mm, 8 mm walls, 6 mm floor), upright: its outer wall and its
+    cavity's wall (hole loops) are layers of one slab with opposite f. The same cup with 5
+    or 16 mm walls verifies; this one fails its check ("1 layers join cones of both
+    directions"), as a thin-walled mug along a tilted axis does in ``springcam plan``."""
+    from springcam.geometry.shapes import _manifold, _trimesh
+
+    cup = trimesh.creation.cylinder(radius=30, height=80, sections=64)
+    cup.apply_translation((0, 0, 40))
+    cavity = trimesh.creation.cylinder(radius=22, height=80, sections=64)
+    cavity.apply_translation((0, 0, 46))
+    lay = _layered(_trimesh(_manifold(cup) - _manifold(cavity)), 20)
+    shape = P.project_shape(lay, segment(lay, cones=4), a_min=A, measure=False)
+    check_invariants(shape)
 
 
 def test_slope_touch_up_lifts_the_faces_below_and_moves_little():
