@@ -289,15 +289,13 @@ def test_a_blind_hole_closes_inside_the_shape():
 
 
 
-@pytest.mark.xfail(strict=True, raises=SolverError, reason=(
-    "known gap (issue 12): separation_gaps keeps no hole wall apart from the outer wall of "
-    "its slab; here the cavity's wall above its floor (hole loops, f = +1) and the outer "
-    "wall (f = -1) of slab 2 meet in one derived layer"))
 def test_a_cup_with_8_mm_walls_projects_to_a_shape_that_verifies():
     """An open cup (r 30 × 80 mm, 8 mm walls, 6 mm floor), upright: its outer wall and its
-    cavity's wall (hole loops) are layers of one slab with opposite f. The same cup with 5
-    or 16 mm walls verifies; this one fails its check ("1 layers join cones of both
-    directions"), as a thin-walled mug along a tilted axis does in ``springcam plan``."""
+    cavity's wall (hole loops) are layers of one slab, and the segmentation gives some of
+    them opposite f. Above the floor the two meet in the derived mesh ("1 layers join cones
+    of both directions"; a thin-walled mug along a tilted axis failed so in ``springcam
+    plan``): the layers the hole walls cut into are turned to the walls' f, the shape
+    verifies, and the fallback is named."""
     from springcam.geometry.shapes import _manifold, _trimesh
 
     cup = trimesh.creation.cylinder(radius=30, height=80, sections=64)
@@ -305,8 +303,17 @@ def test_a_cup_with_8_mm_walls_projects_to_a_shape_that_verifies():
     cavity = trimesh.creation.cylinder(radius=22, height=80, sections=64)
     cavity.apply_translation((0, 0, 46))
     lay = _layered(_trimesh(_manifold(cup) - _manifold(cavity)), 20)
-    shape = P.project_shape(lay, segment(lay, cones=4), a_min=A, measure=False)
+    seg = segment(lay, cones=4)
+    with pytest.raises(SolverError, match="join cones of both directions"):
+        P._project_pads(lay, seg, a_min=A, grid_mm=P.GRID_MM, blend=P.BLEND, stride=None,
+                        slope_pad=P.SLOPE_PADS, stages=None, input_mesh=None, refuse=None,
+                        measure=False)
+    shape = P.project_shape(lay, seg, a_min=A, measure=False)
     check_invariants(shape)
+    assert any("turned to the direction of the hole walls" in f for f in shape.fallbacks)
+    # the cavity stays open: hole loops on most of the planes it spans
+    holes = {p for p, loops in _loops_by_plane(shape.layered).items() if any(h for _, h in loops)}
+    assert len(holes) >= 10
 
 
 def test_slope_touch_up_lifts_the_faces_below_and_moves_little():

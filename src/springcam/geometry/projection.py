@@ -667,7 +667,7 @@ def _side_field(proj: Projection, side) -> np.ndarray:
 # ----------------------------------------------------------------------------- meshing
 
 
-def _hole_owner(proj: Projection) -> dict[int, int]:
+def _hole_owner(nodes, sides) -> dict[int, int]:
     """{side index of a layer made of hole loops only: side index of the layer of its slab
     whose loops it overlaps most}. The wall of a hole along the axis is a layer of its own
     (it meets the outer wall only in a cap), and its material is outside it, so it cuts
@@ -675,18 +675,17 @@ def _hole_owner(proj: Projection) -> dict[int, int]:
     import shapely
 
     def region(ly):
-        return shapely.union_all([proj.nodes[n].polygon for n in ly.lower + ly.upper])
+        return shapely.union_all([nodes[n].polygon for n in ly.lower + ly.upper])
 
     owner = {}
-    sides = proj.sides
     for i, ly in enumerate(sides):
-        if not all(proj.nodes[n].hole for n in ly.lower + ly.upper):
+        if not all(nodes[n].hole for n in ly.lower + ly.upper):
             continue
         hole = region(ly)
         best, score = -1, 0.0
         for j, other in enumerate(sides):
             if j == i or other.slab != ly.slab or \
-                    all(proj.nodes[n].hole for n in other.lower + other.upper):
+                    all(nodes[n].hole for n in other.lower + other.upper):
                 continue
             ov = hole.intersection(region(other)).area
             if ov > score:
@@ -815,7 +814,7 @@ def derived_mesh(proj: Projection, heights, *, stride: int = 1
     empty = np.float32(1e6 * hm)
     ny, nx = proj.fields[0][sub].shape
     vol = np.full((len(levels) + 2, ny, nx), empty, np.float32)
-    owner = _hole_owner(proj)
+    owner = _hole_owner(proj.nodes, proj.sides)
     for k in range(len(levels)):
         val = {i: vals[i, k] for i in range(len(proj.sides)) if (i, k) in vals}
         for i, j in owner.items():
@@ -1282,6 +1281,47 @@ def project_shape(layered: LayeredMesh, segmentation: Segmentation, *, a_min: fl
     Raises ``SolverError`` when the derived shape fails its own check at every pad (not
     expected; it says what was measured at the last).
     """
+    kw = dict(a_min=a_min, grid_mm=grid_mm, blend=blend, stride=stride, slope_pad=slope_pad,
+              stages=stages, input_mesh=input_mesh, refuse=refuse, measure=measure)
+    try:
+        return _project_pads(layered, segmentation, **kw)
+    except SolverError as exc:
+        turned = _holes_turned(layered, segmentation, grid_mm)
+        if turned is None:
+            raise
+        seg, n = turned
+        note = (f"{n} layer(s) turned to the direction of the hole walls they hold (the "
+                f"shape did not verify as segmented: {exc})")
+        log.info("%s", note)
+        try:
+            shape = _project_pads(layered, seg, **kw)
+        except SolverError:
+            raise exc from None
+        return dataclasses.replace(shape, fallbacks=tuple(shape.fallbacks) + (note,))
+
+
+def _holes_turned(layered: LayeredMesh, seg: Segmentation, h: float):
+    """(``seg`` with every layer that a hole wall cuts into (``_hole_owner``) turned to that
+    wall's f, how many turned), or None when every such pair already agrees.
+
+    A hole wall and the layer around it meet in the derived mesh where the material between
+    them ends (a cup's floor, a thin wall that the slope bound eats away): of opposite f they
+    make one layer of both directions, which is no stack of cones (an 8 mm cup upright, a
+    5 mm mug along a tilted axis). Of one f the two walls are one cone's two sides."""
+    if len(seg.f) != layered.n_layers:
+        return None
+    nodes, sides, _ = _build_graph(layered, seg, h)
+    f = np.array(seg.f, dtype=np.int64, copy=True)
+    for i, j in _hole_owner(nodes, sides).items():
+        f[sides[j].layer] = sides[i].f
+    n = int(np.count_nonzero(f != np.asarray(seg.f)))
+    return (dataclasses.replace(seg, f=f), n) if n else None
+
+
+def _project_pads(layered: LayeredMesh, segmentation: Segmentation, *, a_min: float,
+                  grid_mm: float, blend: float, stride: int | None, slope_pad, stages,
+                  input_mesh, refuse, measure: bool) -> ConeShape:
+    """``project_shape`` of one segmentation: its pads in turn."""
     from springcam.geometry.fidelity import surface_to_surface
 
     if len(segmentation.f) != layered.n_layers:
