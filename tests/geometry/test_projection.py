@@ -278,8 +278,10 @@ def test_a_blind_hole_closes_inside_the_shape():
     nodes, sides, _ = P._build_graph(lay, segment(lay, cones=2), 0.5)
     floor = [ly for ly in sides if ly.apex_lo and all(nodes[n].hole for n in ly.upper)]
     assert floor and all(nodes[ly.lower[0]].hole for ly in floor)
-    # (the whole check on this cup still fails at its flat-topped expanding top slab: left
-    # for later; here: the derived mesh stays around the input)
+    # (the whole check on this cup passes only with the hole walls' layers turned to one f,
+    # ``_holes_turned``, and then the derived mesh comes apart around the hole: a piece of
+    # 14 % of the area is left out; left for later. Here: the derived mesh stays around the
+    # input)
     proj = P.project_fields(lay, segment(lay, cones=2), a_min=A + P.SLOPE_PAD)
     xyz, _, _, _ = P.derived_mesh(proj, lay.heights, stride=3)
     lo, hi = lay.vertices.min(axis=0), lay.vertices.max(axis=0)
