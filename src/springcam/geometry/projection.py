@@ -1278,8 +1278,10 @@ def project_shape(layered: LayeredMesh, segmentation: Segmentation, *, a_min: fl
     measure : False leaves the deviations (``displacement``, ``surface_*``) at 0 for the
         caller to set with ``with_deviation`` (the pipeline measures them beside the springs)
 
-    Raises ``SolverError`` when the derived shape fails its own check at every pad (not
-    expected; it says what was measured at the last).
+    A shape that fails its own check at every pad is projected once more with the layers
+    that hole walls cut into turned to the walls' f (``_holes_turned``; named in its
+    ``fallbacks``). Raises ``SolverError`` when that fails too, or turns nothing (not
+    expected; it says what was measured at the last pad of the segmentation as given).
     """
     kw = dict(a_min=a_min, grid_mm=grid_mm, blend=blend, stride=stride, slope_pad=slope_pad,
               stages=stages, input_mesh=input_mesh, refuse=refuse, measure=measure)
