@@ -1,5 +1,7 @@
 """The pipeline's fallbacks along a searched axis (layering tilt, runner-up axes)."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -533,10 +535,11 @@ def test_a_small_part_no_plate_joins_is_left_out_with_a_note(monkeypatch):
 
 
 @pytest.mark.slow
-def test_a_mug_whose_handle_tip_no_plate_joins_still_plans(tmp_path):
+def test_a_mug_whose_handle_tip_no_plate_joins_still_plans(tmp_path, monkeypatch):
     """A mug (a cup with a cavity and a handle): along the axis it gets, no plate joins the
     handle's last little sub-spring to the rest. The plan leaves it out and says so, and
-    everything it writes agrees (every strip of plan.json is a part on a sheet)."""
+    everything it writes agrees (every strip of plan.json is a part on a sheet). (Along the
+    searched axis: the axis review, which takes an axis its shape fits better, is off.)"""
     import json
 
     import trimesh
@@ -550,6 +553,7 @@ def test_a_mug_whose_handle_tip_no_plate_joins_still_plans(tmp_path):
     handle.apply_translation((32, 0, 0))
     path = tmp_path / "mug.stl"
     _trimesh(cup + _manifold(handle)).export(path)
+    monkeypatch.setattr(pipeline, "needs_review", lambda shape: False)
     out = tmp_path / "plan"
     result = pipeline.plan(path, out_dir=out)
     summary = json.loads((out / "plan.json").read_text())
@@ -638,3 +642,113 @@ def test_the_guides_two_workers_take_each_page_once_and_only_one_the_cover(tmp_p
     assert timed(0) and not timed(0)  # the cover, once
     assert other(6) and not timed(6)
     assert sorted(p.name for p in tmp_path.iterdir()) == [str(i) for i in range(7)]
+
+
+# ----------------------------------------------------------------------------- axis review
+
+
+def _mug():
+    """A mug: r 30 × 80 mm, 5 mm walls, 6 mm floor, open top, a torus handle (its part
+    inside the cup removed). Its axis search scores it best on its side, where its cavity is
+    filled in; upright its shape stays a mug."""
+    import trimesh
+
+    from springcam.geometry.shapes import _manifold, _trimesh
+
+    cup = _manifold(trimesh.creation.cylinder(radius=30, height=80, sections=96))
+    cavity = trimesh.creation.cylinder(radius=25, height=80, sections=96)
+    cavity.apply_translation((0, 0, 6))
+    handle = trimesh.creation.torus(major_radius=20, minor_radius=5, major_sections=64,
+                                    minor_sections=24)
+    handle.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, (1, 0, 0)))
+    handle.apply_translation((32, 0, 0))
+    inside = trimesh.creation.cylinder(radius=29, height=80, sections=96)
+    return _trimesh(cup - _manifold(cavity) + (_manifold(handle) - _manifold(inside)))
+
+
+def _choice(best, *runner_ups):
+    from springcam.geometry.axis import canonical
+    from springcam.geometry.model import AxisCandidate, AxisChoice
+
+    cand = lambda a: AxisCandidate(axis=canonical(a), mismatch=0.3, switches=0)  # noqa: E731
+    return AxisChoice(best=cand(best), runner_ups=tuple(cand(a) for a in runner_ups),
+                      directions_tried=1 + len(runner_ups))
+
+
+def test_the_axes_compared_are_the_runner_ups_then_the_inputs_own_axes_not_near_one():
+    tilted = (np.sin(np.radians(2)), 0.0, np.cos(np.radians(2)))  # 2° off z
+    choice = _choice((1, 1, 0), tilted, (0.6, 0.0, 0.8))
+    got = pipeline.review_candidates(choice, tuple(choice.best.axis))
+    assert [label for label, _ in got] == ["runner-up 1", "runner-up 2", "input x", "input y"]
+    assert _angle_deg(got[0][1], tilted) < 1e-9 and _angle_deg(got[2][1], (1, 0, 0)) < 1e-9
+    # an input axis 5° from the searched one is still compared
+    five = (np.sin(np.radians(5)), 0.0, np.cos(np.radians(5)))
+    got = pipeline.review_candidates(_choice(five), five)
+    assert [label for label, _ in got] == ["input x", "input y", "input z"]
+
+
+def test_a_plan_compares_axes_only_when_its_shape_is_far_from_the_input_or_fell_back():
+    from types import SimpleNamespace
+
+    from springcam.geometry.fidelity import Fidelity
+
+    def shape(p95_mm, fallbacks=()):
+        fid = Fidelity(1.0, p95_mm, 2 * p95_mm, 200.0, 1.0, 1.0)
+        return SimpleNamespace(fidelity=fid, fallbacks=fallbacks)
+
+    limit = pipeline.REVIEW_P95 * 200.0
+    assert not pipeline.needs_review(shape(0.99 * limit))
+    assert pipeline.needs_review(shape(1.01 * limit))
+    assert pipeline.needs_review(shape(1.0, ("projection failed; ipopt instead",)))
+    assert not pipeline.needs_review(SimpleNamespace(fidelity=None, fallbacks=()))
+
+
+@pytest.mark.slow
+def test_a_mug_searched_on_its_side_is_planned_upright_where_its_shape_fits(tmp_path):
+    """The axis review: the mug's shape along the axis its search scores best (on its side,
+    the cavity filled: p95 ≈ 19 % of H) against the runner-up and the input's axes; upright
+    (input z) fits far better and is taken, every row is measured or says why not, and
+    along z itself the review keeps z."""
+    import math
+
+    from springcam import tol
+    from springcam.geometry.projection import nesting_excess
+
+    path = tmp_path / "mug.stl"
+    _mug().export(path)
+    side, tilted = (0.031, 0.931, 0.363), (0.259, 0.782, 0.566)
+    kw = dict(cones=4)
+
+    def make_shape(an):
+        return pipeline.optimize(an, a_min=0.21, measure=True)
+
+    an = pipeline.analyze(path, axis=side, **kw)
+    an = dataclasses.replace(an, axis_choice=_choice(side, tilted))
+    shape = make_shape(an)
+    assert pipeline.needs_review(shape)
+    got, best = pipeline.review_axis(an, shape, make_shape, analyze_kw=kw,
+                                     stages=pipeline.Stages())
+    review = got.axis_review
+    assert [r.label for r in review.rows] == ["searched", "runner-up 1", "input x", "input y",
+                                              "input z"]
+    assert all((r.p95_rel is None) == (r.error is not None) for r in review.rows)
+    assert review.switched and review.rows[review.chosen].label == "input z"
+    chosen = review.rows[review.chosen]
+    assert chosen.p95_rel <= pipeline.REVIEW_GAIN * review.rows[0].p95_rel
+    assert chosen.p95_rel == pytest.approx(best.fidelity.rel(best.fidelity.p95_mm))
+    assert _angle_deg(got.axis, (0, 0, 1)) < 1e-9
+    assert got.axis_choice is an.axis_choice  # the search is still on record
+    # the shape taken is one the springs can use: sloped and nested with the margin
+    assert best.min_fnz >= 0.21 - 1e-6
+    _, worst, _ = nesting_excess(best.layered, best.segmentation.f, 0.21 / math.sqrt(1 - 0.21**2))
+    assert worst <= tol.NESTING_MM
+    note = pipeline.review_note(review)
+    assert "input z" in note and "instead of the searched" in note
+
+    # searched along z, the review keeps z (no other axis is that much better)
+    up = dataclasses.replace(got, axis_choice=_choice((0, 0, 1), side), axis_review=None)
+    kept, same = pipeline.review_axis(up, best, make_shape, analyze_kw=kw,
+                                      stages=pipeline.Stages())
+    assert not kept.axis_review.switched and same is best
+    assert [r.label for r in kept.axis_review.rows] == ["searched", "runner-up 1", "input x",
+                                                         "input y"]

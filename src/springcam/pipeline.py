@@ -26,6 +26,15 @@ SEAM_STEPS_DEG = (0.0, 90.0, 180.0, 270.0)
 #: springs are laid out on one at that pad (every seam; K = 4, 115 mm: branch packed at
 #: that pad, seam 0°)
 TIGHT_SEAMS = 2
+#: a plan whose shape along the searched axis is farther from the input than this (p95 of
+#: the two-sided distance, fraction of H), or that needed a shape-stage fallback, compares
+#: the shapes along other axes (``review_axis``); every shared mesh stays under it (the
+#: worst, fandisk, 8.8 %), a mug on its side does not (18.6 %)
+REVIEW_P95 = 0.10
+#: a compared axis replaces the searched one when its p95 is at most this share of it
+REVIEW_GAIN = 0.8
+#: the input's own x, y, z are compared unless a runner-up lies this close (degrees)
+INPUT_AXIS_DEG = 3.0
 
 # ----------------------------------------------------------------------------- intake and analysis
 # (owned by the analysis stage: intake → axis → frame → layers → segmentation)
@@ -52,6 +61,8 @@ class Analysis:
     # the height asked when ``fit_xy`` lowered it (the object's outline far wider than the
     # sheet there), else None
     fitted_from: float | None = None
+    # geometry.model.AxisReview when the plan compared axes by fit (``review_axis``)
+    axis_review: object = None
 
     @property
     def axis(self):
@@ -415,6 +426,8 @@ def plan_geometry(path, *, d: float | None = None, h: float | None = None,
         # springs are wound (nothing of the springs depends on them: bunny 1.6 s, fandisk 0.8)
         from springcam.forked import Beside
 
+        if shape.fidelity is not None:  # measured already (an axis review's shape)
+            return (shape,) + at_seams(shape, steps)[1:]
         ahead = Beside(lambda: measured(shape, an), background=True)  # on the idle core
         try:
             out = at_seams(shape, steps)
@@ -424,12 +437,17 @@ def plan_geometry(path, *, d: float | None = None, h: float | None = None,
         with stages.stage("shape: fidelity"):  # what is left of it
             return (ahead.result(),) + out[1:]
 
+    def shaped(an, measure=False, other=True):
+        return optimize(an, a_min=a_shape, stages=stages, **op_kw, measure=measure,
+                        other=other, refuse=None if sized else lambda v, lay: _refuse_too_big(
+                            an, v, lay, cam_profile))
+
     def attempt(an):
+        return wound(an, shaped(an))
+
+    def wound(an, shape):
         from springcam.geometry import projection
 
-        shape = optimize(an, a_min=a_shape, stages=stages, **op_kw, measure=False,
-                         refuse=None if sized else lambda v, lay: _refuse_too_big(
-                             an, v, lay, cam_profile))
         tight = shape.optimizer == "projection" and shape.slope_pad < projection.SLOPE_PAD \
             and "slope_pads" not in op_kw
         if not tight:
@@ -470,9 +488,28 @@ def plan_geometry(path, *, d: float | None = None, h: float | None = None,
             notes.append(note)
             sized = k + 1 == FIT_TRIES  # the last try is kept, CAM judges it
             analysis = _at_height(analysis, float(height), an_kw, stages)
+    if analysis.axis_choice is not None and needs_review(shape) and \
+            op_kw.get("optimizer", OPTIMIZERS[0]) == "projection":
+        # the searched axis's shape is far from the input: other axes' shapes compared
+        # (measured, not trusted); the springs of the one that fits best, when they pack
+        kept = (analysis, shape, spring_set, report, seam, list(fired), list(notes))
+        analysis, best = review_axis(analysis, shape,
+                                     lambda an: shaped(an, measure=True, other=False),
+                                     analyze_kw=an_kw, stages=stages)
+        if analysis.axis_review.switched:
+            fired.clear()
+            try:
+                shape, spring_set, report, seam = wound(analysis, best)
+                fired.insert(0, review_note(analysis.axis_review))
+                log.warning("%s", fired[0])
+                notes = []
+            except (GeometryError, LayoutError) as exc:
+                log.warning("the springs along the axis that fits better do not pack (%s); "
+                            "keeping the searched axis", exc)
+                review = dataclasses.replace(analysis.axis_review, chosen=0)
+                analysis, shape, spring_set, report, seam, fired[:], notes = kept
+                analysis = dataclasses.replace(analysis, axis_review=review)
     if fired:
-        import dataclasses
-
         shape = dataclasses.replace(shape, fallbacks=tuple(fired) + tuple(shape.fallbacks))
     early = _fitted_note(analysis, cam_profile)  # the analysis kept (a runner-up axis too)
     return PlanGeometry(str(path), analysis, shape, params, spring_set, report, seam,
@@ -692,6 +729,112 @@ def with_axis_fallback(analysis, attempt, *, analyze_kw: dict, stages: Stages,
                 raise type(first_error)(
                     f"{first_error} (also tried {'without thin parts and ' if filtered else ''}"
                     "along the runner-up axes; give --axis to choose)") from exc
+
+
+def review_candidates(choice, searched) -> list[tuple[str, tuple]]:
+    """The axes ``review_axis`` compares with the searched one: the search's runner-ups,
+    then the input's own x, y and z unless one of those already lies within
+    ``INPUT_AXIS_DEG`` (objects are modelled upright, and a thin-walled vessel 12° off its
+    own z fits far worse than along it)."""
+    import numpy as np
+
+    out = [(f"runner-up {i + 1}", tuple(float(x) for x in c.axis))
+           for i, c in enumerate(choice.runner_ups)]
+    cos = math.cos(math.radians(INPUT_AXIS_DEG))
+    for name, e in zip("xyz", np.eye(3)):
+        near = [searched] + [a for _, a in out]
+        if all(abs(float(np.dot(e, a))) < cos for a in near):
+            out.append((f"input {name}", tuple(float(x) for x in e)))
+    return out
+
+
+def needs_review(shape) -> bool:
+    """Whether a plan compares other axes: its shape along the searched axis is more than
+    ``REVIEW_P95`` of H off the input (p95), or the shape stage needed a fallback."""
+    fid = getattr(shape, "fidelity", None)
+    if fid is None:
+        return False
+    return fid.rel(fid.p95_mm) > REVIEW_P95 or bool(getattr(shape, "fallbacks", ()))
+
+
+class _Quiet:
+    """springcam's warnings held back while a compared axis is analysed (each would print
+    its own fallbacks and K raises as if they were the plan's)."""
+
+    def __enter__(self):
+        self.logger = logging.getLogger("springcam")
+        self.level = self.logger.level
+        self.logger.setLevel(logging.ERROR)
+
+    def __exit__(self, *exc):
+        self.logger.setLevel(self.level)
+
+
+def review_axis(analysis, shape, make_shape, *, analyze_kw: dict, stages: Stages):
+    """The searched axis's ``(analysis, shape)`` compared by fit with the shapes along
+    ``review_candidates``: the axis score sees slopes and parts, not how far the shape must
+    leave the input (a mug on its side scores best and comes out a blob: p95 18.6 % of H;
+    upright 9.2 %). ``make_shape(analysis)`` is the plan's measured shape stage. The
+    candidates run on forked workers; each gives a verified, measured shape or its error.
+
+    Returns ``(analysis, shape)`` of the axis whose p95 is the smallest when that is at most
+    ``REVIEW_GAIN`` of the searched one's, else the searched pair; either way the analysis
+    carries the ``AxisReview``.
+    """
+    import dataclasses
+
+    from springcam.errors import SpringcamError
+    from springcam.forked import forked_map
+    from springcam.geometry.model import AxisReview, ReviewedAxis
+
+    searched = tuple(float(x) for x in analysis.axis)
+    cands = review_candidates(analysis.axis_choice, searched)
+    kw = {k: v for k, v in analyze_kw.items() if k not in ("axis", "stages", "on_axis")}
+
+    def one(i):
+        label, axis = cands[i]
+        with _Quiet():
+            try:
+                an = analyze(analysis.input, stages=Stages(), axis=axis, **kw)
+                got = make_shape(an)
+            except _TooBig:
+                return None, None, "a layer is wider than the sheet at this height"
+            except SpringcamError as exc:
+                return None, None, (str(exc).splitlines() or [type(exc).__name__])[0]
+        return dataclasses.replace(an, axis_choice=analysis.axis_choice), got, None
+
+    fid = shape.fidelity
+    log.warning("the shape along the searched axis is %.1f %% of H off the input (p95)%s; "
+                "comparing %d other axes", 100 * fid.rel(fid.p95_mm),
+                " and needed a fallback" if shape.fallbacks else "", len(cands))
+    with stages.stage("axis review"):
+        got = forked_map(one, len(cands))
+    rows = [ReviewedAxis("searched", searched, fid.rel(fid.p95_mm), fid.rel(fid.mean_mm))]
+    for (label, axis), (_, sh, err) in zip(cands, got):
+        f = getattr(sh, "fidelity", None)
+        rows.append(ReviewedAxis(label, axis, None if f is None else f.rel(f.p95_mm),
+                                 None if f is None else f.rel(f.mean_mm), err))
+    scored = [i for i, r in enumerate(rows) if i and r.p95_rel is not None]
+    best = min(scored, key=lambda i: rows[i].p95_rel, default=0)
+    if best and rows[best].p95_rel > REVIEW_GAIN * rows[0].p95_rel:
+        best = 0
+    review = AxisReview(rows=tuple(rows), chosen=best)
+    if not best:
+        log.warning("no compared axis fits the input better (best p95 %s)",
+                    f"{100 * min(rows[i].p95_rel for i in scored):.1f} % of H" if scored
+                    else "none: no other axis gave a verified shape")
+        return dataclasses.replace(analysis, axis_review=review), shape
+    an, sh, _ = got[best - 1]
+    return dataclasses.replace(an, axis_review=review), sh
+
+
+def review_note(review) -> str:
+    """The plan's fallback line for a review that changed the axis."""
+    r, s = review.rows[review.chosen], review.rows[0]
+    return (f"axis {[round(x, 4) for x in r.axis]} ({r.label}) instead of the searched "
+            f"{[round(x, 4) for x in s.axis]}: its shape fits the input better (p95 "
+            f"{100 * s.p95_rel:.1f} → {100 * r.p95_rel:.1f} % of H, "
+            f"{len(review.rows) - 1} axes compared)")
 
 
 def springs_summary(spring_set, report=None) -> list[dict]:
@@ -1627,7 +1770,8 @@ def optimize(analysis, *, optimizer: str = OPTIMIZERS[0], a_min: float = 0.2,
              w_prox: float = 1.0, w_smooth: float = 0.1, w_sim: float = 1.0,
              max_iter: int = 300, max_seconds: float = 600.0, grid_mm: float | None = None,
              blend: float | None = None, slope_pads: tuple | None = None,
-             stages: Stages | None = None, refuse=None, measure: bool = True):
+             stages: Stages | None = None, refuse=None, measure: bool = True,
+             other: bool = True):
     """Shape optimisation of an ``Analysis`` onto stacked generalized cones → ``ConeShape``.
 
     optimizer : "projection" (default; ``geometry.projection``: distance fields projected
@@ -1642,7 +1786,8 @@ def optimize(analysis, *, optimizer: str = OPTIMIZERS[0], a_min: float = 0.2,
     projection's first derived mesh before its check and on an IPOPT shape before its
     fidelity (a shape planned again lower is neither checked further nor measured);
     ``measure=False`` leaves the fidelity and the projection's deviations to ``measured``
-    (the plan measures them beside the springs). Raises the first optimiser's ``SolverError``/``GeometryError`` (one
+    (the plan measures them beside the springs); ``other=False`` never hands a failed
+    result to the other optimiser (an axis review's shapes: IPOPT may take minutes). Raises the first optimiser's ``SolverError``/``GeometryError`` (one
     line, with what to try) when neither gives a verified shape.
     """
     import dataclasses
@@ -1690,10 +1835,13 @@ def optimize(analysis, *, optimizer: str = OPTIMIZERS[0], a_min: float = 0.2,
         raise first
 
     runs = {"ipopt": run_ipopt, "projection": run_projection}
+    fall_back = other
     other = next(name for name in OPTIMIZERS if name != optimizer)
     try:
         shape = runs[optimizer]()
     except (SolverError, GeometryError) as exc:
+        if not fall_back:
+            raise
         fallbacks.append(f"{optimizer} failed ({exc}); {other} instead")
         log.warning("fallback: %s", fallbacks[-1])
         try:

@@ -137,6 +137,9 @@ def analysis_section(analysis) -> dict:
     features = features_section(_get(analysis, "features"))
     if features is not None:
         out["features"] = features
+    review = axis_review_section(_get(analysis, "axis_review"))
+    if review is not None:
+        out["axis_review"] = review
     layered = _get(analysis, "layered")
     if layered is not None:
         out["height_mm"] = _num(np.ptp(layered.vertices[:, 2]), 4)
@@ -153,6 +156,18 @@ def analysis_section(analysis) -> dict:
         out["switches"] = int(seg.switches)
         out["parts_lower_bound"] = int(seg.parts_lower_bound)
     return out
+
+
+def axis_review_section(review) -> dict | None:
+    """The axes a plan compared by fit (``geometry.model.AxisReview``): {chosen, axes:
+    [{label, axis, p95_rel_height, mean_rel_height, error}]}, the searched axis first."""
+    if review is None:
+        return None
+    return {"chosen": int(review.chosen), "switched": bool(review.switched), "axes": [
+        {"label": r.label, "axis": [_num(a, 6) for a in r.axis],
+         "p95_rel_height": None if r.p95_rel is None else _num(r.p95_rel),
+         "mean_rel_height": None if r.mean_rel is None else _num(r.mean_rel),
+         "error": r.error} for r in review.rows]}
 
 
 def features_section(report) -> dict | None:

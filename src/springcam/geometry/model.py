@@ -120,6 +120,31 @@ class AxisChoice:
 
 
 @dataclass(frozen=True)
+class ReviewedAxis:
+    """One axis a plan compared by the fit of its shape: fidelity p95 and mean as fractions
+    of H, or the one-line reason it gave no verified shape (then both are None)."""
+
+    label: str  # "searched", "runner-up 2", "input z"
+    axis: tuple[float, float, float]
+    p95_rel: float | None = None
+    mean_rel: float | None = None
+    error: str | None = None
+
+
+@dataclass(frozen=True)
+class AxisReview:
+    """Why a plan's axis is, or is not, the searched one: the axis score sees slopes and
+    parts, not fit, so a searched axis whose shape stays far from the input is compared
+    with other axes by their shapes' fidelity. ``rows[0]`` is the searched axis."""
+
+    rows: tuple[ReviewedAxis, ...]
+    chosen: int  # index into rows
+
+    @property
+    def switched(self) -> bool:
+        return self.chosen != 0
+
+@dataclass(frozen=True)
 class Slice:
     """One closed loop of horizontal edges on one plane (one connected component).
 
