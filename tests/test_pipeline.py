@@ -553,7 +553,7 @@ def test_a_mug_whose_handle_tip_no_plate_joins_still_plans(tmp_path, monkeypatch
     handle.apply_translation((32, 0, 0))
     path = tmp_path / "mug.stl"
     _trimesh(cup + _manifold(handle)).export(path)
-    monkeypatch.setattr(pipeline, "needs_review", lambda shape: False)
+    monkeypatch.setattr(pipeline, "needs_review", lambda *_: False)
     out = tmp_path / "plan"
     result = pipeline.plan(path, out_dir=out)
     summary = json.loads((out / "plan.json").read_text())
@@ -690,17 +690,13 @@ def test_the_axes_compared_are_the_runner_ups_then_the_inputs_own_axes_not_near_
 def test_a_plan_compares_axes_only_when_its_shape_is_far_from_the_input_or_fell_back():
     from types import SimpleNamespace
 
-    from springcam.geometry.fidelity import Fidelity
+    def shape(fallbacks=()):
+        return SimpleNamespace(fallbacks=fallbacks)
 
-    def shape(p95_mm, fallbacks=()):
-        fid = Fidelity(1.0, p95_mm, 2 * p95_mm, 200.0, 1.0, 1.0)
-        return SimpleNamespace(fidelity=fid, fallbacks=fallbacks)
-
-    limit = pipeline.REVIEW_P95 * 200.0
-    assert not pipeline.needs_review(shape(0.99 * limit))
-    assert pipeline.needs_review(shape(1.01 * limit))
-    assert pipeline.needs_review(shape(1.0, ("projection failed; ipopt instead",)))
-    assert not pipeline.needs_review(SimpleNamespace(fidelity=None, fallbacks=()))
+    limit = pipeline.REVIEW_P95
+    assert not pipeline.needs_review(shape(), 0.99 * limit)
+    assert pipeline.needs_review(shape(), 1.01 * limit)
+    assert pipeline.needs_review(shape(("projection failed; ipopt instead",)), 0.01)
 
 
 @pytest.mark.slow
@@ -720,12 +716,17 @@ def test_a_mug_searched_on_its_side_is_planned_upright_where_its_shape_fits(tmp_
     kw = dict(cones=4)
 
     def make_shape(an):
-        return pipeline.optimize(an, a_min=0.21, measure=True)
+        return pipeline.optimize(an, a_min=0.21, measure=False, other=False)
 
     an = pipeline.analyze(path, axis=side, **kw)
     an = dataclasses.replace(an, axis_choice=_choice(side, tilted))
     shape = make_shape(an)
-    assert pipeline.needs_review(shape)
+    fit = pipeline.quick_fit(shape, an)
+    assert pipeline.needs_review(shape, fit[0])
+    # the estimate is the full measure's, within a few tenths of a point
+    full = pipeline.measured(shape, an).fidelity
+    assert fit[0] == pytest.approx(full.rel(full.p95_mm), abs=0.005)
+    assert fit[1] == pytest.approx(full.rel(full.mean_mm), abs=0.002)
     got, best = pipeline.review_axis(an, shape, make_shape, analyze_kw=kw,
                                      stages=pipeline.Stages())
     review = got.axis_review
@@ -735,7 +736,8 @@ def test_a_mug_searched_on_its_side_is_planned_upright_where_its_shape_fits(tmp_
     assert review.switched and review.rows[review.chosen].label == "input z"
     chosen = review.rows[review.chosen]
     assert chosen.p95_rel <= pipeline.REVIEW_GAIN * review.rows[0].p95_rel
-    assert chosen.p95_rel == pytest.approx(best.fidelity.rel(best.fidelity.p95_mm))
+    assert (chosen.p95_rel, chosen.mean_rel) == pipeline.quick_fit(best, got)
+    assert review.rows[0].p95_rel == fit[0]
     assert _angle_deg(got.axis, (0, 0, 1)) < 1e-9
     assert got.axis_choice is an.axis_choice  # the search is still on record
     # the shape taken is one the springs can use: sloped and nested with the margin

@@ -27,12 +27,14 @@ SEAM_STEPS_DEG = (0.0, 90.0, 180.0, 270.0)
 #: that pad, seam 0°)
 TIGHT_SEAMS = 2
 #: a plan whose shape along the searched axis is farther from the input than this (p95 of
-#: the two-sided distance, fraction of H), or that needed a shape-stage fallback, compares
+#: the two-sided distance, fraction of H, ``quick_fit``), or that needed a shape-stage fallback, compares
 #: the shapes along other axes (``review_axis``); every shared mesh stays under it (the
 #: worst, fandisk, 8.8 %), a mug on its side does not (18.6 %)
 REVIEW_P95 = 0.10
 #: a compared axis replaces the searched one when its p95 is at most this share of it
 REVIEW_GAIN = 0.8
+#: points a side of ``quick_fit`` (its p95 was within 0.2 points of the full measure's)
+QUICK_SAMPLES = 4000
 #: the input's own x, y, z are compared unless a runner-up lies this close (degrees)
 INPUT_AXIS_DEG = 3.0
 
@@ -442,8 +444,39 @@ def plan_geometry(path, *, d: float | None = None, h: float | None = None,
                         other=other, refuse=None if sized else lambda v, lay: _refuse_too_big(
                             an, v, lay, cam_profile))
 
+    reviewed = []  # an axis review runs once a plan
+
     def attempt(an):
-        return wound(an, shaped(an))
+        # ``(analysis, (shape, springs, report, seam))``: the analysis is another axis's
+        # when the review finds that the shape fits the input better there
+        shape = shaped(an)
+        if an.axis_choice is None or reviewed or \
+                op_kw.get("optimizer", OPTIMIZERS[0]) != "projection":
+            return an, wound(an, shape)
+        with stages.stage("shape: quick fit"):
+            fit = quick_fit(shape, an)
+        if not needs_review(shape, fit[0]):
+            return an, wound(an, shape)  # measured beside the springs, as always
+        # the searched axis's shape is far from the input: other axes' shapes compared
+        # (measured, not trusted); the springs of the one that fits best, when they pack
+        reviewed.append(True)
+        got, best = review_axis(an, shape, lambda a: shaped(a, other=False),
+                                analyze_kw=an_kw, stages=stages, fit=fit)
+        if got.axis_review.switched:
+            before = len(fired)
+            try:
+                out = wound(got, best)
+            except (GeometryError, LayoutError) as exc:
+                del fired[before:]
+                log.warning("the springs along the axis that fits better do not pack (%s); "
+                            "keeping the searched axis", exc)
+                got = dataclasses.replace(an, axis_review=dataclasses.replace(
+                    got.axis_review, chosen=0))
+            else:
+                fired.insert(before, review_note(got.axis_review))
+                log.warning("%s", fired[before])
+                return got, out
+        return got, wound(got, shape)
 
     def wound(an, shape):
         from springcam.geometry import projection
@@ -470,7 +503,7 @@ def plan_geometry(path, *, d: float | None = None, h: float | None = None,
 
     for k in range(FIT_TRIES + 1):
         try:
-            analysis, (shape, spring_set, report, seam) = with_axis_fallback(
+            _, (analysis, (shape, spring_set, report, seam)) = with_axis_fallback(
                 analysis, attempt, analyze_kw=an_kw, stages=stages,
                 feature_mm=params.pitch,  # what these springs cannot wind around
                 fired=fired,
@@ -488,27 +521,6 @@ def plan_geometry(path, *, d: float | None = None, h: float | None = None,
             notes.append(note)
             sized = k + 1 == FIT_TRIES  # the last try is kept, CAM judges it
             analysis = _at_height(analysis, float(height), an_kw, stages)
-    if analysis.axis_choice is not None and needs_review(shape) and \
-            op_kw.get("optimizer", OPTIMIZERS[0]) == "projection":
-        # the searched axis's shape is far from the input: other axes' shapes compared
-        # (measured, not trusted); the springs of the one that fits best, when they pack
-        kept = (analysis, shape, spring_set, report, seam, list(fired), list(notes))
-        analysis, best = review_axis(analysis, shape,
-                                     lambda an: shaped(an, measure=True, other=False),
-                                     analyze_kw=an_kw, stages=stages)
-        if analysis.axis_review.switched:
-            fired.clear()
-            try:
-                shape, spring_set, report, seam = wound(analysis, best)
-                fired.insert(0, review_note(analysis.axis_review))
-                log.warning("%s", fired[0])
-                notes = []
-            except (GeometryError, LayoutError) as exc:
-                log.warning("the springs along the axis that fits better do not pack (%s); "
-                            "keeping the searched axis", exc)
-                review = dataclasses.replace(analysis.axis_review, chosen=0)
-                analysis, shape, spring_set, report, seam, fired[:], notes = kept
-                analysis = dataclasses.replace(analysis, axis_review=review)
     if fired:
         shape = dataclasses.replace(shape, fallbacks=tuple(fired) + tuple(shape.fallbacks))
     early = _fitted_note(analysis, cam_profile)  # the analysis kept (a runner-up axis too)
@@ -741,20 +753,38 @@ def review_candidates(choice, searched) -> list[tuple[str, tuple]]:
     out = [(f"runner-up {i + 1}", tuple(float(x) for x in c.axis))
            for i, c in enumerate(choice.runner_ups)]
     cos = math.cos(math.radians(INPUT_AXIS_DEG))
-    for name, e in zip("xyz", np.eye(3)):
+    for name, e in zip("xyz", np.eye(3), strict=True):
         near = [searched] + [a for _, a in out]
         if all(abs(float(np.dot(e, a))) < cos for a in near):
             out.append((f"input {name}", tuple(float(x) for x in e)))
     return out
 
 
-def needs_review(shape) -> bool:
+def quick_fit(shape, analysis) -> tuple[float, float]:
+    """(p95, mean) of ``measured``'s two-sided fidelity as fractions of H, estimated from
+    ``QUICK_SAMPLES`` points a side: 0.1-0.16 s on the shared meshes, p95 within 0.2 points
+    of the full measure. What an axis review compares and what starts one."""
+    import numpy as np
+
+    from springcam.geometry.fidelity import sample_surface, surface_to_surface
+
+    v, f = analysis.frame.to_spring(analysis.input.vertices), analysis.input.faces
+    a, _ = sample_surface(v, f, QUICK_SAMPLES, seed=2)
+    b, _ = sample_surface(shape.vertices, shape.layered.faces, QUICK_SAMPLES, seed=3)
+    dense = 5 * QUICK_SAMPLES
+    d = np.concatenate([surface_to_surface(a, shape.vertices, shape.layered.faces, dense=dense),
+                        surface_to_surface(b, v, f, dense=dense)])
+    h = float(np.ptp(v[:, 2])) if len(v) else 0.0
+    if h <= 0:
+        return 0.0, 0.0
+    return float(np.percentile(d, 95)) / h, float(d.mean()) / h
+
+
+def needs_review(shape, p95_rel: float) -> bool:
     """Whether a plan compares other axes: its shape along the searched axis is more than
-    ``REVIEW_P95`` of H off the input (p95), or the shape stage needed a fallback."""
-    fid = getattr(shape, "fidelity", None)
-    if fid is None:
-        return False
-    return fid.rel(fid.p95_mm) > REVIEW_P95 or bool(getattr(shape, "fallbacks", ()))
+    ``REVIEW_P95`` of H off the input (p95, ``quick_fit``), or the shape stage needed a
+    fallback."""
+    return p95_rel > REVIEW_P95 or bool(getattr(shape, "fallbacks", ()))
 
 
 class _Quiet:
@@ -770,12 +800,14 @@ class _Quiet:
         self.logger.setLevel(self.level)
 
 
-def review_axis(analysis, shape, make_shape, *, analyze_kw: dict, stages: Stages):
+def review_axis(analysis, shape, make_shape, *, analyze_kw: dict, stages: Stages,
+                fit: tuple[float, float] | None = None):
     """The searched axis's ``(analysis, shape)`` compared by fit with the shapes along
     ``review_candidates``: the axis score sees slopes and parts, not how far the shape must
     leave the input (a mug on its side scores best and comes out a blob: p95 18.6 % of H;
-    upright 9.2 %). ``make_shape(analysis)`` is the plan's measured shape stage. The
-    candidates run on forked workers; each gives a verified, measured shape or its error.
+    upright 9.2 %). ``make_shape(analysis)`` is the plan's shape stage, ``fit`` the searched
+    shape's ``quick_fit`` (measured here when None). The candidates run on forked workers;
+    each gives a verified shape and its ``quick_fit``, or its error.
 
     Returns ``(analysis, shape)`` of the axis whose p95 is the smallest when that is at most
     ``REVIEW_GAIN`` of the searched one's, else the searched pair; either way the analysis
@@ -790,6 +822,9 @@ def review_axis(analysis, shape, make_shape, *, analyze_kw: dict, stages: Stages
     searched = tuple(float(x) for x in analysis.axis)
     cands = review_candidates(analysis.axis_choice, searched)
     kw = {k: v for k, v in analyze_kw.items() if k not in ("axis", "stages", "on_axis")}
+    if analysis.fitted_from is None and \
+            analysis.height_mm != kw.get("height_mm", DEFAULT_HEIGHT_MM):
+        kw["height_mm"] = analysis.height_mm  # lowered for the sheet: the others as high
 
     def one(i):
         label, axis = cands[i]
@@ -798,22 +833,21 @@ def review_axis(analysis, shape, make_shape, *, analyze_kw: dict, stages: Stages
                 an = analyze(analysis.input, stages=Stages(), axis=axis, **kw)
                 got = make_shape(an)
             except _TooBig:
-                return None, None, "a layer is wider than the sheet at this height"
+                return None, None, None, "a layer is wider than the sheet at this height"
             except SpringcamError as exc:
-                return None, None, (str(exc).splitlines() or [type(exc).__name__])[0]
-        return dataclasses.replace(an, axis_choice=analysis.axis_choice), got, None
+                return None, None, None, (str(exc).splitlines() or [type(exc).__name__])[0]
+        an = dataclasses.replace(an, axis_choice=analysis.axis_choice)
+        return an, got, quick_fit(got, an), None
 
-    fid = shape.fidelity
+    fit = quick_fit(shape, analysis) if fit is None else fit
     log.warning("the shape along the searched axis is %.1f %% of H off the input (p95)%s; "
-                "comparing %d other axes", 100 * fid.rel(fid.p95_mm),
+                "comparing %d other axes", 100 * fit[0],
                 " and needed a fallback" if shape.fallbacks else "", len(cands))
     with stages.stage("axis review"):
         got = forked_map(one, len(cands))
-    rows = [ReviewedAxis("searched", searched, fid.rel(fid.p95_mm), fid.rel(fid.mean_mm))]
-    for (label, axis), (_, sh, err) in zip(cands, got):
-        f = getattr(sh, "fidelity", None)
-        rows.append(ReviewedAxis(label, axis, None if f is None else f.rel(f.p95_mm),
-                                 None if f is None else f.rel(f.mean_mm), err))
+    rows = [ReviewedAxis("searched", searched, *fit)]
+    for (label, axis), (_, _, f, err) in zip(cands, got, strict=True):
+        rows.append(ReviewedAxis(label, axis, *(f or (None, None)), err))
     scored = [i for i, r in enumerate(rows) if i and r.p95_rel is not None]
     best = min(scored, key=lambda i: rows[i].p95_rel, default=0)
     if best and rows[best].p95_rel > REVIEW_GAIN * rows[0].p95_rel:
@@ -824,7 +858,7 @@ def review_axis(analysis, shape, make_shape, *, analyze_kw: dict, stages: Stages
                     f"{100 * min(rows[i].p95_rel for i in scored):.1f} % of H" if scored
                     else "none: no other axis gave a verified shape")
         return dataclasses.replace(analysis, axis_review=review), shape
-    an, sh, _ = got[best - 1]
+    an, sh, _, _ = got[best - 1]
     return dataclasses.replace(an, axis_review=review), sh
 
 
