@@ -748,9 +748,8 @@ def test_a_mug_searched_on_its_side_is_planned_upright_where_its_shape_fits(tmp_
     assert "input z" in note and "instead of the searched" in note
 
     # searched along z, the review keeps z (no other axis is that much better)
-    up = dataclasses.replace(got, axis_choice=_choice((0, 0, 1), side), axis_review=None)
+    up = dataclasses.replace(got, axis_choice=_choice((0, 0, 1)), axis_review=None)
     kept, same = pipeline.review_axis(up, best, make_shape, analyze_kw=kw,
                                       stages=pipeline.Stages())
-    assert not kept.axis_review.switched and same is best
-    assert [r.label for r in kept.axis_review.rows] == ["searched", "runner-up 1", "input x",
-                                                         "input y"]
+    assert not kept.axis_review.switched and same is best and kept is not None
+    assert [r.label for r in kept.axis_review.rows] == ["searched", "input x", "input y"]

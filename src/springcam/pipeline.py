@@ -439,9 +439,10 @@ def plan_geometry(path, *, d: float | None = None, h: float | None = None,
         with stages.stage("shape: fidelity"):  # what is left of it
             return (ahead.result(),) + out[1:]
 
-    def shaped(an, measure=False, other=True):
-        return optimize(an, a_min=a_shape, stages=stages, **op_kw, measure=measure,
-                        other=other, refuse=None if sized else lambda v, lay: _refuse_too_big(
+    def shaped(an, other=True):
+        return optimize(an, a_min=a_shape, stages=stages, **op_kw, measure=False,
+                        **({} if other else {"other": False}),
+                        refuse=None if sized else lambda v, lay: _refuse_too_big(
                             an, v, lay, cam_profile))
 
     reviewed = []  # an axis review runs once a plan
@@ -450,7 +451,7 @@ def plan_geometry(path, *, d: float | None = None, h: float | None = None,
         # ``(analysis, (shape, springs, report, seam))``: the analysis is another axis's
         # when the review finds that the shape fits the input better there
         shape = shaped(an)
-        if an.axis_choice is None or reviewed or \
+        if getattr(an, "axis_choice", None) is None or reviewed or \
                 op_kw.get("optimizer", OPTIMIZERS[0]) != "projection":
             return an, wound(an, shape)
         with stages.stage("shape: quick fit"):
