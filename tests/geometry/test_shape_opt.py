@@ -85,6 +85,22 @@ def test_structures_are_consistent(small_problem):
     assert len(jr) == 6 * problem.n_cons == len(problem.jacobian(u))
 
 
+def test_the_hessian_structure_of_a_big_mesh_is_its_lower_triangle():
+    """Past 46 341 variables (row·n + col beyond int32) the structure's keys overflowed:
+    IPOPT refused it ("Indices are not lower triangular in hessianstructure")."""
+    lm = layered_revolution(lambda z: 40 + 10 * np.sin(z / 120 * np.pi), height=120,
+                            slices=100, sections=240)
+    seg = _seg(np.where(np.arange(lm.n_layers) < lm.n_layers // 2, -1, 1))
+    problem = so.build_problem(lm, seg, a_min=0.2)
+    assert problem.n_vars ** 2 > 2**31
+    rows, cols = problem.hessianstructure()
+    assert (cols >= 0).all() and (rows >= cols).all() and (rows < problem.n_vars).all()
+    # every face's own pairs are in it: x and y of each vertex with themselves
+    pairs = set(zip(rows.tolist(), cols.tolist(), strict=True))
+    n = problem.n_vars // 2
+    assert all((v, v) in pairs and (v + n, v) in pairs for v in lm.faces[:, 0].tolist())
+
+
 def test_constraint_is_the_slope_bound(small_problem):
     problem, u, _ = small_problem
     fnz = problem.fnz(u)

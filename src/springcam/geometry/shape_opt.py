@@ -152,7 +152,11 @@ class ShapeProblem:
         self._tri_mask = (gi >= gj).ravel()
         tri_r = gi.ravel()[self._tri_mask]
         tri_c = gj.ravel()[self._tri_mask]
-        keys = np.concatenate([H.row * nv + H.col, tri_r * nv + tri_c]).astype(np.int64)
+        # int64 before the product: scipy's indices are int32, and row·nv + col overflows
+        # them from nv ≈ 46 341 variables (23k vertices), which IPOPT then refused as "not
+        # lower triangular"
+        keys = np.concatenate([H.row.astype(np.int64) * nv + H.col,
+                               tri_r.astype(np.int64) * nv + tri_c])
         uniq, inv = np.unique(keys, return_inverse=True)
         self._hess_rows = (uniq // nv).astype(np.int64)
         self._hess_cols = (uniq % nv).astype(np.int64)
