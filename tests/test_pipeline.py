@@ -465,10 +465,12 @@ def test_the_plan_measures_its_shape_while_the_springs_are_wound(shape_file):
     assert shape.surface_max_mm > 0
 
 
-def test_a_remesh_with_a_degenerate_triangle_ends(box_with_tail):
-    """Along this axis the box without its tail remeshes to a 0° triangle. The smoothing's
-    undo loop moved that triangle's vertices back for ever (it was bad where it was); now
-    the layering ends with its one-line error, and ``with_axis_fallback`` moves on."""
+def test_a_remesh_with_a_degenerate_triangle_ends(box_with_tail, monkeypatch):
+    """Along this axis the box without its tail remeshes to a 0° triangle (with its flat
+    faces' edges as short as its walls', ``FLAT_STRETCH`` 1). The smoothing's undo loop
+    moved that triangle's vertices back for ever (it was bad where it was); now the
+    layering ends with its one-line error, and ``with_axis_fallback`` moves on."""
+    monkeypatch.setattr(layering, "FLAT_STRETCH", 1.0)
     kw = dict(cones=2, slices=12, face_budget=3000)
     searched = pipeline.analyze(box_with_tail, **kw).frame.axis  # (0.718, -0.696, 0.009)
     with pytest.raises(GeometryError, match="layering failed: a triangle has a"):
@@ -753,3 +755,25 @@ def test_a_mug_searched_on_its_side_is_planned_upright_where_its_shape_fits(tmp_
                                       stages=pipeline.Stages())
     assert not kept.axis_review.switched and same is best and kept is not None
     assert [r.label for r in kept.axis_review.rows] == ["searched", "input x", "input y"]
+
+
+def test_the_review_note_says_whether_the_searched_axis_fit_worse_or_failed():
+    from springcam.geometry.model import AxisReview, ReviewedAxis
+
+    worse = AxisReview(rows=(ReviewedAxis("searched", (0.0, 1.0, 0.0), 0.186, 0.05),
+                             ReviewedAxis("input z", (0.0, 0.0, 1.0), 0.091, 0.03)), chosen=1)
+    note = pipeline.review_note(worse)
+    assert "instead of the searched [0.0, 1.0, 0.0]" in note and "18.6 → 9.1 % of H" in note
+    failed = AxisReview(rows=(ReviewedAxis("searched", (0.0, 0.0, 1.0), error="not nested"),
+                              ReviewedAxis("input x", (1.0, 0.0, 0.0), 0.022, 0.008),
+                              ReviewedAxis("input y", (0.0, 1.0, 0.0), error="too thin")),
+                        chosen=1)
+    note = pipeline.review_note(failed)
+    assert "which gave no verified shape" in note and "2 axes compared (p95 2.2 % of H)" in note
+    assert failed.switched and not AxisReview(rows=failed.rows, chosen=0).switched
+    from springcam.export.report import axis_review_section
+
+    sec = axis_review_section(failed)
+    assert sec["chosen"] == 1 and sec["switched"]
+    assert [a["error"] for a in sec["axes"]] == ["not nested", None, "too thin"]
+    assert sec["axes"][1]["p95_rel_height"] == 0.022 and sec["axes"][0]["p95_rel_height"] is None

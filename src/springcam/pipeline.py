@@ -368,7 +368,7 @@ def plan_geometry(path, *, d: float | None = None, h: float | None = None,
     """
     import dataclasses
 
-    from springcam.errors import GeometryError, LayoutError
+    from springcam.errors import GeometryError, LayoutError, SolverError
     from springcam.geometry.springs import verify_springs
     from springcam.options import check
     from springcam.params import DEFAULT_SPRING_PROFILE, spring_params
@@ -450,19 +450,27 @@ def plan_geometry(path, *, d: float | None = None, h: float | None = None,
     def attempt(an):
         # ``(analysis, (shape, springs, report, seam))``: the analysis is another axis's
         # when the review finds that the shape fits the input better there
-        shape = shaped(an)
         if getattr(an, "axis_choice", None) is None or reviewed or \
                 op_kw.get("optimizer", OPTIMIZERS[0]) != "projection":
-            return an, wound(an, shape)
-        with stages.stage("shape: quick fit"):
-            fit = quick_fit(shape, an)
-        if not needs_review(shape, fit[0]):
-            return an, wound(an, shape)  # measured beside the springs, as always
-        # the searched axis's shape is far from the input: other axes' shapes compared
-        # (measured, not trusted); the springs of the one that fits best, when they pack
+            return an, wound(an, shaped(an))
+        try:
+            # a searched axis whose projection fails has the other axes' projections tried
+            # before IPOPT (which may take minutes: 139 s on a plate with 9 holes)
+            shape = shaped(an, other=False)
+        except (GeometryError, SolverError) as exc:
+            shape, fit, failed = None, None, exc
+        else:
+            with stages.stage("shape: quick fit"):
+                fit = quick_fit(shape, an)
+            if not needs_review(shape, fit[0]):
+                return an, wound(an, shape)  # measured beside the springs, as always
+        # the searched axis's shape is far from the input (or none verified): other axes'
+        # shapes compared (measured, not trusted); the springs of the one that fits best,
+        # when they pack
         reviewed.append(True)
         got, best = review_axis(an, shape, lambda a: shaped(a, other=False),
-                                analyze_kw=an_kw, stages=stages, fit=fit)
+                                analyze_kw=an_kw, stages=stages, fit=fit,
+                                failed=None if shape is not None else str(failed))
         if got.axis_review.switched:
             before = len(fired)
             try:
@@ -477,6 +485,8 @@ def plan_geometry(path, *, d: float | None = None, h: float | None = None,
                 fired.insert(before, review_note(got.axis_review))
                 log.warning("%s", fired[before])
                 return got, out
+        if shape is None:  # the searched axis as before: with IPOPT after the projection
+            shape = shaped(got)
         return got, wound(got, shape)
 
     def wound(an, shape):
@@ -802,7 +812,7 @@ class _Quiet:
 
 
 def review_axis(analysis, shape, make_shape, *, analyze_kw: dict, stages: Stages,
-                fit: tuple[float, float] | None = None):
+                fit: tuple[float, float] | None = None, failed: str | None = None):
     """The searched axis's ``(analysis, shape)`` compared by fit with the shapes along
     ``review_candidates``: the axis score sees slopes and parts, not how far the shape must
     leave the input (a mug on its side scores best and comes out a blob: p95 18.6 % of H;
@@ -812,7 +822,8 @@ def review_axis(analysis, shape, make_shape, *, analyze_kw: dict, stages: Stages
 
     Returns ``(analysis, shape)`` of the axis whose p95 is the smallest when that is at most
     ``REVIEW_GAIN`` of the searched one's, else the searched pair; either way the analysis
-    carries the ``AxisReview``.
+    carries the ``AxisReview``. ``shape`` None: the searched axis gave no verified shape
+    (``failed`` says why), and the best of the others is taken, if any verified.
     """
     import dataclasses
 
@@ -840,18 +851,23 @@ def review_axis(analysis, shape, make_shape, *, analyze_kw: dict, stages: Stages
         an = dataclasses.replace(an, axis_choice=analysis.axis_choice)
         return an, got, quick_fit(got, an), None
 
-    fit = quick_fit(shape, analysis) if fit is None else fit
-    log.warning("the shape along the searched axis is %.1f %% of H off the input (p95)%s; "
-                "comparing %d other axes", 100 * fit[0],
-                " and needed a fallback" if shape.fallbacks else "", len(cands))
+    if shape is None:
+        rows = [ReviewedAxis("searched", searched, error=failed or "no verified shape")]
+        log.warning("the searched axis gives no verified shape (%s); comparing %d other "
+                    "axes", rows[0].error, len(cands))
+    else:
+        fit = quick_fit(shape, analysis) if fit is None else fit
+        rows = [ReviewedAxis("searched", searched, *fit)]
+        log.warning("the shape along the searched axis is %.1f %% of H off the input "
+                    "(p95)%s; comparing %d other axes", 100 * fit[0],
+                    " and needed a fallback" if shape.fallbacks else "", len(cands))
     with stages.stage("axis review"):
         got = forked_map(one, len(cands))
-    rows = [ReviewedAxis("searched", searched, *fit)]
     for (label, axis), (_, _, f, err) in zip(cands, got, strict=True):
         rows.append(ReviewedAxis(label, axis, *(f or (None, None)), err))
     scored = [i for i, r in enumerate(rows) if i and r.p95_rel is not None]
     best = min(scored, key=lambda i: rows[i].p95_rel, default=0)
-    if best and rows[best].p95_rel > REVIEW_GAIN * rows[0].p95_rel:
+    if best and shape is not None and rows[best].p95_rel > REVIEW_GAIN * rows[0].p95_rel:
         best = 0
     review = AxisReview(rows=tuple(rows), chosen=best)
     if not best:
@@ -866,10 +882,13 @@ def review_axis(analysis, shape, make_shape, *, analyze_kw: dict, stages: Stages
 def review_note(review) -> str:
     """The plan's fallback line for a review that changed the axis."""
     r, s = review.rows[review.chosen], review.rows[0]
-    return (f"axis {[round(x, 4) for x in r.axis]} ({r.label}) instead of the searched "
-            f"{[round(x, 4) for x in s.axis]}: its shape fits the input better (p95 "
-            f"{100 * s.p95_rel:.1f} → {100 * r.p95_rel:.1f} % of H, "
-            f"{len(review.rows) - 1} axes compared)")
+    head = (f"axis {[round(x, 4) for x in r.axis]} ({r.label}) instead of the searched "
+            f"{[round(x, 4) for x in s.axis]}")
+    if s.p95_rel is None:
+        return (f"{head}, which gave no verified shape: the best fit of "
+                f"{len(review.rows) - 1} axes compared (p95 {100 * r.p95_rel:.1f} % of H)")
+    return (f"{head}: its shape fits the input better (p95 {100 * s.p95_rel:.1f} → "
+            f"{100 * r.p95_rel:.1f} % of H, {len(review.rows) - 1} axes compared)")
 
 
 def springs_summary(spring_set, report=None) -> list[dict]:

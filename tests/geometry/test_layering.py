@@ -197,6 +197,45 @@ def test_many_slices():
     assert_layered(v, f, lm, slices=120, budget=40_000)
 
 
+def _terrain(n: int = 40):
+    """A landscape model: a 300 × 200 mm height field 20-40 mm high on a flat base."""
+    x, y = np.meshgrid(np.linspace(-150, 150, n), np.linspace(-100, 100, n))
+    z = 20 + 12 * np.exp(-((x - 40) ** 2 + (y - 10) ** 2) / 3000) + 2 * np.sin(x / 25)
+    top = np.column_stack([x.ravel(), y.ravel(), z.ravel()])
+    ids = np.arange(n * n).reshape(n, n)
+    a, b, c, d = ids[:-1, :-1].ravel(), ids[:-1, 1:].ravel(), ids[1:, :-1].ravel(), ids[1:, 1:].ravel()
+    up = np.vstack([np.column_stack([a, b, d]), np.column_stack([a, d, c])])
+    ring = np.concatenate([ids[0, :], ids[1:, -1], ids[-1, -2::-1], ids[-2:0:-1, 0]])
+    nxt = np.roll(ring, -1)
+    m = n * n
+    sides = np.vstack([np.column_stack([ring, ring + m, nxt]),
+                       np.column_stack([nxt, ring + m, nxt + m])])
+    base = top * [1, 1, 0]
+    mesh = trimesh.Trimesh(np.vstack([top, base]), np.vstack([up, up[:, ::-1] + m, sides]))
+    trimesh.repair.fix_normals(mesh)
+    assert mesh.is_watertight
+    return np.asarray(mesh.vertices, float), np.asarray(mesh.faces, np.int64)
+
+
+def test_a_landscape_flat_along_the_axis_is_layered_with_longer_flat_edges(monkeypatch):
+    """A terrain slab's layers are 1.4 mm apart: with every edge at most two layer heights,
+    its base and its gentle top took thousands of faces more than its budget (a 14k-face
+    landscape became 71k, layered in 14 s). Edges on flat and gentle faces may be longer
+    (a face sloped by s rises as much as a wall's edge when it is 1/s longer, up to
+    ``FLAT_STRETCH`` times): far fewer faces, and no edge rises more than two layers."""
+    from springcam.geometry import layering
+
+    v, f = _terrain()
+    lm = layer_mesh(v, f, slices=30, face_budget=10_000)
+    check_layered(lm)
+    dz = float(np.ptp(v[:, 2])) / 30
+    edges = lm.vertices[lm.faces] - lm.vertices[lm.faces[:, [1, 2, 0]]]
+    assert np.abs(edges[..., 2]).max() <= layering.EDGE_PER_LAYER * dz * 1.5
+    monkeypatch.setattr(layering, "FLAT_STRETCH", 1.0)  # the flat parts as short as walls
+    walls = layer_mesh(v, f, slices=30, face_budget=10_000)
+    assert len(lm.faces) < 0.6 * len(walls.faces)
+
+
 # ----------------------------------------------------------------------------- building blocks
 
 

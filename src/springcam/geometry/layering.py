@@ -49,8 +49,14 @@ from springcam.geometry.model import LayeredMesh, Slice
 
 log = logging.getLogger(__name__)
 
-#: largest edge length allowed, in layer heights (see module doc)
+#: largest edge length allowed, in layer heights (see module doc), on a vertical wall: a
+#: face sloped by s = sin(angle from horizontal) may be 1/s times longer (it rises as
+#: much), up to FLAT_STRETCH times, when the face budget asks for it
 EDGE_PER_LAYER = 2.0
+#: how much longer than EDGE_PER_LAYER layer heights an edge of a flat part may grow (an
+#: object flat along its axis, a terrain slab analysed 40 mm high, has its caps made of
+#: triangles this much longer: 71k faces on a 10k budget before, layered in 14 s a time)
+FLAT_STRETCH = 8.0
 #: split above, collapse below these fractions of the target edge length (Botsch-Kobbelt)
 SPLIT_FRACTION = 4.0 / 3.0
 COLLAPSE_FRACTION = 4.0 / 5.0
@@ -511,12 +517,19 @@ class _Sizing:
     unit of distance. Looked up at the nearest vertex of the mesh it was computed on.
     """
 
-    def __init__(self, V, F, crease, e, eps, *, min_fraction=0.25, gradation=0.5):
+    def __init__(self, V, F, crease, e, eps, *, min_fraction=0.25, gradation=0.5,
+                 rise=None):
         self.min_fraction, self.gradation, self.eps = min_fraction, gradation, eps
         t = _topology(F, len(V))
         fn = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
         area = np.linalg.norm(fn, axis=1) / 2
         un = fn / np.maximum(2 * area, 1e-300)[:, None]
+        # rise: the longest edge a vertex may have on a vertical wall; on a face sloped by
+        # s it may be rise / s (the edge rises as much), the smallest over its faces
+        self.cap = np.full(len(V), np.inf)
+        if rise is not None:
+            s = np.sqrt(np.clip(1.0 - un[:, 2] ** 2, 0.0, 1.0))
+            np.minimum.at(self.cap, F.ravel(), np.repeat(rise / np.maximum(s, 1e-12), 3))
         cent = V[F].mean(axis=1)
         f0, f1 = t.EH[:, 0] // 3, t.EH[:, 1] // 3
         theta = np.arccos(np.clip(np.einsum("ij,ij->i", un[f0], un[f1]), -1.0, 1.0))
@@ -540,6 +553,7 @@ class _Sizing:
         with np.errstate(divide="ignore", invalid="ignore"):
             L = np.sqrt(np.maximum(6.0 * eps / self.kappa - 3.0 * eps * eps, 0.0))
         L = np.clip(np.nan_to_num(L, nan=e, posinf=e), self.min_fraction * e, e)
+        L = np.minimum(L, self.cap)
         a, b, step = self.a, self.b, self.gradation * self.length
         for _ in range(30):
             before = L.copy()
@@ -1342,15 +1356,16 @@ def layer_mesh(
             log.info("layering: decimation broke the mesh, working on the full input")
     crease = _crease_edges(V, F, FEATURE_ANGLE, 2.0 * e)
 
-    sizing = _Sizing(V, F, crease, e, TOLERANCE * H)
     e_max = EDGE_PER_LAYER * dz
+    sizing = _Sizing(V, F, crease, e, TOLERANCE * H, rise=e_max)
     for _ in range(
         6
-    ):  # curvature refinement costs faces: coarsen the flat parts to keep the budget
+    ):  # curvature refinement costs faces: coarsen the flat parts to keep the budget (on a
+        # slope, up to what rises one layer pair; flat, up to FLAT_STRETCH times that)
         ratio = FACE_EXCESS * sizing.expected_faces() / face_budget
-        if ratio < 1.1 or sizing.e >= e_max:
+        if ratio < 1.1 or sizing.e >= FLAT_STRETCH * e_max:
             break
-        sizing.set_edge(min(e_max, sizing.e * math.sqrt(ratio)))
+        sizing.set_edge(min(FLAT_STRETCH * e_max, sizing.e * math.sqrt(ratio)))
     log.info(
         "layering: adaptive sizing %.4g … %.4g, ≈%d faces expected",
         sizing.L.min(),
