@@ -683,6 +683,11 @@ def test_the_axes_compared_are_the_runner_ups_then_the_inputs_own_axes_not_near_
     got = pipeline.review_candidates(choice, tuple(choice.best.axis))
     assert [label for label, _ in got] == ["runner-up 1", "runner-up 2", "input x", "input y"]
     assert _angle_deg(got[0][1], tilted) < 1e-9 and _angle_deg(got[2][1], (1, 0, 0)) < 1e-9
+    # a time budget keeps the first: the two best runner-ups, the input's axes, the rest
+    more = _choice((1, 1, 0), (1, 0, 1), (0, 1, 1), (1, 2, 3), (3, 2, 1))
+    got = pipeline.review_candidates(more, tuple(more.best.axis))
+    assert [label for label, _ in got] == ["runner-up 1", "runner-up 2", "input x", "input y",
+                                           "input z", "runner-up 3", "runner-up 4"]
     # an input axis 5° from the searched one is still compared
     five = (np.sin(np.radians(5)), 0.0, np.cos(np.radians(5)))
     got = pipeline.review_candidates(_choice(five), five)

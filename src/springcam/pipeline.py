@@ -37,6 +37,11 @@ REVIEW_GAIN = 0.8
 QUICK_SAMPLES = 4000
 #: the input's own x, y, z are compared unless a runner-up lies this close (degrees)
 INPUT_AXIS_DEG = 3.0
+#: about how long an axis review may take (s): as many axes as the cores build in it, at
+#: the searched axis's pace (a mug: 7 axes in 22 s on 2 cores), and never fewer than
+#: REVIEW_AT_LEAST
+REVIEW_SECONDS = 30.0
+REVIEW_AT_LEAST = 3
 
 # ----------------------------------------------------------------------------- intake and analysis
 # (owned by the analysis stage: intake → axis → frame → layers → segmentation)
@@ -453,6 +458,9 @@ def plan_geometry(path, *, d: float | None = None, h: float | None = None,
         if getattr(an, "axis_choice", None) is None or reviewed or \
                 op_kw.get("optimizer", OPTIMIZERS[0]) != "projection":
             return an, wound(an, shaped(an))
+        import time
+
+        took = time.perf_counter()
         try:
             # a searched axis whose projection fails has the other axes' projections tried
             # before IPOPT (which may take minutes: 139 s on a plate with 9 holes)
@@ -468,9 +476,12 @@ def plan_geometry(path, *, d: float | None = None, h: float | None = None,
         # shapes compared (measured, not trusted); the springs of the one that fits best,
         # when they pack
         reviewed.append(True)
+        took = time.perf_counter() - took + sum(
+            stages.timings_s.get(k, 0.0) for k in ("layering", "segmentation"))
         got, best = review_axis(an, shape, lambda a: shaped(a, other=False),
                                 analyze_kw=an_kw, stages=stages, fit=fit,
-                                failed=None if shape is not None else str(failed))
+                                failed=None if shape is not None else str(failed),
+                                seconds_each=took)
         if got.axis_review.switched:
             before = len(fired)
             try:
@@ -755,20 +766,23 @@ def with_axis_fallback(analysis, attempt, *, analyze_kw: dict, stages: Stages,
 
 
 def review_candidates(choice, searched) -> list[tuple[str, tuple]]:
-    """The axes ``review_axis`` compares with the searched one: the search's runner-ups,
-    then the input's own x, y and z unless one of those already lies within
+    """The axes ``review_axis`` compares with the searched one: the search's runner-ups
+    and the input's own x, y and z unless one of those already lies within
     ``INPUT_AXIS_DEG`` (objects are modelled upright, and a thin-walled vessel 12° off its
     own z fits far worse than along it)."""
     import numpy as np
 
-    out = [(f"runner-up {i + 1}", tuple(float(x) for x in c.axis))
+    ups = [(f"runner-up {i + 1}", tuple(float(x) for x in c.axis))
            for i, c in enumerate(choice.runner_ups)]
     cos = math.cos(math.radians(INPUT_AXIS_DEG))
+    own = []
     for name, e in zip("xyz", np.eye(3), strict=True):
-        near = [searched] + [a for _, a in out]
+        near = [searched] + [a for _, a in ups]
         if all(abs(float(np.dot(e, a))) < cos for a in near):
-            out.append((f"input {name}", tuple(float(x) for x in e)))
-    return out
+            own.append((f"input {name}", tuple(float(x) for x in e)))
+    # in the order a time budget cuts them short: the two best runner-ups, then the
+    # input's own axes, then the other runner-ups
+    return ups[:2] + own + ups[2:]
 
 
 def quick_fit(shape, analysis) -> tuple[float, float]:
@@ -812,7 +826,8 @@ class _Quiet:
 
 
 def review_axis(analysis, shape, make_shape, *, analyze_kw: dict, stages: Stages,
-                fit: tuple[float, float] | None = None, failed: str | None = None):
+                fit: tuple[float, float] | None = None, failed: str | None = None,
+                seconds_each: float | None = None):
     """The searched axis's ``(analysis, shape)`` compared by fit with the shapes along
     ``review_candidates``: the axis score sees slopes and parts, not how far the shape must
     leave the input (a mug on its side scores best and comes out a blob: p95 18.6 % of H;
@@ -824,15 +839,21 @@ def review_axis(analysis, shape, make_shape, *, analyze_kw: dict, stages: Stages
     ``REVIEW_GAIN`` of the searched one's, else the searched pair; either way the analysis
     carries the ``AxisReview``. ``shape`` None: the searched axis gave no verified shape
     (``failed`` says why), and the best of the others is taken, if any verified.
+    ``seconds_each``: what the searched axis's analysis and shape took; as many axes are
+    compared as the machine's cores do in about ``REVIEW_SECONDS`` (at least
+    ``REVIEW_AT_LEAST``).
     """
     import dataclasses
 
     from springcam.errors import SpringcamError
-    from springcam.forked import forked_map
+    from springcam.forked import cores, forked_map
     from springcam.geometry.model import AxisReview, ReviewedAxis
 
     searched = tuple(float(x) for x in analysis.axis)
     cands = review_candidates(analysis.axis_choice, searched)
+    if seconds_each and seconds_each > 0:
+        n = int(REVIEW_SECONDS * cores() // seconds_each)
+        cands = cands[:max(n, REVIEW_AT_LEAST)]
     kw = {k: v for k, v in analyze_kw.items() if k not in ("axis", "stages", "on_axis")}
     if analysis.fitted_from is None and \
             analysis.height_mm != kw.get("height_mm", DEFAULT_HEIGHT_MM):
