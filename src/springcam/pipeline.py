@@ -27,9 +27,9 @@ SEAM_STEPS_DEG = (0.0, 90.0, 180.0, 270.0)
 #: that pad, seam 0°)
 TIGHT_SEAMS = 2
 #: a plan whose shape along the searched axis is farther from the input than this (p95 of
-#: the two-sided distance, fraction of H, ``quick_fit``), or that needed a shape-stage fallback, compares
-#: the shapes along other axes (``review_axis``); every shared mesh stays under it (the
-#: worst, fandisk, 8.8 %), a mug on its side does not (18.6 %)
+#: the two-sided distance, fraction of H, ``quick_fit``), or that needed a shape-stage
+#: fallback, compares the shapes along other axes (``review_axis``); every shared mesh
+#: stays under it (the worst, fandisk, 8.8 %), a mug on its side does not (18.6 %)
 REVIEW_P95 = 0.10
 #: a compared axis replaces the searched one when its p95 is at most this share of it
 REVIEW_GAIN = 0.8
@@ -372,6 +372,7 @@ def plan_geometry(path, *, d: float | None = None, h: float | None = None,
     ``on_axis``: ``analyze``'s, called once the axis is chosen (``plan``'s workers)
     """
     import dataclasses
+    import time
 
     from springcam.errors import GeometryError, LayoutError, SolverError
     from springcam.geometry.springs import verify_springs
@@ -433,8 +434,6 @@ def plan_geometry(path, *, d: float | None = None, h: float | None = None,
         # springs are wound (nothing of the springs depends on them: bunny 1.6 s, fandisk 0.8)
         from springcam.forked import Beside
 
-        if shape.fidelity is not None:  # measured already (an axis review's shape)
-            return (shape,) + at_seams(shape, steps)[1:]
         ahead = Beside(lambda: measured(shape, an), background=True)  # on the idle core
         try:
             out = at_seams(shape, steps)
@@ -458,8 +457,6 @@ def plan_geometry(path, *, d: float | None = None, h: float | None = None,
         if getattr(an, "axis_choice", None) is None or reviewed or \
                 op_kw.get("optimizer", OPTIMIZERS[0]) != "projection":
             return an, wound(an, shaped(an))
-        import time
-
         took = time.perf_counter()
         try:
             # a searched axis whose projection fails has the other axes' projections tried
@@ -789,20 +786,14 @@ def quick_fit(shape, analysis) -> tuple[float, float]:
     """(p95, mean) of ``measured``'s two-sided fidelity as fractions of H, estimated from
     ``QUICK_SAMPLES`` points a side: 0.1-0.16 s on the shared meshes, p95 within 0.2 points
     of the full measure. What an axis review compares and what starts one."""
-    import numpy as np
+    from springcam.geometry.fidelity import fidelity
 
-    from springcam.geometry.fidelity import sample_surface, surface_to_surface
-
-    v, f = analysis.frame.to_spring(analysis.input.vertices), analysis.input.faces
-    a, _ = sample_surface(v, f, QUICK_SAMPLES, seed=2)
-    b, _ = sample_surface(shape.vertices, shape.layered.faces, QUICK_SAMPLES, seed=3)
-    dense = 5 * QUICK_SAMPLES
-    d = np.concatenate([surface_to_surface(a, shape.vertices, shape.layered.faces, dense=dense),
-                        surface_to_surface(b, v, f, dense=dense)])
-    h = float(np.ptp(v[:, 2])) if len(v) else 0.0
-    if h <= 0:
+    fid = fidelity(analysis.frame.to_spring(analysis.input.vertices), analysis.input.faces,
+                   shape.vertices, shape.layered.faces, samples=QUICK_SAMPLES,
+                   dense=5 * QUICK_SAMPLES)
+    if not fid.height_mm > 0:
         return 0.0, 0.0
-    return float(np.percentile(d, 95)) / h, float(d.mean()) / h
+    return fid.rel(fid.p95_mm), fid.rel(fid.mean_mm)
 
 
 def needs_review(shape, p95_rel: float) -> bool:

@@ -97,14 +97,16 @@ def surface_to_surface(points, vertices, faces, *, dense: int | None = None) -> 
 
 
 def fidelity(input_vertices, input_faces, result_vertices, result_faces, *,
-             samples: int = SAMPLES) -> Fidelity:
-    """Two-sided distance statistics between the input and the result surface."""
+             samples: int = SAMPLES, dense: int | None = None) -> Fidelity:
+    """Two-sided distance statistics between the input and the result surface (``dense``:
+    ``surface_to_surface``'s candidate samples a surface, default from its faces)."""
     return fidelity_and_deviation(input_vertices, input_faces, result_vertices, result_faces,
-                                  samples=samples)[0]
+                                  samples=samples, dense=dense)[0]
 
 
 def fidelity_and_deviation(input_vertices, input_faces, result_vertices, result_faces, *,
-                           samples: int = SAMPLES, points=None) -> tuple[Fidelity, np.ndarray]:
+                           samples: int = SAMPLES, points=None,
+                           dense: int | None = None) -> tuple[Fidelity, np.ndarray]:
     """(``fidelity``, distance of each of ``points`` to the input surface): the points are
     measured in the same search as the result's samples (one sampling and one tree of the
     input; a point's distance does not depend on the others measured with it). No
@@ -112,8 +114,8 @@ def fidelity_and_deviation(input_vertices, input_faces, result_vertices, result_
     a, _ = sample_surface(input_vertices, input_faces, samples, seed=2)
     b, _ = sample_surface(result_vertices, result_faces, samples, seed=3)
     p = np.zeros((0, 3)) if points is None else np.asarray(points, float).reshape(-1, 3)
-    d_ab = surface_to_surface(a, result_vertices, result_faces)
-    d_both = surface_to_surface(np.vstack([b, p]), input_vertices, input_faces)
+    d_ab = surface_to_surface(a, result_vertices, result_faces, dense=dense)
+    d_both = surface_to_surface(np.vstack([b, p]), input_vertices, input_faces, dense=dense)
     d_ba, d_p = d_both[:len(b)], d_both[len(b):]
     both = np.concatenate([d_ab, d_ba])
     z = np.asarray(input_vertices, float)[:, 2]

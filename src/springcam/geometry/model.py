@@ -144,6 +144,7 @@ class AxisReview:
     def switched(self) -> bool:
         return self.chosen != 0
 
+
 @dataclass(frozen=True)
 class Slice:
     """One closed loop of horizontal edges on one plane (one connected component).
