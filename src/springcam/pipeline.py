@@ -1901,17 +1901,16 @@ def optimize(analysis, *, optimizer: str = OPTIMIZERS[0], a_min: float = 0.2,
         raise first
 
     runs = {"ipopt": run_ipopt, "projection": run_projection}
-    fall_back = other
-    other = next(name for name in OPTIMIZERS if name != optimizer)
+    second = next(name for name in OPTIMIZERS if name != optimizer)
     try:
         shape = runs[optimizer]()
     except (SolverError, GeometryError) as exc:
-        if not fall_back:
+        if not other:
             raise
-        fallbacks.append(f"{optimizer} failed ({exc}); {other} instead")
+        fallbacks.append(f"{optimizer} failed ({exc}); {second} instead")
         log.warning("fallback: %s", fallbacks[-1])
         try:
-            shape = runs[other]()
+            shape = runs[second]()
         except (SolverError, GeometryError):
             raise exc from None
     if refuse is not None and shape.optimizer != "projection":  # the projection asked already
