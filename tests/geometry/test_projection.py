@@ -278,26 +278,60 @@ def test_a_blind_hole_closes_inside_the_shape():
     nodes, sides, _ = P._build_graph(lay, segment(lay, cones=2), 0.5)
     floor = [ly for ly in sides if ly.apex_lo and all(nodes[n].hole for n in ly.upper)]
     assert floor and all(nodes[ly.lower[0]].hole for ly in floor)
-    # (the whole check on this cup passes only with the hole walls' layers turned to one f,
-    # ``_holes_turned``, and then the derived mesh comes apart around the hole: a piece of
-    # 14 % of the area is left out; left for later. Here: the derived mesh stays around the
-    # input)
+    # the derived mesh stays around the input
     proj = P.project_fields(lay, segment(lay, cones=2), a_min=A + P.SLOPE_PAD)
     xyz, _, _, _ = P.derived_mesh(proj, lay.heights, stride=3)
     lo, hi = lay.vertices.min(axis=0), lay.vertices.max(axis=0)
     reach = C * 60 + 5  # what the fill may add around the input
     assert np.all(xyz[:, :2] >= lo[:2] - reach)
     assert np.all(xyz[:, :2] <= hi[:2] + reach)
+    # and the whole shape verifies as segmented, in one piece, its hole open on every plane
+    # the hole spans. (Before, faces of the outer wall under the floor were credited to the
+    # hole's layer, where it has no field: end caps that no slope check saw)
+    shape = P.project_shape(lay, segment(lay, cones=2), a_min=A, measure=False)
+    assert shape.fallbacks == ()
+    check_invariants(shape)
+    holes = {p for p, loops in _loops_by_plane(shape.layered).items() if any(h for _, h in loops)}
+    assert holes == set(np.flatnonzero(lay.heights > 25.5 + 1))
 
+
+def test_a_thin_bowl_keeps_its_shell():
+    """A hemispherical shell 4 mm thick, open at the top: its flat rim caps the top layer with
+    a ring. As one ring node it held the outer loop under it inside the ring inset c·Δz, the
+    loop under that inside that inset, until the outer loops were gone (a bowl's bottom
+    carved away: p95 48 % of H). The rim is a filled outer node and a hole node, each
+    bounding its own kind, and the shell is kept on every plane."""
+    from springcam.geometry.shapes import _manifold, _trimesh
+
+    outer = _manifold(trimesh.creation.icosphere(3, radius=40))
+    inner = _manifold(trimesh.creation.icosphere(3, radius=36))
+    top = trimesh.creation.box(extents=(100, 100, 50))
+    top.apply_translation((0, 0, 25))
+    lay = _layered(_trimesh(outer - inner - _manifold(top)), 8)
+    seg = segment(lay, cones=4)
+    nodes, sides, _ = P._build_graph(lay, seg, 0.5)
+    rim = [ly for ly in sides if ly.apex_hi]
+    assert len(rim) == 1 and len(rim[0].upper) == 2
+    assert sorted(nodes[n].hole for n in rim[0].upper) == [False, True]
+    assert all(not nodes[n].polygon.interiors for n in rim[0].upper)
+    shape = P.project_shape(lay, seg, a_min=A, measure=False)
+    assert shape.fallbacks == ()
+    check_invariants(shape)
+    # every plane keeps an outer loop about as large as the input's (the fill only grows it)
+    before, after = _loops_by_plane(lay), _loops_by_plane(shape.layered)
+    for plane, loops in before.items():
+        want = max(p.area for p, hole in loops if not hole)
+        got = max((p.area for p, hole in after.get(plane, []) if not hole), default=0.0)
+        assert got >= 0.8 * want, plane
 
 
 def test_a_cup_with_8_mm_walls_projects_to_a_shape_that_verifies():
     """An open cup (r 30 × 80 mm, 8 mm walls, 6 mm floor), upright: its outer wall and its
     cavity's wall (hole loops) are layers of one slab, and the segmentation gives some of
-    them opposite f. Above the floor the two meet in the derived mesh ("1 layers join cones
-    of both directions"; a thin-walled mug along a tilted axis failed so in ``springcam
-    plan``): the layers the hole walls cut into are turned to the walls' f, the shape
-    verifies, and the fallback is named."""
+    them opposite f. Where the cavity's floor meets its wall, faces credited to the outer
+    wall made a derived layer "of both directions" although they all faced one way; a
+    derived layer's f comes from its faces, so the cup verifies as segmented, with no
+    layer turned and the cavity open."""
     from springcam.geometry.shapes import _manifold, _trimesh
 
     cup = trimesh.creation.cylinder(radius=30, height=80, sections=64)
@@ -306,13 +340,9 @@ def test_a_cup_with_8_mm_walls_projects_to_a_shape_that_verifies():
     cavity.apply_translation((0, 0, 46))
     lay = _layered(_trimesh(_manifold(cup) - _manifold(cavity)), 20)
     seg = segment(lay, cones=4)
-    with pytest.raises(SolverError, match="join cones of both directions"):
-        P._project_pads(lay, seg, a_min=A, grid_mm=P.GRID_MM, blend=P.BLEND, stride=None,
-                        slope_pad=P.SLOPE_PADS, stages=None, input_mesh=None, refuse=None,
-                        measure=False)
     shape = P.project_shape(lay, seg, a_min=A, measure=False)
     check_invariants(shape)
-    assert any("turned to the direction of the hole walls" in f for f in shape.fallbacks)
+    assert not any("turned to the direction of the hole walls" in f for f in shape.fallbacks)
     # the cavity stays open: hole loops on most of the planes it spans
     holes = {p for p, loops in _loops_by_plane(shape.layered).items() if any(h for _, h in loops)}
     assert len(holes) >= 10

@@ -277,12 +277,50 @@ def test_segment_closes_every_cap_of_a_real_mesh(meshes_dir):
     cap = np.zeros(len(an.layered.faces), bool)
     cap[seg.end_caps] = True
     forced = S.forced_orientation(an.layered.n_layers, an.layered.layer_pairs,
-                                  an.layered.face_layer, cap)
+                                  an.layered.face_layer, cap, holes=S.hole_sides(an.layered))
     assert np.count_nonzero(forced) >= 2
     held = forced != 0
     assert np.all(seg.f[held] == forced[held])
     assert seg.cones_asked == 2 and seg.cones >= 2
     assert seg.switches <= seg.cones - 1
+
+
+def test_the_floor_of_a_hole_contracts_and_its_ceiling_expands():
+    """A cap whose slices are all hole loops looks into the hole: a floor (a cup's, a
+    bowl's cavity) faces up, so it must contract, and a ceiling (a hole open downwards)
+    expand; forced like an outer bottom cap, a bowl's cavity floor was carved through."""
+    pairs = np.array([[0, 1], [2, 3], [4, 5]])
+    # 0 → 1: a blob; 2 → 3: a void inside (floor 2 under hole loops, ceiling 3 over them);
+    # 4 → 5: a bottom cap under outer loops, then a ceiling over hole loops
+    below_holes = np.array([False, False, False, True, False, True])
+    above_holes = np.array([False, False, True, False, False, False])
+    assert S.forced_orientation(6, pairs).tolist() == [-1, 1, -1, 1, -1, 1]
+    forced = S.forced_orientation(6, pairs, holes=(below_holes, above_holes))
+    assert forced.tolist() == [-1, 1, 1, -1, -1, -1]
+
+
+def test_hole_sides_of_a_cup():
+    """An open cup upright: the cavity's floor layer has hole loops only above it."""
+    import trimesh
+
+    from springcam.geometry.layering import layer_mesh
+    from springcam.geometry.shapes import _manifold, _trimesh
+
+    cup = trimesh.creation.cylinder(radius=30, height=60, sections=48)
+    cup.apply_translation((0, 0, 30))
+    cavity = trimesh.creation.cylinder(radius=22, height=60, sections=48)
+    cavity.apply_translation((0, 0, 40))  # floor at z = 10
+    m = _trimesh(_manifold(cup) - _manifold(cavity))
+    lay = layer_mesh(np.asarray(m.vertices), np.asarray(m.faces), slices=8, face_budget=3000)
+    below, above = S.hole_sides(lay)
+    has_below = np.bincount(lay.layer_pairs[:, 1], minlength=lay.n_layers) > 0
+    floors = np.flatnonzero(above & ~has_below)
+    assert len(floors) == 1
+    z = lay.vertices[lay.faces[lay.face_layer == floors[0]], 2]
+    assert z.min() == pytest.approx(10.0, abs=1e-6)
+    assert not below[floors[0]]
+    seg = S.segment(lay, cones=4)
+    assert seg.f[floors[0]] == 1
 
 
 def _legs_bar_tips(solid_union):

@@ -98,6 +98,7 @@ class _LayerSides:
     apex_lo: bool
     apex_hi: bool
     slab: int
+    hole_wall: bool = False  # all its nodes are holes: the wall of a hole along the axis
 
 
 @dataclass(frozen=True)
@@ -297,6 +298,29 @@ def _snap_apex(z: float, layered: LayeredMesh, layer: int, top: bool) -> float:
     return base - q * min(max(1, round((base - z) / q)), jmax if k >= 1 else 10**6)
 
 
+def _apex_nodes(nodes: list, z: float, hole: bool, poly) -> list[int]:
+    """Append a cap's apex to ``nodes``; its ids. A flat end cap with holes through it (a
+    bowl's or a cup's rim, the top of a plate with holes) is one filled outer node and one
+    hole node per hole, like the slices it caps: its outer loops are then bounded by the
+    filled face, and its holes by the holes under them (``_edges``). One ring node bounded the
+    outer loop under it to the ring inset c·Δz, the loop under that to the inset again, until
+    the outer loops vanished (a bowl's bottom, carved away)."""
+    import shapely
+
+    parts = [g for g in getattr(poly, "geoms", [poly]) if isinstance(g, shapely.Polygon)]
+    rings = [r for g in parts for r in g.interiors]
+    if hole or not rings:
+        nodes.append(_Node(-1, z, hole, poly))
+        return [len(nodes) - 1]
+    ids = [len(nodes)]
+    nodes.append(_Node(-1, z, False, shapely.union_all([shapely.Polygon(g.exterior)
+                                                         for g in parts])))
+    for r in rings:
+        ids.append(len(nodes))
+        nodes.append(_Node(-1, z, True, shapely.Polygon(r)))
+    return ids
+
+
 def _build_graph(layered: LayeredMesh, seg: Segmentation, h: float):
     """Nodes (loops + apexes), per-layer sides, and per-side hole → outer-loop assignment."""
     nodes: list[_Node] = []
@@ -323,23 +347,22 @@ def _build_graph(layered: LayeredMesh, seg: Segmentation, h: float):
             z, poly, pts = _apex(layered, lid, False, h)
             z = _snap_apex(z, layered, lid, False)
             hole = bool(hi) and all(nodes[n].hole for n in hi)
-            lo = [len(nodes)]
-            nodes.append(_Node(-1, z, hole, poly))
+            lo = _apex_nodes(nodes, z, hole, poly)
             if pts is not None:
                 apex_pts[lo[0]] = pts
         if apex_hi:
             z, poly, pts = _apex(layered, lid, True, h)
             z = _snap_apex(z, layered, lid, True)
             hole = bool(lo) and all(nodes[n].hole for n in lo)
-            hi = [len(nodes)]
-            nodes.append(_Node(-1, z, hole, poly))
+            hi = _apex_nodes(nodes, z, hole, poly)
             if pts is not None:
                 apex_pts[hi[0]] = pts
         z_lo, z_hi = nodes[lo[0]].z, nodes[hi[0]].z
         if not z_hi > z_lo:
             continue
         sides.append(_LayerSides(lid, int(seg.f[lid]), tuple(lo), tuple(hi), z_lo, z_hi,
-                                 apex_lo, apex_hi, int(layered.layer_slab[lid])))
+                                 apex_lo, apex_hi, int(layered.layer_slab[lid]),
+                                 all(nodes[n].hole for n in lo + hi)))
     return nodes, sides, apex_pts
 
 
@@ -371,6 +394,7 @@ def _edges(nodes, sides, c: float):
         if holes_only:  # a hole's wall on its own: each inner hole against every outer one
             edges += [(a, b, d) for b in inner for a in outer]
             continue
+        own = _components(nodes, inner)
         for b in inner:
             if nodes[b].hole:
                 continue
@@ -379,10 +403,18 @@ def _edges(nodes, sides, c: float):
                 score = [(pb.intersection(nodes[o].polygon).area, -pb.distance(nodes[o].polygon))
                          for o in outers]
                 best = outers[max(range(len(outers)), key=lambda k: score[k])]
-                parents = [best] + comp[best]
+                holes = comp[best]
             else:
-                parents = comp.get(-1, [])
-            edges += [(a, b, d) for a in parents]
+                best, holes = -1, comp.get(-1, [])
+            edges += [(best, b, d)] if best >= 0 else []
+            # a hole of the outer side bounds the hole of b that covers it (hole against hole:
+            # both regions are an outer field cut by hole fields, so that keeps them nested);
+            # one that no hole of b covers carves b itself
+            for a in holes:
+                pa = nodes[a].polygon
+                ov = [(pa.intersection(nodes[k].polygon).area, k) for k in own.get(b, [])]
+                area, k = max(ov, default=(0.0, -1))
+                edges.append((a, k if area > 0 else b, d))
     return edges
 
 
@@ -699,10 +731,21 @@ def _hole_owner(nodes, sides) -> dict[int, int]:
 
 def _levels(sides, heights) -> tuple[np.ndarray, float]:
     """Grid levels: the planes, the apexes and one lattice step beyond each apex (where the
-    field is empty, so a flat lid or floor closes flat)."""
+    field is empty, so a flat lid or floor closes flat), and in a slab that a hole wall cuts
+    the apex lattice's steps between its planes.
+
+    Marching cubes interpolates the union's field between two levels, but where a hole cuts
+    its layer that field is the larger of two; across a whole slab the interpolated maximum
+    is not the maximum of the interpolated fields, and a wall thinner than the slab came out
+    with flat steps joining its two sides (a 4 mm bowl in 5 mm slabs: a layer of both
+    directions). At a quarter of the slab the two agree to well within a wall."""
     hs = np.asarray(heights, float)
     pad = APEX_STEP * (float(np.diff(hs).min()) if len(hs) > 1 else 1.0)  # thinnest slab
     zs = set(float(z) for z in heights)
+    steps = round(1 / APEX_STEP)
+    for k in {ly.slab for ly in sides if ly.hole_wall}:
+        if 1 <= k < len(hs):
+            zs |= {float(hs[k - 1] + j * (hs[k] - hs[k - 1]) / steps) for j in range(1, steps)}
     for ly in sides:
         zs |= {ly.z_lo, ly.z_hi}
         if ly.apex_lo:
@@ -936,7 +979,10 @@ def _face_origin(proj, xyz, faces, levels, vals, hm, heights, owner, empty) -> n
     for s, hs in holes_of.items():  # where a hole cuts its layer, the face is the hole's
         mine = origin == s
         for h in hs:
-            cut = mine & (raw[h] > raw[s])
+            # (only on the levels the hole spans: beyond its floor it has no field, and
+            # "empty" there is no hole; credited to it, the outer wall under a cup's floor
+            # became end caps, which no slope check sees)
+            cut = mine & (raw[h] > raw[s]) & (raw[h] < empty)
             origin[cut] = h
     return origin
 
@@ -1139,7 +1185,7 @@ class ProjectionCheck:
     # fields tilts by up to √2 more than the surface: hence SLOPE_PAD)
     nesting_layers: tuple[int, ...]  # layers whose inner side leaves the outer side inset
     nesting_excess_mm: float  # how far (worst), mm
-    mixed_layers: int  # derived layers made of two input layers with different f
+    mixed_layers: int  # derived layers with faces that face up and faces that face down
     constraint_mm: float  # worst field constraint violation (≤ 0 feasible)
 
 
@@ -1228,24 +1274,45 @@ def _stage(stages, name: str):
 
 def _new_segmentation(layered: LayeredMesh, seg: Segmentation, proj: Projection, origin,
                       levels) -> tuple[Segmentation, int]:
-    """f of every derived layer (from the input layer its faces come from), its branches,
-    and the number of derived layers whose faces come from input layers of both f."""
+    """f of every derived layer, its branches, and the number of derived layers that hold
+    faces of both directions.
+
+    A derived layer's f is the sign of its faces' area-weighted n_z (end caps left out): every
+    face of a cone has f·n_z ≥ a_min, so on a layer that can verify this is its f whatever
+    input layer each face is credited to. The credit (``origin``) decides only layers without
+    a sloped face. Credited by its field, a face of a hole's wide, nearly flat floor went to
+    the layer the hole cuts (a bowl's shell, expanding) and made its layer "of both
+    directions" although every face of it faced up."""
     from springcam.geometry.segmentation import branches
 
     sides = proj.sides
     side_f = np.array([ly.f for ly in sides] + [1], np.int64)
-    ff = side_f[origin]  # origin -1 → last entry (+1), counted as mixed below if it matters
+    ff = side_f[origin]  # origin -1 → last entry (+1)
     nl = layered.n_layers
     pos = np.bincount(layered.face_layer, weights=(ff > 0), minlength=nl)
     tot = np.bincount(layered.face_layer, minlength=nl)
-    f = np.where(pos * 2 >= tot, 1, -1).astype(np.int64)
-    mixed = int(np.sum((pos > 0) & (pos < tot)))
     # end caps: the flat lid / floor of an apex node (between the apex and its pad level)
     v, fc = layered.vertices, layered.faces
     zmin, zmax = v[fc, 2].min(axis=1), v[fc, 2].max(axis=1)
     z_hi = np.array([ly.z_hi if ly.apex_hi else np.inf for ly in sides] + [np.inf])[origin]
     z_lo = np.array([ly.z_lo if ly.apex_lo else -np.inf for ly in sides] + [-np.inf])[origin]
     caps = np.flatnonzero((zmin >= z_hi - 1e-9) | (zmax <= z_lo + 1e-9))
+    tri = v[fc]
+    cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    norm = np.linalg.norm(cross, axis=1)
+    sloped = np.ones(len(fc), bool)
+    sloped[caps] = False
+    az = np.where(sloped, cross[:, 2], 0.0)  # 2·area·n_z
+    up = np.bincount(layered.face_layer, weights=az, minlength=nl)
+    f = np.where(up > 0, 1, np.where(up < 0, -1, np.where(pos * 2 >= tot, 1, -1)))
+    f = f.astype(np.int64)
+    # both directions: on both sides faces tilted more than half the fields' bound (only
+    # the other f could hold them)
+    a = 0.5 * proj.c / math.sqrt(1.0 + proj.c * proj.c)
+    nz = np.divide(cross[:, 2], norm, out=np.zeros(len(fc)), where=norm > 0)
+    hi_ = np.bincount(layered.face_layer, weights=sloped & (nz > a), minlength=nl)
+    lo_ = np.bincount(layered.face_layer, weights=sloped & (nz < -a), minlength=nl)
+    mixed = int(np.sum((hi_ > 0) & (lo_ > 0)))
     pairs = layered.layer_pairs
     switches = int(np.count_nonzero(f[pairs[:, 0]] != f[pairs[:, 1]])) if len(pairs) else 0
     br = branches(nl, pairs)

@@ -469,8 +469,22 @@ def _outer_count(vertices, interval, slab_mm: float) -> int:
     return int(_counted(np.vstack(xys), loops, slab_mm).sum())
 
 
+def hole_sides(layered: LayeredMesh) -> tuple[np.ndarray, np.ndarray]:
+    """(below, above): per layer, whether its lower / upper side has slices and all of them
+    are hole loops (material outside them: the layer lies in the wall of a hole)."""
+    n = layered.n_layers
+    count = [np.zeros(n, np.int64) for _ in range(4)]  # below, above; holes below, above
+    signs = loop_signs(layered.vertices[:, :2], [s.loop for s in layered.slices])
+    for s, sign in zip(layered.slices, signs, strict=True):
+        for side, lid in ((0, s.above), (1, s.below)):
+            if lid >= 0:
+                count[side][lid] += 1
+                count[side + 2][lid] += sign < 0
+    return ((count[0] > 0) & (count[2] == count[0]), (count[1] > 0) & (count[3] == count[1]))
+
+
 def forced_orientation(n_layers: int, pairs, face_layer=None, cap_faces=None,
-                       loops=None) -> np.ndarray:
+                       loops=None, holes=None) -> np.ndarray:
     """(nl,) int: −1 for bottom caps, +1 for top caps, 0 for free layers (see module doc).
 
     pairs : (p, 2) adjacent layers, lower first. face_layer (m,) and cap_faces (m,) bool
@@ -480,6 +494,10 @@ def forced_orientation(n_layers: int, pairs, face_layer=None, cap_faces=None,
     over its outer side minus its inner side, which cannot be connected when the outer side
     is two loops apart (cow's tail, suzanne's ears at K = 6: the projection cut them off).
     A layer that splits one loop into two above must contract, for the same reason.
+    holes : optional ``hole_sides``. A cap whose slices are all hole loops is the floor of a
+    hole open upwards (a cup's, a bowl's cavity) or the ceiling of one open downwards: its
+    faces look into the hole, up from a floor, so a floor must contract and a ceiling expand
+    (forced the other way, a bowl's cavity floor was carved through).
     """
     pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
     has_above = np.bincount(pairs[:, 0], minlength=n_layers) > 0
@@ -489,8 +507,13 @@ def forced_orientation(n_layers: int, pairs, face_layer=None, cap_faces=None,
         below, above = (np.asarray(x, np.int64) for x in loops)
         out[(below >= 2) & (above <= 1)] = -1
         out[(above >= 2) & (below <= 1)] = 1
-    out[has_above & ~has_below] = -1
-    out[has_below & ~has_above] = 1
+    floor, ceiling = has_above & ~has_below, has_below & ~has_above
+    out[floor] = -1
+    out[ceiling] = 1
+    if holes is not None:
+        below_holes, above_holes = (np.asarray(x, bool) for x in holes)
+        out[floor & above_holes] = 1
+        out[ceiling & below_holes] = -1
     if face_layer is not None and cap_faces is not None:
         out[np.asarray(face_layer)[np.asarray(cap_faces, dtype=bool)]] = 0
     return out
@@ -601,7 +624,7 @@ def segment(layered: LayeredMesh, *, cones: int = 4) -> Segmentation:
     caps = np.nonzero(cap_mask)[0]
     w, cap_credit = layer_weights(layered.vertices, layered.faces, layered.face_layer, n)
     forced = forced_orientation(n, layered.layer_pairs, layered.face_layer, cap_mask,
-                                loops=outer_loops(layered))
+                                loops=outer_loops(layered), holes=hole_sides(layered))
     f, mismatch, switches, used = solve_oriented(w, layered.layer_pairs, cones=cones,
                                                  forced=forced)
     if used > cones:
