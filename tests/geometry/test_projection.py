@@ -12,7 +12,6 @@ import shapely
 import trimesh
 
 from springcam import tol
-from springcam.errors import SolverError
 from springcam.geometry import projection as P
 from springcam.geometry.model import Segmentation
 from springcam.geometry.segmentation import branches, segment

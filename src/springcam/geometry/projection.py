@@ -5,9 +5,11 @@ material; a hole loop's field is negated, so its material is outside it): the Eu
 distance transform of the rasterised loop (a scanline fill in a window around it; the
 inside's transform in that window too, the outside's over the grid). A layer
 without a slice on one side gets a virtual apex node there (distance to its apex point, or
-the signed distance of its flat end face). Each layer gives difference constraints
+the signed distance of its flat end face; a face with holes through it, a rim, is a filled
+node and a hole node per hole). Each layer gives difference constraints
 φ'_inner ≥ φ'_outer + c·Δz, c = a/√(1−a²), between its inner side (upper when it contracts,
-lower when it expands) and the outer loop it overlaps most (and that loop's holes). These
+lower when it expands) and the outer loop it overlaps most (and that loop's holes: each
+against the inner side's hole that covers it, or else against the inner loop). These
 constraints form one DAG for every grid column, so the L∞-nearest feasible fields are
 closed-form: ``carve`` (max pass in topological order) and ``fill`` (min pass in reverse),
 blended as φ' = w·fill + (1 − w)·carve. Max, min and averages of 1-Lipschitz fields shifted by
@@ -390,8 +392,7 @@ def _edges(nodes, sides, c: float):
         d = c * (ly.z_hi - ly.z_lo)
         comp = _components(nodes, outer)
         outers = [o for o in comp if o >= 0]
-        holes_only = all(nodes[n].hole for n in ly.lower + ly.upper)
-        if holes_only:  # a hole's wall on its own: each inner hole against every outer one
+        if ly.hole_wall:  # a hole's wall on its own: each inner hole against every outer one
             edges += [(a, b, d) for b in inner for a in outer]
             continue
         own = _components(nodes, inner)
@@ -486,10 +487,6 @@ def constraint_violation(phi: list[np.ndarray], edges) -> float:
 # and the node barrier leaves room for that by the slope offset c·(distance to the inner side).
 
 
-def _is_hole_wall(nodes, ly) -> bool:
-    return all(nodes[n].hole for n in ly.lower + ly.upper)
-
-
 def _slab_levels(sides, levels, heights) -> dict[int, np.ndarray]:
     """{slab: indices into ``levels`` of the levels in it (its planes included)}."""
     hs = np.asarray(heights, float)
@@ -543,11 +540,11 @@ def separation_gaps(nodes, sides, heights, c: float, gap: float) -> dict[tuple[i
         for i, a in enumerate(ids):
             for b in ids[i + 1:]:
                 put(a, b, gap)
-    levels, _ = _levels(sides, heights)
+    levels, _ = _levels(sides, heights, gap / SEPARATION_CELLS)
     slab_levels = _slab_levels(sides, levels, heights)
     by_slab: dict[int, list] = {}
     for ly in sides:
-        if not _is_hole_wall(nodes, ly):
+        if not ly.hole_wall:
             by_slab.setdefault(ly.slab, []).append(ly)
     for k, lys in by_slab.items():
         lv = levels[slab_levels[k]]
@@ -711,13 +708,12 @@ def _hole_owner(nodes, sides) -> dict[int, int]:
 
     owner = {}
     for i, ly in enumerate(sides):
-        if not all(nodes[n].hole for n in ly.lower + ly.upper):
+        if not ly.hole_wall:
             continue
         hole = region(ly)
         best, score = -1, 0.0
         for j, other in enumerate(sides):
-            if j == i or other.slab != ly.slab or \
-                    all(nodes[n].hole for n in other.lower + other.upper):
+            if j == i or other.slab != ly.slab or other.hole_wall:
                 continue
             ov = hole.intersection(region(other)).area
             if ov > score:
@@ -729,23 +725,28 @@ def _hole_owner(nodes, sides) -> dict[int, int]:
     return owner
 
 
-def _levels(sides, heights) -> tuple[np.ndarray, float]:
+def _levels(sides, heights, cell: float) -> tuple[np.ndarray, float]:
     """Grid levels: the planes, the apexes and one lattice step beyond each apex (where the
     field is empty, so a flat lid or floor closes flat), and in a slab that a hole wall cuts
-    the apex lattice's steps between its planes.
+    steps of the apex lattice between its planes, at least ``cell`` (the mesh spacing) apart.
 
     Marching cubes interpolates the union's field between two levels, but where a hole cuts
     its layer that field is the larger of two; across a whole slab the interpolated maximum
     is not the maximum of the interpolated fields, and a wall thinner than the slab came out
     with flat steps joining its two sides (a 4 mm bowl in 5 mm slabs: a layer of both
-    directions). At a quarter of the slab the two agree to well within a wall."""
+    directions). Levels closer than the mesh spacing tilt the chords' normals instead (a
+    torus along its hole, in 2.5 mm slabs on 1.5 mm cells: 1470 faces below the bound)."""
     hs = np.asarray(heights, float)
     pad = APEX_STEP * (float(np.diff(hs).min()) if len(hs) > 1 else 1.0)  # thinnest slab
     zs = set(float(z) for z in heights)
-    steps = round(1 / APEX_STEP)
+    lattice = round(1 / APEX_STEP)
     for k in {ly.slab for ly in sides if ly.hole_wall}:
-        if 1 <= k < len(hs):
-            zs |= {float(hs[k - 1] + j * (hs[k] - hs[k - 1]) / steps) for j in range(1, steps)}
+        if not 1 <= k < len(hs):
+            continue
+        dz = float(hs[k] - hs[k - 1])
+        steps = max((n for n in range(1, lattice + 1) if lattice % n == 0 and dz / n >= cell),
+                    default=1)
+        zs |= {float(hs[k - 1] + j * dz / steps) for j in range(1, steps)}
     for ly in sides:
         zs |= {ly.z_lo, ly.z_hi}
         if ly.apex_lo:
@@ -771,7 +772,7 @@ def _level_fields(proj: Projection, levels, heights, sub) -> dict[tuple[int, int
     if proj.gap > 0:
         by_slab: dict[int, list[int]] = {}
         for i, ly in enumerate(proj.sides):
-            if not _is_hole_wall(proj.nodes, ly):
+            if not ly.hole_wall:
                 by_slab.setdefault(ly.slab, []).append(i)
         slab_levels = _slab_levels(proj.sides, levels, heights)
         for k, idx in by_slab.items():
@@ -844,10 +845,10 @@ def derived_mesh(proj: Projection, heights, *, stride: int = 1
     """
     from skimage.measure import marching_cubes
 
-    levels, _ = _levels(proj.sides, heights)
     g = proj.grid
     s = max(int(stride), 1)
     hm = g.h * s
+    levels, _ = _levels(proj.sides, heights, hm)
     if proj.gap > 0 and proj.gap < math.sqrt(2) * hm * (1 + 1e-6):
         raise SolverError(f"layers kept {proj.gap:.3g} mm apart cannot be meshed {hm:.3g} mm "
                           "apart (they could join); project with a larger gap")
