@@ -37,6 +37,10 @@ REVIEW_GAIN = 0.8
 QUICK_SAMPLES = 4000
 #: the input's own x, y, z are compared unless a runner-up lies this close (degrees)
 INPUT_AXIS_DEG = 3.0
+#: the best-fitting of the input's own axes is taken over a better-fitting other axis when
+#: its p95 is at most this many times that one's: objects are modelled standing, and a mug
+#: upright (p95 9.0 % of H) looks and stands like a mug where one tilted 35° (8.2 %) does not
+INPUT_SLACK = 1.15
 #: about how long an axis review may take (s): as many axes as the cores build in it, at
 #: the searched axis's pace (a mug: 7 axes in 22 s on 2 cores), and never fewer than
 #: REVIEW_AT_LEAST
@@ -826,8 +830,9 @@ def review_axis(analysis, shape, make_shape, *, analyze_kw: dict, stages: Stages
     shape's ``quick_fit`` (measured here when None). The candidates run on forked workers;
     each gives a verified shape and its ``quick_fit``, or its error.
 
-    Returns ``(analysis, shape)`` of the axis whose p95 is the smallest when that is at most
-    ``REVIEW_GAIN`` of the searched one's, else the searched pair; either way the analysis
+    Returns ``(analysis, shape)`` of the axis whose p95 is the smallest (or of the input's
+    own axis within ``INPUT_SLACK`` of it) when that is at most ``REVIEW_GAIN`` of the
+    searched one's, else the searched pair; either way the analysis
     carries the ``AxisReview``. ``shape`` None: the searched axis gave no verified shape
     (``failed`` says why), and the best of the others is taken, if any verified.
     ``seconds_each``: what the searched axis's analysis and shape took; as many axes are
@@ -879,6 +884,9 @@ def review_axis(analysis, shape, make_shape, *, analyze_kw: dict, stages: Stages
         rows.append(ReviewedAxis(label, axis, *(f or (None, None)), err))
     scored = [i for i, r in enumerate(rows) if i and r.p95_rel is not None]
     best = min(scored, key=lambda i: rows[i].p95_rel, default=0)
+    own = [i for i in scored if rows[i].label.startswith("input")
+           and rows[i].p95_rel <= INPUT_SLACK * rows[best].p95_rel]
+    best = min(own, key=lambda i: rows[i].p95_rel, default=best)
     if best and shape is not None and rows[best].p95_rel > REVIEW_GAIN * rows[0].p95_rel:
         best = 0
     review = AxisReview(rows=tuple(rows), chosen=best)
