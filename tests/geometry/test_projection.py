@@ -482,14 +482,53 @@ def test_a_derived_mesh_that_came_apart_keeps_its_largest_body():
     xyz = np.vstack([small.vertices, big.vertices])  # the small one first: indices shift
     faces = np.vstack([small.faces, big.faces + len(small.vertices)])
     origin = np.r_[np.full(len(small.faces), 7), np.arange(len(big.faces)) % 5]
-    v, f, o, note = P.one_body(xyz, faces, origin)
+    v, f, o, note, lost = P.one_body(xyz, faces, origin)
     kept = trimesh.Trimesh(v, f, process=False)
     assert len(f) == len(big.faces) and len(v) == len(big.vertices)
     assert kept.is_watertight and math.isclose(kept.volume, big.volume, rel_tol=1e-9)
     assert np.array_equal(o, np.arange(len(big.faces)) % 5)
     assert f"{len(small.faces)} faces" in note and "around (100, " in note
+    assert lost == pytest.approx(small.area / (small.area + big.area))
     same = P.one_body(big.vertices, big.faces, np.zeros(len(big.faces), int))
-    assert same[3] == "" and len(same[1]) == len(big.faces)
+    assert same[3] == "" and same[4] == 0.0 and len(same[1]) == len(big.faces)
+
+
+@pytest.mark.slow
+def test_a_knotted_tube_that_blending_takes_apart_is_filled_whole():
+    """A trefoil-knot tube: blended (w = 0.6), carve takes away what holds its leaning
+    passages and most of it comes apart (59 % of the area left out along its searched axis).
+    Fill only adds material, so the shape projected again with blend 1 is one body; it is
+    taken, and said so."""
+    t = np.linspace(0, 2 * np.pi, 240, endpoint=False)
+    path = np.column_stack([np.sin(t) + 2 * np.sin(2 * t), np.cos(t) - 2 * np.cos(2 * t),
+                            -np.sin(3 * t)]) * 25
+    ring = np.linspace(0, 2 * np.pi, 16, endpoint=False)
+    tang = np.roll(path, -1, axis=0) - np.roll(path, 1, axis=0)
+    tang /= np.linalg.norm(tang, axis=1)[:, None]
+    nrm = np.cross(tang, [0.3, 0.2, 1.0])
+    nrm /= np.linalg.norm(nrm, axis=1)[:, None]
+    bin_ = np.cross(tang, nrm)
+    verts = (path[:, None] + 8 * (np.cos(ring)[None, :, None] * nrm[:, None]
+                                  + np.sin(ring)[None, :, None] * bin_[:, None])).reshape(-1, 3)
+    faces = []
+    for i in range(len(t)):
+        for j in range(len(ring)):
+            a, b = i * 16 + j, i * 16 + (j + 1) % 16
+            c, d = ((i + 1) % len(t)) * 16 + j, ((i + 1) % len(t)) * 16 + (j + 1) % 16
+            faces += [(a, c, b), (b, c, d)]
+    knot = trimesh.Trimesh(verts, faces)
+    knot.fix_normals()
+    assert knot.is_watertight and knot.volume > 0
+    lay = _layered(knot, 24, faces=6000)
+    seg = segment(lay, cones=4)
+    blended = P._project_turned(lay, seg, blend=P.BLEND, a_min=A, grid_mm=1.0, stride=None,
+                                slope_pad=P.SLOPE_PADS, stages=None, input_mesh=None,
+                                refuse=None, measure=False)
+    assert blended.lost_area > P.REFILL_LOST
+    shape = P.project_shape(lay, seg, a_min=A, grid_mm=1.0, measure=False)
+    assert shape.lost_area < blended.lost_area
+    assert any("filled only" in f for f in shape.fallbacks)
+    check_invariants(shape)
 
 
 def test_the_cow_plans_as_one_body_with_its_tail(meshes_dir):

@@ -280,6 +280,8 @@ class ConeShape:
     fidelity : ``geometry.fidelity.Fidelity`` input ↔ this shape (None: not measured)
     slope_pad : projection only: how much steeper than a_min its fields were projected
         (``projection.SLOPE_PADS``; NaN: not a projection)
+    lost_area : projection only: the share of the derived mesh's area left out, pieces that
+        nothing could hold (``projection.one_body``)
     """
 
     layered: LayeredMesh
@@ -299,6 +301,7 @@ class ConeShape:
     fallbacks: tuple[str, ...] = ()
     fidelity: object = None
     slope_pad: float = float("nan")
+    lost_area: float = 0.0
 
     def __post_init__(self):
         object.__setattr__(self, "vertices", frozen(self.vertices, np.float64))

@@ -892,8 +892,9 @@ def derived_mesh(proj: Projection, heights, *, stride: int = 1
     return xyz, faces, levels, origin
 
 
-def one_body(xyz, faces, origin) -> tuple[np.ndarray, np.ndarray, np.ndarray, str]:
-    """The derived mesh's largest body (by area) and what was left out ("" if nothing).
+def one_body(xyz, faces, origin) -> tuple[np.ndarray, np.ndarray, np.ndarray, str, float]:
+    """The derived mesh's largest body (by area), what was left out ("" if nothing) and its
+    share of the area.
 
     The input is one body, but the projection can cut what holds a part: a layer whose
     loops on both sides are apart and join only between the two planes (cow along its K = 2
@@ -906,14 +907,14 @@ def one_body(xyz, faces, origin) -> tuple[np.ndarray, np.ndarray, np.ndarray, st
 
     m = len(faces)
     if m == 0:
-        return xyz, faces, origin, ""
+        return xyz, faces, origin, "", 0.0
     rows = np.repeat(np.arange(m), 3)
     graph = coo_matrix((np.ones(3 * m), (rows, faces.ravel() + m)),
                        shape=(m + len(xyz), m + len(xyz)))
     n, label = connected_components(graph, directed=False)
     label = label[:m]
     if len(np.unique(label)) <= 1:
-        return xyz, faces, origin, ""
+        return xyz, faces, origin, "", 0.0
     tri = xyz[faces]
     area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
     per = np.bincount(label, weights=area, minlength=n)
@@ -927,7 +928,7 @@ def one_body(xyz, faces, origin) -> tuple[np.ndarray, np.ndarray, np.ndarray, st
             f"{int(lost.sum())} faces ({100 * area[lost].sum() / area.sum():.1f} % of the "
             f"area) around ({at[0]:.0f}, {at[1]:.0f}, {at[2]:.0f}) mm are left out: nothing "
             "could hold them")
-    return xyz[used], remap[faces[keep]], origin[keep], note
+    return xyz[used], remap[faces[keep]], origin[keep], note, float(area[lost].sum() / area.sum())
 
 
 def _face_origin(proj, xyz, faces, levels, vals, hm, heights, owner, empty) -> np.ndarray:
@@ -1348,11 +1349,39 @@ def project_shape(layered: LayeredMesh, segmentation: Segmentation, *, a_min: fl
 
     A shape that fails its own check at every pad is projected once more with the layers
     that hole walls cut into turned to the walls' f (``_holes_turned``; named in its
-    ``fallbacks``). Raises ``SolverError`` when that fails too, or turns nothing (not
+    ``fallbacks``). One that leaves out more than ``REFILL_LOST`` of its area is projected
+    again with fill only (blend 1), which is taken, and named, if it leaves out less. Raises ``SolverError`` when that fails too, or turns nothing (not
     expected; it says what was measured at the last pad of the segmentation as given).
     """
-    kw = dict(a_min=a_min, grid_mm=grid_mm, blend=blend, stride=stride, slope_pad=slope_pad,
-              stages=stages, input_mesh=input_mesh, refuse=refuse, measure=measure)
+    kw = dict(a_min=a_min, grid_mm=grid_mm, stride=stride, slope_pad=slope_pad, stages=stages,
+              input_mesh=input_mesh, refuse=refuse, measure=measure)
+    shape = _project_turned(layered, segmentation, blend=blend, **kw)
+    if shape.lost_area <= REFILL_LOST or blend >= 1.0:
+        return shape
+    # carve took away what held a part (a thin tube leaning far, as in a knot): fill only
+    # adds material, so its shape is the input's one body with cones grown onto it
+    try:
+        filled = _project_turned(layered, segmentation, blend=1.0, **kw)
+    except SolverError:
+        return shape
+    if not filled.lost_area < shape.lost_area:
+        return shape
+    note = (f"filled only (blend 1 instead of {blend:g}): blended, the projected shape came "
+            f"apart ({100 * shape.lost_area:.1f} % of its area left out)")
+    log.info("%s", note)
+    return dataclasses.replace(filled, fallbacks=tuple(filled.fallbacks) + (note,))
+
+
+#: a projection that leaves out more than this share of its area (pieces that nothing could
+#: hold) is projected again with fill only (blend 1): beyond about 5 % the pieces decide the
+#: p95 of the fidelity (a trefoil-knot tube at w = 0.6: 59 % left out, p95 38 % of H; filled:
+#: one body, p95 13 %)
+REFILL_LOST = 0.05
+
+
+def _project_turned(layered: LayeredMesh, segmentation: Segmentation, **kw) -> ConeShape:
+    """``_project_pads``, and once more with ``_holes_turned`` when that fails."""
+    grid_mm = kw["grid_mm"]
     try:
         return _project_pads(layered, segmentation, **kw)
     except SolverError as exc:
@@ -1530,7 +1559,7 @@ def _project_once(layered: LayeredMesh, segmentation: Segmentation, raw, *, a_mi
             xyz, faces, levels, origin = derived_mesh(proj, layered.heights)
     memo["stride"] = stride
     with _stage(stages, "shape: mesh"):
-        xyz, faces, origin, apart = one_body(xyz, faces, origin)
+        xyz, faces, origin, apart, lost = one_body(xyz, faces, origin)
         log.info("derived mesh: %d faces at %.2f mm", len(faces), stride * grid_mm)
         out = relayer(xyz, faces, layered.heights)
     if refuse is not None:
@@ -1561,6 +1590,7 @@ def _project_once(layered: LayeredMesh, segmentation: Segmentation, raw, *, a_mi
             solver_status="projection", optimizer="projection",
             surface_max_mm=float(dist.max(initial=0.0)),
             surface_mean_mm=float(dist.mean()) if len(dist) else 0.0, slope_pad=float(slope_pad),
+            lost_area=lost,
         )
         if apart:
             log.info("%s", apart)
