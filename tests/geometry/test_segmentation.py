@@ -70,6 +70,31 @@ def test_tree_dp_and_highs_agree_on_random_graphs(seed):
         assert S.segment_graph(w, cyclic, cones=k)[1] == pytest.approx(exact, abs=1e-9)
 
 
+@pytest.mark.parametrize("seed", range(3))
+def test_the_cycle_dp_agrees_with_highs_and_brute_force(seed):
+    """A graph with up to CYCLIC_MAX cycles (a handle, a knot): tree DPs over the
+    orientations of the left-out edges' ends give the exact optimum, as HiGHS does, with
+    switches within the budget; more cycles are refused (HiGHS takes them)."""
+    rng = np.random.default_rng(200 + seed)
+    for _ in range(12):
+        n = int(rng.integers(3, 12))
+        k = int(rng.integers(1, 5))
+        w = rng.normal(size=n)
+        extra = rng.integers(0, n, size=(int(rng.integers(1, S.CYCLIC_MAX + 1)), 2))
+        graph = np.vstack([random_tree(rng, n), extra])
+        pairs = S._unique_pairs(graph, n)
+        if len(pairs) - n + 1 > S.CYCLIC_MAX:
+            continue
+        exact = brute_force(w, graph, k)
+        f, m, s = S.segment_cyclic(w, graph, cones=k)
+        assert m == pytest.approx(exact, abs=1e-9)
+        assert m == pytest.approx(-f @ w) and s == S.count_switches(f, pairs) <= k - 1
+        assert S.segment_graph(w, graph, cones=k)[1] == pytest.approx(exact, abs=1e-9)
+    ring = chain(8).tolist() + [[7, 0], [0, 4], [2, 6], [1, 5]]  # 5 independent cycles
+    with pytest.raises(ValueError):
+        S.segment_cyclic(np.ones(8), ring, cones=3)
+
+
 def test_tree_dp_rejects_cycles_and_forests_work():
     with pytest.raises(ValueError):
         S.segment_tree(np.ones(3), [[0, 1], [1, 2], [2, 0]], cones=2)

@@ -232,6 +232,66 @@ def segment_tree(weights, pairs, *, cones: int) -> tuple[np.ndarray, float, int]
     return f, _mismatch(f, w), count_switches(f, pairs)
 
 
+#: a layer graph with at most this many independent cycles (a handle, a knot: one) is solved
+#: by ``segment_cyclic``, up to 4^this tree DPs of about 1.5 ms each; more go to HiGHS
+#: (0.16-0.25 s a solve: 23 of an axis search's 26 s on a trefoil knot)
+CYCLIC_MAX = 3
+
+
+def _spanning_forest(n: int, pairs) -> tuple[np.ndarray, np.ndarray]:
+    """(tree pairs, the other pairs): a spanning forest of the graph and the edges that
+    close its cycles."""
+    root = np.arange(n)
+
+    def find(a: int) -> int:
+        while root[a] != a:
+            root[a] = root[root[a]]
+            a = root[a]
+        return a
+
+    tree = np.zeros(len(pairs), bool)
+    for i, (a, b) in enumerate(pairs):
+        ra, rb = find(int(a)), find(int(b))
+        if ra != rb:
+            root[ra] = rb
+            tree[i] = True
+    return pairs[tree], pairs[~tree]
+
+
+def segment_cyclic(weights, pairs, *, cones: int) -> tuple[np.ndarray, float, int]:
+    """Exact segmentation of a layer graph with few cycles: ``segment_tree`` on a spanning
+    forest, once for every orientation of the ends of the edges left out (each held by a
+    weight larger than all others together), with their switches taken off the budget;
+    the best of those. Same optimum as ``segment_graph``; ties towards fewer switches, then
+    towards more layers at f = +1."""
+    w = np.asarray(weights, dtype=np.float64).ravel()
+    budget = _budget(cones)
+    n = w.size
+    pairs = _unique_pairs(pairs, n)
+    tree, rest = _spanning_forest(n, pairs)
+    ends = np.unique(rest.ravel())
+    if len(rest) > CYCLIC_MAX:
+        raise ValueError(f"layer graph has {len(rest)} independent cycles")
+    big = 2.0 * (1.0 + float(np.abs(w).sum()))
+    best, key = None, None
+    for bits in range(1 << len(ends)):
+        held = np.where((bits >> np.arange(len(ends))) & 1, -1, 1)
+        val = dict(zip(ends.tolist(), held.tolist(), strict=True))
+        cut = sum(val[int(a)] != val[int(b)] for a, b in rest)
+        if cut > budget:
+            continue
+        wh = w.copy()
+        wh[ends] += big * held
+        f, _, _ = segment_tree(wh, tree, cones=budget - cut + 1)
+        if not np.array_equal(f[ends], held):
+            continue  # the tree's budget cannot hold these ends
+        mismatch, switches = _mismatch(f, w), count_switches(f, pairs)
+        k = (mismatch + TIE_EPS * switches, -int(np.sum(f > 0)))
+        if key is None or k[0] < key[0] - 1e-12 or (abs(k[0] - key[0]) <= 1e-12 and k[1] < key[1]):
+            best, key = (f, mismatch, switches), k
+    return best
+
+
 # --------------------------------------------------------------------------- graphs (HiGHS)
 
 _highs_banner_done = False
@@ -345,7 +405,8 @@ def _unique_pairs(pairs, n) -> np.ndarray:
 def solve(weights, pairs, *, cones: int) -> tuple[np.ndarray, float, int]:
     """Exact segmentation by the fastest exact method for the graph's shape.
 
-    Chains → ``segment_chain``; forests → ``segment_tree``; graphs with cycles → HiGHS.
+    Chains → ``segment_chain``; forests → ``segment_tree``; up to ``CYCLIC_MAX`` independent
+    cycles → ``segment_cyclic``; more → HiGHS.
     """
     w = np.asarray(weights, dtype=np.float64).ravel()
     n = w.size
@@ -358,6 +419,11 @@ def solve(weights, pairs, *, cones: int) -> tuple[np.ndarray, float, int]:
         try:
             return segment_tree(w, pairs, cones=cones)
         except ValueError:  # a cycle
+            pass
+    if len(pairs) - n <= CYCLIC_MAX:  # (cycles = edges − nodes + components)
+        try:
+            return segment_cyclic(w, pairs, cones=cones)
+        except ValueError:  # more cycles than that
             pass
     return segment_graph(w, pairs, cones=cones)
 
