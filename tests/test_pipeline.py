@@ -695,15 +695,22 @@ def test_the_axes_compared_are_the_runner_ups_then_the_inputs_own_axes_not_near_
 
 
 def test_a_plan_compares_axes_only_when_its_shape_is_far_from_the_input_or_fell_back():
+    """Far off the input, or fallen back and at least half as far: a shape that needed a
+    fallback but fits (a thin vase filled only: p95 2 % of H) costs no review, which could
+    only take an axis at 0.8 of that."""
     from types import SimpleNamespace
 
     def shape(fallbacks=()):
         return SimpleNamespace(fallbacks=fallbacks)
 
-    limit = pipeline.REVIEW_P95
+    limit, fell = pipeline.REVIEW_P95, pipeline.REVIEW_FALLBACK_P95
+    assert fell < limit
     assert not pipeline.needs_review(shape(), 0.99 * limit)
     assert pipeline.needs_review(shape(), 1.01 * limit)
-    assert pipeline.needs_review(shape(("projection failed; ipopt instead",)), 0.01)
+    fallen = shape(("projection failed; ipopt instead",))
+    assert pipeline.needs_review(fallen, 1.01 * fell)
+    assert not pipeline.needs_review(fallen, 0.99 * fell)
+    assert not pipeline.needs_review(shape(), 1.01 * fell)
 
 
 @pytest.mark.slow

@@ -31,6 +31,10 @@ TIGHT_SEAMS = 2
 #: fallback, compares the shapes along other axes (``review_axis``); every shared mesh
 #: stays under it (the worst, fandisk, 8.8 %), a mug on its side does not (18.6 %)
 REVIEW_P95 = 0.10
+#: ... or that needed a fallback and is farther than this (a shape that fits although it
+#: fell back, a thin vase filled only at p95 2 % of H, could only give way to one at 0.8 of
+#: that: its review cost 30 s for nothing)
+REVIEW_FALLBACK_P95 = 0.05
 #: a compared axis replaces the searched one when its p95 is at most this share of it
 REVIEW_GAIN = 0.8
 #: points a side of ``quick_fit`` (its p95 was within 0.2 points of the full measure's)
@@ -802,9 +806,10 @@ def quick_fit(shape, analysis) -> tuple[float, float]:
 
 def needs_review(shape, p95_rel: float) -> bool:
     """Whether a plan compares other axes: its shape along the searched axis is more than
-    ``REVIEW_P95`` of H off the input (p95, ``quick_fit``), or the shape stage needed a
-    fallback."""
-    return p95_rel > REVIEW_P95 or bool(getattr(shape, "fallbacks", ()))
+    ``REVIEW_P95`` of H off the input (p95, ``quick_fit``), or more than
+    ``REVIEW_FALLBACK_P95`` and the shape stage needed a fallback."""
+    fell = bool(getattr(shape, "fallbacks", ()))
+    return p95_rel > REVIEW_P95 or (fell and p95_rel > REVIEW_FALLBACK_P95)
 
 
 class _Quiet:
