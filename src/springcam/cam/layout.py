@@ -67,7 +67,8 @@ class _Open:
     placements: list
     grown: list  # prepared collision geometries (placed part grown by spacing)
     bounds: list  # their bounds
-    free: list  # free regions inside placed parts (hole candidates)
+    free: list  # [region, its bounds, its pole of inaccessibility or None]: free regions
+    # inside placed parts (hole candidates)
     area: float = 0.0
     tree: object = None  # STRtree of ``grown`` (rebuilt after each placement)
 
@@ -170,7 +171,7 @@ def layout_sheets(
         hull_free = moved.convex_hull.difference(grown)
         for piece in getattr(hull_free, "geoms", [hull_free]):
             if piece.geom_type == "Polygon" and piece.area > 4.0:
-                target.free.append(piece)
+                target.free.append([piece, piece.bounds, None])
     by_id = {p.id: p for p in parts}
     out = []
     for sh in sheets:
@@ -242,11 +243,12 @@ def _candidates(sh: _Open, g, bounds, W, H, m, spacing):
         ys.update((b[3] + 1e-3, b[1] + spacing))
     pts = [(x, y) for x in xs for y in ys]  # lower-left corners of the part's box
     c = g.geom.centroid
-    for piece in sh.free:
-        fb = piece.bounds
+    for free in sh.free:
+        piece, fb, p = free
         if fb[2] - fb[0] < w or fb[3] - fb[1] < h:
             continue
-        p = polylabel(piece, tolerance=0.5)
+        if p is None:  # found once, the first time a part fits its bounds
+            p = free[2] = polylabel(piece, tolerance=0.5)
         pts.append((p.x - (c.x - bounds[0]), p.y - (c.y - bounds[1])))
         pts.append((fb[0], fb[1]))
     out = []
@@ -315,7 +317,8 @@ def _best_on(sh: _Open, variants, W, H, m, spacing, tol):
                 break
             if hit and boxy:  # the part is its box: a box hit is a real overlap
                 continue
-            if not hit or not any(sh.grown[i].intersects(g.at(dx, dy)) for i in hit):
+            moved = g.at(dx, dy) if hit else None
+            if not hit or not any(sh.grown[i].intersects(moved) for i in hit):
                 dx, dy = _slide(sh, g, bounds, dx, dy, W, H, m)
                 key = (bounds[3] + dy, bounds[2] + dx)
                 if best_key is None or key < best_key:
