@@ -870,7 +870,6 @@ def review_axis(analysis, shape, make_shape, *, analyze_kw: dict, stages: Stages
                 return None, None, None, "a layer is wider than the sheet at this height"
             except SpringcamError as exc:
                 return None, None, None, (str(exc).splitlines() or [type(exc).__name__])[0]
-        an = dataclasses.replace(an, axis_choice=analysis.axis_choice)
         return an, got, quick_fit(got, an), None
 
     if shape is None:
@@ -901,7 +900,9 @@ def review_axis(analysis, shape, make_shape, *, analyze_kw: dict, stages: Stages
                     else "none: no other axis gave a verified shape")
         return dataclasses.replace(analysis, axis_review=review), shape
     an, sh, _, _ = got[best - 1]
-    return dataclasses.replace(an, axis_review=review), sh
+    # the search stays on record: attached here, since a piece a worker did comes back as a
+    # copy (the plan's own search is the one its report and the tests refer to)
+    return dataclasses.replace(an, axis_review=review, axis_choice=analysis.axis_choice), sh
 
 
 def review_note(review) -> str:
