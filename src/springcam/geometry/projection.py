@@ -1349,9 +1349,10 @@ def project_shape(layered: LayeredMesh, segmentation: Segmentation, *, a_min: fl
 
     A shape that fails its own check at every pad is projected once more with the layers
     that hole walls cut into turned to the walls' f (``_holes_turned``; named in its
-    ``fallbacks``). One that leaves out more than ``REFILL_LOST`` of its area is projected
-    again with fill only (blend 1), which is taken, and named, if it leaves out less. Raises ``SolverError`` when that fails too, or turns nothing (not
+    ``fallbacks``). Raises ``SolverError`` when that fails too, or turns nothing (not
     expected; it says what was measured at the last pad of the segmentation as given).
+    A shape that leaves out more than ``REFILL_LOST`` of its area is projected again with
+    fill only (blend 1), which is taken, and named, if it leaves out less.
     """
     kw = dict(a_min=a_min, grid_mm=grid_mm, stride=stride, slope_pad=slope_pad, stages=stages,
               input_mesh=input_mesh, refuse=refuse, measure=measure)
