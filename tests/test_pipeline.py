@@ -713,6 +713,27 @@ def test_a_plan_compares_axes_only_when_its_shape_is_far_from_the_input_or_fell_
     assert not pipeline.needs_review(shape(), 1.01 * fell)
 
 
+def test_a_review_takes_the_best_fit_or_the_input_axis_close_to_it():
+    """The smallest p95 wins, but the input's own axis within INPUT_SLACK of it is taken
+    instead (objects are modelled standing), and nothing replaces a verified searched axis
+    unless it fits at most REVIEW_GAIN as far off."""
+    from springcam.geometry.model import ReviewedAxis
+
+    def rows(*p95):
+        labels = ["searched", "runner-up 1", "input z", "runner-up 2"]
+        return [ReviewedAxis(lb, (0.0, 0.0, 1.0), p, p, None if p is not None else "no")
+                for lb, p in zip(labels, p95, strict=False)]
+
+    slack, gain = pipeline.INPUT_SLACK, pipeline.REVIEW_GAIN
+    assert pipeline.chosen_axis(rows(0.2, 0.06, 0.065), searched_verified=True) == 2
+    assert pipeline.chosen_axis(rows(0.2, 0.06, 0.061 * slack), searched_verified=True) == 1
+    assert pipeline.chosen_axis(rows(0.2, 0.08, None, 0.07), searched_verified=True) == 3
+    # not enough better than the searched axis: kept, unless that one failed
+    assert pipeline.chosen_axis(rows(0.1, 1.01 * gain * 0.1), searched_verified=True) == 0
+    assert pipeline.chosen_axis(rows(None, 1.01 * gain * 0.1), searched_verified=False) == 1
+    assert pipeline.chosen_axis(rows(None, None, None), searched_verified=False) == 0
+
+
 @pytest.mark.slow
 def test_a_mug_searched_on_its_side_is_planned_upright_where_its_shape_fits(tmp_path):
     """The axis review: the mug's shape along the axis its search scores best (on its side,

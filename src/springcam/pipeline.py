@@ -42,9 +42,11 @@ QUICK_SAMPLES = 4000
 #: the input's own x, y, z are compared unless a runner-up lies this close (degrees)
 INPUT_AXIS_DEG = 3.0
 #: the best-fitting of the input's own axes is taken over a better-fitting other axis when
-#: its p95 is at most this many times that one's: objects are modelled standing, and a mug
-#: upright (p95 9.0 % of H) looks and stands like a mug where one tilted 35° (8.2 %) does not
-INPUT_SLACK = 1.15
+#: its p95 is at most this many times that one's: objects are modelled standing, and p95
+#: does not see what makes a shape look like its input. A mug upright (p95 9.0 % of H) is a
+#: mug with an open cavity; tilted 35° (8.2 %) or 30° (6.5 %, its cavity filled into a dish
+#: and its handle a flat flange, previews) it is not
+INPUT_SLACK = 1.5
 #: about how long an axis review may take (s): as many axes as the cores build in it, at
 #: the searched axis's pace (a mug: 7 axes in 22 s on 2 cores), and never fewer than
 #: REVIEW_AT_LEAST
@@ -887,12 +889,7 @@ def review_axis(analysis, shape, make_shape, *, analyze_kw: dict, stages: Stages
     for (label, axis), (_, _, f, err) in zip(cands, got, strict=True):
         rows.append(ReviewedAxis(label, axis, *(f or (None, None)), err))
     scored = [i for i, r in enumerate(rows) if i and r.p95_rel is not None]
-    best = min(scored, key=lambda i: rows[i].p95_rel, default=0)
-    own = [i for i in scored if rows[i].label.startswith("input")
-           and rows[i].p95_rel <= INPUT_SLACK * rows[best].p95_rel]
-    best = min(own, key=lambda i: rows[i].p95_rel, default=best)
-    if best and shape is not None and rows[best].p95_rel > REVIEW_GAIN * rows[0].p95_rel:
-        best = 0
+    best = chosen_axis(rows, searched_verified=shape is not None)
     review = AxisReview(rows=tuple(rows), chosen=best)
     if not best:
         log.warning("no compared axis fits the input better (best p95 %s)",
@@ -903,6 +900,21 @@ def review_axis(analysis, shape, make_shape, *, analyze_kw: dict, stages: Stages
     # the search stays on record: attached here, since a piece a worker did comes back as a
     # copy (the plan's own search is the one its report and the tests refer to)
     return dataclasses.replace(an, axis_review=review, axis_choice=analysis.axis_choice), sh
+
+
+def chosen_axis(rows, *, searched_verified: bool) -> int:
+    """Index into a review's ``rows`` (row 0: the searched axis) of the axis to take: the
+    compared one with the smallest p95, or the input's own axis within ``INPUT_SLACK`` of
+    it; that one only if its p95 is at most ``REVIEW_GAIN`` of the searched axis's (when
+    the searched axis verified), else 0."""
+    scored = [i for i, r in enumerate(rows) if i and r.p95_rel is not None]
+    best = min(scored, key=lambda i: rows[i].p95_rel, default=0)
+    own = [i for i in scored if rows[i].label.startswith("input")
+           and rows[i].p95_rel <= INPUT_SLACK * rows[best].p95_rel]
+    best = min(own, key=lambda i: rows[i].p95_rel, default=best)
+    if best and searched_verified and rows[best].p95_rel > REVIEW_GAIN * rows[0].p95_rel:
+        return 0
+    return best
 
 
 def review_note(review) -> str:
