@@ -888,12 +888,12 @@ def review_axis(analysis, shape, make_shape, *, analyze_kw: dict, stages: Stages
         got = forked_map(one, len(cands))
     for (label, axis), (_, _, f, err) in zip(cands, got, strict=True):
         rows.append(ReviewedAxis(label, axis, *(f or (None, None)), err))
-    scored = [i for i, r in enumerate(rows) if i and r.p95_rel is not None]
     best = chosen_axis(rows, searched_verified=shape is not None)
     review = AxisReview(rows=tuple(rows), chosen=best)
     if not best:
+        fits = [r.p95_rel for r in rows[1:] if r.p95_rel is not None]
         log.warning("no compared axis fits the input better (best p95 %s)",
-                    f"{100 * min(rows[i].p95_rel for i in scored):.1f} % of H" if scored
+                    f"{100 * min(fits):.1f} % of H" if fits
                     else "none: no other axis gave a verified shape")
         return dataclasses.replace(analysis, axis_review=review), shape
     an, sh, _, _ = got[best - 1]
